@@ -1,0 +1,35 @@
+# Catch2 v2 benchmarks. Each executable times ours and the peer in the same run, on one thread
+# and the same inputs; tools/bench_report.py turns their XML output into BENCHMARKS.md tables.
+find_package(Catch2 2 REQUIRED)
+
+add_library(vdt_bench_main OBJECT bench_main.cpp)
+target_link_libraries(vdt_bench_main PUBLIC vdt Catch2::Catch2)
+target_compile_definitions(vdt_bench_main PUBLIC CATCH_CONFIG_ENABLE_BENCHMARKING)
+
+add_executable(vdt_bench_machine machine_limits.cpp)
+target_link_libraries(vdt_bench_machine PRIVATE vdt_bench_main)
+vdt_target_warnings(vdt_bench_machine)
+set(VDT_BENCHMARKS vdt_bench_machine)
+
+# The LibTorch peer: Debian's libtorch-dev (python3-torch 1.13) ships TorchConfig.cmake.
+find_package(Torch QUIET)
+if(Torch_FOUND)
+  add_executable(vdt_bench_torch_mm torch_mm.cpp)
+  target_link_libraries(vdt_bench_torch_mm PRIVATE vdt_bench_main ${TORCH_LIBRARIES})
+  # Torch's headers are not clean under vdt's warning set; vdt's own code in this file is.
+  target_include_directories(vdt_bench_torch_mm SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+  list(APPEND VDT_BENCHMARKS vdt_bench_torch_mm)
+  message(STATUS "vdt: LibTorch ${Torch_VERSION} found, building the torch::mm peer benchmark")
+else()
+  message(STATUS "vdt: LibTorch not found (install libtorch-dev), skipping the vdt_bench_torch_mm peer benchmark")
+endif()
+
+# Smoke runs in ctest (label bench): a few samples each, so the benchmarks and their result
+# checks run in every test pass. Real numbers come from tools/run_benchmarks.sh.
+if(VDT_BUILD_TESTS)
+  foreach(bench IN LISTS VDT_BENCHMARKS)
+    add_test(NAME bench.${bench} COMMAND ${bench} --benchmark-samples 3 --benchmark-resamples 10)
+    set_tests_properties(bench.${bench} PROPERTIES LABELS bench
+      ENVIRONMENT "OPENBLAS_NUM_THREADS=1;OMP_NUM_THREADS=1")
+  endforeach()
+endif()

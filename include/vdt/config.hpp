@@ -1,0 +1,83 @@
+// vdt/config.hpp - version, assertion hook and feature macros.
+//
+// Every macro here is `#ifndef`-guarded so users can set it before the first vdt include
+// (the Eigen idiom). Nothing in this header has run-time state.
+#pragma once
+
+#if defined(_MSVC_LANG)
+#define VDT_CPLUSPLUS _MSVC_LANG
+#else
+#define VDT_CPLUSPLUS __cplusplus
+#endif
+static_assert(VDT_CPLUSPLUS >= 201703L, "vdt needs C++17 or newer");
+
+#define VDT_VERSION_MAJOR 0
+#define VDT_VERSION_MINOR 1
+#define VDT_VERSION_PATCH 0
+#define VDT_VERSION_STRING "0.1.0"
+// One integer for preprocessor comparisons: 0.1.0 -> 100.
+#define VDT_VERSION (VDT_VERSION_MAJOR * 10000 + VDT_VERSION_MINOR * 100 + VDT_VERSION_PATCH)
+
+// Exceptions and RTTI are detected, never required: vdt itself never throws and never uses
+// typeid/dynamic_cast. These only tell tests and examples which mode they were built in.
+#if defined(__cpp_exceptions) || defined(__EXCEPTIONS) || defined(_CPPUNWIND)
+#define VDT_HAS_EXCEPTIONS 1
+#else
+#define VDT_HAS_EXCEPTIONS 0
+#endif
+#if defined(__cpp_rtti) || defined(__GXX_RTTI) || defined(_CPPRTTI)
+#define VDT_HAS_RTTI 1
+#else
+#define VDT_HAS_RTTI 0
+#endif
+
+// Capacity of the message stored inside vdt::Status (bytes, including the terminator).
+#ifndef VDT_STATUS_MESSAGE_CAPACITY
+#define VDT_STATUS_MESSAGE_CAPACITY 192
+#endif
+
+// Assertions guard programming errors (a precondition the caller broke), never bad data:
+// bad data always gets a vdt::Status. VDT_ASSERT is active unless VDT_NO_DEBUG or NDEBUG is
+// defined. Firmware can route failures to its own handler by defining VDT_ASSERT_HANDLER to a
+// function `void f(const char* expr, const char* file, int line)` that does not return.
+#if !defined(VDT_NO_DEBUG) && defined(NDEBUG)
+#define VDT_NO_DEBUG
+#endif
+
+#ifndef VDT_ASSERT_HANDLER
+#include <cstdio>
+#include <cstdlib>
+namespace vdt::detail {
+[[noreturn]] inline void default_assert_handler(const char* expr, const char* file,
+                                                int line) noexcept {
+  std::fprintf(stderr, "vdt: assertion failed: %s (%s:%d)\n", expr, file, line);
+  std::abort();
+}
+}  // namespace vdt::detail
+#define VDT_ASSERT_HANDLER ::vdt::detail::default_assert_handler
+#endif
+
+#ifndef VDT_ASSERT
+#ifdef VDT_NO_DEBUG
+#define VDT_ASSERT(cond) static_cast<void>(0)
+#else
+#define VDT_ASSERT(cond) \
+  ((cond) ? static_cast<void>(0) : VDT_ASSERT_HANDLER(#cond, __FILE__, __LINE__))
+#endif
+#endif
+
+// Bit-exact floating point. The random-number transforms promise identical bits on every
+// platform and in the numpy mirror; that needs every multiply and add rounded separately, so the
+// compiler must not fuse them into FMAs (GCC fuses by default on targets with FMA, clang within
+// an expression). Functions that carry this promise are marked VDT_STRICT_FP and open their body
+// with VDT_STRICT_FP_BODY.
+#if defined(__clang__)
+#define VDT_STRICT_FP
+#define VDT_STRICT_FP_BODY _Pragma("clang fp contract(off)")
+#elif defined(__GNUC__)
+#define VDT_STRICT_FP __attribute__((optimize("fp-contract=off")))
+#define VDT_STRICT_FP_BODY
+#else
+#define VDT_STRICT_FP
+#define VDT_STRICT_FP_BODY
+#endif

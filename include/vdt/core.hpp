@@ -1,0 +1,8 @@
+// vdt/core.hpp - the core module: Status/Expected, the Philox stream and its samplers.
+#pragma once
+
+#include "vdt/config.hpp"
+#include "vdt/core/expected.hpp"
+#include "vdt/core/philox.hpp"
+#include "vdt/core/random.hpp"
+#include "vdt/core/status.hpp"

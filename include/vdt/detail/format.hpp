@@ -1,0 +1,156 @@
+// vdt/detail/format.hpp - allocation-free text formatting into a fixed buffer.
+//
+// printf is avoided on purpose: newlib's float formatting allocates, and printf output of
+// doubles is not the same on every C library. This writer is small, bounded and portable; it
+// is meant for error messages, where a readable number matters more than the last digit.
+#pragma once
+
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <string_view>
+#include <type_traits>
+
+namespace vdt::detail {
+
+// Appends text to a caller-owned char buffer of `capacity` bytes and keeps it NUL-terminated.
+// When the text does not fit, it is cut and ends with "..." so a reader sees the truncation.
+class FixedWriter {
+ public:
+  FixedWriter(char* buffer, std::size_t capacity) noexcept : buf_(buffer), cap_(capacity) {
+    if (cap_ > 0) buf_[0] = '\0';
+  }
+
+  std::size_t size() const noexcept { return len_; }
+  bool truncated() const noexcept { return truncated_; }
+
+  void put(std::string_view text) noexcept {
+    for (char c : text) put(c);
+  }
+  void put(char c) noexcept {
+    if (cap_ == 0 || truncated_) return;
+    if (len_ + 1 < cap_) {
+      buf_[len_++] = c;
+      buf_[len_] = '\0';
+      return;
+    }
+    truncated_ = true;
+    // Mark the cut with "..." in the last bytes that fit.
+    const std::size_t dots = cap_ > 4 ? 3 : cap_ - 1;
+    for (std::size_t i = 0; i < dots; ++i) buf_[cap_ - 1 - dots + i] = '.';
+    buf_[cap_ - 1] = '\0';
+    len_ = cap_ - 1;
+  }
+  void put_unsigned(unsigned long long v) noexcept {
+    char digits[20];
+    int n = 0;
+    do {
+      digits[n++] = static_cast<char>('0' + static_cast<int>(v % 10U));
+      v /= 10U;
+    } while (v != 0U);
+    while (n > 0) put(digits[--n]);
+  }
+  void put_signed(long long v) noexcept {
+    if (v < 0) {
+      put('-');
+      // Negate in unsigned arithmetic so LLONG_MIN is well defined.
+      put_unsigned(0ULL - static_cast<unsigned long long>(v));
+    } else {
+      put_unsigned(static_cast<unsigned long long>(v));
+    }
+  }
+  // Shortest-looking rendering with up to 7 significant digits: fixed notation for
+  // 1e-4 <= |v| < 1e7, scientific otherwise; nan and inf spelled out.
+  void put_double(double v) noexcept {
+    if (v != v) return put(std::string_view("nan"));
+    if (std::signbit(v)) {
+      put('-');
+      v = -v;
+    }
+    if (v > std::numeric_limits<double>::max()) return put(std::string_view("inf"));
+    if (v == 0) return put('0');
+    int exp10 = 0;
+    double m = v;
+    while (m >= 10.0) {
+      m /= 10.0;
+      ++exp10;
+    }
+    while (m < 1.0) {
+      m *= 10.0;
+      --exp10;
+    }
+    // 7 significant digits, rounded half up on the scaled mantissa.
+    constexpr int kDigits = 7;
+    unsigned long long scaled = static_cast<unsigned long long>(m * 1e6 + 0.5);
+    if (scaled >= 10000000ULL) {
+      scaled /= 10U;
+      ++exp10;
+    }
+    char d[kDigits];
+    for (int i = kDigits - 1; i >= 0; --i) {
+      d[i] = static_cast<char>('0' + static_cast<int>(scaled % 10U));
+      scaled /= 10U;
+    }
+    int last = kDigits - 1;  // drop trailing zeros
+    while (last > 0 && d[last] == '0') --last;
+    if (exp10 >= -4 && exp10 < kDigits) {
+      if (exp10 < 0) {
+        put(std::string_view("0."));
+        for (int i = -1; i > exp10; --i) put('0');
+        for (int i = 0; i <= last; ++i) put(d[i]);
+        return;
+      }
+      for (int i = 0; i <= exp10; ++i) put(i <= last ? d[i] : '0');
+      if (last > exp10) {
+        put('.');
+        for (int i = exp10 + 1; i <= last; ++i) put(d[i]);
+      }
+      return;
+    }
+    put(d[0]);
+    if (last > 0) {
+      put('.');
+      for (int i = 1; i <= last; ++i) put(d[i]);
+    }
+    put('e');
+    put_signed(exp10);
+  }
+
+ private:
+  char* buf_;
+  std::size_t cap_;
+  std::size_t len_ = 0;
+  bool truncated_ = false;
+};
+
+// Formats one argument; overloads pick the rendering by type.
+inline void format_arg(FixedWriter& w, std::string_view s) noexcept { w.put(s); }
+inline void format_arg(FixedWriter& w, const char* s) noexcept {
+  w.put(s != nullptr ? std::string_view(s) : std::string_view("(null)"));
+}
+inline void format_arg(FixedWriter& w, char c) noexcept { w.put(c); }
+inline void format_arg(FixedWriter& w, bool b) noexcept {
+  w.put(b ? std::string_view("true") : std::string_view("false"));
+}
+template <class T, std::enable_if_t<std::is_integral_v<T> && !std::is_same_v<T, bool> &&
+                                        !std::is_same_v<T, char>,
+                                    int> = 0>
+inline void format_arg(FixedWriter& w, T v) noexcept {
+  if constexpr (std::is_signed_v<T>) {
+    w.put_signed(static_cast<long long>(v));
+  } else {
+    w.put_unsigned(static_cast<unsigned long long>(v));
+  }
+}
+template <class T, std::enable_if_t<std::is_floating_point_v<T>, int> = 0>
+inline void format_arg(FixedWriter& w, T v) noexcept {
+  w.put_double(static_cast<double>(v));
+}
+
+template <class... Args>
+inline void format_to(FixedWriter& w, const Args&... args) noexcept {
+  (format_arg(w, args), ...);
+}
+
+}  // namespace vdt::detail

@@ -1,0 +1,5 @@
+// vdt/vdt.hpp - everything in vdt. Each module also has its own umbrella (vdt/core.hpp, ...).
+#pragma once
+
+#include "vdt/config.hpp"
+#include "vdt/core.hpp"

@@ -1,0 +1,12 @@
+cmake_minimum_required(VERSION 3.25)
+project(vdt_consumer_add_subdirectory LANGUAGES CXX)
+add_subdirectory("${VDT_SOURCE_DIR}" vdt)
+# As a subproject vdt must add nothing but its library target.
+foreach(unwanted vdt_test_core vdt_demo vdt_bench_machine)
+  if(TARGET ${unwanted})
+    message(FATAL_ERROR "vdt built ${unwanted} as a subproject; tests/examples/benchmarks must default to OFF")
+  endif()
+endforeach()
+add_executable(consumer ../consumer.cpp)
+target_link_libraries(consumer PRIVATE vdt::vdt)
+target_compile_definitions(consumer PRIVATE VDT_CONSUMER_MODE="add_subdirectory")

@@ -1,0 +1,6 @@
+cmake_minimum_required(VERSION 3.25)
+project(vdt_consumer_find_package LANGUAGES CXX)
+find_package(vdt 0.1 CONFIG REQUIRED)
+add_executable(consumer ../consumer.cpp)
+target_link_libraries(consumer PRIVATE vdt::vdt)
+target_compile_definitions(consumer PRIVATE VDT_CONSUMER_MODE="find_package")
