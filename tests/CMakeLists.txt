@@ -19,6 +19,8 @@ file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}")
 add_library(vdt_alloc_counter OBJECT support/alloc_counter.cpp)
 target_link_libraries(vdt_alloc_counter PUBLIC vdt doctest::doctest)
 target_include_directories(vdt_alloc_counter PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/support")
+# Under -fno-exceptions doctest keeps REQUIRE (a failed REQUIRE then ends the run).
+target_compile_definitions(vdt_alloc_counter PUBLIC DOCTEST_CONFIG_NO_EXCEPTIONS_BUT_WITH_ALL_ASSERTS)
 target_compile_options(vdt_alloc_counter PUBLIC
   "SHELL:-include ${CMAKE_CURRENT_SOURCE_DIR}/support/eigen_test_config.hpp")
 target_link_options(vdt_alloc_counter PUBLIC
