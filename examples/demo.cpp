@@ -75,7 +75,8 @@ int main(int argc, char** argv) {
   for (int i = 0; i < 4; ++i) std::printf(" %+.6f", rng.normal<double>());
   std::printf("\n  uniform ");
   for (int i = 0; i < 4; ++i) std::printf(" %.6f", static_cast<double>(rng.uniform<float>()));
-  std::printf("\n\nMachine limits (one thread, best of %d):\n", quick ? 3 : 10);
+  std::printf("\n\nMachine limits (one thread, best of %d; Eigen SIMD: %s):\n", quick ? 3 : 10,
+              Eigen::SimdInstructionSetsInUse());
 
   const int reps = quick ? 3 : 10;
   for (const int n : {64, 256, 512}) {

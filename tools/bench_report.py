@@ -1,0 +1,84 @@
+#!/usr/bin/python3
+"""Turns Catch2 v2 XML benchmark results into the BENCHMARKS.md tables.
+
+usage: bench_report.py RESULT.xml [RESULT.xml ...]
+
+Each file is one run of one benchmark executable (`-r xml`). A benchmark that appears in several
+runs is summarised by the median over runs of Catch2's per-run mean, so one disturbed run does
+not move the table. Ratios compare ours and the peer from the same runs.
+"""
+import re
+import statistics
+import sys
+import xml.etree.ElementTree as ET
+
+
+def load(paths):
+    """{executable: {benchmark: (median of per-run means in ns, number of runs)}}"""
+    times = {}
+    for path in paths:
+        root = ET.parse(path).getroot()
+        exe = times.setdefault(root.get("name"), {})
+        for res in root.iter("BenchmarkResults"):
+            mean = float(res.find("mean").get("value"))  # nanoseconds
+            exe.setdefault(res.get("name"), []).append(mean)
+    return {exe: {name: (statistics.median(v), len(v)) for name, v in bench.items()}
+            for exe, bench in times.items()}
+
+
+def gemm_table(t):
+    sizes = sorted({int(m.group(1)) for n in t for m in [re.match(r"eigen gemm (\d+)$", n)] if m})
+    if not sizes:
+        return []
+    rows = ["| n | Eigen | Eigen GFLOP/s | torch::mm | torch GFLOP/s | torch time / Eigen time |",
+            "|---:|---:|---:|---:|---:|---:|"]
+    for n in sizes:
+        e = t[f"eigen gemm {n}"][0]
+        flops = 2.0 * n ** 3
+        cells = [str(n), fmt_time(e), f"{flops / e:.1f}"]
+        tm = t.get(f"torch::mm {n}")
+        if tm:
+            cells += [fmt_time(tm[0]), f"{flops / tm[0]:.1f}", f"{tm[0] / e:.2f}"]
+        else:
+            cells += ["-", "-", "-"]
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
+def bandwidth_table(t):
+    rows = []
+    for name in ("memcpy 64MiB", "memset 64MiB"):
+        if name in t:
+            gbps = (64 << 20) / t[name][0]
+            rows.append(f"| {name} | {fmt_time(t[name][0])} | {gbps:.1f} GB/s |")
+    if rows:
+        rows = ["| operation | time | bytes written per second |", "|---|---:|---:|"] + rows
+    return rows
+
+
+def fmt_time(ns):
+    for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
+        if ns >= scale:
+            return f"{ns / scale:.3g} {unit}"
+    return f"{ns:.3g} ns"
+
+
+def main(paths):
+    if not paths:
+        print(__doc__, file=sys.stderr)
+        return 2
+    results = load(paths)
+    # GEMM ratios come from the peer executable, where Eigen and torch ran side by side.
+    gemm = results.get("vdt_bench_torch_mm") or results.get("vdt_bench_machine", {})
+    machine = results.get("vdt_bench_machine", {})
+    for title, t, rows in (("GEMM, float, one thread", gemm, gemm_table(gemm)),
+                           ("Memory bandwidth", machine, bandwidth_table(machine))):
+        if rows:
+            runs = max(n for _, n in t.values())
+            print(f"{title} (median over {runs} runs of Catch2's mean per run):\n")
+            print("\n".join(rows) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

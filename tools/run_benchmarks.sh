@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Builds the benchmarks (preset bench: Release, -march=native), runs every benchmark executable
+# RUNS times (default 3) on one thread, and prints the BENCHMARKS.md tables.
+#   bash tools/run_benchmarks.sh            # all benchmarks
+#   RUNS=5 bash tools/run_benchmarks.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+runs=${RUNS:-3}
+cmake --workflow --preset bench >/dev/null
+out=build/bench/results
+rm -rf "$out" && mkdir -p "$out"
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
+for exe in build/bench/bench/vdt_bench_*; do
+  [ -x "$exe" ] || continue
+  for i in $(seq "$runs"); do
+    echo "run $i/$runs: $(basename "$exe")" >&2
+    taskset -c 1 "$exe" -r xml > "$out/$(basename "$exe").$i.xml"
+  done
+done
+avx512=$(grep -q -w avx512f /proc/cpuinfo && echo yes || echo no)
+echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc --all) cores, AVX-512 $avx512;" \
+     "$(c++ --version | head -1); Eigen $(sed -n 's/#define EIGEN_WORLD_VERSION //p;s/#define EIGEN_MAJOR_VERSION //p;s/#define EIGEN_MINOR_VERSION //p' /usr/include/eigen3/Eigen/src/Core/util/Macros.h | paste -sd.);" \
+     "runs pinned to core 1 with taskset"
+echo
+/usr/bin/python3 tools/bench_report.py "$out"/*.xml
