@@ -65,19 +65,3 @@ namespace vdt::detail {
   ((cond) ? static_cast<void>(0) : VDT_ASSERT_HANDLER(#cond, __FILE__, __LINE__))
 #endif
 #endif
-
-// Bit-exact floating point. The random-number transforms promise identical bits on every
-// platform and in the numpy mirror; that needs every multiply and add rounded separately, so the
-// compiler must not fuse them into FMAs (GCC fuses by default on targets with FMA, clang within
-// an expression). Functions that carry this promise are marked VDT_STRICT_FP and open their body
-// with VDT_STRICT_FP_BODY.
-#if defined(__clang__)
-#define VDT_STRICT_FP
-#define VDT_STRICT_FP_BODY _Pragma("clang fp contract(off)")
-#elif defined(__GNUC__)
-#define VDT_STRICT_FP __attribute__((optimize("fp-contract=off")))
-#define VDT_STRICT_FP_BODY
-#else
-#define VDT_STRICT_FP
-#define VDT_STRICT_FP_BODY
-#endif

@@ -58,13 +58,13 @@ TEST_CASE("philox4x32 matches the Random123 known-answer vectors") {
     REQUIRE(f.size() == 12);
     vdt::PhiloxCounter ctr{};
     vdt::PhiloxKey key{};
-    for (int i = 0; i < 4; ++i) ctr[i] = static_cast<std::uint32_t>(hex(f[2 + i]));
-    for (int i = 0; i < 2; ++i) key[i] = static_cast<std::uint32_t>(hex(f[6 + i]));
+    for (std::size_t i = 0; i < 4; ++i) ctr[i] = static_cast<std::uint32_t>(hex(f[2 + i]));
+    for (std::size_t i = 0; i < 2; ++i) key[i] = static_cast<std::uint32_t>(hex(f[6 + i]));
     const int rounds = std::stoi(f[1]);
     REQUIRE((rounds == 7 || rounds == 10));
     const vdt::PhiloxCounter got =
         rounds == 7 ? vdt::philox4x32<7>(ctr, key) : vdt::philox4x32<10>(ctr, key);
-    for (int i = 0; i < 4; ++i) {
+    for (std::size_t i = 0; i < 4; ++i) {
       INFO(line);
       CHECK(got[i] == hex(f[8 + i]));
     }

@@ -27,7 +27,8 @@
 // order is written out below and mirrored in tools/vdt_random.py.
 //
 // Bit-exactness needs IEEE double arithmetic without excess precision (any x86-64, AArch64 or
-// soft-float target; not x87) and no -ffast-math. FMA contraction is switched off locally.
+// soft-float target; not x87) and no -ffast-math. FMA contraction cannot creep in: every product
+// that feeds an addition passes through detail::round_here, whatever -ffp-contract says.
 #pragma once
 
 #include <array>
@@ -58,6 +59,23 @@ constexpr double uniform_double_open0(std::uint64_t u) noexcept {
 
 namespace detail {
 
+// Returns v unchanged, but as a value the compiler must have materialised: a multiply whose
+// result passes through here can no longer be fused with the add that consumes it (GCC fuses by
+// default on FMA targets, and clang's -ffp-contract=fast ignores `#pragma clang fp contract`).
+inline double round_here(double v) noexcept {
+#if defined(__GNUC__) && (defined(__x86_64__) || (defined(__i386__) && defined(__SSE2_MATH__)))
+  __asm__("" : "+x"(v));
+#elif defined(__GNUC__) && defined(__aarch64__)
+  __asm__("" : "+w"(v));
+#elif defined(__GNUC__)
+  __asm__("" : "+m"(v));
+#else
+  volatile double materialised = v;
+  v = materialised;
+#endif
+  return v;
+}
+
 // Natural logarithm for positive, finite, normal x.
 //   x = m * 2^e with m in [0.5, 1) (std::frexp, exact); if m < sqrt(1/2): m = 2m, e = e - 1
 //   f = m - 1 (exact, Sterbenz); s = f / (2 + f); z = s * s
@@ -65,8 +83,7 @@ namespace detail {
 //   log(1 + f) = 2s + (2s * z) * p                             (= 2 atanh(s), |s| < 0.1716)
 //   log(x) = e * ln2_hi + (log(1 + f) + e * ln2_lo)            (fdlibm's split of ln 2)
 // Accuracy: within 2 ulp of the true value; the truncation error of the series is below 1e-17.
-VDT_STRICT_FP inline double portable_log(double x) noexcept {
-  VDT_STRICT_FP_BODY
+inline double portable_log(double x) noexcept {
   constexpr double kSqrtHalf = 0x1.6a09e667f3bcdp-1;  // sqrt(1/2) rounded
   constexpr double kLn2Hi = 0x1.62e42feep-1;  // fdlibm ln2_hi: e * kLn2Hi is exact
   constexpr double kLn2Lo = 0x1.a39ef35793c76p-33;  // fdlibm ln2_lo = ln 2 - kLn2Hi
@@ -80,11 +97,11 @@ VDT_STRICT_FP inline double portable_log(double x) noexcept {
   const double s = f / (2.0 + f);
   const double z = s * s;
   double p = 1.0 / 23.0;
-  for (int k = 10; k >= 1; --k) p = p * z + 1.0 / static_cast<double>(2 * k + 1);
+  for (int k = 10; k >= 1; --k) p = round_here(p * z) + 1.0 / static_cast<double>(2 * k + 1);
   const double two_s = 2.0 * s;
-  const double log1pf = two_s + (two_s * z) * p;
+  const double log1pf = two_s + round_here((two_s * z) * p);
   const double de = static_cast<double>(e);
-  return de * kLn2Hi + (log1pf + de * kLn2Lo);
+  return round_here(de * kLn2Hi) + (log1pf + round_here(de * kLn2Lo));
 }
 
 // cos(2*pi*u) and sin(2*pi*u) for u in [0, 1) that is a multiple of 2^-53.
@@ -93,8 +110,7 @@ VDT_STRICT_FP inline double portable_log(double x) noexcept {
 //   sin x = x + (x * y) * S(y), S = Horner over -1/3!, 1/5!, ..., 1/19! (highest first)
 //   cos x = 1 + y * C(y),       C = Horner over -1/2!, 1/4!, ..., 1/20! (highest first)
 //   quadrant k mod 4 rotates (cos x, sin x) by k quarter turns (exact sign swaps).
-VDT_STRICT_FP inline std::array<double, 2> portable_cos_sin_2pi(double u) noexcept {
-  VDT_STRICT_FP_BODY
+inline std::array<double, 2> portable_cos_sin_2pi(double u) noexcept {
   constexpr double kHalfPi = 0x1.921fb54442d18p+0;  // pi/2 rounded
   // (-1)^(k+1) / (2k+1)! for k = 1..9 and (-1)^k / (2k)! for k = 1..10; every factorial here is
   // exactly representable in double, so each coefficient is one correctly rounded division.
@@ -120,14 +136,14 @@ VDT_STRICT_FP inline std::array<double, 2> portable_cos_sin_2pi(double u) noexce
   const double t = u * 4.0;
   const double kd = std::floor(t + 0.5);
   const double d = t - kd;
-  const double x = d * kHalfPi;
+  const double x = round_here(d * kHalfPi);  // x also feeds the addition in sx
   const double y = x * x;
   double ps = kSin[8];
-  for (int i = 7; i >= 0; --i) ps = ps * y + kSin[i];
+  for (int i = 7; i >= 0; --i) ps = round_here(ps * y) + kSin[i];
   double pc = kCos[9];
-  for (int i = 8; i >= 0; --i) pc = pc * y + kCos[i];
-  const double sx = x + (x * y) * ps;
-  const double cx = 1.0 + y * pc;
+  for (int i = 8; i >= 0; --i) pc = round_here(pc * y) + kCos[i];
+  const double sx = x + round_here((x * y) * ps);
+  const double cx = 1.0 + round_here(y * pc);
   switch (static_cast<int>(kd) & 3) {
     case 0: return {cx, sx};
     case 1: return {-sx, cx};
@@ -139,10 +155,9 @@ VDT_STRICT_FP inline std::array<double, 2> portable_cos_sin_2pi(double u) noexce
 }  // namespace detail
 
 // Two independent standard normal deviates from four stream words (see the header comment).
-VDT_STRICT_FP inline std::array<double, 2> normal_pair(std::uint32_t w0, std::uint32_t w1,
+inline std::array<double, 2> normal_pair(std::uint32_t w0, std::uint32_t w1,
                                                        std::uint32_t w2,
                                                        std::uint32_t w3) noexcept {
-  VDT_STRICT_FP_BODY
   const std::uint64_t a = std::uint64_t{w0} | (std::uint64_t{w1} << 32);
   const std::uint64_t b = std::uint64_t{w2} | (std::uint64_t{w3} << 32);
   const double u1 = uniform_double_open0(a);
