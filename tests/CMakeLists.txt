@@ -19,10 +19,8 @@ file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}")
 add_library(vdt_alloc_counter OBJECT support/alloc_counter.cpp)
 target_link_libraries(vdt_alloc_counter PUBLIC vdt doctest::doctest)
 target_include_directories(vdt_alloc_counter PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/support")
-# Under -fno-exceptions doctest keeps REQUIRE (a failed REQUIRE then ends the run).
-target_compile_definitions(vdt_alloc_counter PUBLIC DOCTEST_CONFIG_NO_EXCEPTIONS_BUT_WITH_ALL_ASSERTS)
 target_compile_options(vdt_alloc_counter PUBLIC
-  "SHELL:-include ${CMAKE_CURRENT_SOURCE_DIR}/support/eigen_test_config.hpp")
+  "SHELL:-include ${CMAKE_CURRENT_SOURCE_DIR}/support/test_config.hpp")
 target_link_options(vdt_alloc_counter PUBLIC
   "LINKER:--wrap=malloc,--wrap=calloc,--wrap=realloc,--wrap=free"
   "LINKER:--wrap=aligned_alloc,--wrap=posix_memalign,--wrap=memalign")
@@ -113,3 +111,14 @@ add_test(NAME package.add_subdirectory
 set_tests_properties(package.install PROPERTIES LABELS package FIXTURES_SETUP vdt_installed)
 set_tests_properties(package.find_package PROPERTIES LABELS package FIXTURES_REQUIRED vdt_installed)
 set_tests_properties(package.add_subdirectory PROPERTIES LABELS package)
+
+# ---- io -----------------------------------------------------------------------------------------
+file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}/io")
+vdt_add_python_test(io.generate_fixtures LABEL io FIXTURES_SETUP io_fixtures
+  ARGS vdt_io.py fixtures "${VDT_GENERATED_DIR}/io")
+vdt_add_python_test(io.generate_bad_files LABEL io FIXTURES_SETUP io_fixtures
+  ARGS vdt_io.py bad "${VDT_GENERATED_DIR}/io/bad")
+vdt_add_test_suite(io io/test_io.cpp)
+set_tests_properties(io PROPERTIES FIXTURES_REQUIRED "io_fixtures;core_streams" FIXTURES_SETUP io_cpp_written)
+vdt_add_python_test(io.cpp_to_python LABEL io FIXTURES_REQUIRED io_cpp_written
+  ARGS vdt_io.py check-cpp "${VDT_GENERATED_DIR}/io")

@@ -3,3 +3,4 @@
 
 #include "vdt/config.hpp"
 #include "vdt/core.hpp"
+#include "vdt/io.hpp"

@@ -6,7 +6,7 @@
 //     in the test executable (the library is header-only, so that is all of vdt and Eigen),
 //     interposed with the linker's --wrap;
 //   - Eigen's own allocator, which EIGEN_RUNTIME_NO_MALLOC forbids inside the scope; a forbidden
-//     allocation is counted instead of aborting (tests/support/eigen_test_config.hpp).
+//     allocation is counted instead of aborting (tests/support/test_config.hpp).
 // Link the target `vdt_alloc_counter` (tests/CMakeLists.txt) to get the definitions.
 //
 //   vdt::testing::AllocationScope scope;

@@ -1,5 +1,5 @@
 // Force-included first in every test translation unit (see tests/CMakeLists.txt), so all of
-// them configure Eigen identically (the same Eigen macros in every TU, or the ODR breaks).
+// them configure doctest and Eigen identically (the same Eigen macros in every TU, or the ODR breaks).
 //
 // EIGEN_RUNTIME_NO_MALLOC lets AllocationScope forbid Eigen's heap use, and
 // EIGEN_STACK_ALLOCATION_LIMIT=0 sends temporaries that Eigen would put on the stack (alloca)
@@ -8,6 +8,11 @@
 // handler that is active in every build type: a forbidden allocation is counted and the scope
 // reports it; any other Eigen assertion aborts with its expression and location.
 #pragma once
+
+// Without exceptions doctest keeps REQUIRE only on request; a failed REQUIRE then ends the run.
+#if !defined(__cpp_exceptions) && !defined(__EXCEPTIONS)
+#define DOCTEST_CONFIG_NO_EXCEPTIONS_BUT_WITH_ALL_ASSERTS
+#endif
 
 #define EIGEN_RUNTIME_NO_MALLOC
 #define EIGEN_STACK_ALLOCATION_LIMIT 0

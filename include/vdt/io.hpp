@@ -1,0 +1,8 @@
+// vdt/io.hpp - the io module: tensors, safetensors, .npy, weight binding, file helpers.
+#pragma once
+
+#include "vdt/io/bind.hpp"
+#include "vdt/io/file.hpp"
+#include "vdt/io/npy.hpp"
+#include "vdt/io/safetensors.hpp"
+#include "vdt/io/tensor.hpp"

@@ -1,0 +1,415 @@
+// vdt/io/tensor.hpp - element types and the tensor view shared by every vdt file format.
+//
+// A TensorInfo describes one tensor inside a caller-owned byte buffer (a safetensors or .npy
+// file, or an array compiled into the program): name, dtype, shape, byte order, memory order and
+// a pointer to its bytes. It owns nothing and never allocates. copy_to() converts any supported
+// dtype, either byte order and C or Fortran order into a plain C-order array of float, double or
+// an integer type; view<T>() returns the bytes themselves when no conversion is needed.
+#pragma once
+
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <string_view>
+#include <type_traits>
+
+#include "vdt/core/status.hpp"
+
+namespace vdt::io {
+
+// The element types vdt reads and writes (safetensors names; numpy's in the comments).
+enum class DType : std::uint8_t {
+  bool_,  // BOOL  |b1
+  u8,     // U8    |u1
+  i8,     // I8    |i1
+  i16,    // I16   <i2
+  f16,    // F16   <f2   IEEE binary16
+  bf16,   // BF16        bfloat16 (numpy has no such type)
+  i32,    // I32   <i4
+  f32,    // F32   <f4
+  f64,    // F64   <f8
+  i64,    // I64   <i8
+};
+
+constexpr std::size_t dtype_size(DType t) noexcept {
+  switch (t) {
+    case DType::bool_:
+    case DType::u8:
+    case DType::i8: return 1;
+    case DType::i16:
+    case DType::f16:
+    case DType::bf16: return 2;
+    case DType::i32:
+    case DType::f32: return 4;
+    case DType::f64:
+    case DType::i64: return 8;
+  }
+  return 0;
+}
+
+// The safetensors spelling, e.g. "F32".
+constexpr std::string_view dtype_name(DType t) noexcept {
+  switch (t) {
+    case DType::bool_: return "BOOL";
+    case DType::u8: return "U8";
+    case DType::i8: return "I8";
+    case DType::i16: return "I16";
+    case DType::f16: return "F16";
+    case DType::bf16: return "BF16";
+    case DType::i32: return "I32";
+    case DType::f32: return "F32";
+    case DType::f64: return "F64";
+    case DType::i64: return "I64";
+  }
+  return "?";
+}
+
+// The C++ type whose dtype is T (float -> f32, ...), for typed views and declared weights.
+template <class T>
+constexpr DType dtype_of() noexcept {
+  if constexpr (std::is_same_v<T, bool>) return DType::bool_;
+  else if constexpr (std::is_same_v<T, std::uint8_t>) return DType::u8;
+  else if constexpr (std::is_same_v<T, std::int8_t>) return DType::i8;
+  else if constexpr (std::is_same_v<T, std::int16_t>) return DType::i16;
+  else if constexpr (std::is_same_v<T, std::int32_t>) return DType::i32;
+  else if constexpr (std::is_same_v<T, float>) return DType::f32;
+  else if constexpr (std::is_same_v<T, double>) return DType::f64;
+  else {
+    static_assert(std::is_same_v<T, std::int64_t>, "no vdt dtype for this C++ type");
+    return DType::i64;
+  }
+}
+
+// Largest rank a vdt tensor may have (the planner needs 5: BEVDet's Z, Y, X, C plus batch).
+inline constexpr std::size_t kMaxRank = 8;
+
+enum class ByteOrder : std::uint8_t { little, big };
+enum class MemoryOrder : std::uint8_t { c, fortran };
+
+// ---- half-precision conversions (exact: every binary16 and bfloat16 value is a float) ---------
+
+inline float f16_to_float(std::uint16_t h) noexcept {
+  const std::uint32_t sign = static_cast<std::uint32_t>(h & 0x8000U) << 16;
+  const std::uint32_t exp = (h >> 10) & 0x1FU;
+  std::uint32_t mant = h & 0x3FFU;
+  std::uint32_t bits = 0;
+  if (exp == 0x1FU) {
+    bits = sign | 0x7F800000U | (mant << 13);  // inf or NaN (payload kept)
+  } else if (exp != 0) {
+    bits = sign | ((exp + 112U) << 23) | (mant << 13);  // rebias 15 -> 127
+  } else if (mant != 0) {
+    // Subnormal: normalise the mantissa; the value is mant * 2^-24.
+    std::uint32_t e = 113;
+    while ((mant & 0x400U) == 0) {
+      mant <<= 1;
+      --e;
+    }
+    bits = sign | (e << 23) | ((mant & 0x3FFU) << 13);
+  } else {
+    bits = sign;
+  }
+  float f = 0;
+  std::memcpy(&f, &bits, sizeof f);
+  return f;
+}
+
+inline float bf16_to_float(std::uint16_t b) noexcept {
+  const std::uint32_t bits = static_cast<std::uint32_t>(b) << 16;
+  float f = 0;
+  std::memcpy(&f, &bits, sizeof f);
+  return f;
+}
+
+namespace detail {
+
+inline bool host_is_little_endian() noexcept {
+  const std::uint16_t probe = 1;
+  unsigned char first = 0;
+  std::memcpy(&first, &probe, 1);
+  return first == 1;
+}
+
+// Loads one element of `size` bytes in byte order `order` as an unsigned integer.
+inline std::uint64_t load_bits(const unsigned char* p, std::size_t size, ByteOrder order) noexcept {
+  std::uint64_t v = 0;
+  for (std::size_t i = 0; i < size; ++i) {
+    const std::size_t shift = order == ByteOrder::little ? i : size - 1 - i;
+    v |= static_cast<std::uint64_t>(p[i]) << (8 * shift);
+  }
+  return v;
+}
+
+// Element i of a tensor, converted to double (exact for every dtype but i64 beyond 2^53).
+inline double load_as_double(const unsigned char* p, DType t, ByteOrder order) noexcept {
+  const std::uint64_t bits = load_bits(p, dtype_size(t), order);
+  switch (t) {
+    case DType::bool_:
+    case DType::u8: return static_cast<double>(bits);
+    case DType::i8: return static_cast<double>(static_cast<std::int8_t>(bits));
+    case DType::i16: return static_cast<double>(static_cast<std::int16_t>(bits));
+    case DType::i32: return static_cast<double>(static_cast<std::int32_t>(bits));
+    case DType::i64: return static_cast<double>(static_cast<std::int64_t>(bits));
+    case DType::f16: return static_cast<double>(f16_to_float(static_cast<std::uint16_t>(bits)));
+    case DType::bf16: return static_cast<double>(bf16_to_float(static_cast<std::uint16_t>(bits)));
+    case DType::f32: {
+      const auto u = static_cast<std::uint32_t>(bits);
+      float f = 0;
+      std::memcpy(&f, &u, sizeof f);
+      return static_cast<double>(f);
+    }
+    case DType::f64: {
+      double d = 0;
+      std::memcpy(&d, &bits, sizeof d);
+      return d;
+    }
+  }
+  return 0;
+}
+
+}  // namespace detail
+
+struct TensorInfo {
+  std::string_view name;      // as stored; for safetensors the JSON text between the quotes
+  bool name_escaped = false;  // the name holds JSON escapes; compare with name_equals()
+  DType dtype = DType::f32;
+  ByteOrder byte_order = ByteOrder::little;
+  MemoryOrder memory_order = MemoryOrder::c;
+  std::size_t rank = 0;
+  std::uint64_t shape[kMaxRank] = {};
+  const void* data = nullptr;  // first byte; alignment is never assumed
+  std::uint64_t nbytes = 0;
+  std::uint64_t offset = 0;    // where the data starts inside its file's data section
+
+  constexpr std::uint64_t numel() const noexcept {
+    std::uint64_t n = 1;
+    for (std::size_t i = 0; i < rank; ++i) n *= shape[i];
+    return n;
+  }
+  const unsigned char* bytes() const noexcept { return static_cast<const unsigned char*>(data); }
+
+  // The decoded name equals prefix + key (JSON escapes in the stored name are decoded on the
+  // fly, so nothing is copied).
+  bool name_equals(std::string_view key, std::string_view prefix = {}) const noexcept;
+  bool name_starts_with(std::string_view prefix) const noexcept;
+
+  // The bytes as T without copying: only when the dtype is T's, the byte order is the host's,
+  // the order is C (or rank <= 1) and the pointer is aligned for T. Otherwise nullptr: use
+  // copy_to(), which handles every case.
+  template <class T>
+  const T* view() const noexcept {
+    if (dtype != dtype_of<T>()) return nullptr;
+    if ((byte_order == ByteOrder::little) != detail::host_is_little_endian() && sizeof(T) > 1) {
+      return nullptr;
+    }
+    if (memory_order == MemoryOrder::fortran && rank > 1) return nullptr;
+    if (reinterpret_cast<std::uintptr_t>(data) % alignof(T) != 0) return nullptr;
+    return static_cast<const T*>(data);
+  }
+
+  // Converts every element into out[0..count) in C order. count must equal numel(). Integer
+  // targets reject non-integral or out-of-range values; float targets round to nearest.
+  template <class T>
+  Status copy_to(T* out, std::uint64_t count) const noexcept;
+
+  // not_finite naming the first NaN or infinity (its flat index), ok otherwise.
+  Status check_finite() const noexcept;
+};
+
+namespace detail {
+
+// Decodes one JSON string escape sequence or UTF-8 code unit from `raw` at `i`, writing the
+// UTF-8 bytes it stands for. Returns the number written (0 on a malformed escape).
+inline std::size_t json_next_bytes(std::string_view raw, std::size_t& i, unsigned char out[4]) noexcept {
+  const char c = raw[i++];
+  if (c != '\\') {
+    out[0] = static_cast<unsigned char>(c);
+    return 1;
+  }
+  if (i >= raw.size()) return 0;
+  const char e = raw[i++];
+  switch (e) {
+    case '"': out[0] = '"'; return 1;
+    case '\\': out[0] = '\\'; return 1;
+    case '/': out[0] = '/'; return 1;
+    case 'b': out[0] = '\b'; return 1;
+    case 'f': out[0] = '\f'; return 1;
+    case 'n': out[0] = '\n'; return 1;
+    case 'r': out[0] = '\r'; return 1;
+    case 't': out[0] = '\t'; return 1;
+    case 'u': break;
+    default: return 0;
+  }
+  auto hex4 = [&](std::uint32_t& v) {
+    if (i + 4 > raw.size()) return false;
+    v = 0;
+    for (int k = 0; k < 4; ++k) {
+      const char h = raw[i++];
+      v <<= 4;
+      if (h >= '0' && h <= '9') v |= static_cast<std::uint32_t>(h - '0');
+      else if (h >= 'a' && h <= 'f') v |= static_cast<std::uint32_t>(h - 'a' + 10);
+      else if (h >= 'A' && h <= 'F') v |= static_cast<std::uint32_t>(h - 'A' + 10);
+      else return false;
+    }
+    return true;
+  };
+  std::uint32_t cp = 0;
+  if (!hex4(cp)) return 0;
+  if (cp >= 0xD800 && cp <= 0xDBFF) {  // a high surrogate must be followed by a low one
+    std::uint32_t lo = 0;
+    if (i + 2 > raw.size() || raw[i] != '\\' || raw[i + 1] != 'u') return 0;
+    i += 2;
+    if (!hex4(lo) || lo < 0xDC00 || lo > 0xDFFF) return 0;
+    cp = 0x10000 + ((cp - 0xD800) << 10) + (lo - 0xDC00);
+  } else if (cp >= 0xDC00 && cp <= 0xDFFF) {
+    return 0;  // a lone low surrogate is not a character
+  }
+  if (cp < 0x80) {
+    out[0] = static_cast<unsigned char>(cp);
+    return 1;
+  }
+  if (cp < 0x800) {
+    out[0] = static_cast<unsigned char>(0xC0 | (cp >> 6));
+    out[1] = static_cast<unsigned char>(0x80 | (cp & 0x3F));
+    return 2;
+  }
+  if (cp < 0x10000) {
+    out[0] = static_cast<unsigned char>(0xE0 | (cp >> 12));
+    out[1] = static_cast<unsigned char>(0x80 | ((cp >> 6) & 0x3F));
+    out[2] = static_cast<unsigned char>(0x80 | (cp & 0x3F));
+    return 3;
+  }
+  out[0] = static_cast<unsigned char>(0xF0 | (cp >> 18));
+  out[1] = static_cast<unsigned char>(0x80 | ((cp >> 12) & 0x3F));
+  out[2] = static_cast<unsigned char>(0x80 | ((cp >> 6) & 0x3F));
+  out[3] = static_cast<unsigned char>(0x80 | (cp & 0x3F));
+  return 4;
+}
+
+}  // namespace detail
+
+inline bool TensorInfo::name_equals(std::string_view key, std::string_view prefix) const noexcept {
+  if (!name_escaped) {
+    return name.size() == prefix.size() + key.size() && name.substr(0, prefix.size()) == prefix &&
+           name.substr(prefix.size()) == key;
+  }
+  std::size_t i = 0, k = 0;
+  const std::size_t total = prefix.size() + key.size();
+  unsigned char buf[4];
+  while (i < name.size()) {
+    const std::size_t n = detail::json_next_bytes(name, i, buf);
+    if (n == 0 || k + n > total) return false;
+    for (std::size_t j = 0; j < n; ++j, ++k) {
+      const char want = k < prefix.size() ? prefix[k] : key[k - prefix.size()];
+      if (static_cast<unsigned char>(want) != buf[j]) return false;
+    }
+  }
+  return k == total;
+}
+
+template <class T>
+Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
+  static_assert(std::is_arithmetic_v<T>, "copy_to needs an arithmetic element type");
+  if (count != numel()) {
+    return Status(Errc::shape_mismatch, "tensor '", name, "' has ", numel(),
+                  " elements, the destination ", count);
+  }
+  if (const T* same = view<T>(); same != nullptr) {
+    if (count > 0) std::memcpy(out, same, static_cast<std::size_t>(count) * sizeof(T));
+    return Status::ok();
+  }
+  const std::size_t esize = dtype_size(dtype);
+  // Fortran order: flat C index -> the element's Fortran offset, by mixed-radix strides.
+  std::uint64_t fstride[kMaxRank] = {};
+  if (memory_order == MemoryOrder::fortran) {
+    std::uint64_t s = 1;
+    for (std::size_t d = 0; d < rank; ++d) {
+      fstride[d] = s;
+      s *= shape[d];
+    }
+  }
+  std::uint64_t idx[kMaxRank] = {};
+  for (std::uint64_t i = 0; i < count; ++i) {
+    std::uint64_t src = i;
+    if (memory_order == MemoryOrder::fortran && rank > 1) {
+      src = 0;
+      for (std::size_t d = 0; d < rank; ++d) src += idx[d] * fstride[d];
+      for (std::size_t d = rank; d-- > 0;) {  // advance the C-order multi-index
+        if (++idx[d] < shape[d]) break;
+        idx[d] = 0;
+      }
+    }
+    const unsigned char* p = bytes() + src * esize;
+    if constexpr (std::is_floating_point_v<T>) {
+      out[i] = static_cast<T>(detail::load_as_double(p, dtype, byte_order));
+    } else {
+      const double v = detail::load_as_double(p, dtype, byte_order);
+      if (!(v >= static_cast<double>(std::numeric_limits<T>::lowest()) &&
+            v < static_cast<double>(std::numeric_limits<T>::max()) + 1.0) ||
+          std::trunc(v) != v) {
+        return Status(Errc::out_of_range, "tensor '", name, "' element ", i, " (", v,
+                      ") does not fit the integer destination");
+      }
+      out[i] = static_cast<T>(v);
+    }
+  }
+  return Status::ok();
+}
+
+namespace detail {
+// Flat index of the first NaN or infinity, UINT64_MAX when there is none (or no float dtype).
+inline std::uint64_t first_non_finite(const TensorInfo& t) noexcept {
+  if (t.dtype != DType::f16 && t.dtype != DType::bf16 && t.dtype != DType::f32 &&
+      t.dtype != DType::f64) {
+    return UINT64_MAX;
+  }
+  const std::size_t esize = dtype_size(t.dtype);
+  const std::uint64_t n = t.numel();
+  for (std::uint64_t i = 0; i < n; ++i) {
+    const double v = load_as_double(t.bytes() + i * esize, t.dtype, t.byte_order);
+    if (!(v - v == 0.0)) return i;  // false for NaN and for +-inf
+  }
+  return UINT64_MAX;
+}
+}  // namespace detail
+
+inline Status TensorInfo::check_finite() const noexcept {
+  const std::uint64_t i = detail::first_non_finite(*this);
+  if (i == UINT64_MAX) return Status::ok();
+  const double v = detail::load_as_double(bytes() + i * dtype_size(dtype), dtype, byte_order);
+  return Status(Errc::not_finite, "tensor '", name, "' holds ", v, " at flat index ", i);
+}
+
+inline bool TensorInfo::name_starts_with(std::string_view prefix) const noexcept {
+  if (!name_escaped) return name.substr(0, prefix.size()) == prefix;
+  std::size_t i = 0, k = 0;
+  unsigned char buf[4];
+  while (k < prefix.size()) {
+    if (i >= name.size()) return false;
+    const std::size_t n = detail::json_next_bytes(name, i, buf);
+    if (n == 0) return false;
+    for (std::size_t j = 0; j < n && k < prefix.size(); ++j, ++k) {
+      if (static_cast<unsigned char>(prefix[k]) != buf[j]) return false;
+    }
+  }
+  return true;
+}
+
+// A set of tensors: what a safetensors file parses into and what an embedded-weights header
+// defines. find() is a linear scan, fine for the few hundred tensors of a planner.
+struct Archive {
+  const TensorInfo* tensors = nullptr;
+  std::size_t count = 0;
+
+  const TensorInfo* begin() const noexcept { return tensors; }
+  const TensorInfo* end() const noexcept { return tensors + count; }
+  const TensorInfo* find(std::string_view name) const noexcept {
+    for (std::size_t i = 0; i < count; ++i) {
+      if (tensors[i].name_equals(name)) return &tensors[i];
+    }
+    return nullptr;
+  }
+};
+
+}  // namespace vdt::io
