@@ -10,10 +10,11 @@ namespace vdt_examples {
 
 // Parses a whole decimal (or 0x-prefixed hex) unsigned 64-bit number; false on any junk.
 inline bool parse_u64(const char* text, std::uint64_t& out) {
-  if (text == nullptr || *text == '\0' || *text == '-') return false;
+  if (text == nullptr || *text < '0' || *text > '9') return false;  // no sign, no space
+  const bool hex = text[0] == '0' && (text[1] == 'x' || text[1] == 'X');
   errno = 0;
   char* end = nullptr;
-  const unsigned long long v = std::strtoull(text, &end, 0);
+  const unsigned long long v = std::strtoull(text, &end, hex ? 16 : 10);
   if (errno != 0 || end == text || *end != '\0') return false;
   out = static_cast<std::uint64_t>(v);
   return true;

@@ -29,7 +29,7 @@ constexpr const char* kHelp =
     "  --hex         print the IEEE bit pattern (or the integer) in hex instead of decimal\n"
     "\n"
     "Python gives the same values: tools/vdt_random.py, e.g.\n"
-    "  s = PhiloxStream(seed, stream); s.position = start; s.normal_double(count)\n";
+    "  s = PhiloxStream(seed, stream); s.seek(start); s.normal_double(count)\n";
 
 enum class Kind { u32, u64, uniform_float, uniform_double, normal_float, normal_double };
 

@@ -135,10 +135,15 @@ class PhiloxStream:
         self.position = 0
         self._spare = None
 
+    def seek(self, word_index):
+        """As C++ seek(): jump to a word and drop a cached normal deviate."""
+        self.position = word_index % 2**64
+        self._spare = None
+
     def words_at(self, start, n):
-        """Words start .. start+n-1 of the stream, without moving the position."""
+        """Words start .. start+n-1 of the stream (the 64-bit position wraps, as in C++)."""
         first, last = start // 4, (start + n + 3) // 4
-        blocks = np.arange(first, last, dtype=np.uint64)
+        blocks = (np.arange(first, last, dtype=object) % 2**62).astype(np.uint64)
         ctr = np.stack([blocks & MASK32, blocks >> np.uint64(32),
                         np.full_like(blocks, self.stream & 0xFFFFFFFF),
                         np.full_like(blocks, self.stream >> 32)], axis=-1).astype(np.uint32)
@@ -148,7 +153,7 @@ class PhiloxStream:
 
     def u32(self, n):
         w = self.words_at(self.position, n)
-        self.position += n
+        self.position = (self.position + n) % 2**64
         return w
 
     def u64(self, n):
@@ -181,7 +186,7 @@ class PhiloxStream:
 
 # (seed, stream, first word): every case crosses block and 32-bit boundaries somewhere.
 FIXTURE_CASES = [(0, 0, 0), (42, 0, 0), (0xDEADBEEFCAFEF00D, 7, 0), (2026, 1 << 40, 1 << 33),
-                 (1, 0xFFFFFFFFFFFFFFFF, (1 << 62) - 8)]
+                 (1, 0xFFFFFFFFFFFFFFFF, (1 << 62) - 8), (3, 9, (1 << 64) - 6)]
 FIXTURE_COUNT = 256
 
 
@@ -192,7 +197,7 @@ def fixture_lines():
         lines.append(f"case {seed} {stream} {start} {FIXTURE_COUNT}")
         for kind in ("u32", "uniform_float", "uniform_double", "normal_double", "normal_float"):
             rng = PhiloxStream(seed, stream)
-            rng.position = start
+            rng.seek(start)
             values = getattr(rng, kind)(FIXTURE_COUNT)
             lines.append(kind + " " + " ".join(bits_hex(values)))
     return lines
@@ -240,7 +245,7 @@ def check_binary(program):
                    "--count", str(FIXTURE_COUNT), "--kind", kind, "--hex"]
             theirs = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.split()
             rng = PhiloxStream(seed, stream)
-            rng.position = start
+            rng.seek(start)
             mine = bits_hex(getattr(rng, kind)(FIXTURE_COUNT))
             if theirs != mine:
                 j = next((k for k, (x, y) in enumerate(zip(theirs, mine)) if x != y), min(len(theirs), len(mine)))

@@ -122,7 +122,7 @@ TEST_CASE("the stream and its samplers match the numpy mirror bit for bit") {
       ++compared;
     }
   }
-  CHECK(compared == 5 * 5 * 256);  // 5 cases x 5 kinds x 256 values
+  CHECK(compared == 6 * 5 * 256);  // 6 cases x 5 kinds x 256 values
 }
 
 TEST_CASE("stream addressing: seek, u64 halves, streams and the UniformRandomBitGenerator face") {

@@ -88,6 +88,12 @@ TEST_CASE("numbers render readably") {
   CHECK(text(1e7) == "1e7");
   CHECK(text(6.02214076e23) == "6.022141e23");
   CHECK(text(9.9999999) == "10");
+  CHECK(text(999999.95) == "999999.9");  // stored just below the tie
+  CHECK(text(123456.75) == "123456.8");  // an exact tie rounds up
+  CHECK(text(1234567.5) == "1234568");
+  CHECK(text(0.1) == "0.1");
+  CHECK(text(1e-5) == "1e-5");
+  CHECK(text(1e300) == "1e300");
   CHECK(text(std::numeric_limits<double>::infinity()) == "inf");
   CHECK(text(-std::numeric_limits<double>::infinity()) == "-inf");
   CHECK(text(std::numeric_limits<double>::quiet_NaN()) == "nan");
@@ -110,6 +116,18 @@ TEST_CASE("a long message is cut at the capacity and marked") {
   CHECK(std::string(t.message()) == "cannot open 'weights.safetensors'");
   s.append("more");  // appending to a full message keeps it intact
   CHECK(std::string(s.message()) == m);
+
+  // Exactly full, then appended: the cut is still marked with "...".
+  const std::string fill(vdt::Status::message_capacity - 1, 'b');
+  vdt::Status full(vdt::Errc::io_error, fill.c_str());
+  full.append("x");
+  const std::string fm = full.message();
+  CHECK(fm.size() == vdt::Status::message_capacity - 1);
+  CHECK(fm.substr(fm.size() - 3) == "...");
+  // Two bytes of room: the appended text is cut and marked the same way.
+  vdt::Status near(vdt::Errc::io_error, fill.substr(0, fill.size() - 2).c_str());
+  near.append("xyz");
+  CHECK(std::string(near.message()).substr(fm.size() - 3) == "...");
 }
 
 TEST_CASE("Expected holds a value or the error that explains its absence") {

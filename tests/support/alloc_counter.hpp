@@ -1,12 +1,15 @@
 // vdt test support: count heap allocations made by the current thread inside a scope.
 //
-// Three channels are counted, so nothing slips through:
+// Three channels are counted:
 //   - the replaceable global operator new / delete (every form: sized, aligned, nothrow, array);
 //   - malloc, calloc, realloc, free, aligned_alloc, posix_memalign and memalign called from code
 //     in the test executable (the library is header-only, so that is all of vdt and Eigen),
 //     interposed with the linker's --wrap;
 //   - Eigen's own allocator, which EIGEN_RUNTIME_NO_MALLOC forbids inside the scope; a forbidden
 //     allocation is counted instead of aborting (tests/support/test_config.hpp).
+// Not seen: allocations libc makes internally for its own calls (strdup, fopen), which no hot
+// path makes. Eigen 3.4's permission flag is one process-wide static, so a scope on one thread
+// also forbids Eigen allocations on others: run counted scopes on one thread at a time.
 // Link the target `vdt_alloc_counter` (tests/CMakeLists.txt) to get the definitions.
 //
 //   vdt::testing::AllocationScope scope;

@@ -25,11 +25,11 @@ class [[nodiscard]] Expected {
   // A value (implicit, so `return value;` works in a function returning Expected<T>).
   Expected(const T& value) noexcept(std::is_nothrow_copy_constructible_v<T>)  // NOLINT
       : has_value_(true) {
-    ::new (static_cast<void*>(&storage_.value)) T(value);
+    ::new (slot()) T(value);
   }
   Expected(T&& value) noexcept(std::is_nothrow_move_constructible_v<T>)  // NOLINT
       : has_value_(true) {
-    ::new (static_cast<void*>(&storage_.value)) T(std::move(value));
+    ::new (slot()) T(std::move(value));
   }
   // An error (implicit, so `return Status(...);` works). A success Status carries no value and
   // is itself an error: it becomes invalid_argument rather than an empty success.
@@ -41,17 +41,17 @@ class [[nodiscard]] Expected {
 
   Expected(const Expected& other) noexcept(std::is_nothrow_copy_constructible_v<T>)
       : status_(other.status_), has_value_(other.has_value_) {
-    if (has_value_) ::new (static_cast<void*>(&storage_.value)) T(other.storage_.value);
+    if (has_value_) ::new (slot()) T(other.storage_.value);
   }
   Expected(Expected&& other) noexcept(std::is_nothrow_move_constructible_v<T>)
       : status_(other.status_), has_value_(other.has_value_) {
-    if (has_value_) ::new (static_cast<void*>(&storage_.value)) T(std::move(other.storage_.value));
+    if (has_value_) ::new (slot()) T(std::move(other.storage_.value));
   }
   Expected& operator=(const Expected& other) noexcept(std::is_nothrow_copy_constructible_v<T>) {
     if (this != &other) {
       reset();
       status_ = other.status_;
-      if (other.has_value_) ::new (static_cast<void*>(&storage_.value)) T(other.storage_.value);
+      if (other.has_value_) ::new (slot()) T(other.storage_.value);
       has_value_ = other.has_value_;
     }
     return *this;
@@ -61,7 +61,7 @@ class [[nodiscard]] Expected {
       reset();
       status_ = other.status_;
       if (other.has_value_) {
-        ::new (static_cast<void*>(&storage_.value)) T(std::move(other.storage_.value));
+        ::new (slot()) T(std::move(other.storage_.value));
       }
       has_value_ = other.has_value_;
     }
@@ -98,6 +98,7 @@ class [[nodiscard]] Expected {
   }
 
  private:
+  void* slot() noexcept { return const_cast<void*>(static_cast<const void*>(&storage_.value)); }
   void reset() noexcept {
     if (has_value_) storage_.value.~T();
     has_value_ = false;

@@ -82,7 +82,8 @@ inline double round_here(double v) noexcept {
 //   p = 1/23; then for k = 10 .. 1: p = p * z + 1/(2k+1)       (Horner, ascending coefficients)
 //   log(1 + f) = 2s + (2s * z) * p                             (= 2 atanh(s), |s| < 0.1716)
 //   log(x) = e * ln2_hi + (log(1 + f) + e * ln2_lo)            (fdlibm's split of ln 2)
-// Accuracy: within 2 ulp of the true value; the truncation error of the series is below 1e-17.
+// Accuracy: about 2 ulp (2.02 is the worst found against a 200-bit reference, near sqrt(1/2));
+// the truncation error of the series is below 1e-17.
 inline double portable_log(double x) noexcept {
   constexpr double kSqrtHalf = 0x1.6a09e667f3bcdp-1;  // sqrt(1/2) rounded
   constexpr double kLn2Hi = 0x1.62e42feep-1;  // fdlibm ln2_hi: e * kLn2Hi is exact
@@ -167,7 +168,7 @@ inline std::array<double, 2> normal_pair(std::uint32_t w0, std::uint32_t w1,
   return {r * cs[0], r * cs[1]};
 }
 
-// A stream of words over Philox4x32-10, addressed as in the header comment. It is small (48
+// A stream of words over Philox4x32-10, addressed as in the header comment. It is small (64
 // bytes), copyable, never allocates, and meets the UniformRandomBitGenerator requirements so it
 // can drive std::shuffle; use its own uniform()/normal() rather than std distributions.
 class PhiloxStream {

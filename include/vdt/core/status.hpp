@@ -77,8 +77,18 @@ class [[nodiscard]] Status {
   Status& append(const Args&... args) noexcept {
     std::size_t used = 0;
     while (used + 1 < message_capacity && message_[used] != '\0') ++used;
-    detail::FixedWriter writer(message_ + used, message_capacity - used);
+    char tail[message_capacity];
+    detail::FixedWriter writer(tail, sizeof tail);
     detail::format_to(writer, args...);
+    const std::size_t room = message_capacity - 1 - used;
+    const std::size_t n = writer.size() < room ? writer.size() : room;
+    for (std::size_t i = 0; i < n; ++i) message_[used + i] = tail[i];
+    message_[used + n] = '\0';
+    if (n < writer.size() || writer.truncated()) {
+      // Cut: the whole message ends with "...", however little room was left.
+      for (std::size_t i = message_capacity - 4; i < message_capacity - 1; ++i) message_[i] = '.';
+      message_[message_capacity - 1] = '\0';
+    }
     return *this;
   }
 

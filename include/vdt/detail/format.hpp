@@ -5,6 +5,7 @@
 // is meant for error messages, where a readable number matters more than the last digit.
 #pragma once
 
+#include <charconv>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -70,28 +71,23 @@ class FixedWriter {
     }
     if (v > std::numeric_limits<double>::max()) return put(std::string_view("inf"));
     if (v == 0) return put('0');
-    int exp10 = 0;
-    double m = v;
-    while (m >= 10.0) {
-      m /= 10.0;
-      ++exp10;
-    }
-    while (m < 1.0) {
-      m *= 10.0;
-      --exp10;
-    }
-    // 7 significant digits, rounded half up on the scaled mantissa.
+    // 7 significant digits, correctly rounded: std::to_chars (exact, no allocation,
+    // no locale) in scientific form gives the digits and the exponent; the layout is ours.
     constexpr int kDigits = 7;
-    unsigned long long scaled = static_cast<unsigned long long>(m * 1e6 + 0.5);
-    if (scaled >= 10000000ULL) {
-      scaled /= 10U;
-      ++exp10;
+    char sci[32];
+    const auto res = std::to_chars(sci, sci + sizeof sci, v, std::chars_format::scientific, kDigits - 1);
+    // sci = "d.dddddde[+-]x..."
+    int exp10 = 0;
+    {
+      const char* e = res.ptr;
+      while (e > sci && *(e - 1) != 'e') --e;
+      const bool neg = *e == '-';
+      for (const char* q = e + 1; q < res.ptr; ++q) exp10 = exp10 * 10 + (*q - '0');
+      if (neg) exp10 = -exp10;
     }
     char d[kDigits];
-    for (int i = kDigits - 1; i >= 0; --i) {
-      d[i] = static_cast<char>('0' + static_cast<int>(scaled % 10U));
-      scaled /= 10U;
-    }
+    d[0] = sci[0];
+    for (int i = 1; i < kDigits; ++i) d[i] = sci[i + 1];  // skip the '.'
     int last = kDigits - 1;  // drop trailing zeros
     while (last > 0 && d[last] == '0') --last;
     if (exp10 >= -4 && exp10 < kDigits) {
@@ -147,6 +143,10 @@ template <class T, std::enable_if_t<std::is_floating_point_v<T>, int> = 0>
 inline void format_arg(FixedWriter& w, T v) noexcept {
   w.put_double(static_cast<double>(v));
 }
+inline void format_arg(FixedWriter& w, char* s) noexcept { format_arg(w, static_cast<const char*>(s)); }
+// Any other pointer would silently print as "true": name what it points to instead.
+template <class T>
+void format_arg(FixedWriter& w, T* p) noexcept = delete;
 
 template <class... Args>
 inline void format_to(FixedWriter& w, const Args&... args) noexcept {
