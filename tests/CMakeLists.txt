@@ -122,3 +122,21 @@ vdt_add_test_suite(io io/test_io.cpp)
 set_tests_properties(io PROPERTIES FIXTURES_REQUIRED "io_fixtures;core_streams" FIXTURES_SETUP io_cpp_written)
 vdt_add_python_test(io.cpp_to_python LABEL io FIXTURES_REQUIRED io_cpp_written
   ARGS vdt_io.py check-cpp "${VDT_GENERATED_DIR}/io")
+vdt_add_python_test(examples.tensor_info_on_torch_checkpoint LABEL "examples;io"
+  ARGS vdt_io.py check-info "$<TARGET_FILE:vdt_tensor_info>" "${VDT_GENERATED_DIR}/checkpoint")
+
+# Weights compiled into a header: tools/vdt_io.py writes the fixture, vdt_embed_weights turns it
+# into embedded_sample.hpp, and test_embedded.cpp checks it against the file (build-time data).
+set(VDT_EMBED_DIR "${VDT_GENERATED_DIR}/embed")
+add_custom_command(OUTPUT "${VDT_EMBED_DIR}/embedded_sample.hpp"
+  COMMAND "${CMAKE_COMMAND}" -E make_directory "${VDT_EMBED_DIR}"
+  COMMAND "${VDT_PYTHON}" vdt_io.py fixtures "${VDT_EMBED_DIR}"
+  COMMAND vdt_embed_weights --namespace embedded_sample -o "${VDT_EMBED_DIR}/embedded_sample.hpp"
+          "${VDT_EMBED_DIR}/py_written.safetensors"
+  DEPENDS vdt_embed_weights "${VDT_TOOLS_DIR}/vdt_io.py" "${VDT_TOOLS_DIR}/vdt_random.py"
+  WORKING_DIRECTORY "${VDT_TOOLS_DIR}"
+  COMMENT "Embedding the io fixture into a header")
+vdt_add_test_suite(io_embedded io/test_embedded.cpp "${VDT_EMBED_DIR}/embedded_sample.hpp")
+target_include_directories(vdt_test_io_embedded PRIVATE "${VDT_EMBED_DIR}")
+target_compile_definitions(vdt_test_io_embedded PRIVATE VDT_EMBED_SOURCE="${VDT_EMBED_DIR}/py_written.safetensors")
+set_tests_properties(io_embedded PROPERTIES LABELS io)

@@ -11,6 +11,7 @@ Command line:
   vdt_io.py bad DIR          the malformed-file suite: bad files plus DIR/manifest.tsv
   vdt_io.py corpus DIR       a fuzzing seed corpus (valid and malformed files) in DIR/{safetensors,npy}
   vdt_io.py checkpoint PATH  a planner-sized (~6 MB) state_dict as .safetensors, .pt and .npz
+  vdt_io.py check-info PROGRAM DIR  run the example vdt_tensor_info on a torch checkpoint in DIR
 """
 import io
 import json
@@ -169,6 +170,8 @@ def fixtures(d):
         "empty": np.zeros((0, 4), np.float32),
         "unicode_\u00e9\u4e2d": np.array([1.5], np.float32),
         "with \"quote\" and \\": np.array([2.5], np.float32),
+        "enc.weight": rng.normal_float(12).reshape(4, 3),
+        "enc.bias": rng.normal_float(4),
     }
     f32_for_bf16 = rng.normal_float(4)
     bf16 = (f32_for_bf16.view(np.uint32) >> 16).astype("<u2")  # truncation: exact in float
@@ -346,7 +349,7 @@ def checkpoint(path):
     import torch
     rng = vdt_random.PhiloxStream(2026)
     d, sd = 256, {}
-    for b in range(4):
+    for b in range(2):  # two DiT blocks at d = 256: 24 tensors, 6.3 MB
         p = f"blocks.{b}."
         for name, shape in [("attn.qkv.weight", (3 * d, d)), ("attn.qkv.bias", (3 * d,)),
                             ("attn.proj.weight", (d, d)), ("attn.proj.bias", (d,)),
@@ -365,12 +368,42 @@ def checkpoint(path):
     return 0
 
 
+def check_info(program, d):
+    """vdt_tensor_info --json on a checkpoint made from torch tensors matches torch's own stats."""
+    import subprocess
+    import torch
+    os.makedirs(d, exist_ok=True)
+    checkpoint(os.path.join(d, "planner"))
+    out = subprocess.run([program, "--json", os.path.join(d, "planner.safetensors")], check=True,
+                         capture_output=True, text=True).stdout
+    info = json.loads(out)
+    sd = torch.load(os.path.join(d, "planner.pt"))
+    got = {t["name"]: t for t in info["tensors"]}
+    assert set(got) == set(sd), "tensor names differ"
+    for name, w in sd.items():
+        t = got[name]
+        assert t["dtype"] == "F32" and t["shape"] == list(w.shape), name
+        for key, ref in (("min", w.min()), ("max", w.max()), ("mean", w.double().mean())):
+            assert abs(t[key] - float(ref)) <= 1e-6 * max(1.0, abs(float(ref))), (name, key, t[key], float(ref))
+        assert t["non_finite"] == 0
+    assert info["bytes"] == sum(w.numel() * 4 for w in sd.values())
+    bad_path = os.path.join(d, "bad.safetensors")
+    open(bad_path, "wb").write(st(entry("x", "F32", [3], 0, 8), b"\0" * 8))
+    r = subprocess.run([program, bad_path], capture_output=True, text=True)
+    assert r.returncode == 1 and "shape_mismatch" in r.stderr and "tensor 'x'" in r.stderr, r.stderr
+    print(f"vdt_tensor_info matches torch on {len(sd)} tensors and rejects a bad file: {r.stderr.strip()}")
+    return 0
+
+
 def main(argv):
-    if len(argv) != 2 or argv[0] not in ("fixtures", "check-cpp", "bad", "corpus", "checkpoint"):
+    commands = {"fixtures": fixtures, "check-cpp": check_cpp, "bad": bad, "corpus": corpus,
+                "checkpoint": checkpoint}
+    if len(argv) == 3 and argv[0] == "check-info":
+        return check_info(argv[1], argv[2])
+    if len(argv) != 2 or argv[0] not in commands:
         print(__doc__, file=sys.stderr)
         return 2
-    return {"fixtures": fixtures, "check-cpp": check_cpp, "bad": bad, "corpus": corpus,
-            "checkpoint": checkpoint}[argv[0]](argv[1])
+    return commands[argv[0]](argv[1])
 
 
 if __name__ == "__main__":

@@ -234,7 +234,7 @@ TEST_CASE("Python-written safetensors and .npy read back bit-exactly") {
     REQUIRE(values.size() == n);
     for (std::uint64_t i = 0; i < n; ++i) CHECK(double_bits(got[i]) == std::stoull(values[i], nullptr, 16));
   }
-  CHECK(tensors == 15);
+  CHECK(tensors == 17);
   CHECK(npys == 12);
 }
 
