@@ -9,7 +9,10 @@ target_compile_definitions(vdt_bench_main PUBLIC CATCH_CONFIG_ENABLE_BENCHMARKIN
 add_executable(vdt_bench_machine machine_limits.cpp)
 target_link_libraries(vdt_bench_machine PRIVATE vdt_bench_main)
 vdt_target_warnings(vdt_bench_machine)
-set(VDT_BENCHMARKS vdt_bench_machine)
+add_executable(vdt_bench_io io_load.cpp)
+target_link_libraries(vdt_bench_io PRIVATE vdt_bench_main)
+vdt_target_warnings(vdt_bench_io)
+set(VDT_BENCHMARKS vdt_bench_machine vdt_bench_io)
 
 # The LibTorch peer: Debian's libtorch-dev (python3-torch 1.13) ships TorchConfig.cmake.
 find_package(Torch QUIET)
@@ -27,9 +30,12 @@ endif()
 # Smoke runs in ctest (label bench): a few samples each, so the benchmarks and their result
 # checks run in every test pass. Real numbers come from tools/run_benchmarks.sh.
 if(VDT_BUILD_TESTS)
+  set(checkpoint "${CMAKE_CURRENT_BINARY_DIR}/planner")
+  add_test(NAME bench.checkpoint COMMAND "${VDT_PYTHON}" "${PROJECT_SOURCE_DIR}/tools/vdt_io.py" checkpoint "${checkpoint}")
+  set_tests_properties(bench.checkpoint PROPERTIES LABELS bench FIXTURES_SETUP bench_checkpoint)
   foreach(bench IN LISTS VDT_BENCHMARKS)
     add_test(NAME bench.${bench} COMMAND ${bench} --benchmark-samples 3 --benchmark-resamples 10)
-    set_tests_properties(bench.${bench} PROPERTIES LABELS bench
-      ENVIRONMENT "OPENBLAS_NUM_THREADS=1;OMP_NUM_THREADS=1")
+    set_tests_properties(bench.${bench} PROPERTIES LABELS bench FIXTURES_REQUIRED bench_checkpoint
+      ENVIRONMENT "OPENBLAS_NUM_THREADS=1;OMP_NUM_THREADS=1;VDT_CHECKPOINT=${checkpoint}.safetensors")
   endforeach()
 endif()

@@ -31,7 +31,8 @@ constexpr const char* kHelp =
 std::string cpp_literal(const std::string& bytes) {
   std::string out;
   char buf[8];
-  for (unsigned char c : bytes) {
+  for (const char ch : bytes) {
+    const auto c = static_cast<unsigned char>(ch);
     if (c == '"' || c == '\\') {
       out += '\\';
       out += static_cast<char>(c);

@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """Turns Catch2 v2 XML benchmark results into the BENCHMARKS.md tables.
 
-usage: bench_report.py RESULT.xml [RESULT.xml ...]
+usage: bench_report.py RESULT.xml [RESULT.xml ...] [PEER.json ...]
 
 Each file is one run of one benchmark executable (`-r xml`). A benchmark that appears in several
 runs is summarised by the median over runs of Catch2's per-run mean, so one disturbed run does
@@ -17,6 +17,12 @@ def load(paths):
     """{executable: {benchmark: (median of per-run means in ns, number of runs)}}"""
     times = {}
     for path in paths:
+        if path.endswith(".json"):  # Python peers: {name: median seconds}
+            import json
+            peers = times.setdefault("python", {})
+            for name, sec in json.load(open(path)).items():
+                peers.setdefault(name, []).append(sec * 1e9)
+            continue
         root = ET.parse(path).getroot()
         exe = times.setdefault(root.get("name"), {})
         for res in root.iter("BenchmarkResults"):
@@ -56,6 +62,19 @@ def bandwidth_table(t):
     return rows
 
 
+def io_table(ours, peers):
+    base = ours.get("vdt read+parse+bind")
+    if not base:
+        return []
+    rows = ["| loader | time | time / vdt read+parse+bind |", "|---|---:|---:|"]
+    for name in ("vdt read+parse+bind", "vdt parse+bind (in memory)", "vdt parse only (in memory)"):
+        if name in ours:
+            rows.append(f"| {name} | {fmt_time(ours[name][0])} | {ours[name][0] / base[0]:.3f} |")
+    for name, (ns, _) in peers.items():
+        rows.append(f"| {name} | {fmt_time(ns)} | {ns / base[0]:.1f} |")
+    return rows
+
+
 def fmt_time(ns):
     for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
         if ns >= scale:
@@ -71,8 +90,10 @@ def main(paths):
     # GEMM ratios come from the peer executable, where Eigen and torch ran side by side.
     gemm = results.get("vdt_bench_torch_mm") or results.get("vdt_bench_machine", {})
     machine = results.get("vdt_bench_machine", {})
+    io_ours = results.get("vdt_bench_io", {})
     for title, t, rows in (("GEMM, float, one thread", gemm, gemm_table(gemm)),
-                           ("Memory bandwidth", machine, bandwidth_table(machine))):
+                           ("Memory bandwidth", machine, bandwidth_table(machine)),
+                           ("Checkpoint load, 6.3 MB", io_ours, io_table(io_ours, results.get("python", {})))):
         if rows:
             runs = max(n for _, n in t.values())
             print(f"{title} (median over {runs} runs of Catch2's mean per run):\n")

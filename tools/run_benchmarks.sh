@@ -10,6 +10,9 @@ cmake --workflow --preset bench >/dev/null
 out=build/bench/results
 rm -rf "$out" && mkdir -p "$out"
 export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
+# The planner-sized checkpoint for the io benchmark, as .safetensors, .pt and .npz.
+/usr/bin/python3 tools/vdt_io.py checkpoint "$out/planner" >&2
+export VDT_CHECKPOINT="$out/planner.safetensors"
 for exe in build/bench/bench/vdt_bench_*; do
   [ -x "$exe" ] || continue
   for i in $(seq "$runs"); do
@@ -18,8 +21,10 @@ for exe in build/bench/bench/vdt_bench_*; do
   done
 done
 avx512=$(grep -q -w avx512f /proc/cpuinfo && echo yes || echo no)
+echo "run: Python io peers" >&2
+taskset -c 1 /usr/bin/python3 tools/bench_io_peer.py "$out/planner" "$out/io_peer.json" >&2
 echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc --all) cores, AVX-512 $avx512;" \
      "$(c++ --version | head -1); Eigen $(sed -n 's/#define EIGEN_WORLD_VERSION //p;s/#define EIGEN_MAJOR_VERSION //p;s/#define EIGEN_MINOR_VERSION //p' /usr/include/eigen3/Eigen/src/Core/util/Macros.h | paste -sd.);" \
      "runs pinned to core 1 with taskset"
 echo
-/usr/bin/python3 tools/bench_report.py "$out"/*.xml
+/usr/bin/python3 tools/bench_report.py "$out"/*.xml "$out/io_peer.json"

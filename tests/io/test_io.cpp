@@ -176,8 +176,9 @@ TEST_CASE("C++ writes safetensors and .npy that Python reads (checked by io.cpp_
   auto sc = make("", vdt::io::DType::f64, {}, &scalar);
   const std::pair<const char*, vdt::io::TensorInfo*> npys[] = {
       {"c.npy", &c}, {"fortran.npy", &f}, {"big.npy", &be}, {"scalar.npy", &sc}};
-  for (const auto& [name, t] : npys) {
-    const std::string path = dir + "/" + name;
+  for (const auto& entry : npys) {
+    const std::string path = dir + "/" + entry.first;
+    const vdt::io::TensorInfo* t = entry.second;  // (C++17 lambdas cannot capture bindings)
     REQUIRE(vdt::io::write_file(path.c_str(), [&](vdt::io::FileSink sink) {
               return vdt::io::write_npy(sink, *t);
             }).is_ok());
