@@ -82,6 +82,19 @@ constexpr DType dtype_of() noexcept {
   }
 }
 
+// dtype_of<T>() where T has a dtype; for other arithmetic types (uint16_t, ...) a dtype that
+// never matches, so copy_to takes the converting path.
+template <class T>
+constexpr DType dtype_of_or_none() noexcept {
+  if constexpr (std::is_same_v<T, bool> || std::is_same_v<T, std::uint8_t> || std::is_same_v<T, std::int8_t> ||
+                std::is_same_v<T, std::int16_t> || std::is_same_v<T, std::int32_t> ||
+                std::is_same_v<T, std::int64_t> || std::is_same_v<T, float> || std::is_same_v<T, double>) {
+    return dtype_of<T>();
+  } else {
+    return static_cast<DType>(0xFF);
+  }
+}
+
 // Largest rank a vdt tensor may have (the planner needs 5: BEVDet's Z, Y, X, C plus batch).
 inline constexpr std::size_t kMaxRank = 8;
 
@@ -315,8 +328,11 @@ Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
     return Status(Errc::shape_mismatch, "tensor '", name, "' has ", numel(),
                   " elements, the destination ", count);
   }
-  if (const T* same = view<T>(); same != nullptr) {
-    if (count > 0) std::memcpy(out, same, static_cast<std::size_t>(count) * sizeof(T));
+  // Same dtype, host byte order, C order: the bytes are the result (memcpy needs no alignment).
+  const bool host_order =
+      (byte_order == ByteOrder::little) == detail::host_is_little_endian() || sizeof(T) == 1;
+  if (dtype == dtype_of_or_none<T>() && host_order && (memory_order == MemoryOrder::c || rank <= 1)) {
+    if (count > 0) std::memcpy(out, data, static_cast<std::size_t>(count) * sizeof(T));
     return Status::ok();
   }
   const std::size_t esize = dtype_size(dtype);
@@ -364,11 +380,24 @@ inline std::uint64_t first_non_finite(const TensorInfo& t) noexcept {
       t.dtype != DType::f64) {
     return UINT64_MAX;
   }
+  // A value is NaN or infinite exactly when its exponent bits are all ones: test the bits.
   const std::size_t esize = dtype_size(t.dtype);
+  const std::uint64_t mask = t.dtype == DType::f64   ? 0x7FF0000000000000ULL
+                             : t.dtype == DType::f32 ? 0x7F800000ULL
+                             : t.dtype == DType::f16 ? 0x7C00ULL
+                                                     : 0x7F80ULL;  // bf16
   const std::uint64_t n = t.numel();
+  const unsigned char* p = t.bytes();
+  if ((t.byte_order == ByteOrder::little) == host_is_little_endian() && esize == 4) {
+    for (std::uint64_t i = 0; i < n; ++i) {  // the common case, kept simple enough to vectorise
+      std::uint32_t w = 0;
+      std::memcpy(&w, p + 4 * i, 4);
+      if ((w & 0x7F800000U) == 0x7F800000U) return i;
+    }
+    return UINT64_MAX;
+  }
   for (std::uint64_t i = 0; i < n; ++i) {
-    const double v = load_as_double(t.bytes() + i * esize, t.dtype, t.byte_order);
-    if (!(v - v == 0.0)) return i;  // false for NaN and for +-inf
+    if ((load_bits(p + i * esize, esize, t.byte_order) & mask) == mask) return i;
   }
   return UINT64_MAX;
 }
