@@ -1,6 +1,8 @@
 // core: Status and Expected - codes, bounded messages, value/error semantics, no heap.
 #include <cstring>
+#include <memory>
 #include <string>
+#include <type_traits>
 
 #include <doctest/doctest.h>
 
@@ -173,6 +175,19 @@ TEST_CASE("Expected works for types without a default constructor, and copies an
   CHECK_FALSE(b.has_value());
   vdt::Expected<NoDefault> d = std::move(a);
   CHECK(d->value == 3);
+}
+
+static_assert(std::is_copy_constructible_v<vdt::Expected<int>>);
+static_assert(!std::is_copy_constructible_v<vdt::Expected<std::unique_ptr<int>>>);
+static_assert(std::is_move_constructible_v<vdt::Expected<std::unique_ptr<int>>>);
+
+TEST_CASE("Expected of a move-only or const type") {
+  vdt::Expected<std::unique_ptr<int>> p(std::make_unique<int>(5));
+  vdt::Expected<std::unique_ptr<int>> q = std::move(p);
+  REQUIRE(q.has_value());
+  CHECK(**q == 5);
+  const vdt::Expected<const int> c(7);
+  CHECK(*c == 7);
 }
 
 TEST_CASE("making, formatting and returning errors never allocates") {

@@ -13,9 +13,12 @@
 #include "vdt/core/status.hpp"
 
 namespace vdt {
+namespace detail {
 
+// The storage and the whole interface of Expected<T>; Expected only adds CopyGate, so that
+// Expected<T> is copyable exactly when T is (std::is_copy_constructible tells the truth).
 template <class T>
-class [[nodiscard]] Expected {
+class ExpectedBase {
   static_assert(!std::is_reference_v<T>, "Expected<T&> is not supported; use a pointer");
   static_assert(!std::is_same_v<std::remove_cv_t<T>, Status>, "use Status directly");
 
@@ -23,31 +26,31 @@ class [[nodiscard]] Expected {
   using value_type = T;
 
   // A value (implicit, so `return value;` works in a function returning Expected<T>).
-  Expected(const T& value) noexcept(std::is_nothrow_copy_constructible_v<T>)  // NOLINT
+  ExpectedBase(const T& value) noexcept(std::is_nothrow_copy_constructible_v<T>)  // NOLINT
       : has_value_(true) {
     ::new (slot()) T(value);
   }
-  Expected(T&& value) noexcept(std::is_nothrow_move_constructible_v<T>)  // NOLINT
+  ExpectedBase(T&& value) noexcept(std::is_nothrow_move_constructible_v<T>)  // NOLINT
       : has_value_(true) {
     ::new (slot()) T(std::move(value));
   }
   // An error (implicit, so `return Status(...);` works). A success Status carries no value and
   // is itself an error: it becomes invalid_argument rather than an empty success.
-  Expected(const Status& status) noexcept  // NOLINT
+  ExpectedBase(const Status& status) noexcept  // NOLINT
       : status_(status.is_ok() ? Status(Errc::invalid_argument,
                                         "Expected<T> was built from an ok Status without a value")
                                : status),
         has_value_(false) {}
 
-  Expected(const Expected& other) noexcept(std::is_nothrow_copy_constructible_v<T>)
+  ExpectedBase(const ExpectedBase& other) noexcept(std::is_nothrow_copy_constructible_v<T>)
       : status_(other.status_), has_value_(other.has_value_) {
     if (has_value_) ::new (slot()) T(other.storage_.value);
   }
-  Expected(Expected&& other) noexcept(std::is_nothrow_move_constructible_v<T>)
+  ExpectedBase(ExpectedBase&& other) noexcept(std::is_nothrow_move_constructible_v<T>)
       : status_(other.status_), has_value_(other.has_value_) {
     if (has_value_) ::new (slot()) T(std::move(other.storage_.value));
   }
-  Expected& operator=(const Expected& other) noexcept(std::is_nothrow_copy_constructible_v<T>) {
+  ExpectedBase& operator=(const ExpectedBase& other) noexcept(std::is_nothrow_copy_constructible_v<T>) {
     if (this != &other) {
       reset();
       status_ = other.status_;
@@ -56,7 +59,7 @@ class [[nodiscard]] Expected {
     }
     return *this;
   }
-  Expected& operator=(Expected&& other) noexcept(std::is_nothrow_move_constructible_v<T>) {
+  ExpectedBase& operator=(ExpectedBase&& other) noexcept(std::is_nothrow_move_constructible_v<T>) {
     if (this != &other) {
       reset();
       status_ = other.status_;
@@ -67,7 +70,7 @@ class [[nodiscard]] Expected {
     }
     return *this;
   }
-  ~Expected() { reset(); }
+  ~ExpectedBase() { reset(); }
 
   bool has_value() const noexcept { return has_value_; }
   explicit operator bool() const noexcept { return has_value_; }
@@ -112,6 +115,33 @@ class [[nodiscard]] Expected {
   } storage_;
   Status status_;
   bool has_value_;
+};
+
+template <bool Copyable>
+struct CopyGate {};
+template <>
+struct CopyGate<false> {
+  CopyGate() = default;
+  CopyGate(const CopyGate&) = delete;
+  CopyGate(CopyGate&&) = default;
+  CopyGate& operator=(const CopyGate&) = delete;
+  CopyGate& operator=(CopyGate&&) = default;
+};
+
+}  // namespace detail
+
+// A value or the Status that explains why there is none (see detail::ExpectedBase for the API:
+// has_value(), status(), value(), operator*, operator->, value_or()).
+template <class T>
+class [[nodiscard]] Expected : public detail::ExpectedBase<T>,
+                               private detail::CopyGate<std::is_copy_constructible_v<T>> {
+ public:
+  using detail::ExpectedBase<T>::ExpectedBase;
+  Expected(const Expected&) = default;
+  Expected(Expected&&) = default;
+  Expected& operator=(const Expected&) = default;
+  Expected& operator=(Expected&&) = default;
+  ~Expected() = default;
 };
 
 // Like VDT_TRY, for an expression yielding Expected<T>: on error returns its Status, otherwise
