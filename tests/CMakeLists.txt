@@ -140,3 +140,9 @@ vdt_add_test_suite(io_embedded io/test_embedded.cpp "${VDT_EMBED_DIR}/embedded_s
 target_include_directories(vdt_test_io_embedded PRIVATE "${VDT_EMBED_DIR}")
 target_compile_definitions(vdt_test_io_embedded PRIVATE VDT_EMBED_SOURCE="${VDT_EMBED_DIR}/py_written.safetensors")
 set_tests_properties(io_embedded PROPERTIES LABELS io)
+
+# ---- stats --------------------------------------------------------------------------------------
+vdt_add_python_test(stats.generate_reference LABEL stats FIXTURES_SETUP stats_reference
+  ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")
+vdt_add_test_suite(stats stats/test_stats.cpp)
+set_tests_properties(stats PROPERTIES FIXTURES_REQUIRED stats_reference)

@@ -4,3 +4,4 @@
 #include "vdt/config.hpp"
 #include "vdt/core.hpp"
 #include "vdt/io.hpp"
+#include "vdt/stats.hpp"

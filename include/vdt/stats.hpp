@@ -1,0 +1,7 @@
+// vdt/stats.hpp - the stats module: the normal distribution, the Kolmogorov-Smirnov
+// distributions and tests.
+#pragma once
+
+#include "vdt/stats/kolmogorov.hpp"
+#include "vdt/stats/ks.hpp"
+#include "vdt/stats/normal.hpp"

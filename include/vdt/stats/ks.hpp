@@ -1,0 +1,136 @@
+// vdt/stats/ks.hpp - Kolmogorov-Smirnov tests with scipy's semantics, and the decision rule.
+//
+// ks_1samp mirrors scipy.stats.ks_1samp (scipy 1.10): the sample is sorted, D+ = max(i/n - F)
+// and D- = max(F - (i-1)/n); two-sided D is D+ when D+ > D- (so a tie reports D- and sign -1).
+// One-sided p-values are smirnov(n, D) whatever the method; two-sided 'auto' is 'exact'
+// (kstwo_sf), 'asymp' is kolmogorov(D sqrt(n)), 'approx' is 2 smirnov(n, D), clipped to [0, 1].
+//
+// ks_normal_fitted is the check the VDT-Auto paper runs: mean and std estimated from the very
+// sample (ddof explicit), then the plain Kolmogorov distribution. It is far too lenient at small
+// n (size ~0.01-0.03 % at 5 %); use lilliefors for the correct test.
+//
+// H0 is "the sample comes from the distribution". The decision is normality_not_rejected(p,
+// alpha), true when p >= alpha: consistent with normal, not proof of it.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+
+#include "vdt/core/expected.hpp"
+#include "vdt/core/status.hpp"
+#include "vdt/stats/kolmogorov.hpp"
+#include "vdt/stats/normal.hpp"
+
+namespace vdt::stats {
+
+enum class Alternative { two_sided, less, greater };
+enum class KsMethod { automatic, exact, asymp, approx };  // scipy's 'auto', 'exact', ...
+
+struct KsResult {
+  double statistic = 0;
+  double pvalue = 1;
+  double statistic_location = 0;  // the sample value where the statistic is attained
+  int statistic_sign = 1;         // +1 for D+, -1 for D-
+};
+
+// p >= alpha: the data are consistent with H0 at level alpha. Named so that it cannot be read
+// as "the data are normal".
+constexpr bool normality_not_rejected(double pvalue, double alpha) noexcept { return pvalue >= alpha; }
+
+// Samples up to this size are sorted on the stack; larger ones need a caller scratch buffer.
+inline constexpr std::size_t kKsStackSamples = 256;
+
+namespace detail {
+inline Status check_sample(const double* x, std::size_t n, std::size_t min_n, const char* test) noexcept {
+  if (x == nullptr || n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
+  if (n < min_n) {
+    return Status(Errc::invalid_argument, test, ": needs at least ", min_n, " observations, got ", n);
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!std::isfinite(x[i])) return Status(Errc::not_finite, test, ": sample[", i, "] is ", x[i]);
+  }
+  return Status::ok();
+}
+
+// D+/D- over sorted x with cdf values F(x).
+template <class Cdf>
+KsResult ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative alt, KsMethod method) noexcept {
+  const double nd = static_cast<double>(n);
+  double dplus = -1, dminus = -1, loc_plus = 0, loc_minus = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double f = cdf(sorted[i]);
+    const double up = (static_cast<double>(i) + 1.0) / nd - f;
+    const double down = f - static_cast<double>(i) / nd;
+    if (up > dplus) dplus = up, loc_plus = sorted[i];  // first maximum, as numpy's argmax
+    if (down > dminus) dminus = down, loc_minus = sorted[i];
+  }
+  const long ln = static_cast<long>(n);
+  KsResult r;
+  if (alt == Alternative::greater) {
+    r = {dplus, smirnov(ln, dplus), loc_plus, 1};
+  } else if (alt == Alternative::less) {
+    r = {dminus, smirnov(ln, dminus), loc_minus, -1};
+  } else {
+    r = dplus > dminus ? KsResult{dplus, 0, loc_plus, 1} : KsResult{dminus, 0, loc_minus, -1};
+    switch (method) {
+      case KsMethod::automatic:
+      case KsMethod::exact: r.pvalue = kstwo_sf(ln, r.statistic); break;
+      case KsMethod::asymp: r.pvalue = kolmogorov(r.statistic * std::sqrt(nd)); break;
+      case KsMethod::approx: r.pvalue = 2 * smirnov(ln, r.statistic); break;
+    }
+  }
+  r.pvalue = std::clamp(r.pvalue, 0.0, 1.0);
+  return r;
+}
+}  // namespace detail
+
+// One-sample KS test of x[0..n) against `cdf` (a callable double -> double). The sample is
+// copied and sorted into `scratch` (n doubles) or, when scratch is null and n <= 256, on the
+// stack; it never allocates.
+template <class Cdf>
+Expected<KsResult> ks_1samp(const double* x, std::size_t n, Cdf&& cdf,
+                            Alternative alt = Alternative::two_sided,
+                            KsMethod method = KsMethod::automatic, double* scratch = nullptr) noexcept {
+  VDT_TRY(detail::check_sample(x, n, 1, "ks_1samp"));
+  double local[kKsStackSamples];
+  double* buf = scratch != nullptr ? scratch : local;
+  if (scratch == nullptr && n > kKsStackSamples) {
+    return Status(Errc::capacity_exceeded, "ks_1samp: ", n, " observations need a scratch buffer (the stack holds ",
+                  kKsStackSamples, ")");
+  }
+  std::copy(x, x + n, buf);
+  std::sort(buf, buf + n);
+  KsResult r = detail::ks_sorted(buf, n, cdf, alt, method);
+  if (!std::isfinite(r.pvalue)) return Status(Errc::not_finite, "ks_1samp: the p-value is not finite");
+  return r;
+}
+
+// The sample mean and standard deviation with the given delta degrees of freedom (np.std's
+// ddof: 0 divides by n, 1 by n - 1).
+struct MeanStd {
+  double mean, std;
+};
+inline Expected<MeanStd> mean_std(const double* x, std::size_t n, int ddof) noexcept {
+  VDT_TRY(detail::check_sample(x, n, static_cast<std::size_t>(ddof) + 1, "mean_std"));
+  double mean = 0;
+  for (std::size_t i = 0; i < n; ++i) mean += x[i];
+  mean /= static_cast<double>(n);
+  double ss = 0;
+  for (std::size_t i = 0; i < n; ++i) ss += (x[i] - mean) * (x[i] - mean);
+  const double sd = std::sqrt(ss / (static_cast<double>(n) - ddof));
+  if (!(sd > 0)) return Status(Errc::invalid_argument, "mean_std: the sample has zero spread");
+  return MeanStd{mean, sd};
+}
+
+// The paper's check: KS against N(mean, std^2) fitted to the same sample, plain Kolmogorov-
+// Smirnov p-value (kstwo for 'exact'). Kept for reproducing Table I; it hardly ever rejects.
+inline Expected<KsResult> ks_normal_fitted(const double* x, std::size_t n, int ddof,
+                                           KsMethod method = KsMethod::automatic,
+                                           double* scratch = nullptr) noexcept {
+  VDT_ASSIGN_OR_RETURN(const MeanStd ms, mean_std(x, n, ddof));
+  return ks_1samp(x, n, [ms](double v) { return ndtr((v - ms.mean) / ms.std); }, Alternative::two_sided, method,
+                  scratch);
+}
+
+}  // namespace vdt::stats

@@ -1,0 +1,276 @@
+// stats: the normal and Kolmogorov-Smirnov distributions and tests against scipy 1.10 (vectors
+// generated in this test run by tools/gen_stats_reference.py), the public vectors of scipy's and
+// R's tests, and consistency between our own variants.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <doctest/doctest.h>
+
+#include "alloc_counter.hpp"
+#include "vdt/core/random.hpp"
+#include "vdt/stats.hpp"
+
+namespace {
+
+double unhex(const std::string& s) { return std::strtod(s.c_str(), nullptr); }
+
+double rel_err(double got, double want) {
+  if (got == want) return 0;
+  if (std::isnan(got) || std::isnan(want)) return INFINITY;
+  const double scale = std::max(std::fabs(want), 1e-300);
+  return std::fabs(got - want) / scale;
+}
+
+struct Worst {
+  double err = 0;
+  std::string where;
+  int count = 0;
+};
+
+std::vector<double> sample(const std::string& kind, std::uint64_t seed, std::size_t n) {
+  std::vector<double> z(n);
+  vdt::PhiloxStream rng(seed);
+  rng.fill_normal(z.data(), n);
+  for (double& v : z) {
+    if (kind == "shifted") v += 0.3;
+    if (kind == "lognormal") v = std::exp(v);
+  }
+  return z;
+}
+
+vdt::stats::Alternative alternative(const std::string& s) {
+  return s == "less" ? vdt::stats::Alternative::less
+                     : s == "greater" ? vdt::stats::Alternative::greater : vdt::stats::Alternative::two_sided;
+}
+vdt::stats::KsMethod method(const std::string& s) {
+  using M = vdt::stats::KsMethod;
+  return s == "exact" ? M::exact : s == "asymp" ? M::asymp : s == "approx" ? M::approx : M::automatic;
+}
+
+}  // namespace
+
+TEST_CASE("every function matches scipy 1.10 across its support") {
+  std::ifstream in(VDT_GENERATED_DIR "/stats_reference.txt");
+  REQUIRE_MESSAGE(in.good(), "run through ctest: stats.generate_reference writes the vectors");
+  // Tolerances (relative, against scipy):
+  //  - ndtr: 1e-14, widened in the far lower tail to 2.2e-16 x^2: cephes forms exp(-x^2) from
+  //    a rounded x^2, an error of x^2 ulp (1.6e-13 at x = -38) that glibc's erfc does not make.
+  //  - ndtri: 1e-14 (Halley-refined Acklam vs cephes' rational forms, both within a few ulp).
+  //  - kolmogorov, kolmogc, kstwo for n <= 140: 1e-12 (exact branches; the only differences are
+  //    summation order in the matrix products and smirnov's log-space sum vs scipy's
+  //    double-double).
+  //  - smirnov: 1e-12 up to n = 1600 and 1e-10 at n = 10^4, where lgamma(n + 1) ~ 8e4 carries an
+  //    absolute error of ~1e-11 into every log term (scipy evaluates in double-double).
+  //  - kstwo for n > 140: 1e-10; the same Pelz-Good and Durbin formulas, the smirnov error above.
+  //  - the inverses (kolmogi, smirnovi): 1e-12, 1e-10 for smirnovi above n = 140 (it inherits
+  //    smirnov's error, amplified where smirnov is flat in d).
+  //  - kstwo_sf where it is 1 - cdf (Durbin, Pomeranz): also accepted within 4e-15 absolute,
+  //    a few ulp of the cdf near 1 that the subtraction exposes (e.g. n = 100, d = 0.2:
+  //    sf 5.55e-4 differs by 6e-16, 1.1e-12 relative).
+  //  - ks_1samp: the statistic exactly up to 4 ulp (the same sorted sample and cdf), the p-value
+  //    with its distribution's tolerance.
+  std::map<std::string, Worst> worst;
+  int lines = 0;
+  for (std::string line; std::getline(in, line);) {
+    std::istringstream ls(line);
+    std::string func;
+    ls >> func;
+    std::vector<std::string> args, want;
+    for (std::string tok; ls >> tok && tok != "=";) args.push_back(tok);
+    for (std::string tok; ls >> tok;) want.push_back(tok);
+    ++lines;
+    std::vector<double> got;
+    double tol = 1e-12;
+    std::string key = func;
+    double abs_floor = 0;
+    if (func == "ndtr") {
+      const double xv = unhex(args[0]);
+      got = {vdt::stats::ndtr(xv)};
+      tol = std::max(1e-14, 2.2e-16 * xv * xv);
+    } else if (func == "ndtri") {
+      got = {vdt::stats::ndtri(unhex(args[0]))};
+      tol = 1e-14;
+    } else if (func == "kolmogorov") {
+      got = {vdt::stats::kolmogorov(unhex(args[0]))};
+    } else if (func == "kolmogc") {
+      got = {vdt::stats::kolmogc(unhex(args[0]))};
+    } else if (func == "kolmogi") {
+      got = {vdt::stats::kolmogi(unhex(args[0]))};
+    } else if (func == "smirnov" || func == "smirnovi" || func == "kstwo_cdf" || func == "kstwo_sf") {
+      const long n = std::stol(args[0]);
+      const double v = unhex(args[1]);
+      if (func == "smirnov") got = {vdt::stats::smirnov(n, v)};
+      if (func == "smirnovi") got = {vdt::stats::smirnovi(n, v)};
+      if (func == "kstwo_cdf") got = {vdt::stats::kstwo_cdf(n, v)};
+      if (func == "kstwo_sf") got = {vdt::stats::kstwo_sf(n, v)};
+      const bool large = n > 140;
+      if (func == "smirnov" && n > 1600) tol = 1e-10;
+      if (func == "smirnovi" && large) tol = 1e-10;
+      if ((func == "kstwo_cdf" || func == "kstwo_sf") && large) tol = 1e-10;
+      if (func == "kstwo_sf") abs_floor = 4e-15;
+      key = func + (large ? " n>140" : " n<=140");
+    } else if (func.rfind("ks_1samp:", 0) == 0 || func.rfind("ks_fitted:", 0) == 0) {
+      std::vector<std::string> parts;
+      std::stringstream ps(func);
+      for (std::string p; std::getline(ps, p, ':');) parts.push_back(p);
+      const auto seed = static_cast<std::uint64_t>(std::stoull(args[0]));
+      const auto n = static_cast<std::size_t>(std::stoul(args[1]));
+      const std::vector<double> x = sample(parts[1], seed, n);
+      std::vector<double> scratch(n);
+      vdt::Expected<vdt::stats::KsResult> r =
+          parts[0] == "ks_1samp"
+              ? vdt::stats::ks_1samp(x.data(), n, [](double v) { return vdt::stats::ndtr(v); },
+                                     alternative(parts[2]), method(parts[3]), scratch.data())
+              : vdt::stats::ks_normal_fitted(x.data(), n, std::stoi(parts[2]), vdt::stats::KsMethod::automatic,
+                                             scratch.data());
+      REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
+      got = {r->statistic, r->pvalue};
+      if (parts[0] == "ks_1samp") {
+        got.push_back(r->statistic_location);
+        CHECK_MESSAGE(r->statistic_sign == std::stoi(want[3]), line);
+        want.pop_back();
+      }
+      tol = n > 140 ? 1e-10 : 1e-12;
+      key = parts[0];
+    } else {
+      FAIL("unknown reference function " << func);
+    }
+    REQUIRE(got.size() == want.size());
+    for (std::size_t i = 0; i < got.size(); ++i) {
+      const double e = rel_err(got[i], unhex(want[i]));
+      Worst& w = worst[key];
+      ++w.count;
+      if (e > w.err) {
+        w.err = e;
+        w.where = line;
+      }
+      if (!(e <= tol) && !(std::fabs(got[i] - unhex(want[i])) <= abs_floor)) {
+        char buf[64];
+        std::snprintf(buf, sizeof buf, "%.17g", got[i]);
+        FAIL_CHECK(line << " -> got " << buf << " (rel. error " << e << ", tolerance " << tol << ")");
+      }
+    }
+  }
+  CHECK(lines > 4000);
+  for (const auto& [k, w] : worst) MESSAGE(k << ": " << w.count << " values, worst rel. error " << w.err << " at " << w.where);
+}
+
+TEST_CASE("public vectors: scipy's and R's KS tests, and the closed forms") {
+  using namespace vdt::stats;
+  auto ndtr_cdf = [](double v) { return ndtr(v); };
+  // scipy TestKSOneSample.test_agree_with_r (values from R), rtol 1e-12 here.
+  std::vector<double> x(9);
+  for (int i = 0; i < 9; ++i) x[static_cast<std::size_t>(i)] = -1.0 + 0.25 * i;
+  auto r = ks_1samp(x.data(), x.size(), ndtr_cdf);
+  REQUIRE(r.has_value());
+  CHECK(r->statistic == doctest::Approx(0.15865525393145705).epsilon(1e-12));
+  CHECK(r->pvalue == doctest::Approx(0.95164069201518386).epsilon(1e-12));
+  for (int i = 0; i < 9; ++i) x[static_cast<std::size_t>(i)] = -15.0 + 3.75 * i;
+  r = ks_1samp(x.data(), x.size(), ndtr_cdf);
+  CHECK(r->statistic == doctest::Approx(0.44435602715924361).epsilon(1e-12));
+  CHECK(r->pvalue == doctest::Approx(0.038850140086788665).epsilon(1e-12));
+  const double y[] = {-1.23, 0.06, -0.60, 0.17, 0.66, -0.17, -0.08, 0.27, -0.98, -0.99};
+  r = ks_1samp(y, 10, ndtr_cdf);
+  CHECK(r->statistic == doctest::Approx(0.293580126801961).epsilon(1e-12));
+  CHECK(r->pvalue == doctest::Approx(0.293408463684361).epsilon(1e-12));
+  r = ks_1samp(y, 10, ndtr_cdf, Alternative::greater);
+  CHECK(r->pvalue == doctest::Approx(0.146988835042376).epsilon(1e-12));
+  r = ks_1samp(y, 10, ndtr_cdf, Alternative::less);
+  CHECK(r->statistic == doctest::Approx(0.109348552425692).epsilon(1e-12));
+  CHECK(r->pvalue == doctest::Approx(0.732768892470675).epsilon(1e-12));
+
+  // scipy test_ks1samp_allpaths: one value per kstwo branch.
+  CHECK(kstwo_cdf(32, 1.0 / 64) == 0.0);
+  CHECK(kstwo_sf(32, 1.0 / 64) == 1.0);
+  CHECK(kstwo_cdf(32, 0.5) == doctest::Approx(0.9999999363163307).epsilon(1e-12));
+  CHECK(kstwo_sf(32, 0.5) == doctest::Approx(6.368366937916623e-08).epsilon(1e-12));
+  CHECK(kstwo_cdf(32, 1.0 / 8) == doctest::Approx(0.34624229979775223).epsilon(1e-12));   // Durbin
+  CHECK(kstwo_cdf(32, 1.0 / 4) == doctest::Approx(0.9699508336558085).epsilon(1e-12));    // Pomeranz
+  CHECK(kstwo_sf(1600, 0.49) == 0.0);
+  CHECK(kstwo_sf(1600, 1.0 / 16) == doctest::Approx(7.0837876229702195e-06).epsilon(1e-10));  // 2 smirnov
+  CHECK(kstwo_sf(1600, 14.0 / 1600) == doctest::Approx(0.99962357317602).epsilon(1e-12));    // Durbin
+  CHECK(kstwo_sf(1600, 1.0 / 32) == doctest::Approx(0.08603386296651416).epsilon(1e-10));    // Pelz-Good
+  CHECK(kstwo_cdf(101, 1.1) == 1.0);
+  CHECK(kstwo_cdf(101, -0.1) == 0.0);
+
+  // Closed forms (scipy TestKSTwo): cdf(1/n) = n!/n^n, cdf(1 - 1/n) = 1 - 2/n^n.
+  for (long n = 2; n <= 20; ++n) {
+    double f = 1;
+    for (long i = 1; i <= n; ++i) f *= static_cast<double>(i) / static_cast<double>(n);
+    CHECK(kstwo_cdf(n, 1.0 / static_cast<double>(n)) == doctest::Approx(f).epsilon(1e-13));
+    CHECK(kstwo_cdf(n, 1.0 - 1.0 / static_cast<double>(n)) ==
+          doctest::Approx(std::max(1.0 - 2.0 / std::pow(static_cast<double>(n), static_cast<double>(n)), 0.0)).epsilon(1e-13));
+  }
+  // kolmogorov and kolmogi (scipy special tests).
+  CHECK(kolmogorov(0.5) == doctest::Approx(0.96394524366487511).epsilon(1e-13));
+  CHECK(kolmogorov(1.0) == doctest::Approx(0.26999967167735456).epsilon(1e-13));
+  CHECK(kolmogorov(2.0) == doctest::Approx(0.00067092525577969533).epsilon(1e-13));
+  CHECK(kolmogc(0.1) == doctest::Approx(6.609305242245699e-53).epsilon(1e-12));
+  CHECK(kolmogi(0.05) == doctest::Approx(1.3580986393225507).epsilon(1e-14));
+  CHECK(kolmogi(0.5) == doctest::Approx(0.8275735551899077).epsilon(1e-14));
+  // smirnov at d = 0.5 for n = 1..10, and smirnovi at p = 0.5.
+  const double half[] = {0.5, 0.25, 0.166666666667, 0.09375, 0.056, 0.0327932098765, 0.0191958707681,
+                         0.0112953186035, 0.00661933257355, 0.003888705};
+  for (long n = 1; n <= 10; ++n) CHECK(smirnov(n, 0.5) == doctest::Approx(half[n - 1]).epsilon(1e-10));
+  CHECK(smirnov(1600, 1.0 / 16) == doctest::Approx(3.54189381148511e-06).epsilon(1e-10));
+  CHECK(smirnovi(2, 0.5) == doctest::Approx(0.366025403784).epsilon(1e-10));
+  CHECK(smirnovi(10, 0.5) == doctest::Approx(0.17157867006).epsilon(1e-10));
+}
+
+TEST_CASE("consistency: cdf + sf = 1, inverses invert, ndtri inverts ndtr") {
+  using namespace vdt::stats;
+  // Up to n = 140 cdf and sf come from one computation; above, as in scipy, they take different
+  // branches (Pelz-Good vs the Miller approximation), which agree to their accuracy, ~1e-5.
+  for (long n : {1L, 5L, 40L, 140L, 141L, 1000L}) {
+    for (double d = 0.01; d < 1.0; d += 0.0371) {
+      CHECK(kstwo_cdf(n, d) + kstwo_sf(n, d) == doctest::Approx(1.0).epsilon(n <= 140 ? 1e-12 : 1e-5));
+      const double s = smirnov(n, d);
+      if (s > 1e-300 && s < 1) CHECK(smirnov(n, smirnovi(n, s)) == doctest::Approx(s).epsilon(1e-9));
+    }
+  }
+  for (double p = 1e-300; p < 1; p = p * 7.3 + 1e-17) {
+    const double xq = ndtri(p);
+    CHECK(ndtr(xq) == doctest::Approx(p).epsilon(1e-14));
+  }
+  for (double p = 0.001; p < 1; p += 0.0531) CHECK(kolmogorov(kolmogi(p)) == doctest::Approx(p).epsilon(1e-13));
+}
+
+TEST_CASE("the decision rule and bad input") {
+  using namespace vdt::stats;
+  CHECK(normality_not_rejected(0.05, 0.05));
+  CHECK(normality_not_rejected(0.8, 0.05));
+  CHECK_FALSE(normality_not_rejected(0.049, 0.05));
+  auto ndtr_cdf = [](double v) { return ndtr(v); };
+  CHECK(ks_1samp(static_cast<const double*>(nullptr), 0, ndtr_cdf).status().code() == vdt::Errc::invalid_argument);
+  const double bad[] = {0.1, NAN, 0.3};
+  const auto r = ks_1samp(bad, 3, ndtr_cdf);
+  CHECK(r.status().code() == vdt::Errc::not_finite);
+  CHECK(std::string(r.status().message()) == "ks_1samp: sample[1] is nan");
+  const double flat[] = {2.0, 2.0, 2.0};
+  CHECK(ks_normal_fitted(flat, 3, 1).status().code() == vdt::Errc::invalid_argument);
+  const double one[] = {1.0};
+  CHECK(ks_normal_fitted(one, 1, 1).status().code() == vdt::Errc::invalid_argument);
+  std::vector<double> big(300, 0.5);
+  CHECK(ks_1samp(big.data(), big.size(), ndtr_cdf).status().code() == vdt::Errc::capacity_exceeded);
+}
+
+TEST_CASE("a per-path test (n = 6) allocates nothing") {
+  using namespace vdt::stats;
+  double path[6];
+  vdt::PhiloxStream(3).fill_normal(path, 6);
+  const auto counts = vdt::testing::count_allocations([&] {
+    for (int i = 0; i < 100; ++i) {
+      auto r = ks_normal_fitted(path, 6, 1);
+      CHECK(r.has_value());
+      auto s = ks_1samp(path, 6, [](double v) { return ndtr(v); }, Alternative::two_sided, KsMethod::exact);
+      CHECK(s.has_value());
+    }
+  });
+  CHECK(counts.total() == 0);
+}

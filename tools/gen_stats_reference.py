@@ -1,0 +1,91 @@
+#!/usr/bin/python3
+"""Reference vectors for vdt/stats from scipy 1.10 (Debian), one case per line.
+
+usage: gen_stats_reference.py OUT.txt
+
+Line format: `func arg... = expected` with every float as a hex bit pattern (float.hex), so
+nothing is lost in printing. Samples for the tests are drawn from the Philox mirror
+(tools/vdt_random.py), which the C++ test regenerates bit for bit, so scipy and vdt see the same
+data. The grids cover every branch of scipy's kstwo dispatch: Ruben-Gambino edges, Durbin/MTW,
+Pomeranz, 2*smirnov (exact and Miller), Pelz-Good above n = 140, and the sf cut-offs.
+"""
+import sys
+
+import numpy as np
+from scipy import special, stats
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+import vdt_random  # noqa: E402
+
+
+def h(v):
+    return float(v).hex()
+
+
+def main(out_path):
+    lines = []
+
+    def add(func, args, expected):
+        lines.append(f"{func} {' '.join(str(a) if isinstance(a, int) else h(a) for a in args)} = "
+                     f"{' '.join(h(e) if not isinstance(e, int) else str(e) for e in expected)}")
+
+    for x in np.concatenate([np.linspace(-38, 38, 153), [-1e-3, 1e-3, -0.7, 0.7, -0.71, 0.71, 8.3, -8.3]]):
+        add("ndtr", [x], [special.ndtr(x)])
+    ps = np.concatenate([10.0 ** -np.arange(1, 300, 7.3), [0.5, 0.3, 0.1, 0.02425, 0.025, 0.7, 0.9, 0.975],
+                         1 - 10.0 ** -np.arange(1, 16, 1.0)])
+    for p in ps:
+        add("ndtri", [p], [special.ndtri(p)])
+
+    for x in np.concatenate([np.linspace(0.0, 3.0, 61), [0.04, 0.041, 0.05, 0.1, 0.5, 0.8199, 0.82, 0.8201, 5, 8]]):
+        add("kolmogorov", [x], [special.kolmogorov(x)])
+        add("kolmogc", [x], [stats.kstwobign.cdf(x)])
+    for p in [1e-12, 1e-6, 0.001, 0.01, 0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95, 0.99, 0.999999]:
+        add("kolmogi", [p], [special.kolmogi(p)])
+
+    for n in [1, 2, 3, 5, 6, 10, 20, 50, 100, 140, 141, 500, 1600, 10000]:
+        for d in np.concatenate([np.linspace(0.0, 1.0, 41), [0.5 / n, 1.0 / n, 1.5 / n, 1 - 1.0 / n, 0.5]]):
+            d = float(min(max(d, 0.0), 1.0))
+            add("smirnov", [n, d], [special.smirnov(n, d)])
+        for p in [0.001, 0.05, 0.5, 0.9]:
+            add("smirnovi", [n, p], [special.smirnovi(n, p)])
+
+    for n in [1, 2, 3, 4, 5, 6, 8, 10, 12, 20, 32, 50, 100, 139, 140, 141, 200, 500, 1000, 1600, 5000, 10000]:
+        ds = set()
+        for r in np.linspace(0.0, 1.0, 51):
+            ds.add(float(r))
+        for t in [0.4, 0.5, 0.6, 0.75, 1.0, 1.2, 2.0, 3.5, n - 1.5, n - 1.0, n - 0.5]:
+            ds.add(t / n)
+        for nx2 in [0.1, 0.5, 0.754, 0.755, 1.5, 2.19, 2.21, 3.9, 4.1, 10, 17.9, 18.1, 100, 369, 371]:
+            ds.add(float(np.sqrt(nx2 / n)))
+        for c in [0.5, 1.0, 1.39, 1.41, 2.0]:  # n x^1.5 around the DMTW/Pelz-Good cut-off
+            ds.add(float((c / n) ** (2 / 3)))
+        for d in sorted(ds):
+            if 0.0 <= d <= 1.0:
+                add("kstwo_cdf", [n, d], [stats.kstwo.cdf(d, n)])
+                add("kstwo_sf", [n, d], [stats.kstwo.sf(d, n)])
+
+    # Tests on Philox samples: normal, shifted, and lognormal data, every alternative and method.
+    for seed, n, kind in [(1, 6, "normal"), (2, 10, "normal"), (3, 10, "shifted"), (4, 40, "lognormal"),
+                          (5, 100, "normal"), (6, 139, "shifted"), (7, 500, "normal"), (8, 2000, "lognormal")]:
+        z = vdt_random.PhiloxStream(seed).normal_double(n)
+        x = {"normal": z, "shifted": z + 0.3, "lognormal": np.exp(z)}[kind]
+        for alt in ["two-sided", "less", "greater"]:
+            for method in ["auto", "exact", "asymp", "approx"]:
+                if alt != "two-sided" and method in ("asymp", "approx"):
+                    continue
+                r = stats.ks_1samp(x, special.ndtr, alternative=alt, method=method)
+                add(f"ks_1samp:{kind}:{alt}:{method}", [seed, n],
+                    [r.statistic, r.pvalue, r.statistic_location, int(r.statistic_sign)])
+        for ddof in (0, 1):
+            m, s = x.mean(), x.std(ddof=ddof)
+            r = stats.ks_1samp(x, lambda v: special.ndtr((v - m) / s))
+            add(f"ks_fitted:{kind}:{ddof}", [seed, n], [r.statistic, r.pvalue])
+
+    # The public test vector of scipy's TestKSOneSample (values from R).
+    open(out_path, "w").write("\n".join(lines) + "\n")
+    print(f"{len(lines)} reference cases -> {out_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
