@@ -81,7 +81,18 @@ def main(out_path):
             r = stats.ks_1samp(x, lambda v: special.ndtr((v - m) / s))
             add(f"ks_fitted:{kind}:{ddof}", [seed, n], [r.statistic, r.pvalue])
 
-    # The public test vector of scipy's TestKSOneSample (values from R).
+    # Lilliefors (statsmodels 0.13) from n = 4 to 5000, both p-value methods, normal data (the
+    # interpolated interior and the 0.99 clip), heavy-tailed and lognormal data (the 0.001 clip).
+    from statsmodels.stats.diagnostic import lilliefors
+    for seed, n, kind in [(11, 4, "normal"), (12, 5, "normal"), (13, 6, "normal"), (14, 6, "lognormal"),
+                          (15, 7, "shifted"), (16, 13, "lognormal"), (17, 22, "normal"), (18, 33, "lognormal"),
+                          (19, 64, "normal"), (20, 150, "lognormal"), (21, 399, "normal"), (22, 1600, "normal"),
+                          (23, 1601, "lognormal"), (24, 2500, "normal"), (25, 5000, "normal"), (26, 5000, "cubed")]:
+        z = vdt_random.PhiloxStream(seed).normal_double(n)
+        x = {"normal": z, "shifted": z + 0.3, "lognormal": np.exp(z), "cubed": z ** 3}[kind]
+        for method in ["table", "approx"]:
+            d, p = lilliefors(x, dist="norm", pvalmethod=method)
+            add(f"lilliefors:{kind}:{method}", [seed, n], [d, p])
     open(out_path, "w").write("\n".join(lines) + "\n")
     print(f"{len(lines)} reference cases -> {out_path}")
     return 0

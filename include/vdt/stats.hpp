@@ -4,4 +4,5 @@
 
 #include "vdt/stats/kolmogorov.hpp"
 #include "vdt/stats/ks.hpp"
+#include "vdt/stats/lilliefors.hpp"
 #include "vdt/stats/normal.hpp"

@@ -40,6 +40,7 @@ std::vector<double> sample(const std::string& kind, std::uint64_t seed, std::siz
   for (double& v : z) {
     if (kind == "shifted") v += 0.3;
     if (kind == "lognormal") v = std::exp(v);
+    if (kind == "cubed") v = v * v * v;
   }
   return z;
 }
@@ -75,6 +76,9 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
   //    sf 5.55e-4 differs by 6e-16, 1.1e-12 relative).
   //  - ks_1samp: the statistic exactly up to 4 ulp (the same sorted sample and cdf), the p-value
   //    with its distribution's tolerance.
+  //  - lilliefors: 1e-12; the same table, the same interpolation formulas in the same order, and
+  //    D from the same standardisation (numpy's pairwise mean differs from ours in the last bit).
+  //    Dallal-Wilkinson p-values: max(1e-12, 5e-15 |ln p|), see below.
   std::map<std::string, Worst> worst;
   int lines = 0;
   for (std::string line; std::getline(in, line);) {
@@ -115,6 +119,22 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       if ((func == "kstwo_cdf" || func == "kstwo_sf") && large) tol = 1e-10;
       if (func == "kstwo_sf") abs_floor = 4e-15;
       key = func + (large ? " n>140" : " n<=140");
+    } else if (func.rfind("lilliefors:", 0) == 0) {
+      std::vector<std::string> parts;
+      std::stringstream ps(func);
+      for (std::string p; std::getline(ps, p, ':');) parts.push_back(p);
+      const auto n = static_cast<std::size_t>(std::stoul(args[1]));
+      const std::vector<double> x = sample(parts[1], std::stoull(args[0]), n);
+      std::vector<double> scratch(n);
+      const auto r = vdt::stats::lilliefors(x.data(), n, 1,
+                                            parts[2] == "approx" ? vdt::stats::LillieforsPvalue::approx
+                                                                 : vdt::stats::LillieforsPvalue::table,
+                                            scratch.data());
+      REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
+      got = {r->statistic, r->pvalue};
+      key = "lilliefors";
+      // Dallal-Wilkinson's p is exp(f(D)): f's last-bit error grows to |ln p| times that in p.
+      if (parts[2] == "approx") tol = std::max(1e-12, 5e-15 * std::fabs(std::log(unhex(want[1]))));
     } else if (func.rfind("ks_1samp:", 0) == 0 || func.rfind("ks_fitted:", 0) == 0) {
       std::vector<std::string> parts;
       std::stringstream ps(func);
@@ -221,6 +241,44 @@ TEST_CASE("public vectors: scipy's and R's KS tests, and the closed forms") {
   CHECK(smirnov(1600, 1.0 / 16) == doctest::Approx(3.54189381148511e-06).epsilon(1e-10));
   CHECK(smirnovi(2, 0.5) == doctest::Approx(0.366025403784).epsilon(1e-10));
   CHECK(smirnovi(10, 0.5) == doctest::Approx(0.17157867006).epsilon(1e-10));
+}
+
+TEST_CASE("Lilliefors: statsmodels' bound test, the clips, and the paper's test's leniency") {
+  using namespace vdt::stats;
+  // statsmodels test_pval_bounds: x = norm.ppf((arange(10) + 0.5) / 10) gives p = 0.99.
+  double x[10];
+  for (int i = 0; i < 10; ++i) x[i] = ndtri((i + 0.5) / 10);
+  for (auto m : {LillieforsPvalue::table, LillieforsPvalue::approx}) {
+    const auto r = lilliefors(x, 10, 1, m);
+    REQUIRE(r.has_value());
+    CHECK(r->pvalue == doctest::Approx(0.99).epsilon(1e-12));
+  }
+  const double three[] = {1, 2, 3};
+  CHECK(lilliefors(three, 3).status().code() == vdt::Errc::invalid_argument);
+  // Size and power at alpha = 5 %, n = 10, 4000 Philox samples each. Under normal data the
+  // paper's plain test (ddof 0) rejects almost never (its real size is ~0.01-0.03 %), while
+  // Lilliefors holds its 5 % (4 sigma band: 3.6-6.4 %). Against lognormal data the plain test
+  // has ~3 % power and Lilliefors ~46 % (reference/schedulers-and-ks.md 4.3).
+  int plain_normal = 0, lil_normal = 0, plain_logn = 0, lil_logn = 0;
+  constexpr int trials = 4000;
+  vdt::PhiloxStream rng(4242);
+  double s10[10];
+  for (int t = 0; t < trials; ++t) {
+    rng.fill_normal(s10, 10);
+    plain_normal += !normality_not_rejected(ks_normal_fitted(s10, 10, 0)->pvalue, 0.05);
+    lil_normal += !normality_not_rejected(lilliefors(s10, 10)->pvalue, 0.05);
+    for (double& v : s10) v = std::exp(v);
+    plain_logn += !normality_not_rejected(ks_normal_fitted(s10, 10, 0)->pvalue, 0.05);
+    lil_logn += !normality_not_rejected(lilliefors(s10, 10)->pvalue, 0.05);
+  }
+  MESSAGE("n=10, 5 %: size plain " << 100.0 * plain_normal / trials << " %, Lilliefors " << 100.0 * lil_normal / trials
+                                   << " %; power vs lognormal plain " << 100.0 * plain_logn / trials << " %, Lilliefors "
+                                   << 100.0 * lil_logn / trials << " %");
+  CHECK(plain_normal < trials / 200);  // below 0.5 %
+  CHECK(lil_normal > trials * 36 / 1000);
+  CHECK(lil_normal < trials * 64 / 1000);
+  CHECK(plain_logn < trials / 10);
+  CHECK(lil_logn > trials * 35 / 100);
 }
 
 TEST_CASE("consistency: cdf + sf = 1, inverses invert, ndtri inverts ndtr") {
