@@ -22,6 +22,24 @@ def h(v):
     return float(v).hex()
 
 
+def report_paths(paths, waypoints=6):
+    """Synthetic VLM and ground-truth paths, (paths, waypoints, 2): normal residuals, every 5th
+    path with cubed (heavy-tailed) residuals, every 97th with an exact x proposal (untestable)."""
+    vlm = np.empty((paths, waypoints, 2))
+    gt = np.empty((paths, waypoints, 2))
+    i = np.arange(waypoints, dtype=np.float64)
+    for k in range(paths):
+        r = vdt_random.PhiloxStream(7, k).normal_double(2 * waypoints).reshape(waypoints, 2) * 0.5
+        if k % 5 == 0:
+            r = r * r * r
+        if k % 97 == 0:
+            r[:, 0] = 0.0
+        gt[k, :, 0] = i * 2.0 + k * 0.01
+        gt[k, :, 1] = 0.1 * i * i
+        vlm[k] = gt[k] + r
+    return vlm, gt
+
+
 def main(out_path):
     lines = []
 
@@ -93,6 +111,31 @@ def main(out_path):
         for method in ["table", "approx"]:
             d, p = lilliefors(x, dist="norm", pvalmethod=method)
             add(f"lilliefors:{kind}:{method}", [seed, n], [d, p])
+    # The Table I report on synthetic paths (report_paths() is mirrored in tests/stats).
+    paths = 400
+    vlm, gt = report_paths(paths)
+    res = vlm - gt
+    counts = {"paper": [0, 0, 0], "lilliefors": [0, 0, 0]}
+    untestable = [0, 0]
+    for k in range(paths):
+        ok = {"paper": [False, False], "lilliefors": [False, False]}
+        for c in range(2):
+            x = res[k, :, c]
+            if np.all(x == x[0]):
+                untestable[c] += 1
+                continue
+            m, sd = x.mean(), x.std(ddof=0)
+            ok["paper"][c] = stats.kstest(x, "norm", args=(m, sd)).pvalue >= 0.05
+            ok["lilliefors"][c] = lilliefors(x, dist="norm", pvalmethod="table")[1] >= 0.05
+        for t in counts:
+            counts[t][0] += ok[t][0]
+            counts[t][1] += ok[t][1]
+            counts[t][2] += ok[t][0] and ok[t][1]
+    flat = res.reshape(paths, -1)
+    add("report", [paths], [int(v) for v in untestable + counts["paper"] + counts["lilliefors"]])
+    add("report_mean", [paths], list(flat.mean(axis=0)))
+    add("report_cov", [paths], list(np.cov(flat, rowvar=False, ddof=1).reshape(-1)))
+
     open(out_path, "w").write("\n".join(lines) + "\n")
     print(f"{len(lines)} reference cases -> {out_path}")
     return 0

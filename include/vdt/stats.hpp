@@ -6,3 +6,4 @@
 #include "vdt/stats/ks.hpp"
 #include "vdt/stats/lilliefors.hpp"
 #include "vdt/stats/normal.hpp"
+#include "vdt/stats/report.hpp"

@@ -88,6 +88,7 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
     std::vector<std::string> args, want;
     for (std::string tok; ls >> tok && tok != "=";) args.push_back(tok);
     for (std::string tok; ls >> tok;) want.push_back(tok);
+    if (func.rfind("report", 0) == 0) continue;  // checked by the report test case
     ++lines;
     std::vector<double> got;
     double tol = 1e-12;
@@ -331,4 +332,96 @@ TEST_CASE("a per-path test (n = 6) allocates nothing") {
     }
   });
   CHECK(counts.total() == 0);
+}
+
+namespace {
+// tools/gen_stats_reference.py report_paths(), element for element.
+void report_path(int k, double vlm[12], double gt[12]) {
+  double r[12];
+  vdt::PhiloxStream(7, static_cast<std::uint64_t>(k)).fill_normal(r, 12);
+  for (int w = 0; w < 6; ++w) {
+    for (int c = 0; c < 2; ++c) {
+      double v = r[2 * w + c] * 0.5;
+      if (k % 5 == 0) v = v * v * v;
+      if (k % 97 == 0 && c == 0) v = 0.0;
+      const double i = static_cast<double>(w);
+      gt[2 * w + c] = c == 0 ? i * 2.0 + k * 0.01 : 0.1 * i * i;
+      vlm[2 * w + c] = gt[2 * w + c] + v;
+    }
+  }
+}
+
+std::map<std::string, std::vector<std::string>> reference_lines(const std::string& prefix) {
+  std::ifstream in(VDT_GENERATED_DIR "/stats_reference.txt");
+  std::map<std::string, std::vector<std::string>> out;
+  for (std::string line; std::getline(in, line);) {
+    if (line.rfind(prefix, 0) != 0) continue;
+    std::istringstream ls(line);
+    std::string func, tok;
+    ls >> func;
+    while (ls >> tok && tok != "=") {}
+    std::vector<std::string> vals;
+    while (ls >> tok) vals.push_back(tok);
+    out[func] = vals;
+  }
+  return out;
+}
+}  // namespace
+
+TEST_CASE("the Table I report counts what scipy and statsmodels count, and fits sigma_VLM like numpy") {
+  using namespace vdt::stats;
+  ResidualReport<6> report;
+  double vlm[12], gt[12];
+  const auto counts = vdt::testing::count_allocations([&] {
+    for (int k = 0; k < 400; ++k) {
+      report_path(k, vlm, gt);
+      REQUIRE(report.add_path(vlm, 12, gt, 12).is_ok());
+      if (k == 199) report.snapshot();
+    }
+  });
+  CHECK(counts.total() == 0);  // the per-path work does not allocate
+  report.snapshot();
+  const auto ref = reference_lines("report");
+  REQUIRE(ref.count("report") == 1);
+  const auto& c = ref.at("report");
+  const ReportRow& t = report.totals();
+  CHECK(t.paths == 400);
+  CHECK(t.untestable_x == std::stoul(c[0]));
+  CHECK(t.untestable_y == std::stoul(c[1]));
+  CHECK(t.paper.pass_x == std::stoul(c[2]));
+  CHECK(t.paper.pass_y == std::stoul(c[3]));
+  CHECK(t.paper.pass_both == std::stoul(c[4]));
+  CHECK(t.lilliefors.pass_x == std::stoul(c[5]));
+  CHECK(t.lilliefors.pass_y == std::stoul(c[6]));
+  CHECK(t.lilliefors.pass_both == std::stoul(c[7]));
+  MESSAGE("400 paths: paper passes " << t.paper.pass_both << ", Lilliefors passes " << t.lilliefors.pass_both);
+  CHECK(t.lilliefors.pass_both < t.paper.pass_both);  // the cubed residuals are caught
+  REQUIRE(report.rows() == 2);
+  CHECK(report.row(0).paths == 200);
+  // Mean and covariance: numpy's pairwise sums and Welford's update differ in rounding only
+  // (relative 1e-12 on entries of size ~0.1).
+  const auto& m = ref.at("report_mean");
+  const auto& cv = ref.at("report_cov");
+  const auto cov = report.residual_covariance();
+  for (int i = 0; i < 12; ++i) {
+    CHECK(report.residual_mean()(i) == doctest::Approx(unhex(m[static_cast<std::size_t>(i)])).epsilon(1e-12).scale(1e-3));
+    for (int j = 0; j < 12; ++j) {
+      CHECK(cov(i, j) == doctest::Approx(unhex(cv[static_cast<std::size_t>(i * 12 + j)])).epsilon(1e-12).scale(1e-3));
+    }
+  }
+}
+
+TEST_CASE("the report rejects paths of the wrong length and non-finite values") {
+  using namespace vdt::stats;
+  ResidualReport<6> report;
+  double vlm[12] = {}, gt[12] = {};
+  const vdt::Status st = report.add_path(vlm, 10, gt, 12);
+  CHECK(st.code() == vdt::Errc::shape_mismatch);
+  CHECK(std::string(st.message()) ==
+        "residual report: path 0 has 10 VLM and 12 ground-truth values, expected 12 (6 waypoints x 2)");
+  vlm[7] = NAN;
+  const vdt::Status nan = report.add_path(vlm, 12, gt, 12);
+  CHECK(nan.code() == vdt::Errc::not_finite);
+  CHECK(std::string(nan.message()) == "residual report: path 0 waypoint 3 y is not finite");
+  CHECK(report.totals().paths == 0);
 }

@@ -1,0 +1,138 @@
+// vdt/stats/report.hpp - the paper's Table I normality report over VLM path residuals, and the
+// fit of the residual distribution sigma_VLM that the diffusion noise source samples from.
+//
+// For every path the residual r = VLM proposal - ground truth (n waypoints, x and y) is tested
+// per coordinate with two tests side by side:
+//   - the paper's: KS against N(mean, std^2) fitted to the same n values (ddof 0 by default, as
+//     np.std and the paper's "same mean and standard deviation"), plain kstwo p-value;
+//   - Lilliefors (statsmodels, ddof 1), the correct test when the parameters are estimated.
+// A coordinate passes when normality_not_rejected(p, alpha); a path passes when x and y both
+// pass. snapshot() records the counts so far as one Table I row (the paper's rows are growing
+// prefixes of the data: 20,235 ... 111,384 paths).
+//
+// The residuals are also accumulated into the per-component mean and the full covariance of the
+// stacked residual vector (x0, y0, x1, y1, ...), by Welford's update; that is sigma_VLM. Nothing
+// here allocates.
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstddef>
+
+#include <Eigen/Core>
+
+#include "vdt/core/status.hpp"
+#include "vdt/stats/ks.hpp"
+#include "vdt/stats/lilliefors.hpp"
+
+namespace vdt::stats {
+
+struct ReportConfig {
+  double alpha = 0.05;
+  int paper_ddof = 0;      // the paper's fitted test: np.std's default
+  int lilliefors_ddof = 1;  // statsmodels' choice
+  KsMethod paper_method = KsMethod::automatic;
+  LillieforsPvalue lilliefors_pvalue = LillieforsPvalue::table;
+};
+
+// Counts over the paths seen so far. "pass" means normality not rejected at alpha; a
+// coordinate whose residuals are all equal cannot be tested and is counted as untestable (it
+// neither passes nor fails, and its path does not pass).
+struct TestCounts {
+  std::size_t pass_x = 0, pass_y = 0, pass_both = 0;
+};
+struct ReportRow {
+  std::size_t paths = 0;
+  std::size_t untestable_x = 0, untestable_y = 0;
+  TestCounts paper, lilliefors;
+};
+
+template <int Waypoints, std::size_t MaxRows = 16>
+class ResidualReport {
+  static_assert(Waypoints >= 4, "Lilliefors needs at least 4 waypoints per coordinate");
+
+ public:
+  static constexpr int kDim = 2 * Waypoints;
+  using Vector = Eigen::Matrix<double, kDim, 1>;
+  using Matrix = Eigen::Matrix<double, kDim, kDim>;
+
+  explicit ResidualReport(const ReportConfig& config = {}) noexcept : config_(config) {
+    mean_.setZero();
+    m2_.setZero();
+  }
+
+  // One path: vlm and gt hold `count` doubles each, Waypoints rows of (x, y), row-major.
+  Status add_path(const double* vlm, std::size_t vlm_count, const double* gt, std::size_t gt_count) noexcept {
+    if (vlm_count != static_cast<std::size_t>(kDim) || gt_count != static_cast<std::size_t>(kDim)) {
+      return Status(Errc::shape_mismatch, "residual report: path ", row_.paths, " has ", vlm_count,
+                    " VLM and ", gt_count, " ground-truth values, expected ", kDim, " (", Waypoints,
+                    " waypoints x 2)");
+    }
+    Vector r;
+    for (int i = 0; i < kDim; ++i) {
+      r(i) = vlm[i] - gt[i];
+      if (!std::isfinite(r(i))) {
+        return Status(Errc::not_finite, "residual report: path ", row_.paths, " waypoint ", i / 2,
+                      i % 2 == 0 ? " x" : " y", " is not finite");
+      }
+    }
+    double coord[2][Waypoints];
+    for (int w = 0; w < Waypoints; ++w) {
+      coord[0][w] = r(2 * w);
+      coord[1][w] = r(2 * w + 1);
+    }
+    bool paper_ok[2] = {false, false}, lil_ok[2] = {false, false};
+    for (int c = 0; c < 2; ++c) {
+      double scratch[Waypoints];
+      const auto paper = ks_normal_fitted(coord[c], Waypoints, config_.paper_ddof, config_.paper_method, scratch);
+      const auto lil = lilliefors(coord[c], Waypoints, config_.lilliefors_ddof, config_.lilliefors_pvalue, scratch);
+      if (!paper.has_value() || !lil.has_value()) {  // zero spread: not testable
+        ++(c == 0 ? row_.untestable_x : row_.untestable_y);
+        continue;
+      }
+      paper_ok[c] = normality_not_rejected(paper->pvalue, config_.alpha);
+      lil_ok[c] = normality_not_rejected(lil->pvalue, config_.alpha);
+    }
+    count(row_.paper, paper_ok);
+    count(row_.lilliefors, lil_ok);
+    // Welford: the running mean and the sum of outer products of deviations.
+    ++row_.paths;
+    const Vector delta = r - mean_;
+    mean_ += delta / static_cast<double>(row_.paths);
+    m2_.noalias() += delta * (r - mean_).transpose();
+    return Status::ok();
+  }
+
+  // Records the counts so far as a Table I row; false when MaxRows rows are taken.
+  bool snapshot() noexcept {
+    if (rows_used_ == MaxRows) return false;
+    rows_[rows_used_++] = row_;
+    return true;
+  }
+
+  const ReportRow& totals() const noexcept { return row_; }
+  std::size_t rows() const noexcept { return rows_used_; }
+  const ReportRow& row(std::size_t i) const noexcept { return rows_[i]; }
+
+  // sigma_VLM: the mean of the stacked residual vector and its covariance (divided by paths - 1).
+  const Vector& residual_mean() const noexcept { return mean_; }
+  Matrix residual_covariance() const noexcept {
+    return row_.paths > 1 ? Matrix(m2_ / static_cast<double>(row_.paths - 1)) : Matrix(Matrix::Zero());
+  }
+
+ private:
+  static void count(TestCounts& t, const bool ok[2]) noexcept {
+    t.pass_x += ok[0] ? 1U : 0U;
+    t.pass_y += ok[1] ? 1U : 0U;
+    t.pass_both += ok[0] && ok[1] ? 1U : 0U;
+  }
+
+  ReportConfig config_;
+  ReportRow row_;
+  std::array<ReportRow, MaxRows> rows_{};
+  std::size_t rows_used_ = 0;
+  Vector mean_;
+  Matrix m2_;
+};
+
+}  // namespace vdt::stats
