@@ -43,12 +43,12 @@ function(vdt_add_test_suite module)
   set_tests_properties(${module} PROPERTIES LABELS ${module})
 endfunction()
 
-# A test that runs a tools/ script: vdt_add_python_test(<name> LABEL <l> [FIXTURES_SETUP f]
+# A test that runs a tools/ script: vdt_add_python_test(<name> LABELS <l>... [FIXTURES_SETUP f]
 #   [FIXTURES_REQUIRED f] ARGS <args>...).
 function(vdt_add_python_test name)
-  cmake_parse_arguments(arg "" "LABEL;FIXTURES_SETUP;FIXTURES_REQUIRED" "ARGS" ${ARGN})
+  cmake_parse_arguments(arg "" "FIXTURES_SETUP;FIXTURES_REQUIRED" "LABELS;ARGS" ${ARGN})
   add_test(NAME ${name} COMMAND "${VDT_PYTHON}" ${arg_ARGS} WORKING_DIRECTORY "${VDT_TOOLS_DIR}")
-  set_tests_properties(${name} PROPERTIES LABELS ${arg_LABEL})
+  set_tests_properties(${name} PROPERTIES LABELS "${arg_LABELS}")
   if(arg_FIXTURES_SETUP)
     set_tests_properties(${name} PROPERTIES FIXTURES_SETUP ${arg_FIXTURES_SETUP})
   endif()
@@ -58,11 +58,11 @@ function(vdt_add_python_test name)
 endfunction()
 
 # ---- core -------------------------------------------------------------------------------------
-vdt_add_python_test(core.generate_streams LABEL core FIXTURES_SETUP core_streams
+vdt_add_python_test(core.generate_streams LABELS core FIXTURES_SETUP core_streams
   ARGS vdt_random.py generate "${VDT_GENERATED_DIR}/philox_streams.txt")
-vdt_add_python_test(core.mirror_kat LABEL core
+vdt_add_python_test(core.mirror_kat LABELS core
   ARGS vdt_random.py kat "${CMAKE_CURRENT_SOURCE_DIR}/fixtures/philox4x32_kat_vectors.txt")
-vdt_add_python_test(core.cpp_to_python LABEL core
+vdt_add_python_test(core.cpp_to_python LABELS core
   ARGS vdt_random.py check-binary "$<TARGET_FILE:vdt_random>")
 vdt_add_test_suite(core core/test_status.cpp core/test_random.cpp core/test_alloc_counter.cpp)
 set_tests_properties(core PROPERTIES FIXTURES_REQUIRED core_streams)
@@ -114,15 +114,15 @@ set_tests_properties(package.add_subdirectory PROPERTIES LABELS package)
 
 # ---- io -----------------------------------------------------------------------------------------
 file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}/io")
-vdt_add_python_test(io.generate_fixtures LABEL io FIXTURES_SETUP io_fixtures
+vdt_add_python_test(io.generate_fixtures LABELS io FIXTURES_SETUP io_fixtures
   ARGS vdt_io.py fixtures "${VDT_GENERATED_DIR}/io")
-vdt_add_python_test(io.generate_bad_files LABEL io FIXTURES_SETUP io_fixtures
+vdt_add_python_test(io.generate_bad_files LABELS io FIXTURES_SETUP io_fixtures
   ARGS vdt_io.py bad "${VDT_GENERATED_DIR}/io/bad")
 vdt_add_test_suite(io io/test_io.cpp)
 set_tests_properties(io PROPERTIES FIXTURES_REQUIRED "io_fixtures;core_streams" FIXTURES_SETUP io_cpp_written)
-vdt_add_python_test(io.cpp_to_python LABEL io FIXTURES_REQUIRED io_cpp_written
+vdt_add_python_test(io.cpp_to_python LABELS io FIXTURES_REQUIRED io_cpp_written
   ARGS vdt_io.py check-cpp "${VDT_GENERATED_DIR}/io")
-vdt_add_python_test(examples.tensor_info_on_torch_checkpoint LABEL "examples;io"
+vdt_add_python_test(examples.tensor_info_on_torch_checkpoint LABELS examples io
   ARGS vdt_io.py check-info "$<TARGET_FILE:vdt_tensor_info>" "${VDT_GENERATED_DIR}/checkpoint")
 
 # Weights compiled into a header: tools/vdt_io.py writes the fixture, vdt_embed_weights turns it
@@ -142,7 +142,17 @@ target_compile_definitions(vdt_test_io_embedded PRIVATE VDT_EMBED_SOURCE="${VDT_
 set_tests_properties(io_embedded PROPERTIES LABELS io)
 
 # ---- stats --------------------------------------------------------------------------------------
-vdt_add_python_test(stats.generate_reference LABEL stats FIXTURES_SETUP stats_reference
+vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
   ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")
 vdt_add_test_suite(stats stats/test_stats.cpp)
 set_tests_properties(stats PROPERTIES FIXTURES_REQUIRED stats_reference)
+vdt_add_python_test(stats.lilliefors_table_fresh LABELS stats
+  ARGS gen_lilliefors_table.py "${VDT_GENERATED_DIR}/lilliefors_table.hpp")
+add_test(NAME stats.lilliefors_table_matches COMMAND "${CMAKE_COMMAND}" -E compare_files
+  "${VDT_GENERATED_DIR}/lilliefors_table.hpp" "${PROJECT_SOURCE_DIR}/include/vdt/detail/lilliefors_table.hpp")
+set_tests_properties(stats.lilliefors_table_fresh PROPERTIES FIXTURES_SETUP lilliefors_fresh)
+set_tests_properties(stats.lilliefors_table_matches PROPERTIES LABELS stats FIXTURES_REQUIRED lilliefors_fresh)
+vdt_add_python_test(examples.ks_test_vs_scipy LABELS examples stats
+  ARGS stats_check.py check-ks-test "$<TARGET_FILE:vdt_ks_test>")
+vdt_add_python_test(examples.ks_report_vs_scipy LABELS examples stats
+  ARGS stats_check.py check-report "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/report")
