@@ -7,6 +7,7 @@ Each file is one run of one benchmark executable (`-r xml`). A benchmark that ap
 runs is summarised by the median over runs of Catch2's per-run mean, so one disturbed run does
 not move the table. Ratios compare ours and the peer from the same runs.
 """
+import os
 import re
 import statistics
 import sys
@@ -19,7 +20,7 @@ def load(paths):
     for path in paths:
         if path.endswith(".json"):  # Python peers: {name: median seconds}
             import json
-            peers = times.setdefault("python", {})
+            peers = times.setdefault("python_stats" if "stats" in os.path.basename(path) else "python", {})
             for name, sec in json.load(open(path)).items():
                 peers.setdefault(name, []).append(sec * 1e9)
             continue
@@ -75,6 +76,18 @@ def io_table(ours, peers):
     return rows
 
 
+def stats_table(ours, peers):
+    base = next(((k, v) for k, v in ours.items() if k.startswith("vdt report")), None)
+    if not base:
+        return []
+    rows = ["| implementation | time | time / vdt report |", "|---|---:|---:|"]
+    for name, (ns, _) in ours.items():
+        rows.append(f"| {name} | {fmt_time(ns)} | {ns / base[1][0]:.2f} |")
+    for name, (ns, _) in peers.items():
+        rows.append(f"| {name} | {fmt_time(ns)} | {ns / base[1][0]:.0f} |")
+    return rows
+
+
 def fmt_time(ns):
     for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
         if ns >= scale:
@@ -93,7 +106,9 @@ def main(paths):
     io_ours = results.get("vdt_bench_io", {})
     for title, t, rows in (("GEMM, float, one thread", gemm, gemm_table(gemm)),
                            ("Memory bandwidth", machine, bandwidth_table(machine)),
-                           ("Checkpoint load, 6.3 MB", io_ours, io_table(io_ours, results.get("python", {})))):
+                           ("Checkpoint load, 6.3 MB", io_ours, io_table(io_ours, results.get("python", {}))),
+                           ("Table I report, 111,384 paths x 2 coordinates", results.get("vdt_bench_stats", {}),
+                            stats_table(results.get("vdt_bench_stats", {}), results.get("python_stats", {})))):
         if rows:
             runs = max(n for _, n in t.values())
             print(f"{title} (median over {runs} runs of Catch2's mean per run):\n")

@@ -13,6 +13,9 @@ export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
 # The planner-sized checkpoint for the io benchmark, as .safetensors, .pt and .npz.
 /usr/bin/python3 tools/vdt_io.py checkpoint "$out/planner" >&2
 export VDT_CHECKPOINT="$out/planner.safetensors"
+# The Table I data for the stats benchmark: 111,384 synthetic paths, as in the paper.
+/usr/bin/python3 tools/stats_check.py paths "$out/report" 111384 >&2
+export VDT_REPORT_DATA="$out/report"
 for exe in build/bench/bench/vdt_bench_*; do
   [ -x "$exe" ] || continue
   for i in $(seq "$runs"); do
@@ -23,8 +26,10 @@ done
 avx512=$(grep -q -w avx512f /proc/cpuinfo && echo yes || echo no)
 echo "run: Python io peers" >&2
 taskset -c 1 /usr/bin/python3 tools/bench_io_peer.py "$out/planner" "$out/io_peer.json" >&2
+echo "run: Python stats peers" >&2
+taskset -c 1 /usr/bin/python3 tools/stats_check.py bench-peer "$out/report" "$out/stats_peer.json" >&2
 echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc --all) cores, AVX-512 $avx512;" \
      "$(c++ --version | head -1); Eigen $(sed -n 's/#define EIGEN_WORLD_VERSION //p;s/#define EIGEN_MAJOR_VERSION //p;s/#define EIGEN_MINOR_VERSION //p' /usr/include/eigen3/Eigen/src/Core/util/Macros.h | paste -sd.);" \
      "runs pinned to core 1 with taskset"
 echo
-/usr/bin/python3 tools/bench_report.py "$out"/*.xml "$out/io_peer.json"
+/usr/bin/python3 tools/bench_report.py "$out"/*.xml "$out/io_peer.json" "$out/stats_peer.json"

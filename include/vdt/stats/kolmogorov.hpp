@@ -204,12 +204,28 @@ double kolmogn_dmtw_impl(long n, double d, Matrix& H, Matrix& P, Matrix& T) noex
   return expnt != 0 ? std::ldexp(p, expnt) : p;
 }
 
+template <int M>
+double kolmogn_dmtw_fixed(long n, double d) noexcept {
+  Eigen::Matrix<double, M, M> H, P, T;
+  return kolmogn_dmtw_impl(n, d, H, P, T);
+}
+
 inline double kolmogn_dmtw(long n, double d) noexcept {
   if (d >= 1.0) return 1.0;
   const double nd = static_cast<double>(n) * d;
   if (nd <= 0.5) return 0.0;
   const long m = 2 * static_cast<long>(std::ceil(nd)) - 1;
   if (m > 255) return kNaN;  // beyond what kstwo's dispatch ever asks for (m <= 117)
+  // Small fixed sizes (short paths: n = 6 gives m <= 11) get unrolled fixed-size products.
+  switch (m) {
+    case 1: return kolmogn_dmtw_fixed<1>(n, d);
+    case 3: return kolmogn_dmtw_fixed<3>(n, d);
+    case 5: return kolmogn_dmtw_fixed<5>(n, d);
+    case 7: return kolmogn_dmtw_fixed<7>(n, d);
+    case 9: return kolmogn_dmtw_fixed<9>(n, d);
+    case 11: return kolmogn_dmtw_fixed<11>(n, d);
+    default: break;
+  }
   if (m <= 32) {
     Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 32, 32> H, P, T;
     return kolmogn_dmtw_impl(n, d, H, P, T);

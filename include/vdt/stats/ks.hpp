@@ -53,18 +53,30 @@ inline Status check_sample(const double* x, std::size_t n, std::size_t min_n, co
   return Status::ok();
 }
 
-// D+/D- over sorted x with cdf values F(x).
-template <class Cdf>
-KsResult ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative alt, KsMethod method) noexcept {
-  const double nd = static_cast<double>(n);
+// D+ and D- over sorted x with cdf values F(x), and where each is attained.
+struct KsStatistics {
   double dplus = -1, dminus = -1, loc_plus = 0, loc_minus = 0;
+  double two_sided() const noexcept { return dplus > dminus ? dplus : dminus; }
+};
+template <class Cdf>
+KsStatistics ks_statistics(const double* sorted, std::size_t n, Cdf&& cdf) noexcept {
+  const double nd = static_cast<double>(n);
+  KsStatistics s;
   for (std::size_t i = 0; i < n; ++i) {
     const double f = cdf(sorted[i]);
     const double up = (static_cast<double>(i) + 1.0) / nd - f;
     const double down = f - static_cast<double>(i) / nd;
-    if (up > dplus) dplus = up, loc_plus = sorted[i];  // first maximum, as numpy's argmax
-    if (down > dminus) dminus = down, loc_minus = sorted[i];
+    if (up > s.dplus) s.dplus = up, s.loc_plus = sorted[i];  // first maximum, as numpy's argmax
+    if (down > s.dminus) s.dminus = down, s.loc_minus = sorted[i];
   }
+  return s;
+}
+
+template <class Cdf>
+KsResult ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative alt, KsMethod method) noexcept {
+  const double nd = static_cast<double>(n);
+  const KsStatistics st = ks_statistics(sorted, n, cdf);
+  const double dplus = st.dplus, dminus = st.dminus, loc_plus = st.loc_plus, loc_minus = st.loc_minus;
   const long ln = static_cast<long>(n);
   KsResult r;
   if (alt == Alternative::greater) {
@@ -83,6 +95,18 @@ KsResult ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative a
   r.pvalue = std::clamp(r.pvalue, 0.0, 1.0);
   return r;
 }
+// Copies x into scratch (or `local`, kKsStackSamples doubles, when scratch is null) and sorts it.
+inline Expected<const double*> sorted_copy(const double* x, std::size_t n, double* scratch, double* local,
+                                           const char* test) noexcept {
+  if (scratch == nullptr && n > kKsStackSamples) {
+    return Status(Errc::capacity_exceeded, test, ": ", n, " observations need a scratch buffer (the stack holds ",
+                  kKsStackSamples, ")");
+  }
+  double* buf = scratch != nullptr ? scratch : local;
+  std::copy(x, x + n, buf);
+  std::sort(buf, buf + n);
+  return static_cast<const double*>(buf);
+}
 }  // namespace detail
 
 // One-sample KS test of x[0..n) against `cdf` (a callable double -> double). The sample is
@@ -94,14 +118,8 @@ Expected<KsResult> ks_1samp(const double* x, std::size_t n, Cdf&& cdf,
                             KsMethod method = KsMethod::automatic, double* scratch = nullptr) noexcept {
   VDT_TRY(detail::check_sample(x, n, 1, "ks_1samp"));
   double local[kKsStackSamples];
-  double* buf = scratch != nullptr ? scratch : local;
-  if (scratch == nullptr && n > kKsStackSamples) {
-    return Status(Errc::capacity_exceeded, "ks_1samp: ", n, " observations need a scratch buffer (the stack holds ",
-                  kKsStackSamples, ")");
-  }
-  std::copy(x, x + n, buf);
-  std::sort(buf, buf + n);
-  KsResult r = detail::ks_sorted(buf, n, cdf, alt, method);
+  VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, n, scratch, local, "ks_1samp"));
+  KsResult r = detail::ks_sorted(sorted, n, cdf, alt, method);
   if (!std::isfinite(r.pvalue)) return Status(Errc::not_finite, "ks_1samp: the p-value is not finite");
   return r;
 }

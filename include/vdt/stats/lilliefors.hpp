@@ -77,13 +77,15 @@ inline Expected<LillieforsResult> lilliefors(const double* x, std::size_t n, int
                                              double* scratch = nullptr) noexcept {
   VDT_TRY(detail::check_sample(x, n, 4, "lilliefors"));
   VDT_ASSIGN_OR_RETURN(const MeanStd ms, mean_std(x, n, ddof));
-  VDT_ASSIGN_OR_RETURN(const KsResult ks,
-                       ks_1samp(x, n, [ms](double v) { return ndtr((v - ms.mean) / ms.std); },
-                                Alternative::two_sided, KsMethod::exact, scratch));
+  double local[kKsStackSamples];
+  VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, n, scratch, local, "lilliefors"));
+  // Only the statistic: the Kolmogorov p-value does not apply to fitted parameters.
+  const double d =
+      detail::ks_statistics(sorted, n, [ms](double v) { return ndtr((v - ms.mean) / ms.std); }).two_sided();
   const double nd = static_cast<double>(n);
-  double p = method == LillieforsPvalue::approx ? detail::lilliefors_dallal_wilkinson(ks.statistic, nd) : 2.0;
-  if (p > 0.1) p = detail::lilliefors_table_prob(ks.statistic, nd);
-  return LillieforsResult{ks.statistic, p};
+  double p = method == LillieforsPvalue::approx ? detail::lilliefors_dallal_wilkinson(d, nd) : 2.0;
+  if (p > 0.1) p = detail::lilliefors_table_prob(d, nd);
+  return LillieforsResult{d, p};
 }
 
 }  // namespace vdt::stats

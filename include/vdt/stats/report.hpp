@@ -12,9 +12,12 @@
 //
 // The residuals are also accumulated into the per-component mean and the full covariance of the
 // stacked residual vector (x0, y0, x1, y1, ...), by Welford's update; that is sigma_VLM. Nothing
-// here allocates.
+// here allocates. The decisions equal what ks_normal_fitted() and lilliefors() with the same
+// settings decide (tested against scipy and statsmodels); the per-path cdf and p-value
+// evaluations are replaced by precomputed bounds (see the constructor).
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
@@ -59,6 +62,13 @@ class ResidualReport {
   explicit ResidualReport(const ReportConfig& config = {}) noexcept : config_(config) {
     mean_.setZero();
     m2_.setZero();
+    // Both p-values fall monotonically in D, so "p >= alpha" is "D <= the critical D", found
+    // once here by bisection on the very p-value functions. And D <= Dc is a bound on each
+    // sorted standardised value: i/n - Phi(z_i) <= Dc and Phi(z_i) - (i-1)/n <= Dc, i.e.
+    // ndtri(i/n - Dc) <= z_i <= ndtri((i-1)/n + Dc). So a path needs no cdf evaluation at all;
+    // within a guard band around a bound the p-value is computed the direct way.
+    paper_ = bounds(critical_d([this](double d) { return paper_pvalue(d); }));
+    lilliefors_ = bounds(critical_d([this](double d) { return lilliefors_pvalue(d); }));
   }
 
   // One path: vlm and gt hold `count` doubles each, Waypoints rows of (x, y), row-major.
@@ -76,22 +86,25 @@ class ResidualReport {
                       i % 2 == 0 ? " x" : " y", " is not finite");
       }
     }
-    double coord[2][Waypoints];
-    for (int w = 0; w < Waypoints; ++w) {
-      coord[0][w] = r(2 * w);
-      coord[1][w] = r(2 * w + 1);
-    }
     bool paper_ok[2] = {false, false}, lil_ok[2] = {false, false};
     for (int c = 0; c < 2; ++c) {
-      double scratch[Waypoints];
-      const auto paper = ks_normal_fitted(coord[c], Waypoints, config_.paper_ddof, config_.paper_method, scratch);
-      const auto lil = lilliefors(coord[c], Waypoints, config_.lilliefors_ddof, config_.lilliefors_pvalue, scratch);
-      if (!paper.has_value() || !lil.has_value()) {  // zero spread: not testable
+      double v[Waypoints];
+      for (int w = 0; w < Waypoints; ++w) v[w] = r(2 * w + c);
+      // The same mean and sum of squares as mean_std(), shared by both tests.
+      double mean = 0;
+      for (double e : v) mean += e;
+      mean /= Waypoints;
+      double ss = 0;
+      for (double e : v) ss += (e - mean) * (e - mean);
+      const double sd_paper = std::sqrt(ss / (Waypoints - config_.paper_ddof));
+      const double sd_lil = std::sqrt(ss / (Waypoints - config_.lilliefors_ddof));
+      if (!(sd_paper > 0) || !(sd_lil > 0)) {  // zero spread: not testable
         ++(c == 0 ? row_.untestable_x : row_.untestable_y);
         continue;
       }
-      paper_ok[c] = normality_not_rejected(paper->pvalue, config_.alpha);
-      lil_ok[c] = normality_not_rejected(lil->pvalue, config_.alpha);
+      std::sort(v, v + Waypoints);
+      paper_ok[c] = decide(v, mean, sd_paper, paper_, [this](double d) { return paper_pvalue(d); });
+      lil_ok[c] = decide(v, mean, sd_lil, lilliefors_, [this](double d) { return lilliefors_pvalue(d); });
     }
     count(row_.paper, paper_ok);
     count(row_.lilliefors, lil_ok);
@@ -121,6 +134,60 @@ class ResidualReport {
   }
 
  private:
+  double paper_pvalue(double d) const noexcept {
+    switch (config_.paper_method) {
+      case KsMethod::asymp: return std::fmin(1.0, kolmogorov(d * std::sqrt(static_cast<double>(Waypoints))));
+      case KsMethod::approx: return std::fmin(1.0, 2 * smirnov(Waypoints, d));
+      default: return kstwo_sf(Waypoints, d);
+    }
+  }
+  double lilliefors_pvalue(double d) const noexcept {
+    double p = config_.lilliefors_pvalue == LillieforsPvalue::approx
+                   ? detail::lilliefors_dallal_wilkinson(d, Waypoints)
+                   : 2.0;
+    if (p > 0.1) p = detail::lilliefors_table_prob(d, Waypoints);
+    return p;
+  }
+  // The largest D whose p-value is still >= alpha (D lies in [0, 1]).
+  template <class P>
+  double critical_d(P&& pvalue) const noexcept {
+    double lo = 0.0, hi = 1.0;
+    if (pvalue(hi) >= config_.alpha) return hi;
+    for (int it = 0; it < 200 && hi - lo > 0; ++it) {
+      const double mid = 0.5 * (lo + hi);
+      if (mid <= lo || mid >= hi) break;
+      (pvalue(mid) >= config_.alpha ? lo : hi) = mid;
+    }
+    return lo;
+  }
+  struct Bounds {
+    double crit = 0;
+    double lower[Waypoints], upper[Waypoints];
+  };
+  static Bounds bounds(double crit) noexcept {
+    Bounds b;
+    b.crit = crit;
+    for (int i = 0; i < Waypoints; ++i) {
+      b.lower[i] = ndtri(std::fmax(0.0, (i + 1.0) / Waypoints - crit));
+      b.upper[i] = ndtri(std::fmin(1.0, static_cast<double>(i) / Waypoints + crit));
+    }
+    return b;
+  }
+  // p >= alpha for the sorted sample v standardised by (mean, sd).
+  template <class P>
+  bool decide(const double* v, double mean, double sd, const Bounds& b, P&& pvalue) const noexcept {
+    bool inside = true, near = false;
+    for (int i = 0; i < Waypoints; ++i) {
+      const double z = (v[i] - mean) / sd;
+      inside = inside && z >= b.lower[i] && z <= b.upper[i];
+      near = near || std::fabs(z - b.lower[i]) <= 1e-9 * (1 + std::fabs(z)) ||
+             std::fabs(z - b.upper[i]) <= 1e-9 * (1 + std::fabs(z));
+    }
+    if (!near) return inside;
+    const double d = detail::ks_statistics(v, Waypoints, [&](double e) { return ndtr((e - mean) / sd); }).two_sided();
+    return normality_not_rejected(pvalue(d), config_.alpha);
+  }
+
   static void count(TestCounts& t, const bool ok[2]) noexcept {
     t.pass_x += ok[0] ? 1U : 0U;
     t.pass_y += ok[1] ? 1U : 0U;
@@ -128,6 +195,7 @@ class ResidualReport {
   }
 
   ReportConfig config_;
+  Bounds paper_, lilliefors_;
   ReportRow row_;
   std::array<ReportRow, MaxRows> rows_{};
   std::size_t rows_used_ = 0;
