@@ -111,6 +111,18 @@ def main(out_path):
         for method in ["table", "approx"]:
             d, p = lilliefors(x, dist="norm", pvalmethod=method)
             add(f"lilliefors:{kind}:{method}", [seed, n], [d, p])
+    # Two-sample tests: equal and unequal sizes, every alternative, exact and asymptotic.
+    for seed, n1, n2, shift in [(31, 5, 5, 0.0), (32, 6, 8, 0.5), (33, 10, 10, 0.3), (34, 7, 13, 0.0),
+                                (35, 50, 60, 0.2), (36, 100, 100, 0.1), (37, 200, 150, 0.0), (38, 40, 25, 1.0),
+                                (39, 1000, 900, 0.05), (40, 3, 1, 0.0)]:
+        x = vdt_random.PhiloxStream(seed).normal_double(n1)
+        y = vdt_random.PhiloxStream(seed, 1).normal_double(n2) + shift
+        for alt in ["two-sided", "less", "greater"]:
+            for method in ["auto", "exact", "asymp"]:
+                r = stats.ks_2samp(x, y, alternative=alt, method=method)
+                add(f"ks_2samp:{alt}:{method}", [seed, n1, n2, shift],
+                    [r.statistic, r.pvalue, r.statistic_location, int(r.statistic_sign)])
+
     # The Table I report on synthetic paths (report_paths() is mirrored in tests/stats).
     paths = 400
     vlm, gt = report_paths(paths)

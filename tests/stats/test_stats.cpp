@@ -15,6 +15,7 @@
 #include "alloc_counter.hpp"
 #include "vdt/core/random.hpp"
 #include "vdt/stats.hpp"
+#include "vdt/stats/ks_2samp.hpp"
 
 namespace {
 
@@ -76,6 +77,7 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
   //    sf 5.55e-4 differs by 6e-16, 1.1e-12 relative).
   //  - ks_1samp: the statistic exactly up to 4 ulp (the same sorted sample and cdf), the p-value
   //    with its distribution's tolerance.
+  //  - ks_2samp: 1e-12 (see there).
   //  - lilliefors: 1e-12; the same table, the same interpolation formulas in the same order, and
   //    D from the same standardisation (numpy's pairwise mean differs from ours in the last bit).
   //    Dallal-Wilkinson p-values: max(1e-12, 5e-15 |ln p|), see below.
@@ -120,6 +122,28 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       if ((func == "kstwo_cdf" || func == "kstwo_sf") && large) tol = 1e-10;
       if (func == "kstwo_sf") abs_floor = 4e-15;
       key = func + (large ? " n>140" : " n<=140");
+    } else if (func.rfind("ks_2samp:", 0) == 0) {
+      std::vector<std::string> parts;
+      std::stringstream ps(func);
+      for (std::string p; std::getline(ps, p, ':');) parts.push_back(p);
+      const auto seed = static_cast<std::uint64_t>(std::stoull(args[0]));
+      const auto n1 = static_cast<std::size_t>(std::stoul(args[1])), n2 = static_cast<std::size_t>(std::stoul(args[2]));
+      const double shift = unhex(args[3]);
+      std::vector<double> x(n1), y(n2), scratch(vdt::stats::ks_2samp_scratch_size(n1, n2));
+      vdt::PhiloxStream(seed).fill_normal(x.data(), n1);
+      vdt::PhiloxStream(seed, 1).fill_normal(y.data(), n2);
+      for (double& v : y) v += shift;
+      const auto r = vdt::stats::ks_2samp(x.data(), n1, y.data(), n2, alternative(parts[1]), method(parts[2]),
+                                          scratch.data());
+      REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
+      got = {r->statistic, r->pvalue, r->statistic_location};
+      CHECK_MESSAGE(r->statistic_sign == std::stoi(want[3]), line);
+      want.pop_back();
+      key = "ks_2samp";
+      // Exact lattice recursions in the same order as scipy; the one-sided unequal-size count
+      // uses binomials (scipy's special.binom vs our product) in an alternating sum. 1e-12
+      // (measured: 1.3e-13).
+      tol = 1e-12;
     } else if (func.rfind("lilliefors:", 0) == 0) {
       std::vector<std::string> parts;
       std::stringstream ps(func);
@@ -317,6 +341,25 @@ TEST_CASE("the decision rule and bad input") {
   CHECK(ks_normal_fitted(one, 1, 1).status().code() == vdt::Errc::invalid_argument);
   std::vector<double> big(300, 0.5);
   CHECK(ks_1samp(big.data(), big.size(), ndtr_cdf).status().code() == vdt::Errc::capacity_exceeded);
+}
+
+TEST_CASE("ks_2samp: closed forms and bad input") {
+  using namespace vdt::stats;
+  // Disjoint samples of 3 and 3: D = 1, exact two-sided p = 2 / binom(6, 3) = 0.1.
+  const double a[] = {1, 2, 3}, b[] = {4, 5, 6};
+  const auto r = ks_2samp(a, 3, b, 3);
+  REQUIRE(r.has_value());
+  CHECK(r->statistic == 1.0);
+  CHECK(r->pvalue == doctest::Approx(0.1).epsilon(1e-15));
+  CHECK(r->exact);
+  const auto same = ks_2samp(a, 3, a, 3);
+  CHECK(same->pvalue == 1.0);
+  CHECK(ks_2samp(a, 3, b, 0).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_2samp(a, 3, b, 3, Alternative::two_sided, KsMethod::approx).status().code() == vdt::Errc::invalid_argument);
+  const double nan_b[] = {4, NAN};
+  CHECK(ks_2samp(a, 3, nan_b, 2).status().code() == vdt::Errc::not_finite);
+  std::vector<double> big(400, 1.0);
+  CHECK(ks_2samp(big.data(), big.size(), big.data(), big.size()).status().code() == vdt::Errc::capacity_exceeded);
 }
 
 TEST_CASE("a per-path test (n = 6) allocates nothing") {
