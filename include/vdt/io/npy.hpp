@@ -16,6 +16,7 @@
 
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/detail/text_cursor.hpp"
 #include "vdt/io/tensor.hpp"
 
 namespace vdt::io {
@@ -24,20 +25,9 @@ inline constexpr std::size_t kNpyMaxHeader = 10000;  // numpy's _MAX_HEADER_SIZE
 
 namespace detail {
 
-class NpyHeaderParser {
+class NpyHeaderParser : public vdt::detail::TextCursor {
  public:
-  NpyHeaderParser(const char* s, std::size_t n) noexcept : s_(s), n_(n) {}
-  void skip_ws() noexcept {
-    while (i_ < n_ && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r')) ++i_;
-  }
-  bool eat(char c) noexcept {
-    skip_ws();
-    if (i_ < n_ && s_[i_] == c) {
-      ++i_;
-      return true;
-    }
-    return false;
-  }
+  NpyHeaderParser(const char* s, std::size_t n) noexcept : TextCursor(s, n, "npy header") {}
   bool eat_word(std::string_view w) noexcept {
     skip_ws();
     if (n_ - i_ >= w.size() && std::string_view(s_ + i_, w.size()) == w) {
@@ -69,35 +59,19 @@ class NpyHeaderParser {
   }
   Status integer(std::uint64_t& v) noexcept {
     skip_ws();
-    if (i_ < n_ && s_[i_] == '-') return error("negative dimension");
-    if (i_ >= n_ || s_[i_] < '0' || s_[i_] > '9') return error("expected a dimension");
-    if (s_[i_] == '0' && i_ + 1 < n_ && s_[i_ + 1] >= '0' && s_[i_ + 1] <= '9') {
-      return error("leading zero in a dimension");
-    }
-    v = 0;
-    while (i_ < n_ && s_[i_] >= '0' && s_[i_] <= '9') {
-      const auto d = static_cast<std::uint64_t>(s_[i_] - '0');
-      if (v > (UINT64_MAX - d) / 10) {
-        return Status(Errc::out_of_range, "npy header: a dimension overflows 64 bits at byte ", i_);
-      }
-      v = v * 10 + d;
-      ++i_;
+    if (peek('-')) return error("negative dimension");
+    switch (digits(v)) {
+      case Digits::none: return error("expected a dimension");
+      case Digits::leading_zero: return error("leading zero in a dimension");
+      case Digits::overflow: return out_of_range("a dimension overflows 64 bits");
+      case Digits::ok: break;
     }
     return Status::ok();
   }
-  bool at_end() noexcept {
+  bool only_space_left() noexcept {
     skip_ws();
-    return i_ >= n_;
+    return at_end();
   }
-  template <class... Args>
-  Status error(const Args&... args) const noexcept {
-    return Status(Errc::parse_error, "npy header: ", args..., " at byte ", i_);
-  }
-
- private:
-  const char* s_;
-  std::size_t n_;
-  std::size_t i_ = 0;
 };
 
 inline Status parse_npy_descr(std::string_view d, TensorInfo& t) noexcept {
@@ -227,7 +201,7 @@ inline Expected<TensorInfo> parse_npy(const void* bytes, std::size_t size) noexc
   if (!have_descr || !have_order || !have_shape) {
     return p.error("the header needs 'descr', 'fortran_order' and 'shape'");
   }
-  if (!p.at_end()) return p.error("unexpected text after the header dict");
+  if (!p.only_space_left()) return p.error("unexpected text after the header dict");
 
   std::uint64_t elems = 1;
   for (std::size_t d = 0; d < t.rank; ++d) {

@@ -26,6 +26,7 @@
 
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/detail/text_cursor.hpp"
 #include "vdt/io/tensor.hpp"
 
 namespace vdt::io {
@@ -76,22 +77,10 @@ inline std::size_t utf8_invalid_at(const unsigned char* s, std::size_t size) noe
 }
 
 // One pass over the header text. Every error names what was expected and the byte offset.
-class HeaderParser {
+class HeaderParser : public vdt::detail::TextCursor {
  public:
-  HeaderParser(const char* text, std::size_t size) noexcept : s_(text), n_(size) {}
+  HeaderParser(const char* text, std::size_t size) noexcept : TextCursor(text, size, "safetensors header") {}
 
-  std::size_t pos() const noexcept { return i_; }
-  void skip_ws() noexcept {
-    while (i_ < n_ && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r')) ++i_;
-  }
-  bool at_end() const noexcept { return i_ >= n_; }
-  bool peek(char c) const noexcept { return i_ < n_ && s_[i_] == c; }
-  bool eat(char c) noexcept {
-    skip_ws();
-    if (!peek(c)) return false;
-    ++i_;
-    return true;
-  }
   Status expect(char c, const char* where) noexcept {
     if (eat(c)) return Status::ok();
     return error("expected '", c, "' ", where);
@@ -131,37 +120,17 @@ class HeaderParser {
   Status integer(std::uint64_t& v, const char* what, std::string_view tensor) noexcept {
     skip_ws();
     if (peek('-')) return error("negative ", what, " in tensor '", tensor, "'");
-    if (i_ >= n_ || s_[i_] < '0' || s_[i_] > '9') {
-      return error("expected a non-negative integer as ", what, " in tensor '", tensor, "'");
-    }
-    if (s_[i_] == '0' && i_ + 1 < n_ && s_[i_ + 1] >= '0' && s_[i_ + 1] <= '9') {
-      return error("leading zero in ", what, " in tensor '", tensor, "'");
-    }
-    v = 0;
-    while (i_ < n_ && s_[i_] >= '0' && s_[i_] <= '9') {
-      const auto d = static_cast<std::uint64_t>(s_[i_] - '0');
-      if (v > (UINT64_MAX - d) / 10) {
-        return Status(Errc::out_of_range, "safetensors header: ", what, " in tensor '", tensor,
-                      "' overflows 64 bits at byte ", i_);
-      }
-      v = v * 10 + d;
-      ++i_;
+    switch (digits(v)) {
+      case Digits::none: return error("expected a non-negative integer as ", what, " in tensor '", tensor, "'");
+      case Digits::leading_zero: return error("leading zero in ", what, " in tensor '", tensor, "'");
+      case Digits::overflow: return out_of_range(what, " in tensor '", tensor, "' overflows 64 bits");
+      case Digits::ok: break;
     }
     if (i_ < n_ && (s_[i_] == '.' || s_[i_] == 'e' || s_[i_] == 'E')) {
       return error("non-integer ", what, " in tensor '", tensor, "'");
     }
     return Status::ok();
   }
-
-  template <class... Args>
-  Status error(const Args&... args) const noexcept {
-    return Status(Errc::parse_error, "safetensors header: ", args..., " at byte ", i_);
-  }
-
- private:
-  const char* s_;
-  std::size_t n_;
-  std::size_t i_ = 0;
 };
 
 // Equality of two stored JSON string contents after decoding.
