@@ -331,6 +331,8 @@ TEST_CASE("the decision rule and bad input") {
   CHECK_FALSE(normality_not_rejected(0.049, 0.05));
   auto ndtr_cdf = [](double v) { return ndtr(v); };
   CHECK(ks_1samp(static_cast<const double*>(nullptr), 0, ndtr_cdf).status().code() == vdt::Errc::invalid_argument);
+  const float fnan[] = {0.1f, NAN};
+  CHECK(ks_1samp(fnan, 2, ndtr_cdf).status().code() == vdt::Errc::not_finite);
   const double bad[] = {0.1, NAN, 0.3};
   const auto r = ks_1samp(bad, 3, ndtr_cdf);
   CHECK(r.status().code() == vdt::Errc::not_finite);
@@ -341,6 +343,26 @@ TEST_CASE("the decision rule and bad input") {
   CHECK(ks_normal_fitted(one, 1, 1).status().code() == vdt::Errc::invalid_argument);
   std::vector<double> big(300, 0.5);
   CHECK(ks_1samp(big.data(), big.size(), ndtr_cdf).status().code() == vdt::Errc::capacity_exceeded);
+}
+
+TEST_CASE("float samples give the results of their exact double values") {
+  using namespace vdt::stats;
+  float xf[40];
+  double xd[40];
+  vdt::PhiloxStream(77).fill_normal(xf, 40);
+  for (int i = 0; i < 40; ++i) xd[i] = static_cast<double>(xf[i]);
+  auto cdf = [](double v) { return ndtr(v); };
+  CHECK(ks_1samp(xf, 40, cdf)->pvalue == ks_1samp(xd, 40, cdf)->pvalue);
+  CHECK(lilliefors(xf, 40)->pvalue == lilliefors(xd, 40)->pvalue);
+  CHECK(ks_normal_fitted(xf, 40, 0)->statistic == ks_normal_fitted(xd, 40, 0)->statistic);
+  CHECK(ks_2samp(xf, 20, xf + 20, 20)->pvalue == ks_2samp(xd, 20, xd + 20, 20)->pvalue);
+  ResidualReport<6> rf, rd;
+  float zf[12] = {};
+  double zd[12] = {};
+  REQUIRE(rf.add_path(xf, 12, zf, 12).is_ok());
+  REQUIRE(rd.add_path(xd, 12, zd, 12).is_ok());
+  CHECK(rf.totals().lilliefors.pass_both == rd.totals().lilliefors.pass_both);
+  CHECK(rf.residual_mean() == rd.residual_mean());
 }
 
 TEST_CASE("ks_2samp: closed forms and bad input") {

@@ -9,6 +9,8 @@
 // sample (ddof explicit), then the plain Kolmogorov distribution. It is far too lenient at small
 // n (size ~0.01-0.03 % at 5 %); use lilliefors for the correct test.
 //
+// Samples may be float or double; every computation runs in double (float widens exactly).
+//
 // H0 is "the sample comes from the distribution". The decision is normality_not_rejected(p,
 // alpha), true when p >= alpha: consistent with normal, not proof of it.
 #pragma once
@@ -16,6 +18,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
+#include <type_traits>
 
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
@@ -42,13 +45,15 @@ constexpr bool normality_not_rejected(double pvalue, double alpha) noexcept { re
 inline constexpr std::size_t kKsStackSamples = 256;
 
 namespace detail {
-inline Status check_sample(const double* x, std::size_t n, std::size_t min_n, const char* test) noexcept {
+template <class T>
+Status check_sample(const T* x, std::size_t n, std::size_t min_n, const char* test) noexcept {
+  static_assert(std::is_floating_point_v<T>, "samples are float or double");
   if (x == nullptr || n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
   if (n < min_n) {
     return Status(Errc::invalid_argument, test, ": needs at least ", min_n, " observations, got ", n);
   }
   for (std::size_t i = 0; i < n; ++i) {
-    if (!std::isfinite(x[i])) return Status(Errc::not_finite, test, ": sample[", i, "] is ", x[i]);
+    if (!std::isfinite(x[i])) return Status(Errc::not_finite, test, ": sample[", i, "] is ", static_cast<double>(x[i]));
   }
   return Status::ok();
 }
@@ -96,14 +101,15 @@ KsResult ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative a
   return r;
 }
 // Copies x into scratch (or `local`, kKsStackSamples doubles, when scratch is null) and sorts it.
-inline Expected<const double*> sorted_copy(const double* x, std::size_t n, double* scratch, double* local,
-                                           const char* test) noexcept {
+template <class T>
+Expected<const double*> sorted_copy(const T* x, std::size_t n, double* scratch, double* local,
+                                    const char* test) noexcept {
   if (scratch == nullptr && n > kKsStackSamples) {
     return Status(Errc::capacity_exceeded, test, ": ", n, " observations need a scratch buffer (the stack holds ",
                   kKsStackSamples, ")");
   }
   double* buf = scratch != nullptr ? scratch : local;
-  std::copy(x, x + n, buf);
+  for (std::size_t i = 0; i < n; ++i) buf[i] = static_cast<double>(x[i]);  // float samples widen exactly
   std::sort(buf, buf + n);
   return static_cast<const double*>(buf);
 }
@@ -112,8 +118,8 @@ inline Expected<const double*> sorted_copy(const double* x, std::size_t n, doubl
 // One-sample KS test of x[0..n) against `cdf` (a callable double -> double). The sample is
 // copied and sorted into `scratch` (n doubles) or, when scratch is null and n <= 256, on the
 // stack; it never allocates.
-template <class Cdf>
-Expected<KsResult> ks_1samp(const double* x, std::size_t n, Cdf&& cdf,
+template <class T, class Cdf>
+Expected<KsResult> ks_1samp(const T* x, std::size_t n, Cdf&& cdf,
                             Alternative alt = Alternative::two_sided,
                             KsMethod method = KsMethod::automatic, double* scratch = nullptr) noexcept {
   VDT_TRY(detail::check_sample(x, n, 1, "ks_1samp"));
@@ -129,13 +135,14 @@ Expected<KsResult> ks_1samp(const double* x, std::size_t n, Cdf&& cdf,
 struct MeanStd {
   double mean, std;
 };
-inline Expected<MeanStd> mean_std(const double* x, std::size_t n, int ddof) noexcept {
+template <class T>
+Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof) noexcept {
   VDT_TRY(detail::check_sample(x, n, static_cast<std::size_t>(ddof) + 1, "mean_std"));
   double mean = 0;
-  for (std::size_t i = 0; i < n; ++i) mean += x[i];
+  for (std::size_t i = 0; i < n; ++i) mean += static_cast<double>(x[i]);
   mean /= static_cast<double>(n);
   double ss = 0;
-  for (std::size_t i = 0; i < n; ++i) ss += (x[i] - mean) * (x[i] - mean);
+  for (std::size_t i = 0; i < n; ++i) ss += (static_cast<double>(x[i]) - mean) * (static_cast<double>(x[i]) - mean);
   const double sd = std::sqrt(ss / (static_cast<double>(n) - ddof));
   if (!(sd > 0)) return Status(Errc::invalid_argument, "mean_std: the sample has zero spread");
   return MeanStd{mean, sd};
@@ -143,7 +150,8 @@ inline Expected<MeanStd> mean_std(const double* x, std::size_t n, int ddof) noex
 
 // The paper's check: KS against N(mean, std^2) fitted to the same sample, plain Kolmogorov-
 // Smirnov p-value (kstwo for 'exact'). Kept for reproducing Table I; it hardly ever rejects.
-inline Expected<KsResult> ks_normal_fitted(const double* x, std::size_t n, int ddof,
+template <class T>
+Expected<KsResult> ks_normal_fitted(const T* x, std::size_t n, int ddof,
                                            KsMethod method = KsMethod::automatic,
                                            double* scratch = nullptr) noexcept {
   VDT_ASSIGN_OR_RETURN(const MeanStd ms, mean_std(x, n, ddof));

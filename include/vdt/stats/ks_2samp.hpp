@@ -119,7 +119,8 @@ inline double ks2_count_paths_outside(long m, long n, long g, long h, double* b)
 
 // Two-sample KS test of x[0..n1) against y[0..n2). scratch: ks_2samp_scratch_size(n1, n2)
 // doubles, or null for small samples (see ks_2samp_scratch_size).
-inline Expected<Ks2Result> ks_2samp(const double* x, std::size_t n1, const double* y, std::size_t n2,
+template <class T>
+Expected<Ks2Result> ks_2samp(const T* x, std::size_t n1, const T* y, std::size_t n2,
                                     Alternative alt = Alternative::two_sided,
                                     KsMethod method = KsMethod::automatic, double* scratch = nullptr) noexcept {
   VDT_TRY(detail::check_sample(x, n1, 1, "ks_2samp (first sample)"));
@@ -137,8 +138,8 @@ inline Expected<Ks2Result> ks_2samp(const double* x, std::size_t n1, const doubl
   double* s1 = scratch != nullptr ? scratch : local;
   double* s2 = s1 + n1;
   double* work = s2 + n2;
-  std::copy(x, x + n1, s1);
-  std::copy(y, y + n2, s2);
+  for (std::size_t i = 0; i < n1; ++i) s1[i] = static_cast<double>(x[i]);
+  for (std::size_t i = 0; i < n2; ++i) s2[i] = static_cast<double>(y[i]);
   std::sort(s1, s1 + n1);
   std::sort(s2, s2 + n2);
   const double d1 = static_cast<double>(n1), d2 = static_cast<double>(n2);

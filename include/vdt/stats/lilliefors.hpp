@@ -72,7 +72,8 @@ struct LillieforsResult {
 };
 
 // The Lilliefors normality test of x[0..n), n >= 4. ddof 1 is statsmodels' (sample std).
-inline Expected<LillieforsResult> lilliefors(const double* x, std::size_t n, int ddof = 1,
+template <class T>
+Expected<LillieforsResult> lilliefors(const T* x, std::size_t n, int ddof = 1,
                                              LillieforsPvalue method = LillieforsPvalue::table,
                                              double* scratch = nullptr) noexcept {
   VDT_TRY(detail::check_sample(x, n, 4, "lilliefors"));

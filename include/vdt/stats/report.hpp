@@ -71,8 +71,10 @@ class ResidualReport {
     lilliefors_ = bounds(critical_d([this](double d) { return lilliefors_pvalue(d); }));
   }
 
-  // One path: vlm and gt hold `count` doubles each, Waypoints rows of (x, y), row-major.
-  Status add_path(const double* vlm, std::size_t vlm_count, const double* gt, std::size_t gt_count) noexcept {
+  // One path: vlm and gt hold `count` values each (float or double), Waypoints rows of (x, y),
+  // row-major. The residual is formed in double.
+  template <class T>
+  Status add_path(const T* vlm, std::size_t vlm_count, const T* gt, std::size_t gt_count) noexcept {
     if (vlm_count != static_cast<std::size_t>(kDim) || gt_count != static_cast<std::size_t>(kDim)) {
       return Status(Errc::shape_mismatch, "residual report: path ", row_.paths, " has ", vlm_count,
                     " VLM and ", gt_count, " ground-truth values, expected ", kDim, " (", Waypoints,
@@ -80,7 +82,7 @@ class ResidualReport {
     }
     Vector r;
     for (int i = 0; i < kDim; ++i) {
-      r(i) = vlm[i] - gt[i];
+      r(i) = static_cast<double>(vlm[i]) - static_cast<double>(gt[i]);
       if (!std::isfinite(r(i))) {
         return Status(Errc::not_finite, "residual report: path ", row_.paths, " waypoint ", i / 2,
                       i % 2 == 0 ? " x" : " y", " is not finite");
