@@ -196,7 +196,7 @@ int main(int argc, char** argv) {
   const char *vlm_path = nullptr, *gt_path = nullptr, *sigma_out = nullptr;
   std::vector<std::size_t> sizes;
   double alpha = 0.05;
-  for (int i = 1; i < argc; ++i) {
+  for (int i = 1; i < argc; i += 2) {  // every flag but --help takes a value
     const std::string_view a = argv[i];
     const char* v = i + 1 < argc ? argv[i + 1] : nullptr;
     if (a == "--help" || a == "-h") {
@@ -226,7 +226,6 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "vdt_ks_report: unknown argument '%s' (see --help)\n", argv[i]);
       return 2;
     }
-    ++i;
   }
   if (vlm_path == nullptr || gt_path == nullptr) {
     std::fputs(kHelp, stderr);

@@ -43,7 +43,7 @@ int main(int argc, char** argv) {
   double loc = 0, scale = 1, alpha = 0.05;
   int ddof = -1;
   std::string alt = "two-sided", method = "auto", fit;
-  for (int i = 1; i < argc; ++i) {
+  for (int i = 1; i < argc; i += 2) {  // every flag but --help takes a value
     const std::string_view a = argv[i];
     const char* v = i + 1 < argc ? argv[i + 1] : nullptr;
     if (a == "--help" || a == "-h") {
@@ -66,7 +66,6 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "vdt_ks_test: unknown or incomplete argument '%s' (see --help)\n", argv[i]);
       return 2;
     }
-    ++i;
   }
   using namespace vdt::stats;
   const Alternative alternative = alt == "less" ? Alternative::less : alt == "greater" ? Alternative::greater : Alternative::two_sided;
