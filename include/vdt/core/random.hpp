@@ -26,9 +26,11 @@
 // (exact), because libm and numpy's SIMD kernels differ in the last bit. Their exact operation
 // order is written out below and mirrored in tools/vdt_random.py.
 //
-// Bit-exactness needs IEEE double arithmetic without excess precision (any x86-64, AArch64 or
+// Bit-exactness needs IEEE double arithmetic without excess precision (x86-64, AArch64 or a
 // soft-float target; not x87) and no -ffast-math. FMA contraction cannot creep in: every product
-// that feeds an addition passes through detail::round_here, whatever -ffp-contract says.
+// that feeds an addition passes through detail::round_here, whatever -ffp-contract says. Tested
+// on x86-64 with GCC and clang, with and without -march=native -ffp-contract=fast; other
+// architectures follow from IEEE 754 but are not yet tested here.
 #pragma once
 
 #include <array>
