@@ -15,6 +15,20 @@
 
 namespace vdt::detail {
 
+// Writes v in decimal through put(const char*, std::size_t), most significant digit first.
+template <class Put>
+void put_decimal(Put& put, unsigned long long v) noexcept {
+  char digits[20];
+  std::size_t n = 0;
+  do {
+    digits[n++] = static_cast<char>('0' + static_cast<int>(v % 10U));
+    v /= 10U;
+  } while (v != 0U);
+  char out[20];
+  for (std::size_t i = 0; i < n; ++i) out[i] = digits[n - 1 - i];
+  put(out, n);
+}
+
 // Appends text to a caller-owned char buffer of `capacity` bytes and keeps it NUL-terminated.
 // When the text does not fit, it is cut and ends with "..." so a reader sees the truncation.
 class FixedWriter {
@@ -44,13 +58,8 @@ class FixedWriter {
     len_ = cap_ - 1;
   }
   void put_unsigned(unsigned long long v) noexcept {
-    char digits[20];
-    int n = 0;
-    do {
-      digits[n++] = static_cast<char>('0' + static_cast<int>(v % 10U));
-      v /= 10U;
-    } while (v != 0U);
-    while (n > 0) put(digits[--n]);
+    auto sink = [this](const char* p, std::size_t n) { put(std::string_view(p, n)); };
+    put_decimal(sink, v);
   }
   void put_signed(long long v) noexcept {
     if (v < 0) {

@@ -16,6 +16,7 @@
 
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/detail/format.hpp"
 #include "vdt/detail/text_cursor.hpp"
 #include "vdt/io/tensor.hpp"
 
@@ -254,16 +255,6 @@ inline Status npy_descr(const TensorInfo& t, char out[4]) noexcept {
 template <class Put>
 void put_npy_dict(Put& put, const char descr[4], const TensorInfo& t) noexcept {
   auto text = [&](std::string_view s) { put(s.data(), s.size()); };
-  auto digits = [&](std::uint64_t v) {
-    char d[20];
-    std::size_t n = 0;
-    do {
-      d[n++] = static_cast<char>('0' + static_cast<int>(v % 10U));
-      v /= 10U;
-    } while (v != 0U);
-    for (std::size_t i = n; i-- > 0;) put(&d[i], 1);
-    return n;
-  };
   text("{'descr': '");
   text(descr);
   text("', 'fortran_order': ");
@@ -271,7 +262,7 @@ void put_npy_dict(Put& put, const char descr[4], const TensorInfo& t) noexcept {
   text(", 'shape': (");
   for (std::size_t d = 0; d < t.rank; ++d) {
     if (d > 0) text(", ");
-    digits(t.shape[d]);
+    vdt::detail::put_decimal(put, t.shape[d]);
   }
   if (t.rank == 1) text(",");
   text("), }");

@@ -26,6 +26,7 @@
 
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/detail/format.hpp"
 #include "vdt/detail/text_cursor.hpp"
 #include "vdt/io/tensor.hpp"
 
@@ -484,19 +485,6 @@ void put_text(Put& put, std::string_view s) noexcept {
   put(s.data(), s.size());
 }
 
-template <class Put>
-void put_u64(Put& put, std::uint64_t v) noexcept {
-  char digits[20];
-  std::size_t n = 0;
-  do {
-    digits[n++] = static_cast<char>('0' + static_cast<int>(v % 10U));
-    v /= 10U;
-  } while (v != 0U);
-  char out[20];
-  for (std::size_t i = 0; i < n; ++i) out[i] = digits[n - 1 - i];
-  put(out, n);
-}
-
 // The reference order: descending dtype alignment (vdt's DType enumerators follow the
 // reference's Dtype order), then ascending name.
 inline bool write_before(const TensorInfo& a, const TensorInfo& b) noexcept {
@@ -551,13 +539,13 @@ void put_header(Put& put, const TensorInfo* t, std::size_t n, const MetadataEntr
     put_text(put, "\",\"shape\":[");
     for (std::size_t d = 0; d < next->rank; ++d) {
       if (d > 0) put_text(put, ",");
-      put_u64(put, next->shape[d]);
+      vdt::detail::put_decimal(put, next->shape[d]);
     }
     put_text(put, "],\"data_offsets\":[");
-    put_u64(put, offset);
+    vdt::detail::put_decimal(put, offset);
     put_text(put, ",");
     offset += next->nbytes;
-    put_u64(put, offset);
+    vdt::detail::put_decimal(put, offset);
     put_text(put, "]}");
     prev = next;
   }
