@@ -13,6 +13,7 @@ option(VDT_BUILD_EXAMPLES "Build the example programs" ${PROJECT_IS_TOP_LEVEL})
 option(VDT_BUILD_BENCHMARKS "Build the Catch2 benchmarks" ${PROJECT_IS_TOP_LEVEL})
 option(VDT_INSTALL "Generate the install rules" ${PROJECT_IS_TOP_LEVEL})
 option(VDT_BUILD_FUZZERS "Build the libFuzzer targets (clang only)" OFF)
+option(VDT_HEADER_CHECK "Test that every public header compiles alone (C++17/20, with and without exceptions)" ON)
 option(VDT_WARNINGS_AS_ERRORS "Treat warnings in vdt's own targets as errors" OFF)
 
 # Reuse the parent's Eigen target when there is one (Sophus/frugally-deep do the same).

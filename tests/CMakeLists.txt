@@ -91,8 +91,10 @@ add_test(NAME examples.demo COMMAND vdt_demo --quick)
 set_tests_properties(examples.demo PROPERTIES LABELS "examples;demo")
 
 # ---- headers and packaging ------------------------------------------------------------------------
-include(VdtHeaderCheck)
-vdt_add_header_check()
+if(VDT_HEADER_CHECK)
+  include(VdtHeaderCheck)
+  vdt_add_header_check()
+endif()
 
 set(VDT_CONSUMER_DIR "${CMAKE_CURRENT_BINARY_DIR}/consumer")
 add_test(NAME package.install
