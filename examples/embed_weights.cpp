@@ -47,14 +47,8 @@ std::string cpp_literal(const std::string& bytes) {
 }
 
 std::string decoded_name(const vdt::io::TensorInfo& t) {
-  if (!t.name_escaped) return std::string(t.name);
-  std::string out;
-  std::size_t i = 0;
-  unsigned char buf[4];
-  while (i < t.name.size()) {
-    const std::size_t n = vdt::io::detail::json_next_bytes(t.name, i, buf);
-    out.append(reinterpret_cast<const char*>(buf), n);
-  }
+  std::string out(t.name.size(), '\0');  // decoding never lengthens a JSON string body
+  out.resize(t.decoded_name(out.data(), out.size()));
   return out;
 }
 

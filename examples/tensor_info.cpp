@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstring>
 #include <limits>
+#include <string>
 #include <string_view>
 #include <vector>
 
@@ -59,27 +60,23 @@ void print_name(const vdt::io::TensorInfo& t, bool json) {
     std::fwrite(t.name.data(), 1, t.name.size(), stdout);
     return;
   }
-  std::size_t i = 0;
-  unsigned char buf[4];
-  while (i < t.name.size()) {
-    const std::size_t n = vdt::io::detail::json_next_bytes(t.name, i, buf);
-    std::fwrite(buf, 1, n, stdout);
-  }
+  std::string decoded(t.name.size(), '\0');  // decoding never lengthens a JSON string body
+  std::fwrite(decoded.data(), 1, t.decoded_name(decoded.data(), decoded.size()), stdout);
 }
 
-void print_shape(const vdt::io::TensorInfo& t, bool json) {
-  std::printf(json ? "[" : "(");
+void print_json_shape(const vdt::io::TensorInfo& t) {
+  std::printf("[");
   for (std::size_t d = 0; d < t.rank; ++d) {
     std::printf("%s%llu", d > 0 ? ", " : "", static_cast<unsigned long long>(t.shape[d]));
   }
-  std::printf(json ? "]" : (t.rank == 1 ? ",)" : ")"));
+  std::printf("]");
 }
 
-void print_number(double v, bool json) {
+void print_json_number(double v) {
   if (std::isfinite(v)) {
     std::printf("%.7g", v);
   } else {
-    std::printf(json ? "null" : "-");
+    std::printf("null");
   }
 }
 
@@ -173,13 +170,13 @@ int main(int argc, char** argv) {
       std::printf("%s{\"name\": \"", k > 0 ? ", " : "");
       print_name(t, true);
       std::printf("\", \"dtype\": \"%s\", \"shape\": ", vdt::io::dtype_name(t.dtype).data());
-      print_shape(t, true);
+      print_json_shape(t);
       std::printf(", \"min\": ");
-      print_number(s.min, true);
+      print_json_number(s.min);
       std::printf(", \"max\": ");
-      print_number(s.max, true);
+      print_json_number(s.max);
       std::printf(", \"mean\": ");
-      print_number(s.mean, true);
+      print_json_number(s.mean);
       std::printf(", \"non_finite\": %llu}", static_cast<unsigned long long>(s.non_finite));
     } else {
       char shape[64];

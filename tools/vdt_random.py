@@ -223,8 +223,7 @@ def check_kat(path):
         ctr = np.array([int(x, 16) for x in f[2:6]], dtype=np.uint32)
         key = np.array([int(x, 16) for x in f[6:8]], dtype=np.uint32)
         want = [int(x, 16) for x in f[8:12]]
-        got = [int(v) for v in philox4x32(ctr[None, :], key)[0]] if rounds == 10 else \
-              [int(v) for v in philox4x32(ctr[None, :], key, rounds)[0]]
+        got = [int(v) for v in philox4x32(ctr[None, :], key, rounds)[0]]
         if got != want:
             print(f"kat mismatch: {line.strip()} -> {[hex(g) for g in got]}", file=sys.stderr)
             return 1

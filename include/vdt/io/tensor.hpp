@@ -206,6 +206,9 @@ struct TensorInfo {
   // fly, so nothing is copied).
   bool name_equals(std::string_view key, std::string_view prefix = {}) const noexcept;
   bool name_starts_with(std::string_view prefix) const noexcept;
+  // Writes the decoded name into out (not NUL-terminated) and returns its length; writes
+  // nothing past capacity, so a return value above capacity means it was cut.
+  std::size_t decoded_name(char* out, std::size_t capacity) const noexcept;
 
   // The bytes as T without copying: only when the dtype is T's, the byte order is the host's,
   // the order is C (or rank <= 1) and the pointer is aligned for T. Otherwise nullptr: use
@@ -408,6 +411,19 @@ inline Status TensorInfo::check_finite() const noexcept {
   if (i == UINT64_MAX) return Status::ok();
   const double v = detail::load_as_double(bytes() + i * dtype_size(dtype), dtype, byte_order);
   return Status(Errc::not_finite, "tensor '", name, "' holds ", v, " at flat index ", i);
+}
+
+inline std::size_t TensorInfo::decoded_name(char* out, std::size_t capacity) const noexcept {
+  std::size_t k = 0, i = 0;
+  unsigned char buf[4];
+  while (i < name.size()) {
+    const std::size_t n = name_escaped ? detail::json_next_bytes(name, i, buf)
+                                       : (buf[0] = static_cast<unsigned char>(name[i++]), std::size_t{1});
+    for (std::size_t j = 0; j < n; ++j, ++k) {
+      if (k < capacity) out[k] = static_cast<char>(buf[j]);
+    }
+  }
+  return k;
 }
 
 inline bool TensorInfo::name_starts_with(std::string_view prefix) const noexcept {

@@ -135,14 +135,26 @@ Expected<KsResult> ks_1samp(const T* x, std::size_t n, Cdf&& cdf,
 struct MeanStd {
   double mean, std;
 };
+namespace detail {
+// The mean and the sum of squared deviations, in double, summed in order (two passes).
+struct MeanSs {
+  double mean, ss;
+};
 template <class T>
-Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof) noexcept {
-  VDT_TRY(detail::check_sample(x, n, static_cast<std::size_t>(ddof) + 1, "mean_std"));
+MeanSs mean_ss(const T* x, std::size_t n) noexcept {
   double mean = 0;
   for (std::size_t i = 0; i < n; ++i) mean += static_cast<double>(x[i]);
   mean /= static_cast<double>(n);
   double ss = 0;
   for (std::size_t i = 0; i < n; ++i) ss += (static_cast<double>(x[i]) - mean) * (static_cast<double>(x[i]) - mean);
+  return {mean, ss};
+}
+}  // namespace detail
+
+template <class T>
+Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof) noexcept {
+  VDT_TRY(detail::check_sample(x, n, static_cast<std::size_t>(ddof) + 1, "mean_std"));
+  const auto [mean, ss] = detail::mean_ss(x, n);
   const double sd = std::sqrt(ss / (static_cast<double>(n) - ddof));
   if (!(sd > 0)) return Status(Errc::invalid_argument, "mean_std: the sample has zero spread");
   return MeanStd{mean, sd};

@@ -93,11 +93,7 @@ class ResidualReport {
       double v[Waypoints];
       for (int w = 0; w < Waypoints; ++w) v[w] = r(2 * w + c);
       // The same mean and sum of squares as mean_std(), shared by both tests.
-      double mean = 0;
-      for (double e : v) mean += e;
-      mean /= Waypoints;
-      double ss = 0;
-      for (double e : v) ss += (e - mean) * (e - mean);
+      const auto [mean, ss] = detail::mean_ss(v, Waypoints);
       const double sd_paper = std::sqrt(ss / (Waypoints - config_.paper_ddof));
       const double sd_lil = std::sqrt(ss / (Waypoints - config_.lilliefors_ddof));
       if (!(sd_paper > 0) || !(sd_lil > 0)) {  // zero spread: not testable
