@@ -5,4 +5,5 @@
 #include "vdt/core/expected.hpp"
 #include "vdt/core/philox.hpp"
 #include "vdt/core/random.hpp"
+#include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"

@@ -3,5 +3,6 @@
 
 #include "vdt/config.hpp"
 #include "vdt/core.hpp"
+#include "vdt/diffusion.hpp"
 #include "vdt/io.hpp"
 #include "vdt/stats.hpp"

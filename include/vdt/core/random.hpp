@@ -61,10 +61,11 @@ constexpr double uniform_double_open0(std::uint64_t u) noexcept {
 
 namespace detail {
 
-// Returns v unchanged, but as a value the compiler must have materialised: a multiply whose
+// Returns v (float or double) unchanged, but as a value the compiler must have materialised: a multiply whose
 // result passes through here can no longer be fused with the add that consumes it (GCC fuses by
 // default on FMA targets, and clang's -ffp-contract=fast ignores `#pragma clang fp contract`).
-inline double round_here(double v) noexcept {
+template <class T>
+inline T round_here(T v) noexcept {
 #if defined(__GNUC__) && (defined(__x86_64__) || (defined(__i386__) && defined(__SSE2_MATH__)))
   __asm__("" : "+x"(v));
 #elif defined(__GNUC__) && defined(__aarch64__)
@@ -72,7 +73,7 @@ inline double round_here(double v) noexcept {
 #elif defined(__GNUC__)
   __asm__("" : "+m"(v));
 #else
-  volatile double materialised = v;
+  volatile T materialised = v;
   v = materialised;
 #endif
   return v;

@@ -1,0 +1,301 @@
+// vdt/diffusion/ddim.hpp - diffusers' DDIMScheduler (Song et al. 2020), VP form.
+//
+// The config has diffusers' field names and defaults, and set_timesteps/step/add_noise/
+// get_velocity follow scheduling_ddim.py (reference/schedulers-and-ks.md §1). Every scalar
+// coefficient is computed in Scalar from the float32 alphas_cumprod table; for Scalar = float this
+// is diffusers' float32 operation sequence, so a float run equals a torch float32 run bit for bit
+// when the compiler does not contract a * b + c into an FMA (the default on x86-64 without
+// -mfma/-march=native; pass -ffp-contract=off otherwise). For double the same formulas run in
+// double (diffusers would round the coefficients to float32 first).
+//
+// The prev_timestep quirk: diffusers' step() always takes prev = t - T // n, whatever the spacing,
+// so with linspace or trailing spacing a step does not land on the next scheduled timestep
+// (diffusers issues #12633, #11347; not fixed upstream). That is the default here, so results
+// match diffusers. With prev_timestep_from_schedule = true, step() goes to the next entry of
+// timesteps() and trailing spacing no longer appends the stray -1 timestep.
+//
+//   vdt::diffusion::Ddim<float> ddim;                       // diffusers' defaults
+//   VDT_TRY(ddim.set_timesteps(10));
+//   for (int t : ddim.timesteps()) {
+//     model(x, t, eps);
+//     VDT_TRY(ddim.step(eps, t, x, x, x0));                 // prev_sample may alias sample
+//   }
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <type_traits>
+
+#include "vdt/core/expected.hpp"
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+#include "vdt/diffusion/betas.hpp"
+#include "vdt/diffusion/options.hpp"
+#include "vdt/diffusion/thresholding.hpp"
+#include "vdt/diffusion/timesteps.hpp"
+
+namespace vdt::diffusion {
+
+struct DdimConfig : BetaConfig {
+  bool clip_sample = true;
+  double clip_sample_range = 1.0;
+  bool set_alpha_to_one = true;
+  int steps_offset = 0;
+  PredictionType prediction_type = PredictionType::epsilon;
+  bool thresholding = false;
+  double dynamic_thresholding_ratio = 0.995;
+  double sample_max_value = 1.0;
+  TimestepSpacing timestep_spacing = TimestepSpacing::leading;
+  // Not a diffusers field: false reproduces diffusers' prev = t - T // n (see the file comment).
+  bool prev_timestep_from_schedule = false;
+};
+
+// The optional arguments of DDIMScheduler.step().
+template <class Scalar>
+struct DdimStepOptions {
+  Scalar eta = 0;                          // 0: deterministic DDIM, 1: DDPM-like variance
+  bool use_clipped_model_output = false;   // re-derive epsilon from the clipped x0
+  Span<const Scalar> variance_noise{};     // z for eta > 0 (diffusers' variance_noise)
+  std::size_t batch_size = 1;              // thresholding works per batch item
+};
+
+template <class Scalar, int MaxSteps = 1000, int MaxTrainTimesteps = 1000>
+class Ddim {
+  static_assert(std::is_floating_point_v<Scalar>, "Ddim<Scalar>: Scalar is float or double");
+  static_assert(MaxSteps >= 1, "Ddim needs room for at least one inference step");
+
+ public:
+  using scalar_type = Scalar;
+  using Config = DdimConfig;
+  static constexpr int order = 1;
+  static constexpr Scalar init_noise_sigma = 1;
+  // The reverse loop (reverse.hpp) lends step_at() this many scratch values per sample element.
+  static constexpr std::size_t workspace_per_element = 2;
+
+  // diffusers' default config when it fits the capacity; otherwise call configure().
+  Ddim() noexcept {
+    if constexpr (MaxTrainTimesteps >= 1000) (void)configure(DdimConfig{});
+  }
+
+  Status configure(const DdimConfig& config) noexcept {
+    num_inference_steps_ = 0;
+    num_timesteps_ = 0;
+    if (!(config.clip_sample_range > 0)) {
+      return Status(Errc::invalid_argument, "clip_sample_range must be positive, got ", config.clip_sample_range);
+    }
+    if (config.thresholding && !(config.dynamic_thresholding_ratio >= 0 && config.dynamic_thresholding_ratio <= 1)) {
+      return Status(Errc::invalid_argument, "dynamic_thresholding_ratio must be in [0, 1], got ",
+                    config.dynamic_thresholding_ratio);
+    }
+    VDT_TRY(schedule_.configure(config));
+    config_ = config;
+    final_alpha_cumprod_ = config.set_alpha_to_one ? 1.0f : schedule_.alphas_cumprod[0];
+    return {};
+  }
+
+  const DdimConfig& config() const noexcept { return config_; }
+  const TrainSchedule<MaxTrainTimesteps>& schedule() const noexcept { return schedule_; }
+  Span<const float> alphas_cumprod() const noexcept {
+    return {schedule_.alphas_cumprod.data(), static_cast<std::size_t>(schedule_.num_train_timesteps)};
+  }
+  float final_alpha_cumprod() const noexcept { return final_alpha_cumprod_; }
+  int num_inference_steps() const noexcept { return num_inference_steps_; }
+  // The scheduled timesteps, descending. With diffusers' trailing spacing this can hold
+  // num_inference_steps + 1 entries, the last being -1 (which indexes alphas_cumprod[T - 1]).
+  Span<const int> timesteps() const noexcept { return {timesteps_.data(), static_cast<std::size_t>(num_timesteps_)}; }
+
+  Status set_timesteps(int num_inference_steps) noexcept {
+    const int T = schedule_.num_train_timesteps;
+    const int n = num_inference_steps;
+    if (T == 0) return Status(Errc::invalid_argument, "Ddim: configure() has not succeeded");
+    if (n < 1) return Status(Errc::invalid_argument, "num_inference_steps must be positive, got ", n);
+    if (n > T) {
+      return Status(Errc::out_of_range, "num_inference_steps (", n, ") cannot be larger than num_train_timesteps (", T,
+                    ")");
+    }
+    if (n > MaxSteps) {
+      return Status(Errc::capacity_exceeded, "num_inference_steps ", n, " exceeds the capacity ", MaxSteps,
+                    " (the MaxSteps template argument)");
+    }
+    int count = n;
+    switch (config_.timestep_spacing) {
+      case TimestepSpacing::linspace:
+        for (int i = 0; i < n; ++i) {
+          timesteps_[at(n - 1 - i)] = static_cast<int>(numpy::round(numpy::linspace_at(0, T - 1, n, i)));
+        }
+        break;
+      case TimestepSpacing::leading:
+        for (int i = 0; i < n; ++i) timesteps_[at(n - 1 - i)] = i * (T / n) + config_.steps_offset;
+        break;
+      case TimestepSpacing::trailing: {
+        const double ratio = static_cast<double>(T) / n;
+        count = numpy::arange_size(T, 0, -ratio);
+        if (config_.prev_timestep_from_schedule && count > n) count = n;  // drop the stray -1
+        for (int i = 0; i < count; ++i) {
+          timesteps_[at(i)] = static_cast<int>(numpy::round(numpy::arange_at(T, -ratio, i))) - 1;
+        }
+        break;
+      }
+    }
+    num_inference_steps_ = n;
+    num_timesteps_ = count;
+    return {};
+  }
+
+  // diffusers' _get_variance(t, prev), in Scalar.
+  Scalar get_variance(int timestep, int prev_timestep) const noexcept {
+    const Scalar a_t = alpha_at(timestep);
+    const Scalar a_prev = prev_timestep >= 0 ? alpha_at(prev_timestep) : static_cast<Scalar>(final_alpha_cumprod_);
+    const Scalar b_t = 1 - a_t, b_prev = 1 - a_prev;
+    return (b_prev / b_t) * (1 - a_t / a_prev);
+  }
+
+  // The timestep step(t) goes to: t - T // n (diffusers), or the next scheduled one.
+  Expected<int> prev_timestep(int timestep) const noexcept {
+    if (!config_.prev_timestep_from_schedule) return timestep - schedule_.num_train_timesteps / num_inference_steps_;
+    for (int i = 0; i < num_timesteps_; ++i) {
+      if (timesteps_[at(i)] == timestep) return i + 1 < num_timesteps_ ? timesteps_[at(i + 1)] : -1;
+    }
+    return Status(Errc::out_of_range, "timestep ", timestep, " is not in the schedule");
+  }
+
+  // DDIMScheduler.step: one reverse step from `timestep`. Writes prev_sample (may alias sample or
+  // model_output) and pred_original_sample (x0 after clipping or thresholding; must not alias).
+  Status step(Span<const Scalar> model_output, int timestep, Span<const Scalar> sample, Span<Scalar> prev_sample,
+              Span<Scalar> pred_original_sample, const DdimStepOptions<Scalar>& options = {}) const noexcept {
+    const std::size_t n = sample.size();
+    VDT_TRY(check_size(model_output.size(), n, "model_output", "sample"));
+    VDT_TRY(check_size(prev_sample.size(), n, "prev_sample", "sample"));
+    VDT_TRY(check_size(pred_original_sample.size(), n, "pred_original_sample", "sample"));
+    if (num_inference_steps_ == 0) return Status(Errc::invalid_argument, "Ddim: call set_timesteps() before step()");
+    const int T = schedule_.num_train_timesteps;
+    if (timestep < -T || timestep >= T) {
+      return Status(Errc::out_of_range, "timestep ", timestep, " is outside [0, ", T, ")");
+    }
+    if (overlaps(pred_original_sample, sample) || overlaps(pred_original_sample, model_output)) {
+      return Status(Errc::invalid_argument, "pred_original_sample must not alias sample or model_output");
+    }
+    if (options.eta > 0) {
+      if (options.variance_noise.empty()) {
+        return Status(Errc::invalid_argument, "eta > 0 needs variance_noise (draw it from a noise source)");
+      }
+      VDT_TRY(check_size(options.variance_noise.size(), n, "variance_noise", "sample"));
+      VDT_TRY(check_finite(options.variance_noise, "variance_noise"));
+    }
+    VDT_TRY(check_finite(model_output, "model_output"));
+    VDT_TRY(check_finite(sample, "sample"));
+    VDT_ASSIGN_OR_RETURN(const int prev, prev_timestep(timestep));
+
+    const Scalar a_t = alpha_at(timestep);
+    const Scalar a_prev = prev >= 0 ? alpha_at(prev) : static_cast<Scalar>(final_alpha_cumprod_);
+    const Scalar b_t = 1 - a_t;
+    const Scalar sqrt_a = std::sqrt(a_t), sqrt_b = std::sqrt(b_t);
+    const PredictionType kind = config_.prediction_type;
+
+    // 1. The predicted x0.
+    Scalar* x0 = pred_original_sample.data();
+    for (std::size_t i = 0; i < n; ++i) {
+      const Scalar x = sample[i], out = model_output[i];
+      x0[i] = kind == PredictionType::epsilon ? (x - sqrt_b * out) / sqrt_a
+              : kind == PredictionType::sample ? out
+                                               : sqrt_a * x - sqrt_b * out;
+    }
+    // 2. Thresholding, or else clipping.
+    if (config_.thresholding) {
+      VDT_TRY(dynamic_threshold(pred_original_sample, options.batch_size, config_.dynamic_thresholding_ratio,
+                                config_.sample_max_value));
+    } else if (config_.clip_sample) {
+      const auto r = static_cast<Scalar>(config_.clip_sample_range);
+      for (std::size_t i = 0; i < n; ++i) x0[i] = std::fmin(std::fmax(x0[i], -r), r);
+    }
+    // 3. The variance, the direction to x_t and x_{t-1} (eq. 12 of the DDIM paper).
+    const Scalar variance = (((1 - a_prev) / b_t) * (1 - a_t / a_prev));
+    const Scalar std_dev = options.eta * std::sqrt(variance);
+    const Scalar dir_coef = std::sqrt(1 - a_prev - std_dev * std_dev);
+    const Scalar sqrt_a_prev = std::sqrt(a_prev);
+    for (std::size_t i = 0; i < n; ++i) {
+      const Scalar x = sample[i], out = model_output[i];
+      Scalar eps = kind == PredictionType::epsilon ? out
+                   : kind == PredictionType::sample ? (x - sqrt_a * out) / sqrt_b
+                                                    : sqrt_a * out + sqrt_b * x;
+      if (options.use_clipped_model_output) eps = (x - sqrt_a * x0[i]) / sqrt_b;
+      Scalar prev_x = sqrt_a_prev * x0[i] + dir_coef * eps;
+      if (options.eta > 0) prev_x = prev_x + std_dev * options.variance_noise[i];
+      prev_sample[i] = prev_x;
+    }
+    return {};
+  }
+
+  // add_noise(x0, noise, t) = sqrt(acp[t]) x0 + sqrt(1 - acp[t]) noise; out may alias either input.
+  Status add_noise(Span<const Scalar> original_samples, Span<const Scalar> noise, int timestep,
+                   Span<Scalar> out) const noexcept {
+    VDT_TRY(check_size(noise.size(), original_samples.size(), "noise", "original_samples"));
+    VDT_TRY(check_size(out.size(), original_samples.size(), "out", "original_samples"));
+    VDT_TRY(check_timestep(timestep));
+    const Scalar a = alpha_at(timestep);
+    const Scalar sa = std::sqrt(a), sb = std::sqrt(1 - a);
+    for (std::size_t i = 0; i < out.size(); ++i) out[i] = sa * original_samples[i] + sb * noise[i];
+    return {};
+  }
+
+  // get_velocity(x, noise, t) = sqrt(acp[t]) noise - sqrt(1 - acp[t]) x, the v_prediction target.
+  Status get_velocity(Span<const Scalar> sample, Span<const Scalar> noise, int timestep,
+                      Span<Scalar> out) const noexcept {
+    VDT_TRY(check_size(noise.size(), sample.size(), "noise", "sample"));
+    VDT_TRY(check_size(out.size(), sample.size(), "out", "sample"));
+    VDT_TRY(check_timestep(timestep));
+    const Scalar a = alpha_at(timestep);
+    const Scalar sa = std::sqrt(a), sb = std::sqrt(1 - a);
+    for (std::size_t i = 0; i < out.size(); ++i) out[i] = sa * noise[i] - sb * sample[i];
+    return {};
+  }
+
+  // ---- the reverse loop's interface (reverse.hpp) ----
+  int num_steps() const noexcept { return num_timesteps_; }
+  void begin(int /*first_step*/) noexcept {}  // DDIM keeps no state between steps
+  Scalar model_time(int i) const noexcept { return static_cast<Scalar>(timesteps_[at(i)]); }
+  // Step i of the schedule in place; workspace holds 2 n values (x0 and the variance noise).
+  template <class Noise>
+  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Span<Scalar> workspace, Noise& noise,
+                 Scalar eta) const noexcept {
+    const std::size_t n = sample.size();
+    if (workspace.size() < workspace_per_element * n) {
+      return Status(Errc::capacity_exceeded, "Ddim loop workspace has ", workspace.size(), " values, needs ",
+                    workspace_per_element * n);
+    }
+    DdimStepOptions<Scalar> options;
+    options.eta = eta;
+    if (eta > 0) {
+      VDT_TRY(noise.fill(workspace.subspan(n, n)));
+      options.variance_noise = workspace.subspan(n, n);
+    }
+    return step(model_output, timesteps_[at(i)], sample, sample, workspace.subspan(0, n), options);
+  }
+
+ private:
+  static constexpr std::size_t at(int i) noexcept { return static_cast<std::size_t>(i); }
+  // alphas_cumprod[t] with Python's negative indexing (the trailing -1 reads entry T - 1).
+  Scalar alpha_at(int t) const noexcept {
+    return static_cast<Scalar>(schedule_.alphas_cumprod[at(t < 0 ? t + schedule_.num_train_timesteps : t)]);
+  }
+  Status check_timestep(int t) const noexcept {
+    if (t >= 0 && t < schedule_.num_train_timesteps) return {};
+    return Status(Errc::out_of_range, "timestep ", t, " is outside [0, ", schedule_.num_train_timesteps, ")");
+  }
+  template <class A, class B>
+  static bool overlaps(Span<A> a, Span<B> b) noexcept {
+    const auto* a0 = reinterpret_cast<const char*>(a.data());
+    const auto* b0 = reinterpret_cast<const char*>(b.data());
+    return a.size() > 0 && b.size() > 0 && a0 < b0 + b.size() * sizeof(B) && b0 < a0 + a.size() * sizeof(A);
+  }
+
+  DdimConfig config_{};
+  TrainSchedule<MaxTrainTimesteps> schedule_{};
+  float final_alpha_cumprod_ = 1.0f;
+  std::array<int, MaxSteps + 1> timesteps_{};  // + 1: diffusers' trailing spacing may add -1
+  int num_inference_steps_ = 0;
+  int num_timesteps_ = 0;
+};
+
+}  // namespace vdt::diffusion

@@ -1,0 +1,289 @@
+// vdt/diffusion/dpm_solver.hpp - diffusers' DPMSolverMultistepScheduler, algorithm dpmsolver++
+// (Lu et al. 2022), orders 1 and 2, VP form.
+//
+// Config fields, defaults, timesteps, sigmas and the step logic follow
+// scheduling_dpmsolver_multistep.py (reference/schedulers-and-ks.md §2.1-§2.3). The tables are
+// float32 as there: sigmas are the VE sigmas sqrt((1 - acp) / acp) rounded to float32, and with
+// zero-SNR betas the last alphas_cumprod is patched to 2^-24. The update coefficients are
+// computed in Scalar from those float32 sigmas, in diffusers' operation order (which runs them in
+// float32 even for double samples; vdt keeps double samples in double).
+//   first order  x_t = (s_t / s_s) x - a_t (e^-h - 1) D
+//   2M midpoint  ... - 1/2 a_t (e^-h - 1) D1,   heun  ... + a_t ((e^-h - 1) / h + 1) D1
+// with D = x0 (data prediction), D1 = (m0 - m1) / r0, lambda = log a - log s, h = lambda_t - lambda_s.
+// Not provided: the dpmsolver / sde variants, order 3, Karras/exponential/beta/Lu sigmas (the
+// ExponentialIntegrator has Karras and log-uniform sigmas in VE form) and variance_type.
+//
+//   vdt::diffusion::DpmSolverMultistep<float, 12> dpm;     // history for a 6x2 path
+//   VDT_TRY(dpm.set_timesteps(10));
+//   for (int t : dpm.timesteps()) { model(x, t, eps); VDT_TRY(dpm.step(eps, t, x, x)); }
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <type_traits>
+
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+#include "vdt/diffusion/betas.hpp"
+#include "vdt/diffusion/options.hpp"
+#include "vdt/diffusion/thresholding.hpp"
+#include "vdt/diffusion/timesteps.hpp"
+
+namespace vdt::diffusion {
+
+struct DpmSolverMultistepConfig : BetaConfig {
+  int solver_order = 2;  // 1 or 2
+  PredictionType prediction_type = PredictionType::epsilon;
+  bool thresholding = false;
+  double dynamic_thresholding_ratio = 0.995;
+  double sample_max_value = 1.0;
+  SolverType solver_type = SolverType::midpoint;
+  bool lower_order_final = true;
+  bool euler_at_final = false;
+  FinalSigmas final_sigmas_type = FinalSigmas::zero;
+  double lambda_min_clipped = -INFINITY;
+  TimestepSpacing timestep_spacing = TimestepSpacing::linspace;
+  int steps_offset = 0;
+};
+
+template <class Scalar, std::size_t MaxSampleSize, int MaxSteps = 1000, int MaxTrainTimesteps = 1000>
+class DpmSolverMultistep {
+  static_assert(std::is_floating_point_v<Scalar>, "DpmSolverMultistep<Scalar>: Scalar is float or double");
+  static_assert(MaxSampleSize >= 1, "DpmSolverMultistep needs room for the model-output history");
+  static_assert(MaxSteps >= 1, "DpmSolverMultistep needs room for at least one inference step");
+
+ public:
+  using scalar_type = Scalar;
+  using Config = DpmSolverMultistepConfig;
+  static constexpr std::size_t workspace_per_element = 0;
+
+  DpmSolverMultistep() noexcept {
+    if constexpr (MaxTrainTimesteps >= 1000) (void)configure(DpmSolverMultistepConfig{});
+  }
+
+  Status configure(const DpmSolverMultistepConfig& config) noexcept {
+    num_steps_ = 0;
+    if (config.solver_order != 1 && config.solver_order != 2) {
+      return Status(Errc::unsupported, "solver_order ", config.solver_order, " (orders 1 and 2 are provided)");
+    }
+    if (config.thresholding && !(config.dynamic_thresholding_ratio >= 0 && config.dynamic_thresholding_ratio <= 1)) {
+      return Status(Errc::invalid_argument, "dynamic_thresholding_ratio must be in [0, 1], got ",
+                    config.dynamic_thresholding_ratio);
+    }
+    VDT_TRY(schedule_.configure(config));
+    if (config.rescale_betas_zero_snr) {
+      schedule_.alphas_cumprod[at(schedule_.num_train_timesteps - 1)] = 0x1p-24f;  // avoid an infinite sigma
+    }
+    config_ = config;
+    return {};
+  }
+
+  const DpmSolverMultistepConfig& config() const noexcept { return config_; }
+  const TrainSchedule<MaxTrainTimesteps>& schedule() const noexcept { return schedule_; }
+  int num_inference_steps() const noexcept { return num_steps_; }
+  Span<const int> timesteps() const noexcept { return {timesteps_.data(), at(num_steps_)}; }
+  // num_inference_steps + 1 VE sigmas, the last one 0 or sigma_min (final_sigmas_type).
+  Span<const float> sigmas() const noexcept { return {sigmas_.data(), at(num_steps_ + (num_steps_ > 0 ? 1 : 0))}; }
+  int step_index() const noexcept { return step_index_; }
+  void set_begin_index(int begin_index) noexcept { begin_index_ = begin_index; }
+
+  Status set_timesteps(int num_inference_steps) noexcept {
+    const int T = schedule_.num_train_timesteps;
+    const int n = num_inference_steps;
+    if (T == 0) return Status(Errc::invalid_argument, "DpmSolverMultistep: configure() has not succeeded");
+    if (n < 1) return Status(Errc::invalid_argument, "num_inference_steps must be positive, got ", n);
+    if (n > T) {
+      return Status(Errc::out_of_range, "num_inference_steps (", n, ") cannot be larger than num_train_timesteps (", T,
+                    ")");
+    }
+    // lambda_min_clipped: drop the trailing timesteps whose log-SNR is below it.
+    int clipped = 0;
+    for (int t = 0; t < T; ++t) clipped += lambda_f32(t) < config_.lambda_min_clipped ? 1 : 0;
+    const int last = T - clipped;
+    int count = n;
+    switch (config_.timestep_spacing) {
+      case TimestepSpacing::linspace:
+        for (int k = 0; k < n && k < MaxSteps; ++k) {
+          timesteps_[at(k)] = static_cast<int>(numpy::round(numpy::linspace_at(0, last - 1, n + 1, n - k)));
+        }
+        break;
+      case TimestepSpacing::leading:
+        for (int k = 0; k < n && k < MaxSteps; ++k) timesteps_[at(k)] = (n - k) * (last / (n + 1)) + config_.steps_offset;
+        break;
+      case TimestepSpacing::trailing: {
+        const double ratio = static_cast<double>(T) / n;
+        count = numpy::arange_size(last, 0, -ratio);
+        for (int k = 0; k < count && k < MaxSteps; ++k) {
+          timesteps_[at(k)] = static_cast<int>(numpy::round(numpy::arange_at(last, -ratio, k))) - 1;
+        }
+        break;
+      }
+    }
+    if (count > MaxSteps) {
+      return Status(Errc::capacity_exceeded, "num_inference_steps ", count, " exceeds the capacity ", MaxSteps,
+                    " (the MaxSteps template argument)");
+    }
+    for (int k = 0; k < count; ++k) {
+      const int t = timesteps_[at(k)];
+      if (t >= T) return Status(Errc::out_of_range, "timestep ", t, " (steps_offset too large) is outside [0, ", T, ")");
+      sigmas_[at(k)] = ve_sigma(t < 0 ? 0 : t);  // np.interp clamps below the first grid point
+    }
+    sigmas_[at(count)] = config_.final_sigmas_type == FinalSigmas::zero ? 0.0f : ve_sigma(0);
+    num_steps_ = count;
+    step_index_ = -1;
+    begin_index_ = -1;
+    lower_order_nums_ = 0;
+    return {};
+  }
+
+  // DPMSolverMultistepScheduler.step: writes prev_sample (may alias sample or model_output).
+  Status step(Span<const Scalar> model_output, int timestep, Span<const Scalar> sample, Span<Scalar> prev_sample,
+              std::size_t batch_size = 1) noexcept {
+    const std::size_t n = sample.size();
+    VDT_TRY(check_size(model_output.size(), n, "model_output", "sample"));
+    VDT_TRY(check_size(prev_sample.size(), n, "prev_sample", "sample"));
+    if (n > MaxSampleSize) {
+      return Status(Errc::capacity_exceeded, "sample has ", n, " elements, the history holds ", MaxSampleSize,
+                    " (the MaxSampleSize template argument)");
+    }
+    if (num_steps_ == 0) return Status(Errc::invalid_argument, "DpmSolverMultistep: call set_timesteps() before step()");
+    VDT_TRY(check_finite(model_output, "model_output"));
+    VDT_TRY(check_finite(sample, "sample"));
+    if (config_.thresholding && (batch_size == 0 || n % batch_size != 0)) {
+      return Status(Errc::shape_mismatch, "thresholding: ", n, " elements do not split into ", batch_size,
+                    " batch items");
+    }
+    if (step_index_ < 0) init_step_index(timestep);
+    if (step_index_ >= num_steps_) {
+      return Status(Errc::out_of_range, "step ", step_index_, " is past the last of ", num_steps_, " steps");
+    }
+    const int i = step_index_, N = num_steps_;
+    const bool lower_order_final =
+        i == N - 1 && (config_.euler_at_final || (config_.lower_order_final && N < 15) ||
+                       config_.final_sigmas_type == FinalSigmas::zero);
+    const bool lower_order_second = i == N - 2 && config_.lower_order_final && N < 15;
+
+    // convert_model_output: the data prediction x0, into the newer history slot.
+    newest_ ^= 1;
+    Scalar* m0 = history(newest_);
+    const Scalar* m1 = history(newest_ ^ 1);
+    Scalar alpha_s0, sigma_s0;
+    alpha_sigma(sigmas_[at(i)], alpha_s0, sigma_s0);
+    for (std::size_t k = 0; k < n; ++k) {
+      const Scalar x = sample[k], out = model_output[k];
+      m0[k] = config_.prediction_type == PredictionType::epsilon ? (x - sigma_s0 * out) / alpha_s0
+              : config_.prediction_type == PredictionType::sample ? out
+                                                                  : alpha_s0 * x - sigma_s0 * out;
+    }
+    if (config_.thresholding) {
+      VDT_TRY(dynamic_threshold(Span<Scalar>(m0, n), batch_size, config_.dynamic_thresholding_ratio,
+                                config_.sample_max_value));
+    }
+
+    Scalar alpha_t, sigma_t;
+    alpha_sigma(sigmas_[at(i + 1)], alpha_t, sigma_t);
+    const Scalar lambda_t = std::log(alpha_t) - std::log(sigma_t);
+    const Scalar lambda_s0 = std::log(alpha_s0) - std::log(sigma_s0);
+    const Scalar h = lambda_t - lambda_s0;
+    const Scalar ratio = sigma_t / sigma_s0;
+    const Scalar c0 = alpha_t * (std::exp(-h) - Scalar(1));
+    if (config_.solver_order == 1 || lower_order_nums_ < 1 || lower_order_final) {
+      for (std::size_t k = 0; k < n; ++k) prev_sample[k] = ratio * sample[k] - c0 * m0[k];
+    } else {
+      (void)lower_order_second;  // order 2 is the highest provided, so it changes nothing here
+      Scalar alpha_s1, sigma_s1;
+      alpha_sigma(sigmas_[at(i - 1)], alpha_s1, sigma_s1);
+      const Scalar lambda_s1 = std::log(alpha_s1) - std::log(sigma_s1);
+      const Scalar r0 = (lambda_s0 - lambda_s1) / h;
+      const Scalar inv_r0 = Scalar(1) / r0;
+      if (config_.solver_type == SolverType::midpoint) {
+        const Scalar c1 = Scalar(0.5) * c0;
+        for (std::size_t k = 0; k < n; ++k) {
+          const Scalar d1 = inv_r0 * (m0[k] - m1[k]);
+          prev_sample[k] = ratio * sample[k] - c0 * m0[k] - c1 * d1;
+        }
+      } else {
+        const Scalar c1 = alpha_t * ((std::exp(-h) - Scalar(1)) / h + Scalar(1));
+        for (std::size_t k = 0; k < n; ++k) {
+          const Scalar d1 = inv_r0 * (m0[k] - m1[k]);
+          prev_sample[k] = ratio * sample[k] - c0 * m0[k] + c1 * d1;
+        }
+      }
+    }
+    lower_order_nums_ = lower_order_nums_ + 1 < config_.solver_order ? lower_order_nums_ + 1 : config_.solver_order;
+    ++step_index_;
+    return {};
+  }
+
+  // add_noise(x0, noise, t) = alpha_t x0 + sigma_t noise at sigmas[index of t] (VP quantities).
+  Status add_noise(Span<const Scalar> original_samples, Span<const Scalar> noise, int timestep,
+                   Span<Scalar> out) const noexcept {
+    VDT_TRY(check_size(noise.size(), original_samples.size(), "noise", "original_samples"));
+    VDT_TRY(check_size(out.size(), original_samples.size(), "out", "original_samples"));
+    if (num_steps_ == 0) return Status(Errc::invalid_argument, "DpmSolverMultistep: call set_timesteps() first");
+    const int k = begin_index_ >= 0 ? begin_index_ : index_for_timestep(timestep);
+    Scalar alpha_t, sigma_t;
+    alpha_sigma(sigmas_[at(k)], alpha_t, sigma_t);
+    for (std::size_t e = 0; e < out.size(); ++e) out[e] = alpha_t * original_samples[e] + sigma_t * noise[e];
+    return {};
+  }
+
+  // ---- the reverse loop's interface (reverse.hpp) ----
+  int num_steps() const noexcept { return num_steps_; }
+  Scalar model_time(int i) const noexcept { return static_cast<Scalar>(timesteps_[at(i)]); }
+  void begin(int first_step) noexcept {
+    step_index_ = first_step;
+    lower_order_nums_ = 0;
+  }
+  template <class Noise>
+  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Span<Scalar> /*workspace*/,
+                 Noise& /*noise*/, Scalar /*eta*/) noexcept {
+    step_index_ = i;
+    return step(model_output, timesteps_[at(i)], sample, sample);
+  }
+
+ private:
+  static constexpr std::size_t at(int i) noexcept { return static_cast<std::size_t>(i); }
+  Scalar* history(int slot) noexcept { return history_.data() + static_cast<std::size_t>(slot) * MaxSampleSize; }
+
+  // sqrt((1 - acp) / acp) in float32, as diffusers' numpy line computes it.
+  float ve_sigma(int t) const noexcept {
+    const float a = schedule_.alphas_cumprod[at(t)];
+    return std::sqrt((1.0f - a) / a);
+  }
+  double lambda_f32(int t) const noexcept {
+    const float a = schedule_.alphas_cumprod[at(t)];
+    return static_cast<double>(std::log(std::sqrt(a)) - std::log(std::sqrt(1.0f - a)));
+  }
+  // _sigma_to_alpha_sigma_t: the VP alpha and sigma of a VE sigma.
+  static void alpha_sigma(float ve, Scalar& alpha, Scalar& sigma) noexcept {
+    const auto s = static_cast<Scalar>(ve);
+    alpha = Scalar(1) / std::sqrt(s * s + Scalar(1));
+    sigma = s * alpha;
+  }
+  // The second occurrence of t if it occurs twice, the last index if it does not occur.
+  int index_for_timestep(int t) const noexcept {
+    int first = -1;
+    for (int k = 0; k < num_steps_; ++k) {
+      if (timesteps_[at(k)] != t) continue;
+      if (first >= 0) return k;
+      first = k;
+    }
+    return first >= 0 ? first : num_steps_ - 1;
+  }
+  void init_step_index(int t) noexcept { step_index_ = begin_index_ >= 0 ? begin_index_ : index_for_timestep(t); }
+
+  DpmSolverMultistepConfig config_{};
+  TrainSchedule<MaxTrainTimesteps> schedule_{};
+  std::array<int, MaxSteps> timesteps_{};
+  std::array<float, MaxSteps + 1> sigmas_{};
+  std::array<Scalar, 2 * MaxSampleSize> history_{};  // the last two data predictions
+  int newest_ = 0;
+  int num_steps_ = 0;
+  int step_index_ = -1;
+  int begin_index_ = -1;
+  int lower_order_nums_ = 0;
+};
+
+}  // namespace vdt::diffusion

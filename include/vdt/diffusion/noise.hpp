@@ -1,0 +1,316 @@
+// vdt/diffusion/noise.hpp - noise sources: where the forward process and the stochastic steps
+// draw their noise from.
+//
+// A noise source is any type N with
+//   using scalar_type = float or double;
+//   vdt::Status fill(vdt::Span<scalar_type> out);   // fills every element of out, or says why not
+// checked by vdt::diffusion::is_noise_source_v<N> (and the NoiseSource concept in C++20).
+// The library's sources:
+//   GaussianNoise    standard normal from vdt's Philox stream (tools/vdt_random.py mirrors it)
+//   EmpiricalNoise   sigma_VLM: a fitted mean and full covariance of D-vectors (a path's stacked
+//                    residuals x0, y0, x1, y1, ...), sampled as mean + L z through the Cholesky
+//                    factor L of the covariance
+//   BootstrapNoise   resamples the observed residual vectors themselves, uniformly with replacement
+//   FixedNoise       replays a caller buffer, so a run can use exactly a PyTorch run's noise
+// EmpiricalNoise and BootstrapNoise draw whole D-vectors (out.size() must be a multiple of D) and
+// transform each one r by their Whitening, then multiply by target_sigma:
+//   none   r                           the residual distribution as fitted
+//   scale  (r - mean) / s, s^2 = trace(cov) / D      zero mean, average variance 1, shape kept
+//   full   L^-1 (r - mean)             identity covariance (for EmpiricalNoise this is N(0, I))
+// The paper's training noise is sigma_VLM "whitened and rescaled": Whitening::scale keeps the
+// residuals' correlation between waypoints, and target_sigma sets the overall size.
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <type_traits>
+#include <utility>
+
+#include "vdt/core/random.hpp"
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+
+namespace vdt::diffusion {
+
+template <class N, class = void>
+struct is_noise_source : std::false_type {};
+template <class N>
+struct is_noise_source<N, std::void_t<typename N::scalar_type>>
+    : std::bool_constant<std::is_floating_point_v<typename N::scalar_type> &&
+                         std::is_same_v<decltype(std::declval<N&>().fill(
+                                            std::declval<Span<typename N::scalar_type>>())),
+                                        Status>> {};
+template <class N>
+inline constexpr bool is_noise_source_v = is_noise_source<N>::value;
+
+#if defined(__cpp_concepts) && __cpp_concepts >= 201907L
+template <class N>
+concept NoiseSource = is_noise_source_v<N>;
+#endif
+
+// A readable compile-time check for templates that take a noise source.
+#define VDT_CHECK_NOISE_SOURCE(N)                                                                   \
+  static_assert(::vdt::diffusion::is_noise_source_v<N>,                                           \
+                "not a noise source: it needs `using scalar_type = float|double;` and "          \
+                "`vdt::Status fill(vdt::Span<scalar_type>)` (see vdt/diffusion/noise.hpp)")
+
+template <class Scalar>
+class GaussianNoise {
+ public:
+  using scalar_type = Scalar;
+  explicit GaussianNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : rng_(seed, stream) {}
+  Status fill(Span<Scalar> out) noexcept {
+    rng_.fill_normal(out.data(), out.size());
+    return {};
+  }
+  PhiloxStream& stream() noexcept { return rng_; }
+
+ private:
+  PhiloxStream rng_;
+};
+
+template <class Scalar>
+class FixedNoise {
+ public:
+  using scalar_type = Scalar;
+  explicit FixedNoise(Span<const Scalar> values = {}) noexcept : values_(values) {}
+  Status fill(Span<Scalar> out) noexcept {
+    if (out.size() > values_.size() - offset_) {
+      return Status(Errc::out_of_range, "FixedNoise exhausted: ", out.size(), " values requested at offset ", offset_,
+                    " of ", values_.size());
+    }
+    for (std::size_t i = 0; i < out.size(); ++i) out[i] = values_[offset_ + i];
+    offset_ += out.size();
+    return {};
+  }
+  void rewind() noexcept { offset_ = 0; }
+  std::size_t offset() const noexcept { return offset_; }
+
+ private:
+  Span<const Scalar> values_;
+  std::size_t offset_ = 0;
+};
+
+enum class Whitening { none, scale, full };
+
+namespace detail {
+
+// The fitted Gaussian shape shared by EmpiricalNoise and BootstrapNoise: mean, the lower Cholesky
+// factor L of the covariance (row-major), and the scale s = sqrt(trace / D).
+template <std::size_t D>
+struct ResidualShape {
+  std::array<double, D> mean{};
+  std::array<double, D * D> chol{};
+  double scale = 1;
+  bool has_chol = false;
+
+  // Cholesky-Banachiewicz on a symmetric positive-definite covariance, in double.
+  Status fit(Span<const double> m, Span<const double> cov, bool need_chol) noexcept {
+    has_chol = false;
+    if (m.size() != D) return Status(Errc::shape_mismatch, "mean has ", m.size(), " entries, expected ", D);
+    if (cov.size() != D * D) {
+      return Status(Errc::shape_mismatch, "covariance has ", cov.size(), " entries, expected ", D, "x", D);
+    }
+    double trace = 0;
+    for (std::size_t i = 0; i < D; ++i) {
+      if (!std::isfinite(m[i])) return Status(Errc::not_finite, "mean[", i, "] is ", m[i]);
+      mean[i] = m[i];
+      for (std::size_t j = 0; j < D; ++j) {
+        const double a = cov[i * D + j], b = cov[j * D + i];
+        if (!std::isfinite(a)) return Status(Errc::not_finite, "covariance[", i, ",", j, "] is ", a);
+        if (std::fabs(a - b) > 1e-12 * (std::fabs(a) + std::fabs(b))) {
+          return Status(Errc::invalid_argument, "covariance is not symmetric at [", i, ",", j, "]: ", a, " vs ", b);
+        }
+      }
+      trace += cov[i * D + i];
+    }
+    if (!(trace > 0)) return Status(Errc::invalid_argument, "covariance has trace ", trace, "; it must be positive");
+    scale = std::sqrt(trace / static_cast<double>(D));
+    if (!need_chol) return {};
+    for (std::size_t i = 0; i < D; ++i) {
+      for (std::size_t j = 0; j <= i; ++j) {
+        double s = cov[i * D + j];
+        for (std::size_t k = 0; k < j; ++k) s -= chol[i * D + k] * chol[j * D + k];
+        if (i == j) {
+          if (!(s > 0)) {
+            return Status(Errc::invalid_argument, "covariance is not positive definite: pivot ", i, " is ", s);
+          }
+          chol[i * D + i] = std::sqrt(s);
+        } else {
+          chol[i * D + j] = s / chol[j * D + j];
+        }
+      }
+      for (std::size_t j = i + 1; j < D; ++j) chol[i * D + j] = 0;
+    }
+    has_chol = true;
+    return {};
+  }
+
+  // r -> target * whiten(r), in place.
+  void transform(std::array<double, D>& r, Whitening w, double target) const noexcept {
+    if (w != Whitening::none) {
+      for (std::size_t i = 0; i < D; ++i) r[i] -= mean[i];
+    }
+    if (w == Whitening::scale) {
+      for (double& v : r) v /= scale;
+    } else if (w == Whitening::full) {
+      for (std::size_t i = 0; i < D; ++i) {  // forward substitution L y = r
+        double s = r[i];
+        for (std::size_t k = 0; k < i; ++k) s -= chol[i * D + k] * r[k];
+        r[i] = s / chol[i * D + i];
+      }
+    }
+    for (double& v : r) v *= target;
+  }
+};
+
+template <std::size_t D>
+Status check_multiple(std::size_t n) noexcept {
+  if (n % D == 0) return {};
+  return Status(Errc::shape_mismatch, "noise of ", n, " values is not a whole number of ", D, "-vectors");
+}
+
+}  // namespace detail
+
+template <class Scalar, std::size_t D>
+class EmpiricalNoise {
+  static_assert(D >= 1, "EmpiricalNoise<Scalar, D>: D is the dimension of one residual vector");
+
+ public:
+  using scalar_type = Scalar;
+  static constexpr std::size_t dimension = D;
+
+  explicit EmpiricalNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : rng_(seed, stream) {}
+
+  // sigma_VLM from its mean [D] and row-major covariance [D x D] (the stats report's output,
+  // `vdt_ks_report --sigma-out`). A covariance that is not symmetric positive definite is refused.
+  Status fit(Span<const double> mean, Span<const double> covariance) noexcept {
+    return shape_.fit(mean, covariance, /*need_chol=*/true);
+  }
+  void set_whitening(Whitening w, double target_sigma = 1.0) noexcept {
+    whitening_ = w;
+    target_sigma_ = target_sigma;
+  }
+  const std::array<double, D>& mean() const noexcept { return shape_.mean; }
+  // The lower Cholesky factor L (row-major): covariance = L L^T.
+  const std::array<double, D * D>& cholesky() const noexcept { return shape_.chol; }
+
+  Status fill(Span<Scalar> out) noexcept {
+    if (!shape_.has_chol) return Status(Errc::invalid_argument, "EmpiricalNoise: fit() has not succeeded");
+    VDT_TRY(detail::check_multiple<D>(out.size()));
+    std::array<double, D> z{}, r{};
+    for (std::size_t v = 0; v < out.size(); v += D) {
+      rng_.fill_normal(z.data(), D);
+      for (std::size_t i = 0; i < D; ++i) {
+        double s = shape_.mean[i];
+        for (std::size_t k = 0; k <= i; ++k) s += shape_.chol[i * D + k] * z[k];
+        r[i] = s;
+      }
+      shape_.transform(r, whitening_, target_sigma_);
+      for (std::size_t i = 0; i < D; ++i) out[v + i] = static_cast<Scalar>(r[i]);
+    }
+    return {};
+  }
+
+ private:
+  detail::ResidualShape<D> shape_{};
+  PhiloxStream rng_;
+  Whitening whitening_ = Whitening::none;
+  double target_sigma_ = 1.0;
+};
+
+template <class Scalar, std::size_t D>
+class BootstrapNoise {
+  static_assert(D >= 1, "BootstrapNoise<Scalar, D>: D is the dimension of one residual vector");
+
+ public:
+  using scalar_type = Scalar;
+  static constexpr std::size_t dimension = D;
+
+  explicit BootstrapNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : rng_(seed, stream) {}
+
+  // The observed residual vectors, row-major [count x D]; they are viewed, not copied. Their mean
+  // and covariance (divided by count - 1) are computed for the whitening.
+  Status fit(Span<const double> residuals) noexcept {
+    count_ = 0;
+    if (residuals.size() < 2 * D || residuals.size() % D != 0) {
+      return Status(Errc::shape_mismatch, "residuals have ", residuals.size(), " values; need at least two whole ", D,
+                    "-vectors");
+    }
+    VDT_TRY(check_residuals(residuals));
+    const std::size_t count = residuals.size() / D;
+    if (static_cast<std::uint64_t>(count) > 0xFFFFFFFFULL) return Status(Errc::capacity_exceeded, "more than 2^32 - 1 residual vectors");
+    std::array<double, D> mean{};
+    std::array<double, D * D> cov{};
+    for (std::size_t p = 0; p < count; ++p) {  // Welford, one vector at a time
+      const double w = 1.0 / static_cast<double>(p + 1);
+      std::array<double, D> delta{};
+      for (std::size_t i = 0; i < D; ++i) {
+        delta[i] = residuals[p * D + i] - mean[i];
+        mean[i] += delta[i] * w;
+      }
+      for (std::size_t i = 0; i < D; ++i) {
+        for (std::size_t j = 0; j < D; ++j) cov[i * D + j] += delta[i] * (residuals[p * D + j] - mean[j]);
+      }
+    }
+    for (std::size_t i = 0; i < D; ++i) {  // symmetrise the rounding and divide by count - 1
+      for (std::size_t j = 0; j < i; ++j) cov[i * D + j] = cov[j * D + i] = 0.5 * (cov[i * D + j] + cov[j * D + i]);
+    }
+    for (double& c : cov) c /= static_cast<double>(count - 1);
+    residuals_ = residuals;
+    count_ = count;
+    return shape_.fit(Span<const double>(mean), Span<const double>(cov), whitening_ == Whitening::full);
+  }
+  // Set before fit() when Whitening::full is wanted (it needs the Cholesky factor).
+  void set_whitening(Whitening w, double target_sigma = 1.0) noexcept {
+    whitening_ = w;
+    target_sigma_ = target_sigma;
+  }
+  const std::array<double, D>& mean() const noexcept { return shape_.mean; }
+
+  Status fill(Span<Scalar> out) noexcept {
+    if (count_ == 0) return Status(Errc::invalid_argument, "BootstrapNoise: fit() has not succeeded");
+    if (whitening_ == Whitening::full && !shape_.has_chol) {
+      return Status(Errc::invalid_argument, "BootstrapNoise: Whitening::full was set after fit(); fit again");
+    }
+    VDT_TRY(detail::check_multiple<D>(out.size()));
+    std::array<double, D> r{};
+    for (std::size_t v = 0; v < out.size(); v += D) {
+      const std::size_t p = uniform_index(count_);
+      for (std::size_t i = 0; i < D; ++i) r[i] = residuals_[p * D + i];
+      shape_.transform(r, whitening_, target_sigma_);
+      for (std::size_t i = 0; i < D; ++i) out[v + i] = static_cast<Scalar>(r[i]);
+    }
+    return {};
+  }
+
+ private:
+  static Status check_residuals(Span<const double> residuals) noexcept {
+    for (std::size_t i = 0; i < residuals.size(); ++i) {
+      if (!std::isfinite(residuals[i])) {
+        return Status(Errc::not_finite, "residual ", i / D, " component ", i % D, " is ", residuals[i]);
+      }
+    }
+    return {};
+  }
+  // Uniform in [0, n), n < 2^32, without modulo bias (Lemire's multiply-and-reject).
+  std::size_t uniform_index(std::size_t n) noexcept {
+    const auto bound = static_cast<std::uint32_t>(n);
+    const std::uint32_t threshold = static_cast<std::uint32_t>(0U - bound) % bound;
+    for (;;) {
+      const std::uint64_t m = std::uint64_t{rng_.next_u32()} * bound;
+      if (static_cast<std::uint32_t>(m) >= threshold) return static_cast<std::size_t>(m >> 32);
+    }
+  }
+
+  detail::ResidualShape<D> shape_{};
+  Span<const double> residuals_{};
+  std::size_t count_ = 0;
+  PhiloxStream rng_;
+  Whitening whitening_ = Whitening::none;
+  double target_sigma_ = 1.0;
+};
+
+}  // namespace vdt::diffusion
