@@ -143,6 +143,12 @@ target_include_directories(vdt_test_io_embedded PRIVATE "${VDT_EMBED_DIR}")
 target_compile_definitions(vdt_test_io_embedded PRIVATE VDT_EMBED_SOURCE="${VDT_EMBED_DIR}/py_written.safetensors")
 set_tests_properties(io_embedded PROPERTIES LABELS io)
 
+# ---- diffusion ------------------------------------------------------------------------------------
+vdt_add_python_test(diffusion.generate_reference LABELS diffusion FIXTURES_SETUP diffusion_reference
+  ARGS gen_diffusion_reference.py "${VDT_GENERATED_DIR}/diffusion_reference.txt")
+vdt_add_test_suite(diffusion diffusion/test_diffusion.cpp)
+set_tests_properties(diffusion PROPERTIES FIXTURES_REQUIRED diffusion_reference)
+
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
   ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")

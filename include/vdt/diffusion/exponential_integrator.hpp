@@ -51,9 +51,15 @@ class ExponentialIntegrator {
   }
   int order() const noexcept { return order_; }
 
-  // n + 1 sigmas: positive and strictly decreasing, the last one 0 or positive.
-  Status set_sigmas(Span<const Scalar> sigmas) noexcept {
+  // n + 1 sigmas: positive and strictly decreasing, the last one 0 or positive. model_times, if
+  // given (n values), is what the model is called with at each step instead of the sigma, e.g. the
+  // timesteps a VP-trained model expects.
+  Status set_sigmas(Span<const Scalar> sigmas, Span<const Scalar> model_times = {}) noexcept {
     num_steps_ = 0;
+    if (!model_times.empty() && model_times.size() + 1 != sigmas.size()) {
+      return Status(Errc::shape_mismatch, "model_times has ", model_times.size(), " entries for ", sigmas.size(),
+                    " sigmas; it needs one per step");
+    }
     if (sigmas.size() < 2) return Status(Errc::invalid_argument, "sigmas needs at least 2 entries, got ", sigmas.size());
     if (sigmas.size() > static_cast<std::size_t>(MaxSteps) + 1) {
       return Status(Errc::capacity_exceeded, sigmas.size() - 1, " steps exceed the capacity ", MaxSteps,
@@ -70,10 +76,10 @@ class ExponentialIntegrator {
                       " after ", sigmas[i - 1]);
       }
       sigmas_[i] = sigmas[i];
-      model_times_[i] = sigmas[i];
+      model_times_[i] = model_times.empty() || last ? sigmas[i] : model_times[i];
     }
     num_steps_ = static_cast<int>(sigmas.size()) - 1;
-    has_timesteps_ = false;
+    has_timesteps_ = !model_times.empty();
     return {};
   }
 
@@ -98,10 +104,8 @@ class ExponentialIntegrator {
       model_times_[i] = static_cast<Scalar>(t);
     }
     s[timesteps.size()] = final_sigma == FinalSigmas::zero ? Scalar(0) : ve_sigma(schedule, 0);
-    VDT_TRY(set_sigmas(Span<const Scalar>(s.data(), timesteps.size() + 1)));
-    for (std::size_t i = 0; i < timesteps.size(); ++i) model_times_[i] = static_cast<Scalar>(timesteps[i]);
-    has_timesteps_ = true;
-    return {};
+    return set_sigmas(Span<const Scalar>(s.data(), timesteps.size() + 1),
+                      Span<const Scalar>(model_times_.data(), timesteps.size()));
   }
 
   // k-diffusion get_sigmas_karras(n, sigma_min, sigma_max, rho) with a final 0.
