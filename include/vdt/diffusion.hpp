@@ -3,6 +3,7 @@
 #pragma once
 
 #include "vdt/diffusion/betas.hpp"
+#include "vdt/diffusion/config_fields.hpp"
 #include "vdt/diffusion/ddim.hpp"
 #include "vdt/diffusion/dpm_solver.hpp"
 #include "vdt/diffusion/exponential_integrator.hpp"

@@ -82,17 +82,7 @@ struct LoopSettings {
 template <class E>
 void set_enum(const std::string& value, E& out) {
   const vdt::Status st = vd::parse(value, out);
-  REQUIRE_MESSAGE(st.ok(), st.message());
-}
-
-bool apply_beta(vd::BetaConfig& c, const std::string& k, const std::string& v) {
-  if (k == "num_train_timesteps") c.num_train_timesteps = std::stoi(v);
-  else if (k == "beta_start") c.beta_start = std::stod(v);
-  else if (k == "beta_end") c.beta_end = std::stod(v);
-  else if (k == "beta_schedule") set_enum(v, c.beta_schedule);
-  else if (k == "rescale_betas_zero_snr") c.rescale_betas_zero_snr = v == "true";
-  else return false;
-  return true;
+  REQUIRE_MESSAGE(st.is_ok(), st.message());
 }
 
 bool apply_loop(LoopSettings& l, const std::string& k, const std::string& v) {
@@ -105,38 +95,6 @@ bool apply_loop(LoopSettings& l, const std::string& k, const std::string& v) {
   return true;
 }
 
-bool apply(vd::DdimConfig& c, const std::string& k, const std::string& v) {
-  if (k == "clip_sample") c.clip_sample = v == "true";
-  else if (k == "clip_sample_range") c.clip_sample_range = std::stod(v);
-  else if (k == "set_alpha_to_one") c.set_alpha_to_one = v == "true";
-  else if (k == "steps_offset") c.steps_offset = std::stoi(v);
-  else if (k == "prediction_type") set_enum(v, c.prediction_type);
-  else if (k == "thresholding") c.thresholding = v == "true";
-  else if (k == "dynamic_thresholding_ratio") c.dynamic_thresholding_ratio = std::stod(v);
-  else if (k == "sample_max_value") c.sample_max_value = std::stod(v);
-  else if (k == "timestep_spacing") set_enum(v, c.timestep_spacing);
-  else if (k == "prev_timestep_from_schedule") c.prev_timestep_from_schedule = v == "true";
-  else return apply_beta(c, k, v);
-  return true;
-}
-
-bool apply(vd::DpmSolverMultistepConfig& c, const std::string& k, const std::string& v) {
-  if (k == "solver_order") c.solver_order = std::stoi(v);
-  else if (k == "prediction_type") set_enum(v, c.prediction_type);
-  else if (k == "thresholding") c.thresholding = v == "true";
-  else if (k == "dynamic_thresholding_ratio") c.dynamic_thresholding_ratio = std::stod(v);
-  else if (k == "sample_max_value") c.sample_max_value = std::stod(v);
-  else if (k == "solver_type") set_enum(v, c.solver_type);
-  else if (k == "lower_order_final") c.lower_order_final = v == "true";
-  else if (k == "euler_at_final") c.euler_at_final = v == "true";
-  else if (k == "final_sigmas_type") set_enum(v, c.final_sigmas_type);
-  else if (k == "lambda_min_clipped") c.lambda_min_clipped = std::stod(v);
-  else if (k == "timestep_spacing") set_enum(v, c.timestep_spacing);
-  else if (k == "steps_offset") c.steps_offset = std::stoi(v);
-  else return apply_beta(c, k, v);
-  return true;
-}
-
 template <class Config>
 Config parse_config(const std::string& text, LoopSettings& loop, const std::vector<float>& trained) {
   Config c;
@@ -146,8 +104,9 @@ Config parse_config(const std::string& text, LoopSettings& loop, const std::vect
   for (std::string item; std::getline(in, item, ',');) {
     const auto eq = item.find('=');
     const std::string k = item.substr(0, eq), v = item.substr(eq + 1);
-    const bool known = apply_loop(loop, k, v) || apply(c, k, v);
-    REQUIRE_MESSAGE(known, "unknown key " << k);
+    if (apply_loop(loop, k, v)) continue;
+    const vdt::Status st = vd::set_field(c, k, v);  // the library's text-to-config path
+    REQUIRE_MESSAGE(st.is_ok(), st.message());
   }
   return c;
 }
@@ -197,13 +156,13 @@ double scaled_err(const std::vector<S>& got, const std::vector<double>& want) {
 template <class S>
 std::vector<S> run_ddim(const vd::DdimConfig& c, const LoopSettings& loop) {
   vd::Ddim<S> ddim;
-  REQUIRE(ddim.configure(c).ok());
-  REQUIRE(ddim.set_timesteps(loop.n).ok());
+  REQUIRE(ddim.configure(c).is_ok());
+  REQUIRE(ddim.set_timesteps(loop.n).is_ok());
   std::vector<S> x = dummy_sample<S>();
   std::vector<S> work(vd::denoise_workspace_size<vd::Ddim<S>>(kDummy));
   if (loop.t_start > 0) {
     const std::vector<S> noise = dummy_sample<S>(true);
-    REQUIRE(ddim.add_noise(x, noise, ddim.timesteps()[static_cast<std::size_t>(loop.t_start)], x).ok());
+    REQUIRE(ddim.add_noise(x, noise, ddim.timesteps()[static_cast<std::size_t>(loop.t_start)], x).is_ok());
   }
   vd::GaussianNoise<S> noise(loop.noise_seed);
   vd::DenoiseOptions options;
@@ -213,41 +172,41 @@ std::vector<S> run_ddim(const vd::DdimConfig& c, const LoopSettings& loop) {
     std::vector<S> out(kDummy), x0(kDummy), z(kDummy);
     for (std::size_t i = static_cast<std::size_t>(loop.t_start); i < ddim.timesteps().size(); ++i) {
       const int t = ddim.timesteps()[i];
-      REQUIRE(dummy_model<S>(x, static_cast<S>(t), out).ok());
+      REQUIRE(dummy_model<S>(x, static_cast<S>(t), out).is_ok());
       vd::DdimStepOptions<S> o;
       o.eta = static_cast<S>(loop.eta);
       o.use_clipped_model_output = true;
       if (loop.eta > 0) {
-        REQUIRE(noise.fill(z).ok());
+        REQUIRE(noise.fill(z).is_ok());
         o.variance_noise = z;
       }
       const vdt::Status st = ddim.step(out, t, x, x, x0, o);
-      REQUIRE_MESSAGE(st.ok(), st.message());
+      REQUIRE_MESSAGE(st.is_ok(), st.message());
     }
     return x;
   }
   const vdt::Status st = vd::denoise(ddim, dummy_model<S>, noise, vdt::Span<S>(x), vdt::Span<S>(work), options);
-  REQUIRE_MESSAGE(st.ok(), st.message());
+  REQUIRE_MESSAGE(st.is_ok(), st.message());
   return x;
 }
 
 template <class S>
 std::vector<S> run_dpm(const vd::DpmSolverMultistepConfig& c, const LoopSettings& loop) {
   vd::DpmSolverMultistep<S, kDummy> dpm;
-  REQUIRE(dpm.configure(c).ok());
-  REQUIRE(dpm.set_timesteps(loop.n).ok());
+  REQUIRE(dpm.configure(c).is_ok());
+  REQUIRE(dpm.set_timesteps(loop.n).is_ok());
   std::vector<S> x = dummy_sample<S>();
   if (loop.t_start > 0) {
     const std::vector<S> noise = dummy_sample<S>(true);
-    REQUIRE(dpm.add_noise(x, noise, dpm.timesteps()[static_cast<std::size_t>(loop.t_start)], x).ok());
+    REQUIRE(dpm.add_noise(x, noise, dpm.timesteps()[static_cast<std::size_t>(loop.t_start)], x).is_ok());
   }
   // diffusers' own calling convention: step by timestep, the scheduler finds its index.
   std::vector<S> out(kDummy);
   for (std::size_t i = static_cast<std::size_t>(loop.t_start); i < dpm.timesteps().size(); ++i) {
     const int t = dpm.timesteps()[i];
-    REQUIRE(dummy_model<S>(x, static_cast<S>(t), out).ok());
+    REQUIRE(dummy_model<S>(x, static_cast<S>(t), out).is_ok());
     const vdt::Status st = dpm.step(out, t, x, x, 4);
-    REQUIRE_MESSAGE(st.ok(), st.message());
+    REQUIRE_MESSAGE(st.is_ok(), st.message());
   }
   return x;
 }
@@ -289,8 +248,8 @@ TEST_CASE_TEMPLATE("diffusers' published DDIM and DPM-Solver expected values", S
   vd::DdimConfig cfg;
   cfg.steps_offset = 1;
   vd::Ddim<S> ddim;
-  REQUIRE(ddim.configure(cfg).ok());
-  REQUIRE(ddim.set_timesteps(5).ok());
+  REQUIRE(ddim.configure(cfg).is_ok());
+  REQUIRE(ddim.set_timesteps(5).is_ok());
   CHECK(std::vector<int>(ddim.timesteps().begin(), ddim.timesteps().end()) == std::vector<int>{801, 601, 401, 201, 1});
   CHECK(std::fabs(ddim.get_variance(0, 0) - 0.0) < 1e-5);
   CHECK(std::fabs(ddim.get_variance(420, 400) - 0.14771) < 1e-5);
@@ -303,19 +262,19 @@ TEST_CASE("the reference file's tables hold (published values)") {
   // reference §1.2, float32 as diffusers computes them.
   vd::TrainSchedule<1000> s;
   vd::BetaConfig c;
-  REQUIRE(s.configure(c).ok());
+  REQUIRE(s.configure(c).is_ok());
   CHECK(s.betas[1] == 0.000119919918f);
   CHECK(s.betas[500] == 0.0100599602f);
   CHECK(s.alphas_cumprod[499] == 0.0785872415f);
   CHECK(s.alphas_cumprod[999] == 4.03583072e-05f);
   c.beta_schedule = vd::BetaSchedule::squaredcos_cap_v2;
-  REQUIRE(s.configure(c).ok());
+  REQUIRE(s.configure(c).is_ok());
   CHECK(s.betas[0] == 4.12842237e-05f);
   CHECK(s.betas[999] == 0.999000013f);
   CHECK(s.alphas_cumprod[999] == 2.42873499e-09f);
   c.beta_schedule = vd::BetaSchedule::linear;
   c.rescale_betas_zero_snr = true;
-  REQUIRE(s.configure(c).ok());
+  REQUIRE(s.configure(c).is_ok());
   CHECK(s.betas[0] == 0.000100016594f);
   CHECK(s.betas[999] == 1.0f);
   CHECK(s.alphas_cumprod[999] == 0.0f);
@@ -324,8 +283,8 @@ TEST_CASE("the reference file's tables hold (published values)") {
   vd::DpmSolverMultistepConfig d;
   d.final_sigmas_type = vd::FinalSigmas::sigma_min;
   vd::DpmSolverMultistep<float, 1> dpm;
-  REQUIRE(dpm.configure(d).ok());
-  REQUIRE(dpm.set_timesteps(10).ok());
+  REQUIRE(dpm.configure(d).is_ok());
+  REQUIRE(dpm.set_timesteps(10).is_ok());
   const double want[] = {157.407257, 60.271412, 25.528482, 11.939520, 6.135210, 3.442967,
                          2.041087,   1.240161,  0.723591,  0.342260,  0.010001};
   REQUIRE(dpm.sigmas().size() == 11);
@@ -357,7 +316,7 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
       LoopSettings loop;
       auto c = parse_config<vd::DdimConfig>(schedules.at(w[1]), loop, trained);
       vd::TrainSchedule<1001> s;
-      REQUIRE(s.configure(c).ok());
+      REQUIRE(s.configure(c).is_ok());
       const auto want = numbers(w, 4, w.size());
       REQUIRE(want.size() == static_cast<std::size_t>(s.num_train_timesteps));
       const float* got = w[3] == "betas" ? s.betas.data() : s.alphas_cumprod.data();
@@ -381,8 +340,8 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
       c.steps_offset = std::stoi(w[2]);
       c.prev_timestep_from_schedule = w[3] == "1";
       vd::Ddim<float> ddim;
-      REQUIRE(ddim.configure(c).ok());
-      REQUIRE(ddim.set_timesteps(std::stoi(w[4])).ok());
+      REQUIRE(ddim.configure(c).is_ok());
+      REQUIRE(ddim.set_timesteps(std::stoi(w[4])).is_ok());
       const auto want = numbers(w, 6, w.size());
       REQUIRE(ddim.timesteps().size() == want.size());
       for (std::size_t i = 0; i < want.size(); ++i) REQUIRE(ddim.timesteps()[i] == static_cast<int>(want[i]));
@@ -396,8 +355,8 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
       c.lambda_min_clipped = std::strtod(w[4].c_str(), nullptr);
       set_enum(w[5], c.final_sigmas_type);
       vd::DpmSolverMultistep<float, 1> dpm;
-      REQUIRE(dpm.configure(c).ok());
-      REQUIRE(dpm.set_timesteps(std::stoi(w[6])).ok());
+      REQUIRE(dpm.configure(c).is_ok());
+      REQUIRE(dpm.set_timesteps(std::stoi(w[6])).is_ok());
       const std::size_t bar = index_of(w, "|");
       const auto ts = numbers(w, 8, bar), sigmas = numbers(w, bar + 1, w.size());
       REQUIRE(dpm.timesteps().size() == ts.size());
@@ -464,7 +423,7 @@ TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffu
         const auto lo = static_cast<S>(std::stod(kv["sigma_min"])), hi = static_cast<S>(std::stod(kv["sigma_max"]));
         const vdt::Status st = kv["sigmas"] == "karras" ? ei.set_karras(n, lo, hi, static_cast<S>(std::stod(kv["rho"])))
                                                         : ei.set_log_uniform(n, lo, hi);
-        REQUIRE_MESSAGE(st.ok(), st.message());
+        REQUIRE_MESSAGE(st.is_ok(), st.message());
         std::vector<S> x = dummy_sample<S>();
         for (S& v : x) v *= ei.sigmas()[0];
         std::vector<S> work(vd::denoise_workspace_size<decltype(ei)>(kDummy));
@@ -473,7 +432,7 @@ TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffu
           for (std::size_t i = 0; i < xs.size(); ++i) out[i] = xs[i] / (1 + sigma * sigma) + S(0.25) * sigma / (1 + sigma);
           return vdt::Status{};
         };
-        REQUIRE(vd::denoise(ei, model, none, vdt::Span<S>(x), vdt::Span<S>(work)).ok());
+        REQUIRE(vd::denoise(ei, model, none, vdt::Span<S>(x), vdt::Span<S>(work)).is_ok());
         return x;
       };
       err = f32 ? scaled_err(run(0.0f), want) : scaled_err(run(0.0), want);
@@ -502,7 +461,7 @@ TEST_CASE_TEMPLATE("Karras and log-uniform sigmas match k-diffusion", S, float, 
     vd::ExponentialIntegrator<S, 1> ei;
     const int n = std::stoi(w[3]);
     const auto lo = static_cast<S>(std::stod(w[4])), hi = static_cast<S>(std::stod(w[5]));
-    REQUIRE((w[1] == "karras" ? ei.set_karras(n, lo, hi) : ei.set_log_uniform(n, lo, hi)).ok());
+    REQUIRE((w[1] == "karras" ? ei.set_karras(n, lo, hi) : ei.set_log_uniform(n, lo, hi)).is_ok());
     const auto want = numbers(w, 7, w.size());
     REQUIRE(ei.sigmas().size() == want.size());
     for (std::size_t i = 0; i < want.size(); ++i) {
@@ -526,14 +485,14 @@ TEST_CASE_TEMPLATE("exponential integrator order 1 is DDIM (eta 0) under the VE 
     c.timestep_spacing = spacing;
     c.prev_timestep_from_schedule = true;  // so the VP steps land where the VE sigmas are
     vd::Ddim<S> ddim;
-    REQUIRE(ddim.configure(c).ok());
-    REQUIRE(ddim.set_timesteps(10).ok());
+    REQUIRE(ddim.configure(c).is_ok());
+    REQUIRE(ddim.set_timesteps(10).is_ok());
     std::vector<S> x_vp = dummy_sample<S>(), work(vd::denoise_workspace_size<vd::Ddim<S>>(kDummy));
     vd::GaussianNoise<S> unused;
-    REQUIRE(vd::denoise(ddim, dummy_model<S>, unused, vdt::Span<S>(x_vp), vdt::Span<S>(work)).ok());
+    REQUIRE(vd::denoise(ddim, dummy_model<S>, unused, vdt::Span<S>(x_vp), vdt::Span<S>(work)).is_ok());
 
     vd::ExponentialIntegrator<S, kDummy> ei(1);
-    REQUIRE(ei.set_vp(ddim.schedule(), ddim.timesteps()).ok());
+    REQUIRE(ei.set_vp(ddim.schedule(), ddim.timesteps()).is_ok());
     const auto acp = ddim.alphas_cumprod();
     std::vector<S> x_ve = dummy_sample<S>();
     const S a0 = static_cast<S>(acp[static_cast<std::size_t>(ddim.timesteps()[0])]);
@@ -548,7 +507,7 @@ TEST_CASE_TEMPLATE("exponential integrator order 1 is DDIM (eta 0) under the VE 
       return vdt::Status{};
     };
     std::vector<S> work2(kDummy);
-    REQUIRE(vd::denoise(ei, denoiser, unused, vdt::Span<S>(x_ve), vdt::Span<S>(work2)).ok());
+    REQUIRE(vd::denoise(ei, denoiser, unused, vdt::Span<S>(x_ve), vdt::Span<S>(work2)).is_ok());
     std::vector<double> want(x_vp.begin(), x_vp.end());
     CHECK(scaled_err(x_ve, want) <= (sizeof(S) == 4 ? 2e-6 : 1e-12));
     CHECK(sum_abs(x_vp) > 1);  // a non-trivial result
@@ -562,16 +521,16 @@ TEST_CASE_TEMPLATE("exponential integrator 2M is DPM-Solver++ midpoint order 2 u
   // sigma = 0, where k-diffusion's 2M does too. Tolerance as above: 1e-12 double, 2e-6 float.
   for (const int n : {10, 25}) {
     vd::DpmSolverMultistep<S, kDummy> dpm;
-    REQUIRE(dpm.set_timesteps(n).ok());
+    REQUIRE(dpm.set_timesteps(n).is_ok());
     std::vector<S> x_vp = dummy_sample<S>(), out(kDummy);
     for (int t : dpm.timesteps()) {
-      REQUIRE(dummy_model<S>(x_vp, static_cast<S>(t), out).ok());
-      REQUIRE(dpm.step(out, t, x_vp, x_vp).ok());
+      REQUIRE(dummy_model<S>(x_vp, static_cast<S>(t), out).is_ok());
+      REQUIRE(dpm.step(out, t, x_vp, x_vp).is_ok());
     }
     std::vector<S> sigmas(dpm.sigmas().begin(), dpm.sigmas().end());
     std::vector<S> times(dpm.timesteps().begin(), dpm.timesteps().end());
     vd::ExponentialIntegrator<S, kDummy> ei(2);
-    REQUIRE(ei.set_sigmas(sigmas, times).ok());
+    REQUIRE(ei.set_sigmas(sigmas, times).is_ok());
     std::vector<S> x_ve = dummy_sample<S>();
     for (S& v : x_ve) v *= std::sqrt(sigmas[0] * sigmas[0] + 1);
     int step = 0;
@@ -586,7 +545,7 @@ TEST_CASE_TEMPLATE("exponential integrator 2M is DPM-Solver++ midpoint order 2 u
     };
     vd::FixedNoise<S> none;
     std::vector<S> work(kDummy);
-    REQUIRE(vd::denoise(ei, denoiser, none, vdt::Span<S>(x_ve), vdt::Span<S>(work)).ok());
+    REQUIRE(vd::denoise(ei, denoiser, none, vdt::Span<S>(x_ve), vdt::Span<S>(work)).is_ok());
     std::vector<double> want(x_vp.begin(), x_vp.end());
     CAPTURE(n);
     CHECK(scaled_err(x_ve, want) <= (sizeof(S) == 4 ? 2e-6 : 1e-12));
@@ -607,14 +566,14 @@ TEST_CASE("float and double runs agree, and FixedNoise replays GaussianNoise bit
   // The same run with the noise replayed from a buffer the Gaussian source filled.
   std::vector<float> buffer(kDummy * 10);
   vd::GaussianNoise<float> g(5);
-  REQUIRE(g.fill(buffer).ok());
+  REQUIRE(g.fill(buffer).is_ok());
   vd::FixedNoise<float> fixed(buffer);
   vd::Ddim<float> ddim;
-  REQUIRE(ddim.set_timesteps(10).ok());
+  REQUIRE(ddim.set_timesteps(10).is_ok());
   std::vector<float> x = dummy_sample<float>(), work(vd::denoise_workspace_size<vd::Ddim<float>>(kDummy));
   vd::DenoiseOptions options;
   options.eta = 1.0;
-  REQUIRE(vd::denoise(ddim, dummy_model<float>, fixed, vdt::Span<float>(x), vdt::Span<float>(work), options).ok());
+  REQUIRE(vd::denoise(ddim, dummy_model<float>, fixed, vdt::Span<float>(x), vdt::Span<float>(work), options).is_ok());
   CHECK(std::memcmp(x.data(), xf.data(), kDummy * sizeof(float)) == 0);
   CHECK(fixed.offset() == buffer.size());
   // Exhausted: an 11th step would need more noise than the buffer holds.
@@ -634,7 +593,7 @@ TEST_CASE("truncated diffusion starts from a given state at an intermediate step
   std::vector<double> start(12), work(12);
   for (std::size_t i = 0; i < 12; ++i) start[i] = 3.0 * std::sin(static_cast<double>(i));
   vd::ExponentialIntegrator<double, 12> loop_ei(2), hand(2), first(1);
-  for (auto* ei : {&loop_ei, &hand, &first}) REQUIRE(ei->set_karras(12, 0.01, 10.0).ok());
+  for (auto* ei : {&loop_ei, &hand, &first}) REQUIRE(ei->set_karras(12, 0.01, 10.0).is_ok());
   const int k = loop_ei.step_for_sigma(3.0);  // the first sigma at or below the proposal's noise
   REQUIRE(k > 0);
   CHECK(loop_ei.sigmas()[static_cast<std::size_t>(k)] <= 3.0);
@@ -644,15 +603,15 @@ TEST_CASE("truncated diffusion starts from a given state at an intermediate step
   vd::FixedNoise<double> none;
   vd::DenoiseOptions opts;
   opts.first_step = k;
-  REQUIRE(vd::denoise(loop_ei, model, none, vdt::Span<double>(x), vdt::Span<double>(work), opts).ok());
+  REQUIRE(vd::denoise(loop_ei, model, none, vdt::Span<double>(x), vdt::Span<double>(work), opts).is_ok());
 
   std::vector<double> y = start, y1 = start;
   hand.begin(k);
-  REQUIRE(model(y1, first.sigmas()[static_cast<std::size_t>(k)], work).ok());
-  REQUIRE(first.step(k, work, y1).ok());
+  REQUIRE(model(y1, first.sigmas()[static_cast<std::size_t>(k)], work).is_ok());
+  REQUIRE(first.step(k, work, y1).is_ok());
   for (int i = k; i < hand.num_steps(); ++i) {
-    REQUIRE(model(y, hand.sigmas()[static_cast<std::size_t>(i)], work).ok());
-    REQUIRE(hand.step(i, work, y).ok());
+    REQUIRE(model(y, hand.sigmas()[static_cast<std::size_t>(i)], work).is_ok());
+    REQUIRE(hand.step(i, work, y).is_ok());
     if (i == k) CHECK(y == y1);  // step k is first order
   }
   CHECK(x == y);
@@ -666,19 +625,19 @@ TEST_CASE("forward process with custom noise, then standardised") {
   for (std::size_t i = 0; i < 12; ++i) x0[i] = static_cast<double>(i) * 0.5;
   vd::GaussianNoise<double> g(3);
   REQUIRE(vd::forward_noise(ddim, vdt::Span<const double>(x0), 500, g, vdt::Span<double>(eps),
-                            vdt::Span<double>(noisy)).ok());
+                            vdt::Span<double>(noisy)).is_ok());
   const double a = static_cast<double>(ddim.alphas_cumprod()[500]);
   for (std::size_t i = 0; i < 12; ++i) CHECK(noisy[i] == doctest::Approx(std::sqrt(a) * x0[i] + std::sqrt(1 - a) * eps[i]));
   // Standardise a batch of noised paths per component: mean 0, std 1 afterwards; the inverse restores.
   std::vector<double> batch(12 * 64);
   for (std::size_t p = 0; p < 64; ++p) {
     REQUIRE(vd::forward_noise(ddim, vdt::Span<const double>(x0), 300, g, vdt::Span<double>(eps),
-                              vdt::Span<double>(batch.data() + p * 12, 12)).ok());
+                              vdt::Span<double>(batch.data() + p * 12, 12)).is_ok());
   }
   const std::vector<double> original = batch;
   vd::Standardizer<double, 12> z;
-  REQUIRE(z.fit(batch).ok());
-  REQUIRE(z.standardize(batch).ok());
+  REQUIRE(z.fit(batch).is_ok());
+  REQUIRE(z.standardize(batch).is_ok());
   for (std::size_t i = 0; i < 12; ++i) {
     double m = 0, ss = 0;
     for (std::size_t p = 0; p < 64; ++p) m += batch[p * 12 + i];
@@ -687,7 +646,7 @@ TEST_CASE("forward process with custom noise, then standardised") {
     CHECK(std::fabs(m) < 1e-12);
     CHECK(std::sqrt(ss / 63) == doctest::Approx(1.0).epsilon(1e-12));
   }
-  REQUIRE(z.unstandardize(batch).ok());
+  REQUIRE(z.unstandardize(batch).is_ok());
   for (std::size_t k = 0; k < batch.size(); ++k) CHECK(batch[k] == doctest::Approx(original[k]).epsilon(1e-12));
 }
 
@@ -704,7 +663,7 @@ Moments sample_moments(Source& source, std::size_t D, std::size_t count) {
   std::vector<double> draws(D * count);
   std::vector<typename Source::scalar_type> buf(D * 1000);
   for (std::size_t done = 0; done < count; done += 1000) {
-    REQUIRE(source.fill(buf).ok());
+    REQUIRE(source.fill(buf).is_ok());
     for (std::size_t k = 0; k < buf.size(); ++k) draws[done * D + k] = static_cast<double>(buf[k]);
   }
   Moments m{std::vector<double>(D), std::vector<double>(D * D)};
@@ -761,7 +720,7 @@ TEST_CASE("EmpiricalNoise reproduces its fitted mean and covariance") {
   std::vector<double> mean;
   const std::vector<double> cov = example_covariance(mean);
   vd::EmpiricalNoise<double, D> noise(77);
-  REQUIRE(noise.fit(mean, cov).ok());
+  REQUIRE(noise.fit(mean, cov).is_ok());
   check_moments(sample_moments(noise, D, N), mean, cov, D, N);
 
   // Whitening::scale: zero mean, covariance / s^2 * target^2 with s^2 = trace / D.
@@ -779,12 +738,12 @@ TEST_CASE("EmpiricalNoise reproduces its fitted mean and covariance") {
   // The float source rounds the same draws.
   vd::EmpiricalNoise<float, D> nf(77);
   vd::EmpiricalNoise<double, D> nd(77);
-  REQUIRE(nf.fit(mean, cov).ok());
-  REQUIRE(nd.fit(mean, cov).ok());
+  REQUIRE(nf.fit(mean, cov).is_ok());
+  REQUIRE(nd.fit(mean, cov).is_ok());
   std::vector<float> bf(D * 3);
   std::vector<double> bd(D * 3);
-  REQUIRE(nf.fill(bf).ok());
-  REQUIRE(nd.fill(bd).ok());
+  REQUIRE(nf.fill(bf).is_ok());
+  REQUIRE(nd.fill(bd).is_ok());
   for (std::size_t i = 0; i < bf.size(); ++i) CHECK(bf[i] == static_cast<float>(bd[i]));
 }
 
@@ -793,17 +752,17 @@ TEST_CASE("BootstrapNoise resamples the observed residuals") {
   std::vector<double> mean;
   const std::vector<double> cov = example_covariance(mean);
   vd::EmpiricalNoise<double, D> source(5);
-  REQUIRE(source.fit(mean, cov).ok());
+  REQUIRE(source.fit(mean, cov).is_ok());
   std::vector<double> residuals(D * M);
-  REQUIRE(source.fill(residuals).ok());
+  REQUIRE(source.fill(residuals).is_ok());
   // Heavy-tail half the components so the bootstrap is not Gaussian.
   for (std::size_t p = 0; p < M; ++p) residuals[p * D + 3] = std::pow(residuals[p * D + 3], 3);
   vd::BootstrapNoise<double, D> boot(9);
-  REQUIRE(boot.fit(residuals).ok());
+  REQUIRE(boot.fit(residuals).is_ok());
   // Every draw is one of the observed vectors.
   std::vector<double> one(D);
   for (int rep = 0; rep < 50; ++rep) {
-    REQUIRE(boot.fill(one).ok());
+    REQUIRE(boot.fill(one).is_ok());
     bool found = false;
     for (std::size_t p = 0; p < M && !found; ++p) found = std::equal(one.begin(), one.end(), residuals.begin() + static_cast<std::ptrdiff_t>(p * D));
     CHECK(found);
@@ -855,8 +814,8 @@ TEST_CASE("a user noise type is accepted when it meets the requirements") {
   static_assert(vd::NoiseSource<UserNoise> && !vd::NoiseSource<NotNoise>);
 #endif
   vd::Ddim<float> ddim;
-  REQUIRE(ddim.set_timesteps(5).ok());
-  std::vector<float> x(12, 0.5f), work(24);
+  REQUIRE(ddim.set_timesteps(5).is_ok());
+  std::vector<float> x(12, 0.5f), work(36);
   UserNoise user;
   vd::DenoiseOptions o;
   o.eta = 1.0;
@@ -864,7 +823,7 @@ TEST_CASE("a user noise type is accepted when it meets the requirements") {
     for (std::size_t i = 0; i < xs.size(); ++i) out[i] = 0.1f * xs[i];
     return vdt::Status{};
   };
-  REQUIRE(vd::denoise(ddim, model, user, vdt::Span<float>(x), vdt::Span<float>(work), o).ok());
+  REQUIRE(vd::denoise(ddim, model, user, vdt::Span<float>(x), vdt::Span<float>(work), o).is_ok());
   CHECK(std::isfinite(x[0]));
 }
 
@@ -877,7 +836,7 @@ TEST_CASE("set_timesteps, step and the reverse loop never allocate") {
   std::vector<double> mean;
   const std::vector<double> cov = example_covariance(mean);
   vd::EmpiricalNoise<float, 12> noise(1);
-  REQUIRE(noise.fit(mean, cov).ok());
+  REQUIRE(noise.fit(mean, cov).is_ok());
   std::array<float, 12> x{}, out{}, x0{};
   std::array<float, 36> work{};
   for (std::size_t i = 0; i < 12; ++i) x[i] = 0.1f * static_cast<float>(i);
@@ -886,18 +845,18 @@ TEST_CASE("set_timesteps, step and the reverse loop never allocate") {
     return vdt::Status{};
   };
   vdt::testing::AllocationScope scope;
-  CHECK(ddim.set_timesteps(50).ok());
-  CHECK(ddim.step(out, ddim.timesteps()[0], x, x, x0).ok());
+  CHECK(ddim.set_timesteps(50).is_ok());
+  CHECK(ddim.step(out, ddim.timesteps()[0], x, x, x0).is_ok());
   vd::DenoiseOptions o;
   o.eta = 0.5;
-  CHECK(vd::denoise(ddim, model, noise, vdt::Span<float>(x), vdt::Span<float>(work), o).ok());
-  CHECK(dpm.set_timesteps(20).ok());
-  CHECK(dpm.step(out, dpm.timesteps()[0], x, x).ok());
-  CHECK(vd::denoise(dpm, model, noise, vdt::Span<float>(x), vdt::Span<float>(work)).ok());
-  CHECK(ei.set_karras(20, 0.01f, 20.0f).ok());
-  CHECK(vd::denoise(ei, model, noise, vdt::Span<float>(x), vdt::Span<float>(work)).ok());
-  CHECK(ei.set_vp(ddim.schedule(), ddim.timesteps()).ok());
-  CHECK(noise.fill(work).ok());
+  CHECK(vd::denoise(ddim, model, noise, vdt::Span<float>(x), vdt::Span<float>(work), o).is_ok());
+  CHECK(dpm.set_timesteps(20).is_ok());
+  CHECK(dpm.step(out, dpm.timesteps()[0], x, x).is_ok());
+  CHECK(vd::denoise(dpm, model, noise, vdt::Span<float>(x), vdt::Span<float>(work)).is_ok());
+  CHECK(ei.set_karras(20, 0.01f, 20.0f).is_ok());
+  CHECK(vd::denoise(ei, model, noise, vdt::Span<float>(x), vdt::Span<float>(work)).is_ok());
+  CHECK(ei.set_vp(ddim.schedule(), ddim.timesteps()).is_ok());
+  CHECK(noise.fill(work).is_ok());
   CHECK(scope.counts().total() == 0);
 }
 
@@ -919,21 +878,21 @@ TEST_CASE("bad input gets a Status naming what and where") {
         "timestep_spacing 'Leading' is not one of leading, trailing, linspace");
   CHECK(vd::parse("squaredcos_cap_v2", p).code() == vdt::Errc::invalid_argument);
   vd::BetaSchedule b{};
-  CHECK(vd::parse("squaredcos_cap_v2", b).ok());
+  CHECK(vd::parse("squaredcos_cap_v2", b).is_ok());
   CHECK(b == vd::BetaSchedule::squaredcos_cap_v2);
   CHECK(vd::to_string(vd::PredictionType::v_prediction) == "v_prediction");
 
-  REQUIRE(ddim.set_timesteps(10).ok());
+  REQUIRE(ddim.set_timesteps(10).is_ok());
   std::array<float, 12> x{}, out{}, x0{};
   out[7] = NAN;
   st = ddim.step(out, 900, x, x, x0);
   CHECK(st.code() == vdt::Errc::not_finite);
   CHECK(std::string(st.message()) == "model_output[7] is nan");
   vd::DpmSolverMultistep<float, 12> dpm;
-  REQUIRE(dpm.set_timesteps(10).ok());
+  REQUIRE(dpm.set_timesteps(10).is_ok());
   CHECK(dpm.step(out, 999, x, x).code() == vdt::Errc::not_finite);
   vd::ExponentialIntegrator<float, 12> ei;
-  REQUIRE(ei.set_karras(5, 0.1f, 10.0f).ok());
+  REQUIRE(ei.set_karras(5, 0.1f, 10.0f).is_ok());
   CHECK(ei.step(0, out, x).code() == vdt::Errc::not_finite);
   out[7] = 0;
   std::array<float, 11> short_x{};
@@ -961,8 +920,23 @@ TEST_CASE("bad input gets a Status naming what and where") {
   std::array<double, 3> odd{};
   CHECK(noise.fill(odd).code() == vdt::Errc::invalid_argument);  // not fitted
   const double good[4] = {1, 0, 0, 1};
-  REQUIRE(noise.fit(mean, good).ok());
+  REQUIRE(noise.fit(mean, good).is_ok());
   CHECK(noise.fill(odd).code() == vdt::Errc::shape_mismatch);
+
+  // Config text.
+  vd::DdimConfig text;
+  CHECK(vd::set_fields(text, "prediction_type=v_prediction,timestep_spacing=trailing,beta_end=1e-2").is_ok());
+  CHECK((text.prediction_type == vd::PredictionType::v_prediction && text.timestep_spacing == vd::TimestepSpacing::trailing &&
+         text.beta_end == 1e-2));
+  CHECK(std::string(vd::set_fields(text, "clip_sample=maybe").message()) == "clip_sample: 'maybe' is not true or false");
+  CHECK(std::string(vd::set_fields(text, "beta_end=0.02x").message()) == "beta_end: '0.02x' is not a number");
+  CHECK(std::string(vd::set_fields(text, "steps_offset=1.5").message()) == "steps_offset: '1.5' is not an integer");
+  CHECK(std::string(vd::set_fields(text, "solver_order=2").message()) == "unknown DDIMScheduler field 'solver_order'");
+  CHECK(std::string(vd::set_fields(text, "clip_sample").message()) == "config item 'clip_sample' has no '='");
+  vd::DpmSolverMultistepConfig dpm_text;
+  CHECK(vd::set_fields(dpm_text, "lambda_min_clipped=-inf,solver_type=heun").is_ok());
+  CHECK((std::isinf(dpm_text.lambda_min_clipped) && dpm_text.solver_type == vd::SolverType::heun));
+  CHECK(vd::set_fields(dpm_text, "solver_type=bdf").code() == vdt::Errc::invalid_argument);
 
   // Schedules and configs.
   vd::DdimConfig c;
@@ -978,8 +952,8 @@ TEST_CASE("bad input gets a Status naming what and where") {
   o.first_step = 99;
   std::array<float, 36> work{};
   vd::FixedNoise<float> none;
-  REQUIRE(ddim.configure(vd::DdimConfig{}).ok());
-  REQUIRE(ddim.set_timesteps(10).ok());
+  REQUIRE(ddim.configure(vd::DdimConfig{}).is_ok());
+  REQUIRE(ddim.set_timesteps(10).is_ok());
   const auto model = [](vdt::Span<const float>, float, vdt::Span<float>) { return vdt::Status{}; };
   CHECK(vd::denoise(ddim, model, none, vdt::Span<float>(x), vdt::Span<float>(work), o).code() ==
         vdt::Errc::out_of_range);

@@ -1,0 +1,118 @@
+// vdt/diffusion/config_fields.hpp - set a scheduler config field from its diffusers name and text.
+//
+// For configs that arrive as text: a diffusers scheduler_config.json's entries, a command line's
+// "prediction_type=v_prediction,timestep_spacing=trailing". Numbers are read with
+// std::from_chars (no locale, no allocation), booleans as true/false, enums by their diffusers
+// spelling. Unknown keys and malformed values are refused with a Status that names them.
+//   vdt::diffusion::DdimConfig c;
+//   VDT_TRY(vdt::diffusion::set_fields(c, "clip_sample=false,timestep_spacing=trailing"));
+#pragma once
+
+#include <charconv>
+#include <string_view>
+#include <system_error>
+
+#include "vdt/core/status.hpp"
+#include "vdt/diffusion/ddim.hpp"
+#include "vdt/diffusion/dpm_solver.hpp"
+#include "vdt/diffusion/options.hpp"
+
+namespace vdt::diffusion {
+namespace detail {
+
+inline Status read_value(std::string_view key, std::string_view text, double& out) noexcept {
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), out);
+  if (ec != std::errc{} || end != text.data() + text.size()) {
+    return Status(Errc::parse_error, key, ": '", text, "' is not a number");
+  }
+  return {};
+}
+inline Status read_value(std::string_view key, std::string_view text, int& out) noexcept {
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), out);
+  if (ec != std::errc{} || end != text.data() + text.size()) {
+    return Status(Errc::parse_error, key, ": '", text, "' is not an integer");
+  }
+  return {};
+}
+inline Status read_value(std::string_view key, std::string_view text, bool& out) noexcept {
+  if (text == "true" || text == "false") {
+    out = text == "true";
+    return {};
+  }
+  return Status(Errc::parse_error, key, ": '", text, "' is not true or false");
+}
+template <class E, class = decltype(EnumNames<E>::names)>
+Status read_value(std::string_view, std::string_view text, E& out) noexcept {
+  return parse(text, out);
+}
+
+// Sets `field` when key names it; `found` tells the caller whether any field matched.
+template <class T>
+Status match(std::string_view key, std::string_view name, std::string_view value, T& field, bool& found) noexcept {
+  if (found || key != name) return {};
+  found = true;
+  return read_value(key, value, field);
+}
+
+inline Status set_beta_field(BetaConfig& c, std::string_view k, std::string_view v, bool& found) noexcept {
+  VDT_TRY(match(k, "num_train_timesteps", v, c.num_train_timesteps, found));
+  VDT_TRY(match(k, "beta_start", v, c.beta_start, found));
+  VDT_TRY(match(k, "beta_end", v, c.beta_end, found));
+  VDT_TRY(match(k, "beta_schedule", v, c.beta_schedule, found));
+  VDT_TRY(match(k, "rescale_betas_zero_snr", v, c.rescale_betas_zero_snr, found));
+  return {};
+}
+
+}  // namespace detail
+
+inline Status set_field(DdimConfig& c, std::string_view key, std::string_view value) noexcept {
+  bool found = false;
+  VDT_TRY(detail::set_beta_field(c, key, value, found));
+  VDT_TRY(detail::match(key, "clip_sample", value, c.clip_sample, found));
+  VDT_TRY(detail::match(key, "clip_sample_range", value, c.clip_sample_range, found));
+  VDT_TRY(detail::match(key, "set_alpha_to_one", value, c.set_alpha_to_one, found));
+  VDT_TRY(detail::match(key, "steps_offset", value, c.steps_offset, found));
+  VDT_TRY(detail::match(key, "prediction_type", value, c.prediction_type, found));
+  VDT_TRY(detail::match(key, "thresholding", value, c.thresholding, found));
+  VDT_TRY(detail::match(key, "dynamic_thresholding_ratio", value, c.dynamic_thresholding_ratio, found));
+  VDT_TRY(detail::match(key, "sample_max_value", value, c.sample_max_value, found));
+  VDT_TRY(detail::match(key, "timestep_spacing", value, c.timestep_spacing, found));
+  VDT_TRY(detail::match(key, "prev_timestep_from_schedule", value, c.prev_timestep_from_schedule, found));
+  if (!found) return Status(Errc::invalid_argument, "unknown DDIMScheduler field '", key, "'");
+  return {};
+}
+
+inline Status set_field(DpmSolverMultistepConfig& c, std::string_view key, std::string_view value) noexcept {
+  bool found = false;
+  VDT_TRY(detail::set_beta_field(c, key, value, found));
+  VDT_TRY(detail::match(key, "solver_order", value, c.solver_order, found));
+  VDT_TRY(detail::match(key, "prediction_type", value, c.prediction_type, found));
+  VDT_TRY(detail::match(key, "thresholding", value, c.thresholding, found));
+  VDT_TRY(detail::match(key, "dynamic_thresholding_ratio", value, c.dynamic_thresholding_ratio, found));
+  VDT_TRY(detail::match(key, "sample_max_value", value, c.sample_max_value, found));
+  VDT_TRY(detail::match(key, "solver_type", value, c.solver_type, found));
+  VDT_TRY(detail::match(key, "lower_order_final", value, c.lower_order_final, found));
+  VDT_TRY(detail::match(key, "euler_at_final", value, c.euler_at_final, found));
+  VDT_TRY(detail::match(key, "final_sigmas_type", value, c.final_sigmas_type, found));
+  VDT_TRY(detail::match(key, "lambda_min_clipped", value, c.lambda_min_clipped, found));
+  VDT_TRY(detail::match(key, "timestep_spacing", value, c.timestep_spacing, found));
+  VDT_TRY(detail::match(key, "steps_offset", value, c.steps_offset, found));
+  if (!found) return Status(Errc::invalid_argument, "unknown DPMSolverMultistepScheduler field '", key, "'");
+  return {};
+}
+
+// "key=value,key=value" (an empty text sets nothing).
+template <class Config>
+Status set_fields(Config& c, std::string_view text) noexcept {
+  while (!text.empty()) {
+    const std::size_t comma = text.find(',');
+    const std::string_view item = text.substr(0, comma);
+    const std::size_t eq = item.find('=');
+    if (eq == std::string_view::npos) return Status(Errc::parse_error, "config item '", item, "' has no '='");
+    VDT_TRY(set_field(c, item.substr(0, eq), item.substr(eq + 1)));
+    text = comma == std::string_view::npos ? std::string_view{} : text.substr(comma + 1);
+  }
+  return {};
+}
+
+}  // namespace vdt::diffusion
