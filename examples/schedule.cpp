@@ -192,13 +192,12 @@ struct Runner {
     if (opt.sigmas == "karras") return ei.set_karras(opt.steps, opt.sigma_min, opt.sigma_max);
     if (opt.sigmas == "log_uniform") return ei.set_log_uniform(opt.steps, opt.sigma_min, opt.sigma_max);
     if (opt.sigmas != "vp") return vdt::Status(vdt::Errc::invalid_argument, "unknown --sigmas '", opt.sigmas, "'");
-    VDT_TRY(vd::set_fields(*static_cast<vd::DdimConfig*>(nullptr) == vd::DdimConfig{} ? ddim_config() : ddim_config(),
-                           opt.config));
-    return {};
-  }
-  static vd::DdimConfig& ddim_config() {
-    static vd::DdimConfig c;
-    return c;
+    // A VP-trained model driven in VE form: the DDIM (leading) timesteps of the --config schedule.
+    vd::DdimConfig c;
+    VDT_TRY(vd::set_fields(c, opt.config));
+    VDT_TRY(ddim.configure(c));
+    VDT_TRY(ddim.set_timesteps(opt.steps));
+    return ei.set_vp(ddim.schedule(), ddim.timesteps());
   }
 
   void print() const {
@@ -222,6 +221,180 @@ struct Runner {
     }
   }
 };
+
+// ---- the demo ---------------------------------------------------------------------------------------
+
+struct Panel {
+  std::string name;
+  std::vector<double> xy;  // [samples x 2]
+  double on_data = 0;      // fraction within 0.1 of a data point
+};
+
+// Denoises one sample (x holds the source's draw on entry) with the chosen scheduler.
+template <class Noise>
+vdt::Status denoise_one(Runner& run, const Toy& toy, Noise& noise, double* x) {
+  double work[3 * kDims];
+  const vdt::Span<double> xs(x, kDims), ws(work, 3 * kDims);
+  vd::DenoiseOptions o;
+  o.eta = run.opt.eta;
+  if (run.opt.scheduler == "ddim") {
+    return vd::denoise(run.ddim, VpModel{&toy, run.ddim.alphas_cumprod()}, noise, xs, ws, o);
+  }
+  if (run.opt.scheduler == "dpm") {
+    vd::DpmSolverMultistepConfig c;
+    VDT_TRY(vd::set_fields(c, run.opt.config));
+    vd::TrainSchedule<1000> sched;
+    VDT_TRY(sched.configure(c));
+    return vd::denoise(run.dpm, VpModel{&toy, {sched.alphas_cumprod.data(), 1000}}, noise, xs, ws, o);
+  }
+  const double s0 = run.ei.sigmas()[0];
+  x[0] *= s0;  // the VE start: x_T = sigma_max * noise
+  x[1] *= s0;
+  return vd::denoise(run.ei, VeModel{&toy, &run.ei}, noise, xs, ws, o);
+}
+
+template <class Noise>
+vdt::Status run_source(Runner& run, const Toy& toy, Noise& noise, Panel& panel) {
+  panel.xy.assign(2 * static_cast<std::size_t>(run.opt.samples), 0.0);
+  std::size_t hits = 0;
+  for (int k = 0; k < run.opt.samples; ++k) {
+    double* x = panel.xy.data() + 2 * k;
+    VDT_TRY(noise.fill(vdt::Span<double>(x, kDims)));
+    VDT_TRY(denoise_one(run, toy, noise, x));
+    hits += toy.distance_to_data(x) < 0.1 ? 1 : 0;
+    if ((k + 1) % 100 == 0 || k + 1 == run.opt.samples) {
+      std::fprintf(stderr, "\r%-10s %d/%d", panel.name.c_str(), k + 1, run.opt.samples);
+    }
+  }
+  std::fputc('\n', stderr);
+  panel.on_data = static_cast<double>(hits) / run.opt.samples;
+  return {};
+}
+
+// The first waypoint's mean and 2x2 covariance from vdt_ks_report's sigma_VLM file.
+vdt::Status read_sigma_vlm(const std::string& path, double mean[2], double cov[4]) {
+  VDT_ASSIGN_OR_RETURN(const vdt::io::FileBuffer file, vdt::io::FileBuffer::read(path.c_str()));
+  vdt::io::SafetensorsArchive<8> st;
+  VDT_TRY(st.open(file.data(), file.size()));
+  const vdt::io::TensorInfo* m = st.archive().find("residual_mean");
+  const vdt::io::TensorInfo* c = st.archive().find("residual_cov");
+  if (m == nullptr || c == nullptr) return vdt::Status(vdt::Errc::invalid_argument, path, ": needs residual_mean and residual_cov");
+  const std::uint64_t n = m->numel();
+  if (n < 2 || c->numel() != n * n) return vdt::Status(vdt::Errc::shape_mismatch, path, ": residual_cov is not ", n, "x", n);
+  std::vector<double> mv(n), cv(n * n);
+  VDT_TRY(m->copy_to(mv.data(), n));
+  VDT_TRY(c->copy_to(cv.data(), n * n));
+  mean[0] = mv[0], mean[1] = mv[1];
+  cov[0] = cv[0], cov[1] = cv[1], cov[2] = cv[n], cov[3] = cv[n + 1];
+  return {};
+}
+
+vdt::Status write_svg(const std::string& path, const Toy& toy, const std::vector<Panel>& panels) {
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  if (f == nullptr) return vdt::Status(vdt::Errc::io_error, "cannot write '", path, "'");
+  const int size = 260;
+  std::fprintf(f, "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"%zu\" height=\"%d\" font-family=\"sans-serif\">\n",
+               panels.size() * size, size + 24);
+  for (std::size_t p = 0; p < panels.size(); ++p) {
+    const double ox = static_cast<double>(p * size);
+    const auto px = [&](double v) { return ox + size / 2.0 + v * size / 4.4; };
+    const auto py = [&](double v) { return size / 2.0 + 24 - v * size / 4.4; };
+    std::fprintf(f, "<rect x=\"%g\" y=\"24\" width=\"%d\" height=\"%d\" fill=\"none\" stroke=\"#ccc\"/>\n", ox, size, size);
+    std::fprintf(f, "<text x=\"%g\" y=\"16\" font-size=\"13\">%s: %.0f%% on the data</text>\n", ox + 6,
+                 panels[p].name.c_str(), 100 * panels[p].on_data);
+    for (std::size_t j = 0; j < toy.points.size(); j += 2) {
+      std::fprintf(f, "<circle cx=\"%.2f\" cy=\"%.2f\" r=\"1.5\" fill=\"#ddd\"/>\n", px(toy.points[j]), py(toy.points[j + 1]));
+    }
+    for (std::size_t k = 0; k < panels[p].xy.size(); k += 2) {
+      std::fprintf(f, "<circle cx=\"%.2f\" cy=\"%.2f\" r=\"1.8\" fill=\"#1f77b4\" fill-opacity=\"0.6\"/>\n",
+                   px(panels[p].xy[k]), py(panels[p].xy[k + 1]));
+    }
+  }
+  std::fputs("</svg>\n", f);
+  return std::fclose(f) == 0 ? vdt::Status{} : vdt::Status(vdt::Errc::io_error, "cannot finish '", path, "'");
+}
+
+int demo(Runner& run, const Options& opt) {
+  const Toy toy = Toy::make(opt.demo, 256);
+  std::vector<Panel> panels(4);
+  panels[0].name = "gaussian";
+  panels[1].name = "empirical";
+  panels[2].name = "bootstrap";
+  panels[3].name = "fixed";
+  vdt::Status st;
+
+  vd::GaussianNoise<double> gaussian(opt.seed);
+  st = run_source(run, toy, gaussian, panels[0]);
+
+  // sigma_VLM: correlated, offset residuals (or the file's), whitened by scale so that the
+  // reverse process starts at its usual size with the residuals' correlation kept.
+  double mean[2] = {0.3, -0.2}, cov[4] = {1.0, 0.6, 0.6, 0.5};
+  if (st.is_ok() && !opt.sigma_vlm.empty()) st = read_sigma_vlm(opt.sigma_vlm, mean, cov);
+  vd::EmpiricalNoise<double, 2> empirical(opt.seed, 1);
+  if (st.is_ok()) st = empirical.fit(mean, cov);
+  empirical.set_whitening(vd::Whitening::scale);
+  if (st.is_ok()) st = run_source(run, toy, empirical, panels[1]);
+
+  // Heavy-tailed observed residuals: cubed normals in x, normals in y.
+  std::vector<double> residuals(2 * 2000);
+  vdt::PhiloxStream rng(opt.seed, 2);
+  for (std::size_t i = 0; i < residuals.size(); i += 2) {
+    const double z = rng.normal<double>();
+    residuals[i] = z * z * z;
+    residuals[i + 1] = rng.normal<double>();
+  }
+  vd::BootstrapNoise<double, 2> bootstrap(opt.seed, 3);
+  bootstrap.set_whitening(vd::Whitening::scale);
+  if (st.is_ok()) st = bootstrap.fit(residuals);
+  if (st.is_ok()) st = run_source(run, toy, bootstrap, panels[2]);
+
+  // A replayed buffer: the file's values, or one Gaussian draw of the size the run consumes.
+  const std::size_t per_sample = kDims * (1 + (opt.scheduler == "ddim" && opt.eta > 0 ? run.ddim.num_steps() : 0));
+  std::vector<double> buffer;
+  vdt::Expected<vdt::io::FileBuffer> file = vdt::Status{};
+  if (st.is_ok() && !opt.noise_file.empty()) {
+    file = vdt::io::FileBuffer::read(opt.noise_file.c_str());
+    vdt::Expected<vdt::io::TensorInfo> t = file.has_value() ? vdt::io::parse_npy(file->data(), file->size())
+                                                            : vdt::Expected<vdt::io::TensorInfo>(file.status());
+    if (t.has_value()) {
+      buffer.resize(t->numel());
+      st = t->copy_to(buffer.data(), t->numel());
+    } else {
+      st = t.status();
+    }
+  } else {
+    buffer.resize(per_sample * static_cast<std::size_t>(opt.samples));
+    vd::GaussianNoise<double>(opt.seed + 99).stream().fill_normal(buffer.data(), buffer.size());
+  }
+  vd::FixedNoise<double> fixed(buffer);
+  if (st.is_ok()) st = run_source(run, toy, fixed, panels[3]);
+  if (!st.is_ok()) {
+    std::fprintf(stderr, "vdt_schedule: %s\n", st.message());
+    return 1;
+  }
+
+  std::printf("\n%-10s %10s %12s %12s\n", "source", "on data", "mean x", "mean y");
+  bool all_good = true;
+  for (const Panel& p : panels) {
+    double mx = 0, my = 0;
+    for (std::size_t k = 0; k < p.xy.size(); k += 2) mx += p.xy[k], my += p.xy[k + 1];
+    const double n = static_cast<double>(p.xy.size() / 2);
+    std::printf("%-10s %9.1f%% %12.4f %12.4f\n", p.name.c_str(), 100 * p.on_data, mx / n, my / n);
+    all_good = all_good && p.on_data >= 0.9;
+  }
+  if (!opt.svg.empty()) {
+    if (const vdt::Status w = write_svg(opt.svg, toy, panels); !w.is_ok()) {
+      std::fprintf(stderr, "vdt_schedule: %s\n", w.message());
+      return 1;
+    }
+    std::printf("samples -> %s\n", opt.svg.c_str());
+  }
+  if (opt.check && !all_good) {
+    std::fprintf(stderr, "vdt_schedule: a noise source put fewer than 90%% of its samples on the data\n");
+    return 1;
+  }
+  return 0;
+}
 
 }  // namespace
 
@@ -259,6 +432,16 @@ int main(int argc, char** argv) {
     else if (a == "--eta" && is_num && num >= 0) opt.eta = num;
     else return vdt_examples::usage_error("vdt_schedule", "bad flag or value", argv[i]);
   }
-  (void)opt;
-  return 0;
+  Runner run;
+  run.opt = opt;
+  if (const vdt::Status st = run.setup(); !st.is_ok()) {
+    std::fprintf(stderr, "vdt_schedule: %s\n", st.message());
+    return 2;
+  }
+  std::printf("# %s, %d steps%s%s\n", opt.scheduler.c_str(), opt.steps, opt.config.empty() ? "" : ", ",
+              opt.config.c_str());
+  run.print();
+  if (opt.demo.empty()) return 0;
+  if (opt.demo != "ring" && opt.demo != "moons") return vdt_examples::usage_error("vdt_schedule", "unknown --demo", opt.demo.c_str());
+  return demo(run, opt);
 }

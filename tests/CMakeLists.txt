@@ -162,5 +162,19 @@ set_tests_properties(stats.lilliefors_table_fresh PROPERTIES FIXTURES_SETUP lill
 set_tests_properties(stats.lilliefors_table_matches PROPERTIES LABELS stats FIXTURES_REQUIRED lilliefors_fresh)
 vdt_add_python_test(examples.ks_test_vs_scipy LABELS examples stats
   ARGS stats_check.py check-ks-test "$<TARGET_FILE:vdt_ks_test>")
-vdt_add_python_test(examples.ks_report_vs_scipy LABELS examples stats
+vdt_add_python_test(examples.ks_report_vs_scipy LABELS examples stats FIXTURES_SETUP sigma_vlm
   ARGS stats_check.py check-report "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/report")
+
+# vdt_schedule draws the toy distribution from every noise source (--check fails otherwise):
+# the paper's integrator (2M, Karras sigmas) on the ring with sigma_VLM read from vdt_ks_report's
+# output and the fixed source replaying an .npy; stochastic DDIM (eta 1) on two moons.
+vdt_add_python_test(examples.schedule_noise_npy LABELS examples diffusion FIXTURES_SETUP schedule_noise
+  ARGS schedule_check.py noise "${VDT_GENERATED_DIR}/schedule_noise.npy" 800)
+add_test(NAME examples.schedule_demo_ring COMMAND vdt_schedule --demo ring --svg "${VDT_GENERATED_DIR}/ring.svg"
+  --sigma-vlm "${VDT_GENERATED_DIR}/report/sigma.safetensors" --noise "${VDT_GENERATED_DIR}/schedule_noise.npy" --check)
+set_tests_properties(examples.schedule_demo_ring PROPERTIES LABELS "examples;diffusion"
+  FIXTURES_REQUIRED "sigma_vlm;schedule_noise" FIXTURES_SETUP ring_svg)
+vdt_add_python_test(examples.schedule_svg LABELS examples diffusion FIXTURES_REQUIRED ring_svg
+  ARGS schedule_check.py svg "${VDT_GENERATED_DIR}/ring.svg" 4 400 256)
+add_test(NAME examples.schedule_demo_ddim COMMAND vdt_schedule --scheduler ddim --steps 50 --eta 1 --demo moons --check)
+set_tests_properties(examples.schedule_demo_ddim PROPERTIES LABELS "examples;diffusion")

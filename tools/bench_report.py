@@ -20,7 +20,9 @@ def load(paths):
     for path in paths:
         if path.endswith(".json"):  # Python peers: {name: median seconds}
             import json
-            peers = times.setdefault("python_stats" if "stats" in os.path.basename(path) else "python", {})
+            # io_peer.json -> "python", <module>_peer.json -> "python_<module>"
+            module = os.path.basename(path).split("_peer")[0]
+            peers = times.setdefault("python" if module == "io" else "python_" + module, {})
             for name, sec in json.load(open(path)).items():
                 peers.setdefault(name, []).append(sec * 1e9)
             continue
@@ -88,6 +90,15 @@ def stats_table(ours, peers):
     return rows
 
 
+def diffusion_table(ours, peers):
+    rows = ["| operation | vdt | torch (Python) | torch time / vdt time |", "|---|---:|---:|---:|"]
+    for name, (ns, _) in ours.items():
+        peer = peers.get(name)
+        cells = [name, fmt_time(ns)] + ([fmt_time(peer[0]), f"{peer[0] / ns:.0f}"] if peer else ["-", "-"])
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows if ours else []
+
+
 def fmt_time(ns):
     for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
         if ns >= scale:
@@ -108,7 +119,9 @@ def main(paths):
                            ("Memory bandwidth", machine, bandwidth_table(machine)),
                            ("Checkpoint load, 6.3 MB", io_ours, io_table(io_ours, results.get("python", {}))),
                            ("Table I report, 111,384 paths x 2 coordinates", results.get("vdt_bench_stats", {}),
-                            stats_table(results.get("vdt_bench_stats", {}), results.get("python_stats", {})))):
+                            stats_table(results.get("vdt_bench_stats", {}), results.get("python_stats", {}))),
+                           ("Scheduler steps, float, one thread", results.get("vdt_bench_diffusion", {}),
+                            diffusion_table(results.get("vdt_bench_diffusion", {}), results.get("python_diffusion", {})))):
         if rows:
             runs = max(n for _, n in t.values())
             print(f"{title} (median over {runs} runs of Catch2's mean per run):\n")

@@ -28,8 +28,10 @@ echo "run: Python io peers" >&2
 taskset -c 1 /usr/bin/python3 tools/bench_io_peer.py "$out/planner" "$out/io_peer.json" >&2
 echo "run: Python stats peers" >&2
 taskset -c 1 /usr/bin/python3 tools/stats_check.py bench-peer "$out/report" "$out/stats_peer.json" >&2
+echo "run: Python diffusion peers" >&2
+taskset -c 1 /usr/bin/python3 tools/bench_diffusion_peer.py "$out/diffusion_peer.json" >&2
 echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc --all) cores, AVX-512 $avx512;" \
      "$(c++ --version | head -1); Eigen $(sed -n 's/#define EIGEN_WORLD_VERSION //p;s/#define EIGEN_MAJOR_VERSION //p;s/#define EIGEN_MINOR_VERSION //p' /usr/include/eigen3/Eigen/src/Core/util/Macros.h | paste -sd.);" \
      "runs pinned to core 1 with taskset"
 echo
-/usr/bin/python3 tools/bench_report.py "$out"/*.xml "$out/io_peer.json" "$out/stats_peer.json"
+/usr/bin/python3 tools/bench_report.py "$out"/*.xml "$out/io_peer.json" "$out/stats_peer.json" "$out/diffusion_peer.json"

@@ -23,7 +23,7 @@ vdt::Status sum_digits(const char* text, int& out) {
     VDT_ASSIGN_OR_RETURN(const int d, parse_digit(*p));
     out += d;
   }
-  return vdt::Status::ok();
+  return vdt::Status{};
 }
 
 vdt::Status check_positive(int v) {
@@ -156,7 +156,7 @@ TEST_CASE("Expected holds a value or the error that explains its absence") {
   CHECK(chain(1).code() == vdt::Errc::unsupported);
 
   // An ok Status cannot stand in for a value.
-  const vdt::Expected<int> empty(vdt::Status::ok());
+  const vdt::Expected<int> empty(vdt::Status{});
   CHECK_FALSE(empty.has_value());
   CHECK(empty.status().code() == vdt::Errc::invalid_argument);
 }

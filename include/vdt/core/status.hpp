@@ -62,8 +62,8 @@ class [[nodiscard]] Status {
     detail::format_to(writer, args...);
   }
 
-  static constexpr Status ok() noexcept { return Status(); }
-
+  // Success is `Status{}`. There is deliberately no static ok(): `status.ok()` would compile as
+  // a call of it and always be true.
   constexpr bool is_ok() const noexcept { return code_ == Errc::ok; }
   constexpr explicit operator bool() const noexcept { return is_ok(); }
   constexpr Errc code() const noexcept { return code_; }

@@ -193,36 +193,55 @@ class Ddim {
     const Scalar sqrt_a = std::sqrt(a_t), sqrt_b = std::sqrt(b_t);
     const PredictionType kind = config_.prediction_type;
 
-    // 1. The predicted x0.
+    // 1. The predicted x0 (one loop per prediction type, so each vectorises).
     Scalar* x0 = pred_original_sample.data();
-    for (std::size_t i = 0; i < n; ++i) {
-      const Scalar x = sample[i], out = model_output[i];
-      x0[i] = kind == PredictionType::epsilon ? (x - sqrt_b * out) / sqrt_a
-              : kind == PredictionType::sample ? out
-                                               : sqrt_a * x - sqrt_b * out;
+    const Scalar* xs = sample.data();
+    const Scalar* mo = model_output.data();
+    switch (kind) {
+      case PredictionType::epsilon:
+        for (std::size_t i = 0; i < n; ++i) x0[i] = (xs[i] - sqrt_b * mo[i]) / sqrt_a;
+        break;
+      case PredictionType::sample:
+        for (std::size_t i = 0; i < n; ++i) x0[i] = mo[i];
+        break;
+      case PredictionType::v_prediction:
+        for (std::size_t i = 0; i < n; ++i) x0[i] = sqrt_a * xs[i] - sqrt_b * mo[i];
+        break;
     }
-    // 2. Thresholding, or else clipping.
+    // 2. Thresholding, or else clipping (torch.clamp: min first, then max).
     if (config_.thresholding) {
       VDT_TRY(dynamic_threshold(pred_original_sample, options.batch_size, config_.dynamic_thresholding_ratio,
                                 config_.sample_max_value));
     } else if (config_.clip_sample) {
       const auto r = static_cast<Scalar>(config_.clip_sample_range);
-      for (std::size_t i = 0; i < n; ++i) x0[i] = std::fmin(std::fmax(x0[i], -r), r);
+      for (std::size_t i = 0; i < n; ++i) {
+        const Scalar lo = x0[i] < -r ? -r : x0[i];
+        x0[i] = lo > r ? r : lo;
+      }
     }
-    // 3. The variance, the direction to x_t and x_{t-1} (eq. 12 of the DDIM paper).
+    // 3. The variance, the direction to x_t and x_{t-1} (eq. 12 of the DDIM paper). prev_sample
+    // may alias sample or model_output: each element is read before it is written.
     const Scalar variance = (((1 - a_prev) / b_t) * (1 - a_t / a_prev));
     const Scalar std_dev = options.eta * std::sqrt(variance);
     const Scalar dir_coef = std::sqrt(1 - a_prev - std_dev * std_dev);
     const Scalar sqrt_a_prev = std::sqrt(a_prev);
-    for (std::size_t i = 0; i < n; ++i) {
-      const Scalar x = sample[i], out = model_output[i];
-      Scalar eps = kind == PredictionType::epsilon ? out
-                   : kind == PredictionType::sample ? (x - sqrt_a * out) / sqrt_b
-                                                    : sqrt_a * out + sqrt_b * x;
-      if (options.use_clipped_model_output) eps = (x - sqrt_a * x0[i]) / sqrt_b;
-      Scalar prev_x = sqrt_a_prev * x0[i] + dir_coef * eps;
-      if (options.eta > 0) prev_x = prev_x + std_dev * options.variance_noise[i];
-      prev_sample[i] = prev_x;
+    Scalar* dst = prev_sample.data();
+    const auto finish = [&](auto eps_of) {
+      if (options.eta > 0) {
+        const Scalar* z = options.variance_noise.data();
+        for (std::size_t i = 0; i < n; ++i) dst[i] = (sqrt_a_prev * x0[i] + dir_coef * eps_of(i)) + std_dev * z[i];
+      } else {
+        for (std::size_t i = 0; i < n; ++i) dst[i] = sqrt_a_prev * x0[i] + dir_coef * eps_of(i);
+      }
+    };
+    if (options.use_clipped_model_output) {
+      finish([&](std::size_t i) { return (xs[i] - sqrt_a * x0[i]) / sqrt_b; });
+    } else if (kind == PredictionType::epsilon) {
+      finish([&](std::size_t i) { return mo[i]; });
+    } else if (kind == PredictionType::sample) {
+      finish([&](std::size_t i) { return (xs[i] - sqrt_a * mo[i]) / sqrt_b; });
+    } else {
+      finish([&](std::size_t i) { return sqrt_a * mo[i] + sqrt_b * xs[i]; });
     }
     return {};
   }

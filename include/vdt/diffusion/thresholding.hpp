@@ -82,9 +82,19 @@ Status dynamic_threshold(Span<S> x0, std::size_t batch_size, double ratio, doubl
   return {};
 }
 
-// not_finite naming the first bad element: "model_output[17] is nan".
+// not_finite naming the first bad element: "model_output[17] is nan". The scan ORs the exponent
+// bits (an integer reduction the compiler vectorises); only a failure walks the values again.
 template <class S>
 Status check_finite(Span<const S> x, const char* what) noexcept {
+  using U = detail::Bits<S>;
+  constexpr auto exponent = static_cast<U>(sizeof(S) == 4 ? 0x7F800000ULL : 0x7FF0000000000000ULL);
+  U any = 0;
+  for (std::size_t i = 0; i < x.size(); ++i) {
+    U u;
+    std::memcpy(&u, &x[i], sizeof u);
+    any |= static_cast<U>((u & exponent) == exponent);
+  }
+  if (any == 0) return {};
   for (std::size_t i = 0; i < x.size(); ++i) {
     if (!std::isfinite(x[i])) return Status(Errc::not_finite, what, "[", i, "] is ", x[i]);
   }

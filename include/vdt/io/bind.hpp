@@ -102,7 +102,7 @@ class BindReport {
 
   // ok, or the first problem and the total as a Status.
   Status status(std::string_view prefix) const noexcept {
-    if (ok()) return Status::ok();
+    if (ok()) return Status{};
     const BindProblem& p = problems_[0];
     Errc code = Errc::invalid_argument;
     if (p.kind == BindProblemKind::wrong_shape) code = Errc::shape_mismatch;
@@ -187,7 +187,7 @@ inline Status copy_weight(const WeightSpec& s, const TensorInfo& t, void* dst) n
   for (std::uint64_t i = 0; i < t.numel(); ++i) {
     out[i] = static_cast<std::uint16_t>(load_bits(src + 2 * i, 2, t.byte_order));
   }
-  return Status::ok();
+  return Status{};
 }
 }  // namespace detail
 
@@ -247,7 +247,7 @@ Status bind(Module& module, const Archive& archive, std::string_view prefix,
   for (std::size_t i = 0; i < n; ++i) {
     VDT_TRY(detail::copy_weight(Module::weights[i], *found[i], module.weight_data(i)));
   }
-  return Status::ok();
+  return Status{};
 }
 
 }  // namespace vdt::io

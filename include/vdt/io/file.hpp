@@ -37,7 +37,7 @@ class FileBuffer {
     std::FILE* f = std::fopen(path, "rb");
     if (f == nullptr) return Status(Errc::io_error, "cannot open '", path, "'");
     FileBuffer b;
-    Status st = Status::ok();
+    Status st = Status{};
     if (std::fseek(f, 0, SEEK_END) != 0) st = Status(Errc::io_error, "cannot seek in '", path, "'");
     const long end = st.is_ok() ? std::ftell(f) : -1;
     if (st.is_ok() && end < 0) st = Status(Errc::io_error, "cannot size '", path, "'");

@@ -56,7 +56,7 @@ class NpyHeaderParser : public vdt::detail::TextCursor {
     if (i_ >= n_) return error("unterminated ", what);
     out = std::string_view(s_ + start, i_ - start);
     ++i_;
-    return Status::ok();
+    return Status{};
   }
   Status integer(std::uint64_t& v) noexcept {
     skip_ws();
@@ -67,7 +67,7 @@ class NpyHeaderParser : public vdt::detail::TextCursor {
       case Digits::overflow: return out_of_range("a dimension overflows 64 bits");
       case Digits::ok: break;
     }
-    return Status::ok();
+    return Status{};
   }
   bool only_space_left() noexcept {
     skip_ws();
@@ -106,7 +106,7 @@ inline Status parse_npy_descr(std::string_view d, TensorInfo& t) noexcept {
   } else {
     return Status(Errc::parse_error, "npy header: descr '", d, "' has an invalid byte order");
   }
-  return Status::ok();
+  return Status{};
 }
 
 }  // namespace detail
@@ -247,7 +247,7 @@ inline Status npy_descr(const TensorInfo& t, char out[4]) noexcept {
   out[1] = code[0];
   out[2] = code[1];
   out[3] = '\0';
-  return Status::ok();
+  return Status{};
 }
 
 // np.save's header dict text (numpy 1.24 format.py: sorted keys, repr values, then the spare
@@ -333,7 +333,7 @@ Status write_npy(Sink&& sink, const TensorInfo& t) noexcept {
   put("\n", 1);
   put(t.data, static_cast<std::size_t>(t.nbytes));
   if (!ok) return Status(Errc::io_error, "npy writer: the sink refused the data");
-  return Status::ok();
+  return Status{};
 }
 
 }  // namespace vdt::io

@@ -83,7 +83,7 @@ class HeaderParser : public vdt::detail::TextCursor {
   HeaderParser(const char* text, std::size_t size) noexcept : TextCursor(text, size, "safetensors header") {}
 
   Status expect(char c, const char* where) noexcept {
-    if (eat(c)) return Status::ok();
+    if (eat(c)) return Status{};
     return error("expected '", c, "' ", where);
   }
 
@@ -114,7 +114,7 @@ class HeaderParser : public vdt::detail::TextCursor {
         if (json_next_bytes(raw, k, buf) == 0) return error("invalid escape sequence in ", what);
       }
     }
-    return Status::ok();
+    return Status{};
   }
 
   // A non-negative JSON integer that fits in u64.
@@ -130,7 +130,7 @@ class HeaderParser : public vdt::detail::TextCursor {
     if (i_ < n_ && (s_[i_] == '.' || s_[i_] == 'e' || s_[i_] == 'E')) {
       return error("non-integer ", what, " in tensor '", tensor, "'");
     }
-    return Status::ok();
+    return Status{};
   }
 };
 
@@ -170,7 +170,7 @@ inline Status parse_dtype(std::string_view name, DType& out, std::string_view te
   for (DType t : all) {
     if (name == dtype_name(t)) {
       out = t;
-      return Status::ok();
+      return Status{};
     }
   }
   constexpr std::string_view known[] = {"U16", "U32", "U64", "F8_E5M2", "F8_E4M3", "F8_E8M0",
@@ -239,7 +239,7 @@ inline Status parse_tensor_entry(HeaderParser& p, TensorInfo& t) noexcept {
   if (!have_dtype) return p.error("tensor '", t.name, "' has no dtype");
   if (!have_shape) return p.error("tensor '", t.name, "' has no shape");
   if (!have_offsets) return p.error("tensor '", t.name, "' has no data_offsets");
-  return Status::ok();
+  return Status{};
 }
 
 // {"key": "value", ...} for __metadata__, checking that keys are unique and values strings.
@@ -275,7 +275,7 @@ inline Status parse_metadata(HeaderParser& p, std::string_view text, std::string
     VDT_TRY(p.expect('}', "to close __metadata__"));
   }
   out = text.substr(start, p.pos() - start);
-  return Status::ok();
+  return Status{};
 }
 
 }  // namespace detail
@@ -436,7 +436,7 @@ class SafetensorsArchive {
     Expected<SafetensorsFile> f = parse_safetensors(bytes, size, table_.data(), Capacity);
     if (!f.has_value()) return f.status();
     file_ = *f;
-    return Status::ok();
+    return Status{};
   }
   const Archive& archive() const noexcept { return file_.archive; }
   const SafetensorsFile& file() const noexcept { return file_; }
@@ -586,7 +586,7 @@ inline Status check_writable(const TensorInfo* t, std::size_t n, const MetadataE
       }
     }
   }
-  return Status::ok();
+  return Status{};
 }
 
 }  // namespace detail
@@ -637,7 +637,7 @@ Status write_safetensors(Sink&& sink, const TensorInfo* tensors, std::size_t n,
     prev = next;
   }
   if (!ok) return Status(Errc::io_error, "safetensors writer: the sink refused the data");
-  return Status::ok();
+  return Status{};
 }
 
 // Writes into out[0..capacity); *written receives the size.
@@ -659,7 +659,7 @@ inline Status write_safetensors(void* out, std::size_t capacity, std::size_t* wr
       },
       tensors, n, meta, nmeta));
   if (written != nullptr) *written = at;
-  return Status::ok();
+  return Status{};
 }
 
 }  // namespace vdt::io

@@ -336,7 +336,7 @@ Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
       (byte_order == ByteOrder::little) == detail::host_is_little_endian() || sizeof(T) == 1;
   if (dtype == dtype_of_or_none<T>() && host_order && (memory_order == MemoryOrder::c || rank <= 1)) {
     if (count > 0) std::memcpy(out, data, static_cast<std::size_t>(count) * sizeof(T));
-    return Status::ok();
+    return Status{};
   }
   const std::size_t esize = dtype_size(dtype);
   // Fortran order: flat C index -> the element's Fortran offset, by mixed-radix strides.
@@ -373,7 +373,7 @@ Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
       out[i] = static_cast<T>(v);
     }
   }
-  return Status::ok();
+  return Status{};
 }
 
 namespace detail {
@@ -408,7 +408,7 @@ inline std::uint64_t first_non_finite(const TensorInfo& t) noexcept {
 
 inline Status TensorInfo::check_finite() const noexcept {
   const std::uint64_t i = detail::first_non_finite(*this);
-  if (i == UINT64_MAX) return Status::ok();
+  if (i == UINT64_MAX) return Status{};
   const double v = detail::load_as_double(bytes() + i * dtype_size(dtype), dtype, byte_order);
   return Status(Errc::not_finite, "tensor '", name, "' holds ", v, " at flat index ", i);
 }

@@ -55,7 +55,7 @@ Status check_sample(const T* x, std::size_t n, std::size_t min_n, const char* te
   for (std::size_t i = 0; i < n; ++i) {
     if (!std::isfinite(x[i])) return Status(Errc::not_finite, test, ": sample[", i, "] is ", static_cast<double>(x[i]));
   }
-  return Status::ok();
+  return Status{};
 }
 
 // D+ and D- over sorted x with cdf values F(x), and where each is attained.

@@ -111,7 +111,7 @@ class ResidualReport {
     const Vector delta = r - mean_;
     mean_ += delta / static_cast<double>(row_.paths);
     m2_.noalias() += delta * (r - mean_).transpose();
-    return Status::ok();
+    return Status{};
   }
 
   // Records the counts so far as a Table I row; false when MaxRows rows are taken.

@@ -1,0 +1,64 @@
+// One scheduler step on the planner's 6x2 path and on diffusers' 4x3x8x8 test sample, float, and
+// DDIM's set_timesteps. The peers, tools/bench_diffusion_peer.py, time the same steps in torch
+// (the re-implementation of diffusers' and k-diffusion's formulas the parity tests use).
+#include <algorithm>
+#include <cstddef>
+#include <string>
+#include <vector>
+
+#include <catch2/catch.hpp>
+#include <vdt/diffusion.hpp>
+
+namespace vd = vdt::diffusion;
+
+namespace {
+
+template <std::size_t N>
+void bench_steps(const char* shape) {
+  std::vector<float> x(N), out(N), x0(N), prev(N);
+  for (std::size_t i = 0; i < N; ++i) {
+    x[i] = static_cast<float>(i % 17) / 17.0f - 0.5f;
+    out[i] = static_cast<float>(i % 5) / 5.0f - 0.4f;
+  }
+  vd::Ddim<float, 50> ddim;
+  REQUIRE(ddim.set_timesteps(50).is_ok());
+  const int t = ddim.timesteps()[25];
+  BENCHMARK(std::string("ddim step, ") + shape) {
+    return ddim.step(out, t, x, prev, x0).is_ok();
+  };
+  vd::DdimStepOptions<float> eta;
+  eta.eta = 1.0f;
+  eta.variance_noise = out;
+  BENCHMARK(std::string("ddim step eta=1, ") + shape) {
+    return ddim.step(out, t, x, prev, x0, eta).is_ok();
+  };
+
+  vd::FixedNoise<float> none;  // the deterministic steps draw no noise
+  vd::DpmSolverMultistep<float, N, 50> dpm;
+  REQUIRE(dpm.set_timesteps(50).is_ok());
+  for (int i = 0; i < 25; ++i) REQUIRE(dpm.step_at(i, out, prev, {}, none, 0.0f).is_ok());
+  // The multistep schedulers step in place: each iteration first copies the state back in, so a
+  // repeated step does not feed on itself (the copy is included in the time).
+  std::vector<float> state(N);
+  BENCHMARK(std::string("dpmsolver++ 2M step, ") + shape) {
+    std::copy(x.begin(), x.end(), state.begin());
+    return dpm.step_at(25, out, state, {}, none, 0.0f).is_ok();
+  };
+
+  vd::ExponentialIntegrator<float, N, 50> ei(2);
+  REQUIRE(ei.set_karras(50, 0.002f, 80.0f).is_ok());
+  REQUIRE(ei.step(24, out, prev).is_ok());
+  BENCHMARK(std::string("exponential integrator 2M step, ") + shape) {
+    std::copy(x.begin(), x.end(), state.begin());
+    return ei.step(25, out, state).is_ok();
+  };
+}
+
+}  // namespace
+
+TEST_CASE("scheduler steps", "[diffusion]") {
+  bench_steps<12>("6x2");
+  bench_steps<4 * 3 * 8 * 8>("4x3x8x8");
+  vd::Ddim<float, 1000> ddim;
+  BENCHMARK("ddim set_timesteps(50)") { return ddim.set_timesteps(50).is_ok(); };
+}
