@@ -349,7 +349,8 @@ int demo(Runner& run, const Options& opt) {
   if (st.is_ok()) st = run_source(run, toy, bootstrap, panels[2]);
 
   // A replayed buffer: the file's values, or one Gaussian draw of the size the run consumes.
-  const std::size_t per_sample = kDims * (1 + (opt.scheduler == "ddim" && opt.eta > 0 ? run.ddim.num_steps() : 0));
+  const int steps_with_noise = opt.scheduler == "ddim" && opt.eta > 0 ? run.ddim.num_steps() : 0;
+  const std::size_t per_sample = kDims * static_cast<std::size_t>(1 + steps_with_noise);
   std::vector<double> buffer;
   vdt::Expected<vdt::io::FileBuffer> file = vdt::Status{};
   if (st.is_ok() && !opt.noise_file.empty()) {

@@ -619,6 +619,38 @@ TEST_CASE("truncated diffusion starts from a given state at an intermediate step
   CHECK(loop_ei.sigmas()[static_cast<std::size_t>(loop_ei.num_steps())] == 0.0);
 }
 
+TEST_CASE("get_velocity is the v_prediction target, and the step to sigma = 0 returns the prediction") {
+  // x_t = add_noise(x0, eps, t) and v = get_velocity(x0, eps, t) make the v_prediction x0 equal
+  // x0: sqrt(a) x_t - sqrt(1 - a) v = x0 exactly in real arithmetic; 1e-15 relative in double.
+  vd::DdimConfig c;
+  c.prediction_type = vd::PredictionType::v_prediction;
+  c.clip_sample = false;
+  vd::Ddim<double> ddim;
+  REQUIRE(ddim.configure(c).is_ok());
+  REQUIRE(ddim.set_timesteps(10).is_ok());
+  std::vector<double> x0(12), eps(12), xt(12), v(12), prev(12), got(12);
+  vd::GaussianNoise<double> g(8);
+  REQUIRE(g.fill(eps).is_ok());
+  for (std::size_t i = 0; i < 12; ++i) x0[i] = 0.3 * static_cast<double>(i) - 1.0;
+  for (const int t : {900, 500, 100}) {
+    REQUIRE(ddim.add_noise(x0, eps, t, xt).is_ok());
+    REQUIRE(ddim.get_velocity(x0, eps, t, v).is_ok());
+    REQUIRE(ddim.step(v, t, xt, prev, got).is_ok());
+    for (std::size_t i = 0; i < 12; ++i) CHECK(std::fabs(got[i] - x0[i]) <= 1e-15 * 4);
+  }
+  // The exponential integrator's last step (to sigma = 0) and DPM-Solver's (final zero) return D.
+  vd::ExponentialIntegrator<double, 12> ei(2);
+  REQUIRE(ei.set_karras(5, 0.1, 10.0).is_ok());
+  std::vector<double> x(12, 1.0), d(12);
+  for (int i = 0; i < 4; ++i) {
+    for (std::size_t k = 0; k < 12; ++k) d[k] = 0.5 * x[k] + 0.01 * static_cast<double>(i);
+    REQUIRE(ei.step(i, d, x).is_ok());
+  }
+  for (std::size_t k = 0; k < 12; ++k) d[k] = 0.25 * x[k] - 0.125;
+  REQUIRE(ei.step(4, d, x).is_ok());
+  CHECK(x == d);
+}
+
 TEST_CASE("forward process with custom noise, then standardised") {
   vd::Ddim<double> ddim;
   std::vector<double> x0(12), eps(12), noisy(12);
@@ -946,6 +978,13 @@ TEST_CASE("bad input gets a Status naming what and where") {
   c.num_train_timesteps = 2000;
   CHECK(ddim.configure(c).code() == vdt::Errc::capacity_exceeded);
   CHECK(ei.set_karras(5, 10.0f, 1.0f).code() == vdt::Errc::invalid_argument);
+  c.num_train_timesteps = 1000;
+  c.beta_end = 2.0;
+  CHECK(std::string(ddim.configure(c).message()).find("is outside [0, 1] (beta_start 0.0001, beta_end 2)") !=
+        std::string::npos);
+  c.beta_end = 0.02;
+  c.steps_offset = 1000;
+  CHECK(ddim.configure(c).code() == vdt::Errc::invalid_argument);
   const float rising[3] = {1, 2, 0};
   CHECK(std::string(ei.set_sigmas(rising).message()) == "sigmas must decrease: sigmas[1] = 2 after 1");
   vd::DenoiseOptions o;

@@ -154,14 +154,15 @@ struct TrainSchedule {
           return Status(Errc::shape_mismatch, "trained_betas has ", c.trained_betas.size(),
                         " entries, num_train_timesteps is ", T);
         }
-        for (int i = 0; i < T; ++i) {
-          const float b = c.trained_betas[idx(i)];
-          if (!(b >= 0.0f && b <= 1.0f)) {
-            return Status(Errc::invalid_argument, "trained_betas[", i, "] = ", b, " is outside [0, 1]");
-          }
-          betas[idx(i)] = b;
-        }
+        for (int i = 0; i < T; ++i) betas[idx(i)] = c.trained_betas[idx(i)];
         break;
+    }
+    for (int i = 0; i < T; ++i) {
+      const float b = betas[idx(i)];
+      if (!(b >= 0.0f && b <= 1.0f)) {
+        return Status(Errc::invalid_argument, "beta[", i, "] = ", b, " is outside [0, 1] (beta_start ", c.beta_start,
+                      ", beta_end ", c.beta_end, ")");
+      }
     }
     if (c.rescale_betas_zero_snr) rescale_zero_terminal_snr(betas.data(), T);
     for (int i = 0; i < T; ++i) alphas[idx(i)] = 1.0f - betas[idx(i)];

@@ -84,10 +84,8 @@ class Ddim {
     if (!(config.clip_sample_range > 0)) {
       return Status(Errc::invalid_argument, "clip_sample_range must be positive, got ", config.clip_sample_range);
     }
-    if (config.thresholding && !(config.dynamic_thresholding_ratio >= 0 && config.dynamic_thresholding_ratio <= 1)) {
-      return Status(Errc::invalid_argument, "dynamic_thresholding_ratio must be in [0, 1], got ",
-                    config.dynamic_thresholding_ratio);
-    }
+    VDT_TRY(detail::check_vp_config(config.thresholding, config.dynamic_thresholding_ratio, config.steps_offset,
+                                    config.num_train_timesteps));
     VDT_TRY(schedule_.configure(config));
     config_ = config;
     final_alpha_cumprod_ = config.set_alpha_to_one ? 1.0f : schedule_.alphas_cumprod[0];
@@ -108,12 +106,7 @@ class Ddim {
   Status set_timesteps(int num_inference_steps) noexcept {
     const int T = schedule_.num_train_timesteps;
     const int n = num_inference_steps;
-    if (T == 0) return Status(Errc::invalid_argument, "Ddim: configure() has not succeeded");
-    if (n < 1) return Status(Errc::invalid_argument, "num_inference_steps must be positive, got ", n);
-    if (n > T) {
-      return Status(Errc::out_of_range, "num_inference_steps (", n, ") cannot be larger than num_train_timesteps (", T,
-                    ")");
-    }
+    VDT_TRY(detail::check_num_inference_steps(n, T));
     if (n > MaxSteps) {
       return Status(Errc::capacity_exceeded, "num_inference_steps ", n, " exceeds the capacity ", MaxSteps,
                     " (the MaxSteps template argument)");
@@ -249,25 +242,13 @@ class Ddim {
   // add_noise(x0, noise, t) = sqrt(acp[t]) x0 + sqrt(1 - acp[t]) noise; out may alias either input.
   Status add_noise(Span<const Scalar> original_samples, Span<const Scalar> noise, int timestep,
                    Span<Scalar> out) const noexcept {
-    VDT_TRY(check_size(noise.size(), original_samples.size(), "noise", "original_samples"));
-    VDT_TRY(check_size(out.size(), original_samples.size(), "out", "original_samples"));
-    VDT_TRY(check_timestep(timestep));
-    const Scalar a = alpha_at(timestep);
-    const Scalar sa = std::sqrt(a), sb = std::sqrt(1 - a);
-    for (std::size_t i = 0; i < out.size(); ++i) out[i] = sa * original_samples[i] + sb * noise[i];
-    return {};
+    return mix(original_samples, noise, timestep, out, 1);
   }
 
   // get_velocity(x, noise, t) = sqrt(acp[t]) noise - sqrt(1 - acp[t]) x, the v_prediction target.
   Status get_velocity(Span<const Scalar> sample, Span<const Scalar> noise, int timestep,
                       Span<Scalar> out) const noexcept {
-    VDT_TRY(check_size(noise.size(), sample.size(), "noise", "sample"));
-    VDT_TRY(check_size(out.size(), sample.size(), "out", "sample"));
-    VDT_TRY(check_timestep(timestep));
-    const Scalar a = alpha_at(timestep);
-    const Scalar sa = std::sqrt(a), sb = std::sqrt(1 - a);
-    for (std::size_t i = 0; i < out.size(); ++i) out[i] = sa * noise[i] - sb * sample[i];
-    return {};
+    return mix(noise, sample, timestep, out, -1);
   }
 
   // ---- the reverse loop's interface (reverse.hpp) ----
@@ -298,9 +279,18 @@ class Ddim {
   Scalar alpha_at(int t) const noexcept {
     return static_cast<Scalar>(schedule_.alphas_cumprod[at(t < 0 ? t + schedule_.num_train_timesteps : t)]);
   }
-  Status check_timestep(int t) const noexcept {
-    if (t >= 0 && t < schedule_.num_train_timesteps) return {};
-    return Status(Errc::out_of_range, "timestep ", t, " is outside [0, ", schedule_.num_train_timesteps, ")");
+  // out = sqrt(acp[t]) p + sign sqrt(1 - acp[t]) q (negating the coefficient is exact, so this is
+  // torch's `a * p - b * q` bit for bit).
+  Status mix(Span<const Scalar> p, Span<const Scalar> q, int t, Span<Scalar> out, int sign) const noexcept {
+    VDT_TRY(check_size(q.size(), p.size(), sign > 0 ? "noise" : "sample", sign > 0 ? "original_samples" : "noise"));
+    VDT_TRY(check_size(out.size(), p.size(), "out", "the input"));
+    if (t < 0 || t >= schedule_.num_train_timesteps) {
+      return Status(Errc::out_of_range, "timestep ", t, " is outside [0, ", schedule_.num_train_timesteps, ")");
+    }
+    const Scalar a = alpha_at(t);
+    const Scalar sa = std::sqrt(a), sb = static_cast<Scalar>(sign) * std::sqrt(1 - a);
+    for (std::size_t i = 0; i < out.size(); ++i) out[i] = sa * p[i] + sb * q[i];
+    return {};
   }
   template <class A, class B>
   static bool overlaps(Span<A> a, Span<B> b) noexcept {

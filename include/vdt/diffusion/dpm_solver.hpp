@@ -67,10 +67,8 @@ class DpmSolverMultistep {
     if (config.solver_order != 1 && config.solver_order != 2) {
       return Status(Errc::unsupported, "solver_order ", config.solver_order, " (orders 1 and 2 are provided)");
     }
-    if (config.thresholding && !(config.dynamic_thresholding_ratio >= 0 && config.dynamic_thresholding_ratio <= 1)) {
-      return Status(Errc::invalid_argument, "dynamic_thresholding_ratio must be in [0, 1], got ",
-                    config.dynamic_thresholding_ratio);
-    }
+    VDT_TRY(detail::check_vp_config(config.thresholding, config.dynamic_thresholding_ratio, config.steps_offset,
+                                    config.num_train_timesteps));
     VDT_TRY(schedule_.configure(config));
     if (config.rescale_betas_zero_snr) {
       schedule_.alphas_cumprod[at(schedule_.num_train_timesteps - 1)] = 0x1p-24f;  // avoid an infinite sigma
@@ -91,12 +89,7 @@ class DpmSolverMultistep {
   Status set_timesteps(int num_inference_steps) noexcept {
     const int T = schedule_.num_train_timesteps;
     const int n = num_inference_steps;
-    if (T == 0) return Status(Errc::invalid_argument, "DpmSolverMultistep: configure() has not succeeded");
-    if (n < 1) return Status(Errc::invalid_argument, "num_inference_steps must be positive, got ", n);
-    if (n > T) {
-      return Status(Errc::out_of_range, "num_inference_steps (", n, ") cannot be larger than num_train_timesteps (", T,
-                    ")");
-    }
+    VDT_TRY(detail::check_num_inference_steps(n, T));
     // lambda_min_clipped: drop the trailing timesteps whose log-SNR is below it.
     int clipped = 0;
     for (int t = 0; t < T; ++t) clipped += lambda_f32(t) < config_.lambda_min_clipped ? 1 : 0;

@@ -148,8 +148,9 @@ struct ResidualShape {
     return {};
   }
 
-  // r -> target * whiten(r), in place.
-  void transform(std::array<double, D>& r, Whitening w, double target) const noexcept {
+  // out[0..D) = target * whiten(r) (r is overwritten).
+  template <class S>
+  void emit(std::array<double, D>& r, Whitening w, double target, S* out) const noexcept {
     if (w != Whitening::none) {
       for (std::size_t i = 0; i < D; ++i) r[i] -= mean[i];
     }
@@ -162,7 +163,7 @@ struct ResidualShape {
         r[i] = s / chol[i * D + i];
       }
     }
-    for (double& v : r) v *= target;
+    for (std::size_t i = 0; i < D; ++i) out[i] = static_cast<S>(r[i] * target);
   }
 };
 
@@ -208,8 +209,7 @@ class EmpiricalNoise {
         for (std::size_t k = 0; k <= i; ++k) s += shape_.chol[i * D + k] * z[k];
         r[i] = s;
       }
-      shape_.transform(r, whitening_, target_sigma_);
-      for (std::size_t i = 0; i < D; ++i) out[v + i] = static_cast<Scalar>(r[i]);
+      shape_.emit(r, whitening_, target_sigma_, out.data() + v);
     }
     return {};
   }
@@ -280,8 +280,7 @@ class BootstrapNoise {
     for (std::size_t v = 0; v < out.size(); v += D) {
       const std::size_t p = uniform_index(count_);
       for (std::size_t i = 0; i < D; ++i) r[i] = residuals_[p * D + i];
-      shape_.transform(r, whitening_, target_sigma_);
-      for (std::size_t i = 0; i < D; ++i) out[v + i] = static_cast<Scalar>(r[i]);
+      shape_.emit(r, whitening_, target_sigma_, out.data() + v);
     }
     return {};
   }

@@ -14,6 +14,7 @@
 #include <cmath>
 
 #include "vdt/core/random.hpp"
+#include "vdt/core/status.hpp"
 
 namespace vdt::diffusion::numpy {
 
@@ -37,3 +38,29 @@ inline double arange_at(double start, double step, int i) noexcept {
 }
 
 }  // namespace vdt::diffusion::numpy
+
+namespace vdt::diffusion::detail {
+
+// The config checks both VP schedulers (Ddim, DpmSolverMultistep) share.
+inline Status check_vp_config(bool thresholding, double ratio, int steps_offset, int num_train_timesteps) noexcept {
+  if (thresholding && !(ratio >= 0 && ratio <= 1)) {
+    return Status(Errc::invalid_argument, "dynamic_thresholding_ratio must be in [0, 1], got ", ratio);
+  }
+  if (steps_offset < 0 || steps_offset >= num_train_timesteps) {
+    return Status(Errc::invalid_argument, "steps_offset ", steps_offset, " is outside [0, num_train_timesteps)");
+  }
+  return {};
+}
+
+// set_timesteps(n) on a schedule of T training steps (T = 0: not configured).
+inline Status check_num_inference_steps(int n, int T) noexcept {
+  if (T == 0) return Status(Errc::invalid_argument, "the scheduler's configure() has not succeeded");
+  if (n < 1) return Status(Errc::invalid_argument, "num_inference_steps must be positive, got ", n);
+  if (n > T) {
+    return Status(Errc::out_of_range, "num_inference_steps (", n, ") cannot be larger than num_train_timesteps (", T,
+                  ")");
+  }
+  return {};
+}
+
+}  // namespace vdt::diffusion::detail
