@@ -25,7 +25,8 @@ Line formats (floats as float.hex, so nothing is lost in printing):
   sigmas <kind> <dtype> <n> <sigma_min> <sigma_max> : <sigma>...
   trained <value>...                     (the table used by beta_schedule=trained)
 <config> is comma-separated key=value with diffusers' field names, plus loop keys: n (steps),
-eta, noise_seed (variance noise from vdt's Philox stream), t_start (truncated loop),
+eta, noise (the variance noise source: gaussian, or empirical / bootstrap with Whitening::scale on
+the test sigma_VLM of noise_mean_cov / noise_residuals), noise_seed, t_start (truncated loop),
 use_clipped_model_output.
 """
 import math
@@ -340,11 +341,100 @@ def philox_noise(seed, count, dtype):
     return torch.from_numpy(np.asarray(z)).to(dtype)
 
 
+# ---- mirrors of vdt's EmpiricalNoise and BootstrapNoise (vdt/diffusion/noise.hpp) ---------------
+# Same arithmetic in the same order in Python floats (IEEE double), so the draws agree bit for bit.
+NOISE_D = 12
+
+
+def noise_mean_cov():
+    """The test sigma_VLM: an AR(1)-correlated covariance that grows along the path, and a mean."""
+    D = NOISE_D
+    mean = [0.05 * (i % 3) - 0.05 for i in range(D)]
+    cov = [[0.6 ** abs(i - j) * (0.5 + 0.1 * i) ** 0.5 * (0.5 + 0.1 * j) ** 0.5 for j in range(D)] for i in range(D)]
+    return mean, cov
+
+
+def noise_residuals(count=500):
+    """The test residual vectors for BootstrapNoise: deterministic, heavy-tailed."""
+    return [[math.sin(7.0 * p + i) ** 3 + 0.1 * i for i in range(NOISE_D)] for p in range(count)]
+
+
+def cholesky(cov):
+    D = len(cov)
+    L = [[0.0] * D for _ in range(D)]
+    for i in range(D):
+        for j in range(i + 1):
+            s = cov[i][j]
+            for k in range(j):
+                s -= L[i][k] * L[j][k]
+            L[i][j] = math.sqrt(s) if i == j else s / L[j][j]
+    return L
+
+
+def shape_of(mean, cov):
+    D = len(mean)
+    trace = 0.0
+    for i in range(D):
+        trace += cov[i][i]
+    return math.sqrt(trace / D)
+
+
+def whiten(r, mean, scale, target):  # Whitening::scale
+    return [((r[i] - mean[i]) / scale) * target for i in range(len(r))]
+
+
+def empirical_noise(seed, count, dtype, target=1.0):
+    mean, cov = noise_mean_cov()
+    L, scale = cholesky(cov), shape_of(mean, cov)
+    rng = vdt_random.PhiloxStream(seed)
+    out = []
+    while len(out) < count:
+        z = rng.normal_double(NOISE_D).tolist()
+        r = []
+        for i in range(NOISE_D):
+            s = mean[i]
+            for k in range(i + 1):
+                s += L[i][k] * z[k]
+            r.append(s)
+        out += whiten(r, mean, scale, target)
+    return torch.tensor(out[:count], dtype=F64).to(dtype)
+
+
+def bootstrap_noise(seed, count, dtype, target=1.0):
+    res = noise_residuals()
+    n = len(res)
+    mean = [0.0] * NOISE_D
+    cov = [[0.0] * NOISE_D for _ in range(NOISE_D)]
+    for p, r in enumerate(res):  # Welford, as BootstrapNoise::fit
+        w = 1.0 / (p + 1)
+        delta = [r[i] - mean[i] for i in range(NOISE_D)]
+        for i in range(NOISE_D):
+            mean[i] += delta[i] * w
+        for i in range(NOISE_D):
+            for j in range(NOISE_D):
+                cov[i][j] += delta[i] * (r[j] - mean[j])
+    for i in range(NOISE_D):
+        for j in range(i):
+            cov[i][j] = cov[j][i] = 0.5 * (cov[i][j] + cov[j][i])
+    cov = [[c / (n - 1) for c in row] for row in cov]
+    scale = shape_of(mean, cov)
+    rng = vdt_random.PhiloxStream(seed)
+    threshold = (2 ** 32 - n) % n
+    out = []
+    while len(out) < count:
+        while True:  # Lemire's multiply-and-reject on 32-bit words
+            m = int(rng.u32(1)[0]) * n
+            if m & 0xFFFFFFFF >= threshold:
+                break
+        out += whiten(res[m >> 32], mean, scale, target)
+    return torch.tensor(out[:count], dtype=F64).to(dtype)
+
+
 # ---- loops -------------------------------------------------------------------------------------------
 
 def parse_config(text, defaults):
     cfg = dict(defaults)
-    loop = dict(n=10, eta=0.0, noise_seed=0, t_start=0, use_clipped_model_output=False)
+    loop = dict(n=10, eta=0.0, noise_seed=0, t_start=0, use_clipped_model_output=False, noise="gaussian")
     for item in filter(None, text.split(",")):
         k, v = item.split("=")
         target = loop if k in loop else cfg
@@ -363,7 +453,8 @@ def ddim_loop(text, dtype):
     ts = list(s.timesteps)[loop["t_start"]:]
     if loop["t_start"] > 0:
         x = s.add_noise(x, dummy_noise(dtype), ts[0])
-    noise = philox_noise(loop["noise_seed"], x.numel() * len(ts), dtype) if loop["eta"] > 0 else None
+    source = dict(gaussian=philox_noise, empirical=empirical_noise, bootstrap=bootstrap_noise)[loop["noise"]]
+    noise = source(loop["noise_seed"], x.numel() * len(ts), dtype) if loop["eta"] > 0 else None
     for k, t in enumerate(ts):
         z = None if noise is None else noise[k * x.numel():(k + 1) * x.numel()].reshape(x.shape)
         x, _ = s.step(dummy_model(x, int(t)), int(t), x, loop["eta"], loop["use_clipped_model_output"], z)
@@ -431,6 +522,7 @@ DDIM_CASES = [
     "timestep_spacing=linspace,prev_timestep_from_schedule=true",
     "n=3,timestep_spacing=trailing,prev_timestep_from_schedule=true",
     "t_start=8", "t_start=4,eta=1.0,noise_seed=16",
+    "eta=1.0,noise=empirical,noise_seed=21", "eta=0.5,noise=bootstrap,noise_seed=22,prediction_type=v_prediction",
 ]
 
 DPM_TEST = "solver_order=2,lower_order_final=false,final_sigmas_type=sigma_min"

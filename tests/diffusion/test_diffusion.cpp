@@ -77,6 +77,7 @@ struct LoopSettings {
   std::uint64_t noise_seed = 0;
   int t_start = 0;
   bool use_clipped_model_output = false;
+  std::string noise = "gaussian";
 };
 
 template <class E>
@@ -91,6 +92,7 @@ bool apply_loop(LoopSettings& l, const std::string& k, const std::string& v) {
   else if (k == "noise_seed") l.noise_seed = std::stoull(v);
   else if (k == "t_start") l.t_start = std::stoi(v);
   else if (k == "use_clipped_model_output") l.use_clipped_model_output = v == "true";
+  else if (k == "noise") l.noise = v;
   else return false;
   return true;
 }
@@ -153,18 +155,17 @@ double scaled_err(const std::vector<S>& got, const std::vector<double>& want) {
   return scale > 0 ? err / scale : err;
 }
 
-template <class S>
-std::vector<S> run_ddim(const vd::DdimConfig& c, const LoopSettings& loop) {
+template <class S, class Noise>
+std::vector<S> run_ddim_with(const vd::DdimConfig& c, const LoopSettings& loop, Noise& noise) {
   vd::Ddim<S> ddim;
   REQUIRE(ddim.configure(c).is_ok());
   REQUIRE(ddim.set_timesteps(loop.n).is_ok());
   std::vector<S> x = dummy_sample<S>();
   std::vector<S> work(vd::denoise_workspace_size<vd::Ddim<S>>(kDummy));
   if (loop.t_start > 0) {
-    const std::vector<S> noise = dummy_sample<S>(true);
-    REQUIRE(ddim.add_noise(x, noise, ddim.timesteps()[static_cast<std::size_t>(loop.t_start)], x).is_ok());
+    const std::vector<S> eps = dummy_sample<S>(true);
+    REQUIRE(ddim.add_noise(x, eps, ddim.timesteps()[static_cast<std::size_t>(loop.t_start)], x).is_ok());
   }
-  vd::GaussianNoise<S> noise(loop.noise_seed);
   vd::DenoiseOptions options;
   options.first_step = loop.t_start;
   options.eta = loop.eta;
@@ -188,6 +189,52 @@ std::vector<S> run_ddim(const vd::DdimConfig& c, const LoopSettings& loop) {
   const vdt::Status st = vd::denoise(ddim, dummy_model<S>, noise, vdt::Span<S>(x), vdt::Span<S>(work), options);
   REQUIRE_MESSAGE(st.is_ok(), st.message());
   return x;
+}
+
+// The test sigma_VLM of tools/gen_diffusion_reference.py (noise_mean_cov, noise_residuals), with
+// the same arithmetic, so the mirrored sources draw the same values.
+constexpr std::size_t kNoiseD = 12;
+void noise_mean_cov(std::vector<double>& mean, std::vector<double>& cov) {
+  mean.assign(kNoiseD, 0);
+  cov.assign(kNoiseD * kNoiseD, 0);
+  for (std::size_t i = 0; i < kNoiseD; ++i) {
+    mean[i] = 0.05 * static_cast<double>(i % 3) - 0.05;
+    for (std::size_t j = 0; j < kNoiseD; ++j) {
+      const double d = static_cast<double>(i > j ? i - j : j - i);
+      cov[i * kNoiseD + j] = std::pow(0.6, d) * std::pow(0.5 + 0.1 * static_cast<double>(i), 0.5) *
+                             std::pow(0.5 + 0.1 * static_cast<double>(j), 0.5);
+    }
+  }
+}
+std::vector<double> noise_residuals() {
+  std::vector<double> r;
+  for (int p = 0; p < 500; ++p) {
+    for (int i = 0; i < static_cast<int>(kNoiseD); ++i) r.push_back(std::pow(std::sin(7.0 * p + i), 3) + 0.1 * i);
+  }
+  return r;
+}
+
+// Runs the DDIM loop with the loop settings' variance-noise source.
+template <class S>
+std::vector<S> run_ddim(const vd::DdimConfig& c, const LoopSettings& loop) {
+  if (loop.noise == "empirical") {
+    std::vector<double> mean, cov;
+    noise_mean_cov(mean, cov);
+    vd::EmpiricalNoise<S, kNoiseD> noise(loop.noise_seed);
+    REQUIRE(noise.fit(mean, cov).is_ok());
+    noise.set_whitening(vd::Whitening::scale);
+    return run_ddim_with<S>(c, loop, noise);
+  }
+  if (loop.noise == "bootstrap") {
+    static const std::vector<double> residuals = noise_residuals();
+    vd::BootstrapNoise<S, kNoiseD> noise(loop.noise_seed);
+    noise.set_whitening(vd::Whitening::scale);
+    REQUIRE(noise.fit(residuals).is_ok());
+    return run_ddim_with<S>(c, loop, noise);
+  }
+  REQUIRE(loop.noise == "gaussian");
+  vd::GaussianNoise<S> noise(loop.noise_seed);
+  return run_ddim_with<S>(c, loop, noise);
 }
 
 template <class S>
@@ -444,7 +491,7 @@ TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffu
   MESSAGE("worst error in ulp of the scale, f32/f64: ddim " << worst[0][0] << "/" << worst[0][1] << ", dpm "
                                                             << worst[1][0] << "/" << worst[1][1] << ", kdiff "
                                                             << worst[2][0] << "/" << worst[2][1]);
-  CHECK(cases == 2 * (36 + 24 + 7));  // DDIM_CASES, DPM_CASES, KDIFF_CASES of the script
+  CHECK(cases == 2 * (38 + 24 + 7));  // DDIM_CASES, DPM_CASES, KDIFF_CASES of the script
 }
 
 TEST_CASE_TEMPLATE("Karras and log-uniform sigmas match k-diffusion", S, float, double) {
