@@ -27,6 +27,8 @@
 #include <cstddef>
 #include <type_traits>
 
+#include <Eigen/Core>
+
 #include "vdt/core/expected.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
@@ -186,20 +188,19 @@ class Ddim {
     const Scalar sqrt_a = std::sqrt(a_t), sqrt_b = std::sqrt(b_t);
     const PredictionType kind = config_.prediction_type;
 
-    // 1. The predicted x0 (one loop per prediction type, so each vectorises).
+    // 1. The predicted x0. Eigen's packet loops: the same IEEE operations in the same order as the
+    // scalar formulas, without relying on the auto-vectoriser (which gives up on these loops).
+    using A = Eigen::Array<Scalar, Eigen::Dynamic, 1>;
+    const auto size = static_cast<Eigen::Index>(n);
     Scalar* x0 = pred_original_sample.data();
     const Scalar* xs = sample.data();
     const Scalar* mo = model_output.data();
+    Eigen::Map<A> x0a(x0, size);
+    const Eigen::Map<const A> x(xs, size), m(mo, size);
     switch (kind) {
-      case PredictionType::epsilon:
-        for (std::size_t i = 0; i < n; ++i) x0[i] = (xs[i] - sqrt_b * mo[i]) / sqrt_a;
-        break;
-      case PredictionType::sample:
-        for (std::size_t i = 0; i < n; ++i) x0[i] = mo[i];
-        break;
-      case PredictionType::v_prediction:
-        for (std::size_t i = 0; i < n; ++i) x0[i] = sqrt_a * xs[i] - sqrt_b * mo[i];
-        break;
+      case PredictionType::epsilon: x0a = (x - sqrt_b * m) / sqrt_a; break;
+      case PredictionType::sample: x0a = m; break;
+      case PredictionType::v_prediction: x0a = sqrt_a * x - sqrt_b * m; break;
     }
     // 2. Thresholding, or else clipping (torch.clamp: min first, then max).
     if (config_.thresholding) {
@@ -207,35 +208,17 @@ class Ddim {
                                 config_.sample_max_value));
     } else if (config_.clip_sample) {
       const auto r = static_cast<Scalar>(config_.clip_sample_range);
-      for (std::size_t i = 0; i < n; ++i) {
-        const Scalar lo = x0[i] < -r ? -r : x0[i];
-        x0[i] = lo > r ? r : lo;
-      }
+      x0a = x0a.max(-r).min(r);
     }
-    // 3. The variance, the direction to x_t and x_{t-1} (eq. 12 of the DDIM paper). prev_sample
-    // may alias sample or model_output: each element is read before it is written.
+    // 3. The variance, the direction to x_t and x_{t-1} (eq. 12 of the DDIM paper).
     const Scalar variance = (((1 - a_prev) / b_t) * (1 - a_t / a_prev));
     const Scalar std_dev = options.eta * std::sqrt(variance);
     const Scalar dir_coef = std::sqrt(1 - a_prev - std_dev * std_dev);
     const Scalar sqrt_a_prev = std::sqrt(a_prev);
     Scalar* dst = prev_sample.data();
-    const auto finish = [&](auto eps_of) {
-      if (options.eta > 0) {
-        const Scalar* z = options.variance_noise.data();
-        for (std::size_t i = 0; i < n; ++i) dst[i] = (sqrt_a_prev * x0[i] + dir_coef * eps_of(i)) + std_dev * z[i];
-      } else {
-        for (std::size_t i = 0; i < n; ++i) dst[i] = sqrt_a_prev * x0[i] + dir_coef * eps_of(i);
-      }
-    };
-    if (options.use_clipped_model_output) {
-      finish([&](std::size_t i) { return (xs[i] - sqrt_a * x0[i]) / sqrt_b; });
-    } else if (kind == PredictionType::epsilon) {
-      finish([&](std::size_t i) { return mo[i]; });
-    } else if (kind == PredictionType::sample) {
-      finish([&](std::size_t i) { return (xs[i] - sqrt_a * mo[i]) / sqrt_b; });
-    } else {
-      finish([&](std::size_t i) { return sqrt_a * mo[i] + sqrt_b * xs[i]; });
-    }
+    const Scalar* z = options.eta > 0 ? options.variance_noise.data() : nullptr;
+    const int eps_kind = options.use_clipped_model_output ? 3 : static_cast<int>(kind);
+    direction_step(dst, x0, xs, mo, z, n, sqrt_a, sqrt_b, sqrt_a_prev, dir_coef, std_dev, eps_kind);
     return {};
   }
 
@@ -279,6 +262,25 @@ class Ddim {
   Scalar alpha_at(int t) const noexcept {
     return static_cast<Scalar>(schedule_.alphas_cumprod[at(t < 0 ? t + schedule_.num_train_timesteps : t)]);
   }
+  // prev = sqrt(a_prev) x0 + dir eps (+ std z), with eps from the prediction type (0 epsilon,
+  // 1 sample, 2 v_prediction) or re-derived from the clipped x0 (3). dst may alias xs or mo:
+  // each packet is read before it is written.
+  static void direction_step(Scalar* dst, const Scalar* x0, const Scalar* xs, const Scalar* mo, const Scalar* z,
+                             std::size_t n, Scalar sqrt_a, Scalar sqrt_b, Scalar sqrt_a_prev, Scalar dir,
+                             Scalar std_dev, int eps_kind) noexcept {
+    using A = Eigen::Array<Scalar, Eigen::Dynamic, 1>;
+    const auto size = static_cast<Eigen::Index>(n);
+    Eigen::Map<A> out(dst, size);
+    const Eigen::Map<const A> x0a(x0, size), x(xs, size), m(mo, size);
+    switch (eps_kind) {
+      case 0: out = sqrt_a_prev * x0a + dir * m; break;
+      case 1: out = sqrt_a_prev * x0a + dir * ((x - sqrt_a * m) / sqrt_b); break;
+      case 2: out = sqrt_a_prev * x0a + dir * (sqrt_a * m + sqrt_b * x); break;
+      default: out = sqrt_a_prev * x0a + dir * ((x - sqrt_a * x0a) / sqrt_b); break;
+    }
+    if (z != nullptr) out = out + std_dev * Eigen::Map<const A>(z, size);
+  }
+
   // out = sqrt(acp[t]) p + sign sqrt(1 - acp[t]) q (negating the coefficient is exact, so this is
   // torch's `a * p - b * q` bit for bit).
   Status mix(Span<const Scalar> p, Span<const Scalar> q, int t, Span<Scalar> out, int sign) const noexcept {
