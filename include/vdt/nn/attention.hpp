@@ -1,0 +1,189 @@
+// vdt/nn/attention.hpp - multi-head attention, self and cross, with masks and a key/value cache.
+//
+// One weight layout, two spellings: the projection rows are [W_q; W_k; W_v] (3D x D) both in
+// torch.nn.MultiheadAttention (in_proj_weight, in_proj_bias, out_proj.*) and in timm's Attention
+// (qkv.weight, qkv.bias, proj.*); the Names parameter picks the state_dict names. Per head h (width
+// hd = D / Heads, columns h*hd of q, k and v):
+//   P = softmax(q_h k_h^T / sqrt(hd) + mask),  o_h = P v_h,  y = out_proj([o_0 .. o_{H-1}])
+// with q scaled before the product, as torch 1.13's MultiheadAttention does. The softmax subtracts
+// each row's maximum. Masks follow torch: a float attn_mask is added, a bool attn_mask or
+// key_padding_mask entry that is true hides that key, and `causal` hides keys j > i. A query
+// whose keys are all hidden is refused (torch would return NaN for it).
+//
+// Cross-attention to static conditions (BEV and context tokens) computes their keys and values
+// once per plan into a KvCache (precompute_kv), and every denoising step reuses it
+// (forward_cached); forward(x, context) does both.
+#pragma once
+
+#include <cmath>
+#include <cstddef>
+#include <limits>
+
+#include <Eigen/Core>
+
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+#include "vdt/nn/gemm.hpp"
+#include "vdt/nn/layers.hpp"
+#include "vdt/nn/weights.hpp"
+#include "vdt/nn/workspace.hpp"
+
+namespace vdt::nn {
+
+// The state_dict spelling of the projection weights.
+enum class AttentionNames { torch_mha, timm };
+
+template <class S>
+struct AttentionMasks {
+  Span<const S> attn_mask{};            // additive, [queries x keys]
+  Span<const bool> attn_mask_bool{};    // [queries x keys], true = not allowed
+  Span<const bool> key_padding_mask{};  // [keys], true = ignore this key
+  bool causal = false;                  // query i sees keys j <= i
+};
+
+// The keys and values of `keys` tokens, [keys x 2D] row-major (k in columns 0..D, v in D..2D).
+template <class S>
+struct KvCache {
+  Span<S> kv{};
+  std::size_t keys = 0;
+};
+
+template <class S, int D, int Heads, AttentionNames Names = AttentionNames::torch_mha>
+struct MultiheadAttention {
+  static_assert(D > 0 && Heads > 0 && D % Heads == 0, "MultiheadAttention<S, D, Heads>: Heads must divide D");
+  static constexpr int head_dim = D / Heads;
+
+  Eigen::Matrix<S, 3 * D, D, Eigen::RowMajor> in_proj_weight = Eigen::Matrix<S, 3 * D, D, Eigen::RowMajor>::Zero();
+  Eigen::Matrix<S, 3 * D, 1> in_proj_bias = Eigen::Matrix<S, 3 * D, 1>::Zero();
+  Linear<S, D, D> out_proj;
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    const bool timm = Names == AttentionNames::timm;
+    VDT_TRY(f(timm ? "qkv.weight" : "in_proj_weight", in_proj_weight.data(), shape_of(3 * D, D)));
+    VDT_TRY(f(timm ? "qkv.bias" : "in_proj_bias", in_proj_bias.data(), shape_of(3 * D)));
+    return out_proj.visit_weights(prefixed(f, timm ? "proj." : "out_proj."));
+  }
+
+  static constexpr std::size_t kv_cache_size(std::size_t keys) noexcept { return keys * 2 * static_cast<std::size_t>(D); }
+  static constexpr std::size_t workspace_size(std::size_t queries, std::size_t keys) noexcept {
+    return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(queries * 3 * static_cast<std::size_t>(D)) +
+           aligned_count<S>(queries * keys) + aligned_count<S>(queries * static_cast<std::size_t>(D)) +
+           gemm_workspace_size<S>();
+  }
+
+  // Keys and values of the context tokens [keys x D] into cache.kv [keys x 2D].
+  Status precompute_kv(Span<const S> context, std::size_t keys, KvCache<S>& cache, Workspace<S>& ws) const noexcept {
+    VDT_TRY(check_tokens(context.size(), keys, D, "attention context"));
+    if (cache.kv.size() < kv_cache_size(keys)) {
+      return Status(Errc::capacity_exceeded, "KvCache holds ", cache.kv.size(), " values, ", keys, " keys need ",
+                    kv_cache_size(keys));
+    }
+    cache.keys = keys;
+    return project(context, keys, D, 2 * D, cache.kv.data(), ws);
+  }
+
+  // Self-attention: keys and values from x itself.
+  Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws,
+                 const AttentionMasks<S>& masks = {}) const noexcept {
+    ScopedMark<S> scope(ws);
+    VDT_TRY(check_tokens(x.size(), rows, D, "attention input"));
+    KvCache<S> cache;
+    VDT_TRY(ws.take(kv_cache_size(rows), cache.kv, "attention keys/values"));
+    VDT_TRY(precompute_kv(x, rows, cache, ws));
+    return forward_cached(x, rows, cache, y, ws, masks);
+  }
+
+  // Cross-attention to context [keys x D].
+  Status forward(Span<const S> x, std::size_t rows, Span<const S> context, std::size_t keys, Span<S> y,
+                 Workspace<S>& ws, const AttentionMasks<S>& masks = {}) const noexcept {
+    ScopedMark<S> scope(ws);
+    KvCache<S> cache;
+    VDT_TRY(ws.take(kv_cache_size(keys), cache.kv, "attention keys/values"));
+    VDT_TRY(precompute_kv(context, keys, cache, ws));
+    return forward_cached(x, rows, cache, y, ws, masks);
+  }
+
+  // Attention of x [rows x D] to the cached keys and values; y [rows x D] (must not alias x).
+  Status forward_cached(Span<const S> x, std::size_t rows, const KvCache<S>& cache, Span<S> y, Workspace<S>& ws,
+                        const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, D, "attention input"));
+    VDT_TRY(check_tokens(y.size(), rows, D, "attention output"));
+    const std::size_t keys = cache.keys;
+    VDT_TRY(check_masks(masks, rows, keys));
+    if (rows == 0) return {};
+    ScopedMark<S> scope(ws);
+    Span<S> q, scores, o;
+    VDT_TRY(ws.take(rows * static_cast<std::size_t>(D), q, "attention queries"));
+    VDT_TRY(ws.take(rows * keys, scores, "attention scores"));
+    VDT_TRY(ws.take(rows * static_cast<std::size_t>(D), o, "attention heads"));
+    VDT_TRY(project(x, rows, 0, D, q.data(), ws));
+    const S scale = S(1) / std::sqrt(static_cast<S>(head_dim));
+    for (S& v : q) v *= scale;
+    const auto m = static_cast<Eigen::Index>(rows), n = static_cast<Eigen::Index>(keys);
+    for (int h = 0; h < Heads; ++h) {
+      const S* qh = q.data() + h * head_dim;
+      const S* kh = cache.kv.data() + h * head_dim;
+      const S* vh = cache.kv.data() + D + h * head_dim;
+      VDT_TRY(gemm<S>(m, n, head_dim, qh, D, kh, 2 * D, Op::transpose, scores.data(), n, false, ws));
+      VDT_TRY(softmax_rows(scores, rows, keys, masks));
+      VDT_TRY(gemm<S>(m, head_dim, n, scores.data(), n, vh, 2 * D, Op::none, o.data() + h * head_dim, D, false, ws));
+    }
+    return out_proj.forward(Span<const S>(o), rows, y, ws);
+  }
+
+ private:
+  // out [rows x cols] = in [rows x D] W[first .. first + cols)^T + b[first ..].
+  Status project(Span<const S> in, std::size_t rows, int first, int cols, S* out, Workspace<S>& ws) const noexcept {
+    const auto m = static_cast<Eigen::Index>(rows);
+    VDT_TRY(gemm<S>(m, cols, D, in.data(), D, in_proj_weight.data() + first * D, D, Op::transpose, out, cols, false, ws));
+    Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>> om(out, m, cols);
+    om.rowwise() += in_proj_bias.segment(first, cols).transpose();
+    return {};
+  }
+
+  static Status check_masks(const AttentionMasks<S>& masks, std::size_t rows, std::size_t keys) noexcept {
+    if (!masks.attn_mask.empty() && masks.attn_mask.size() != rows * keys) {
+      return Status(Errc::shape_mismatch, "attn_mask has ", masks.attn_mask.size(), " entries, expected ", rows, " x ", keys);
+    }
+    if (!masks.attn_mask_bool.empty() && masks.attn_mask_bool.size() != rows * keys) {
+      return Status(Errc::shape_mismatch, "bool attn_mask has ", masks.attn_mask_bool.size(), " entries, expected ",
+                    rows, " x ", keys);
+    }
+    if (!masks.key_padding_mask.empty() && masks.key_padding_mask.size() != keys) {
+      return Status(Errc::shape_mismatch, "key_padding_mask has ", masks.key_padding_mask.size(), " entries, expected ",
+                    keys);
+    }
+    return {};
+  }
+
+  static Status softmax_rows(Span<S> scores, std::size_t rows, std::size_t keys, const AttentionMasks<S>& masks) noexcept {
+    const S neg_inf = -std::numeric_limits<S>::infinity();
+    for (std::size_t i = 0; i < rows; ++i) {
+      S* row = scores.data() + i * keys;
+      S max = neg_inf;
+      for (std::size_t j = 0; j < keys; ++j) {
+        bool hidden = masks.causal && j > i;
+        if (!masks.attn_mask_bool.empty()) hidden = hidden || masks.attn_mask_bool[i * keys + j];
+        if (!masks.key_padding_mask.empty()) hidden = hidden || masks.key_padding_mask[j];
+        S v = hidden ? neg_inf : row[j];
+        if (!masks.attn_mask.empty()) v += masks.attn_mask[i * keys + j];
+        row[j] = v;
+        max = v > max ? v : max;
+      }
+      if (!(max > neg_inf)) {
+        return Status(Errc::invalid_argument, "attention: the masks hide every key from query ", i);
+      }
+      S sum = 0;
+      for (std::size_t j = 0; j < keys; ++j) {
+        row[j] = std::exp(row[j] - max);
+        sum += row[j];
+      }
+      const S inv = S(1) / sum;
+      for (std::size_t j = 0; j < keys; ++j) row[j] *= inv;
+    }
+    return {};
+  }
+};
+
+}  // namespace vdt::nn

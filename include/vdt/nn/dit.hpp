@@ -1,0 +1,196 @@
+// vdt/nn/dit.hpp - DiT blocks (Peebles & Xie 2023): adaLN-Zero, a cross-attention variant, and the
+// final layer (reference/diffusion-planners-and-dit.md §4).
+//
+//   modulate(x, shift, scale) = x (1 + scale) + shift
+//   DiTBlock: [shift, scale, gate]_msa, [shift, scale, gate]_mlp = adaLN_modulation(c)
+//             (SiLU -> Linear(D, 6D), chunked in that order)
+//     x += gate_msa * attn(modulate(norm1(x)))
+//     x += gate_mlp * mlp(modulate(norm2(x)))
+//   CrossDiTBlock: nine chunks, the same pattern three times: self-attention, cross-attention
+//     to the condition tokens (through a KvCache, computed once per plan), then the MLP, each with
+//     its own residual, norm and modulation.
+//   FinalLayer: shift, scale = adaLN_modulation(c); y = linear(modulate(norm_final(x)))
+// Norms are LayerNorm(D, elementwise_affine = false, eps = 1e-6), the MLP is timm's Mlp with
+// GELU(tanh), the self-attention uses timm's names (attn.qkv, attn.proj) and the
+// cross-attention torch.nn.MultiheadAttention's (cross_attn.in_proj_weight, cross_attn.out_proj).
+#pragma once
+
+#include <cstddef>
+
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+#include "vdt/nn/attention.hpp"
+#include "vdt/nn/layers.hpp"
+#include "vdt/nn/weights.hpp"
+#include "vdt/nn/workspace.hpp"
+
+namespace vdt::nn {
+
+namespace detail {
+
+// chunks [K x D] = Linear(SiLU(c)) for the conditioning vector c [D].
+template <class S, int D, int K>
+Status modulation(const Linear<S, D, K * D>& ada, Span<const S> c, Span<S> chunks, Workspace<S>& ws) noexcept {
+  VDT_TRY(check_tokens(c.size(), 1, D, "conditioning vector"));
+  ScopedMark<S> scope(ws);
+  Span<S> act;
+  VDT_TRY(ws.take(D, act, "adaLN input"));
+  for (std::size_t i = 0; i < static_cast<std::size_t>(D); ++i) act[i] = activate(Activation::silu, c[i]);
+  return ada.forward(Span<const S>(act), 1, chunks, ws);
+}
+
+// out = norm(x) * (1 + scale) + shift, row by row.
+template <class S, int D>
+Status norm_modulate(const LayerNorm<S, D, false>& norm, Span<const S> x, std::size_t rows, const S* shift,
+                     const S* scale, Span<S> out) noexcept {
+  VDT_TRY(norm.forward(x, rows, out));
+  for (std::size_t r = 0; r < rows; ++r) {
+    S* o = out.data() + r * static_cast<std::size_t>(D);
+    for (int i = 0; i < D; ++i) o[i] = o[i] * (S(1) + scale[i]) + shift[i];
+  }
+  return {};
+}
+
+// x += gate * y, row by row.
+template <class S, int D>
+void gated_residual(Span<S> x, std::size_t rows, const S* gate, Span<const S> y) noexcept {
+  for (std::size_t r = 0; r < rows; ++r) {
+    for (int i = 0; i < D; ++i) x[r * D + static_cast<std::size_t>(i)] += gate[i] * y[r * D + static_cast<std::size_t>(i)];
+  }
+}
+
+template <class S, int D>
+LayerNorm<S, D, false> dit_norm() noexcept {
+  LayerNorm<S, D, false> n;
+  n.eps = S(1e-6);
+  return n;
+}
+
+}  // namespace detail
+
+template <class S, int D, int Heads, int MlpHidden = 4 * D>
+struct DiTBlock {
+  LayerNorm<S, D, false> norm1 = detail::dit_norm<S, D>();
+  MultiheadAttention<S, D, Heads, AttentionNames::timm> attn;
+  LayerNorm<S, D, false> norm2 = detail::dit_norm<S, D>();
+  Mlp<S, D, MlpHidden> mlp{{}, {}, Activation::gelu_tanh};
+  Linear<S, D, 6 * D> adaLN_modulation;  // state_dict "adaLN_modulation.1" (index 0 is the SiLU)
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    VDT_TRY(attn.visit_weights(prefixed(f, "attn.")));
+    VDT_TRY(mlp.visit_weights(prefixed(f, "mlp.")));
+    return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
+  }
+
+  static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
+    return aligned_count<S>(6 * static_cast<std::size_t>(D)) + 2 * aligned_count<S>(rows * static_cast<std::size_t>(D)) +
+           MultiheadAttention<S, D, Heads>::workspace_size(rows, rows) + Mlp<S, D, MlpHidden>::workspace_size(rows) +
+           aligned_count<S>(static_cast<std::size_t>(D));
+  }
+
+  // x [rows x D] in place, conditioned on c [D].
+  Status forward(Span<S> x, std::size_t rows, Span<const S> c, Workspace<S>& ws,
+                 const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, D, "DiTBlock input"));
+    ScopedMark<S> scope(ws);
+    Span<S> mod, h, y;
+    VDT_TRY(ws.take(6 * D, mod, "adaLN chunks"));
+    VDT_TRY(ws.take(rows * D, h, "DiTBlock modulated tokens"));
+    VDT_TRY(ws.take(rows * D, y, "DiTBlock branch output"));
+    VDT_TRY((detail::modulation<S, D, 6>(adaLN_modulation, c, mod, ws)));
+    const S* m = mod.data();
+    VDT_TRY(detail::norm_modulate(norm1, Span<const S>(x), rows, m, m + D, h));
+    VDT_TRY(attn.forward(Span<const S>(h), rows, y, ws, masks));
+    detail::gated_residual<S, D>(x, rows, m + 2 * D, Span<const S>(y));
+    VDT_TRY(detail::norm_modulate(norm2, Span<const S>(x), rows, m + 3 * D, m + 4 * D, h));
+    VDT_TRY(mlp.forward(Span<const S>(h), rows, y, ws));
+    detail::gated_residual<S, D>(x, rows, m + 5 * D, Span<const S>(y));
+    return {};
+  }
+};
+
+template <class S, int D, int Heads, int MlpHidden = 4 * D>
+struct CrossDiTBlock {
+  LayerNorm<S, D, false> norm1 = detail::dit_norm<S, D>();
+  MultiheadAttention<S, D, Heads, AttentionNames::timm> attn;
+  LayerNorm<S, D, false> norm2 = detail::dit_norm<S, D>();
+  MultiheadAttention<S, D, Heads, AttentionNames::torch_mha> cross_attn;
+  LayerNorm<S, D, false> norm3 = detail::dit_norm<S, D>();
+  Mlp<S, D, MlpHidden> mlp{{}, {}, Activation::gelu_tanh};
+  Linear<S, D, 9 * D> adaLN_modulation;
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    VDT_TRY(attn.visit_weights(prefixed(f, "attn.")));
+    VDT_TRY(cross_attn.visit_weights(prefixed(f, "cross_attn.")));
+    VDT_TRY(mlp.visit_weights(prefixed(f, "mlp.")));
+    return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
+  }
+
+  static constexpr std::size_t kv_cache_size(std::size_t cond_tokens) noexcept {
+    return MultiheadAttention<S, D, Heads>::kv_cache_size(cond_tokens);
+  }
+  static constexpr std::size_t workspace_size(std::size_t rows, std::size_t cond_tokens) noexcept {
+    return aligned_count<S>(9 * static_cast<std::size_t>(D)) + 2 * aligned_count<S>(rows * static_cast<std::size_t>(D)) +
+           MultiheadAttention<S, D, Heads>::workspace_size(rows, rows > cond_tokens ? rows : cond_tokens) +
+           Mlp<S, D, MlpHidden>::workspace_size(rows) + aligned_count<S>(static_cast<std::size_t>(D));
+  }
+
+  // The condition tokens' keys and values, once per plan.
+  Status precompute(Span<const S> cond, std::size_t cond_tokens, KvCache<S>& cache, Workspace<S>& ws) const noexcept {
+    return cross_attn.precompute_kv(cond, cond_tokens, cache, ws);
+  }
+
+  Status forward(Span<S> x, std::size_t rows, Span<const S> c, const KvCache<S>& cond, Workspace<S>& ws,
+                 const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, D, "CrossDiTBlock input"));
+    ScopedMark<S> scope(ws);
+    Span<S> mod, h, y;
+    VDT_TRY(ws.take(9 * D, mod, "adaLN chunks"));
+    VDT_TRY(ws.take(rows * D, h, "CrossDiTBlock modulated tokens"));
+    VDT_TRY(ws.take(rows * D, y, "CrossDiTBlock branch output"));
+    VDT_TRY((detail::modulation<S, D, 9>(adaLN_modulation, c, mod, ws)));
+    const S* m = mod.data();
+    VDT_TRY(detail::norm_modulate(norm1, Span<const S>(x), rows, m, m + D, h));
+    VDT_TRY(attn.forward(Span<const S>(h), rows, y, ws, self_masks));
+    detail::gated_residual<S, D>(x, rows, m + 2 * D, Span<const S>(y));
+    VDT_TRY(detail::norm_modulate(norm2, Span<const S>(x), rows, m + 3 * D, m + 4 * D, h));
+    VDT_TRY(cross_attn.forward_cached(Span<const S>(h), rows, cond, y, ws, cross_masks));
+    detail::gated_residual<S, D>(x, rows, m + 5 * D, Span<const S>(y));
+    VDT_TRY(detail::norm_modulate(norm3, Span<const S>(x), rows, m + 6 * D, m + 7 * D, h));
+    VDT_TRY(mlp.forward(Span<const S>(h), rows, y, ws));
+    detail::gated_residual<S, D>(x, rows, m + 8 * D, Span<const S>(y));
+    return {};
+  }
+};
+
+template <class S, int D, int Out>
+struct FinalLayer {
+  LayerNorm<S, D, false> norm_final = detail::dit_norm<S, D>();
+  Linear<S, D, Out> linear;
+  Linear<S, D, 2 * D> adaLN_modulation;
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    VDT_TRY(linear.visit_weights(prefixed(f, "linear.")));
+    return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
+  }
+  static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
+    return aligned_count<S>(2 * static_cast<std::size_t>(D)) + aligned_count<S>(rows * static_cast<std::size_t>(D)) +
+           aligned_count<S>(static_cast<std::size_t>(D)) + gemm_workspace_size<S>();
+  }
+  // y [rows x Out] from x [rows x D] and c [D].
+  Status forward(Span<const S> x, std::size_t rows, Span<const S> c, Span<S> y, Workspace<S>& ws) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, D, "FinalLayer input"));
+    ScopedMark<S> scope(ws);
+    Span<S> mod, h;
+    VDT_TRY(ws.take(2 * D, mod, "adaLN chunks"));
+    VDT_TRY(ws.take(rows * D, h, "FinalLayer modulated tokens"));
+    VDT_TRY((detail::modulation<S, D, 2>(adaLN_modulation, c, mod, ws)));
+    VDT_TRY(detail::norm_modulate(norm_final, x, rows, mod.data(), mod.data() + D, h));
+    return linear.forward(Span<const S>(h), rows, y, ws);
+  }
+};
+
+}  // namespace vdt::nn

@@ -1,0 +1,214 @@
+// vdt/nn/layers.hpp - Linear, LayerNorm, RMSNorm, the activations and the MLP, as torch.nn has them.
+//
+// Tokens are row-major [rows x features] spans (torch's (N, C) for one batch item); rows is a run-
+// time extent, features are compile-time. Weights use torch's layouts (Linear.weight is
+// [out x in]) and state_dict names, so load_weights() (nn/weights.hpp) fills a module from a
+// PyTorch checkpoint. No forward allocates: scratch comes from a Workspace.
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+
+#include <Eigen/Core>
+
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+#include "vdt/nn/gemm.hpp"
+#include "vdt/nn/workspace.hpp"
+
+namespace vdt::nn {
+
+// The shape a weight visitor sees: up to 4 extents.
+struct WeightShape {
+  std::size_t rank = 0;
+  std::array<std::uint64_t, 4> dims{};
+  constexpr std::uint64_t numel() const noexcept {
+    std::uint64_t n = 1;
+    for (std::size_t i = 0; i < rank; ++i) n *= dims[i];
+    return n;
+  }
+};
+constexpr WeightShape shape_of(std::uint64_t a) noexcept { return {1, {a, 0, 0, 0}}; }
+constexpr WeightShape shape_of(std::uint64_t a, std::uint64_t b) noexcept { return {2, {a, b, 0, 0}}; }
+constexpr WeightShape shape_of(std::uint64_t a, std::uint64_t b, std::uint64_t c, std::uint64_t d) noexcept {
+  return {4, {a, b, c, d}};
+}
+
+// shape_mismatch unless a [rows x cols] view has rows * cols elements.
+inline Status check_tokens(std::size_t size, std::size_t rows, std::size_t cols, const char* what) noexcept {
+  if (size == rows * cols) return {};
+  return Status(Errc::shape_mismatch, what, " has ", size, " elements, expected ", rows, " x ", cols);
+}
+
+// not_finite naming the first bad element of x, "x[3, 17] is nan", for callers that ask for checks.
+template <class S>
+Status check_finite_tokens(Span<const S> x, std::size_t cols, const char* what) noexcept {
+  for (std::size_t i = 0; i < x.size(); ++i) {
+    if (!std::isfinite(x[i])) return Status(Errc::not_finite, what, "[", i / cols, ", ", i % cols, "] is ", x[i]);
+  }
+  return {};
+}
+
+// ---- activations -------------------------------------------------------------------------------------
+
+enum class Activation { identity, relu, gelu, gelu_tanh, silu, mish };
+
+template <class S>
+S activate(Activation a, S x) noexcept {
+  switch (a) {
+    case Activation::identity: return x;
+    case Activation::relu: return x > S(0) ? x : S(0);
+    case Activation::gelu: return S(0.5) * x * (S(1) + std::erf(x * S(0.70710678118654752440)));
+    case Activation::gelu_tanh: {
+      const S k = S(0.79788456080286535588);  // sqrt(2 / pi)
+      return S(0.5) * x * (S(1) + std::tanh(k * (x + S(0.044715) * x * x * x)));
+    }
+    case Activation::silu: return x / (S(1) + std::exp(-x));
+    case Activation::mish: {
+      const S softplus = x > S(20) ? x : std::log1p(std::exp(x));  // torch's softplus threshold
+      return x * std::tanh(softplus);
+    }
+  }
+  return x;
+}
+
+template <class S>
+void activate(Activation a, Span<S> x) noexcept {
+  if (a == Activation::identity) return;
+  for (S& v : x) v = activate(a, v);
+}
+
+// ---- Linear --------------------------------------------------------------------------------------------
+
+// y = x W^T + b, W [Out x In] (torch.nn.Linear).
+template <class S, int In, int Out, bool HasBias = true>
+struct Linear {
+  static_assert(In > 0 && Out > 0, "Linear<S, In, Out>: the extents are positive");
+  static constexpr int in_features = In;
+  static constexpr int out_features = Out;
+
+  Eigen::Matrix<S, Out, In, Eigen::RowMajor> weight = Eigen::Matrix<S, Out, In, Eigen::RowMajor>::Zero();
+  Eigen::Matrix<S, Out, 1> bias = Eigen::Matrix<S, Out, 1>::Zero();
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    VDT_TRY(f("weight", weight.data(), shape_of(Out, In)));
+    if constexpr (HasBias) VDT_TRY(f("bias", bias.data(), shape_of(Out)));
+    return {};
+  }
+
+  static constexpr std::size_t workspace_size(std::size_t /*rows*/ = 0) noexcept { return gemm_workspace_size<S>(); }
+
+  // y [rows x Out] = x [rows x In] W^T + b; with accumulate, y += instead.
+  Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, In, "Linear input"));
+    VDT_TRY(check_tokens(y.size(), rows, Out, "Linear output"));
+    if (rows == 0) return {};
+    const auto m = static_cast<Eigen::Index>(rows);
+    VDT_TRY(gemm<S>(m, Out, In, x.data(), In, weight.data(), In, Op::transpose, y.data(), Out, accumulate, ws));
+    if constexpr (HasBias) {
+      Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Out, Eigen::RowMajor>> ym(y.data(), m, Out);
+      ym.rowwise() += bias.transpose();
+    }
+    return {};
+  }
+};
+
+// ---- normalisation -------------------------------------------------------------------------------------
+
+// torch.nn.LayerNorm(D, eps, elementwise_affine): (x - mean) / sqrt(var + eps) * gamma + beta, the
+// biased variance over the last dimension. In place when y aliases x.
+template <class S, int D, bool Affine = true>
+struct LayerNorm {
+  static_assert(D > 0, "LayerNorm<S, D>: D is positive");
+  S eps = S(1e-5);
+  Eigen::Matrix<S, D, 1> weight = Eigen::Matrix<S, D, 1>::Ones();
+  Eigen::Matrix<S, D, 1> bias = Eigen::Matrix<S, D, 1>::Zero();
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    if constexpr (Affine) {
+      VDT_TRY(f("weight", weight.data(), shape_of(D)));
+      VDT_TRY(f("bias", bias.data(), shape_of(D)));
+    }
+    return {};
+  }
+
+  Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, D, "LayerNorm input"));
+    VDT_TRY(check_tokens(y.size(), rows, D, "LayerNorm output"));
+    for (std::size_t r = 0; r < rows; ++r) {
+      const S* xr = x.data() + r * D;
+      S* yr = y.data() + r * D;
+      S mean = 0;
+      for (int i = 0; i < D; ++i) mean += xr[i];
+      mean /= S(D);
+      S var = 0;
+      for (int i = 0; i < D; ++i) var += (xr[i] - mean) * (xr[i] - mean);
+      const S rstd = S(1) / std::sqrt(var / S(D) + eps);
+      for (int i = 0; i < D; ++i) {
+        const S n = (xr[i] - mean) * rstd;
+        yr[i] = Affine ? n * weight[i] + bias[i] : n;
+      }
+    }
+    return {};
+  }
+};
+
+// RMSNorm (Zhang & Sennrich 2019, as in T5/LLaMA): x / sqrt(mean(x^2) + eps) * gamma.
+template <class S, int D, bool Affine = true>
+struct RMSNorm {
+  static_assert(D > 0, "RMSNorm<S, D>: D is positive");
+  S eps = S(1e-6);
+  Eigen::Matrix<S, D, 1> weight = Eigen::Matrix<S, D, 1>::Ones();
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    if constexpr (Affine) VDT_TRY(f("weight", weight.data(), shape_of(D)));
+    return {};
+  }
+
+  Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
+    VDT_TRY(check_tokens(x.size(), rows, D, "RMSNorm input"));
+    VDT_TRY(check_tokens(y.size(), rows, D, "RMSNorm output"));
+    for (std::size_t r = 0; r < rows; ++r) {
+      const S* xr = x.data() + r * D;
+      S* yr = y.data() + r * D;
+      S ms = 0;
+      for (int i = 0; i < D; ++i) ms += xr[i] * xr[i];
+      const S rrms = S(1) / std::sqrt(ms / S(D) + eps);
+      for (int i = 0; i < D; ++i) yr[i] = Affine ? (xr[i] * rrms) * weight[i] : xr[i] * rrms;
+    }
+    return {};
+  }
+};
+
+// ---- MLP -------------------------------------------------------------------------------------------------
+
+// timm's Mlp: fc2(act(fc1(x))), hidden width H.
+template <class S, int D, int H, int Out = D>
+struct Mlp {
+  Linear<S, D, H> fc1;
+  Linear<S, H, Out> fc2;
+  Activation act = Activation::gelu;
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept;
+
+  static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
+    return aligned_count<S>(rows * static_cast<std::size_t>(H)) + gemm_workspace_size<S>();
+  }
+
+  Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
+    ScopedMark<S> scope(ws);
+    Span<S> hidden;
+    VDT_TRY(ws.take(rows * static_cast<std::size_t>(H), hidden, "Mlp hidden"));
+    VDT_TRY(fc1.forward(x, rows, hidden, ws));
+    activate(act, hidden);
+    return fc2.forward(Span<const S>(hidden), rows, y, ws, accumulate);
+  }
+};
+
+}  // namespace vdt::nn

@@ -1,0 +1,88 @@
+// vdt/nn/workspace.hpp - the scratch memory an nn forward pass borrows from its caller.
+//
+// A forward pass needs intermediate buffers (normalised tokens, q/k/v, attention scores, the MLP's
+// hidden layer) and Eigen's GEMM needs packing buffers. vdt never allocates them: the caller lends
+// one Span as a Workspace, sized by the block's workspace_size(...) helper (constexpr, so
+// firmware can place it statically), and the forward takes 64-byte-aligned pieces from it. A
+// Mark restores the workspace when a sub-step is done with its pieces.
+//   std::vector<float> scratch(Block::workspace_size(tokens, cond_tokens));
+//   vdt::nn::Workspace<float> ws(scratch);
+//   VDT_TRY(block.forward(x, c, ws));
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
+
+namespace vdt::nn {
+
+// Every piece starts on a 64-byte boundary (an AVX-512 register, a cache line).
+inline constexpr std::size_t kWorkspaceAlign = 64;
+
+// Scalars a request of n scalars may use up, alignment included.
+template <class S>
+constexpr std::size_t aligned_count(std::size_t n) noexcept {
+  constexpr std::size_t per_line = kWorkspaceAlign / sizeof(S);
+  return (n + per_line - 1) / per_line * per_line;
+}
+
+template <class S>
+class Workspace {
+ public:
+  explicit Workspace(Span<S> memory) noexcept : memory_(memory) {
+    // Skip to the first aligned element.
+    const auto address = reinterpret_cast<std::uintptr_t>(memory.data());
+    const std::size_t misalign = address % kWorkspaceAlign;
+    skip_ = misalign == 0 ? 0 : (kWorkspaceAlign - misalign) / sizeof(S);
+    if (skip_ > memory.size()) skip_ = memory.size();
+    used_ = skip_;
+  }
+
+  // n scalars, aligned; capacity_exceeded (naming who asked) when the workspace is too small.
+  Status take(std::size_t n, Span<S>& out, const char* what) noexcept {
+    const std::size_t need = aligned_count<S>(n);
+    if (need > memory_.size() - used_) {
+      return Status(Errc::capacity_exceeded, "workspace: ", what, " needs ", need, " more scalars, ",
+                    memory_.size() - used_, " of ", memory_.size(), " are left (size it with workspace_size())");
+    }
+    out = Span<S>(memory_.data() + used_, n);
+    used_ += need;
+    high_water_ = used_ > high_water_ ? used_ : high_water_;
+    return {};
+  }
+
+  // The position to come back to; restore() frees every piece taken since.
+  struct Mark {
+    std::size_t used;
+  };
+  Mark mark() const noexcept { return {used_}; }
+  void restore(Mark m) noexcept { used_ = m.used; }
+
+  std::size_t capacity() const noexcept { return memory_.size(); }
+  // The most this workspace has held, alignment padding included: what workspace_size() must cover.
+  std::size_t high_water() const noexcept { return high_water_; }
+
+ private:
+  Span<S> memory_;
+  std::size_t skip_ = 0;
+  std::size_t used_ = 0;
+  std::size_t high_water_ = 0;
+};
+
+// Restores a workspace mark at the end of a scope.
+template <class S>
+class ScopedMark {
+ public:
+  explicit ScopedMark(Workspace<S>& ws) noexcept : ws_(ws), mark_(ws.mark()) {}
+  ~ScopedMark() { ws_.restore(mark_); }
+  ScopedMark(const ScopedMark&) = delete;
+  ScopedMark& operator=(const ScopedMark&) = delete;
+
+ private:
+  Workspace<S>& ws_;
+  typename Workspace<S>::Mark mark_;
+};
+
+}  // namespace vdt::nn

@@ -1,0 +1,209 @@
+#!/usr/bin/python3
+"""Parity data for vdt/nn: torch 1.13 blocks with random weights, their inputs and outputs.
+
+usage: gen_nn_reference.py OUT_DIR
+
+Writes OUT_DIR/<case>.<f32|f64>.safetensors for every case below. Each file holds the module's
+state_dict under "m." (torch's own names), the inputs ("x", "context", "c", masks) and the
+output "y", computed by torch in that dtype on one thread. Blocks torch has as modules
+(Linear, LayerNorm, MultiheadAttention, GELU/SiLU/Mish/ReLU) are torch's; the rest (RMSNorm,
+timm's Attention and Mlp, DiT's TimestepEmbedder, DiTBlock and FinalLayer, the cross-attention
+DiT block) are written here from reference/diffusion-planners-and-dit.md §4 with torch.nn parts.
+"""
+import math
+import os
+import sys
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import vdt_io  # noqa: E402
+
+torch.set_num_threads(1)
+D, HEADS, TOKENS, COND = 128, 8, 8, 32
+
+
+class RMSNorm(nn.Module):
+    def __init__(self, d, eps=1e-6):
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(d))
+
+    def forward(self, x):
+        return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + self.eps) * self.weight
+
+
+class Mlp(nn.Module):  # timm
+    def __init__(self, d, hidden, act):
+        super().__init__()
+        self.fc1, self.act, self.fc2 = nn.Linear(d, hidden), act, nn.Linear(hidden, d)
+
+    def forward(self, x):
+        return self.fc2(self.act(self.fc1(x)))
+
+
+class Attention(nn.Module):  # timm: packed qkv rows [q | k | v], heads contiguous
+    def __init__(self, d, heads):
+        super().__init__()
+        self.heads, self.qkv, self.proj = heads, nn.Linear(d, 3 * d), nn.Linear(d, d)
+
+    def forward(self, x):
+        n, d = x.shape
+        hd = d // self.heads
+        q, k, v = self.qkv(x).reshape(n, 3, self.heads, hd).permute(1, 2, 0, 3)
+        attn = ((q * hd ** -0.5) @ k.transpose(-2, -1)).softmax(-1)
+        return self.proj((attn @ v).transpose(0, 1).reshape(n, d))
+
+
+def modulate(x, shift, scale):
+    return x * (1 + scale) + shift
+
+
+def timestep_embedding(t, dim, flip_sin_to_cos=True, shift=0.0, max_period=10000):
+    half = dim // 2
+    exponent = -math.log(max_period) * torch.arange(0, half, dtype=torch.float32) / (half - shift)
+    args = t[:, None].float() * torch.exp(exponent)[None]
+    emb = torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
+    if flip_sin_to_cos:
+        emb = torch.cat([emb[:, half:], emb[:, :half]], dim=-1)
+    return emb
+
+
+class TimestepEmbedder(nn.Module):  # DiT
+    def __init__(self, hidden, freq=256):
+        super().__init__()
+        self.freq = freq
+        self.mlp = nn.Sequential(nn.Linear(freq, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
+
+    def forward(self, t):
+        return self.mlp(timestep_embedding(t, self.freq).to(self.mlp[0].weight.dtype))
+
+
+class DiTBlock(nn.Module):
+    def __init__(self, d, heads):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.attn = Attention(d, heads)
+        self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.mlp = Mlp(d, 4 * d, nn.GELU(approximate="tanh"))
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 6 * d))
+
+    def forward(self, x, c):
+        s1, c1, g1, s2, c2, g2 = self.adaLN_modulation(c).chunk(6, dim=-1)
+        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1))
+        return x + g2 * self.mlp(modulate(self.norm2(x), s2, c2))
+
+
+class CrossDiTBlock(nn.Module):
+    def __init__(self, d, heads):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.attn = Attention(d, heads)
+        self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.cross_attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.norm3 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.mlp = Mlp(d, 4 * d, nn.GELU(approximate="tanh"))
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 9 * d))
+
+    def forward(self, x, c, context):
+        s1, c1, g1, s2, c2, g2, s3, c3, g3 = self.adaLN_modulation(c).chunk(9, dim=-1)
+        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1))
+        h = modulate(self.norm2(x), s2, c2)
+        x = x + g2 * self.cross_attn(h[None], context[None], context[None], need_weights=False)[0][0]
+        return x + g3 * self.mlp(modulate(self.norm3(x), s3, c3))
+
+
+class FinalLayer(nn.Module):
+    def __init__(self, d, out):
+        super().__init__()
+        self.norm_final = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        self.linear = nn.Linear(d, out)
+        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 2 * d))
+
+    def forward(self, x, c):
+        shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
+        return self.linear(modulate(self.norm_final(x), shift, scale))
+
+
+def randomise(module, gen, std=0.1):
+    with torch.no_grad():
+        for p in module.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen, dtype=torch.float64) * std)
+
+
+def mha(x, context, m, masks):
+    q = x[None]
+    kv = (context if context is not None else x)[None]
+    return m(q, kv, kv, need_weights=False, **masks)[0][0]
+
+
+def cases(gen):
+    x = torch.randn(TOKENS, D, generator=gen, dtype=torch.float64)
+    ctx = torch.randn(COND, D, generator=gen, dtype=torch.float64)
+    c = torch.randn(D, generator=gen, dtype=torch.float64)
+    causal = torch.triu(torch.ones(TOKENS, TOKENS, dtype=torch.bool), diagonal=1)
+    padding = torch.zeros(COND, dtype=torch.bool)
+    padding[5::7] = True
+    additive = torch.randn(TOKENS, COND, generator=gen, dtype=torch.float64)
+
+    yield "linear", nn.Linear(D, 2 * D), dict(x=x), lambda m, i: m(i["x"])
+    ln = nn.LayerNorm(D)
+    yield "layer_norm", ln, dict(x=x * 3 + 1), lambda m, i: m(i["x"])
+    yield "layer_norm_plain", nn.LayerNorm(D, elementwise_affine=False, eps=1e-6), dict(x=x * 3 + 1), \
+        lambda m, i: m(i["x"])
+    yield "rms_norm", RMSNorm(D), dict(x=x * 2), lambda m, i: m(i["x"])
+    grid = torch.linspace(-8, 8, 257, dtype=torch.float64).reshape(1, 257)
+    for name, act in (("relu", nn.ReLU()), ("gelu", nn.GELU()), ("gelu_tanh", nn.GELU(approximate="tanh")),
+                      ("silu", nn.SiLU()), ("mish", nn.Mish())):
+        yield "act_" + name, act, dict(x=grid * 3), lambda m, i: m(i["x"])
+    yield "mlp", Mlp(D, 4 * D, nn.GELU(approximate="tanh")), dict(x=x), lambda m, i: m(i["x"])
+    self_attn = nn.MultiheadAttention(D, HEADS, batch_first=True)
+    yield "mha_self", self_attn, dict(x=x), lambda m, i: mha(i["x"], None, m, {})
+    yield "mha_causal", self_attn, dict(x=x, attn_mask_bool=causal), \
+        lambda m, i: mha(i["x"], None, m, dict(attn_mask=i["attn_mask_bool"]))
+    yield "mha_cross", self_attn, dict(x=x, context=ctx), lambda m, i: mha(i["x"], i["context"], m, {})
+    yield "mha_cross_masked", self_attn, dict(x=x, context=ctx, key_padding_mask=padding, attn_mask=additive), \
+        lambda m, i: mha(i["x"], i["context"], m, dict(key_padding_mask=i["key_padding_mask"][None],
+                                                        attn_mask=i["attn_mask"]))
+    yield "timm_attention", Attention(D, HEADS), dict(x=x), lambda m, i: m(i["x"])
+    ts = torch.tensor([0.0, 1.0, 17.0, 250.5, 500.0, 999.0], dtype=torch.float64)
+    yield "timestep_dit", nn.Identity(), dict(t=ts), lambda m, i: timestep_embedding(i["t"], 256)
+    yield "timestep_dp", nn.Identity(), dict(t=ts), lambda m, i: timestep_embedding(i["t"], 128, False, 1.0)
+    yield "timestep_embedder", TimestepEmbedder(D), dict(t=ts), lambda m, i: m(i["t"])
+    yield "dit_block", DiTBlock(D, HEADS), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
+    yield "cross_dit_block", CrossDiTBlock(D, HEADS), dict(x=x, c=c, context=ctx), \
+        lambda m, i: m(i["x"], i["c"], i["context"])
+    yield "final_layer", FinalLayer(D, 2), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
+
+
+def to_numpy(v, dtype):
+    if v.dtype == torch.bool:
+        return v.numpy().astype(np.uint8)
+    return v.to(dtype).numpy()
+
+
+def main(out):
+    os.makedirs(out, exist_ok=True)
+    gen = torch.Generator().manual_seed(2026)
+    count = 0
+    for name, module, inputs, run in cases(gen):
+        randomise(module, gen)
+        for dtype, tag in ((torch.float32, "f32"), (torch.float64, "f64")):
+            m = module.to(dtype).eval()
+            ins = {k: (v if v.dtype == torch.bool else v.to(dtype)) for k, v in inputs.items()}
+            with torch.no_grad():
+                y = run(m, ins)
+            tensors = {"m." + k: v.detach().numpy().copy() for k, v in m.state_dict().items()}
+            tensors.update({k: to_numpy(v, dtype) for k, v in ins.items()})
+            tensors["y"] = y.numpy()
+            with open(os.path.join(out, f"{name}.{tag}.safetensors"), "wb") as f:
+                f.write(vdt_io.save_safetensors(tensors))
+            count += 1
+    print(f"{count} nn reference files in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
