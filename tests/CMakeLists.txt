@@ -149,6 +149,12 @@ vdt_add_python_test(diffusion.generate_reference LABELS diffusion FIXTURES_SETUP
 vdt_add_test_suite(diffusion diffusion/test_diffusion.cpp)
 set_tests_properties(diffusion PROPERTIES FIXTURES_REQUIRED diffusion_reference)
 
+# ---- nn -------------------------------------------------------------------------------------------
+vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
+  ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
+vdt_add_test_suite(nn nn/test_nn.cpp)
+set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
+
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
   ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")

@@ -63,8 +63,9 @@ def modulate(x, shift, scale):
 
 def timestep_embedding(t, dim, flip_sin_to_cos=True, shift=0.0, max_period=10000):
     half = dim // 2
-    exponent = -math.log(max_period) * torch.arange(0, half, dtype=torch.float32) / (half - shift)
-    args = t[:, None].float() * torch.exp(exponent)[None]
+    dtype = torch.float64 if t.dtype == torch.float64 else torch.float32  # DiT: float32 always
+    exponent = -math.log(max_period) * torch.arange(0, half, dtype=dtype) / (half - shift)
+    args = t[:, None].to(dtype) * torch.exp(exponent)[None]
     emb = torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
     if flip_sin_to_cos:
         emb = torch.cat([emb[:, half:], emb[:, :half]], dim=-1)
@@ -78,7 +79,7 @@ class TimestepEmbedder(nn.Module):  # DiT
         self.mlp = nn.Sequential(nn.Linear(freq, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
 
     def forward(self, t):
-        return self.mlp(timestep_embedding(t, self.freq).to(self.mlp[0].weight.dtype))
+        return self.mlp(timestep_embedding(t.to(self.mlp[0].weight.dtype), self.freq).to(self.mlp[0].weight.dtype))
 
 
 class DiTBlock(nn.Module):

@@ -1,0 +1,377 @@
+// nn: every block against torch 1.13 on the same random weights and inputs
+// (tools/gen_nn_reference.py, regenerated in every test run), allocation and bad input.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <doctest/doctest.h>
+
+#include "alloc_counter.hpp"
+#include "vdt/io.hpp"
+#include "vdt/nn.hpp"
+
+namespace nn = vdt::nn;
+
+namespace {
+
+constexpr int D = 128, Heads = 8;
+constexpr std::size_t Tokens = 8, Cond = 32;
+
+struct Case {
+  vdt::io::FileBuffer file;
+  vdt::io::SafetensorsArchive<64> st;
+
+  static std::unique_ptr<Case> open(const std::string& name, bool f32) {
+    auto c = std::make_unique<Case>();
+    const std::string path = std::string(VDT_GENERATED_DIR) + "/nn/" + name + (f32 ? ".f32" : ".f64") + ".safetensors";
+    auto f = vdt::io::FileBuffer::read(path.c_str());
+    REQUIRE_MESSAGE(f.has_value(), "run through ctest: nn.generate_reference writes " << path);
+    c->file = std::move(*f);
+    const vdt::Status s = c->st.open(c->file.data(), c->file.size());
+    REQUIRE_MESSAGE(s.is_ok(), s.message());
+    return c;
+  }
+  template <class S>
+  std::vector<S> get(const char* name) const {
+    const vdt::io::TensorInfo* t = st.archive().find(name);
+    REQUIRE_MESSAGE(t != nullptr, "no tensor " << name);
+    std::vector<S> v(static_cast<std::size_t>(t->numel()));
+    REQUIRE(t->copy_to(v.data(), t->numel()).is_ok());
+    return v;
+  }
+  std::unique_ptr<bool[]> mask(const char* name, std::size_t& n) const {
+    const auto u = get<std::uint8_t>(name);
+    n = u.size();
+    std::unique_ptr<bool[]> b(new bool[n]);
+    for (std::size_t i = 0; i < n; ++i) b[i] = u[i] != 0;
+    return b;
+  }
+  template <class M>
+  void load(M& m) const {
+    const vdt::Status s = nn::load_weights(m, st.archive(), "m.");
+    REQUIRE_MESSAGE(s.is_ok(), s.message());
+  }
+};
+
+// max |got - want| / max |want|.
+template <class S>
+double scaled_err(const std::vector<S>& got, const std::vector<S>& want) {
+  REQUIRE(got.size() == want.size());
+  double err = 0, scale = 0;
+  for (std::size_t i = 0; i < want.size(); ++i) {
+    err = std::max(err, std::fabs(static_cast<double>(got[i]) - static_cast<double>(want[i])));
+    scale = std::max(scale, std::fabs(static_cast<double>(want[i])));
+  }
+  return err / scale;
+}
+
+// Tolerances against torch, relative to the output's largest value: float 1e-5 (a few ulp of
+// accumulated rounding over sums of 128-512 products, different summation orders in the GEMMs
+// and softmax); double 1e-12 (torch in float64 is the double reference; sums of <= 512 terms).
+template <class S>
+double tolerance() {
+  return sizeof(S) == 4 ? 1e-5 : 1e-12;
+}
+
+template <class S>
+struct Scratch {
+  std::vector<S> memory = std::vector<S>(1 << 20);
+  nn::Workspace<S> ws{vdt::Span<S>(memory)};
+};
+
+template <class S>
+void check(const char* name, const std::vector<S>& got, const Case& c, double tol = tolerance<S>()) {
+  const double err = scaled_err(got, c.template get<S>("y"));
+  CAPTURE(name);
+  CHECK(err <= tol);
+  const std::string line = std::string(name) + (sizeof(S) == 4 ? " f32: " : " f64: ") + std::to_string(err);
+  MESSAGE(line);
+}
+
+}  // namespace
+
+TEST_CASE_TEMPLATE("every block matches torch on the same weights", S, float, double) {
+  const bool f32 = sizeof(S) == 4;
+  Scratch<S> s;
+  {
+    const auto c = Case::open("linear", f32);
+    auto m = std::make_unique<nn::Linear<S, D, 2 * D>>();
+    c->load(*m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(Tokens * 2 * D);
+    REQUIRE(m->forward(x, Tokens, y, s.ws).is_ok());
+    check("linear", y, *c);
+  }
+  {
+    const auto c = Case::open("layer_norm", f32);
+    nn::LayerNorm<S, D> m;
+    c->load(m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(x.size());
+    REQUIRE(m.forward(x, Tokens, y).is_ok());
+    check("layer_norm", y, *c);
+  }
+  {
+    const auto c = Case::open("layer_norm_plain", f32);
+    nn::LayerNorm<S, D, false> m;
+    m.eps = S(1e-6);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(x.size());
+    REQUIRE(m.forward(x, Tokens, y).is_ok());
+    check("layer_norm_plain", y, *c);
+  }
+  {
+    const auto c = Case::open("rms_norm", f32);
+    nn::RMSNorm<S, D> m;
+    c->load(m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(x.size());
+    REQUIRE(m.forward(x, Tokens, y).is_ok());
+    check("rms_norm", y, *c);
+  }
+  for (const auto& [name, act] : {std::pair{"act_relu", nn::Activation::relu}, std::pair{"act_gelu", nn::Activation::gelu},
+                                  std::pair{"act_gelu_tanh", nn::Activation::gelu_tanh},
+                                  std::pair{"act_silu", nn::Activation::silu}, std::pair{"act_mish", nn::Activation::mish}}) {
+    const auto c = Case::open(name, f32);
+    auto x = c->template get<S>("x");
+    nn::activate(act, vdt::Span<S>(x));
+    check(name, x, *c);
+  }
+  {
+    const auto c = Case::open("mlp", f32);
+    auto m = std::make_unique<nn::Mlp<S, D, 4 * D>>();
+    m->act = nn::Activation::gelu_tanh;
+    c->load(*m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(x.size());
+    REQUIRE(m->forward(x, Tokens, y, s.ws).is_ok());
+    check("mlp", y, *c);
+  }
+  {
+    auto m = std::make_unique<nn::MultiheadAttention<S, D, Heads>>();
+    for (const char* name : {"mha_self", "mha_causal", "mha_cross", "mha_cross_masked"}) {
+      const auto c = Case::open(name, f32);
+      c->load(*m);
+      const auto x = c->template get<S>("x");
+      std::vector<S> y(x.size());
+      nn::AttentionMasks<S> masks;
+      std::unique_ptr<bool[]> bools;
+      std::vector<S> additive;
+      std::size_t n = 0;
+      if (std::string(name) == "mha_causal") {
+        bools = c->mask("attn_mask_bool", n);
+        masks.attn_mask_bool = vdt::Span<const bool>(bools.get(), n);
+        // The same mask as `causal`: both spellings must agree.
+        nn::AttentionMasks<S> causal;
+        causal.causal = true;
+        std::vector<S> y2(x.size());
+        REQUIRE(m->forward(x, Tokens, y2, s.ws, causal).is_ok());
+        check("mha causal flag", y2, *c);
+      }
+      if (std::string(name) == "mha_cross_masked") {
+        bools = c->mask("key_padding_mask", n);
+        masks.key_padding_mask = vdt::Span<const bool>(bools.get(), n);
+        additive = c->template get<S>("attn_mask");
+        masks.attn_mask = additive;
+      }
+      if (std::string(name).find("cross") != std::string::npos) {
+        const auto ctx = c->template get<S>("context");
+        REQUIRE(m->forward(x, Tokens, ctx, Cond, y, s.ws, masks).is_ok());
+      } else {
+        REQUIRE(m->forward(x, Tokens, y, s.ws, masks).is_ok());
+      }
+      check(name, y, *c);
+    }
+  }
+  {
+    const auto c = Case::open("timm_attention", f32);
+    auto m = std::make_unique<nn::MultiheadAttention<S, D, Heads, nn::AttentionNames::timm>>();
+    c->load(*m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(x.size());
+    REQUIRE(m->forward(x, Tokens, y, s.ws).is_ok());
+    check("timm_attention", y, *c);
+  }
+  for (const char* name : {"timestep_dit", "timestep_dp"}) {
+    const auto c = Case::open(name, f32);
+    const auto t = c->template get<S>("t");
+    const bool dit = std::string(name) == "timestep_dit";
+    const std::size_t dim = dit ? 256 : 128;
+    std::vector<S> y(t.size() * dim);
+    nn::TimestepEmbeddingOptions o;
+    o.flip_sin_to_cos = dit;
+    o.downscale_freq_shift = dit ? 0 : 1;
+    for (std::size_t i = 0; i < t.size(); ++i) {
+      REQUIRE(nn::timestep_embedding(t[i], vdt::Span<S>(y.data() + i * dim, dim), o).is_ok());
+    }
+    // float: the argument t * freq is ~1000 rad at t = 999, where one ulp of freq (torch's
+    // vectorised exp against glibc's) moves sin/cos by t * ulp ~ 6e-5: the tolerance is 4 ulp
+    // of the largest argument. double: 1e-12.
+    check(name, y, *c, f32 ? 4 * 999.0 * 0x1p-23 : 1e-12);
+  }
+  {
+    const auto c = Case::open("timestep_embedder", f32);
+    auto m = std::make_unique<nn::TimestepEmbedder<S, D>>();
+    c->load(*m);
+    const auto t = c->template get<S>("t");
+    std::vector<S> y(t.size() * D);
+    for (std::size_t i = 0; i < t.size(); ++i) {
+      REQUIRE(m->forward(t[i], vdt::Span<S>(y.data() + i * D, D), s.ws).is_ok());
+    }
+    check("timestep_embedder", y, *c, f32 ? 4 * 999.0 * 0x1p-23 : 1e-12);
+  }
+  {
+    const auto c = Case::open("dit_block", f32);
+    auto m = std::make_unique<nn::DiTBlock<S, D, Heads>>();
+    c->load(*m);
+    auto x = c->template get<S>("x");
+    const auto cv = c->template get<S>("c");
+    REQUIRE(m->forward(vdt::Span<S>(x), Tokens, cv, s.ws).is_ok());
+    check("dit_block", x, *c);
+  }
+  {
+    const auto c = Case::open("cross_dit_block", f32);
+    auto m = std::make_unique<nn::CrossDiTBlock<S, D, Heads>>();
+    c->load(*m);
+    auto x = c->template get<S>("x");
+    const auto cv = c->template get<S>("c");
+    const auto ctx = c->template get<S>("context");
+    std::vector<S> kv(m->kv_cache_size(Cond));
+    nn::KvCache<S> cache{vdt::Span<S>(kv), 0};
+    REQUIRE(m->precompute(ctx, Cond, cache, s.ws).is_ok());
+    REQUIRE(m->forward(vdt::Span<S>(x), Tokens, cv, cache, s.ws).is_ok());
+    check("cross_dit_block", x, *c);
+  }
+  {
+    const auto c = Case::open("final_layer", f32);
+    auto m = std::make_unique<nn::FinalLayer<S, D, 2>>();
+    c->load(*m);
+    const auto x = c->template get<S>("x");
+    const auto cv = c->template get<S>("c");
+    std::vector<S> y(Tokens * 2);
+    REQUIRE(m->forward(x, Tokens, cv, y, s.ws).is_ok());
+    check("final_layer", y, *c);
+  }
+}
+
+TEST_CASE("cached keys and values give the uncached result; float follows double") {
+  // The cross-attention block through a KvCache computed once equals the same block run twice
+  // from the cache (the planner reuses it at every denoising step): bit for bit.
+  const auto c = Case::open("cross_dit_block", true);
+  auto m = std::make_unique<nn::CrossDiTBlock<float, D, Heads>>();
+  c->load(*m);
+  const auto x0 = c->get<float>("x");
+  const auto cv = c->get<float>("c");
+  const auto ctx = c->get<float>("context");
+  Scratch<float> s;
+  std::vector<float> kv(m->kv_cache_size(Cond));
+  nn::KvCache<float> cache{vdt::Span<float>(kv), 0};
+  REQUIRE(m->precompute(ctx, Cond, cache, s.ws).is_ok());
+  auto a = x0, b = x0;
+  REQUIRE(m->forward(vdt::Span<float>(a), Tokens, cv, cache, s.ws).is_ok());
+  REQUIRE(m->forward(vdt::Span<float>(b), Tokens, cv, cache, s.ws).is_ok());
+  CHECK(a == b);
+  // The attention alone: forward(x, context) (which fills a cache in the workspace) equals
+  // forward_cached with a cache filled beforehand.
+  auto att = std::make_unique<nn::MultiheadAttention<float, D, Heads>>();
+  std::vector<float> y1(x0.size()), y2(x0.size());
+  for (std::size_t i = 0; i < static_cast<std::size_t>(3 * D * D); ++i) att->in_proj_weight.data()[i] = 0.01f * std::sin(0.3f * static_cast<float>(i));
+  REQUIRE(att->forward(x0, Tokens, ctx, Cond, y1, s.ws).is_ok());
+  std::vector<float> kv2(att->kv_cache_size(Cond));
+  nn::KvCache<float> c2{vdt::Span<float>(kv2), 0};
+  REQUIRE(att->precompute_kv(ctx, Cond, c2, s.ws).is_ok());
+  REQUIRE(att->forward_cached(x0, Tokens, c2, y2, s.ws).is_ok());
+  CHECK(y1 == y2);
+
+  // float against double on the DiT block, both against torch above; here against each other:
+  // 1e-5 of the scale, as the float tolerance.
+  const auto cd = Case::open("dit_block", false);
+  auto md = std::make_unique<nn::DiTBlock<double, D, Heads>>();
+  auto mf = std::make_unique<nn::DiTBlock<float, D, Heads>>();
+  cd->load(*md);
+  cd->load(*mf);  // load_weights converts F64 to float
+  auto xd = cd->get<double>("x");
+  auto xf = cd->get<float>("x");
+  const auto cdd = cd->get<double>("c");
+  const auto cdf = cd->get<float>("c");
+  Scratch<double> sd;
+  REQUIRE(md->forward(vdt::Span<double>(xd), Tokens, cdd, sd.ws).is_ok());
+  REQUIRE(mf->forward(vdt::Span<float>(xf), Tokens, cdf, s.ws).is_ok());
+  std::vector<float> xdf(xd.begin(), xd.end());
+  CHECK(scaled_err(xf, xdf) <= 1e-5);
+}
+
+TEST_CASE("no forward allocates, and workspace_size covers what a forward takes") {
+  auto block = std::make_unique<nn::CrossDiTBlock<float, D, Heads>>();
+  auto dit = std::make_unique<nn::DiTBlock<float, D, Heads>>();
+  auto final_layer = std::make_unique<nn::FinalLayer<float, D, 2>>();
+  auto temb = std::make_unique<nn::TimestepEmbedder<float, D>>();
+  std::vector<float> x(Tokens * D, 0.1f), c(D, 0.2f), ctx(Cond * D, 0.3f), y(Tokens * 2), e(D);
+  const std::size_t need = std::max({block->workspace_size(Tokens, Cond), dit->workspace_size(Tokens),
+                                     final_layer->workspace_size(Tokens), temb->workspace_size()});
+  std::vector<float> memory(need + 16), kv(block->kv_cache_size(Cond));
+  nn::Workspace<float> ws(memory);
+  nn::KvCache<float> cache{vdt::Span<float>(kv), 0};
+  vdt::testing::AllocationScope scope;
+  CHECK(temb->forward(500.0f, e, ws).is_ok());
+  CHECK(block->precompute(ctx, Cond, cache, ws).is_ok());
+  CHECK(block->forward(vdt::Span<float>(x), Tokens, c, cache, ws).is_ok());
+  CHECK(dit->forward(vdt::Span<float>(x), Tokens, c, ws).is_ok());
+  CHECK(final_layer->forward(x, Tokens, c, y, ws).is_ok());
+  CHECK(scope.counts().total() == 0);
+  CHECK(ws.high_water() <= memory.size());
+}
+
+TEST_CASE("bad input gets a Status naming what and where") {
+  auto att = std::make_unique<nn::MultiheadAttention<float, D, Heads>>();
+  std::vector<float> x(Tokens * D, 0.1f), y(Tokens * D), memory(1 << 18);
+  nn::Workspace<float> ws(memory);
+  // Mismatched run-time extents.
+  vdt::Status st = att->forward(vdt::Span<const float>(x.data(), x.size() - 1), Tokens, y, ws);
+  CHECK(st.code() == vdt::Errc::shape_mismatch);
+  CHECK(std::string(st.message()) == "attention input has 1023 elements, expected 8 x 128");
+  // Masks that hide every key from a query.
+  bool all[Tokens * Tokens];
+  std::fill(std::begin(all), std::end(all), false);
+  for (std::size_t j = 0; j < Tokens; ++j) all[3 * Tokens + j] = true;
+  nn::AttentionMasks<float> masks;
+  masks.attn_mask_bool = vdt::Span<const bool>(all, Tokens * Tokens);
+  st = att->forward(x, Tokens, y, ws, masks);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) == "attention: the masks hide every key from query 3");
+  bool pad[Tokens];
+  std::fill(std::begin(pad), std::end(pad), true);
+  nn::AttentionMasks<float> padded;
+  padded.key_padding_mask = vdt::Span<const bool>(pad, Tokens);
+  CHECK(att->forward(x, Tokens, y, ws, padded).code() == vdt::Errc::invalid_argument);
+  padded.key_padding_mask = vdt::Span<const bool>(pad, Tokens - 1);
+  CHECK(std::string(att->forward(x, Tokens, y, ws, padded).message()) == "key_padding_mask has 7 entries, expected 8");
+  // NaN where the caller asks for checking.
+  x[5 * D + 17] = NAN;
+  st = nn::check_finite_tokens<float>(x, D, "x");
+  CHECK(st.code() == vdt::Errc::not_finite);
+  CHECK(std::string(st.message()) == "x[5, 17] is nan");
+  // A workspace too small for the forward.
+  std::vector<float> tiny(100);
+  nn::Workspace<float> small(tiny);
+  x[5 * D + 17] = 0;
+  st = att->forward(x, Tokens, y, small);
+  CHECK(st.code() == vdt::Errc::capacity_exceeded);
+  CHECK(std::string(st.message()).find("workspace: attention keys/values needs") == 0);
+  // A checkpoint without the tensor, or with the wrong shape.
+  const auto c = Case::open("linear", true);
+  nn::Linear<float, D, D> wrong;
+  st = nn::load_weights(wrong, c->st.archive(), "m.");
+  CHECK(st.code() == vdt::Errc::shape_mismatch);
+  CHECK(std::string(st.message()).find("tensor 'm.weight' has 32768 elements") == 0);
+  CHECK(std::string(nn::load_weights(wrong, c->st.archive(), "missing.").message()) ==
+        "checkpoint has no tensor 'missing.weight'");
+  // Embedding lookups out of range.
+  nn::Embedding<float, 4, 8> table;
+  std::vector<float> row(8);
+  CHECK(table.lookup(4, row).code() == vdt::Errc::out_of_range);
+}
