@@ -41,7 +41,8 @@ struct AttentionMasks {
   bool causal = false;                  // query i sees keys j <= i
 };
 
-// The keys and values of `keys` tokens, [keys x 2D] row-major (k in columns 0..D, v in D..2D).
+// The keys and values of `keys` tokens: K^T [D x keys] (so that one query's scores are
+// contiguous axpys) followed by V [keys x D], both row-major.
 template <class S>
 struct KvCache {
   Span<S> kv{};
@@ -53,8 +54,8 @@ struct MultiheadAttention {
   static_assert(D > 0 && Heads > 0 && D % Heads == 0, "MultiheadAttention<S, D, Heads>: Heads must divide D");
   static constexpr int head_dim = D / Heads;
 
-  Eigen::Matrix<S, 3 * D, D, Eigen::RowMajor> in_proj_weight = Eigen::Matrix<S, 3 * D, D, Eigen::RowMajor>::Zero();
-  Eigen::Matrix<S, 3 * D, 1> in_proj_bias = Eigen::Matrix<S, 3 * D, 1>::Zero();
+  Params<S, static_cast<std::size_t>(3 * D) * D> in_proj_weight;  // [3D x D]: rows [W_q; W_k; W_v]
+  Params<S, 3 * D> in_proj_bias;
   Linear<S, D, D> out_proj;
 
   template <class F>
@@ -67,7 +68,8 @@ struct MultiheadAttention {
 
   static constexpr std::size_t kv_cache_size(std::size_t keys) noexcept { return keys * 2 * static_cast<std::size_t>(D); }
   static constexpr std::size_t workspace_size(std::size_t queries, std::size_t keys) noexcept {
-    return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(queries * 3 * static_cast<std::size_t>(D)) +
+    return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(keys * static_cast<std::size_t>(D)) +
+           aligned_count<S>(queries * 3 * static_cast<std::size_t>(D)) +
            aligned_count<S>(queries * keys) + aligned_count<S>(queries * static_cast<std::size_t>(D)) +
            gemm_workspace_size<S>();
   }
@@ -80,7 +82,14 @@ struct MultiheadAttention {
                     kv_cache_size(keys));
     }
     cache.keys = keys;
-    return project(context, keys, D, 2 * D, cache.kv.data(), ws);
+    ScopedMark<S> scope(ws);
+    Span<S> k;
+    VDT_TRY(ws.take(keys * static_cast<std::size_t>(D), k, "attention keys"));
+    VDT_TRY(project(context, keys, D, D, k.data(), ws));
+    for (std::size_t j = 0; j < keys; ++j) {
+      for (std::size_t c = 0; c < static_cast<std::size_t>(D); ++c) cache.kv[c * keys + j] = k[j * D + c];
+    }
+    return project(context, keys, 2 * D, D, cache.kv.data() + keys * D, ws);
   }
 
   // Self-attention: keys and values from x itself.
@@ -120,14 +129,33 @@ struct MultiheadAttention {
     VDT_TRY(project(x, rows, 0, D, q.data(), ws));
     const S scale = S(1) / std::sqrt(static_cast<S>(head_dim));
     for (S& v : q) v *= scale;
-    const auto m = static_cast<Eigen::Index>(rows), n = static_cast<Eigen::Index>(keys);
+    // Per head: each query's scores are hd contiguous axpys over the rows of K^T, and the outputs
+    // of up to 8 queries accumulate side by side (8 independent fixed-size accumulators).
+    using HeadVec = Eigen::Matrix<S, head_dim, 1>;
+    using Keys = Eigen::Array<S, Eigen::Dynamic, 1>;
+    const S* kt = cache.kv.data();
+    const S* v = cache.kv.data() + keys * D;
+    const auto nk = static_cast<Eigen::Index>(keys);
     for (int h = 0; h < Heads; ++h) {
-      const S* qh = q.data() + h * head_dim;
-      const S* kh = cache.kv.data() + h * head_dim;
-      const S* vh = cache.kv.data() + D + h * head_dim;
-      VDT_TRY(gemm<S>(m, n, head_dim, qh, D, kh, 2 * D, Op::transpose, scores.data(), n, false, ws));
+      const std::size_t off = static_cast<std::size_t>(h * head_dim);
+      for (std::size_t i = 0; i < rows; ++i) {
+        Eigen::Map<Keys> row(scores.data() + i * keys, nk);
+        const S* qi = q.data() + i * D + off;
+        row = qi[0] * Eigen::Map<const Keys>(kt + off * keys, nk);
+        for (int d = 1; d < head_dim; ++d) row += qi[d] * Eigen::Map<const Keys>(kt + (off + static_cast<std::size_t>(d)) * keys, nk);
+      }
       VDT_TRY(softmax_rows(scores, rows, keys, masks));
-      VDT_TRY(gemm<S>(m, head_dim, n, scores.data(), n, vh, 2 * D, Op::none, o.data() + h * head_dim, D, false, ws));
+      constexpr std::size_t kBlock = 8;
+      for (std::size_t i0 = 0; i0 < rows; i0 += kBlock) {
+        const std::size_t nb = rows - i0 < kBlock ? rows - i0 : kBlock;
+        HeadVec acc[kBlock];
+        for (std::size_t b = 0; b < nb; ++b) acc[b].setZero();
+        for (std::size_t j = 0; j < keys; ++j) {
+          const Eigen::Map<const HeadVec> vj(v + j * D + off);
+          for (std::size_t b = 0; b < nb; ++b) acc[b] += scores[(i0 + b) * keys + j] * vj;
+        }
+        for (std::size_t b = 0; b < nb; ++b) Eigen::Map<HeadVec>(o.data() + (i0 + b) * D + off) = acc[b];
+      }
     }
     return out_proj.forward(Span<const S>(o), rows, y, ws);
   }
@@ -136,9 +164,15 @@ struct MultiheadAttention {
   // out [rows x cols] = in [rows x D] W[first .. first + cols)^T + b[first ..].
   Status project(Span<const S> in, std::size_t rows, int first, int cols, S* out, Workspace<S>& ws) const noexcept {
     const auto m = static_cast<Eigen::Index>(rows);
-    VDT_TRY(gemm<S>(m, cols, D, in.data(), D, in_proj_weight.data() + first * D, D, Op::transpose, out, cols, false, ws));
+    const S* w = in_proj_weight.data() + first * D;
+    if (m <= kGemmSmallRows) {
+      const Eigen::Index done = detail::gemm_small_nt_tiles<S, D>(m, cols, in.data(), w, out, cols, false);
+      if (done < cols) detail::gemm_small(m, cols - done, D, in.data(), D, w + done * D, D, Op::transpose, out + done, cols, false);
+    } else {
+      VDT_TRY(gemm<S>(m, cols, D, in.data(), D, w, D, Op::transpose, out, cols, false, ws));
+    }
     Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>> om(out, m, cols);
-    om.rowwise() += in_proj_bias.segment(first, cols).transpose();
+    om.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, Eigen::Dynamic>>(in_proj_bias.data() + first, cols);
     return {};
   }
 
@@ -159,28 +193,27 @@ struct MultiheadAttention {
 
   static Status softmax_rows(Span<S> scores, std::size_t rows, std::size_t keys, const AttentionMasks<S>& masks) noexcept {
     const S neg_inf = -std::numeric_limits<S>::infinity();
+    const bool masked = masks.causal || !masks.attn_mask_bool.empty() || !masks.key_padding_mask.empty();
+    using Row = Eigen::Array<S, Eigen::Dynamic, 1>;
     for (std::size_t i = 0; i < rows; ++i) {
       S* row = scores.data() + i * keys;
-      S max = neg_inf;
-      for (std::size_t j = 0; j < keys; ++j) {
-        bool hidden = masks.causal && j > i;
-        if (!masks.attn_mask_bool.empty()) hidden = hidden || masks.attn_mask_bool[i * keys + j];
-        if (!masks.key_padding_mask.empty()) hidden = hidden || masks.key_padding_mask[j];
-        S v = hidden ? neg_inf : row[j];
-        if (!masks.attn_mask.empty()) v += masks.attn_mask[i * keys + j];
-        row[j] = v;
-        max = v > max ? v : max;
+      if (masked) {
+        for (std::size_t j = 0; j < keys; ++j) {
+          bool hidden = masks.causal && j > i;
+          if (!masks.attn_mask_bool.empty()) hidden = hidden || masks.attn_mask_bool[i * keys + j];
+          if (!masks.key_padding_mask.empty()) hidden = hidden || masks.key_padding_mask[j];
+          if (hidden) row[j] = neg_inf;
+        }
       }
+      Eigen::Map<Row> r(row, static_cast<Eigen::Index>(keys));
+      if (!masks.attn_mask.empty()) r += Eigen::Map<const Row>(masks.attn_mask.data() + i * keys, r.size());
+      const S max = r.maxCoeff();
       if (!(max > neg_inf)) {
         return Status(Errc::invalid_argument, "attention: the masks hide every key from query ", i);
       }
-      S sum = 0;
-      for (std::size_t j = 0; j < keys; ++j) {
-        row[j] = std::exp(row[j] - max);
-        sum += row[j];
-      }
-      const S inv = S(1) / sum;
-      for (std::size_t j = 0; j < keys; ++j) row[j] *= inv;
+      // Eigen's vectorised exp; a hidden key (-inf) gets exactly 0.
+      r = (r - max).exp();
+      r *= S(1) / r.sum();
     }
     return {};
   }

@@ -81,7 +81,7 @@ struct TimestepEmbedder {
 // A learned table (torch.nn.Embedding, or a learned position embedding): N rows of D.
 template <class S, int N, int D>
 struct Embedding {
-  Eigen::Matrix<S, N, D, Eigen::RowMajor> weight = Eigen::Matrix<S, N, D, Eigen::RowMajor>::Zero();
+  Params<S, static_cast<std::size_t>(N) * D> weight;  // [N x D]
   template <class F>
   Status visit_weights(F&& f) noexcept {
     return f("weight", weight.data(), shape_of(N, D));
@@ -89,7 +89,7 @@ struct Embedding {
   Status lookup(std::size_t index, Span<S> out) const noexcept {
     if (index >= static_cast<std::size_t>(N)) return Status(Errc::out_of_range, "embedding index ", index, " >= ", N);
     VDT_TRY(check_tokens(out.size(), 1, D, "embedding output"));
-    for (int i = 0; i < D; ++i) out[static_cast<std::size_t>(i)] = weight(static_cast<Eigen::Index>(index), i);
+    for (std::size_t i = 0; i < static_cast<std::size_t>(D); ++i) out[i] = weight[index * D + i];
     return {};
   }
 };

@@ -30,7 +30,7 @@ inline constexpr std::ptrdiff_t kGemmNc = 512;
 template <class S>
 constexpr std::size_t gemm_workspace_size() noexcept {
   return aligned_count<S>(static_cast<std::size_t>(kGemmKc * kGemmMc)) +
-         aligned_count<S>(static_cast<std::size_t>(kGemmKc * kGemmNc));
+         aligned_count<S>(static_cast<std::size_t>(kGemmKc * kGemmNc)) + workspace_slack<S>();
 }
 
 enum class Op { none, transpose };
@@ -51,11 +51,109 @@ class WorkspaceBlocking : public Eigen::internal::level3_blocking<S, S> {
 
 }  // namespace detail
 
+// Below this many rows a product is a few matrix-vector products: packing B for Eigen's
+// blocked kernel would cost more than the arithmetic (a DiT step has 1-8 query rows).
+inline constexpr std::ptrdiff_t kGemmSmallRows = 16;
+
+namespace detail {
+
+// C (+)= A op(B) for few rows, straight from the row-major operands: dot products against B's
+// rows (op = transpose, B read once for all rows) or row-times-matrix accumulations (op = none).
+template <class S>
+void gemm_small(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
+                Eigen::Index ldb, Op op_b, S* c, Eigen::Index ldc, bool accumulate) noexcept {
+  using Vec = Eigen::Matrix<S, Eigen::Dynamic, 1>;
+  if (op_b == Op::transpose) {
+    for (Eigen::Index j = 0; j < n; ++j) {
+      const Eigen::Map<const Vec> bj(b + j * ldb, k);
+      for (Eigen::Index i = 0; i < m; ++i) {
+        const S dot = Eigen::Map<const Vec>(a + i * lda, k).dot(bj);
+        c[i * ldc + j] = accumulate ? c[i * ldc + j] + dot : dot;
+      }
+    }
+    return;
+  }
+  for (Eigen::Index i = 0; i < m; ++i) {
+    Eigen::Map<Vec> ci(c + i * ldc, n);
+    if (!accumulate) ci.setZero();
+    for (Eigen::Index p = 0; p < k; ++p) ci += a[i * lda + p] * Eigen::Map<const Vec>(b + p * ldb, n);
+  }
+}
+
+// Eigen's packet types are vector types with attributes, which GCC warns about when they are
+// template arguments (Eigen's own headers are system headers and do not warn).
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"
+#endif
+
+// y [rows x n] (+)= x [rows x K] w^T for w [n x K] row-major and few rows, with K a compile-time
+// multiple of the SIMD width: 4 x 4 tiles of rows and weight rows, 16 packet accumulators
+// reduced at the end, so each loaded packet feeds four FMAs and no FMA waits on another.
+// Returns the number of weight rows done (a multiple of 4); the caller finishes the rest.
+template <class S, int K>
+Eigen::Index gemm_small_nt_tiles(Eigen::Index rows, Eigen::Index n, const S* x, const S* w, S* y, Eigen::Index ldy,
+                                 bool accumulate) noexcept {
+  using Eigen::internal::pmadd;
+  using Eigen::internal::ploadu;
+  using Eigen::internal::predux;
+  using Eigen::internal::pset1;
+  using P = typename Eigen::internal::packet_traits<S>::type;
+  constexpr int L = Eigen::internal::packet_traits<S>::size;
+  if constexpr (L == 1 || K % L != 0) {
+    return 0;
+  } else {
+    const Eigen::Index rows4 = rows / 4 * 4, n4 = n / 4 * 4;
+    for (Eigen::Index j = 0; j < n4; j += 4) {
+      for (Eigen::Index i = 0; i < rows4; i += 4) {
+        P acc[4][4];
+        for (auto& r : acc) {
+          for (P& a : r) a = pset1<P>(S(0));
+        }
+        for (int p = 0; p < K; p += L) {
+          P wv[4], xv[4];
+          for (int t = 0; t < 4; ++t) wv[t] = ploadu<P>(w + (j + t) * K + p);
+          for (int t = 0; t < 4; ++t) xv[t] = ploadu<P>(x + (i + t) * K + p);
+          for (int a = 0; a < 4; ++a) {
+            for (int b = 0; b < 4; ++b) acc[a][b] = pmadd(xv[a], wv[b], acc[a][b]);
+          }
+        }
+        for (int a = 0; a < 4; ++a) {
+          for (int b = 0; b < 4; ++b) {
+            S& out = y[(i + a) * ldy + j + b];
+            out = accumulate ? out + predux(acc[a][b]) : predux(acc[a][b]);
+          }
+        }
+      }
+      // The last rows % 4 rows of this column block.
+      for (Eigen::Index i = rows4; i < rows; ++i) {
+        for (int b = 0; b < 4; ++b) {
+          P acc = pset1<P>(S(0));
+          for (int p = 0; p < K; p += L) acc = pmadd(ploadu<P>(x + i * K + p), ploadu<P>(w + (j + b) * K + p), acc);
+          S& out = y[i * ldy + j + b];
+          out = accumulate ? out + predux(acc) : predux(acc);
+        }
+      }
+    }
+    return n4;
+  }
+}
+
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
+
+}  // namespace detail
+
 // C = beta C + A op(B) with beta 0 (overwrite) or 1 (accumulate). m, n, k > 0.
 template <class S>
 Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
             Eigen::Index ldb, Op op_b, S* c, Eigen::Index ldc, bool accumulate, Workspace<S>& ws) noexcept {
   if (m <= 0 || n <= 0 || k <= 0) return {};
+  if (m <= kGemmSmallRows) {
+    detail::gemm_small(m, n, k, a, lda, b, ldb, op_b, c, ldc, accumulate);
+    return {};
+  }
   ScopedMark<S> scope(ws);
   Span<S> pack_a, pack_b;
   VDT_TRY(ws.take(static_cast<std::size_t>(kGemmKc * kGemmMc), pack_a, "gemm packing"));

@@ -51,6 +51,23 @@ Status check_finite_tokens(Span<const S> x, std::size_t cols, const char* what) 
   return {};
 }
 
+// Weight storage: plain aligned arrays (not fixed-size Eigen matrices, which Eigen refuses above
+// EIGEN_STACK_ALLOCATION_LIMIT), so a module of any size can live in static or heap memory.
+template <class S, std::size_t N>
+struct alignas(64) Params {
+  std::array<S, N> v{};
+  constexpr S* data() noexcept { return v.data(); }
+  constexpr const S* data() const noexcept { return v.data(); }
+  constexpr S& operator[](std::size_t i) noexcept { return v[i]; }
+  constexpr const S& operator[](std::size_t i) const noexcept { return v[i]; }
+  static constexpr std::size_t size() noexcept { return N; }
+  static Params filled(S value) noexcept {
+    Params p;
+    p.v.fill(value);
+    return p;
+  }
+};
+
 // ---- activations -------------------------------------------------------------------------------------
 
 enum class Activation { identity, relu, gelu, gelu_tanh, silu, mish };
@@ -74,10 +91,25 @@ S activate(Activation a, S x) noexcept {
   return x;
 }
 
+// In place over a span; relu, silu and gelu_tanh use Eigen's vectorised exp and tanh (within an
+// ulp or two of libm's), gelu and mish the scalar forms above.
 template <class S>
 void activate(Activation a, Span<S> x) noexcept {
-  if (a == Activation::identity) return;
-  for (S& v : x) v = activate(a, v);
+  Eigen::Map<Eigen::Array<S, Eigen::Dynamic, 1>> v(x.data(), static_cast<Eigen::Index>(x.size()));
+  switch (a) {
+    case Activation::identity: return;
+    case Activation::relu: v = v.max(S(0)); return;
+    case Activation::silu: v = v / (S(1) + (-v).exp()); return;
+    case Activation::gelu_tanh: {
+      const S k = S(0.79788456080286535588);
+      v = S(0.5) * v * (S(1) + (k * (v + S(0.044715) * v * v * v)).tanh());
+      return;
+    }
+    case Activation::gelu:
+    case Activation::mish:
+      for (S& e : x) e = activate(a, e);
+      return;
+  }
 }
 
 // ---- Linear --------------------------------------------------------------------------------------------
@@ -89,8 +121,8 @@ struct Linear {
   static constexpr int in_features = In;
   static constexpr int out_features = Out;
 
-  Eigen::Matrix<S, Out, In, Eigen::RowMajor> weight = Eigen::Matrix<S, Out, In, Eigen::RowMajor>::Zero();
-  Eigen::Matrix<S, Out, 1> bias = Eigen::Matrix<S, Out, 1>::Zero();
+  Params<S, static_cast<std::size_t>(Out) * In> weight;  // [Out x In] row-major
+  Params<S, Out> bias;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
@@ -107,10 +139,25 @@ struct Linear {
     VDT_TRY(check_tokens(y.size(), rows, Out, "Linear output"));
     if (rows == 0) return {};
     const auto m = static_cast<Eigen::Index>(rows);
-    VDT_TRY(gemm<S>(m, Out, In, x.data(), In, weight.data(), In, Op::transpose, y.data(), Out, accumulate, ws));
+    if (m <= kGemmSmallRows) {
+      // Few rows (a denoising step's tokens): register tiles, then dot products for the rest.
+      const Eigen::Index done =
+          detail::gemm_small_nt_tiles<S, In>(m, Out, x.data(), weight.data(), y.data(), Out, accumulate);
+      using Row = Eigen::Matrix<S, In, 1>;
+      for (Eigen::Index j = done; j < Out; ++j) {
+        const Eigen::Map<const Row> wj(weight.data() + static_cast<std::size_t>(j) * In);
+        for (std::size_t i = 0; i < rows; ++i) {
+          const S dot = Eigen::Map<const Row>(x.data() + i * In).dot(wj);
+          S& out = y[i * Out + static_cast<std::size_t>(j)];
+          out = accumulate ? out + dot : dot;
+        }
+      }
+    } else {
+      VDT_TRY(gemm<S>(m, Out, In, x.data(), In, weight.data(), In, Op::transpose, y.data(), Out, accumulate, ws));
+    }
     if constexpr (HasBias) {
       Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Out, Eigen::RowMajor>> ym(y.data(), m, Out);
-      ym.rowwise() += bias.transpose();
+      ym.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, Out>>(bias.data());
     }
     return {};
   }
@@ -124,8 +171,8 @@ template <class S, int D, bool Affine = true>
 struct LayerNorm {
   static_assert(D > 0, "LayerNorm<S, D>: D is positive");
   S eps = S(1e-5);
-  Eigen::Matrix<S, D, 1> weight = Eigen::Matrix<S, D, 1>::Ones();
-  Eigen::Matrix<S, D, 1> bias = Eigen::Matrix<S, D, 1>::Zero();
+  Params<S, D> weight = Params<S, D>::filled(S(1));
+  Params<S, D> bias;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
@@ -150,7 +197,7 @@ struct LayerNorm {
       const S rstd = S(1) / std::sqrt(var / S(D) + eps);
       for (int i = 0; i < D; ++i) {
         const S n = (xr[i] - mean) * rstd;
-        yr[i] = Affine ? n * weight[i] + bias[i] : n;
+        yr[i] = Affine ? n * weight[static_cast<std::size_t>(i)] + bias[static_cast<std::size_t>(i)] : n;
       }
     }
     return {};
@@ -162,7 +209,7 @@ template <class S, int D, bool Affine = true>
 struct RMSNorm {
   static_assert(D > 0, "RMSNorm<S, D>: D is positive");
   S eps = S(1e-6);
-  Eigen::Matrix<S, D, 1> weight = Eigen::Matrix<S, D, 1>::Ones();
+  Params<S, D> weight = Params<S, D>::filled(S(1));
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
@@ -179,7 +226,7 @@ struct RMSNorm {
       S ms = 0;
       for (int i = 0; i < D; ++i) ms += xr[i] * xr[i];
       const S rrms = S(1) / std::sqrt(ms / S(D) + eps);
-      for (int i = 0; i < D; ++i) yr[i] = Affine ? (xr[i] * rrms) * weight[i] : xr[i] * rrms;
+      for (int i = 0; i < D; ++i) yr[i] = Affine ? (xr[i] * rrms) * weight[static_cast<std::size_t>(i)] : xr[i] * rrms;
     }
     return {};
   }

@@ -28,6 +28,12 @@ constexpr std::size_t aligned_count(std::size_t n) noexcept {
   return (n + per_line - 1) / per_line * per_line;
 }
 
+// Room for the Workspace to align its start: every workspace_size() helper includes it.
+template <class S>
+constexpr std::size_t workspace_slack() noexcept {
+  return kWorkspaceAlign / sizeof(S);
+}
+
 template <class S>
 class Workspace {
  public:

@@ -1,0 +1,196 @@
+// The nn blocks against LibTorch 1.13 on the same weights and inputs, one thread, in one run:
+// Linear at d = 256, multi-head cross-attention, and the DiT blocks at the planner's shapes
+// (8 query tokens, 64-256 condition tokens). The peers use InferenceMode, at::set_num_threads(1)
+// and OpenBLAS on one thread (checked at run time), and each result is checked against ours.
+// "eigen gemm 256" in the same run is the machine's GEMM peak that BENCHMARKS.md divides by.
+#include <dlfcn.h>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <catch2/catch.hpp>
+#include <torch/torch.h>
+#include <vdt/nn.hpp>
+
+#include "gemm_inputs.hpp"
+
+namespace nn = vdt::nn;
+
+namespace {
+
+int openblas_threads() {
+  using Fn = int (*)();
+  auto fn = reinterpret_cast<Fn>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+  return fn != nullptr ? fn() : 0;
+}
+
+void fill(float* p, std::size_t n, std::uint64_t seed, float scale) {
+  vdt::PhiloxStream rng(seed);
+  for (std::size_t i = 0; i < n; ++i) p[i] = scale * rng.normal<float>();
+}
+
+torch::Tensor view(const float* p, std::vector<int64_t> shape) {
+  return torch::from_blob(const_cast<float*>(p), shape, torch::TensorOptions().dtype(torch::kFloat32));
+}
+
+template <class M>
+void randomise(M& m, std::uint64_t seed) {
+  std::uint64_t k = seed;
+  const auto f = [&](std::string_view, float* data, nn::WeightShape shape) {
+    fill(data, static_cast<std::size_t>(shape.numel()), k++, 0.05f);
+    return vdt::Status{};
+  };
+  REQUIRE(m.visit_weights(f).is_ok());
+}
+
+double max_rel(const torch::Tensor& got, const std::vector<float>& want) {
+  const float* g = got.contiguous().data_ptr<float>();
+  double err = 0, scale = 0;
+  for (std::size_t i = 0; i < want.size(); ++i) {
+    err = std::max(err, static_cast<double>(std::fabs(g[i] - want[i])));
+    scale = std::max(scale, static_cast<double>(std::fabs(want[i])));
+  }
+  return err / scale;
+}
+
+torch::Tensor modulate(const torch::Tensor& x, const torch::Tensor& shift, const torch::Tensor& scale) {
+  return x * (1 + scale) + shift;
+}
+
+// timm Attention / nn.MultiheadAttention core on [T x D] tokens with packed [q; k; v] weights.
+torch::Tensor attention(const torch::Tensor& xq, const torch::Tensor& xkv, const torch::Tensor& w,
+                        const torch::Tensor& b, const torch::Tensor& pw, const torch::Tensor& pb, int64_t heads) {
+  const int64_t d = xq.size(1), hd = d / heads;
+  const auto ws = w.split(d, 0);
+  const auto bs = b.split(d, 0);
+  auto q = at::linear(xq, ws[0], bs[0]).view({-1, heads, hd}).transpose(0, 1);
+  auto k = at::linear(xkv, ws[1], bs[1]).view({-1, heads, hd}).transpose(0, 1);
+  auto v = at::linear(xkv, ws[2], bs[2]).view({-1, heads, hd}).transpose(0, 1);
+  auto p = at::softmax(at::matmul(q / std::sqrt(static_cast<double>(hd)), k.transpose(1, 2)), -1);
+  return at::linear(at::matmul(p, v).transpose(0, 1).reshape({-1, d}), pw, pb);
+}
+
+template <int D, int Heads>
+void cross_dit(int cond_tokens) {
+  constexpr int T = 8;
+  auto block = std::make_unique<nn::CrossDiTBlock<float, D, Heads>>();
+  randomise(*block, 100);
+  std::vector<float> x(T * D), c(D), ctx(static_cast<std::size_t>(cond_tokens) * D);
+  fill(x.data(), x.size(), 1, 1.0f);
+  fill(c.data(), c.size(), 2, 1.0f);
+  fill(ctx.data(), ctx.size(), 3, 1.0f);
+  const auto n = static_cast<std::size_t>(cond_tokens);
+  std::vector<float> memory(block->workspace_size(T, n)), kv(block->kv_cache_size(n)), state(x.size());
+  nn::Workspace<float> ws(memory);
+  nn::KvCache<float> cache{vdt::Span<float>(kv), 0};
+  const std::string shape = "d=" + std::to_string(D) + " h=" + std::to_string(Heads) + ", 8 tokens, " +
+                            std::to_string(cond_tokens) + " cond";
+
+  // The torch block from the same weights.
+  const auto& b = *block;
+  const auto ada_w = view(b.adaLN_modulation.weight.data(), {9 * D, D});
+  const auto ada_b = view(b.adaLN_modulation.bias.data(), {9 * D});
+  const auto qkv_w = view(b.attn.in_proj_weight.data(), {3 * D, D});
+  const auto qkv_b = view(b.attn.in_proj_bias.data(), {3 * D});
+  const auto proj_w = view(b.attn.out_proj.weight.data(), {D, D});
+  const auto proj_b = view(b.attn.out_proj.bias.data(), {D});
+  const auto cw = view(b.cross_attn.in_proj_weight.data(), {3 * D, D});
+  const auto cb = view(b.cross_attn.in_proj_bias.data(), {3 * D});
+  const auto cpw = view(b.cross_attn.out_proj.weight.data(), {D, D});
+  const auto cpb = view(b.cross_attn.out_proj.bias.data(), {D});
+  const auto fc1_w = view(b.mlp.fc1.weight.data(), {4 * D, D});
+  const auto fc1_b = view(b.mlp.fc1.bias.data(), {4 * D});
+  const auto fc2_w = view(b.mlp.fc2.weight.data(), {D, 4 * D});
+  const auto fc2_b = view(b.mlp.fc2.bias.data(), {D});
+  const auto tx = view(x.data(), {T, D});
+  const auto tc = view(c.data(), {D});
+  const auto tctx = view(ctx.data(), {cond_tokens, D});
+  const auto torch_block = [&] {
+    const auto m = at::linear(at::silu(tc), ada_w, ada_b).chunk(9);
+    auto h = tx + m[2] * attention(modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]),
+                                   modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]), qkv_w, qkv_b,
+                                   proj_w, proj_b, Heads);
+    h = h + m[5] * attention(modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[3], m[4]), tctx, cw, cb, cpw, cpb, Heads);
+    const auto h3 = modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[6], m[7]);
+    return h + m[8] * at::linear(at::gelu(at::linear(h3, fc1_w, fc1_b), "tanh"), fc2_w, fc2_b);
+  };
+
+  // Same block, same inputs: the results agree.
+  REQUIRE(block->precompute(ctx, n, cache, ws).is_ok());
+  state = x;
+  REQUIRE(block->forward(vdt::Span<float>(state), T, c, cache, ws).is_ok());
+  CHECK(max_rel(torch_block(), state) <= 1e-4);
+
+  BENCHMARK("vdt cross DiT block (step, cached K/V), " + shape) {
+    std::copy(x.begin(), x.end(), state.begin());
+    return block->forward(vdt::Span<float>(state), T, c, cache, ws).is_ok();
+  };
+  BENCHMARK("vdt cross DiT block (with K/V), " + shape) {
+    std::copy(x.begin(), x.end(), state.begin());
+    const bool a = block->precompute(ctx, n, cache, ws).is_ok();
+    return a && block->forward(vdt::Span<float>(state), T, c, cache, ws).is_ok();
+  };
+  BENCHMARK("torch cross DiT block (with K/V), " + shape) { return torch_block(); };
+}
+
+}  // namespace
+
+TEST_CASE("nn blocks vs LibTorch, one thread", "[peer][nn]") {
+  at::set_num_threads(1);
+  c10::InferenceMode guard;
+  REQUIRE(at::get_num_threads() == 1);
+  REQUIRE(openblas_threads() <= 1);
+
+  {  // the machine's GEMM peak, in this run
+    vdt_bench::GemmInputs in(256);
+    BENCHMARK("eigen gemm 256") {
+      in.c.noalias() = in.a * in.b;
+      return in.c(0, 0);
+    };
+  }
+  for (const int tokens : {8, 64, 128, 256}) {
+    auto lin = std::make_unique<nn::Linear<float, 256, 256>>();
+    randomise(*lin, 7);
+    const auto t = static_cast<std::size_t>(tokens);
+    std::vector<float> x(t * 256), y(t * 256), memory(lin->workspace_size());
+    fill(x.data(), x.size(), 8, 1.0f);
+    nn::Workspace<float> ws(memory);
+    const auto tx = view(x.data(), {tokens, 256});
+    const auto tw = view(lin->weight.data(), {256, 256});
+    const auto tb = view(lin->bias.data(), {256});
+    REQUIRE(lin->forward(x, t, y, ws).is_ok());
+    CHECK(max_rel(at::linear(tx, tw, tb), y) <= 1e-5);
+    const std::string name = "linear 256x256, " + std::to_string(tokens) + " tokens";
+    BENCHMARK("vdt " + name) { return lin->forward(x, t, y, ws).is_ok(); };
+    BENCHMARK("torch " + name) { return at::linear(tx, tw, tb); };
+  }
+  for (const int cond : {64, 128, 256}) {
+    auto att = std::make_unique<nn::MultiheadAttention<float, 128, 8>>();
+    randomise(*att, 11);
+    const auto n = static_cast<std::size_t>(cond);
+    std::vector<float> x(8 * 128), ctx(n * 128), y(8 * 128), memory(att->workspace_size(8, n)), kv(att->kv_cache_size(n));
+    fill(x.data(), x.size(), 12, 1.0f);
+    fill(ctx.data(), ctx.size(), 13, 1.0f);
+    nn::Workspace<float> ws(memory);
+    nn::KvCache<float> cache{vdt::Span<float>(kv), 0};
+    REQUIRE(att->precompute_kv(ctx, n, cache, ws).is_ok());
+    auto mha = torch::nn::MultiheadAttention(torch::nn::MultiheadAttentionOptions(128, 8));
+    mha->eval();
+    mha->in_proj_weight.copy_(view(att->in_proj_weight.data(), {384, 128}));
+    mha->in_proj_bias.copy_(view(att->in_proj_bias.data(), {384}));
+    mha->out_proj->weight.copy_(view(att->out_proj.weight.data(), {128, 128}));
+    mha->out_proj->bias.copy_(view(att->out_proj.bias.data(), {128}));
+    const auto q = view(x.data(), {8, 1, 128});
+    const auto kvt = view(ctx.data(), {cond, 1, 128});
+    REQUIRE(att->forward_cached(x, 8, cache, y, ws).is_ok());
+    CHECK(max_rel(std::get<0>(mha->forward(q, kvt, kvt, {}, false)), y) <= 1e-5);
+    const std::string name = "cross-attention d=128 h=8, 8 tokens, " + std::to_string(cond) + " cond";
+    BENCHMARK("vdt " + name + " (cached K/V)") { return att->forward_cached(x, 8, cache, y, ws).is_ok(); };
+    BENCHMARK("vdt " + name) { return att->forward(x, 8, ctx, n, y, ws).is_ok(); };
+    BENCHMARK("torch " + name) { return mha->forward(q, kvt, kvt, {}, false); };
+  }
+  cross_dit<128, 8>(128);
+  cross_dit<128, 8>(64);
+  cross_dit<256, 8>(256);
+}
