@@ -1,5 +1,5 @@
 # One small command-line program per component. VDT_EXAMPLES lists them for the --help tests.
-set(VDT_EXAMPLES vdt_random vdt_demo vdt_tensor_info vdt_embed_weights vdt_ks_test vdt_ks_report vdt_schedule)
+set(VDT_EXAMPLES vdt_random vdt_demo vdt_tensor_info vdt_embed_weights vdt_ks_test vdt_ks_report vdt_schedule vdt_attention)
 
 add_executable(vdt_random random.cpp)
 add_executable(vdt_demo demo.cpp)
@@ -8,6 +8,7 @@ add_executable(vdt_embed_weights embed_weights.cpp)
 add_executable(vdt_ks_test ks_test.cpp)
 add_executable(vdt_ks_report ks_report.cpp)
 add_executable(vdt_schedule schedule.cpp)
+add_executable(vdt_attention attention.cpp)
 foreach(example IN LISTS VDT_EXAMPLES)
   target_link_libraries(${example} PRIVATE vdt)
   vdt_target_warnings(${example})

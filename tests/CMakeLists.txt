@@ -154,6 +154,19 @@ vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
   ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
 vdt_add_test_suite(nn nn/test_nn.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
+# vdt_attention on the torch reference's weights and .npy inputs, checked against torch's output.
+foreach(block cross_dit dit)
+  set(ref "${VDT_GENERATED_DIR}/nn/${block}_block")
+  set(args --block ${block} --weights "${ref}.f32.safetensors" --prefix m. --x "${ref}.x.npy" --c "${ref}.c.npy"
+      --expect "${ref}.y.npy" --repeat 20)
+  if(block STREQUAL "cross_dit")
+    list(APPEND args --context "${ref}.context.npy")
+  endif()
+  add_test(NAME examples.attention_${block}_vs_torch COMMAND vdt_attention ${args})
+  set_tests_properties(examples.attention_${block}_vs_torch PROPERTIES LABELS "examples;nn" FIXTURES_REQUIRED nn_reference)
+endforeach()
+add_test(NAME examples.attention_random COMMAND vdt_attention --block mha --tokens 8 --cond 64 --repeat 20)
+set_tests_properties(examples.attention_random PROPERTIES LABELS "examples;nn")
 
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference

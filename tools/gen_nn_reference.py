@@ -201,6 +201,10 @@ def main(out):
             tensors["y"] = y.numpy()
             with open(os.path.join(out, f"{name}.{tag}.safetensors"), "wb") as f:
                 f.write(vdt_io.save_safetensors(tensors))
+            if tag == "f32" and name in ("cross_dit_block", "dit_block", "mha_cross"):
+                for k in ("x", "c", "context", "y"):  # .npy inputs and output for the vdt_attention example
+                    if k in tensors:
+                        np.save(os.path.join(out, f"{name}.{k}.npy"), tensors[k])
             count += 1
     print(f"{count} nn reference files in {out}")
     return 0
