@@ -99,6 +99,43 @@ def diffusion_table(ours, peers):
     return rows if ours else []
 
 
+def nn_flops(name):
+    """Multiply-add FLOPs of one nn benchmark, from its name (the GEMM-like work only)."""
+    m = re.match(r"linear (\d+)x(\d+), (\d+) tokens", name)
+    if m:
+        i, o, t = map(int, m.groups())
+        return 2 * t * i * o
+    m = re.search(r"d=(\d+) h=\d+, (\d+) tokens, (\d+) cond", name)
+    if not m:
+        return None
+    d, t, n = map(int, m.groups())
+    kv = 0 if "cached" in name else 2 * n * d * 2 * d
+    cross = 2 * t * d * d * 2 + 2 * 2 * t * n * d + kv
+    if name.startswith("cross-attention"):
+        return cross
+    return 2 * d * 9 * d + (2 * t * d * 3 * d + 2 * 2 * t * t * d + 2 * t * d * d) + cross + 2 * 2 * t * d * 4 * d
+
+
+def nn_table(t):
+    peak = t.get("eigen gemm 256")
+    if not peak:
+        return []
+    peak_gflops = 2 * 256 ** 3 / peak[0]
+    rows = [f"| operation | vdt | LibTorch | LibTorch time / vdt time | vdt GFLOP/s | fraction of GEMM peak ({peak_gflops:.0f} GFLOP/s) |",
+            "|---|---:|---:|---:|---:|---:|"]
+    for name, (ns, _) in t.items():
+        if not name.startswith("vdt "):
+            continue
+        op = name[4:]
+        peer_name = "torch " + op.replace(" (step, cached K/V)", " (with K/V)").replace(" (cached K/V)", "")
+        peer = t.get(peer_name)
+        flops = nn_flops(op)
+        cells = [op, fmt_time(ns), fmt_time(peer[0]) if peer else "-", f"{peer[0] / ns:.1f}" if peer else "-",
+                 f"{flops / ns:.1f}" if flops else "-", f"{flops / ns / peak_gflops:.0%}" if flops else "-"]
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
 def fmt_time(ns):
     for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
         if ns >= scale:
@@ -120,6 +157,8 @@ def main(paths):
                            ("Checkpoint load, 6.3 MB", io_ours, io_table(io_ours, results.get("python", {}))),
                            ("Table I report, 111,384 paths x 2 coordinates", results.get("vdt_bench_stats", {}),
                             stats_table(results.get("vdt_bench_stats", {}), results.get("python_stats", {}))),
+                           ("nn blocks against LibTorch, float, one thread", results.get("vdt_bench_torch_nn", {}),
+                            nn_table(results.get("vdt_bench_torch_nn", {}))),
                            ("Scheduler steps, float, one thread", results.get("vdt_bench_diffusion", {}),
                             diffusion_table(results.get("vdt_bench_diffusion", {}), results.get("python_diffusion", {})))):
         if rows:

@@ -132,6 +132,11 @@ def randomise(module, gen, std=0.1):
     with torch.no_grad():
         for p in module.parameters():
             p.copy_(torch.randn(p.shape, generator=gen, dtype=torch.float64) * std)
+        for name, b in module.named_buffers():  # BatchNorm running statistics
+            if name.endswith("running_mean"):
+                b.copy_(torch.randn(b.shape, generator=gen, dtype=torch.float64) * 0.5)
+            elif name.endswith("running_var"):
+                b.copy_(torch.rand(b.shape, generator=gen, dtype=torch.float64) + 0.5)
 
 
 def mha(x, context, m, masks):
@@ -177,6 +182,20 @@ def cases(gen):
     yield "cross_dit_block", CrossDiTBlock(D, HEADS), dict(x=x, c=c, context=ctx), \
         lambda m, i: m(i["x"], i["c"], i["context"])
     yield "final_layer", FinalLayer(D, 2), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
+    # Convolution and resampling on one [C x H x W] feature map (torch's NCHW with N = 1).
+    fmap = torch.randn(16, 20, 24, generator=gen, dtype=torch.float64)
+    yield "conv2d", nn.Conv2d(16, 32, 3, stride=2, padding=1), dict(x=fmap), lambda m, i: m(i["x"][None])[0]
+    yield "conv2d_dilated", nn.Conv2d(16, 8, 3, stride=1, padding=2, dilation=2), dict(x=fmap), \
+        lambda m, i: m(i["x"][None])[0]
+    yield "conv2d_bn", nn.Sequential(nn.Conv2d(16, 32, 3, padding=1), nn.BatchNorm2d(32)), dict(x=fmap), \
+        lambda m, i: m(i["x"][None])[0]
+    yield "avg_pool", nn.AvgPool2d(3, 2, 1), dict(x=fmap), lambda m, i: m(i["x"][None])[0]
+    yield "max_pool", nn.MaxPool2d(3, 2, 1), dict(x=fmap), lambda m, i: m(i["x"][None])[0]
+    yield "adaptive_avg_pool", nn.AdaptiveAvgPool2d((5, 7)), dict(x=fmap), lambda m, i: m(i["x"][None])[0]
+    for ac in (True, False):
+        yield f"upsample_{'ac' if ac else 'hp'}", nn.Identity(), dict(x=fmap), \
+            lambda m, i, ac=ac: nn.functional.interpolate(i["x"][None], size=(31, 45), mode="bilinear",
+                                                          align_corners=ac)[0]
 
 
 def to_numpy(v, dtype):

@@ -3,6 +3,7 @@
 #pragma once
 
 #include "vdt/nn/attention.hpp"
+#include "vdt/nn/conv.hpp"
 #include "vdt/nn/dit.hpp"
 #include "vdt/nn/embedding.hpp"
 #include "vdt/nn/gemm.hpp"

@@ -258,6 +258,89 @@ TEST_CASE_TEMPLATE("every block matches torch on the same weights", S, float, do
   }
 }
 
+TEST_CASE_TEMPLATE("convolution, folded BatchNorm, pooling and bilinear resizing match torch", S, float, double) {
+  const bool f32 = sizeof(S) == 4;
+  Scratch<S> s;
+  constexpr int C = 16, H = 20, W = 24;
+  {
+    const auto c = Case::open("conv2d", f32);
+    auto m = std::make_unique<nn::Conv2d<S, C, 32, 3>>();
+    m->stride = 2;
+    m->padding = 1;
+    c->load(*m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(32 * static_cast<std::size_t>(m->out_h(H) * m->out_w(W)));
+    REQUIRE(m->forward(x, H, W, y, s.ws).is_ok());
+    check("conv2d", y, *c);
+  }
+  {
+    const auto c = Case::open("conv2d_dilated", f32);
+    auto m = std::make_unique<nn::Conv2d<S, C, 8, 3>>();
+    m->padding = 2;
+    m->dilation = 2;
+    c->load(*m);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(8 * static_cast<std::size_t>(m->out_h(H) * m->out_w(W)));
+    REQUIRE(m->forward(x, H, W, y, s.ws).is_ok());
+    check("conv2d_dilated", y, *c);
+  }
+  {
+    const auto c = Case::open("conv2d_bn", f32);
+    auto m = std::make_unique<nn::Conv2d<S, C, 32, 3>>();
+    m->padding = 1;
+    nn::BatchNorm2d<S, 32> bn;
+    REQUIRE(nn::load_weights(*m, c->st.archive(), "m.0.").is_ok());
+    REQUIRE(nn::load_weights(bn, c->st.archive(), "m.1.").is_ok());
+    REQUIRE(nn::fold_batchnorm(*m, bn).is_ok());
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(32 * static_cast<std::size_t>(H * W));
+    REQUIRE(m->forward(x, H, W, y, s.ws).is_ok());
+    check("conv2d_bn (folded)", y, *c);
+  }
+  nn::Pool2dOptions pool;
+  pool.kernel = 3;
+  pool.stride = 2;
+  pool.padding = 1;
+  const int ho = nn::conv_out_size(H, 3, 2, 1), wo = nn::conv_out_size(W, 3, 2, 1);
+  {
+    const auto c = Case::open("avg_pool", f32);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(static_cast<std::size_t>(C * ho * wo));
+    REQUIRE(nn::avg_pool2d<S>(x, C, H, W, y, pool).is_ok());
+    check("avg_pool", y, *c);
+  }
+  {
+    const auto c = Case::open("max_pool", f32);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(static_cast<std::size_t>(C * ho * wo));
+    REQUIRE(nn::max_pool2d<S>(x, C, H, W, y, pool).is_ok());
+    check("max_pool", y, *c);
+  }
+  {
+    const auto c = Case::open("adaptive_avg_pool", f32);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(static_cast<std::size_t>(C * 5 * 7));
+    REQUIRE(nn::adaptive_avg_pool2d<S>(x, C, H, W, y, 5, 7).is_ok());
+    check("adaptive_avg_pool", y, *c);
+  }
+  for (const bool ac : {true, false}) {
+    const auto c = Case::open(ac ? "upsample_ac" : "upsample_hp", f32);
+    const auto x = c->template get<S>("x");
+    std::vector<S> y(static_cast<std::size_t>(C * 31 * 45));
+    REQUIRE(nn::upsample_bilinear<S>(x, C, H, W, y, 31, 45, ac).is_ok());
+    check(ac ? "upsample align_corners" : "upsample half-pixel", y, *c);
+  }
+  // Bad windows.
+  std::vector<S> x(C * H * W), y(C * H * W);
+  nn::Pool2dOptions bad;
+  bad.kernel = 2;
+  bad.padding = 2;
+  CHECK(nn::avg_pool2d<S>(x, C, H, W, y, bad).code() == vdt::Errc::invalid_argument);
+  nn::Conv2d<S, C, 1, 3> conv;
+  conv.stride = 0;
+  CHECK(conv.forward(x, H, W, y, s.ws).code() == vdt::Errc::invalid_argument);
+}
+
 TEST_CASE("cached keys and values give the uncached result; float follows double") {
   // The cross-attention block through a KvCache computed once equals the same block run twice
   // from the cache (the planner reuses it at every denoising step): bit for bit.
@@ -316,7 +399,17 @@ TEST_CASE("no forward allocates, and workspace_size covers what a forward takes"
   std::vector<float> memory(need + 16), kv(block->kv_cache_size(Cond));
   nn::Workspace<float> ws(memory);
   nn::KvCache<float> cache{vdt::Span<float>(kv), 0};
+  auto conv = std::make_unique<nn::Conv2d<float, 16, 32, 3>>();
+  conv->padding = 1;
+  std::vector<float> fmap(16 * 20 * 24, 0.5f), fout(32 * 20 * 24), pooled(16 * 10 * 12), up(16 * 40 * 48);
+  std::vector<float> conv_memory(conv->workspace_size(20, 24));
+  nn::Workspace<float> conv_ws(conv_memory);
   vdt::testing::AllocationScope scope;
+  CHECK(conv->forward(fmap, 20, 24, fout, conv_ws).is_ok());
+  CHECK(nn::avg_pool2d<float>(fmap, 16, 20, 24, pooled).is_ok());
+  CHECK(nn::max_pool2d<float>(fmap, 16, 20, 24, pooled).is_ok());
+  CHECK(nn::adaptive_avg_pool2d<float>(fmap, 16, 20, 24, pooled, 10, 12).is_ok());
+  CHECK(nn::upsample_bilinear<float>(fmap, 16, 20, 24, up, 40, 48, false).is_ok());
   CHECK(temb->forward(500.0f, e, ws).is_ok());
   CHECK(block->precompute(ctx, Cond, cache, ws).is_ok());
   CHECK(block->forward(vdt::Span<float>(x), Tokens, c, cache, ws).is_ok());
