@@ -59,6 +59,17 @@ void gated_residual(Span<S> x, std::size_t rows, const S* gate, Span<const S> y)
   }
 }
 
+// One residual branch: x += gate * branch(modulate(norm(x), shift, scale)), with the chunk's
+// [shift | scale | gate] at chunk[0 .. 3D) and h, y as scratch.
+template <class S, int D, class Branch>
+Status modulated_branch(const LayerNorm<S, D, false>& norm, Span<S> x, std::size_t rows, const S* chunk, Span<S> h,
+                        Span<S> y, Branch&& branch) noexcept {
+  VDT_TRY(norm_modulate(norm, Span<const S>(x), rows, chunk, chunk + D, h));
+  VDT_TRY(branch(Span<const S>(h), y));
+  gated_residual<S, D>(x, rows, chunk + 2 * D, Span<const S>(y));
+  return {};
+}
+
 template <class S, int D>
 LayerNorm<S, D, false> dit_norm() noexcept {
   LayerNorm<S, D, false> n;
@@ -100,12 +111,12 @@ struct DiTBlock {
     VDT_TRY(ws.take(rows * D, y, "DiTBlock branch output"));
     VDT_TRY((detail::modulation<S, D, 6>(adaLN_modulation, c, mod, ws)));
     const S* m = mod.data();
-    VDT_TRY(detail::norm_modulate(norm1, Span<const S>(x), rows, m, m + D, h));
-    VDT_TRY(attn.forward(Span<const S>(h), rows, y, ws, masks));
-    detail::gated_residual<S, D>(x, rows, m + 2 * D, Span<const S>(y));
-    VDT_TRY(detail::norm_modulate(norm2, Span<const S>(x), rows, m + 3 * D, m + 4 * D, h));
-    VDT_TRY(mlp.forward(Span<const S>(h), rows, y, ws));
-    detail::gated_residual<S, D>(x, rows, m + 5 * D, Span<const S>(y));
+    VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
+      return attn.forward(in, rows, out, ws, masks);
+    }));
+    VDT_TRY(detail::modulated_branch(norm2, x, rows, m + 3 * D, h, y, [&](Span<const S> in, Span<S> out) {
+      return mlp.forward(in, rows, out, ws);
+    }));
     return {};
   }
 };
@@ -152,15 +163,15 @@ struct CrossDiTBlock {
     VDT_TRY(ws.take(rows * D, y, "CrossDiTBlock branch output"));
     VDT_TRY((detail::modulation<S, D, 9>(adaLN_modulation, c, mod, ws)));
     const S* m = mod.data();
-    VDT_TRY(detail::norm_modulate(norm1, Span<const S>(x), rows, m, m + D, h));
-    VDT_TRY(attn.forward(Span<const S>(h), rows, y, ws, self_masks));
-    detail::gated_residual<S, D>(x, rows, m + 2 * D, Span<const S>(y));
-    VDT_TRY(detail::norm_modulate(norm2, Span<const S>(x), rows, m + 3 * D, m + 4 * D, h));
-    VDT_TRY(cross_attn.forward_cached(Span<const S>(h), rows, cond, y, ws, cross_masks));
-    detail::gated_residual<S, D>(x, rows, m + 5 * D, Span<const S>(y));
-    VDT_TRY(detail::norm_modulate(norm3, Span<const S>(x), rows, m + 6 * D, m + 7 * D, h));
-    VDT_TRY(mlp.forward(Span<const S>(h), rows, y, ws));
-    detail::gated_residual<S, D>(x, rows, m + 8 * D, Span<const S>(y));
+    VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
+      return attn.forward(in, rows, out, ws, self_masks);
+    }));
+    VDT_TRY(detail::modulated_branch(norm2, x, rows, m + 3 * D, h, y, [&](Span<const S> in, Span<S> out) {
+      return cross_attn.forward_cached(in, rows, cond, out, ws, cross_masks);
+    }));
+    VDT_TRY(detail::modulated_branch(norm3, x, rows, m + 6 * D, h, y, [&](Span<const S> in, Span<S> out) {
+      return mlp.forward(in, rows, out, ws);
+    }));
     return {};
   }
 };
