@@ -5,6 +5,8 @@
 // "eigen gemm 256" in the same run is the machine's GEMM peak that BENCHMARKS.md divides by.
 #include <dlfcn.h>
 
+#include <algorithm>
+#include <cmath>
 #include <memory>
 #include <string>
 #include <vector>
@@ -134,6 +136,134 @@ void cross_dit(int cond_tokens) {
   BENCHMARK("torch cross DiT block (with K/V), " + shape) { return torch_block(); };
 }
 
+// The remaining blocks at d = 128, 8 tokens: each against its LibTorch equivalent.
+void other_blocks() {
+  constexpr int D = 128, T = 8;
+  std::vector<float> x(T * D), c(D), y(T * D), state(T * D);
+  fill(x.data(), x.size(), 21, 1.0f);
+  fill(c.data(), c.size(), 22, 1.0f);
+  const auto tx = view(x.data(), {T, D});
+  const auto tc = view(c.data(), {D});
+  const std::string shape = "d=128, 8 tokens";
+  {
+    nn::LayerNorm<float, D> ln;
+    fill(ln.weight.data(), D, 23, 1.0f);
+    fill(ln.bias.data(), D, 24, 1.0f);
+    const auto w = view(ln.weight.data(), {D}), b = view(ln.bias.data(), {D});
+    REQUIRE(ln.forward(x, T, y).is_ok());
+    CHECK(max_rel(at::layer_norm(tx, {D}, w, b, 1e-5), y) <= 1e-5);
+    BENCHMARK("vdt layer_norm, " + shape) { return ln.forward(x, T, y).is_ok(); };
+    BENCHMARK("torch layer_norm, " + shape) { return at::layer_norm(tx, {D}, w, b, 1e-5); };
+  }
+  {
+    auto mlp = std::make_unique<nn::Mlp<float, D, 4 * D>>();
+    mlp->act = nn::Activation::gelu_tanh;
+    randomise(*mlp, 25);
+    std::vector<float> memory(mlp->workspace_size(T));
+    nn::Workspace<float> ws(memory);
+    const auto w1 = view(mlp->fc1.weight.data(), {4 * D, D}), b1 = view(mlp->fc1.bias.data(), {4 * D});
+    const auto w2 = view(mlp->fc2.weight.data(), {D, 4 * D}), b2 = view(mlp->fc2.bias.data(), {D});
+    const auto peer = [&] { return at::linear(at::gelu(at::linear(tx, w1, b1), "tanh"), w2, b2); };
+    REQUIRE(mlp->forward(x, T, y, ws).is_ok());
+    CHECK(max_rel(peer(), y) <= 1e-5);
+    BENCHMARK("vdt mlp 128-512-128, " + shape) { return mlp->forward(x, T, y, ws).is_ok(); };
+    BENCHMARK("torch mlp 128-512-128, " + shape) { return peer(); };
+  }
+  {
+    auto att = std::make_unique<nn::MultiheadAttention<float, D, 8, nn::AttentionNames::timm>>();
+    randomise(*att, 26);
+    std::vector<float> memory(att->workspace_size(T, T));
+    nn::Workspace<float> ws(memory);
+    const auto w = view(att->in_proj_weight.data(), {3 * D, D}), b = view(att->in_proj_bias.data(), {3 * D});
+    const auto pw = view(att->out_proj.weight.data(), {D, D}), pb = view(att->out_proj.bias.data(), {D});
+    REQUIRE(att->forward(x, T, y, ws).is_ok());
+    CHECK(max_rel(attention(tx, tx, w, b, pw, pb, 8), y) <= 1e-5);
+    BENCHMARK("vdt self-attention h=8, " + shape) { return att->forward(x, T, y, ws).is_ok(); };
+    BENCHMARK("torch self-attention h=8, " + shape) { return attention(tx, tx, w, b, pw, pb, 8); };
+  }
+  {
+    auto dit = std::make_unique<nn::DiTBlock<float, D, 8>>();
+    randomise(*dit, 27);
+    std::vector<float> memory(dit->workspace_size(T));
+    nn::Workspace<float> ws(memory);
+    const auto& b = *dit;
+    const auto ada_w = view(b.adaLN_modulation.weight.data(), {6 * D, D});
+    const auto ada_b = view(b.adaLN_modulation.bias.data(), {6 * D});
+    const auto qkv_w = view(b.attn.in_proj_weight.data(), {3 * D, D}), qkv_b = view(b.attn.in_proj_bias.data(), {3 * D});
+    const auto pw = view(b.attn.out_proj.weight.data(), {D, D}), pb = view(b.attn.out_proj.bias.data(), {D});
+    const auto w1 = view(b.mlp.fc1.weight.data(), {4 * D, D}), b1 = view(b.mlp.fc1.bias.data(), {4 * D});
+    const auto w2 = view(b.mlp.fc2.weight.data(), {D, 4 * D}), b2 = view(b.mlp.fc2.bias.data(), {D});
+    const auto peer = [&] {
+      const auto m = at::linear(at::silu(tc), ada_w, ada_b).chunk(6);
+      const auto h1 = modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]);
+      const auto h = tx + m[2] * attention(h1, h1, qkv_w, qkv_b, pw, pb, 8);
+      const auto h2 = modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[3], m[4]);
+      return h + m[5] * at::linear(at::gelu(at::linear(h2, w1, b1), "tanh"), w2, b2);
+    };
+    state = x;
+    REQUIRE(dit->forward(vdt::Span<float>(state), T, c, ws).is_ok());
+    CHECK(max_rel(peer(), state) <= 1e-4);
+    BENCHMARK("vdt DiT block h=8, " + shape) {
+      std::copy(x.begin(), x.end(), state.begin());
+      return dit->forward(vdt::Span<float>(state), T, c, ws).is_ok();
+    };
+    BENCHMARK("torch DiT block h=8, " + shape) { return peer(); };
+  }
+  {
+    auto fl = std::make_unique<nn::FinalLayer<float, D, 2>>();
+    randomise(*fl, 28);
+    std::vector<float> memory(fl->workspace_size(T)), out(T * 2);
+    nn::Workspace<float> ws(memory);
+    const auto ada_w = view(fl->adaLN_modulation.weight.data(), {2 * D, D});
+    const auto ada_b = view(fl->adaLN_modulation.bias.data(), {2 * D});
+    const auto lw = view(fl->linear.weight.data(), {2, D}), lb = view(fl->linear.bias.data(), {2});
+    const auto peer = [&] {
+      const auto m = at::linear(at::silu(tc), ada_w, ada_b).chunk(2);
+      return at::linear(modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]), lw, lb);
+    };
+    REQUIRE(fl->forward(x, T, c, out, ws).is_ok());
+    CHECK(max_rel(peer(), out) <= 1e-5);
+    BENCHMARK("vdt final layer 128->2, " + shape) { return fl->forward(x, T, c, out, ws).is_ok(); };
+    BENCHMARK("torch final layer 128->2, " + shape) { return peer(); };
+  }
+  {
+    auto te = std::make_unique<nn::TimestepEmbedder<float, D>>();
+    randomise(*te, 29);
+    std::vector<float> memory(te->workspace_size()), out(D);
+    nn::Workspace<float> ws(memory);
+    const auto w1 = view(te->fc1.weight.data(), {D, 256}), b1 = view(te->fc1.bias.data(), {D});
+    const auto w2 = view(te->fc2.weight.data(), {D, D}), b2 = view(te->fc2.bias.data(), {D});
+    const auto t = torch::full({1}, 500.0f);
+    const auto peer = [&] {
+      const auto freqs = at::exp(-std::log(10000.0) * torch::arange(0, 128, torch::kFloat32) / 128);
+      const auto args = t.unsqueeze(1) * freqs.unsqueeze(0);
+      const auto emb = at::cat({at::cos(args), at::sin(args)}, -1);
+      return at::linear(at::silu(at::linear(emb, w1, b1)), w2, b2);
+    };
+    REQUIRE(te->forward(500.0f, out, ws).is_ok());
+    CHECK(max_rel(peer(), out) <= 1e-4);
+    BENCHMARK("vdt timestep embedder 256->128") { return te->forward(500.0f, out, ws).is_ok(); };
+    BENCHMARK("torch timestep embedder 256->128") { return peer(); };
+  }
+  {
+    // BEV compression: 3x3 convolution, 64 -> 64 channels, stride 2, on a 64 x 64 grid.
+    auto conv = std::make_unique<nn::Conv2d<float, 64, 64, 3>>();
+    conv->stride = 2;
+    conv->padding = 1;
+    randomise(*conv, 30);
+    std::vector<float> fmap(64 * 64 * 64), out(64 * 32 * 32), memory(conv->workspace_size(64, 64));
+    fill(fmap.data(), fmap.size(), 31, 1.0f);
+    nn::Workspace<float> ws(memory);
+    const auto tf = view(fmap.data(), {1, 64, 64, 64});
+    const auto cw = view(conv->weight.data(), {64, 64, 3, 3}), cb = view(conv->bias.data(), {64});
+    const auto peer = [&] { return at::conv2d(tf, cw, cb, {2, 2}, {1, 1}); };
+    REQUIRE(conv->forward(fmap, 64, 64, out, ws).is_ok());
+    CHECK(max_rel(peer(), out) <= 1e-5);
+    BENCHMARK("vdt conv2d 3x3 64->64 stride 2, 64x64") { return conv->forward(fmap, 64, 64, out, ws).is_ok(); };
+    BENCHMARK("torch conv2d 3x3 64->64 stride 2, 64x64") { return peer(); };
+  }
+}
+
 }  // namespace
 
 TEST_CASE("nn blocks vs LibTorch, one thread", "[peer][nn]") {
@@ -193,4 +323,5 @@ TEST_CASE("nn blocks vs LibTorch, one thread", "[peer][nn]") {
   cross_dit<128, 8>(128);
   cross_dit<128, 8>(64);
   cross_dit<256, 8>(256);
+  other_blocks();
 }

@@ -105,6 +105,15 @@ def nn_flops(name):
     if m:
         i, o, t = map(int, m.groups())
         return 2 * t * i * o
+    fixed = {"mlp 128-512-128, d=128, 8 tokens": 2 * 2 * 8 * 128 * 512,
+             "self-attention h=8, d=128, 8 tokens": 2 * 8 * 128 * 4 * 128 + 2 * 2 * 8 * 8 * 128,
+             "DiT block h=8, d=128, 8 tokens": 2 * 128 * 6 * 128 + 2 * 8 * 128 * 4 * 128 + 2 * 2 * 8 * 8 * 128
+             + 2 * 2 * 8 * 128 * 512,
+             "final layer 128->2, d=128, 8 tokens": 2 * 128 * 256 + 2 * 8 * 128 * 2,
+             "timestep embedder 256->128": 2 * 256 * 128 + 2 * 128 * 128,
+             "conv2d 3x3 64->64 stride 2, 64x64": 2 * 64 * 32 * 32 * 64 * 9}
+    if name in fixed:
+        return fixed[name]
     m = re.search(r"d=(\d+) h=\d+, (\d+) tokens, (\d+) cond", name)
     if not m:
         return None

@@ -72,17 +72,26 @@ struct Conv2d {
     ScopedMark<S> scope(ws);
     Span<S> col;
     VDT_TRY(ws.take(static_cast<std::size_t>(Cin * K * K) * n, col, "Conv2d im2col"));
+    // im2col: row (c, ky, kx) holds input pixel (oy s - p + ky d, ox s - p + kx d) for every
+    // output pixel, zero outside the image. The valid ox range is computed once per row.
     for (int c = 0; c < Cin; ++c) {
       for (int ky = 0; ky < K; ++ky) {
         for (int kx = 0; kx < K; ++kx) {
           S* row = col.data() + static_cast<std::size_t>((c * K + ky) * K + kx) * n;
+          const int shift = kx * dilation - padding;  // ix = ox * stride + shift
+          const int ox_begin = shift >= 0 ? 0 : std::min(wo, (-shift + stride - 1) / stride);
+          const int ox_end = std::max(ox_begin, std::min(wo, (w - 1 - shift) / stride + 1));
           for (int oy = 0; oy < ho; ++oy) {
+            S* out = row + oy * wo;
             const int iy = oy * stride - padding + ky * dilation;
-            for (int ox = 0; ox < wo; ++ox) {
-              const int ix = ox * stride - padding + kx * dilation;
-              const bool inside = iy >= 0 && iy < h && ix >= 0 && ix < w;
-              row[oy * wo + ox] = inside ? x[static_cast<std::size_t>((c * h + iy) * w + ix)] : S(0);
+            if (iy < 0 || iy >= h) {
+              std::fill(out, out + wo, S(0));
+              continue;
             }
+            const S* in = x.data() + static_cast<std::size_t>((c * h + iy) * w);
+            std::fill(out, out + ox_begin, S(0));
+            for (int ox = ox_begin; ox < ox_end; ++ox) out[ox] = in[ox * stride + shift];
+            std::fill(out + ox_end, out + wo, S(0));
           }
         }
       }

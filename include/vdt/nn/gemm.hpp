@@ -40,9 +40,13 @@ namespace detail {
 template <class S>
 class WorkspaceBlocking : public Eigen::internal::level3_blocking<S, S> {
  public:
+  // Eigen's own choice of blocks for this product and this machine's caches, clamped to the
+  // buffers' capacity. (m, n are the product's rows and columns as Eigen's column-major kernel
+  // sees them.)
   WorkspaceBlocking(S* a, S* b, Eigen::Index k, Eigen::Index m, Eigen::Index n) noexcept {
     this->m_blockA = a;
     this->m_blockB = b;
+    Eigen::internal::computeProductBlockingSizes<S, S, 1, Eigen::Index>(k, m, n, Eigen::Index(1));
     this->m_kc = k < kGemmKc ? k : kGemmKc;
     this->m_mc = m < kGemmMc ? m : kGemmMc;
     this->m_nc = n < kGemmNc ? n : kGemmNc;
@@ -163,7 +167,8 @@ Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::I
       for (Eigen::Index j = 0; j < n; ++j) c[i * ldc + j] = S(0);
     }
   }
-  detail::WorkspaceBlocking<S> blocking(pack_a.data(), pack_b.data(), k, m, n);
+  // C is row-major, so Eigen runs the transposed product C^T = op(B)^T A^T: n rows, m columns.
+  detail::WorkspaceBlocking<S> blocking(pack_a.data(), pack_b.data(), k, n, m);
   using Eigen::ColMajor;
   using Eigen::RowMajor;
   if (op_b == Op::transpose) {  // B^T: B [n x k] row-major is a column-major [k x n]
