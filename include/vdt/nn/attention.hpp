@@ -30,6 +30,46 @@
 
 namespace vdt::nn {
 
+namespace detail {
+
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"  // Eigen packet types as template arguments
+#endif
+// row[j] = sum_d q[d] kt[d][j] for j < keys (kt row-major [hd x ld]): blocks of 8 packets of keys
+// accumulate in registers over d and are stored once.
+template <class S, int HeadDim>
+void scores_row(const S* q, const S* kt, std::size_t ld, std::size_t keys, S* row) noexcept {
+  using Eigen::internal::pmadd;
+  using Eigen::internal::ploadu;
+  using Eigen::internal::pset1;
+  using Eigen::internal::pstoreu;
+  using P = typename Eigen::internal::packet_traits<S>::type;
+  constexpr std::size_t L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
+  constexpr std::size_t B = 8 * L;
+  std::size_t j0 = 0;
+  for (; j0 + B <= keys; j0 += B) {
+    P acc[8];
+    for (P& a : acc) a = pset1<P>(S(0));
+    for (int d = 0; d < HeadDim; ++d) {
+      const P qd = pset1<P>(q[d]);
+      const S* k = kt + static_cast<std::size_t>(d) * ld + j0;
+      for (std::size_t z = 0; z < 8; ++z) acc[z] = pmadd(qd, ploadu<P>(k + z * L), acc[z]);
+    }
+    for (std::size_t z = 0; z < 8; ++z) pstoreu(row + j0 + z * L, acc[z]);
+  }
+  for (std::size_t j = j0; j < keys; ++j) {
+    S sum = 0;
+    for (int d = 0; d < HeadDim; ++d) sum += q[d] * kt[static_cast<std::size_t>(d) * ld + j];
+    row[j] = sum;
+  }
+}
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
+
+}  // namespace detail
+
 // The state_dict spelling of the projection weights.
 enum class AttentionNames { torch_mha, timm };
 
@@ -132,17 +172,12 @@ struct MultiheadAttention {
     // Per head: each query's scores are hd contiguous axpys over the rows of K^T, and the outputs
     // of up to 8 queries accumulate side by side (8 independent fixed-size accumulators).
     using HeadVec = Eigen::Matrix<S, head_dim, 1>;
-    using Keys = Eigen::Array<S, Eigen::Dynamic, 1>;
     const S* kt = cache.kv.data();
     const S* v = cache.kv.data() + keys * D;
-    const auto nk = static_cast<Eigen::Index>(keys);
     for (int h = 0; h < Heads; ++h) {
       const std::size_t off = static_cast<std::size_t>(h * head_dim);
       for (std::size_t i = 0; i < rows; ++i) {
-        Eigen::Map<Keys> row(scores.data() + i * keys, nk);
-        const S* qi = q.data() + i * D + off;
-        row = qi[0] * Eigen::Map<const Keys>(kt + off * keys, nk);
-        for (int d = 1; d < head_dim; ++d) row += qi[d] * Eigen::Map<const Keys>(kt + (off + static_cast<std::size_t>(d)) * keys, nk);
+        detail::scores_row<S, head_dim>(q.data() + i * D + off, kt + off * keys, keys, keys, scores.data() + i * keys);
       }
       VDT_TRY(softmax_rows(scores, rows, keys, masks));
       constexpr std::size_t kBlock = 8;
