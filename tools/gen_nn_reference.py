@@ -57,6 +57,18 @@ class Attention(nn.Module):  # timm: packed qkv rows [q | k | v], heads contiguo
         return self.proj((attn @ v).transpose(0, 1).reshape(n, d))
 
 
+def sincos_1d(dim, pos):  # MAE / DiT get_1d_sincos_pos_embed_from_grid, in numpy float64
+    omega = 1.0 / 10000 ** (np.arange(dim // 2, dtype=np.float64) / (dim / 2.0))
+    out = np.einsum("m,d->md", pos.reshape(-1), omega)
+    return np.concatenate([np.sin(out), np.cos(out)], axis=1)
+
+
+def sincos_2d(dim, grid_size):  # MAE / DiT get_2d_sincos_pos_embed: meshgrid(w, h), w first
+    grid = np.meshgrid(np.arange(grid_size, dtype=np.float32), np.arange(grid_size, dtype=np.float32))
+    grid = np.stack(grid, axis=0).reshape(2, 1, grid_size, grid_size)
+    return np.concatenate([sincos_1d(dim // 2, grid[0]), sincos_1d(dim // 2, grid[1])], axis=1)
+
+
 def modulate(x, shift, scale):
     return x * (1 + scale) + shift
 
@@ -182,6 +194,11 @@ def cases(gen):
     yield "cross_dit_block", CrossDiTBlock(D, HEADS), dict(x=x, c=c, context=ctx), \
         lambda m, i: m(i["x"], i["c"], i["context"])
     yield "final_layer", FinalLayer(D, 2), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
+    yield "sincos_1d", nn.Identity(), dict(), \
+        lambda m, i: torch.from_numpy(sincos_1d(64, np.arange(50, dtype=np.float64)))
+    yield "sincos_2d", nn.Identity(), dict(), lambda m, i: torch.from_numpy(sincos_2d(64, 7))
+    yield "embedding", nn.Embedding(10, D), dict(index=torch.tensor([3.0, 0.0, 9.0, 3.0], dtype=torch.float64)), \
+        lambda m, i: m(i["index"].long())
     # Convolution and resampling on one [C x H x W] feature map (torch's NCHW with N = 1).
     fmap = torch.randn(16, 20, 24, generator=gen, dtype=torch.float64)
     yield "conv2d", nn.Conv2d(16, 32, 3, stride=2, padding=1), dict(x=fmap), lambda m, i: m(i["x"][None])[0]
@@ -217,7 +234,7 @@ def main(out):
                 y = run(m, ins)
             tensors = {"m." + k: v.detach().numpy().copy() for k, v in m.state_dict().items()}
             tensors.update({k: to_numpy(v, dtype) for k, v in ins.items()})
-            tensors["y"] = y.numpy()
+            tensors["y"] = y.to(dtype).numpy()
             with open(os.path.join(out, f"{name}.{tag}.safetensors"), "wb") as f:
                 f.write(vdt_io.save_safetensors(tensors))
             if tag == "f32" and name in ("cross_dit_block", "dit_block", "mha_cross"):

@@ -86,7 +86,8 @@ struct Scratch {
 template <class S>
 void check(const char* name, const std::vector<S>& got, const Case& c, double tol = tolerance<S>()) {
   const double err = scaled_err(got, c.template get<S>("y"));
-  CAPTURE(name);
+  const std::string case_name = name;
+  CAPTURE(case_name);
   CHECK(err <= tol);
   const std::string line = std::string(name) + (sizeof(S) == 4 ? " f32: " : " f64: ") + std::to_string(err);
   MESSAGE(line);
@@ -212,6 +213,28 @@ TEST_CASE_TEMPLATE("every block matches torch on the same weights", S, float, do
     // vectorised exp against glibc's) moves sin/cos by t * ulp ~ 6e-5: the tolerance is 4 ulp
     // of the largest argument. double: 1e-12.
     check(name, y, *c, f32 ? 4 * 999.0 * 0x1p-23 : 1e-12);
+  }
+  {
+    // Position tables are computed in double (as MAE/DiT compute them in numpy), then rounded.
+    // Tolerance in double 1e-14: numpy 1.24's float64 sin/cos are its AVX-512 SVML kernels
+    // (within 4 ulp), not glibc's.
+    const auto c1 = Case::open("sincos_1d", f32);
+    std::vector<S> t1(50 * 64);
+    REQUIRE(nn::sincos_1d<S>(50, 64, t1).is_ok());
+    check("sincos_1d", t1, *c1, f32 ? 1e-7 : 1e-14);
+    const auto c2 = Case::open("sincos_2d", f32);
+    std::vector<S> t2(49 * 64);
+    REQUIRE(nn::sincos_2d<S>(7, 64, t2).is_ok());
+    check("sincos_2d", t2, *c2, f32 ? 1e-7 : 1e-14);
+    const auto ce = Case::open("embedding", f32);
+    auto table = std::make_unique<nn::Embedding<S, 10, D>>();
+    ce->load(*table);
+    const auto index = ce->template get<S>("index");
+    std::vector<S> rows(index.size() * D);
+    for (std::size_t i = 0; i < index.size(); ++i) {
+      REQUIRE(table->lookup(static_cast<std::size_t>(index[i]), vdt::Span<S>(rows.data() + i * D, D)).is_ok());
+    }
+    check("embedding", rows, *ce, 0.0);
   }
   {
     const auto c = Case::open("timestep_embedder", f32);
