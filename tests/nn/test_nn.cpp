@@ -491,3 +491,176 @@ TEST_CASE("bad input gets a Status naming what and where") {
   std::vector<float> row(8);
   CHECK(table.lookup(4, row).code() == vdt::Errc::out_of_range);
 }
+
+// ---- a plain-loop double reference ------------------------------------------------------------------
+// The same blocks written as direct loops over the formulas (no GEMM, no packets, no workspace),
+// on the weights of the float64 reference files. vdt's double blocks must match it within 1e-12 of
+// the output's scale: both evaluate the same sums in double, in different orders.
+namespace plain {
+
+using V = std::vector<double>;
+
+V linear(const V& x, std::size_t rows, int in, int out, const double* w, const double* b) {
+  V y(rows * static_cast<std::size_t>(out));
+  for (std::size_t i = 0; i < rows; ++i) {
+    for (int j = 0; j < out; ++j) {
+      double s = b != nullptr ? b[j] : 0.0;
+      for (int p = 0; p < in; ++p) s += x[i * static_cast<std::size_t>(in) + static_cast<std::size_t>(p)] * w[j * in + p];
+      y[i * static_cast<std::size_t>(out) + static_cast<std::size_t>(j)] = s;
+    }
+  }
+  return y;
+}
+
+V layer_norm(const V& x, std::size_t rows, int d, double eps) {
+  V y(x.size());
+  for (std::size_t i = 0; i < rows; ++i) {
+    double mean = 0, var = 0;
+    for (int c = 0; c < d; ++c) mean += x[i * d + static_cast<std::size_t>(c)] / d;
+    for (int c = 0; c < d; ++c) var += (x[i * d + static_cast<std::size_t>(c)] - mean) * (x[i * d + static_cast<std::size_t>(c)] - mean) / d;
+    for (int c = 0; c < d; ++c) y[i * d + static_cast<std::size_t>(c)] = (x[i * d + static_cast<std::size_t>(c)] - mean) / std::sqrt(var + eps);
+  }
+  return y;
+}
+
+double gelu_tanh(double v) { return 0.5 * v * (1 + std::tanh(std::sqrt(2 / 3.14159265358979323846) * (v + 0.044715 * v * v * v))); }
+double silu(double v) { return v / (1 + std::exp(-v)); }
+
+// softmax(q k^T / sqrt(hd)) v per head, then the output projection.
+V attention(const V& x, std::size_t rows, const V& ctx, std::size_t keys, int d, int heads, const double* win,
+            const double* bin, const double* wout, const double* bout) {
+  const V q = linear(x, rows, d, d, win, bin);
+  const V k = linear(ctx, keys, d, d, win + d * d, bin + d);
+  const V v = linear(ctx, keys, d, d, win + 2 * d * d, bin + 2 * d);
+  const int hd = d / heads;
+  V o(rows * static_cast<std::size_t>(d));
+  for (int h = 0; h < heads; ++h) {
+    for (std::size_t i = 0; i < rows; ++i) {
+      V p(keys);
+      double max = -INFINITY, sum = 0;
+      for (std::size_t j = 0; j < keys; ++j) {
+        double s = 0;
+        for (int e = 0; e < hd; ++e) s += q[i * d + static_cast<std::size_t>(h * hd + e)] * k[j * d + static_cast<std::size_t>(h * hd + e)];
+        p[j] = s / std::sqrt(static_cast<double>(hd));
+        max = std::max(max, p[j]);
+      }
+      for (double& e : p) sum += (e = std::exp(e - max));
+      for (int e = 0; e < hd; ++e) {
+        double s = 0;
+        for (std::size_t j = 0; j < keys; ++j) s += p[j] / sum * v[j * d + static_cast<std::size_t>(h * hd + e)];
+        o[i * d + static_cast<std::size_t>(h * hd + e)] = s;
+      }
+    }
+  }
+  return linear(o, rows, d, d, wout, bout);
+}
+
+}  // namespace plain
+
+TEST_CASE("double blocks match a plain-loop double reference") {
+  constexpr double tol = 1e-12;
+  Scratch<double> s;
+  const auto rel = [](const std::vector<double>& got, const std::vector<double>& want) {
+    const double e = scaled_err(got, want);
+    const std::string line = "plain-loop reference: " + std::to_string(e);
+    MESSAGE(line);
+    return e;
+  };
+  {  // Linear
+    const auto c = Case::open("linear", false);
+    auto m = std::make_unique<nn::Linear<double, D, 2 * D>>();
+    c->load(*m);
+    const auto x = c->template get<double>("x");
+    std::vector<double> y(Tokens * 2 * D);
+    REQUIRE(m->forward(x, Tokens, y, s.ws).is_ok());
+    CHECK(rel(y, plain::linear(x, Tokens, D, 2 * D, m->weight.data(), m->bias.data())) <= tol);
+  }
+  {  // cross-attention with torch's names
+    const auto c = Case::open("mha_cross", false);
+    auto m = std::make_unique<nn::MultiheadAttention<double, D, Heads>>();
+    c->load(*m);
+    const auto x = c->template get<double>("x");
+    const auto ctx = c->template get<double>("context");
+    std::vector<double> y(x.size());
+    REQUIRE(m->forward(x, Tokens, ctx, Cond, y, s.ws).is_ok());
+    const auto want = plain::attention(x, Tokens, ctx, Cond, D, Heads, m->in_proj_weight.data(), m->in_proj_bias.data(),
+                                       m->out_proj.weight.data(), m->out_proj.bias.data());
+    CHECK(rel(y, want) <= tol);
+  }
+  {  // the cross-attention DiT block, composed from the plain pieces
+    const auto c = Case::open("cross_dit_block", false);
+    auto m = std::make_unique<nn::CrossDiTBlock<double, D, Heads>>();
+    c->load(*m);
+    auto x = c->template get<double>("x");
+    const auto cv = c->template get<double>("c");
+    const auto ctx = c->template get<double>("context");
+    std::vector<double> sc(D);
+    for (int i = 0; i < D; ++i) sc[static_cast<std::size_t>(i)] = plain::silu(cv[static_cast<std::size_t>(i)]);
+    const auto mod = plain::linear(sc, 1, D, 9 * D, m->adaLN_modulation.weight.data(), m->adaLN_modulation.bias.data());
+    std::vector<double> want = x;
+    const auto branch = [&](int chunk, const auto& f) {
+      auto h = plain::layer_norm(want, Tokens, D, 1e-6);
+      for (std::size_t i = 0; i < Tokens; ++i) {
+        for (int e = 0; e < D; ++e) {
+          const auto k = static_cast<std::size_t>(e);
+          h[i * D + k] = h[i * D + k] * (1 + mod[static_cast<std::size_t>((3 * chunk + 1) * D) + k]) + mod[static_cast<std::size_t>(3 * chunk * D) + k];
+        }
+      }
+      const auto y = f(h);
+      for (std::size_t i = 0; i < Tokens; ++i) {
+        for (int e = 0; e < D; ++e) {
+          const auto k = static_cast<std::size_t>(e);
+          want[i * D + k] += mod[static_cast<std::size_t>((3 * chunk + 2) * D) + k] * y[i * D + k];
+        }
+      }
+    };
+    branch(0, [&](const std::vector<double>& h) {
+      return plain::attention(h, Tokens, h, Tokens, D, Heads, m->attn.in_proj_weight.data(), m->attn.in_proj_bias.data(),
+                              m->attn.out_proj.weight.data(), m->attn.out_proj.bias.data());
+    });
+    branch(1, [&](const std::vector<double>& h) {
+      return plain::attention(h, Tokens, ctx, Cond, D, Heads, m->cross_attn.in_proj_weight.data(),
+                              m->cross_attn.in_proj_bias.data(), m->cross_attn.out_proj.weight.data(),
+                              m->cross_attn.out_proj.bias.data());
+    });
+    branch(2, [&](const std::vector<double>& h) {
+      auto hidden = plain::linear(h, Tokens, D, 4 * D, m->mlp.fc1.weight.data(), m->mlp.fc1.bias.data());
+      for (double& e : hidden) e = plain::gelu_tanh(e);
+      return plain::linear(hidden, Tokens, 4 * D, D, m->mlp.fc2.weight.data(), m->mlp.fc2.bias.data());
+    });
+    std::vector<double> kv(m->kv_cache_size(Cond));
+    nn::KvCache<double> cache{vdt::Span<double>(kv), 0};
+    REQUIRE(m->precompute(ctx, Cond, cache, s.ws).is_ok());
+    REQUIRE(m->forward(vdt::Span<double>(x), Tokens, cv, cache, s.ws).is_ok());
+    CHECK(rel(x, want) <= tol);
+  }
+  {  // Conv2d as the direct seven-loop sum
+    const auto c = Case::open("conv2d", false);
+    auto m = std::make_unique<nn::Conv2d<double, 16, 32, 3>>();
+    m->stride = 2;
+    m->padding = 1;
+    c->load(*m);
+    const auto x = c->template get<double>("x");
+    const int H = 20, W = 24, ho = m->out_h(H), wo = m->out_w(W);
+    std::vector<double> y(static_cast<std::size_t>(32 * ho * wo)), want(y.size());
+    REQUIRE(m->forward(x, H, W, y, s.ws).is_ok());
+    for (int o = 0; o < 32; ++o) {
+      for (int oy = 0; oy < ho; ++oy) {
+        for (int ox = 0; ox < wo; ++ox) {
+          double sum = m->bias[static_cast<std::size_t>(o)];
+          for (int ci = 0; ci < 16; ++ci) {
+            for (int ky = 0; ky < 3; ++ky) {
+              for (int kx = 0; kx < 3; ++kx) {
+                const int iy = oy * 2 - 1 + ky, ix = ox * 2 - 1 + kx;
+                if (iy < 0 || iy >= H || ix < 0 || ix >= W) continue;
+                sum += m->weight[static_cast<std::size_t>(((o * 16 + ci) * 3 + ky) * 3 + kx)] * x[static_cast<std::size_t>((ci * H + iy) * W + ix)];
+              }
+            }
+          }
+          want[static_cast<std::size_t>((o * ho + oy) * wo + ox)] = sum;
+        }
+      }
+    }
+    CHECK(rel(y, want) <= tol);
+  }
+}
