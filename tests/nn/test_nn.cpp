@@ -513,12 +513,13 @@ V linear(const V& x, std::size_t rows, int in, int out, const double* w, const d
 }
 
 V layer_norm(const V& x, std::size_t rows, int d, double eps) {
+  const auto du = static_cast<std::size_t>(d);
   V y(x.size());
   for (std::size_t i = 0; i < rows; ++i) {
     double mean = 0, var = 0;
-    for (int c = 0; c < d; ++c) mean += x[i * d + static_cast<std::size_t>(c)] / d;
-    for (int c = 0; c < d; ++c) var += (x[i * d + static_cast<std::size_t>(c)] - mean) * (x[i * d + static_cast<std::size_t>(c)] - mean) / d;
-    for (int c = 0; c < d; ++c) y[i * d + static_cast<std::size_t>(c)] = (x[i * d + static_cast<std::size_t>(c)] - mean) / std::sqrt(var + eps);
+    for (int c = 0; c < d; ++c) mean += x[i * du + static_cast<std::size_t>(c)] / d;
+    for (int c = 0; c < d; ++c) var += (x[i * du + static_cast<std::size_t>(c)] - mean) * (x[i * du + static_cast<std::size_t>(c)] - mean) / d;
+    for (int c = 0; c < d; ++c) y[i * du + static_cast<std::size_t>(c)] = (x[i * du + static_cast<std::size_t>(c)] - mean) / std::sqrt(var + eps);
   }
   return y;
 }
@@ -533,22 +534,23 @@ V attention(const V& x, std::size_t rows, const V& ctx, std::size_t keys, int d,
   const V k = linear(ctx, keys, d, d, win + d * d, bin + d);
   const V v = linear(ctx, keys, d, d, win + 2 * d * d, bin + 2 * d);
   const int hd = d / heads;
-  V o(rows * static_cast<std::size_t>(d));
+  const auto du = static_cast<std::size_t>(d);
+  V o(rows * du);
   for (int h = 0; h < heads; ++h) {
     for (std::size_t i = 0; i < rows; ++i) {
       V p(keys);
       double max = -INFINITY, sum = 0;
       for (std::size_t j = 0; j < keys; ++j) {
         double s = 0;
-        for (int e = 0; e < hd; ++e) s += q[i * d + static_cast<std::size_t>(h * hd + e)] * k[j * d + static_cast<std::size_t>(h * hd + e)];
+        for (int e = 0; e < hd; ++e) s += q[i * du + static_cast<std::size_t>(h * hd + e)] * k[j * du + static_cast<std::size_t>(h * hd + e)];
         p[j] = s / std::sqrt(static_cast<double>(hd));
         max = std::max(max, p[j]);
       }
       for (double& e : p) sum += (e = std::exp(e - max));
       for (int e = 0; e < hd; ++e) {
         double s = 0;
-        for (std::size_t j = 0; j < keys; ++j) s += p[j] / sum * v[j * d + static_cast<std::size_t>(h * hd + e)];
-        o[i * d + static_cast<std::size_t>(h * hd + e)] = s;
+        for (std::size_t j = 0; j < keys; ++j) s += p[j] / sum * v[j * du + static_cast<std::size_t>(h * hd + e)];
+        o[i * du + static_cast<std::size_t>(h * hd + e)] = s;
       }
     }
   }
