@@ -67,19 +67,30 @@ vdt_add_python_test(core.cpp_to_python LABELS core
 vdt_add_test_suite(core core/test_status.cpp core/test_random.cpp core/test_alloc_counter.cpp)
 set_tests_properties(core PROPERTIES FIXTURES_REQUIRED core_streams)
 
-# Bit-exactness must survive FMA contraction: the same stream test, built for this machine's
-# FMA units with contraction forced on, must still match the mirror.
+# Suites built again for this machine's widest SIMD (AVX-512 here, where the default build is
+# SSE2): vdt_add_native_suite(<ctest name> <label> <sources>...). core's random streams must stay
+# bit-exact with FMA contraction forced on; nn's kernels change their register tiles and packet
+# widths with the target, and every width must match torch.
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag("-march=native -ffp-contract=fast" VDT_HAVE_MARCH_NATIVE)
-if(VDT_HAVE_MARCH_NATIVE)
-  add_executable(vdt_test_core_fma core/test_random.cpp)
-  target_link_libraries(vdt_test_core_fma PRIVATE vdt_doctest_main vdt_alloc_counter)
-  target_compile_definitions(vdt_test_core_fma PRIVATE
+function(vdt_add_native_suite name label)
+  if(NOT VDT_HAVE_MARCH_NATIVE)
+    return()
+  endif()
+  set(target vdt_test_${label}_native)
+  add_executable(${target} ${ARGN})
+  target_link_libraries(${target} PRIVATE vdt_doctest_main vdt_alloc_counter)
+  target_compile_definitions(${target} PRIVATE
     VDT_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures" VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
-  target_compile_options(vdt_test_core_fma PRIVATE -march=native -ffp-contract=fast)
-  vdt_target_warnings(vdt_test_core_fma)
-  add_test(NAME core.fma_contraction COMMAND vdt_test_core_fma)
-  set_tests_properties(core.fma_contraction PROPERTIES LABELS core FIXTURES_REQUIRED core_streams)
+  vdt_target_warnings(${target})
+  # GCC 12 gives false (maybe-)uninitialized warnings inside Eigen's AVX-512 GEMM (ptranspose).
+  target_compile_options(${target} PRIVATE -march=native -ffp-contract=fast -Wno-uninitialized -Wno-maybe-uninitialized)
+  add_test(NAME ${name} COMMAND ${target})
+  set_tests_properties(${name} PROPERTIES LABELS ${label})
+endfunction()
+vdt_add_native_suite(core.fma_contraction core core/test_random.cpp)
+if(TEST core.fma_contraction)
+  set_tests_properties(core.fma_contraction PROPERTIES FIXTURES_REQUIRED core_streams)
 endif()
 
 # ---- examples -----------------------------------------------------------------------------------
@@ -154,6 +165,10 @@ vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
   ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
 vdt_add_test_suite(nn nn/test_nn.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
+vdt_add_native_suite(nn.native nn nn/test_nn.cpp)
+if(TEST nn.native)
+  set_tests_properties(nn.native PROPERTIES FIXTURES_REQUIRED nn_reference)
+endif()
 # vdt_attention on the torch reference's weights and .npy inputs, checked against torch's output.
 foreach(block cross_dit dit)
   set(ref "${VDT_GENERATED_DIR}/nn/${block}_block")

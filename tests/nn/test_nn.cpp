@@ -11,6 +11,7 @@
 #include <doctest/doctest.h>
 
 #include "alloc_counter.hpp"
+#include "vdt/core/random.hpp"
 #include "vdt/io.hpp"
 #include "vdt/nn.hpp"
 
@@ -665,4 +666,104 @@ TEST_CASE("double blocks match a plain-loop double reference") {
     }
     CHECK(rel(y, want) <= tol);
   }
+}
+
+// ---- the few-row kernels at every shape ------------------------------------------------------------
+// The packed panels, the unpacked register tiles and Eigen's GEMM, at row counts that leave every
+// tail of the register tiles (1-20, 33, 70) and widths that leave a column remainder past the last
+// panel and packet (Out = 50, In = 37), against the plain loop. Tolerance as above: 1e-12 in double
+// and 1e-5 in float of the output's scale (sums of 37 products in different orders).
+namespace {
+
+template <class S>
+void random_fill(S* p, std::size_t n, std::uint64_t seed) {
+  vdt::PhiloxStream rng(seed);
+  for (std::size_t i = 0; i < n; ++i) p[i] = static_cast<S>(rng.normal<double>());
+}
+
+template <class S, int In, int Out>
+void check_linear_shapes() {
+  auto packed = std::make_unique<nn::Linear<S, In, Out>>();
+  const auto fill = [](std::string_view, S* data, nn::WeightShape shape) {
+    random_fill(data, static_cast<std::size_t>(shape.numel()), shape.numel());
+    return vdt::Status{};
+  };
+  REQUIRE(packed->visit_weights(fill).is_ok());
+  CHECK(packed->packed.ready());  // visiting the weights packs them
+  auto unpacked = std::make_unique<nn::Linear<S, In, Out>>();
+  unpacked->weight = packed->weight;  // written directly, not packed
+  unpacked->bias = packed->bias;
+  CHECK(!unpacked->packed.ready());
+  Scratch<S> s;
+  std::vector<double> wd(packed->weight.v.begin(), packed->weight.v.end()), bd(packed->bias.v.begin(), packed->bias.v.end());
+  for (const std::size_t rows : {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 33, 70}) {
+    std::vector<S> x(rows * In), y1(rows * Out), y2(rows * Out);
+    random_fill(x.data(), x.size(), 1000 + rows);
+    REQUIRE(packed->forward(x, rows, y1, s.ws).is_ok());
+    REQUIRE(unpacked->forward(x, rows, y2, s.ws).is_ok());
+    const std::vector<double> xd(x.begin(), x.end());
+    const auto want = plain::linear(xd, rows, In, Out, wd.data(), bd.data());
+    const std::vector<double> g1(y1.begin(), y1.end()), g2(y2.begin(), y2.end());
+    CAPTURE(rows);
+    CHECK(scaled_err(g1, want) <= tolerance<S>());
+    CHECK(scaled_err(g2, want) <= tolerance<S>());
+    // accumulate adds the product to what y holds
+    std::vector<S> acc(rows * Out, S(1));
+    REQUIRE(packed->forward(x, rows, acc, s.ws, true).is_ok());
+    std::vector<double> want_acc = want;
+    for (double& v : want_acc) v += 1;
+    CHECK(scaled_err(std::vector<double>(acc.begin(), acc.end()), want_acc) <= tolerance<S>());
+  }
+}
+
+template <class S>
+void check_attention_shapes() {
+  constexpr int d = 32, heads = 2;
+  auto att = std::make_unique<nn::MultiheadAttention<S, d, heads>>();
+  const auto fill = [](std::string_view, S* data, nn::WeightShape shape) {
+    random_fill(data, static_cast<std::size_t>(shape.numel()), 7 + shape.numel());
+    for (std::size_t i = 0; i < shape.numel(); ++i) data[i] *= S(0.2);
+    return vdt::Status{};
+  };
+  REQUIRE(att->visit_weights(fill).is_ok());
+  std::vector<double> win(att->in_proj_weight.v.begin(), att->in_proj_weight.v.end());
+  std::vector<double> bin(att->in_proj_bias.v.begin(), att->in_proj_bias.v.end());
+  std::vector<double> wout(att->out_proj.weight.v.begin(), att->out_proj.weight.v.end());
+  std::vector<double> bout(att->out_proj.bias.v.begin(), att->out_proj.bias.v.end());
+  Scratch<S> s;
+  for (const std::size_t keys : {1, 7, 8, 17, 33, 130}) {
+    for (const std::size_t rows : {1, 5, 9}) {
+      std::vector<S> x(rows * d), ctx(keys * d), y(rows * d);
+      random_fill(x.data(), x.size(), 50 + rows);
+      random_fill(ctx.data(), ctx.size(), 60 + keys);
+      REQUIRE(att->forward(x, rows, ctx, keys, y, s.ws).is_ok());
+      const auto want = plain::attention(std::vector<double>(x.begin(), x.end()), rows,
+                                         std::vector<double>(ctx.begin(), ctx.end()), keys, d, heads, win.data(),
+                                         bin.data(), wout.data(), bout.data());
+      CAPTURE(keys);
+      CAPTURE(rows);
+      CHECK(scaled_err(std::vector<double>(y.begin(), y.end()), want) <= tolerance<S>());
+    }
+  }
+  // A hidden key gets a weight of exactly 0: changing its token changes no bit of the output.
+  constexpr std::size_t keys = 17, rows = 3;
+  std::vector<S> x(rows * d), ctx(keys * d), y1(rows * d), y2(rows * d);
+  random_fill(x.data(), x.size(), 70);
+  random_fill(ctx.data(), ctx.size(), 71);
+  bool pad[keys] = {};
+  pad[4] = pad[16] = true;
+  nn::AttentionMasks<S> masks;
+  masks.key_padding_mask = vdt::Span<const bool>(pad, keys);
+  REQUIRE(att->forward(x, rows, ctx, keys, y1, s.ws, masks).is_ok());
+  for (int e = 0; e < d; ++e) ctx[4 * d + static_cast<std::size_t>(e)] = ctx[16 * d + static_cast<std::size_t>(e)] = S(1e4);
+  REQUIRE(att->forward(x, rows, ctx, keys, y2, s.ws, masks).is_ok());
+  CHECK(y1 == y2);
+}
+
+}  // namespace
+
+TEST_CASE_TEMPLATE("Linear and attention at every row count and width agree with the plain loop", S, float, double) {
+  check_linear_shapes<S, 37, 50>();
+  check_linear_shapes<S, 64, 96>();
+  check_attention_shapes<S>();
 }

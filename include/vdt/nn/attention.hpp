@@ -30,46 +30,6 @@
 
 namespace vdt::nn {
 
-namespace detail {
-
-#if defined(__GNUC__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wignored-attributes"  // Eigen packet types as template arguments
-#endif
-// row[j] = sum_d q[d] kt[d][j] for j < keys (kt row-major [hd x ld]): blocks of 8 packets of keys
-// accumulate in registers over d and are stored once.
-template <class S, int HeadDim>
-void scores_row(const S* q, const S* kt, std::size_t ld, std::size_t keys, S* row) noexcept {
-  using Eigen::internal::pmadd;
-  using Eigen::internal::ploadu;
-  using Eigen::internal::pset1;
-  using Eigen::internal::pstoreu;
-  using P = typename Eigen::internal::packet_traits<S>::type;
-  constexpr std::size_t L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
-  constexpr std::size_t B = 8 * L;
-  std::size_t j0 = 0;
-  for (; j0 + B <= keys; j0 += B) {
-    P acc[8];
-    for (P& a : acc) a = pset1<P>(S(0));
-    for (int d = 0; d < HeadDim; ++d) {
-      const P qd = pset1<P>(q[d]);
-      const S* k = kt + static_cast<std::size_t>(d) * ld + j0;
-      for (std::size_t z = 0; z < 8; ++z) acc[z] = pmadd(qd, ploadu<P>(k + z * L), acc[z]);
-    }
-    for (std::size_t z = 0; z < 8; ++z) pstoreu(row + j0 + z * L, acc[z]);
-  }
-  for (std::size_t j = j0; j < keys; ++j) {
-    S sum = 0;
-    for (int d = 0; d < HeadDim; ++d) sum += q[d] * kt[static_cast<std::size_t>(d) * ld + j];
-    row[j] = sum;
-  }
-}
-#if defined(__GNUC__)
-#pragma GCC diagnostic pop
-#endif
-
-}  // namespace detail
-
 // The state_dict spelling of the projection weights.
 enum class AttentionNames { torch_mha, timm };
 
@@ -97,20 +57,28 @@ struct MultiheadAttention {
   Params<S, static_cast<std::size_t>(3 * D) * D> in_proj_weight;  // [3D x D]: rows [W_q; W_k; W_v]
   Params<S, 3 * D> in_proj_bias;
   Linear<S, D, D> out_proj;
+  PackedWeights<S, D, D> packed[3];  // W_q, W_k, W_v (Linear's packed layout)
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     const bool timm = Names == AttentionNames::timm;
     VDT_TRY(f(timm ? "qkv.weight" : "in_proj_weight", in_proj_weight.data(), shape_of(3 * D, D)));
     VDT_TRY(f(timm ? "qkv.bias" : "in_proj_bias", in_proj_bias.data(), shape_of(3 * D)));
+    pack_in_proj();
     return out_proj.visit_weights(prefixed(f, timm ? "proj." : "out_proj."));
+  }
+  // After writing the weight arrays directly (visit_weights does this itself).
+  void pack() noexcept {
+    pack_in_proj();
+    out_proj.pack();
   }
 
   static constexpr std::size_t kv_cache_size(std::size_t keys) noexcept { return keys * 2 * static_cast<std::size_t>(D); }
   static constexpr std::size_t workspace_size(std::size_t queries, std::size_t keys) noexcept {
     return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(keys * static_cast<std::size_t>(D)) +
            aligned_count<S>(queries * 3 * static_cast<std::size_t>(D)) +
-           aligned_count<S>(queries * keys) + aligned_count<S>(queries * static_cast<std::size_t>(D)) +
+           aligned_count<S>(queries * static_cast<std::size_t>(scores_stride(keys))) +
+           aligned_count<S>(queries * static_cast<std::size_t>(D)) +
            gemm_workspace_size<S>();
   }
 
@@ -125,11 +93,11 @@ struct MultiheadAttention {
     ScopedMark<S> scope(ws);
     Span<S> k;
     VDT_TRY(ws.take(keys * static_cast<std::size_t>(D), k, "attention keys"));
-    VDT_TRY(project(context, keys, D, D, k.data(), ws));
+    VDT_TRY(project(context, keys, 1, k.data(), ws));
     for (std::size_t j = 0; j < keys; ++j) {
       for (std::size_t c = 0; c < static_cast<std::size_t>(D); ++c) cache.kv[c * keys + j] = k[j * D + c];
     }
-    return project(context, keys, 2 * D, D, cache.kv.data() + keys * D, ws);
+    return project(context, keys, 2, cache.kv.data() + keys * D, ws);
   }
 
   // Self-attention: keys and values from x itself.
@@ -164,50 +132,37 @@ struct MultiheadAttention {
     ScopedMark<S> scope(ws);
     Span<S> q, scores, o;
     VDT_TRY(ws.take(rows * static_cast<std::size_t>(D), q, "attention queries"));
-    VDT_TRY(ws.take(rows * keys, scores, "attention scores"));
+    VDT_TRY(ws.take(rows * static_cast<std::size_t>(scores_stride(keys)), scores, "attention scores"));
     VDT_TRY(ws.take(rows * static_cast<std::size_t>(D), o, "attention heads"));
-    VDT_TRY(project(x, rows, 0, D, q.data(), ws));
+    VDT_TRY(project(x, rows, 0, q.data(), ws));
     const S scale = S(1) / std::sqrt(static_cast<S>(head_dim));
     for (S& v : q) v *= scale;
-    // Per head: each query's scores are hd contiguous axpys over the rows of K^T, and the outputs
-    // of up to 8 queries accumulate side by side (8 independent fixed-size accumulators).
-    using HeadVec = Eigen::Matrix<S, head_dim, 1>;
+    // Per head, through the few-row kernel: scores [rows x keys] = q_h K_h^T (K^T's rows are
+    // contiguous), the softmax along each row, o_h = P V_h.
     const S* kt = cache.kv.data();
     const S* v = cache.kv.data() + keys * D;
+    const auto m = static_cast<Eigen::Index>(rows), n = static_cast<Eigen::Index>(keys), ld = scores_stride(keys);
     for (int h = 0; h < Heads; ++h) {
       const std::size_t off = static_cast<std::size_t>(h * head_dim);
-      for (std::size_t i = 0; i < rows; ++i) {
-        detail::scores_row<S, head_dim>(q.data() + i * D + off, kt + off * keys, keys, keys, scores.data() + i * keys);
-      }
+      detail::gemm_small_nn<S>(m, n, head_dim, q.data() + off, D, kt + off * keys, n, scores.data(), ld, false);
       VDT_TRY(softmax_rows(scores, rows, keys, masks));
-      constexpr std::size_t kBlock = 8;
-      for (std::size_t i0 = 0; i0 < rows; i0 += kBlock) {
-        const std::size_t nb = rows - i0 < kBlock ? rows - i0 : kBlock;
-        HeadVec acc[kBlock];
-        for (std::size_t b = 0; b < nb; ++b) acc[b].setZero();
-        for (std::size_t j = 0; j < keys; ++j) {
-          const Eigen::Map<const HeadVec> vj(v + j * D + off);
-          for (std::size_t b = 0; b < nb; ++b) acc[b] += scores[(i0 + b) * keys + j] * vj;
-        }
-        for (std::size_t b = 0; b < nb; ++b) Eigen::Map<HeadVec>(o.data() + (i0 + b) * D + off) = acc[b];
-      }
+      detail::gemm_small_nn<S>(m, head_dim, n, scores.data(), ld, v + off, D, o.data() + off, D, false);
     }
     return out_proj.forward(Span<const S>(o), rows, y, ws);
   }
 
  private:
-  // out [rows x cols] = in [rows x D] W[first .. first + cols)^T + b[first ..].
-  Status project(Span<const S> in, std::size_t rows, int first, int cols, S* out, Workspace<S>& ws) const noexcept {
+  void pack_in_proj() noexcept {
+    for (int r = 0; r < 3; ++r) packed[r].pack(in_proj_weight.data() + static_cast<std::size_t>(r) * D * D);
+  }
+
+  // out [rows x D] = in [rows x D] W_r^T + b_r for the projection r (0 q, 1 k, 2 v).
+  Status project(Span<const S> in, std::size_t rows, int r, S* out, Workspace<S>& ws) const noexcept {
     const auto m = static_cast<Eigen::Index>(rows);
-    const S* w = in_proj_weight.data() + first * D;
-    if (m <= kGemmSmallRows) {
-      const Eigen::Index done = detail::gemm_small_nt_tiles<S, D>(m, cols, in.data(), w, out, cols, false);
-      if (done < cols) detail::gemm_small(m, cols - done, D, in.data(), D, w + done * D, D, Op::transpose, out + done, cols, false);
-    } else {
-      VDT_TRY(gemm<S>(m, cols, D, in.data(), D, w, D, Op::transpose, out, cols, false, ws));
-    }
-    Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>> om(out, m, cols);
-    om.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, Eigen::Dynamic>>(in_proj_bias.data() + first, cols);
+    const std::size_t first = static_cast<std::size_t>(r) * D;
+    VDT_TRY(linear_nt(m, in.data(), in_proj_weight.data() + first * D, packed[r], out, D, false, ws));
+    Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, D, Eigen::RowMajor>> om(out, m, D);
+    om.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, D>>(in_proj_bias.data() + first);
     return {};
   }
 
@@ -226,12 +181,39 @@ struct MultiheadAttention {
     return {};
   }
 
+  // A row of scores is padded to whole SIMD packets; the padding holds -inf, so the softmax runs
+  // on packets only and gives the padding exactly 0.
+  static constexpr Eigen::Index scores_stride(std::size_t keys) noexcept {
+    constexpr std::size_t L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
+    return static_cast<Eigen::Index>((keys + L - 1) / L * L);
+  }
+
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"  // Eigen packet types as template arguments
+#endif
+  // Each row of scores [rows x keys] (stride scores_stride) becomes softmax(row + mask): the
+  // row's maximum is subtracted, Eigen's vectorised exp, and a hidden key (-inf) gets exactly 0.
   static Status softmax_rows(Span<S> scores, std::size_t rows, std::size_t keys, const AttentionMasks<S>& masks) noexcept {
+    using Eigen::internal::padd;
+    using Eigen::internal::pandnot;
+    using Eigen::internal::pcmp_eq;
+    using Eigen::internal::pexp;
+    using Eigen::internal::ploadu;
+    using Eigen::internal::pmax;
+    using Eigen::internal::pmul;
+    using Eigen::internal::pset1;
+    using Eigen::internal::pstoreu;
+    using Eigen::internal::psub;
+    using P = typename Eigen::internal::packet_traits<S>::type;
+    constexpr std::size_t L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
     const S neg_inf = -std::numeric_limits<S>::infinity();
+    const P p_neg_inf = pset1<P>(neg_inf);
+    const auto ld = static_cast<std::size_t>(scores_stride(keys));
     const bool masked = masks.causal || !masks.attn_mask_bool.empty() || !masks.key_padding_mask.empty();
-    using Row = Eigen::Array<S, Eigen::Dynamic, 1>;
     for (std::size_t i = 0; i < rows; ++i) {
-      S* row = scores.data() + i * keys;
+      S* row = scores.data() + i * ld;
+      for (std::size_t j = keys; j < ld; ++j) row[j] = neg_inf;
       if (masked) {
         for (std::size_t j = 0; j < keys; ++j) {
           bool hidden = masks.causal && j > i;
@@ -240,18 +222,31 @@ struct MultiheadAttention {
           if (hidden) row[j] = neg_inf;
         }
       }
-      Eigen::Map<Row> r(row, static_cast<Eigen::Index>(keys));
-      if (!masks.attn_mask.empty()) r += Eigen::Map<const Row>(masks.attn_mask.data() + i * keys, r.size());
-      const S max = r.maxCoeff();
+      if (!masks.attn_mask.empty()) {
+        for (std::size_t j = 0; j < keys; ++j) row[j] += masks.attn_mask[i * keys + j];
+      }
+      P pm = p_neg_inf;
+      for (std::size_t j = 0; j < ld; j += L) pm = pmax(pm, ploadu<P>(row + j));
+      const S max = Eigen::internal::predux_max(pm);
       if (!(max > neg_inf)) {
         return Status(Errc::invalid_argument, "attention: the masks hide every key from query ", i);
       }
-      // Eigen's vectorised exp; a hidden key (-inf) gets exactly 0.
-      r = (r - max).exp();
-      r *= S(1) / r.sum();
+      const P pmax_row = pset1<P>(max);
+      P sum = pset1<P>(S(0));
+      for (std::size_t j = 0; j < ld; j += L) {
+        const P x = ploadu<P>(row + j);
+        const P e = pandnot(pexp(psub(x, pmax_row)), pcmp_eq(x, p_neg_inf));
+        pstoreu(row + j, e);
+        sum = padd(sum, e);
+      }
+      const P inv = pset1<P>(S(1) / Eigen::internal::predux(sum));
+      for (std::size_t j = 0; j < ld; j += L) pstoreu(row + j, pmul(ploadu<P>(row + j), inv));
     }
     return {};
   }
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
 };
 
 }  // namespace vdt::nn

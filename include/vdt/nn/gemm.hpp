@@ -149,6 +149,137 @@ Eigen::Index gemm_small_nt_tiles(Eigen::Index rows, Eigen::Index n, const S* x, 
 
 }  // namespace detail
 
+// ---- packed weights --------------------------------------------------------------------------------------
+
+// A Linear weight W [N x K] (torch's layout) is also kept transposed, in panels of two SIMD packets
+// of columns: panel b holds W[b*NR + t][p] at [p*NR + t]. A product then streams each panel once,
+// multiplies it by broadcast inputs, and needs no horizontal sums: about twice the throughput of
+// dot products against W's rows, and above Eigen's GEMM, which packs the weights on every call
+// (BENCHMARKS.md). The copy costs the weight's memory again. Columns past the last full panel
+// are computed from W itself.
+template <class S, int K, int N>
+class PackedWeights {
+ public:
+  static constexpr int panel_width = 2 * Eigen::internal::packet_traits<S>::size;
+  static constexpr int panels = N / panel_width;
+  static constexpr int packed_columns = panels * panel_width;
+
+  // Builds the panels from W [N x K]. Modules call it when their weights are visited (loaded);
+  // code that writes a weight array directly calls the module's pack() afterwards.
+  void pack(const S* w) noexcept {
+    for (int b = 0; b < panels; ++b) {
+      S* panel = data_.data() + static_cast<std::size_t>(b) * K * panel_width;
+      for (int p = 0; p < K; ++p) {
+        for (int t = 0; t < panel_width; ++t) {
+          panel[p * panel_width + t] = w[static_cast<std::size_t>(b * panel_width + t) * K + p];
+        }
+      }
+    }
+    ready_ = true;
+  }
+  bool ready() const noexcept { return ready_; }
+  const S* panel(int b) const noexcept { return data_.data() + static_cast<std::size_t>(b) * K * panel_width; }
+
+ private:
+  Params<S, static_cast<std::size_t>(packed_columns) * K> data_;
+  bool ready_ = false;
+};
+
+namespace detail {
+
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"
+#endif
+
+// Rows per register tile of gemm_small_nn: MR x 2 packet accumulators, 16 of 32 AVX-512 registers
+// (8 of 16 with AVX2 or NEON).
+inline constexpr int kPackedRows = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS >= 32 ? 8 : 4;
+
+// c [MR x NP packets] (+)= a [MR x k] b [k x NP packets]: per depth p, NP loads of b's row and MR
+// broadcasts of a's column feed MR * NP independent FMAs.
+template <class S, int MR, int NP>
+void small_nn_tile(Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb, S* c, Eigen::Index ldc,
+                   bool accumulate) noexcept {
+  using Eigen::internal::padd;
+  using Eigen::internal::pmadd;
+  using Eigen::internal::ploadu;
+  using Eigen::internal::pset1;
+  using Eigen::internal::pstoreu;
+  using P = typename Eigen::internal::packet_traits<S>::type;
+  constexpr int L = Eigen::internal::packet_traits<S>::size;
+  P acc[MR][NP];
+  for (auto& r : acc) {
+    for (P& v : r) v = pset1<P>(S(0));
+  }
+  for (Eigen::Index p = 0; p < k; ++p) {
+    P bp[NP];
+    for (int q = 0; q < NP; ++q) bp[q] = ploadu<P>(b + p * ldb + q * L);
+    for (int i = 0; i < MR; ++i) {
+      const P ai = pset1<P>(a[i * lda + p]);
+      for (int q = 0; q < NP; ++q) acc[i][q] = pmadd(ai, bp[q], acc[i][q]);
+    }
+  }
+  for (int i = 0; i < MR; ++i) {
+    for (int q = 0; q < NP; ++q) {
+      S* ci = c + i * ldc + q * L;
+      pstoreu(ci, accumulate ? padd(ploadu<P>(ci), acc[i][q]) : acc[i][q]);
+    }
+  }
+}
+
+// The same for the last rows (fewer than kPackedRows), with a tile of exactly that many rows.
+template <class S, int MR, int NP>
+void small_nn_tail(Eigen::Index rows, Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb, S* c,
+                   Eigen::Index ldc, bool accumulate) noexcept {
+  if constexpr (MR > 0) {
+    if (rows == MR) return small_nn_tile<S, MR, NP>(k, a, lda, b, ldb, c, ldc, accumulate);
+    small_nn_tail<S, MR - 1, NP>(rows, k, a, lda, b, ldb, c, ldc, accumulate);
+  }
+}
+
+template <class S, int NP>
+void small_nn_columns(Eigen::Index m, Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb, S* c,
+                      Eigen::Index ldc, bool accumulate) noexcept {
+  constexpr int MR = kPackedRows;
+  const Eigen::Index full = m / MR * MR;
+  for (Eigen::Index i = 0; i < full; i += MR) {
+    small_nn_tile<S, MR, NP>(k, a + i * lda, lda, b, ldb, c + i * ldc, ldc, accumulate);
+  }
+  if (full < m) small_nn_tail<S, MR - 1, NP>(m - full, k, a + full * lda, lda, b, ldb, c + full * ldc, ldc, accumulate);
+}
+
+// C [m x n] (+)= A [m x k] B [k x n], every matrix row-major with a leading dimension: blocks of
+// two packets of columns, then one, through the register tiles above (B's block stays in L1
+// while the row tiles pass), then the columns past the last packet.
+template <class S>
+void gemm_small_nn(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
+                   Eigen::Index ldb, S* c, Eigen::Index ldc, bool accumulate) noexcept {
+  constexpr int L = Eigen::internal::packet_traits<S>::size;
+  Eigen::Index j = 0;
+  for (; j + 2 * L <= n; j += 2 * L) small_nn_columns<S, 2>(m, k, a, lda, b + j, ldb, c + j, ldc, accumulate);
+  for (; j + L <= n; j += L) small_nn_columns<S, 1>(m, k, a, lda, b + j, ldb, c + j, ldc, accumulate);
+  if (j == n) return;
+  // The last n - j < L columns: one row at a time, the columns' sums side by side.
+  const Eigen::Index rest = n - j;
+  for (Eigen::Index i = 0; i < m; ++i) {
+    S sum[L] = {};
+    for (Eigen::Index p = 0; p < k; ++p) {
+      const S aip = a[i * lda + p];
+      const S* bp = b + p * ldb + j;
+      for (Eigen::Index t = 0; t < rest; ++t) sum[t] += aip * bp[t];
+    }
+    S* ci = c + i * ldc + j;
+    for (Eigen::Index t = 0; t < rest; ++t) ci[t] = accumulate ? ci[t] + sum[t] : sum[t];
+  }
+}
+
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
+
+}  // namespace detail
+
 // C = beta C + A op(B) with beta 0 (overwrite) or 1 (accumulate). m, n, k > 0.
 template <class S>
 Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
@@ -179,6 +310,30 @@ Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::I
                                                    1>::run(m, n, k, a, lda, b, ldb, c, 1, ldc, S(1), blocking);
   }
   return {};
+}
+
+// y [rows x N] (+)= x [rows x K] W^T for a weight W [N x K] (torch's Linear layout) with its packed
+// copy: the packed panels when they are ready, otherwise register tiles (few rows) or Eigen's GEMM,
+// and the same for the columns past the last panel.
+template <class S, int K, int N>
+Status linear_nt(Eigen::Index rows, const S* x, const S* w, const PackedWeights<S, K, N>& packed, S* y,
+                 Eigen::Index ldy, bool accumulate, Workspace<S>& ws) noexcept {
+  if (rows <= 0) return {};
+  Eigen::Index done = 0;
+  if (packed.ready()) {
+    constexpr int W = PackedWeights<S, K, N>::panel_width;
+    for (int b = 0; b < packed.panels; ++b) {
+      detail::small_nn_columns<S, 2>(rows, K, x, K, packed.panel(b), W, y + b * W, ldy, accumulate);
+    }
+    done = packed.packed_columns;
+  }
+  if (done == N) return {};
+  if (rows <= kGemmSmallRows) {
+    done += detail::gemm_small_nt_tiles<S, K>(rows, N - done, x, w + done * K, y + done, ldy, accumulate);
+    if (done < N) detail::gemm_small(rows, N - done, K, x, K, w + done * K, K, Op::transpose, y + done, ldy, accumulate);
+    return {};
+  }
+  return gemm<S>(rows, N - done, K, x, K, w + done * K, K, Op::transpose, y + done, ldy, accumulate, ws);
 }
 
 }  // namespace vdt::nn

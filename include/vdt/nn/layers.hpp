@@ -51,23 +51,6 @@ Status check_finite_tokens(Span<const S> x, std::size_t cols, const char* what) 
   return {};
 }
 
-// Weight storage: plain aligned arrays (not fixed-size Eigen matrices, which Eigen refuses above
-// EIGEN_STACK_ALLOCATION_LIMIT), so a module of any size can live in static or heap memory.
-template <class S, std::size_t N>
-struct alignas(64) Params {
-  std::array<S, N> v{};
-  constexpr S* data() noexcept { return v.data(); }
-  constexpr const S* data() const noexcept { return v.data(); }
-  constexpr S& operator[](std::size_t i) noexcept { return v[i]; }
-  constexpr const S& operator[](std::size_t i) const noexcept { return v[i]; }
-  static constexpr std::size_t size() noexcept { return N; }
-  static Params filled(S value) noexcept {
-    Params p;
-    p.v.fill(value);
-    return p;
-  }
-};
-
 // ---- activations -------------------------------------------------------------------------------------
 
 enum class Activation { identity, relu, gelu, gelu_tanh, silu, mish };
@@ -114,7 +97,9 @@ void activate(Activation a, Span<S> x) noexcept {
 
 // ---- Linear --------------------------------------------------------------------------------------------
 
-// y = x W^T + b, W [Out x In] (torch.nn.Linear).
+// y = x W^T + b, W [Out x In] (torch.nn.Linear). The forward runs on a packed copy of W
+// (PackedWeights), which visit_weights (and so load_weights) rebuilds; after writing `weight`
+// directly, call pack(). Unpacked, the forward is still right, only slower.
 template <class S, int In, int Out, bool HasBias = true>
 struct Linear {
   static_assert(In > 0 && Out > 0, "Linear<S, In, Out>: the extents are positive");
@@ -123,13 +108,16 @@ struct Linear {
 
   Params<S, static_cast<std::size_t>(Out) * In> weight;  // [Out x In] row-major
   Params<S, Out> bias;
+  PackedWeights<S, In, Out> packed;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     VDT_TRY(f("weight", weight.data(), shape_of(Out, In)));
+    pack();
     if constexpr (HasBias) VDT_TRY(f("bias", bias.data(), shape_of(Out)));
     return {};
   }
+  void pack() noexcept { packed.pack(weight.data()); }
 
   static constexpr std::size_t workspace_size(std::size_t /*rows*/ = 0) noexcept { return gemm_workspace_size<S>(); }
 
@@ -139,22 +127,7 @@ struct Linear {
     VDT_TRY(check_tokens(y.size(), rows, Out, "Linear output"));
     if (rows == 0) return {};
     const auto m = static_cast<Eigen::Index>(rows);
-    if (m <= kGemmSmallRows) {
-      // Few rows (a denoising step's tokens): register tiles, then dot products for the rest.
-      const Eigen::Index done =
-          detail::gemm_small_nt_tiles<S, In>(m, Out, x.data(), weight.data(), y.data(), Out, accumulate);
-      using Row = Eigen::Matrix<S, In, 1>;
-      for (Eigen::Index j = done; j < Out; ++j) {
-        const Eigen::Map<const Row> wj(weight.data() + static_cast<std::size_t>(j) * In);
-        for (std::size_t i = 0; i < rows; ++i) {
-          const S dot = Eigen::Map<const Row>(x.data() + i * In).dot(wj);
-          S& out = y[i * Out + static_cast<std::size_t>(j)];
-          out = accumulate ? out + dot : dot;
-        }
-      }
-    } else {
-      VDT_TRY(gemm<S>(m, Out, In, x.data(), In, weight.data(), In, Op::transpose, y.data(), Out, accumulate, ws));
-    }
+    VDT_TRY(linear_nt(m, x.data(), weight.data(), packed, y.data(), Out, accumulate, ws));
     if constexpr (HasBias) {
       Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Out, Eigen::RowMajor>> ym(y.data(), m, Out);
       ym.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, Out>>(bias.data());

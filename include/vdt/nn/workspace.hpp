@@ -1,4 +1,5 @@
-// vdt/nn/workspace.hpp - the scratch memory an nn forward pass borrows from its caller.
+// vdt/nn/workspace.hpp - the memory of the nn blocks: their weights (Params) and the scratch a
+// forward pass borrows from its caller (Workspace).
 //
 // A forward pass needs intermediate buffers (normalised tokens, q/k/v, attention scores, the MLP's
 // hidden layer) and Eigen's GEMM needs packing buffers. vdt never allocates them: the caller lends
@@ -10,6 +11,7 @@
 //   VDT_TRY(block.forward(x, c, ws));
 #pragma once
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
 
@@ -17,6 +19,23 @@
 #include "vdt/core/status.hpp"
 
 namespace vdt::nn {
+
+// Weight storage: plain aligned arrays (not fixed-size Eigen matrices, which Eigen refuses above
+// EIGEN_STACK_ALLOCATION_LIMIT), so a module of any size can live in static or heap memory.
+template <class S, std::size_t N>
+struct alignas(64) Params {
+  std::array<S, N> v{};
+  constexpr S* data() noexcept { return v.data(); }
+  constexpr const S* data() const noexcept { return v.data(); }
+  constexpr S& operator[](std::size_t i) noexcept { return v[i]; }
+  constexpr const S& operator[](std::size_t i) const noexcept { return v[i]; }
+  static constexpr std::size_t size() noexcept { return N; }
+  static Params filled(S value) noexcept {
+    Params p;
+    p.v.fill(value);
+    return p;
+  }
+};
 
 // Every piece starts on a 64-byte boundary (an AVX-512 register, a cache line).
 inline constexpr std::size_t kWorkspaceAlign = 64;
