@@ -9,6 +9,7 @@
 #include <cmath>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <catch2/catch.hpp>
@@ -60,17 +61,32 @@ torch::Tensor modulate(const torch::Tensor& x, const torch::Tensor& shift, const
   return x * (1 + scale) + shift;
 }
 
-// timm Attention / nn.MultiheadAttention core on [T x D] tokens with packed [q; k; v] weights.
-torch::Tensor attention(const torch::Tensor& xq, const torch::Tensor& xkv, const torch::Tensor& w,
-                        const torch::Tensor& b, const torch::Tensor& pw, const torch::Tensor& pb, int64_t heads) {
-  const int64_t d = xq.size(1), hd = d / heads;
-  const auto ws = w.split(d, 0);
-  const auto bs = b.split(d, 0);
-  auto q = at::linear(xq, ws[0], bs[0]).view({-1, heads, hd}).transpose(0, 1);
-  auto k = at::linear(xkv, ws[1], bs[1]).view({-1, heads, hd}).transpose(0, 1);
-  auto v = at::linear(xkv, ws[2], bs[2]).view({-1, heads, hd}).transpose(0, 1);
-  auto p = at::softmax(at::matmul(q / std::sqrt(static_cast<double>(hd)), k.transpose(1, 2)), -1);
-  return at::linear(at::matmul(p, v).transpose(0, 1).reshape({-1, d}), pw, pb);
+// Attention as torch 1.13's F.multi_head_attention_forward computes it, with packed [q; k; v]
+// weights on [T x D] tokens: one projection for self-attention's q, k and v, one for the
+// context's k and v; q scaled, softmax(q k^T) v per head, then the output projection.
+torch::Tensor split_heads(const torch::Tensor& t, int64_t heads) {
+  return t.view({-1, heads, t.size(1) / heads}).transpose(0, 1);
+}
+using KeysValues = std::pair<torch::Tensor, torch::Tensor>;
+KeysValues keys_values(const torch::Tensor& xkv, const torch::Tensor& w, const torch::Tensor& b, int64_t heads) {
+  const int64_t d = xkv.size(1);
+  const auto kv = at::linear(xkv, w.narrow(0, d, 2 * d), b.narrow(0, d, 2 * d)).chunk(2, -1);
+  return {split_heads(kv[0], heads), split_heads(kv[1], heads)};
+}
+torch::Tensor attend(const torch::Tensor& q, const KeysValues& kv, const torch::Tensor& pw, const torch::Tensor& pb) {
+  const int64_t hd = q.size(2);
+  const auto p = at::softmax(at::matmul(q / std::sqrt(static_cast<double>(hd)), kv.first.transpose(1, 2)), -1);
+  return at::linear(at::matmul(p, kv.second).transpose(0, 1).reshape({-1, q.size(0) * hd}), pw, pb);
+}
+torch::Tensor attention_to(const torch::Tensor& xq, const KeysValues& kv, const torch::Tensor& w, const torch::Tensor& b,
+                           const torch::Tensor& pw, const torch::Tensor& pb, int64_t heads) {
+  const int64_t d = xq.size(1);
+  return attend(split_heads(at::linear(xq, w.narrow(0, 0, d), b.narrow(0, 0, d)), heads), kv, pw, pb);
+}
+torch::Tensor self_attention(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b,
+                             const torch::Tensor& pw, const torch::Tensor& pb, int64_t heads) {
+  const auto qkv = at::linear(x, w, b).chunk(3, -1);
+  return attend(split_heads(qkv[0], heads), {split_heads(qkv[1], heads), split_heads(qkv[2], heads)}, pw, pb);
 }
 
 template <int D, int Heads>
@@ -108,21 +124,25 @@ void cross_dit(int cond_tokens) {
   const auto tx = view(x.data(), {T, D});
   const auto tc = view(c.data(), {D});
   const auto tctx = view(ctx.data(), {cond_tokens, D});
-  const auto torch_block = [&] {
+  // The block given the condition tokens' keys and values; torch_block computes them first.
+  const auto torch_step = [&](const KeysValues& cond_kv) {
     const auto m = at::linear(at::silu(tc), ada_w, ada_b).chunk(9);
-    auto h = tx + m[2] * attention(modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]),
-                                   modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]), qkv_w, qkv_b,
-                                   proj_w, proj_b, Heads);
-    h = h + m[5] * attention(modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[3], m[4]), tctx, cw, cb, cpw, cpb, Heads);
+    const auto h1 = modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]);
+    auto h = tx + m[2] * self_attention(h1, qkv_w, qkv_b, proj_w, proj_b, Heads);
+    h = h + m[5] * attention_to(modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[3], m[4]), cond_kv, cw, cb, cpw, cpb,
+                                Heads);
     const auto h3 = modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[6], m[7]);
     return h + m[8] * at::linear(at::gelu(at::linear(h3, fc1_w, fc1_b), "tanh"), fc2_w, fc2_b);
   };
+  const auto torch_block = [&] { return torch_step(keys_values(tctx, cw, cb, Heads)); };
+  const auto torch_kv = keys_values(tctx, cw, cb, Heads);
 
   // Same block, same inputs: the results agree.
   REQUIRE(block->precompute(ctx, n, cache, ws).is_ok());
   state = x;
   REQUIRE(block->forward(vdt::Span<float>(state), T, c, cache, ws).is_ok());
   CHECK(max_rel(torch_block(), state) <= 1e-4);
+  CHECK(max_rel(torch_step(torch_kv), state) <= 1e-4);
 
   BENCHMARK("vdt cross DiT block (step, cached K/V), " + shape) {
     std::copy(x.begin(), x.end(), state.begin());
@@ -133,6 +153,7 @@ void cross_dit(int cond_tokens) {
     const bool a = block->precompute(ctx, n, cache, ws).is_ok();
     return a && block->forward(vdt::Span<float>(state), T, c, cache, ws).is_ok();
   };
+  BENCHMARK("torch cross DiT block (step, cached K/V), " + shape) { return torch_step(torch_kv); };
   BENCHMARK("torch cross DiT block (with K/V), " + shape) { return torch_block(); };
 }
 
@@ -177,9 +198,9 @@ void other_blocks() {
     const auto w = view(att->in_proj_weight.data(), {3 * D, D}), b = view(att->in_proj_bias.data(), {3 * D});
     const auto pw = view(att->out_proj.weight.data(), {D, D}), pb = view(att->out_proj.bias.data(), {D});
     REQUIRE(att->forward(x, T, y, ws).is_ok());
-    CHECK(max_rel(attention(tx, tx, w, b, pw, pb, 8), y) <= 1e-5);
+    CHECK(max_rel(self_attention(tx, w, b, pw, pb, 8), y) <= 1e-5);
     BENCHMARK("vdt self-attention h=8, " + shape) { return att->forward(x, T, y, ws).is_ok(); };
-    BENCHMARK("torch self-attention h=8, " + shape) { return attention(tx, tx, w, b, pw, pb, 8); };
+    BENCHMARK("torch self-attention h=8, " + shape) { return self_attention(tx, w, b, pw, pb, 8); };
   }
   {
     auto dit = std::make_unique<nn::DiTBlock<float, D, 8>>();
@@ -196,7 +217,7 @@ void other_blocks() {
     const auto peer = [&] {
       const auto m = at::linear(at::silu(tc), ada_w, ada_b).chunk(6);
       const auto h1 = modulate(at::layer_norm(tx, {D}, {}, {}, 1e-6), m[0], m[1]);
-      const auto h = tx + m[2] * attention(h1, h1, qkv_w, qkv_b, pw, pb, 8);
+      const auto h = tx + m[2] * self_attention(h1, qkv_w, qkv_b, pw, pb, 8);
       const auto h2 = modulate(at::layer_norm(h, {D}, {}, {}, 1e-6), m[3], m[4]);
       return h + m[5] * at::linear(at::gelu(at::linear(h2, w1, b1), "tanh"), w2, b2);
     };

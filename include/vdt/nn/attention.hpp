@@ -78,7 +78,7 @@ struct MultiheadAttention {
     return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(keys * static_cast<std::size_t>(D)) +
            aligned_count<S>(queries * 3 * static_cast<std::size_t>(D)) +
            aligned_count<S>(queries * static_cast<std::size_t>(scores_stride(keys))) +
-           aligned_count<S>(queries * static_cast<std::size_t>(D)) +
+           aligned_count<S>(queries * static_cast<std::size_t>(D)) + aligned_count<S>(queries) +
            gemm_workspace_size<S>();
   }
 
@@ -94,8 +94,16 @@ struct MultiheadAttention {
     Span<S> k;
     VDT_TRY(ws.take(keys * static_cast<std::size_t>(D), k, "attention keys"));
     VDT_TRY(project(context, keys, 1, k.data(), ws));
-    for (std::size_t j = 0; j < keys; ++j) {
-      for (std::size_t c = 0; c < static_cast<std::size_t>(D); ++c) cache.kv[c * keys + j] = k[j * D + c];
+    // K^T in 16 x 16 blocks (a plain strided transpose costs as much as the projection).
+    constexpr std::size_t B = 16;
+    for (std::size_t j0 = 0; j0 < keys; j0 += B) {
+      const std::size_t j1 = j0 + B < keys ? j0 + B : keys;
+      for (std::size_t c0 = 0; c0 < static_cast<std::size_t>(D); c0 += B) {
+        const std::size_t c1 = c0 + B < static_cast<std::size_t>(D) ? c0 + B : static_cast<std::size_t>(D);
+        for (std::size_t c = c0; c < c1; ++c) {
+          for (std::size_t j = j0; j < j1; ++j) cache.kv[c * keys + j] = k[j * D + c];
+        }
+      }
     }
     return project(context, keys, 2, cache.kv.data() + keys * D, ws);
   }
@@ -130,23 +138,31 @@ struct MultiheadAttention {
     VDT_TRY(check_masks(masks, rows, keys));
     if (rows == 0) return {};
     ScopedMark<S> scope(ws);
-    Span<S> q, scores, o;
+    Span<S> q, scores, o, inv_sums;
     VDT_TRY(ws.take(rows * static_cast<std::size_t>(D), q, "attention queries"));
     VDT_TRY(ws.take(rows * static_cast<std::size_t>(scores_stride(keys)), scores, "attention scores"));
     VDT_TRY(ws.take(rows * static_cast<std::size_t>(D), o, "attention heads"));
+    VDT_TRY(ws.take(rows, inv_sums, "attention softmax sums"));
     VDT_TRY(project(x, rows, 0, q.data(), ws));
     const S scale = S(1) / std::sqrt(static_cast<S>(head_dim));
     for (S& v : q) v *= scale;
     // Per head, through the few-row kernel: scores [rows x keys] = q_h K_h^T (K^T's rows are
-    // contiguous), the softmax along each row, o_h = P V_h.
+    // contiguous), E = exp(scores - row max), o_h = E V_h / row sum (normalising the head_dim
+    // outputs rather than the keys' weights).
     const S* kt = cache.kv.data();
     const S* v = cache.kv.data() + keys * D;
     const auto m = static_cast<Eigen::Index>(rows), n = static_cast<Eigen::Index>(keys), ld = scores_stride(keys);
+    for (std::size_t i = 0; i < rows; ++i) {
+      for (auto j = n; j < ld; ++j) scores[i * static_cast<std::size_t>(ld) + static_cast<std::size_t>(j)] = S(0);
+    }
     for (int h = 0; h < Heads; ++h) {
       const std::size_t off = static_cast<std::size_t>(h * head_dim);
       detail::gemm_small_nn<S>(m, n, head_dim, q.data() + off, D, kt + off * keys, n, scores.data(), ld, false);
-      VDT_TRY(softmax_rows(scores, rows, keys, masks));
+      VDT_TRY(softmax_rows(scores, rows, keys, masks, inv_sums));
       detail::gemm_small_nn<S>(m, head_dim, n, scores.data(), ld, v + off, D, o.data() + off, D, false);
+      for (std::size_t i = 0; i < rows; ++i) {
+        Eigen::Map<Eigen::Matrix<S, head_dim, 1>>(o.data() + i * D + off) *= inv_sums[i];
+      }
     }
     return out_proj.forward(Span<const S>(o), rows, y, ws);
   }
@@ -181,8 +197,8 @@ struct MultiheadAttention {
     return {};
   }
 
-  // A row of scores is padded to whole SIMD packets; the padding holds -inf, so the softmax runs
-  // on packets only and gives the padding exactly 0.
+  // A row of scores is padded to whole SIMD packets, so the softmax runs on packets only; the
+  // padding is zeroed once per forward (its lanes are replaced by -inf in registers).
   static constexpr Eigen::Index scores_stride(std::size_t keys) noexcept {
     constexpr std::size_t L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
     return static_cast<Eigen::Index>((keys + L - 1) / L * L);
@@ -192,16 +208,16 @@ struct MultiheadAttention {
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wignored-attributes"  // Eigen packet types as template arguments
 #endif
-  // Each row of scores [rows x keys] (stride scores_stride) becomes softmax(row + mask): the
-  // row's maximum is subtracted, Eigen's vectorised exp, and a hidden key (-inf) gets exactly 0.
-  static Status softmax_rows(Span<S> scores, std::size_t rows, std::size_t keys, const AttentionMasks<S>& masks) noexcept {
+  // Each row of scores [rows x keys] (stride scores_stride) becomes exp(row + mask - its maximum),
+  // by Eigen's vectorised exp, with exactly 0 for a hidden key (-inf); inv_sums[i] = 1 / row i's sum.
+  static Status softmax_rows(Span<S> scores, std::size_t rows, std::size_t keys, const AttentionMasks<S>& masks,
+                             Span<S> inv_sums) noexcept {
     using Eigen::internal::padd;
     using Eigen::internal::pandnot;
     using Eigen::internal::pcmp_eq;
     using Eigen::internal::pexp;
     using Eigen::internal::ploadu;
     using Eigen::internal::pmax;
-    using Eigen::internal::pmul;
     using Eigen::internal::pset1;
     using Eigen::internal::pstoreu;
     using Eigen::internal::psub;
@@ -211,9 +227,16 @@ struct MultiheadAttention {
     const P p_neg_inf = pset1<P>(neg_inf);
     const auto ld = static_cast<std::size_t>(scores_stride(keys));
     const bool masked = masks.causal || !masks.attn_mask_bool.empty() || !masks.key_padding_mask.empty();
+    // The row's last packet reads past the keys into the padding: those lanes count as -inf, by a
+    // select in registers (no narrow stores before a wide load, which would stall it).
+    const std::size_t last = ld - L;
+    const P in_row = Eigen::internal::pcmp_lt(Eigen::internal::plset<P>(S(0)), pset1<P>(static_cast<S>(keys - last)));
+    const auto load = [&](const S* row, std::size_t j) {
+      const P x = ploadu<P>(row + j);
+      return j == last ? Eigen::internal::pselect(in_row, x, p_neg_inf) : x;
+    };
     for (std::size_t i = 0; i < rows; ++i) {
       S* row = scores.data() + i * ld;
-      for (std::size_t j = keys; j < ld; ++j) row[j] = neg_inf;
       if (masked) {
         for (std::size_t j = 0; j < keys; ++j) {
           bool hidden = masks.causal && j > i;
@@ -226,7 +249,7 @@ struct MultiheadAttention {
         for (std::size_t j = 0; j < keys; ++j) row[j] += masks.attn_mask[i * keys + j];
       }
       P pm = p_neg_inf;
-      for (std::size_t j = 0; j < ld; j += L) pm = pmax(pm, ploadu<P>(row + j));
+      for (std::size_t j = 0; j < ld; j += L) pm = pmax(pm, load(row, j));
       const S max = Eigen::internal::predux_max(pm);
       if (!(max > neg_inf)) {
         return Status(Errc::invalid_argument, "attention: the masks hide every key from query ", i);
@@ -234,13 +257,12 @@ struct MultiheadAttention {
       const P pmax_row = pset1<P>(max);
       P sum = pset1<P>(S(0));
       for (std::size_t j = 0; j < ld; j += L) {
-        const P x = ploadu<P>(row + j);
+        const P x = load(row, j);
         const P e = pandnot(pexp(psub(x, pmax_row)), pcmp_eq(x, p_neg_inf));
         pstoreu(row + j, e);
         sum = padd(sum, e);
       }
-      const P inv = pset1<P>(S(1) / Eigen::internal::predux(sum));
-      for (std::size_t j = 0; j < ld; j += L) pstoreu(row + j, pmul(ploadu<P>(row + j), inv));
+      inv_sums[i] = S(1) / Eigen::internal::predux(sum);
     }
     return {};
   }

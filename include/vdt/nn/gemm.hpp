@@ -198,7 +198,7 @@ inline constexpr int kPackedRows = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS >= 32 
 
 // c [MR x NP packets] (+)= a [MR x k] b [k x NP packets]: per depth p, NP loads of b's row and MR
 // broadcasts of a's column feed MR * NP independent FMAs.
-template <class S, int MR, int NP>
+template <class S, class P, int MR, int NP>
 void small_nn_tile(Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb, S* c, Eigen::Index ldc,
                    bool accumulate) noexcept {
   using Eigen::internal::padd;
@@ -206,47 +206,84 @@ void small_nn_tile(Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eig
   using Eigen::internal::ploadu;
   using Eigen::internal::pset1;
   using Eigen::internal::pstoreu;
-  using P = typename Eigen::internal::packet_traits<S>::type;
-  constexpr int L = Eigen::internal::packet_traits<S>::size;
-  P acc[MR][NP];
-  for (auto& r : acc) {
-    for (P& v : r) v = pset1<P>(S(0));
+  constexpr int L = Eigen::internal::unpacket_traits<P>::size;
+  // A small tile has too few accumulators to hide the FMA latency (two units, four cycles): it
+  // splits the depth over U partial sums, added at the end.
+  constexpr int U = MR * NP >= 8 ? 1 : (8 + MR * NP - 1) / (MR * NP);
+  P acc[U][MR][NP];
+  for (auto& part : acc) {
+    for (auto& r : part) {
+      for (P& v : r) v = pset1<P>(S(0));
+    }
   }
-  for (Eigen::Index p = 0; p < k; ++p) {
+  const auto step = [&](P(&part)[MR][NP], Eigen::Index p) {
     P bp[NP];
     for (int q = 0; q < NP; ++q) bp[q] = ploadu<P>(b + p * ldb + q * L);
     for (int i = 0; i < MR; ++i) {
       const P ai = pset1<P>(a[i * lda + p]);
-      for (int q = 0; q < NP; ++q) acc[i][q] = pmadd(ai, bp[q], acc[i][q]);
+      for (int q = 0; q < NP; ++q) part[i][q] = pmadd(ai, bp[q], part[i][q]);
     }
+  };
+  Eigen::Index p = 0;
+  for (; p + U <= k; p += U) {
+    for (int u = 0; u < U; ++u) step(acc[u], p + u);
   }
+  for (; p < k; ++p) step(acc[0], p);
   for (int i = 0; i < MR; ++i) {
     for (int q = 0; q < NP; ++q) {
+      for (int u = 1; u < U; ++u) acc[0][i][q] = padd(acc[0][i][q], acc[u][i][q]);
       S* ci = c + i * ldc + q * L;
-      pstoreu(ci, accumulate ? padd(ploadu<P>(ci), acc[i][q]) : acc[i][q]);
+      pstoreu(ci, accumulate ? padd(ploadu<P>(ci), acc[0][i][q]) : acc[0][i][q]);
     }
   }
 }
 
 // The same for the last rows (fewer than kPackedRows), with a tile of exactly that many rows.
-template <class S, int MR, int NP>
+template <class S, class P, int MR, int NP>
 void small_nn_tail(Eigen::Index rows, Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb, S* c,
                    Eigen::Index ldc, bool accumulate) noexcept {
   if constexpr (MR > 0) {
-    if (rows == MR) return small_nn_tile<S, MR, NP>(k, a, lda, b, ldb, c, ldc, accumulate);
-    small_nn_tail<S, MR - 1, NP>(rows, k, a, lda, b, ldb, c, ldc, accumulate);
+    if (rows == MR) return small_nn_tile<S, P, MR, NP>(k, a, lda, b, ldb, c, ldc, accumulate);
+    small_nn_tail<S, P, MR - 1, NP>(rows, k, a, lda, b, ldb, c, ldc, accumulate);
   }
 }
 
-template <class S, int NP>
+// Every row of one block of NP packets of columns.
+template <class S, int NP, class P = typename Eigen::internal::packet_traits<S>::type>
 void small_nn_columns(Eigen::Index m, Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb, S* c,
                       Eigen::Index ldc, bool accumulate) noexcept {
   constexpr int MR = kPackedRows;
   const Eigen::Index full = m / MR * MR;
   for (Eigen::Index i = 0; i < full; i += MR) {
-    small_nn_tile<S, MR, NP>(k, a + i * lda, lda, b, ldb, c + i * ldc, ldc, accumulate);
+    small_nn_tile<S, P, MR, NP>(k, a + i * lda, lda, b, ldb, c + i * ldc, ldc, accumulate);
   }
-  if (full < m) small_nn_tail<S, MR - 1, NP>(m - full, k, a + full * lda, lda, b, ldb, c + full * ldc, ldc, accumulate);
+  if (full < m) small_nn_tail<S, P, MR - 1, NP>(m - full, k, a + full * lda, lda, b, ldb, c + full * ldc, ldc, accumulate);
+}
+
+// The columns from j on that fill packets of P, then of its half (AVX-512 -> AVX -> SSE), then
+// one row at a time with the columns' sums side by side.
+template <class S, class P>
+void small_nn_rest(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
+                   Eigen::Index ldb, S* c, Eigen::Index ldc, bool accumulate, Eigen::Index j) noexcept {
+  constexpr int L = Eigen::internal::unpacket_traits<P>::size;
+  using Half = typename Eigen::internal::unpacket_traits<P>::half;
+  for (; j + L <= n; j += L) small_nn_columns<S, 1, P>(m, k, a, lda, b + j, ldb, c + j, ldc, accumulate);
+  if (j == n) return;
+  if constexpr (Eigen::internal::unpacket_traits<Half>::size < L) {
+    small_nn_rest<S, Half>(m, n, k, a, lda, b, ldb, c, ldc, accumulate, j);
+  } else {
+    const Eigen::Index rest = n - j;
+    for (Eigen::Index i = 0; i < m; ++i) {
+      S sum[L] = {};
+      for (Eigen::Index p = 0; p < k; ++p) {
+        const S aip = a[i * lda + p];
+        const S* bp = b + p * ldb + j;
+        for (Eigen::Index t = 0; t < rest; ++t) sum[t] += aip * bp[t];
+      }
+      S* ci = c + i * ldc + j;
+      for (Eigen::Index t = 0; t < rest; ++t) ci[t] = accumulate ? ci[t] + sum[t] : sum[t];
+    }
+  }
 }
 
 // C [m x n] (+)= A [m x k] B [k x n], every matrix row-major with a leading dimension: blocks of
@@ -255,23 +292,11 @@ void small_nn_columns(Eigen::Index m, Eigen::Index k, const S* a, Eigen::Index l
 template <class S>
 void gemm_small_nn(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
                    Eigen::Index ldb, S* c, Eigen::Index ldc, bool accumulate) noexcept {
+  using P = typename Eigen::internal::packet_traits<S>::type;
   constexpr int L = Eigen::internal::packet_traits<S>::size;
   Eigen::Index j = 0;
   for (; j + 2 * L <= n; j += 2 * L) small_nn_columns<S, 2>(m, k, a, lda, b + j, ldb, c + j, ldc, accumulate);
-  for (; j + L <= n; j += L) small_nn_columns<S, 1>(m, k, a, lda, b + j, ldb, c + j, ldc, accumulate);
-  if (j == n) return;
-  // The last n - j < L columns: one row at a time, the columns' sums side by side.
-  const Eigen::Index rest = n - j;
-  for (Eigen::Index i = 0; i < m; ++i) {
-    S sum[L] = {};
-    for (Eigen::Index p = 0; p < k; ++p) {
-      const S aip = a[i * lda + p];
-      const S* bp = b + p * ldb + j;
-      for (Eigen::Index t = 0; t < rest; ++t) sum[t] += aip * bp[t];
-    }
-    S* ci = c + i * ldc + j;
-    for (Eigen::Index t = 0; t < rest; ++t) ci[t] = accumulate ? ci[t] + sum[t] : sum[t];
-  }
+  small_nn_rest<S, P>(m, n, k, a, lda, b, ldb, c, ldc, accumulate, j);
 }
 
 #if defined(__GNUC__)

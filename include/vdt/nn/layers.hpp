@@ -159,18 +159,18 @@ struct LayerNorm {
   Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
     VDT_TRY(check_tokens(x.size(), rows, D, "LayerNorm input"));
     VDT_TRY(check_tokens(y.size(), rows, D, "LayerNorm output"));
+    // Eigen's vectorised sums (packet partial sums, as torch's kernel also reorders them).
+    using Row = Eigen::Array<S, D, 1>;
     for (std::size_t r = 0; r < rows; ++r) {
-      const S* xr = x.data() + r * D;
-      S* yr = y.data() + r * D;
-      S mean = 0;
-      for (int i = 0; i < D; ++i) mean += xr[i];
-      mean /= S(D);
-      S var = 0;
-      for (int i = 0; i < D; ++i) var += (xr[i] - mean) * (xr[i] - mean);
-      const S rstd = S(1) / std::sqrt(var / S(D) + eps);
-      for (int i = 0; i < D; ++i) {
-        const S n = (xr[i] - mean) * rstd;
-        yr[i] = Affine ? n * weight[static_cast<std::size_t>(i)] + bias[static_cast<std::size_t>(i)] : n;
+      const Eigen::Map<const Row> xr(x.data() + r * D);
+      Eigen::Map<Row> yr(y.data() + r * D);
+      const S mean = xr.sum() / S(D);
+      const S var = (xr - mean).square().sum() / S(D);
+      const S rstd = S(1) / std::sqrt(var + eps);
+      if constexpr (Affine) {
+        yr = (xr - mean) * rstd * Eigen::Map<const Row>(weight.data()) + Eigen::Map<const Row>(bias.data());
+      } else {
+        yr = (xr - mean) * rstd;
       }
     }
     return {};
