@@ -35,7 +35,8 @@ Status modulation(const Linear<S, D, K * D>& ada, Span<const S> c, Span<S> chunk
   ScopedMark<S> scope(ws);
   Span<S> act;
   VDT_TRY(ws.take(D, act, "adaLN input"));
-  for (std::size_t i = 0; i < static_cast<std::size_t>(D); ++i) act[i] = activate(Activation::silu, c[i]);
+  for (std::size_t i = 0; i < static_cast<std::size_t>(D); ++i) act[i] = c[i];
+  activate(Activation::silu, act);
   return ada.forward(Span<const S>(act), 1, chunks, ws);
 }
 

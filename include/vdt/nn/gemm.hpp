@@ -11,6 +11,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 
 #include <Eigen/Core>
 
@@ -217,6 +218,10 @@ void small_nn_tile(Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eig
     }
   }
   const auto step = [&](P(&part)[MR][NP], Eigen::Index p) {
+    // B streams from L2: ask for its row 16 depths ahead (an address, never read, so integer
+    // arithmetic: past the last row it points beyond B).
+    const auto ahead = reinterpret_cast<std::uintptr_t>(b + p * ldb) + static_cast<std::uintptr_t>(16 * ldb) * sizeof(S);
+    Eigen::internal::prefetch(reinterpret_cast<const S*>(ahead));
     P bp[NP];
     for (int q = 0; q < NP; ++q) bp[q] = ploadu<P>(b + p * ldb + q * L);
     for (int i = 0; i < MR; ++i) {
