@@ -83,8 +83,11 @@ function(vdt_add_native_suite name label)
   target_compile_definitions(${target} PRIVATE
     VDT_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures" VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
   vdt_target_warnings(${target})
+  target_compile_options(${target} PRIVATE -march=native -ffp-contract=fast)
   # GCC 12 gives false (maybe-)uninitialized warnings inside Eigen's AVX-512 GEMM (ptranspose).
-  target_compile_options(${target} PRIVATE -march=native -ffp-contract=fast -Wno-uninitialized -Wno-maybe-uninitialized)
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(${target} PRIVATE -Wno-uninitialized -Wno-maybe-uninitialized)
+  endif()
   add_test(NAME ${name} COMMAND ${target})
   set_tests_properties(${name} PROPERTIES LABELS ${label})
 endfunction()

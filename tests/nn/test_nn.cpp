@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <initializer_list>
 #include <memory>
 #include <string>
 #include <vector>
@@ -696,7 +697,7 @@ void check_linear_shapes() {
   CHECK(!unpacked->packed.ready());
   Scratch<S> s;
   std::vector<double> wd(packed->weight.v.begin(), packed->weight.v.end()), bd(packed->bias.v.begin(), packed->bias.v.end());
-  for (const std::size_t rows : {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 33, 70}) {
+  for (const std::size_t rows : std::initializer_list<std::size_t>{1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 33, 70}) {
     std::vector<S> x(rows * In), y1(rows * Out), y2(rows * Out);
     random_fill(x.data(), x.size(), 1000 + rows);
     REQUIRE(packed->forward(x, rows, y1, s.ws).is_ok());
@@ -731,8 +732,8 @@ void check_attention_shapes() {
   std::vector<double> wout(att->out_proj.weight.v.begin(), att->out_proj.weight.v.end());
   std::vector<double> bout(att->out_proj.bias.v.begin(), att->out_proj.bias.v.end());
   Scratch<S> s;
-  for (const std::size_t keys : {1, 7, 8, 17, 33, 130}) {
-    for (const std::size_t rows : {1, 5, 9}) {
+  for (const std::size_t keys : std::initializer_list<std::size_t>{1, 7, 8, 17, 33, 130}) {
+    for (const std::size_t rows : std::initializer_list<std::size_t>{1, 5, 9}) {
       std::vector<S> x(rows * d), ctx(keys * d), y(rows * d);
       random_fill(x.data(), x.size(), 50 + rows);
       random_fill(ctx.data(), ctx.size(), 60 + keys);

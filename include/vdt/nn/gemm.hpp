@@ -168,18 +168,19 @@ class PackedWeights {
   // Builds the panels from W [N x K]. Modules call it when their weights are visited (loaded);
   // code that writes a weight array directly calls the module's pack() afterwards.
   void pack(const S* w) noexcept {
-    for (int b = 0; b < panels; ++b) {
-      S* panel = data_.data() + static_cast<std::size_t>(b) * K * panel_width;
-      for (int p = 0; p < K; ++p) {
-        for (int t = 0; t < panel_width; ++t) {
-          panel[p * panel_width + t] = w[static_cast<std::size_t>(b * panel_width + t) * K + p];
-        }
+    constexpr auto k = static_cast<std::size_t>(K), nr = static_cast<std::size_t>(panel_width);
+    for (std::size_t b = 0; b < static_cast<std::size_t>(panels); ++b) {
+      S* panel = data_.data() + b * k * nr;
+      for (std::size_t p = 0; p < k; ++p) {
+        for (std::size_t t = 0; t < nr; ++t) panel[p * nr + t] = w[(b * nr + t) * k + p];
       }
     }
     ready_ = true;
   }
   bool ready() const noexcept { return ready_; }
-  const S* panel(int b) const noexcept { return data_.data() + static_cast<std::size_t>(b) * K * panel_width; }
+  const S* panel(int b) const noexcept {
+    return data_.data() + static_cast<std::size_t>(b) * static_cast<std::size_t>(K) * static_cast<std::size_t>(panel_width);
+  }
 
  private:
   Params<S, static_cast<std::size_t>(packed_columns) * K> data_;
