@@ -559,6 +559,48 @@ V attention(const V& x, std::size_t rows, const V& ctx, std::size_t keys, int d,
   return linear(o, rows, d, d, wout, bout);
 }
 
+// One adaLN-Zero branch on x [rows x d]: x += gate * f(LN(x) * (1 + scale) + shift), with the
+// chunk's shift, scale and gate at mod[3 chunk d ..].
+template <class F>
+void dit_branch(V& x, std::size_t rows, int d, const V& mod, int chunk, const F& f) {
+  const auto du = static_cast<std::size_t>(d), c0 = static_cast<std::size_t>(3 * chunk) * du;
+  V h = layer_norm(x, rows, d, 1e-6);
+  for (std::size_t i = 0; i < rows; ++i) {
+    for (std::size_t e = 0; e < du; ++e) h[i * du + e] = h[i * du + e] * (1 + mod[c0 + du + e]) + mod[c0 + e];
+  }
+  const V y = f(h);
+  for (std::size_t i = 0; i < rows; ++i) {
+    for (std::size_t e = 0; e < du; ++e) x[i * du + e] += mod[c0 + 2 * du + e] * y[i * du + e];
+  }
+}
+
+// Linear(SiLU(c)): the adaLN chunks.
+V modulation(const V& c, int d, int chunks, const double* w, const double* b) {
+  V sc(c.size());
+  for (std::size_t i = 0; i < c.size(); ++i) sc[i] = silu(c[i]);
+  return linear(sc, 1, d, chunks * d, w, b);
+}
+
+V mlp_gelu_tanh(const V& h, std::size_t rows, int d, int hidden, const double* w1, const double* b1, const double* w2,
+                const double* b2) {
+  V a = linear(h, rows, d, hidden, w1, b1);
+  for (double& e : a) e = gelu_tanh(e);
+  return linear(a, rows, hidden, d, w2, b2);
+}
+
+// torch's bilinear source coordinate and its two neighbours.
+struct Tap {
+  int i0, i1;
+  double frac;
+};
+Tap bilinear_tap(int dst, int in, int out, bool align_corners) {
+  double src = align_corners ? (out > 1 ? dst * static_cast<double>(in - 1) / (out - 1) : 0.0)
+                             : (dst + 0.5) * static_cast<double>(in) / out - 0.5;
+  if (src < 0) src = 0;
+  const int i0 = std::min(static_cast<int>(std::floor(src)), in - 1);
+  return {i0, std::min(i0 + 1, in - 1), src - i0};
+}
+
 }  // namespace plain
 
 TEST_CASE("double blocks match a plain-loop double reference") {
@@ -566,7 +608,8 @@ TEST_CASE("double blocks match a plain-loop double reference") {
   Scratch<double> s;
   const auto rel = [](const std::vector<double>& got, const std::vector<double>& want) {
     const double e = scaled_err(got, want);
-    const std::string line = "plain-loop reference: " + std::to_string(e);
+    char line[64];
+    std::snprintf(line, sizeof line, "plain-loop reference: %.3g", e);
     MESSAGE(line);
     return e;
   };
@@ -598,39 +641,20 @@ TEST_CASE("double blocks match a plain-loop double reference") {
     auto x = c->template get<double>("x");
     const auto cv = c->template get<double>("c");
     const auto ctx = c->template get<double>("context");
-    std::vector<double> sc(D);
-    for (int i = 0; i < D; ++i) sc[static_cast<std::size_t>(i)] = plain::silu(cv[static_cast<std::size_t>(i)]);
-    const auto mod = plain::linear(sc, 1, D, 9 * D, m->adaLN_modulation.weight.data(), m->adaLN_modulation.bias.data());
+    const auto mod = plain::modulation(cv, D, 9, m->adaLN_modulation.weight.data(), m->adaLN_modulation.bias.data());
     std::vector<double> want = x;
-    const auto branch = [&](int chunk, const auto& f) {
-      auto h = plain::layer_norm(want, Tokens, D, 1e-6);
-      for (std::size_t i = 0; i < Tokens; ++i) {
-        for (int e = 0; e < D; ++e) {
-          const auto k = static_cast<std::size_t>(e);
-          h[i * D + k] = h[i * D + k] * (1 + mod[static_cast<std::size_t>((3 * chunk + 1) * D) + k]) + mod[static_cast<std::size_t>(3 * chunk * D) + k];
-        }
-      }
-      const auto y = f(h);
-      for (std::size_t i = 0; i < Tokens; ++i) {
-        for (int e = 0; e < D; ++e) {
-          const auto k = static_cast<std::size_t>(e);
-          want[i * D + k] += mod[static_cast<std::size_t>((3 * chunk + 2) * D) + k] * y[i * D + k];
-        }
-      }
-    };
-    branch(0, [&](const std::vector<double>& h) {
+    plain::dit_branch(want, Tokens, D, mod, 0, [&](const std::vector<double>& h) {
       return plain::attention(h, Tokens, h, Tokens, D, Heads, m->attn.in_proj_weight.data(), m->attn.in_proj_bias.data(),
                               m->attn.out_proj.weight.data(), m->attn.out_proj.bias.data());
     });
-    branch(1, [&](const std::vector<double>& h) {
+    plain::dit_branch(want, Tokens, D, mod, 1, [&](const std::vector<double>& h) {
       return plain::attention(h, Tokens, ctx, Cond, D, Heads, m->cross_attn.in_proj_weight.data(),
                               m->cross_attn.in_proj_bias.data(), m->cross_attn.out_proj.weight.data(),
                               m->cross_attn.out_proj.bias.data());
     });
-    branch(2, [&](const std::vector<double>& h) {
-      auto hidden = plain::linear(h, Tokens, D, 4 * D, m->mlp.fc1.weight.data(), m->mlp.fc1.bias.data());
-      for (double& e : hidden) e = plain::gelu_tanh(e);
-      return plain::linear(hidden, Tokens, 4 * D, D, m->mlp.fc2.weight.data(), m->mlp.fc2.bias.data());
+    plain::dit_branch(want, Tokens, D, mod, 2, [&](const std::vector<double>& h) {
+      return plain::mlp_gelu_tanh(h, Tokens, D, 4 * D, m->mlp.fc1.weight.data(), m->mlp.fc1.bias.data(),
+                                  m->mlp.fc2.weight.data(), m->mlp.fc2.bias.data());
     });
     std::vector<double> kv(m->kv_cache_size(Cond));
     nn::KvCache<double> cache{vdt::Span<double>(kv), 0};
@@ -665,6 +689,228 @@ TEST_CASE("double blocks match a plain-loop double reference") {
         }
       }
     }
+    CHECK(rel(y, want) <= tol);
+  }
+}
+
+TEST_CASE("the other double blocks match the plain loop too") {
+  // Norms, activations, the DiT block, the final layer, the timestep embedder, the folded
+  // convolution, pooling and resizing, each as direct loops over torch's documented formula on the
+  // float64 reference inputs. Tolerance 1e-12 of the output's scale, as above. (The sin-cos tables
+  // and the embedding lookup are direct loops already; they have the float64 check against numpy.)
+  constexpr double tol = 1e-12;
+  using V = std::vector<double>;
+  Scratch<double> s;
+  const auto rel = [](const V& got, const V& want) {
+    const double e = scaled_err(got, want);
+    char line[64];
+    std::snprintf(line, sizeof line, "plain-loop reference: %.3g", e);
+    MESSAGE(line);
+    return e;
+  };
+  const auto du = static_cast<std::size_t>(D);
+  {  // LayerNorm with affine parameters, eps 1e-5; RMSNorm, eps 1e-6
+    const auto c = Case::open("layer_norm", false);
+    nn::LayerNorm<double, D> m;
+    c->load(m);
+    const auto x = c->get<double>("x");
+    V y(x.size()), want = plain::layer_norm(x, Tokens, D, 1e-5);
+    for (std::size_t i = 0; i < want.size(); ++i) want[i] = want[i] * m.weight[i % du] + m.bias[i % du];
+    REQUIRE(m.forward(x, Tokens, y).is_ok());
+    CHECK(rel(y, want) <= tol);
+    const auto cr = Case::open("rms_norm", false);
+    nn::RMSNorm<double, D> r;
+    cr->load(r);
+    const auto xr = cr->get<double>("x");
+    V yr(xr.size()), wr(xr.size());
+    for (std::size_t i = 0; i < Tokens; ++i) {
+      double ms = 0;
+      for (std::size_t e = 0; e < du; ++e) ms += xr[i * du + e] * xr[i * du + e] / D;
+      for (std::size_t e = 0; e < du; ++e) wr[i * du + e] = xr[i * du + e] / std::sqrt(ms + 1e-6) * r.weight[e];
+    }
+    REQUIRE(r.forward(xr, Tokens, yr).is_ok());
+    CHECK(rel(yr, wr) <= tol);
+  }
+  {  // the activations, from their definitions (torch's softplus threshold 20 in mish)
+    const auto formula = [](nn::Activation a, double v) {
+      switch (a) {
+        case nn::Activation::relu: return v > 0 ? v : 0.0;
+        case nn::Activation::gelu: return 0.5 * v * (1 + std::erf(v / std::sqrt(2.0)));
+        case nn::Activation::gelu_tanh: return plain::gelu_tanh(v);
+        case nn::Activation::silu: return plain::silu(v);
+        case nn::Activation::mish: return v * std::tanh(v > 20 ? v : std::log(1 + std::exp(v)));
+        case nn::Activation::identity: return v;
+      }
+      return v;
+    };
+    for (const auto& [name, act] : {std::pair{"act_relu", nn::Activation::relu}, std::pair{"act_gelu", nn::Activation::gelu},
+                                    std::pair{"act_gelu_tanh", nn::Activation::gelu_tanh},
+                                    std::pair{"act_silu", nn::Activation::silu}, std::pair{"act_mish", nn::Activation::mish}}) {
+      const auto c = Case::open(name, false);
+      auto x = c->get<double>("x");
+      V want(x.size());
+      for (std::size_t i = 0; i < x.size(); ++i) want[i] = formula(act, x[i]);
+      nn::activate(act, vdt::Span<double>(x));
+      CAPTURE(std::string(name));
+      CHECK(rel(x, want) <= tol);
+    }
+  }
+  {  // the adaLN-Zero DiT block: self-attention and MLP branches
+    const auto c = Case::open("dit_block", false);
+    auto m = std::make_unique<nn::DiTBlock<double, D, Heads>>();
+    c->load(*m);
+    auto x = c->get<double>("x");
+    const auto cv = c->get<double>("c");
+    const auto mod = plain::modulation(cv, D, 6, m->adaLN_modulation.weight.data(), m->adaLN_modulation.bias.data());
+    V want = x;
+    plain::dit_branch(want, Tokens, D, mod, 0, [&](const V& h) {
+      return plain::attention(h, Tokens, h, Tokens, D, Heads, m->attn.in_proj_weight.data(), m->attn.in_proj_bias.data(),
+                              m->attn.out_proj.weight.data(), m->attn.out_proj.bias.data());
+    });
+    plain::dit_branch(want, Tokens, D, mod, 1, [&](const V& h) {
+      return plain::mlp_gelu_tanh(h, Tokens, D, 4 * D, m->mlp.fc1.weight.data(), m->mlp.fc1.bias.data(),
+                                  m->mlp.fc2.weight.data(), m->mlp.fc2.bias.data());
+    });
+    REQUIRE(m->forward(vdt::Span<double>(x), Tokens, cv, s.ws).is_ok());
+    CHECK(rel(x, want) <= tol);
+  }
+  {  // the final layer: shift, scale, Linear
+    const auto c = Case::open("final_layer", false);
+    auto m = std::make_unique<nn::FinalLayer<double, D, 2>>();
+    c->load(*m);
+    const auto x = c->get<double>("x");
+    const auto cv = c->get<double>("c");
+    const auto mod = plain::modulation(cv, D, 2, m->adaLN_modulation.weight.data(), m->adaLN_modulation.bias.data());
+    V h = plain::layer_norm(x, Tokens, D, 1e-6);
+    for (std::size_t i = 0; i < h.size(); ++i) h[i] = h[i] * (1 + mod[du + i % du]) + mod[i % du];
+    const V want = plain::linear(h, Tokens, D, 2, m->linear.weight.data(), m->linear.bias.data());
+    V y(Tokens * 2);
+    REQUIRE(m->forward(x, Tokens, cv, y, s.ws).is_ok());
+    CHECK(rel(y, want) <= tol);
+  }
+  {  // the timestep embedder: DiT's [cos, sin] of t * exp(-ln(10^4) i / 128), then Linear, SiLU, Linear
+    const auto c = Case::open("timestep_embedder", false);
+    auto m = std::make_unique<nn::TimestepEmbedder<double, D>>();
+    c->load(*m);
+    const auto t = c->get<double>("t");
+    V y(t.size() * du), want;
+    for (std::size_t k = 0; k < t.size(); ++k) {
+      REQUIRE(m->forward(t[k], vdt::Span<double>(y.data() + k * du, du), s.ws).is_ok());
+      V f(256);
+      for (std::size_t i = 0; i < 128; ++i) {
+        const double a = t[k] * std::exp(-std::log(10000.0) * static_cast<double>(i) / 128);
+        f[i] = std::cos(a);
+        f[128 + i] = std::sin(a);
+      }
+      V h = plain::linear(f, 1, 256, D, m->fc1.weight.data(), m->fc1.bias.data());
+      for (double& e : h) e = plain::silu(e);
+      const V out = plain::linear(h, 1, D, D, m->fc2.weight.data(), m->fc2.bias.data());
+      want.insert(want.end(), out.begin(), out.end());
+    }
+    CHECK(rel(y, want) <= tol);
+  }
+  constexpr int C = 16, H = 20, W = 24;
+  const auto at = [&](const V& x, int ch, int iy, int ix) {
+    return x[static_cast<std::size_t>((ch * H + iy) * W + ix)];
+  };
+  {  // Conv2d with BatchNorm folded in, against the convolution followed by the BatchNorm formula
+    const auto c = Case::open("conv2d_bn", false);
+    auto m = std::make_unique<nn::Conv2d<double, C, 32, 3>>();
+    m->padding = 1;
+    nn::BatchNorm2d<double, 32> bn;
+    REQUIRE(nn::load_weights(*m, c->st.archive(), "m.0.").is_ok());
+    REQUIRE(nn::load_weights(bn, c->st.archive(), "m.1.").is_ok());
+    const auto w = m->weight;
+    const auto b = m->bias;
+    REQUIRE(nn::fold_batchnorm(*m, bn).is_ok());
+    const auto x = c->get<double>("x");
+    V y(static_cast<std::size_t>(32 * H * W)), want(y.size());
+    REQUIRE(m->forward(x, H, W, y, s.ws).is_ok());
+    for (int o = 0; o < 32; ++o) {
+      const auto ou = static_cast<std::size_t>(o);
+      for (int oy = 0; oy < H; ++oy) {
+        for (int ox = 0; ox < W; ++ox) {
+          double sum = b[ou];
+          for (int ci = 0; ci < C; ++ci) {
+            for (int ky = 0; ky < 3; ++ky) {
+              for (int kx = 0; kx < 3; ++kx) {
+                const int iy = oy - 1 + ky, ix = ox - 1 + kx;
+                if (iy < 0 || iy >= H || ix < 0 || ix >= W) continue;
+                sum += w[static_cast<std::size_t>(((o * C + ci) * 3 + ky) * 3 + kx)] * at(x, ci, iy, ix);
+              }
+            }
+          }
+          want[static_cast<std::size_t>((o * H + oy) * W + ox)] =
+              (sum - bn.running_mean[ou]) / std::sqrt(bn.running_var[ou] + 1e-5) * bn.weight[ou] + bn.bias[ou];
+        }
+      }
+    }
+    CHECK(rel(y, want) <= tol);
+  }
+  {  // average (padding counted) and max pooling, kernel 3, stride 2, padding 1; adaptive average to 5 x 7
+    nn::Pool2dOptions pool;
+    pool.kernel = 3;
+    pool.stride = 2;
+    pool.padding = 1;
+    const int ho = nn::conv_out_size(H, 3, 2, 1), wo = nn::conv_out_size(W, 3, 2, 1);
+    const auto x = Case::open("avg_pool", false)->get<double>("x");
+    V avg(static_cast<std::size_t>(C * ho * wo)), mx(avg.size()), want_avg(avg.size()), want_max(avg.size());
+    for (int ch = 0; ch < C; ++ch) {
+      for (int oy = 0; oy < ho; ++oy) {
+        for (int ox = 0; ox < wo; ++ox) {
+          double sum = 0, best = -INFINITY;
+          for (int ky = 0; ky < 3; ++ky) {
+            for (int kx = 0; kx < 3; ++kx) {
+              const int iy = oy * 2 - 1 + ky, ix = ox * 2 - 1 + kx;
+              if (iy < 0 || iy >= H || ix < 0 || ix >= W) continue;
+              sum += at(x, ch, iy, ix);
+              best = std::max(best, at(x, ch, iy, ix));
+            }
+          }
+          // count_include_pad: the window's size clipped to the padded input
+          const int y0 = oy * 2 - 1, x0 = ox * 2 - 1;
+          const int n = (std::min(y0 + 3, H + 1) - y0) * (std::min(x0 + 3, W + 1) - x0);
+          want_avg[static_cast<std::size_t>((ch * ho + oy) * wo + ox)] = sum / n;
+          want_max[static_cast<std::size_t>((ch * ho + oy) * wo + ox)] = best;
+        }
+      }
+    }
+    REQUIRE(nn::avg_pool2d<double>(x, C, H, W, avg, pool).is_ok());
+    REQUIRE(nn::max_pool2d<double>(x, C, H, W, mx, pool).is_ok());
+    CHECK(rel(avg, want_avg) <= tol);
+    CHECK(rel(mx, want_max) == 0.0);  // a maximum is one of the inputs
+    V ad(static_cast<std::size_t>(C * 5 * 7)), want_ad(ad.size());
+    for (int ch = 0; ch < C; ++ch) {
+      for (int oy = 0; oy < 5; ++oy) {
+        for (int ox = 0; ox < 7; ++ox) {
+          const int y0 = oy * H / 5, y1 = ((oy + 1) * H + 4) / 5, x0 = ox * W / 7, x1 = ((ox + 1) * W + 6) / 7;
+          double sum = 0;
+          for (int iy = y0; iy < y1; ++iy) {
+            for (int ix = x0; ix < x1; ++ix) sum += at(x, ch, iy, ix);
+          }
+          want_ad[static_cast<std::size_t>((ch * 5 + oy) * 7 + ox)] = sum / ((y1 - y0) * (x1 - x0));
+        }
+      }
+    }
+    REQUIRE(nn::adaptive_avg_pool2d<double>(x, C, H, W, ad, 5, 7).is_ok());
+    CHECK(rel(ad, want_ad) <= tol);
+  }
+  for (const bool ac : {true, false}) {  // bilinear resizing to 31 x 45, both align_corners modes
+    const auto x = Case::open(ac ? "upsample_ac" : "upsample_hp", false)->get<double>("x");
+    V y(static_cast<std::size_t>(C * 31 * 45)), want(y.size());
+    for (int ch = 0; ch < C; ++ch) {
+      for (int oy = 0; oy < 31; ++oy) {
+        const auto ty = plain::bilinear_tap(oy, H, 31, ac);
+        for (int ox = 0; ox < 45; ++ox) {
+          const auto tx = plain::bilinear_tap(ox, W, 45, ac);
+          want[static_cast<std::size_t>((ch * 31 + oy) * 45 + ox)] =
+              (1 - ty.frac) * ((1 - tx.frac) * at(x, ch, ty.i0, tx.i0) + tx.frac * at(x, ch, ty.i0, tx.i1)) +
+              ty.frac * ((1 - tx.frac) * at(x, ch, ty.i1, tx.i0) + tx.frac * at(x, ch, ty.i1, tx.i1));
+        }
+      }
+    }
+    REQUIRE(nn::upsample_bilinear<double>(x, C, H, W, y, 31, 45, ac).is_ok());
+    CAPTURE(ac);
     CHECK(rel(y, want) <= tol);
   }
 }
