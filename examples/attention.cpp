@@ -105,9 +105,9 @@ int run(const Options& o) {
     ctx.resize(cond * D);
     random_fill(ctx, o.seed + 3, 1.0f);
   }
-  if (st.is_ok()) st = nn::check_tokens(x.size(), tokens, D, "--x");
-  if (st.is_ok()) st = nn::check_tokens(c.size(), 1, D, "--c");
-  if (st.is_ok()) st = nn::check_tokens(ctx.size(), cond, D, "--context");
+  if (st.is_ok()) st = vdt::check_extents(x.size(), tokens, D, "--x");
+  if (st.is_ok()) st = vdt::check_extents(c.size(), 1, D, "--c");
+  if (st.is_ok()) st = vdt::check_extents(ctx.size(), cond, D, "--context");
   if (!st.is_ok()) {
     std::fprintf(stderr, "vdt_attention: %s\n", st.message());
     return 1;

@@ -1,7 +1,9 @@
-// vdt/core.hpp - the core module: Status/Expected, the Philox stream and its samplers.
+// vdt/core.hpp - the core module: Status/Expected and the shared argument checks, the Philox
+// stream and its samplers.
 #pragma once
 
 #include "vdt/config.hpp"
+#include "vdt/core/checks.hpp"
 #include "vdt/core/expected.hpp"
 #include "vdt/core/philox.hpp"
 #include "vdt/core/random.hpp"

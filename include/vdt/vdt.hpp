@@ -5,4 +5,5 @@
 #include "vdt/core.hpp"
 #include "vdt/diffusion.hpp"
 #include "vdt/io.hpp"
+#include "vdt/nn.hpp"
 #include "vdt/stats.hpp"

@@ -470,7 +470,7 @@ TEST_CASE("bad input gets a Status naming what and where") {
   CHECK(std::string(att->forward(x, Tokens, y, ws, padded).message()) == "key_padding_mask has 7 entries, expected 8");
   // NaN where the caller asks for checking.
   x[5 * D + 17] = NAN;
-  st = nn::check_finite_tokens<float>(x, D, "x");
+  st = vdt::check_finite<float>(x, "x", D);
   CHECK(st.code() == vdt::Errc::not_finite);
   CHECK(std::string(st.message()) == "x[5, 17] is nan");
   // A workspace too small for the forward.

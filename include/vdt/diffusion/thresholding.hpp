@@ -1,4 +1,4 @@
-// vdt/diffusion/thresholding.hpp - diffusers' dynamic thresholding and the checks every step shares.
+// vdt/diffusion/thresholding.hpp - diffusers' dynamic thresholding.
 //
 // Dynamic thresholding (Imagen; diffusers' _threshold_sample): per batch item, s is the
 // dynamic_thresholding_ratio quantile of |x0| (torch.quantile: linear interpolation at
@@ -14,6 +14,7 @@
 #include <cstring>
 #include <type_traits>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 
@@ -80,31 +81,6 @@ Status dynamic_threshold(Span<S> x0, std::size_t batch_size, double ratio, doubl
     for (S& v : item) v = std::fmin(std::fmax(v, -s), s) / s;
   }
   return {};
-}
-
-// not_finite naming the first bad element: "model_output[17] is nan". The scan ORs the exponent
-// bits (an integer reduction the compiler vectorises); only a failure walks the values again.
-template <class S>
-Status check_finite(Span<const S> x, const char* what) noexcept {
-  using U = detail::Bits<S>;
-  constexpr auto exponent = static_cast<U>(sizeof(S) == 4 ? 0x7F800000ULL : 0x7FF0000000000000ULL);
-  U any = 0;
-  for (std::size_t i = 0; i < x.size(); ++i) {
-    U u;
-    std::memcpy(&u, &x[i], sizeof u);
-    any |= static_cast<U>((u & exponent) == exponent);
-  }
-  if (any == 0) return {};
-  for (std::size_t i = 0; i < x.size(); ++i) {
-    if (!std::isfinite(x[i])) return Status(Errc::not_finite, what, "[", i, "] is ", x[i]);
-  }
-  return {};
-}
-
-// shape_mismatch unless x has n elements: "sample has 10 elements, model_output has 12".
-inline Status check_size(std::size_t got, std::size_t want, const char* what, const char* reference) noexcept {
-  if (got == want) return {};
-  return Status(Errc::shape_mismatch, what, " has ", got, " elements, ", reference, " has ", want);
 }
 
 }  // namespace vdt::diffusion

@@ -84,7 +84,7 @@ struct MultiheadAttention {
 
   // Keys and values of the context tokens [keys x D] into cache.kv [keys x 2D].
   Status precompute_kv(Span<const S> context, std::size_t keys, KvCache<S>& cache, Workspace<S>& ws) const noexcept {
-    VDT_TRY(check_tokens(context.size(), keys, D, "attention context"));
+    VDT_TRY(check_extents(context.size(), keys, D, "attention context"));
     if (cache.kv.size() < kv_cache_size(keys)) {
       return Status(Errc::capacity_exceeded, "KvCache holds ", cache.kv.size(), " values, ", keys, " keys need ",
                     kv_cache_size(keys));
@@ -112,7 +112,7 @@ struct MultiheadAttention {
   Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws,
                  const AttentionMasks<S>& masks = {}) const noexcept {
     ScopedMark<S> scope(ws);
-    VDT_TRY(check_tokens(x.size(), rows, D, "attention input"));
+    VDT_TRY(check_extents(x.size(), rows, D, "attention input"));
     KvCache<S> cache;
     VDT_TRY(ws.take(kv_cache_size(rows), cache.kv, "attention keys/values"));
     VDT_TRY(precompute_kv(x, rows, cache, ws));
@@ -132,8 +132,8 @@ struct MultiheadAttention {
   // Attention of x [rows x D] to the cached keys and values; y [rows x D] (must not alias x).
   Status forward_cached(Span<const S> x, std::size_t rows, const KvCache<S>& cache, Span<S> y, Workspace<S>& ws,
                         const AttentionMasks<S>& masks = {}) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, D, "attention input"));
-    VDT_TRY(check_tokens(y.size(), rows, D, "attention output"));
+    VDT_TRY(check_extents(x.size(), rows, D, "attention input"));
+    VDT_TRY(check_extents(y.size(), rows, D, "attention output"));
     const std::size_t keys = cache.keys;
     VDT_TRY(check_masks(masks, rows, keys));
     if (rows == 0) return {};

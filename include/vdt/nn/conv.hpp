@@ -65,10 +65,10 @@ struct Conv2d {
   // x [Cin x h x w] -> y [Cout x out_h(h) x out_w(w)].
   Status forward(Span<const S> x, int h, int w, Span<S> y, Workspace<S>& ws) const noexcept {
     VDT_TRY(check_window(h, w, K, stride, padding, dilation));
-    VDT_TRY(check_tokens(x.size(), static_cast<std::size_t>(Cin), static_cast<std::size_t>(h * w), "Conv2d input"));
+    VDT_TRY(check_extents(x.size(), static_cast<std::size_t>(Cin), static_cast<std::size_t>(h * w), "Conv2d input"));
     const int ho = out_h(h), wo = out_w(w);
     const auto n = static_cast<std::size_t>(ho * wo);
-    VDT_TRY(check_tokens(y.size(), static_cast<std::size_t>(Cout), n, "Conv2d output"));
+    VDT_TRY(check_extents(y.size(), static_cast<std::size_t>(Cout), n, "Conv2d output"));
     ScopedMark<S> scope(ws);
     Span<S> col;
     VDT_TRY(ws.take(static_cast<std::size_t>(Cin * K * K) * n, col, "Conv2d im2col"));
@@ -149,9 +149,9 @@ template <class S>
 Status avg_pool2d(Span<const S> x, int c, int h, int w, Span<S> y, const Pool2dOptions& o = {}) noexcept {
   VDT_TRY(check_window(h, w, o.kernel, o.stride, o.padding, 1));
   if (o.padding * 2 > o.kernel) return Status(Errc::invalid_argument, "pad should be at most half of the kernel");
-  VDT_TRY(check_tokens(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "avg_pool2d input"));
+  VDT_TRY(check_extents(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "avg_pool2d input"));
   const int ho = conv_out_size(h, o.kernel, o.stride, o.padding), wo = conv_out_size(w, o.kernel, o.stride, o.padding);
-  VDT_TRY(check_tokens(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "avg_pool2d output"));
+  VDT_TRY(check_extents(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "avg_pool2d output"));
   for (int ch = 0; ch < c; ++ch) {
     for (int oy = 0; oy < ho; ++oy) {
       for (int ox = 0; ox < wo; ++ox) {
@@ -177,9 +177,9 @@ template <class S>
 Status max_pool2d(Span<const S> x, int c, int h, int w, Span<S> y, const Pool2dOptions& o = {}) noexcept {
   VDT_TRY(check_window(h, w, o.kernel, o.stride, o.padding, 1));
   if (o.padding * 2 > o.kernel) return Status(Errc::invalid_argument, "pad should be at most half of the kernel");
-  VDT_TRY(check_tokens(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "max_pool2d input"));
+  VDT_TRY(check_extents(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "max_pool2d input"));
   const int ho = conv_out_size(h, o.kernel, o.stride, o.padding), wo = conv_out_size(w, o.kernel, o.stride, o.padding);
-  VDT_TRY(check_tokens(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "max_pool2d output"));
+  VDT_TRY(check_extents(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "max_pool2d output"));
   for (int ch = 0; ch < c; ++ch) {
     for (int oy = 0; oy < ho; ++oy) {
       for (int ox = 0; ox < wo; ++ox) {
@@ -202,8 +202,8 @@ Status max_pool2d(Span<const S> x, int c, int h, int w, Span<S> y, const Pool2dO
 template <class S>
 Status adaptive_avg_pool2d(Span<const S> x, int c, int h, int w, Span<S> y, int ho, int wo) noexcept {
   if (h < 1 || w < 1 || ho < 1 || wo < 1) return Status(Errc::invalid_argument, "adaptive_avg_pool2d: empty extents");
-  VDT_TRY(check_tokens(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "adaptive_avg_pool2d input"));
-  VDT_TRY(check_tokens(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "adaptive_avg_pool2d output"));
+  VDT_TRY(check_extents(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "adaptive_avg_pool2d input"));
+  VDT_TRY(check_extents(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "adaptive_avg_pool2d output"));
   for (int ch = 0; ch < c; ++ch) {
     for (int oy = 0; oy < ho; ++oy) {
       const int ys = oy * h / ho, ye = ((oy + 1) * h + ho - 1) / ho;
@@ -238,8 +238,8 @@ S source_index(int dst, int in, int out, bool align_corners) noexcept {
 template <class S>
 Status upsample_bilinear(Span<const S> x, int c, int h, int w, Span<S> y, int ho, int wo, bool align_corners) noexcept {
   if (h < 1 || w < 1 || ho < 1 || wo < 1) return Status(Errc::invalid_argument, "upsample_bilinear: empty extents");
-  VDT_TRY(check_tokens(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "upsample input"));
-  VDT_TRY(check_tokens(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "upsample output"));
+  VDT_TRY(check_extents(x.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(h * w), "upsample input"));
+  VDT_TRY(check_extents(y.size(), static_cast<std::size_t>(c), static_cast<std::size_t>(ho * wo), "upsample output"));
   for (int oy = 0; oy < ho; ++oy) {
     const S sy = detail::source_index<S>(oy, h, ho, align_corners);
     const int y0 = static_cast<int>(sy), y1 = y0 + (y0 < h - 1 ? 1 : 0);

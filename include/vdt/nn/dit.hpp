@@ -31,7 +31,7 @@ namespace detail {
 // chunks [K x D] = Linear(SiLU(c)) for the conditioning vector c [D].
 template <class S, int D, int K>
 Status modulation(const Linear<S, D, K * D>& ada, Span<const S> c, Span<S> chunks, Workspace<S>& ws) noexcept {
-  VDT_TRY(check_tokens(c.size(), 1, D, "conditioning vector"));
+  VDT_TRY(check_extents(c.size(), 1, D, "conditioning vector"));
   ScopedMark<S> scope(ws);
   Span<S> act;
   VDT_TRY(ws.take(D, act, "adaLN input"));
@@ -104,7 +104,7 @@ struct DiTBlock {
   // x [rows x D] in place, conditioned on c [D].
   Status forward(Span<S> x, std::size_t rows, Span<const S> c, Workspace<S>& ws,
                  const AttentionMasks<S>& masks = {}) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, D, "DiTBlock input"));
+    VDT_TRY(check_extents(x.size(), rows, D, "DiTBlock input"));
     ScopedMark<S> scope(ws);
     Span<S> mod, h, y;
     VDT_TRY(ws.take(6 * D, mod, "adaLN chunks"));
@@ -156,7 +156,7 @@ struct CrossDiTBlock {
 
   Status forward(Span<S> x, std::size_t rows, Span<const S> c, const KvCache<S>& cond, Workspace<S>& ws,
                  const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, D, "CrossDiTBlock input"));
+    VDT_TRY(check_extents(x.size(), rows, D, "CrossDiTBlock input"));
     ScopedMark<S> scope(ws);
     Span<S> mod, h, y;
     VDT_TRY(ws.take(9 * D, mod, "adaLN chunks"));
@@ -194,7 +194,7 @@ struct FinalLayer {
   }
   // y [rows x Out] from x [rows x D] and c [D].
   Status forward(Span<const S> x, std::size_t rows, Span<const S> c, Span<S> y, Workspace<S>& ws) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, D, "FinalLayer input"));
+    VDT_TRY(check_extents(x.size(), rows, D, "FinalLayer input"));
     ScopedMark<S> scope(ws);
     Span<S> mod, h;
     VDT_TRY(ws.take(2 * D, mod, "adaLN chunks"));

@@ -64,7 +64,7 @@ struct TimestepEmbedder {
   }
   // out [H] = the embedding of timestep t.
   Status forward(S t, Span<S> out, Workspace<S>& ws) const noexcept {
-    VDT_TRY(check_tokens(out.size(), 1, H, "TimestepEmbedder output"));
+    VDT_TRY(check_extents(out.size(), 1, H, "TimestepEmbedder output"));
     ScopedMark<S> scope(ws);
     Span<S> freq, hidden;
     VDT_TRY(ws.take(F, freq, "timestep frequencies"));
@@ -88,7 +88,7 @@ struct Embedding {
   }
   Status lookup(std::size_t index, Span<S> out) const noexcept {
     if (index >= static_cast<std::size_t>(N)) return Status(Errc::out_of_range, "embedding index ", index, " >= ", N);
-    VDT_TRY(check_tokens(out.size(), 1, D, "embedding output"));
+    VDT_TRY(check_extents(out.size(), 1, D, "embedding output"));
     for (std::size_t i = 0; i < static_cast<std::size_t>(D); ++i) out[i] = weight[index * D + i];
     return {};
   }
@@ -98,7 +98,7 @@ struct Embedding {
 template <class S>
 Status sincos_1d(std::size_t positions, std::size_t dim, Span<S> out) noexcept {
   if (dim % 2 != 0) return Status(Errc::invalid_argument, "sin-cos tables need an even dim, got ", dim);
-  VDT_TRY(check_tokens(out.size(), positions, dim, "sin-cos table"));
+  VDT_TRY(check_extents(out.size(), positions, dim, "sin-cos table"));
   const std::size_t half = dim / 2;
   for (std::size_t p = 0; p < positions; ++p) {
     for (std::size_t i = 0; i < half; ++i) {
@@ -116,7 +116,7 @@ Status sincos_1d(std::size_t positions, std::size_t dim, Span<S> out) noexcept {
 template <class S>
 Status sincos_2d(std::size_t grid, std::size_t dim, Span<S> out) noexcept {
   if (dim % 4 != 0) return Status(Errc::invalid_argument, "2-D sin-cos tables need dim divisible by 4, got ", dim);
-  VDT_TRY(check_tokens(out.size(), grid * grid, dim, "2-D sin-cos table"));
+  VDT_TRY(check_extents(out.size(), grid * grid, dim, "2-D sin-cos table"));
   const std::size_t half = dim / 2, quarter = dim / 4;
   for (std::size_t h = 0; h < grid; ++h) {
     for (std::size_t w = 0; w < grid; ++w) {

@@ -13,6 +13,7 @@
 
 #include <Eigen/Core>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/gemm.hpp"
@@ -34,21 +35,6 @@ constexpr WeightShape shape_of(std::uint64_t a) noexcept { return {1, {a, 0, 0, 
 constexpr WeightShape shape_of(std::uint64_t a, std::uint64_t b) noexcept { return {2, {a, b, 0, 0}}; }
 constexpr WeightShape shape_of(std::uint64_t a, std::uint64_t b, std::uint64_t c, std::uint64_t d) noexcept {
   return {4, {a, b, c, d}};
-}
-
-// shape_mismatch unless a [rows x cols] view has rows * cols elements.
-inline Status check_tokens(std::size_t size, std::size_t rows, std::size_t cols, const char* what) noexcept {
-  if (size == rows * cols) return {};
-  return Status(Errc::shape_mismatch, what, " has ", size, " elements, expected ", rows, " x ", cols);
-}
-
-// not_finite naming the first bad element of x, "x[3, 17] is nan", for callers that ask for checks.
-template <class S>
-Status check_finite_tokens(Span<const S> x, std::size_t cols, const char* what) noexcept {
-  for (std::size_t i = 0; i < x.size(); ++i) {
-    if (!std::isfinite(x[i])) return Status(Errc::not_finite, what, "[", i / cols, ", ", i % cols, "] is ", x[i]);
-  }
-  return {};
 }
 
 // ---- activations -------------------------------------------------------------------------------------
@@ -123,8 +109,8 @@ struct Linear {
 
   // y [rows x Out] = x [rows x In] W^T + b; with accumulate, y += instead.
   Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, In, "Linear input"));
-    VDT_TRY(check_tokens(y.size(), rows, Out, "Linear output"));
+    VDT_TRY(check_extents(x.size(), rows, In, "Linear input"));
+    VDT_TRY(check_extents(y.size(), rows, Out, "Linear output"));
     if (rows == 0) return {};
     const auto m = static_cast<Eigen::Index>(rows);
     VDT_TRY(linear_nt(m, x.data(), weight.data(), packed, y.data(), Out, accumulate, ws));
@@ -157,8 +143,8 @@ struct LayerNorm {
   }
 
   Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, D, "LayerNorm input"));
-    VDT_TRY(check_tokens(y.size(), rows, D, "LayerNorm output"));
+    VDT_TRY(check_extents(x.size(), rows, D, "LayerNorm input"));
+    VDT_TRY(check_extents(y.size(), rows, D, "LayerNorm output"));
     // Eigen's vectorised sums (packet partial sums, as torch's kernel also reorders them).
     using Row = Eigen::Array<S, D, 1>;
     for (std::size_t r = 0; r < rows; ++r) {
@@ -191,8 +177,8 @@ struct RMSNorm {
   }
 
   Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
-    VDT_TRY(check_tokens(x.size(), rows, D, "RMSNorm input"));
-    VDT_TRY(check_tokens(y.size(), rows, D, "RMSNorm output"));
+    VDT_TRY(check_extents(x.size(), rows, D, "RMSNorm input"));
+    VDT_TRY(check_extents(y.size(), rows, D, "RMSNorm output"));
     for (std::size_t r = 0; r < rows; ++r) {
       const S* xr = x.data() + r * D;
       S* yr = y.data() + r * D;
