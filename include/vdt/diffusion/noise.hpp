@@ -173,63 +173,75 @@ Status check_multiple(std::size_t n) noexcept {
   return Status(Errc::shape_mismatch, "noise of ", n, " values is not a whole number of ", D, "-vectors");
 }
 
-}  // namespace detail
-
+// What the two fitted sources share: the fitted shape, their stream, the whitening and the target
+// sigma.
 template <class Scalar, std::size_t D>
-class EmpiricalNoise {
-  static_assert(D >= 1, "EmpiricalNoise<Scalar, D>: D is the dimension of one residual vector");
-
+class FittedNoise {
  public:
   using scalar_type = Scalar;
   static constexpr std::size_t dimension = D;
 
-  explicit EmpiricalNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : rng_(seed, stream) {}
-
-  // sigma_VLM from its mean [D] and row-major covariance [D x D] (the stats report's output,
-  // `vdt_ks_report --sigma-out`). A covariance that is not symmetric positive definite is refused.
-  Status fit(Span<const double> mean, Span<const double> covariance) noexcept {
-    return shape_.fit(mean, covariance, /*need_chol=*/true);
-  }
   void set_whitening(Whitening w, double target_sigma = 1.0) noexcept {
     whitening_ = w;
     target_sigma_ = target_sigma;
   }
   const std::array<double, D>& mean() const noexcept { return shape_.mean; }
-  // The lower Cholesky factor L (row-major): covariance = L L^T.
-  const std::array<double, D * D>& cholesky() const noexcept { return shape_.chol; }
 
-  Status fill(Span<Scalar> out) noexcept {
-    if (!shape_.has_chol) return Status(Errc::invalid_argument, "EmpiricalNoise: fit() has not succeeded");
-    VDT_TRY(detail::check_multiple<D>(out.size()));
-    std::array<double, D> z{}, r{};
-    for (std::size_t v = 0; v < out.size(); v += D) {
-      rng_.fill_normal(z.data(), D);
-      for (std::size_t i = 0; i < D; ++i) {
-        double s = shape_.mean[i];
-        for (std::size_t k = 0; k <= i; ++k) s += shape_.chol[i * D + k] * z[k];
-        r[i] = s;
-      }
-      shape_.emit(r, whitening_, target_sigma_, out.data() + v);
-    }
-    return {};
-  }
+ protected:
+  explicit FittedNoise(std::uint64_t seed, std::uint64_t stream) noexcept : rng_(seed, stream) {}
+  // out[0..D) = target sigma * whiten(r) (r is overwritten).
+  void emit(std::array<double, D>& r, Scalar* out) const noexcept { shape_.emit(r, whitening_, target_sigma_, out); }
 
- private:
-  detail::ResidualShape<D> shape_{};
+  ResidualShape<D> shape_{};
   PhiloxStream rng_;
   Whitening whitening_ = Whitening::none;
   double target_sigma_ = 1.0;
 };
 
+}  // namespace detail
+
 template <class Scalar, std::size_t D>
-class BootstrapNoise {
-  static_assert(D >= 1, "BootstrapNoise<Scalar, D>: D is the dimension of one residual vector");
+class EmpiricalNoise : public detail::FittedNoise<Scalar, D> {
+  static_assert(D >= 1, "EmpiricalNoise<Scalar, D>: D is the dimension of one residual vector");
+  using Base = detail::FittedNoise<Scalar, D>;
 
  public:
-  using scalar_type = Scalar;
-  static constexpr std::size_t dimension = D;
+  explicit EmpiricalNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : Base(seed, stream) {}
 
-  explicit BootstrapNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : rng_(seed, stream) {}
+  // sigma_VLM from its mean [D] and row-major covariance [D x D] (the stats report's output,
+  // `vdt_ks_report --sigma-out`). A covariance that is not symmetric positive definite is refused.
+  Status fit(Span<const double> mean, Span<const double> covariance) noexcept {
+    return this->shape_.fit(mean, covariance, /*need_chol=*/true);
+  }
+  // The lower Cholesky factor L (row-major): covariance = L L^T.
+  const std::array<double, D * D>& cholesky() const noexcept { return this->shape_.chol; }
+
+  Status fill(Span<Scalar> out) noexcept {
+    const auto& shape = this->shape_;
+    if (!shape.has_chol) return Status(Errc::invalid_argument, "EmpiricalNoise: fit() has not succeeded");
+    VDT_TRY(detail::check_multiple<D>(out.size()));
+    std::array<double, D> z{}, r{};
+    for (std::size_t v = 0; v < out.size(); v += D) {
+      this->rng_.fill_normal(z.data(), D);
+      for (std::size_t i = 0; i < D; ++i) {
+        double s = shape.mean[i];
+        for (std::size_t k = 0; k <= i; ++k) s += shape.chol[i * D + k] * z[k];
+        r[i] = s;
+      }
+      this->emit(r, out.data() + v);
+    }
+    return {};
+  }
+};
+
+// Whitening::full needs the Cholesky factor: set it (set_whitening) before fit().
+template <class Scalar, std::size_t D>
+class BootstrapNoise : public detail::FittedNoise<Scalar, D> {
+  static_assert(D >= 1, "BootstrapNoise<Scalar, D>: D is the dimension of one residual vector");
+  using Base = detail::FittedNoise<Scalar, D>;
+
+ public:
+  explicit BootstrapNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : Base(seed, stream) {}
 
   // The observed residual vectors, row-major [count x D]; they are viewed, not copied. Their mean
   // and covariance (divided by count - 1) are computed for the whitening.
@@ -261,18 +273,12 @@ class BootstrapNoise {
     for (double& c : cov) c /= static_cast<double>(count - 1);
     residuals_ = residuals;
     count_ = count;
-    return shape_.fit(Span<const double>(mean), Span<const double>(cov), whitening_ == Whitening::full);
+    return this->shape_.fit(Span<const double>(mean), Span<const double>(cov), this->whitening_ == Whitening::full);
   }
-  // Set before fit() when Whitening::full is wanted (it needs the Cholesky factor).
-  void set_whitening(Whitening w, double target_sigma = 1.0) noexcept {
-    whitening_ = w;
-    target_sigma_ = target_sigma;
-  }
-  const std::array<double, D>& mean() const noexcept { return shape_.mean; }
 
   Status fill(Span<Scalar> out) noexcept {
     if (count_ == 0) return Status(Errc::invalid_argument, "BootstrapNoise: fit() has not succeeded");
-    if (whitening_ == Whitening::full && !shape_.has_chol) {
+    if (this->whitening_ == Whitening::full && !this->shape_.has_chol) {
       return Status(Errc::invalid_argument, "BootstrapNoise: Whitening::full was set after fit(); fit again");
     }
     VDT_TRY(detail::check_multiple<D>(out.size()));
@@ -280,7 +286,7 @@ class BootstrapNoise {
     for (std::size_t v = 0; v < out.size(); v += D) {
       const std::size_t p = uniform_index(count_);
       for (std::size_t i = 0; i < D; ++i) r[i] = residuals_[p * D + i];
-      shape_.emit(r, whitening_, target_sigma_, out.data() + v);
+      this->emit(r, out.data() + v);
     }
     return {};
   }
@@ -299,17 +305,13 @@ class BootstrapNoise {
     const auto bound = static_cast<std::uint32_t>(n);
     const std::uint32_t threshold = static_cast<std::uint32_t>(0U - bound) % bound;
     for (;;) {
-      const std::uint64_t m = std::uint64_t{rng_.next_u32()} * bound;
+      const std::uint64_t m = std::uint64_t{this->rng_.next_u32()} * bound;
       if (static_cast<std::uint32_t>(m) >= threshold) return static_cast<std::size_t>(m >> 32);
     }
   }
 
-  detail::ResidualShape<D> shape_{};
   Span<const double> residuals_{};
   std::size_t count_ = 0;
-  PhiloxStream rng_;
-  Whitening whitening_ = Whitening::none;
-  double target_sigma_ = 1.0;
 };
 
 }  // namespace vdt::diffusion

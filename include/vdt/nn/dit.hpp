@@ -71,6 +71,23 @@ Status modulated_branch(const LayerNorm<S, D, false>& norm, Span<S> x, std::size
   return {};
 }
 
+// A block's scratch: the K adaLN chunks of c, the modulated tokens h and a branch's output y.
+template <class S>
+struct BlockScratch {
+  Span<S> mod, h, y;
+};
+
+// What every adaLN block does first: check x [rows x D], take its scratch, compute the chunks.
+template <class S, int D, int K>
+Status block_prologue(const Linear<S, D, K * D>& ada, Span<S> x, std::size_t rows, Span<const S> c, const char* what,
+                      Workspace<S>& ws, BlockScratch<S>& out) noexcept {
+  VDT_TRY(check_extents(x.size(), rows, D, what));
+  VDT_TRY(ws.take(static_cast<std::size_t>(K * D), out.mod, "adaLN chunks"));
+  VDT_TRY(ws.take(rows * D, out.h, "modulated tokens"));
+  VDT_TRY(ws.take(rows * D, out.y, "branch output"));
+  return modulation<S, D, K>(ada, c, out.mod, ws);
+}
+
 template <class S, int D>
 LayerNorm<S, D, false> dit_norm() noexcept {
   LayerNorm<S, D, false> n;
@@ -104,14 +121,11 @@ struct DiTBlock {
   // x [rows x D] in place, conditioned on c [D].
   Status forward(Span<S> x, std::size_t rows, Span<const S> c, Workspace<S>& ws,
                  const AttentionMasks<S>& masks = {}) const noexcept {
-    VDT_TRY(check_extents(x.size(), rows, D, "DiTBlock input"));
     ScopedMark<S> scope(ws);
-    Span<S> mod, h, y;
-    VDT_TRY(ws.take(6 * D, mod, "adaLN chunks"));
-    VDT_TRY(ws.take(rows * D, h, "DiTBlock modulated tokens"));
-    VDT_TRY(ws.take(rows * D, y, "DiTBlock branch output"));
-    VDT_TRY((detail::modulation<S, D, 6>(adaLN_modulation, c, mod, ws)));
-    const S* m = mod.data();
+    detail::BlockScratch<S> t;
+    VDT_TRY((detail::block_prologue<S, D, 6>(adaLN_modulation, x, rows, c, "DiTBlock input", ws, t)));
+    const S* m = t.mod.data();
+    const Span<S> h = t.h, y = t.y;
     VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
       return attn.forward(in, rows, out, ws, masks);
     }));
@@ -156,14 +170,11 @@ struct CrossDiTBlock {
 
   Status forward(Span<S> x, std::size_t rows, Span<const S> c, const KvCache<S>& cond, Workspace<S>& ws,
                  const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
-    VDT_TRY(check_extents(x.size(), rows, D, "CrossDiTBlock input"));
     ScopedMark<S> scope(ws);
-    Span<S> mod, h, y;
-    VDT_TRY(ws.take(9 * D, mod, "adaLN chunks"));
-    VDT_TRY(ws.take(rows * D, h, "CrossDiTBlock modulated tokens"));
-    VDT_TRY(ws.take(rows * D, y, "CrossDiTBlock branch output"));
-    VDT_TRY((detail::modulation<S, D, 9>(adaLN_modulation, c, mod, ws)));
-    const S* m = mod.data();
+    detail::BlockScratch<S> t;
+    VDT_TRY((detail::block_prologue<S, D, 9>(adaLN_modulation, x, rows, c, "CrossDiTBlock input", ws, t)));
+    const S* m = t.mod.data();
+    const Span<S> h = t.h, y = t.y;
     VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
       return attn.forward(in, rows, out, ws, self_masks);
     }));
