@@ -62,26 +62,18 @@ inline constexpr std::ptrdiff_t kGemmSmallRows = 16;
 
 namespace detail {
 
-// C (+)= A op(B) for few rows, straight from the row-major operands: dot products against B's
-// rows (op = transpose, B read once for all rows) or row-times-matrix accumulations (op = none).
+// C (+)= A B^T for few rows, straight from the row-major operands: dot products against B's rows,
+// B read once for all rows. (A B for few rows is gemm_small_nn below.)
 template <class S>
-void gemm_small(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
-                Eigen::Index ldb, Op op_b, S* c, Eigen::Index ldc, bool accumulate) noexcept {
+void gemm_small_nt(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b,
+                   Eigen::Index ldb, S* c, Eigen::Index ldc, bool accumulate) noexcept {
   using Vec = Eigen::Matrix<S, Eigen::Dynamic, 1>;
-  if (op_b == Op::transpose) {
-    for (Eigen::Index j = 0; j < n; ++j) {
-      const Eigen::Map<const Vec> bj(b + j * ldb, k);
-      for (Eigen::Index i = 0; i < m; ++i) {
-        const S dot = Eigen::Map<const Vec>(a + i * lda, k).dot(bj);
-        c[i * ldc + j] = accumulate ? c[i * ldc + j] + dot : dot;
-      }
+  for (Eigen::Index j = 0; j < n; ++j) {
+    const Eigen::Map<const Vec> bj(b + j * ldb, k);
+    for (Eigen::Index i = 0; i < m; ++i) {
+      const S dot = Eigen::Map<const Vec>(a + i * lda, k).dot(bj);
+      c[i * ldc + j] = accumulate ? c[i * ldc + j] + dot : dot;
     }
-    return;
-  }
-  for (Eigen::Index i = 0; i < m; ++i) {
-    Eigen::Map<Vec> ci(c + i * ldc, n);
-    if (!accumulate) ci.setZero();
-    for (Eigen::Index p = 0; p < k; ++p) ci += a[i * lda + p] * Eigen::Map<const Vec>(b + p * ldb, n);
   }
 }
 
@@ -317,7 +309,11 @@ Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::I
             Eigen::Index ldb, Op op_b, S* c, Eigen::Index ldc, bool accumulate, Workspace<S>& ws) noexcept {
   if (m <= 0 || n <= 0 || k <= 0) return {};
   if (m <= kGemmSmallRows) {
-    detail::gemm_small(m, n, k, a, lda, b, ldb, op_b, c, ldc, accumulate);
+    if (op_b == Op::transpose) {
+      detail::gemm_small_nt(m, n, k, a, lda, b, ldb, c, ldc, accumulate);
+    } else {
+      detail::gemm_small_nn(m, n, k, a, lda, b, ldb, c, ldc, accumulate);
+    }
     return {};
   }
   ScopedMark<S> scope(ws);
@@ -361,7 +357,7 @@ Status linear_nt(Eigen::Index rows, const S* x, const S* w, const PackedWeights<
   if (done == N) return {};
   if (rows <= kGemmSmallRows) {
     done += detail::gemm_small_nt_tiles<S, K>(rows, N - done, x, w + done * K, y + done, ldy, accumulate);
-    if (done < N) detail::gemm_small(rows, N - done, K, x, K, w + done * K, K, Op::transpose, y + done, ldy, accumulate);
+    if (done < N) detail::gemm_small_nt(rows, N - done, K, x, K, w + done * K, K, y + done, ldy, accumulate);
     return {};
   }
   return gemm<S>(rows, N - done, K, x, K, w + done * K, K, Op::transpose, y + done, ldy, accumulate, ws);
