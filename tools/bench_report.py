@@ -130,18 +130,23 @@ def nn_table(t):
     if not peak:
         return []
     peak_gflops = 2 * 256 ** 3 / peak[0]
-    rows = [f"| operation | vdt | LibTorch | LibTorch time / vdt time | vdt GFLOP/s | fraction of GEMM peak ({peak_gflops:.0f} GFLOP/s) |",
+    rows = [f"| operation | vdt | LibTorch | LibTorch time / vdt time | vdt GFLOP/s | fraction of Eigen's GEMM peak ({peak_gflops:.0f} GFLOP/s) |",
             "|---|---:|---:|---:|---:|---:|"]
     for name, (ns, _) in t.items():
         if not name.startswith("vdt "):
             continue
         op = name[4:]
-        peer_name = "torch " + op.replace(" (step, cached K/V)", " (with K/V)").replace(" (cached K/V)", "")
-        peer = t.get(peer_name)
+        # The peer doing the same work; a cached-K/V step is also set against LibTorch's block as
+        # torch.nn.MultiheadAttention runs it (the condition tokens' K/V recomputed every call).
+        peers = [("", "torch " + op.replace(" (cached K/V)", "") if "(step," not in op else "torch " + op)]
+        if "(step, cached K/V)" in op:
+            peers.append((" against LibTorch recomputing K/V", "torch " + op.replace(" (step, cached K/V)", " (with K/V)")))
         flops = nn_flops(op)
-        cells = [op, fmt_time(ns), fmt_time(peer[0]) if peer else "-", f"{peer[0] / ns:.1f}" if peer else "-",
-                 f"{flops / ns:.1f}" if flops else "-", f"{flops / ns / peak_gflops:.0%}" if flops else "-"]
-        rows.append("| " + " | ".join(cells) + " |")
+        for label, peer_name in peers:
+            peer = t.get(peer_name)
+            cells = [op + label, fmt_time(ns), fmt_time(peer[0]) if peer else "-", f"{peer[0] / ns:.1f}" if peer else "-",
+                     f"{flops / ns:.1f}" if flops else "-", f"{flops / ns / peak_gflops:.0%}" if flops else "-"]
+            rows.append("| " + " | ".join(cells) + " |")
     return rows
 
 

@@ -1,13 +1,17 @@
-// vdt/nn/gemm.hpp - the matrix products of the nn blocks, on Eigen's GEMM kernels, without heap.
+// vdt/nn/gemm.hpp - the matrix products of the nn blocks, without heap.
 //
-// Eigen's general product packs its operands into buffers that it allocates itself (on the stack
-// up to EIGEN_STACK_ALLOCATION_LIMIT, on the heap above). vdt calls the same kernels (Eigen 3.4's
-// internal::general_matrix_matrix_product, the code behind `c.noalias() += a * b`) with a blocking
-// whose packing buffers come from the caller's Workspace, so a product never allocates.
 //   C[m x n] (+)= A[m x k] * B^T   with B [n x k] row-major: torch's Linear weight layout
 //   C[m x n] (+)= A[m x k] * B     with B [k x n] row-major
 // Every matrix is row-major with a leading dimension (row stride), so head slices of q/k/v
-// (columns h*hd .. h*hd+hd of a row-major [tokens x d] matrix) are used in place.
+// (columns h*hd .. h*hd+hd of a row-major [tokens x d] matrix) are used in place. Three kernels:
+//   - linear_nt: a Linear's weights packed once (PackedWeights, W^T in panels) through a
+//     broadcast register-tile kernel (gemm_small_nn): no per-call packing, no horizontal sums;
+//     at d = 128-256 it is faster than Eigen's GEMM at every row count (BENCHMARKS.md).
+//   - gemm_small_nn / gemm_small_nt: few-row products straight from the operands (attention's
+//     scores and values, unpacked weights).
+//   - gemm: Eigen 3.4's blocked kernels (internal::general_matrix_matrix_product, the code behind
+//     `c.noalias() += a * b`), which allocate their packing buffers themselves; vdt gives them a
+//     blocking whose buffers come from the caller's Workspace, so no product allocates.
 #pragma once
 
 #include <cstddef>
