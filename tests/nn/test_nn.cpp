@@ -468,6 +468,11 @@ TEST_CASE("bad input gets a Status naming what and where") {
   CHECK(att->forward(x, Tokens, y, ws, padded).code() == vdt::Errc::invalid_argument);
   padded.key_padding_mask = vdt::Span<const bool>(pad, Tokens - 1);
   CHECK(std::string(att->forward(x, Tokens, y, ws, padded).message()) == "key_padding_mask has 7 entries, expected 8");
+  // Attention to no keys at all.
+  nn::KvCache<float> empty;
+  st = att->forward_cached(x, Tokens, empty, y, ws);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) == "attention: the KvCache holds no keys");
   // NaN where the caller asks for checking.
   x[5 * D + 17] = NAN;
   st = vdt::check_finite<float>(x, "x", D);

@@ -135,6 +135,7 @@ struct MultiheadAttention {
     VDT_TRY(check_extents(x.size(), rows, D, "attention input"));
     VDT_TRY(check_extents(y.size(), rows, D, "attention output"));
     const std::size_t keys = cache.keys;
+    if (keys == 0) return Status(Errc::invalid_argument, "attention: the KvCache holds no keys");
     VDT_TRY(check_masks(masks, rows, keys));
     if (rows == 0) return {};
     ScopedMark<S> scope(ws);
