@@ -91,7 +91,8 @@ void check(const char* name, const std::vector<S>& got, const Case& c, double to
   const std::string case_name = name;
   CAPTURE(case_name);
   CHECK(err <= tol);
-  const std::string line = std::string(name) + (sizeof(S) == 4 ? " f32: " : " f64: ") + std::to_string(err);
+  char line[96];
+  std::snprintf(line, sizeof line, "%s %s: %.3g", name, sizeof(S) == 4 ? "f32" : "f64", err);
   MESSAGE(line);
 }
 
@@ -756,7 +757,8 @@ TEST_CASE("the other double blocks match the plain loop too") {
       V want(x.size());
       for (std::size_t i = 0; i < x.size(); ++i) want[i] = formula(act, x[i]);
       nn::activate(act, vdt::Span<double>(x));
-      CAPTURE(std::string(name));
+      const std::string act_name = name;  // a structured binding cannot be captured in C++17
+      CAPTURE(act_name);
       CHECK(rel(x, want) <= tol);
     }
   }
