@@ -19,6 +19,7 @@
 
 #include <Eigen/Core>
 
+#include "vdt/config.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/workspace.hpp"
@@ -152,13 +153,13 @@ Eigen::Index gemm_small_nt_tiles(Eigen::Index rows, Eigen::Index n, const S* x, 
 // of columns: panel b holds W[b*NR + t][p] at [p*NR + t]. A product then streams each panel once,
 // multiplies it by broadcast inputs, and needs no horizontal sums: about twice the throughput of
 // dot products against W's rows, and above Eigen's GEMM, which packs the weights on every call
-// (BENCHMARKS.md). The copy costs the weight's memory again. Columns past the last full panel
-// are computed from W itself.
+// (BENCHMARKS.md). The copy costs the weight's memory again (VDT_NN_PACKED_WEIGHTS=0 drops it).
+// Columns past the last full panel are computed from W itself.
 template <class S, int K, int N>
 class PackedWeights {
  public:
   static constexpr int panel_width = 2 * Eigen::internal::packet_traits<S>::size;
-  static constexpr int panels = N / panel_width;
+  static constexpr int panels = VDT_NN_PACKED_WEIGHTS ? N / panel_width : 0;  // config.hpp
   static constexpr int packed_columns = panels * panel_width;
 
   // Builds the panels from W [N x K]. Modules call it when their weights are visited (loaded);
