@@ -38,8 +38,8 @@ static_assert(VDT_CPLUSPLUS >= 201703L, "vdt needs C++17 or newer");
 
 // nn's Linear layers keep a packed copy of their weights for the few-row kernel
 // (nn::PackedWeights), which costs the weights' memory a second time. 0 drops the copy: products
-// then run on torch's layout directly (a d = 128 cross-attention DiT step took 57 µs instead of
-// 43 µs on the benchmark machine). Every translation unit of a program must see the same value.
+// then run on torch's layout directly (a d = 128 cross-attention DiT step took 57 us instead of
+// 43 us on the benchmark machine). Every translation unit of a program must see the same value.
 #ifndef VDT_NN_PACKED_WEIGHTS
 #define VDT_NN_PACKED_WEIGHTS 1
 #endif
