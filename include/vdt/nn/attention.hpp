@@ -74,11 +74,12 @@ struct MultiheadAttention {
   }
 
   static constexpr std::size_t kv_cache_size(std::size_t keys) noexcept { return keys * 2 * static_cast<std::size_t>(D); }
+  // The cache and the keys before their transpose (forward with a context), then q, the scores,
+  // the heads' outputs and the softmax sums (forward_cached), and a GEMM's packing.
   static constexpr std::size_t workspace_size(std::size_t queries, std::size_t keys) noexcept {
-    return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(keys * static_cast<std::size_t>(D)) +
-           aligned_count<S>(queries * 3 * static_cast<std::size_t>(D)) +
-           aligned_count<S>(queries * static_cast<std::size_t>(scores_stride(keys))) +
-           aligned_count<S>(queries * static_cast<std::size_t>(D)) + aligned_count<S>(queries) +
+    const auto d = static_cast<std::size_t>(D);
+    return aligned_count<S>(kv_cache_size(keys)) + aligned_count<S>(keys * d) + 2 * aligned_count<S>(queries * d) +
+           aligned_count<S>(queries * static_cast<std::size_t>(scores_stride(keys))) + aligned_count<S>(queries) +
            gemm_workspace_size<S>();
   }
 
