@@ -1,17 +1,64 @@
-// vdt/core/checks.hpp - the argument checks every module shares: sizes, extents and finiteness,
-// each returning a Status that names the argument and the position.
+// vdt/core/checks.hpp - the argument checks every module shares: size arithmetic that cannot
+// wrap, sizes, extents and finiteness, each returning a Status that names the argument and the
+// position.
 #pragma once
 
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <type_traits>
 
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 
 namespace vdt {
+
+// --- Size arithmetic ---------------------------------------------------------------------------
+// Every product or sum of sizes, shapes, offsets and strides in vdt goes through these two. They
+// return false on overflow and leave `out` untouched, so a wrapped value can never be used.
+template <class U>
+constexpr bool checked_mul(U a, U b, U& out) noexcept {
+  static_assert(std::is_unsigned_v<U>, "checked_mul: sizes are unsigned");
+  if (a != 0 && b > std::numeric_limits<U>::max() / a) return false;
+  out = static_cast<U>(a * b);
+  return true;
+}
+
+template <class U>
+constexpr bool checked_add(U a, U b, U& out) noexcept {
+  static_assert(std::is_unsigned_v<U>, "checked_add: sizes are unsigned");
+  if (b > std::numeric_limits<U>::max() - a) return false;
+  out = static_cast<U>(a + b);
+  return true;
+}
+
+// The largest element count vdt accepts for any tensor, view or buffer: the byte size of any
+// dtype (at most 16 bytes an element) still fits Eigen's signed Index.
+inline constexpr std::uint64_t max_elements = static_cast<std::uint64_t>(PTRDIFF_MAX) / 16;
+
+// The element count of a shape, checked. A zero extent makes the count 0 but does not excuse the
+// others: the product of the non-zero extents must also be at most max_elements, so that no
+// single extent (a row count of 2^61 over zero columns) can drive a loop or a size computation
+// past what a real tensor could hold. Fails with capacity_exceeded naming `what`.
+inline Status checked_numel(const std::uint64_t* shape, std::size_t rank, std::uint64_t& numel,
+                            const char* what) noexcept {
+  std::uint64_t nonzero = 1;
+  bool any_zero = false;
+  for (std::size_t d = 0; d < rank; ++d) {
+    if (shape[d] == 0) {
+      any_zero = true;
+      continue;
+    }
+    if (!checked_mul(nonzero, shape[d], nonzero) || nonzero > max_elements) {
+      return Status(Errc::capacity_exceeded, what, ": extent ", shape[d], " at dimension ", d,
+                    " takes the element count past the limit of ", max_elements);
+    }
+  }
+  numel = any_zero ? 0 : nonzero;
+  return {};
+}
 
 // shape_mismatch unless got == want: "model_output has 10 elements, sample has 12".
 inline Status check_size(std::size_t got, std::size_t want, const char* what, const char* reference) noexcept {
@@ -22,7 +69,8 @@ inline Status check_size(std::size_t got, std::size_t want, const char* what, co
 // shape_mismatch unless a [rows x cols] view has rows * cols elements:
 // "attention input has 1023 elements, expected 8 x 128".
 inline Status check_extents(std::size_t size, std::size_t rows, std::size_t cols, const char* what) noexcept {
-  if (size == rows * cols) return {};
+  std::size_t want = 0;
+  if (checked_mul(rows, cols, want) && size == want && rows <= max_elements && cols <= max_elements) return {};
   return Status(Errc::shape_mismatch, what, " has ", size, " elements, expected ", rows, " x ", cols);
 }
 
