@@ -13,8 +13,17 @@
 // schema only; it is bounded (no recursion, one pass) and writes only into the caller's table.
 // Alignment is never assumed: tensors are views at whatever address the file puts them.
 //
+// Opening takes O(n log n) for n tensors and allocates nothing: the caller's table is sorted in
+// place by name (std::sort, which does not allocate) to find duplicates, then by data offset.
+// The tensor count is limited by the caller's table only (`capacity`); the 100,000,000-byte
+// header bounds it anyway, below two million (the shortest entry takes 51 bytes).
+// __metadata__ holds at most kSafetensorsMaxMetadata (256) keys. Every size and offset sum or
+// product goes through checked_mul/checked_add/checked_numel (core/checks.hpp): a shape whose
+// non-zero extents multiply past max_elements is refused even when another extent is zero.
+//
 // write_safetensors() writes what the reference writer writes: tensors ordered by descending
-// dtype alignment then name, compact JSON, the header padded with spaces to a multiple of 8.
+// dtype alignment then name, compact JSON, the header padded with spaces to a multiple of 8. It
+// sorts the caller's table into that order in place (O(n log n), no allocation).
 #pragma once
 
 #include <algorithm>
@@ -22,8 +31,10 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <functional>
 #include <string_view>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/detail/format.hpp"
@@ -33,6 +44,7 @@
 namespace vdt::io {
 
 inline constexpr std::uint64_t kSafetensorsMaxHeader = 100000000;  // reference MAX_HEADER_SIZE
+inline constexpr std::size_t kSafetensorsMaxMetadata = 256;        // __metadata__ keys, read or written
 
 struct SafetensorsFile {
   Archive archive;             // the tensors, sorted by data offset
@@ -66,7 +78,7 @@ inline std::size_t utf8_invalid_at(const unsigned char* s, std::size_t size) noe
     } else {
       return i;
     }
-    if (i + len > size) return i;
+    if (len > size - i) return i;
     for (std::size_t k = 1; k < len; ++k) {
       if ((s[i + k] & 0xC0) != 0x80) return i;
       cp = (cp << 6) | (s[i + k] & 0x3FU);
@@ -134,25 +146,73 @@ class HeaderParser : public vdt::detail::TextCursor {
   }
 };
 
-// Equality of two stored JSON string contents after decoding.
-inline bool json_strings_equal(std::string_view a, bool a_esc, std::string_view b, bool b_esc) noexcept {
-  if (!a_esc && !b_esc) return a == b;
-  std::size_t i = 0, j = 0, ni = 0, nj = 0, pi = 0, pj = 0;
-  unsigned char ba[4], bb[4];
-  while (true) {
-    if (pi == ni) {
-      if (i >= a.size()) break;
-      ni = a_esc ? json_next_bytes(a, i, ba) : (ba[0] = static_cast<unsigned char>(a[i++]), 1);
-      pi = 0;
-    }
-    if (pj == nj) {
-      if (j >= b.size()) return false;
-      nj = b_esc ? json_next_bytes(b, j, bb) : (bb[0] = static_cast<unsigned char>(b[j++]), 1);
-      pj = 0;
-    }
-    if (ba[pi++] != bb[pj++]) return false;
+// Three-way comparison of two stored JSON string contents after decoding, bytewise as unsigned
+// char (UTF-8 byte order is code point order). Names reaching it have valid escapes.
+inline int json_strings_compare(std::string_view a, bool a_esc, std::string_view b, bool b_esc) noexcept {
+  if (!a_esc && !b_esc) {
+    const int c = a.compare(b);
+    return c < 0 ? -1 : c > 0 ? 1 : 0;
   }
-  return pj == nj && j >= b.size();
+  class Decoded {
+   public:
+    Decoded(std::string_view s, bool esc) noexcept : s_(s), esc_(esc) {}
+    bool next(unsigned char& c) noexcept {
+      if (p_ == n_) {
+        if (i_ >= s_.size()) return false;
+        n_ = esc_ ? json_next_bytes(s_, i_, buf_) : (buf_[0] = static_cast<unsigned char>(s_[i_++]), std::size_t{1});
+        p_ = 0;
+        if (n_ == 0) return false;
+      }
+      c = buf_[p_++];
+      return true;
+    }
+
+   private:
+    std::string_view s_;
+    bool esc_;
+    std::size_t i_ = 0, n_ = 0, p_ = 0;
+    unsigned char buf_[4] = {};
+  };
+  Decoded da(a, a_esc), db(b, b_esc);
+  while (true) {
+    unsigned char ca = 0, cb = 0;
+    const bool more_a = da.next(ca), more_b = db.next(cb);
+    if (!more_a || !more_b) return more_a ? 1 : more_b ? -1 : 0;
+    if (ca != cb) return ca < cb ? -1 : 1;
+  }
+}
+
+inline bool json_strings_equal(std::string_view a, bool a_esc, std::string_view b, bool b_esc) noexcept {
+  return json_strings_compare(a, a_esc, b, b_esc) == 0;
+}
+
+// In items[0..n) sorted by decoded name, the entry that repeats an earlier name first in the text
+// (the second occurrence with the lowest address), or nullptr when all names differ. O(n).
+// name_of(item) returns the item's stored string_view, escaped(item) its escape flag.
+template <class T, class NameOf, class Escaped>
+const T* first_repeat(const T* items, std::size_t n, NameOf name_of, Escaped escaped) noexcept {
+  const T* best = nullptr;
+  const std::less<const char*> before;
+  for (std::size_t r = 0; r < n;) {
+    std::size_t e = r + 1;
+    while (e < n && json_strings_equal(name_of(items[r]), escaped(items[r]), name_of(items[e]), escaped(items[e]))) ++e;
+    // In a run of equal names, the two lowest addresses: the first occurrence and its first repeat.
+    std::size_t lo = r, second = e;
+    for (std::size_t k = r + 1; k < e; ++k) {
+      const char* at = name_of(items[k]).data();
+      if (before(at, name_of(items[lo]).data())) {
+        second = lo;
+        lo = k;
+      } else if (second == e || before(at, name_of(items[second]).data())) {
+        second = k;
+      }
+    }
+    if (second != e && (best == nullptr || before(name_of(items[second]).data(), name_of(*best).data()))) {
+      best = &items[second];
+    }
+    r = e;
+  }
+  return best;
 }
 
 inline bool json_key_is(std::string_view raw, bool escaped, std::string_view key) noexcept {
@@ -242,14 +302,18 @@ inline Status parse_tensor_entry(HeaderParser& p, TensorInfo& t) noexcept {
   return Status{};
 }
 
+struct MetadataKey {
+  std::string_view raw;
+  bool escaped = false;
+};
+
 // {"key": "value", ...} for __metadata__, checking that keys are unique and values strings.
+// The keys are sorted in a fixed local array, so the duplicate check is O(k log k).
 inline Status parse_metadata(HeaderParser& p, std::string_view text, std::string_view& out) noexcept {
   p.skip_ws();
   const std::size_t start = p.pos();
   VDT_TRY(p.expect('{', "to open __metadata__"));
-  constexpr std::size_t kMaxKeys = 256;  // bounds the duplicate-key check
-  std::string_view keys[kMaxKeys];
-  bool keys_esc[kMaxKeys] = {};
+  MetadataKey keys[kSafetensorsMaxMetadata];
   std::size_t n = 0;
   if (!p.eat('}')) {
     do {
@@ -260,21 +324,44 @@ inline Status parse_metadata(HeaderParser& p, std::string_view text, std::string
       p.skip_ws();
       if (!p.peek('"')) return p.error("__metadata__ value of '", key, "' is not a string");
       VDT_TRY(p.string(value, value_esc, "a __metadata__ value"));
-      for (std::size_t k = 0; k < n; ++k) {
-        if (json_strings_equal(keys[k], keys_esc[k], key, key_esc)) {
-          return p.error("duplicate __metadata__ key '", key, "'");
-        }
-      }
-      if (n == kMaxKeys) {
-        return Status(Errc::capacity_exceeded, "safetensors: __metadata__ has more than ", kMaxKeys,
+      if (n == kSafetensorsMaxMetadata) {
+        return Status(Errc::capacity_exceeded, "safetensors: __metadata__ has more than ", kSafetensorsMaxMetadata,
                       " keys");
       }
-      keys[n] = key;
-      keys_esc[n++] = key_esc;
+      keys[n].raw = key;
+      keys[n++].escaped = key_esc;
     } while (p.eat(','));
     VDT_TRY(p.expect('}', "to close __metadata__"));
   }
+  std::sort(keys, keys + n, [](const MetadataKey& a, const MetadataKey& b) {
+    return json_strings_compare(a.raw, a.escaped, b.raw, b.escaped) < 0;
+  });
+  const MetadataKey* dup = first_repeat(
+      keys, n, [](const MetadataKey& k) { return k.raw; }, [](const MetadataKey& k) { return k.escaped; });
+  if (dup != nullptr) {
+    return Status(Errc::parse_error, "safetensors header: duplicate __metadata__ key '", dup->raw, "' at byte ",
+                  static_cast<std::size_t>(dup->raw.data() - text.data()) - 1);
+  }
   out = text.substr(start, p.pos() - start);
+  return Status{};
+}
+
+// The byte size of tensor t (shape x dtype size), every product checked: 64-bit overflow first
+// (as the reference reports it), then vdt's element limit, which a zero extent does not lift.
+inline Status tensor_nbytes(const TensorInfo& t, const char* context, std::uint64_t& nbytes) noexcept {
+  std::uint64_t elems = 1;
+  for (std::size_t d = 0; d < t.rank; ++d) {
+    if (!checked_mul(elems, t.shape[d], elems)) {
+      return Status(Errc::out_of_range, context, ": the shape of tensor '", t.name, "' overflows 64 bits");
+    }
+  }
+  if (!checked_mul(elems, std::uint64_t{dtype_size(t.dtype)}, nbytes)) {
+    return Status(Errc::out_of_range, context, ": the byte size of tensor '", t.name, "' overflows 64 bits");
+  }
+  std::uint64_t numel = 0;
+  if (Status st = checked_numel(t.shape, t.rank, numel, "shape"); !st.is_ok()) {
+    return Status(st.code(), context, ": tensor '", t.name, "' ", st.message());
+  }
   return Status{};
 }
 
@@ -334,11 +421,6 @@ inline Expected<SafetensorsFile> parse_safetensors(const void* bytes, std::size_
       t.name = name;
       t.name_escaped = escaped;
       VDT_TRY(detail::parse_tensor_entry(p, t));
-      for (std::size_t k = 0; k < count; ++k) {
-        if (detail::json_strings_equal(table[k].name, table[k].name_escaped, name, escaped)) {
-          return p.error("duplicate tensor name '", name, "'");
-        }
-      }
       ++count;
     } while (p.eat(','));
     VDT_TRY(p.expect('}', "to close the header"));
@@ -346,10 +428,24 @@ inline Expected<SafetensorsFile> parse_safetensors(const void* bytes, std::size_
   p.skip_ws();
   if (!p.at_end()) return p.error("unexpected text after the header object");
 
-  // Validation, in the reference's order: by (begin, end), each tensor starts where the last
-  // ended, and its byte size is exactly shape x dtype size.
+  // Unique names: sorted by decoded name, a duplicate sits next to its twin (O(n log n), in place).
   std::sort(table, table + count, [](const TensorInfo& a, const TensorInfo& b) {
-    return a.offset != b.offset ? a.offset < b.offset : a.nbytes < b.nbytes;
+    return detail::json_strings_compare(a.name, a.name_escaped, b.name, b.name_escaped) < 0;
+  });
+  const TensorInfo* dup = detail::first_repeat(
+      table, count, [](const TensorInfo& t) { return t.name; }, [](const TensorInfo& t) { return t.name_escaped; });
+  if (dup != nullptr) {
+    return Status(Errc::parse_error, "safetensors header: duplicate tensor name '", dup->name, "' at byte ",
+                  static_cast<std::size_t>(dup->name.data() - text) - 1);
+  }
+
+  // Validation, in the reference's order: by (begin, end), each tensor starts where the last
+  // ended, and its byte size is exactly shape x dtype size. Names break ties, so that which of
+  // two overlapping tensors is reported does not depend on the sort.
+  std::sort(table, table + count, [](const TensorInfo& a, const TensorInfo& b) {
+    if (a.offset != b.offset) return a.offset < b.offset;
+    if (a.nbytes != b.nbytes) return a.nbytes < b.nbytes;
+    return detail::json_strings_compare(a.name, a.name_escaped, b.name, b.name_escaped) < 0;
   });
   const unsigned char* data = u + 8 + hsize;
   const std::uint64_t data_size = size - 8 - n;
@@ -366,21 +462,11 @@ inline Expected<SafetensorsFile> parse_safetensors(const void* bytes, std::size_
                     b > running ? ", leaving a gap after " : ", overlapping the data before ",
                     running);
     }
-    std::uint64_t elems = 1;
-    for (std::size_t d = 0; d < t.rank; ++d) {
-      if (t.shape[d] != 0 && elems > UINT64_MAX / t.shape[d]) {
-        return Status(Errc::out_of_range, "safetensors: the shape of tensor '", t.name,
-                      "' overflows 64 bits");
-      }
-      elems *= t.shape[d];
-    }
-    if (elems > UINT64_MAX / dtype_size(t.dtype)) {
-      return Status(Errc::out_of_range, "safetensors: the byte size of tensor '", t.name,
-                    "' overflows 64 bits");
-    }
-    if (e - b != elems * dtype_size(t.dtype)) {
+    std::uint64_t need = 0;
+    VDT_TRY(detail::tensor_nbytes(t, "safetensors", need));
+    if (e - b != need) {
       return Status(Errc::shape_mismatch, "safetensors: tensor '", t.name, "' holds ", e - b,
-                    " bytes but its shape and dtype need ", elems * dtype_size(t.dtype));
+                    " bytes but its shape and dtype need ", need);
     }
     running = e;
     if (e > data_size) continue;  // reported below as a truncated buffer
@@ -416,7 +502,7 @@ inline bool SafetensorsFile::metadata_value(std::string_view key, char* out,
       for (std::size_t i = 0; i < v.size();) {
         const std::size_t m = v_esc ? detail::json_next_bytes(v, i, buf)
                                     : (buf[0] = static_cast<unsigned char>(v[i++]), 1);
-        if (w + m + 1 > capacity) return false;
+        if (m + 1 > capacity - w) return false;  // w <= capacity always
         for (std::size_t j = 0; j < m; ++j) out[w++] = static_cast<char>(buf[j]);
       }
       if (capacity == 0) return false;
@@ -492,68 +578,71 @@ inline bool write_before(const TensorInfo& a, const TensorInfo& b) noexcept {
   return a.name < b.name;
 }
 
-// Emits the header JSON (unpadded) through put, tensors in reference order. O(n^2) selection
-// keeps it allocation-free; planner checkpoints hold a few hundred tensors.
+// The metadata in ascending key order, as indices into the caller's (const) array: at most
+// kSafetensorsMaxMetadata of them, so the order lives on the stack.
+struct MetadataOrder {
+  std::uint16_t index[kSafetensorsMaxMetadata] = {};
+  std::size_t count = 0;
+
+  MetadataOrder(const MetadataEntry* meta, std::size_t n) noexcept {
+    count = n < kSafetensorsMaxMetadata ? n : kSafetensorsMaxMetadata;
+    for (std::size_t i = 0; i < count; ++i) index[i] = static_cast<std::uint16_t>(i);
+    std::sort(index, index + count, [meta](std::uint16_t a, std::uint16_t b) { return meta[a].key < meta[b].key; });
+  }
+};
+
+// Puts the table in the reference order, in place.
+inline void sort_for_writing(TensorInfo* t, std::size_t n) noexcept {
+  if (n > 1) std::sort(t, t + n, write_before);
+}
+
+// Emits the header JSON (unpadded) through put; t is in the reference order already.
 template <class Put>
 void put_header(Put& put, const TensorInfo* t, std::size_t n, const MetadataEntry* meta,
-                std::size_t nmeta) noexcept {
+                const MetadataOrder& order) noexcept {
   put_text(put, "{");
   bool first = true;
-  if (nmeta > 0) {
+  if (order.count > 0) {
     put_text(put, "\"__metadata__\":{");
-    const MetadataEntry* prev = nullptr;
-    for (std::size_t k = 0; k < nmeta; ++k) {
-      const MetadataEntry* next = nullptr;
-      for (std::size_t i = 0; i < nmeta; ++i) {
-        if ((prev == nullptr || meta[i].key > prev->key) && (next == nullptr || meta[i].key < next->key)) {
-          next = &meta[i];
-        }
-      }
+    for (std::size_t k = 0; k < order.count; ++k) {
+      const MetadataEntry& m = meta[order.index[k]];
       if (k > 0) put_text(put, ",");
       put_text(put, "\"");
-      put_json_string(put, next->key);
+      put_json_string(put, m.key);
       put_text(put, "\":\"");
-      put_json_string(put, next->value);
+      put_json_string(put, m.value);
       put_text(put, "\"");
-      prev = next;
     }
     put_text(put, "}");
     first = false;
   }
-  const TensorInfo* prev = nullptr;
   std::uint64_t offset = 0;
   for (std::size_t k = 0; k < n; ++k) {
-    const TensorInfo* next = nullptr;
-    for (std::size_t i = 0; i < n; ++i) {
-      if ((prev == nullptr || write_before(*prev, t[i])) &&
-          (next == nullptr || write_before(t[i], *next))) {
-        next = &t[i];
-      }
-    }
     if (!first) put_text(put, ",");
     first = false;
     put_text(put, "\"");
-    put_json_string(put, next->name);
+    put_json_string(put, t[k].name);
     put_text(put, "\":{\"dtype\":\"");
-    put_text(put, dtype_name(next->dtype));
+    put_text(put, dtype_name(t[k].dtype));
     put_text(put, "\",\"shape\":[");
-    for (std::size_t d = 0; d < next->rank; ++d) {
+    for (std::size_t d = 0; d < t[k].rank; ++d) {
       if (d > 0) put_text(put, ",");
-      vdt::detail::put_decimal(put, next->shape[d]);
+      vdt::detail::put_decimal(put, t[k].shape[d]);
     }
     put_text(put, "],\"data_offsets\":[");
     vdt::detail::put_decimal(put, offset);
     put_text(put, ",");
-    offset += next->nbytes;
+    if (!checked_add(offset, t[k].nbytes, offset)) offset = UINT64_MAX;  // refused by check_writable
     vdt::detail::put_decimal(put, offset);
     put_text(put, "]}");
-    prev = next;
   }
   put_text(put, "}");
 }
 
-inline Status check_writable(const TensorInfo* t, std::size_t n, const MetadataEntry* meta,
-                             std::size_t nmeta) noexcept {
+// Checks what the writer needs and sorts the table into the reference order. Duplicates are
+// found as neighbours after sorting by name (O(n log n), in place, no allocation).
+inline Status check_writable(TensorInfo* t, std::size_t n, const MetadataEntry* meta, std::size_t nmeta) noexcept {
+  std::uint64_t total = 0;
   for (std::size_t i = 0; i < n; ++i) {
     if (t[i].name_escaped) {
       return Status(Errc::invalid_argument, "safetensors writer: tensor '", t[i].name,
@@ -563,57 +652,101 @@ inline Status check_writable(const TensorInfo* t, std::size_t n, const MetadataE
       return Status(Errc::invalid_argument, "safetensors writer: tensor '", t[i].name,
                     "' must be little-endian and in C order");
     }
-    if (t[i].rank > kMaxRank || t[i].nbytes != t[i].numel() * dtype_size(t[i].dtype)) {
-      return Status(Errc::shape_mismatch, "safetensors writer: tensor '", t[i].name, "' has ",
-                    t[i].nbytes, " bytes, its shape and dtype need ",
-                    t[i].numel() * dtype_size(t[i].dtype));
+    if (t[i].rank > kMaxRank) {
+      return Status(Errc::invalid_argument, "safetensors writer: tensor '", t[i].name, "' has rank ", t[i].rank,
+                    ", more than ", kMaxRank);
+    }
+    std::uint64_t need = 0;
+    VDT_TRY(tensor_nbytes(t[i], "safetensors writer", need));
+    if (t[i].nbytes != need) {
+      return Status(Errc::shape_mismatch, "safetensors writer: tensor '", t[i].name, "' has ", t[i].nbytes,
+                    " bytes, its shape and dtype need ", need);
+    }
+    if (static_cast<std::uint64_t>(static_cast<std::size_t>(need)) != need || !checked_add(total, need, total)) {
+      return Status(Errc::capacity_exceeded, "safetensors writer: the tensors up to '", t[i].name,
+                    "' hold more bytes than this machine can address");
     }
     if (t[i].name == "__metadata__") {
       return Status(Errc::invalid_argument, "safetensors writer: '__metadata__' is not a tensor name");
     }
-    for (std::size_t j = 0; j < i; ++j) {
-      if (t[j].name == t[i].name) {
-        return Status(Errc::invalid_argument, "safetensors writer: duplicate tensor name '",
-                      t[i].name, "'");
+  }
+  if (n > 1) {
+    std::sort(t, t + n, [](const TensorInfo& a, const TensorInfo& b) { return a.name < b.name; });
+    for (std::size_t i = 1; i < n; ++i) {
+      if (t[i - 1].name == t[i].name) {
+        return Status(Errc::invalid_argument, "safetensors writer: duplicate tensor name '", t[i].name, "'");
       }
     }
   }
-  for (std::size_t i = 0; i < nmeta; ++i) {
-    for (std::size_t j = 0; j < i; ++j) {
-      if (meta[j].key == meta[i].key) {
-        return Status(Errc::invalid_argument, "safetensors writer: duplicate metadata key '",
-                      meta[i].key, "'");
-      }
+  sort_for_writing(t, n);
+  if (nmeta > kSafetensorsMaxMetadata) {
+    return Status(Errc::capacity_exceeded, "safetensors writer: ", nmeta, " metadata entries, more than the ",
+                  kSafetensorsMaxMetadata, " a safetensors reader accepts");
+  }
+  const MetadataOrder order(meta, nmeta);
+  for (std::size_t k = 1; k < order.count; ++k) {
+    if (meta[order.index[k - 1]].key == meta[order.index[k]].key) {
+      return Status(Errc::invalid_argument, "safetensors writer: duplicate metadata key '",
+                    meta[order.index[k]].key, "'");
     }
   }
   return Status{};
 }
 
+// The byte count of the header put_header() writes, before padding.
+inline std::uint64_t header_size(const TensorInfo* t, std::size_t n, const MetadataEntry* meta,
+                                 const MetadataOrder& order) noexcept {
+  std::uint64_t header = 0;
+  auto count = [&](const void*, std::size_t len) {
+    if (!checked_add(header, std::uint64_t{len}, header)) header = UINT64_MAX;
+  };
+  put_header(count, t, n, meta, order);
+  return header;
+}
+
+// header rounded up to a multiple of 8 (the reference pads with spaces); false past 64 bits.
+inline bool padded_header_size(std::uint64_t header, std::uint64_t& padded) noexcept {
+  if (!checked_add(header, std::uint64_t{7}, padded)) return false;
+  padded = padded / 8 * 8;
+  return true;
+}
+
 }  // namespace detail
 
-// Bytes write_safetensors() produces for these tensors and metadata.
-inline std::uint64_t safetensors_size(const TensorInfo* tensors, std::size_t n,
-                                      const MetadataEntry* meta = nullptr,
+// Bytes write_safetensors() produces for these tensors and metadata, or UINT64_MAX when the
+// total does not fit 64 bits or there are more than kSafetensorsMaxMetadata entries. Like the
+// writer, it sorts `tensors` into the file's order in place (the header's offsets depend on it).
+inline std::uint64_t safetensors_size(TensorInfo* tensors, std::size_t n, const MetadataEntry* meta = nullptr,
                                       std::size_t nmeta = 0) noexcept {
-  std::uint64_t header = 0;
-  auto count = [&](const void*, std::size_t len) { header += len; };
-  detail::put_header(count, tensors, n, meta, nmeta);
-  std::uint64_t total = 8 + (header + 7) / 8 * 8;
-  for (std::size_t i = 0; i < n; ++i) total += tensors[i].nbytes;
+  if (nmeta > kSafetensorsMaxMetadata) return UINT64_MAX;
+  detail::sort_for_writing(tensors, n);
+  const detail::MetadataOrder order(meta, nmeta);
+  std::uint64_t total = 0;
+  if (!detail::padded_header_size(detail::header_size(tensors, n, meta, order), total) ||
+      !checked_add(total, std::uint64_t{8}, total)) {
+    return UINT64_MAX;
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!checked_add(total, tensors[i].nbytes, total)) return UINT64_MAX;
+  }
   return total;
 }
 
 // Writes a safetensors file through sink(const void* bytes, std::size_t size) -> bool (false
 // stops with io_error). Tensors are TensorInfo views with plain (unescaped) names; for data in
-// your own arrays, fill name, dtype, rank, shape, data and nbytes.
+// your own arrays, fill name, dtype, rank, shape, data and nbytes. The table is reordered in
+// place into the file's order (descending dtype alignment, then name), also when it is refused.
 template <class Sink>
-Status write_safetensors(Sink&& sink, const TensorInfo* tensors, std::size_t n,
-                         const MetadataEntry* meta = nullptr, std::size_t nmeta = 0) noexcept {
+Status write_safetensors(Sink&& sink, TensorInfo* tensors, std::size_t n, const MetadataEntry* meta = nullptr,
+                         std::size_t nmeta = 0) noexcept {
   VDT_TRY(detail::check_writable(tensors, n, meta, nmeta));
-  std::uint64_t header = 0;
-  auto count = [&](const void*, std::size_t len) { header += len; };
-  detail::put_header(count, tensors, n, meta, nmeta);
-  const std::uint64_t padded = (header + 7) / 8 * 8;
+  const detail::MetadataOrder order(meta, nmeta);
+  std::uint64_t padded = 0;
+  const std::uint64_t header = detail::header_size(tensors, n, meta, order);
+  if (!detail::padded_header_size(header, padded) || padded > kSafetensorsMaxHeader) {
+    return Status(Errc::capacity_exceeded, "safetensors writer: the header takes ", header, " bytes, over the ",
+                  kSafetensorsMaxHeader, "-byte limit of safetensors readers");
+  }
   bool ok = true;
   auto put = [&](const void* p, std::size_t len) {
     if (ok && len > 0) ok = sink(p, len);
@@ -621,29 +754,18 @@ Status write_safetensors(Sink&& sink, const TensorInfo* tensors, std::size_t n,
   unsigned char len8[8];
   for (int i = 0; i < 8; ++i) len8[i] = static_cast<unsigned char>(padded >> (8 * i));
   put(len8, 8);
-  detail::put_header(put, tensors, n, meta, nmeta);
+  detail::put_header(put, tensors, n, meta, order);
   for (std::uint64_t i = header; i < padded; ++i) put(" ", 1);
-  // Data in the same order as the header.
-  const TensorInfo* prev = nullptr;
-  for (std::size_t k = 0; k < n; ++k) {
-    const TensorInfo* next = nullptr;
-    for (std::size_t i = 0; i < n; ++i) {
-      if ((prev == nullptr || detail::write_before(*prev, tensors[i])) &&
-          (next == nullptr || detail::write_before(tensors[i], *next))) {
-        next = &tensors[i];
-      }
-    }
-    put(next->data, static_cast<std::size_t>(next->nbytes));
-    prev = next;
-  }
+  for (std::size_t k = 0; k < n; ++k) put(tensors[k].data, static_cast<std::size_t>(tensors[k].nbytes));
   if (!ok) return Status(Errc::io_error, "safetensors writer: the sink refused the data");
   return Status{};
 }
 
 // Writes into out[0..capacity); *written receives the size.
 inline Status write_safetensors(void* out, std::size_t capacity, std::size_t* written,
-                                const TensorInfo* tensors, std::size_t n,
+                                TensorInfo* tensors, std::size_t n,
                                 const MetadataEntry* meta = nullptr, std::size_t nmeta = 0) noexcept {
+  VDT_TRY(detail::check_writable(tensors, n, meta, nmeta));
   const std::uint64_t need = safetensors_size(tensors, n, meta, nmeta);
   if (need > capacity) {
     return Status(Errc::capacity_exceeded, "safetensors writer: needs ", need,
@@ -653,6 +775,7 @@ inline Status write_safetensors(void* out, std::size_t capacity, std::size_t* wr
   auto* dst = static_cast<unsigned char*>(out);
   VDT_TRY(write_safetensors(
       [&](const void* p, std::size_t len) {
+        if (len > capacity - at) return false;
         std::memcpy(dst + at, p, len);
         at += len;
         return true;
