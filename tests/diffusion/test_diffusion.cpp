@@ -345,7 +345,7 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
   REQUIRE_MESSAGE(!ref.lines.empty(), "run through ctest: diffusion.generate_reference writes the vectors");
   const std::vector<float> trained = trained_betas();
   REQUIRE(trained.size() == 1000);
-  int tables = 0, ddim_ts = 0, dpm_ts = 0, alpha_bars = 0;
+  int tables = 0, ddim_ts = 0, dpm_ts = 0, alpha_bars = 0, ddim_ts_refused = 0, dpm_ts_refused = 0;
   const std::map<std::string, std::string> schedules = {
       {"linear", "-"},
       {"scaled_linear", "beta_schedule=scaled_linear,beta_start=0.00085,beta_end=0.012"},
@@ -388,8 +388,17 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
       c.prev_timestep_from_schedule = w[3] == "1";
       vd::Ddim<float> ddim;
       REQUIRE(ddim.configure(c).is_ok());
-      REQUIRE(ddim.set_timesteps(std::stoi(w[4])).is_ok());
+      const vdt::Status st = ddim.set_timesteps(std::stoi(w[4]));
       const auto want = numbers(w, 6, w.size());
+      // Where diffusers' table reaches past alphas_cumprod (steps_offset 1 with 1000 steps: its
+      // step() raises IndexError), vdt refuses naming steps_offset; everywhere else it is equal.
+      if (*std::max_element(want.begin(), want.end()) >= 1000) {
+        CHECK(st.code() == vdt::Errc::out_of_range);
+        CHECK(std::string(st.message()).find("steps_offset 1 puts timestep 1000 past the end") == 0);
+        ++ddim_ts_refused;
+        continue;
+      }
+      REQUIRE(st.is_ok());
       REQUIRE(ddim.timesteps().size() == want.size());
       for (std::size_t i = 0; i < want.size(); ++i) REQUIRE(ddim.timesteps()[i] == static_cast<int>(want[i]));
       ++ddim_ts;
@@ -403,9 +412,22 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
       set_enum(w[5], c.final_sigmas_type);
       vd::DpmSolverMultistep<float, 1> dpm;
       REQUIRE(dpm.configure(c).is_ok());
-      REQUIRE(dpm.set_timesteps(std::stoi(w[6])).is_ok());
+      const vdt::Status st = dpm.set_timesteps(std::stoi(w[6]));
       const std::size_t bar = index_of(w, "|");
       const auto ts = numbers(w, 8, bar), sigmas = numbers(w, bar + 1, w.size());
+      // Where diffusers' sigmas do not fall at some step (a repeated timestep, or two timesteps
+      // of one sigma), vdt refuses (dpm_solver.hpp); every other table is equal bit for bit.
+      bool repeats = false;
+      for (std::size_t i = 0; i + 1 < sigmas.size(); ++i) repeats = repeats || !(sigmas[i + 1] < sigmas[i]);
+      if (repeats) {
+        CAPTURE(st.message());
+        CHECK(st.code() == vdt::Errc::invalid_argument);
+        CHECK(std::string(st.message()).find("h = 0 does not move or divides by zero") != std::string::npos);
+        CHECK(dpm.num_inference_steps() == 0);
+        ++dpm_ts_refused;
+        continue;
+      }
+      REQUIRE(st.is_ok());
       REQUIRE(dpm.timesteps().size() == ts.size());
       for (std::size_t i = 0; i < ts.size(); ++i) REQUIRE(dpm.timesteps()[i] == static_cast<int>(ts[i]));
       REQUIRE(dpm.sigmas().size() == sigmas.size());
@@ -417,6 +439,8 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
   CHECK(alpha_bars == 6);
   CHECK(ddim_ts > 600);
   CHECK(dpm_ts > 100);
+  CHECK(ddim_ts_refused == 2);  // leading, steps_offset 1, n = 1000, with and without from_schedule
+  CHECK(dpm_ts_refused == 10);
 }
 
 TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffusion") {

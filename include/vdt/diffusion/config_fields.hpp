@@ -9,6 +9,7 @@
 #pragma once
 
 #include <charconv>
+#include <cmath>
 #include <string_view>
 #include <system_error>
 
@@ -20,18 +21,33 @@
 namespace vdt::diffusion {
 namespace detail {
 
+// from_chars reads "nan" and "inf" too: no field takes NaN, and only lambda_min_clipped takes an
+// infinity (-inf, its default: no clipping). A value past the type's range is named as such.
 inline Status read_value(std::string_view key, std::string_view text, double& out) noexcept {
-  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), out);
+  double v = 0;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
+  if (ec == std::errc::result_out_of_range && end == text.data() + text.size()) {
+    return Status(Errc::out_of_range, key, ": '", text, "' is out of the range of a double");
+  }
   if (ec != std::errc{} || end != text.data() + text.size()) {
     return Status(Errc::parse_error, key, ": '", text, "' is not a number");
   }
+  if (std::isnan(v) || (std::isinf(v) && !(key == "lambda_min_clipped" && v < 0))) {
+    return Status(Errc::not_finite, key, ": '", text, "' is not a finite number");
+  }
+  out = v;
   return {};
 }
 inline Status read_value(std::string_view key, std::string_view text, int& out) noexcept {
-  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), out);
+  int v = 0;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
+  if (ec == std::errc::result_out_of_range && end == text.data() + text.size()) {
+    return Status(Errc::out_of_range, key, ": '", text, "' is out of the range of an int");
+  }
   if (ec != std::errc{} || end != text.data() + text.size()) {
     return Status(Errc::parse_error, key, ": '", text, "' is not an integer");
   }
+  out = v;
   return {};
 }
 inline Status read_value(std::string_view key, std::string_view text, bool& out) noexcept {

@@ -83,11 +83,12 @@ class Ddim {
   Status configure(const DdimConfig& config) noexcept {
     num_inference_steps_ = 0;
     num_timesteps_ = 0;
+    VDT_TRY(detail::check_vp_config(config, MaxTrainTimesteps, config.thresholding, config.dynamic_thresholding_ratio,
+                                    config.sample_max_value, config.steps_offset));
+    VDT_TRY(detail::check_finite_field(config.clip_sample_range, "clip_sample_range"));
     if (!(config.clip_sample_range > 0)) {
       return Status(Errc::invalid_argument, "clip_sample_range must be positive, got ", config.clip_sample_range);
     }
-    VDT_TRY(detail::check_vp_config(config.thresholding, config.dynamic_thresholding_ratio, config.steps_offset,
-                                    config.num_train_timesteps));
     VDT_TRY(schedule_.configure(config));
     config_ = config;
     final_alpha_cumprod_ = config.set_alpha_to_one ? 1.0f : schedule_.alphas_cumprod[0];
@@ -108,6 +109,8 @@ class Ddim {
   Status set_timesteps(int num_inference_steps) noexcept {
     const int T = schedule_.num_train_timesteps;
     const int n = num_inference_steps;
+    num_inference_steps_ = 0;  // a failed call leaves no half-written schedule behind
+    num_timesteps_ = 0;
     VDT_TRY(detail::check_num_inference_steps(n, T));
     if (n > MaxSteps) {
       return Status(Errc::capacity_exceeded, "num_inference_steps ", n, " exceeds the capacity ", MaxSteps,
@@ -121,6 +124,7 @@ class Ddim {
         }
         break;
       case TimestepSpacing::leading:
+        VDT_TRY(detail::check_steps_offset(config_.steps_offset, (n - 1) * (T / n) + config_.steps_offset, T));
         for (int i = 0; i < n; ++i) timesteps_[at(n - 1 - i)] = i * (T / n) + config_.steps_offset;
         break;
       case TimestepSpacing::trailing: {
@@ -131,6 +135,17 @@ class Ddim {
           timesteps_[at(i)] = static_cast<int>(numpy::round(numpy::arange_at(T, -ratio, i))) - 1;
         }
         break;
+      }
+    }
+    // Steps that would divide by zero: from alphas_cumprod = 1 (1 - acp is a divisor of the
+    // variance), and epsilon prediction from alphas_cumprod = 0 (x0 = (x - ...) / sqrt(acp)).
+    for (int i = 0; i < count; ++i) {
+      const int t = timesteps_[at(i)];
+      const float a = schedule_.alphas_cumprod[at(t < 0 ? t + T : t)];
+      if (!(a < 1.0f) || (config_.prediction_type == PredictionType::epsilon && !(a > 0.0f))) {
+        return Status(Errc::invalid_argument, "timestep ", t, " has alphas_cumprod ", a,
+                      a > 0.0f ? ": the DDIM step divides by 1 - alphas_cumprod = 0"
+                               : ": epsilon prediction divides by sqrt(alphas_cumprod) = 0");
       }
     }
     num_inference_steps_ = n;
@@ -170,6 +185,9 @@ class Ddim {
     }
     if (overlaps(pred_original_sample, sample) || overlaps(pred_original_sample, model_output)) {
       return Status(Errc::invalid_argument, "pred_original_sample must not alias sample or model_output");
+    }
+    if (!(options.eta >= 0) || !std::isfinite(options.eta)) {
+      return Status(Errc::invalid_argument, "eta must be finite and >= 0, got ", options.eta);
     }
     if (options.eta > 0) {
       if (options.variance_noise.empty()) {
@@ -213,7 +231,12 @@ class Ddim {
     // 3. The variance, the direction to x_t and x_{t-1} (eq. 12 of the DDIM paper).
     const Scalar variance = (((1 - a_prev) / b_t) * (1 - a_t / a_prev));
     const Scalar std_dev = options.eta * std::sqrt(variance);
-    const Scalar dir_coef = std::sqrt(1 - a_prev - std_dev * std_dev);
+    const Scalar dir_sq = 1 - a_prev - std_dev * std_dev;
+    if (dir_sq < 0) {  // eta > 1 can ask for more variance than 1 - alphas_cumprod_prev holds
+      return Status(Errc::invalid_argument, "eta ", options.eta, " is too large at timestep ", timestep,
+                    ": 1 - alphas_cumprod_prev - std_dev^2 = ", dir_sq, " < 0");
+    }
+    const Scalar dir_coef = std::sqrt(dir_sq);
     const Scalar sqrt_a_prev = std::sqrt(a_prev);
     Scalar* dst = prev_sample.data();
     const Scalar* z = options.eta > 0 ? options.variance_noise.data() : nullptr;

@@ -10,6 +10,19 @@
 //   first order  x_t = (s_t / s_s) x - a_t (e^-h - 1) D
 //   2M midpoint  ... - 1/2 a_t (e^-h - 1) D1,   heun  ... + a_t ((e^-h - 1) / h + 1) D1
 // with D = x0 (data prediction), D1 = (m0 - m1) / r0, lambda = log a - log s, h = lambda_t - lambda_s.
+// Schedules with a step that does not move are refused by set_timesteps, where diffusers is not
+// well-defined. DPMSolverMultistepScheduler.set_timesteps (scheduling_dpmsolver_multistep.py, the
+// step_index releases this file follows) keeps repeated timesteps: linspace spacing with n = 1000
+// of 1000 training steps rounds linspace(0, 999, 1001) to timestep 500 twice; leading spacing with
+// n + 1 above the unclipped timesteps makes every timestep steps_offset; trailing spacing or
+// lambda_min_clipped can end on two timesteps of one sigma (0 and the stray -1, or timestep 0
+// then final_sigmas_type sigma_min). Each repeat is a step of h = 0: diffusers' first-order and
+// midpoint updates return the sample unchanged, heun computes (e^-h - 1) / h = 0 / 0, and the
+// next second-order step divides by r0 = 0 (NaN). Older releases (before timestep_spacing) dropped
+// repeats with np.unique, running fewer steps than asked. vdt refuses, naming the repeated
+// timestep or sigma; every schedule diffusers computes without a repeat is reproduced bit for bit.
+// A leading steps_offset that puts a timestep past the table (diffusers: an IndexError) is refused
+// naming steps_offset, that timestep and num_train_timesteps.
 // Not provided: the dpmsolver / sde variants, order 3, Karras/exponential/beta/Lu sigmas (the
 // ExponentialIntegrator has Karras and log-uniform sigmas in VE form) and variance_type.
 //
@@ -67,8 +80,12 @@ class DpmSolverMultistep {
     if (config.solver_order != 1 && config.solver_order != 2) {
       return Status(Errc::unsupported, "solver_order ", config.solver_order, " (orders 1 and 2 are provided)");
     }
-    VDT_TRY(detail::check_vp_config(config.thresholding, config.dynamic_thresholding_ratio, config.steps_offset,
-                                    config.num_train_timesteps));
+    VDT_TRY(detail::check_vp_config(config, MaxTrainTimesteps, config.thresholding, config.dynamic_thresholding_ratio,
+                                    config.sample_max_value, config.steps_offset));
+    if (std::isnan(config.lambda_min_clipped) || config.lambda_min_clipped == INFINITY) {
+      return Status(Errc::not_finite, "lambda_min_clipped is ", config.lambda_min_clipped,
+                    "; it must be finite or -inf (no clipping)");
+    }
     VDT_TRY(schedule_.configure(config));
     if (config.rescale_betas_zero_snr) {
       schedule_.alphas_cumprod[at(schedule_.num_train_timesteps - 1)] = 0x1p-24f;  // avoid an infinite sigma
@@ -89,11 +106,16 @@ class DpmSolverMultistep {
   Status set_timesteps(int num_inference_steps) noexcept {
     const int T = schedule_.num_train_timesteps;
     const int n = num_inference_steps;
+    num_steps_ = 0;  // a failed call leaves no half-written schedule behind
     VDT_TRY(detail::check_num_inference_steps(n, T));
     // lambda_min_clipped: drop the trailing timesteps whose log-SNR is below it.
     int clipped = 0;
     for (int t = 0; t < T; ++t) clipped += lambda_f32(t) < config_.lambda_min_clipped ? 1 : 0;
     const int last = T - clipped;
+    if (last < 1) {
+      return Status(Errc::invalid_argument, "lambda_min_clipped ", config_.lambda_min_clipped,
+                    " clips every timestep (the largest log-SNR is ", lambda_f32(0), ")");
+    }
     int count = n;
     switch (config_.timestep_spacing) {
       case TimestepSpacing::linspace:
@@ -102,6 +124,7 @@ class DpmSolverMultistep {
         }
         break;
       case TimestepSpacing::leading:
+        VDT_TRY(detail::check_steps_offset(config_.steps_offset, n * (last / (n + 1)) + config_.steps_offset, T));
         for (int k = 0; k < n && k < MaxSteps; ++k) timesteps_[at(k)] = (n - k) * (last / (n + 1)) + config_.steps_offset;
         break;
       case TimestepSpacing::trailing: {
@@ -119,10 +142,10 @@ class DpmSolverMultistep {
     }
     for (int k = 0; k < count; ++k) {
       const int t = timesteps_[at(k)];
-      if (t >= T) return Status(Errc::out_of_range, "timestep ", t, " (steps_offset too large) is outside [0, ", T, ")");
       sigmas_[at(k)] = ve_sigma(t < 0 ? 0 : t);  // np.interp clamps below the first grid point
     }
     sigmas_[at(count)] = config_.final_sigmas_type == FinalSigmas::zero ? 0.0f : ve_sigma(0);
+    VDT_TRY(check_steps_move(n, count));
     num_steps_ = count;
     step_index_ = -1;
     begin_index_ = -1;
@@ -239,6 +262,30 @@ class DpmSolverMultistep {
  private:
   static constexpr std::size_t at(int i) noexcept { return static_cast<std::size_t>(i); }
   Scalar* history(int slot) noexcept { return history_.data() + static_cast<std::size_t>(slot) * MaxSampleSize; }
+
+  // Every step must lower the sigma. A repeated timestep or sigma is a step of size h = 0, where
+  // diffusers' update does not move (order 1, midpoint), computes (e^-h - 1) / h = 0 / 0 (heun),
+  // and makes the next second-order step divide by r0 = 0: refused rather than imitated.
+  Status check_steps_move(int n, int count) const noexcept {
+    for (int k = 0; k < count; ++k) {
+      const int t = timesteps_[at(k)];
+      if (k + 1 < count && timesteps_[at(k + 1)] == t) {
+        return Status(Errc::invalid_argument, "num_inference_steps ", n, " with ", to_string(config_.timestep_spacing),
+                      " spacing repeats timestep ", t, " (timesteps[", k, "] and [", k + 1,
+                      "]): a step of h = 0 does not move or divides by zero");
+      }
+      if (sigmas_[at(k + 1)] < sigmas_[at(k)]) continue;
+      if (k + 1 == count) {
+        return Status(Errc::invalid_argument, "the final sigma ", sigmas_[at(k + 1)], " (final_sigmas_type ",
+                      to_string(config_.final_sigmas_type), ") does not fall below ", sigmas_[at(k)],
+                      ", the sigma of the last timestep ", t, ": a step of h = 0 does not move or divides by zero");
+      }
+      return Status(Errc::invalid_argument, "sigmas[", k + 1, "] = ", sigmas_[at(k + 1)], " (timestep ",
+                    timesteps_[at(k + 1)], ") does not fall below sigmas[", k, "] = ", sigmas_[at(k)], " (timestep ", t,
+                    "): a step of h = 0 does not move or divides by zero");
+    }
+    return {};
+  }
 
   // sqrt((1 - acp) / acp) in float32, as diffusers' numpy line computes it.
   float ve_sigma(int t) const noexcept {

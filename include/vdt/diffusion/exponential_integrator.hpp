@@ -42,10 +42,12 @@ class ExponentialIntegrator {
   using scalar_type = Scalar;
   static constexpr std::size_t workspace_per_element = 0;
 
-  // order 1: the paper's update; order 2: DPM-Solver++(2M).
-  explicit ExponentialIntegrator(int order = 2) noexcept : order_(order == 1 ? 1 : 2) {}
+  // order 1: the paper's update; order 2: DPM-Solver++(2M). A constructor cannot report an
+  // error, so another order is kept as given and every set_*() and step() refuse it (as
+  // set_order() does) until set_order() succeeds; it is never run as a different order.
+  explicit ExponentialIntegrator(int order = 2) noexcept : order_(order) {}
   Status set_order(int order) noexcept {
-    if (order != 1 && order != 2) return Status(Errc::unsupported, "ExponentialIntegrator order ", order, " (1 or 2)");
+    VDT_TRY(check_order(order));
     order_ = order;
     return {};
   }
@@ -56,6 +58,7 @@ class ExponentialIntegrator {
   // timesteps a VP-trained model expects.
   Status set_sigmas(Span<const Scalar> sigmas, Span<const Scalar> model_times = {}) noexcept {
     num_steps_ = 0;
+    VDT_TRY(check_order(order_));
     if (!model_times.empty() && model_times.size() + 1 != sigmas.size()) {
       return Status(Errc::shape_mismatch, "model_times has ", model_times.size(), " entries for ", sigmas.size(),
                     " sigmas; it needs one per step");
@@ -90,15 +93,22 @@ class ExponentialIntegrator {
   Status set_vp(const TrainSchedule<MaxT>& schedule, Span<const int> timesteps,
                 FinalSigmas final_sigma = FinalSigmas::zero) noexcept {
     num_steps_ = 0;
+    VDT_TRY(check_order(order_));
+    if (schedule.num_train_timesteps == 0) return Status(Errc::invalid_argument, "set_vp: the schedule is not configured");
+    if (timesteps.empty()) return Status(Errc::invalid_argument, "set_vp needs at least one timestep");
     if (timesteps.size() > static_cast<std::size_t>(MaxSteps)) {
       return Status(Errc::capacity_exceeded, timesteps.size(), " steps exceed the capacity ", MaxSteps);
     }
-    if (timesteps.empty()) return Status(Errc::invalid_argument, "set_vp needs at least one timestep");
     std::array<Scalar, MaxSteps + 1>& s = sigmas_;
     for (std::size_t i = 0; i < timesteps.size(); ++i) {
       const int t = timesteps[i];
       if (t < 0 || t >= schedule.num_train_timesteps) {
         return Status(Errc::out_of_range, "timesteps[", i, "] = ", t, " is outside [0, ", schedule.num_train_timesteps, ")");
+      }
+      // The root cause of a sigma that does not fall: a repeated (or rising) timestep.
+      if (i > 0 && !(t < timesteps[i - 1])) {
+        return Status(Errc::invalid_argument, "timesteps must decrease: timesteps[", i, "] = ", t, " after ",
+                      timesteps[i - 1], " (a step of h = 0 does not move)");
       }
       s[i] = ve_sigma(schedule, t);
       model_times_[i] = static_cast<Scalar>(t);
@@ -110,7 +120,9 @@ class ExponentialIntegrator {
 
   // k-diffusion get_sigmas_karras(n, sigma_min, sigma_max, rho) with a final 0.
   Status set_karras(int n, Scalar sigma_min, Scalar sigma_max, Scalar rho = 7) noexcept {
+    num_steps_ = 0;
     VDT_TRY(check_range(n, sigma_min, sigma_max));
+    if (!std::isfinite(rho)) return Status(Errc::not_finite, "rho is ", rho, "; it must be finite");
     if (!(rho > 0)) return Status(Errc::invalid_argument, "rho must be positive, got ", rho);
     std::array<Scalar, MaxSteps + 1>& s = sigmas_;
     const Scalar min_inv_rho = std::pow(sigma_min, Scalar(1) / rho);
@@ -125,6 +137,7 @@ class ExponentialIntegrator {
 
   // k-diffusion get_sigmas_exponential(n, sigma_min, sigma_max): log-uniform, with a final 0.
   Status set_log_uniform(int n, Scalar sigma_min, Scalar sigma_max) noexcept {
+    num_steps_ = 0;
     VDT_TRY(check_range(n, sigma_min, sigma_max));
     std::array<Scalar, MaxSteps + 1>& s = sigmas_;
     const double lo = std::log(static_cast<double>(sigma_min)), hi = std::log(static_cast<double>(sigma_max));
@@ -158,6 +171,7 @@ class ExponentialIntegrator {
       return Status(Errc::capacity_exceeded, "x has ", n, " elements, the history holds ", MaxSampleSize,
                     " (the MaxSampleSize template argument)");
     }
+    VDT_TRY(check_order(order_));
     if (i < 0 || i >= num_steps_) return Status(Errc::out_of_range, "step ", i, " is outside [0, ", num_steps_, ")");
     VDT_TRY(check_finite(denoised, "denoised"));
     VDT_TRY(check_finite(Span<const Scalar>(x), "x"));
@@ -207,11 +221,17 @@ class ExponentialIntegrator {
     const auto a = static_cast<Scalar>(schedule.alphas_cumprod[at(t)]);
     return std::sqrt((1 - a) / a);
   }
+  static Status check_order(int order) noexcept {
+    if (order == 1 || order == 2) return {};
+    return Status(Errc::unsupported, "ExponentialIntegrator order ", order, " (1 or 2)");
+  }
   static Status check_range(int n, Scalar sigma_min, Scalar sigma_max) noexcept {
     if (n < 1) return Status(Errc::invalid_argument, "the number of steps must be positive, got ", n);
     if (n > MaxSteps) return Status(Errc::capacity_exceeded, n, " steps exceed the capacity ", MaxSteps);
-    if (!(sigma_min > 0) || !(sigma_max > sigma_min) || !std::isfinite(sigma_max)) {
-      return Status(Errc::invalid_argument, "need 0 < sigma_min < sigma_max < inf, got ", sigma_min, " and ", sigma_max);
+    if (!std::isfinite(sigma_min)) return Status(Errc::not_finite, "sigma_min is ", sigma_min, "; it must be finite");
+    if (!std::isfinite(sigma_max)) return Status(Errc::not_finite, "sigma_max is ", sigma_max, "; it must be finite");
+    if (!(sigma_min > 0) || !(sigma_max > sigma_min)) {
+      return Status(Errc::invalid_argument, "need 0 < sigma_min < sigma_max, got ", sigma_min, " and ", sigma_max);
     }
     return {};
   }

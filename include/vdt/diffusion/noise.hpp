@@ -189,6 +189,11 @@ class FittedNoise {
 
  protected:
   explicit FittedNoise(std::uint64_t seed, std::uint64_t stream) noexcept : rng_(seed, stream) {}
+  // A NaN or infinite target_sigma would turn every draw into NaN or inf.
+  Status check_target() const noexcept {
+    if (std::isfinite(target_sigma_)) return {};
+    return Status(Errc::not_finite, "target_sigma is ", target_sigma_, "; it must be finite");
+  }
   // out[0..D) = target sigma * whiten(r) (r is overwritten).
   void emit(std::array<double, D>& r, Scalar* out) const noexcept { shape_.emit(r, whitening_, target_sigma_, out); }
 
@@ -220,6 +225,7 @@ class EmpiricalNoise : public detail::FittedNoise<Scalar, D> {
     const auto& shape = this->shape_;
     if (!shape.has_chol) return Status(Errc::invalid_argument, "EmpiricalNoise: fit() has not succeeded");
     VDT_TRY(detail::check_multiple<D>(out.size()));
+    VDT_TRY(this->check_target());
     std::array<double, D> z{}, r{};
     for (std::size_t v = 0; v < out.size(); v += D) {
       this->rng_.fill_normal(z.data(), D);
@@ -282,6 +288,7 @@ class BootstrapNoise : public detail::FittedNoise<Scalar, D> {
       return Status(Errc::invalid_argument, "BootstrapNoise: Whitening::full was set after fit(); fit again");
     }
     VDT_TRY(detail::check_multiple<D>(out.size()));
+    VDT_TRY(this->check_target());
     std::array<double, D> r{};
     for (std::size_t v = 0; v < out.size(); v += D) {
       const std::size_t p = uniform_index(count_);

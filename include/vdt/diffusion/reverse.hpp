@@ -51,6 +51,9 @@ Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typena
   const std::size_t n = sample.size();
   const int steps = scheduler.num_steps();
   if (steps == 0) return Status(Errc::invalid_argument, "denoise: the scheduler has no steps (set its timesteps first)");
+  if (!(options.eta >= 0) || !std::isfinite(options.eta)) {
+    return Status(Errc::invalid_argument, "denoise: eta must be finite and >= 0, got ", options.eta);
+  }
   if (options.first_step < 0 || options.first_step >= steps) {
     return Status(Errc::out_of_range, "first_step ", options.first_step, " is outside [0, ", steps, ")");
   }
