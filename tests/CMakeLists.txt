@@ -64,7 +64,7 @@ vdt_add_python_test(core.mirror_kat LABELS core
   ARGS vdt_random.py kat "${CMAKE_CURRENT_SOURCE_DIR}/fixtures/philox4x32_kat_vectors.txt")
 vdt_add_python_test(core.cpp_to_python LABELS core
   ARGS vdt_random.py check-binary "$<TARGET_FILE:vdt_random>")
-vdt_add_test_suite(core core/test_status.cpp core/test_random.cpp core/test_alloc_counter.cpp)
+vdt_add_test_suite(core core/test_status.cpp core/test_random.cpp core/test_alloc_counter.cpp core/test_checks.cpp)
 set_tests_properties(core PROPERTIES FIXTURES_REQUIRED core_streams)
 
 # Suites built again for this machine's widest SIMD (AVX-512 here, where the default build is
