@@ -11,6 +11,7 @@
 #include <memory>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include <vdt/core/random.hpp>
@@ -37,22 +38,38 @@ constexpr const char* kHelp =
     "inputs from .npy (float32 or float64) or random (--tokens, default 8; --cond, default 128).\n"
     "Prints the shapes, the time per forward (median of --repeat runs, default 200) and, with\n"
     "--expect, the largest error relative to the saved output's scale; it exits with status 1\n"
-    "when that exceeds 1e-5.\n";
+    "when that exceeds 1e-5 or either side holds a NaN or an infinity.\n"
+    "Files are [rows x 128] (leading extents of 1 allowed) with at most 4096 rows, finite values.\n"
+    "--tokens and --cond are for random inputs only, --prefix needs --weights, dit takes no\n"
+    "context, mha no --c.\n";
+
+constexpr std::uint64_t kMaxRows = 4096;  // tokens and condition rows, from flags or files
 
 struct Options {
   std::string block = "cross_dit", weights, prefix, x, c, context, expect;
-  std::size_t tokens = 8, cond = 128;
+  std::uint64_t tokens = 8, cond = 128, seed = 1;
   int repeat = 200;
-  std::uint64_t seed = 1;
 };
 
-vdt::Status read_npy(const std::string& path, std::vector<float>& out, std::size_t& rows) {
+// An .npy of finite values shaped [..., rows, 128] (leading extents 1) with 1 <= rows <= max_rows:
+// the shape is checked before anything is allocated.
+vdt::Status read_npy(const std::string& path, const char* what, std::uint64_t max_rows, std::vector<float>& out,
+                     std::size_t& rows) {
   VDT_ASSIGN_OR_RETURN(const vdt::io::FileBuffer file, vdt::io::FileBuffer::read(path.c_str()));
   VDT_ASSIGN_OR_RETURN(const vdt::io::TensorInfo t, vdt::io::parse_npy(file.data(), file.size()));
-  out.resize(static_cast<std::size_t>(t.numel()));
-  VDT_TRY(t.copy_to(out.data(), t.numel()));
-  rows = t.rank >= 2 ? static_cast<std::size_t>(t.shape[0]) : 1;
-  return {};
+  std::uint64_t n = 0;
+  VDT_TRY(vdt::checked_numel(t.shape, t.rank, n, what));
+  const std::uint64_t r = t.rank >= 2 ? t.shape[t.rank - 2] : 1;
+  bool leading_ones = true;
+  for (std::size_t d = 0; d + 2 < t.rank; ++d) leading_ones = leading_ones && t.shape[d] == 1;
+  if (t.rank == 0 || t.shape[t.rank - 1] != D || !leading_ones || r < 1 || r > max_rows) {
+    return vdt::Status(vdt::Errc::shape_mismatch, what, " '", path, "': expected [rows x ", D, "] with 1 to ", max_rows,
+                       " rows, got rank ", t.rank, " with ", n, " elements");
+  }
+  out.resize(static_cast<std::size_t>(n));  // at most kMaxRows x D
+  VDT_TRY(t.copy_to(out.data(), n));
+  rows = static_cast<std::size_t>(r);
+  return vdt::check_finite(vdt::Span<const float>(out), what, D);
 }
 
 void random_fill(std::vector<float>& v, std::uint64_t seed, float scale) {
@@ -90,24 +107,21 @@ double median_us(int repeat, F&& f) {
 
 int run(const Options& o) {
   std::vector<float> x, c(D), ctx;
-  std::size_t tokens = o.tokens, cond = o.cond, rows = 0;
+  std::size_t tokens = static_cast<std::size_t>(o.tokens), cond = static_cast<std::size_t>(o.cond), rows = 0;
   vdt::Status st;
   if (!o.x.empty()) {
-    st = read_npy(o.x, x, tokens);
+    st = read_npy(o.x, "--x", kMaxRows, x, tokens);
   } else {
-    x.resize(tokens * D);
+    x.resize(tokens * D);  // tokens <= kMaxRows
     random_fill(x, o.seed + 1, 1.0f);
   }
-  if (st.is_ok() && !o.c.empty()) st = read_npy(o.c, c, rows);
+  if (st.is_ok() && !o.c.empty()) st = read_npy(o.c, "--c", 1, c, rows);
   if (st.is_ok() && o.c.empty()) random_fill(c, o.seed + 2, 1.0f);
-  if (st.is_ok() && !o.context.empty()) st = read_npy(o.context, ctx, cond);
+  if (st.is_ok() && !o.context.empty()) st = read_npy(o.context, "--context", kMaxRows, ctx, cond);
   if (st.is_ok() && o.context.empty()) {
     ctx.resize(cond * D);
     random_fill(ctx, o.seed + 3, 1.0f);
   }
-  if (st.is_ok()) st = vdt::check_extents(x.size(), tokens, D, "--x");
-  if (st.is_ok()) st = vdt::check_extents(c.size(), 1, D, "--c");
-  if (st.is_ok()) st = vdt::check_extents(ctx.size(), cond, D, "--context");
   if (!st.is_ok()) {
     std::fprintf(stderr, "vdt_attention: %s\n", st.message());
     return 1;
@@ -135,7 +149,7 @@ int run(const Options& o) {
       state = x;
       (void)m->forward(vdt::Span<float>(state), tokens, c, ws);
     });
-  } else if (o.block == "cross_dit") {
+  } else {  // cross_dit
     auto m = std::make_unique<nn::CrossDiTBlock<float, D, Heads>>();
     st = prepare(*m, o, file, archive);
     memory.resize(m->workspace_size(tokens, cond));
@@ -150,8 +164,6 @@ int run(const Options& o) {
       state = x;
       (void)m->forward(vdt::Span<float>(state), tokens, c, cache, ws);
     });
-  } else {
-    return vdt_examples::usage_error("vdt_attention", "unknown --block", o.block.c_str());
   }
   if (!st.is_ok()) {
     std::fprintf(stderr, "vdt_attention: %s\n", st.message());
@@ -164,45 +176,54 @@ int run(const Options& o) {
   if (o.expect.empty()) return 0;
   std::vector<float> want;
   std::size_t want_rows = 0;
-  if (const vdt::Status e = read_npy(o.expect, want, want_rows); !e.is_ok() || want.size() != y.size()) {
-    std::fprintf(stderr, "vdt_attention: --expect: %s\n", e.is_ok() ? "the output's size differs" : e.message());
+  // NaN on either side fails the comparison: read_npy refuses non-finite values, and so does this.
+  vdt::Status e = read_npy(o.expect, "--expect", kMaxRows, want, want_rows);
+  if (e.is_ok() && want.size() != y.size()) e = vdt::check_size(want.size(), y.size(), "--expect", "the output");
+  if (e.is_ok()) e = vdt::check_finite(vdt::Span<const float>(y), "the output", D);
+  if (!e.is_ok()) {
+    std::fprintf(stderr, "vdt_attention: %s\n", e.message());
     return 1;
   }
   double err = 0, scale = 0;
   for (std::size_t i = 0; i < y.size(); ++i) {
-    err = std::fmax(err, std::fabs(static_cast<double>(y[i]) - want[i]));
+    err = std::fmax(err, std::fabs(static_cast<double>(y[i]) - static_cast<double>(want[i])));
     scale = std::fmax(scale, std::fabs(static_cast<double>(want[i])));
   }
-  std::printf("max |y - expected| / max |expected| = %.3g (tolerance 1e-5)\n", err / scale);
-  return err / scale <= 1e-5 ? 0 : 1;
+  const double rel = scale > 0 ? err / scale : err;  // an all-zero expectation: the absolute error
+  std::printf("max |y - expected| / max |expected| = %.3g (tolerance 1e-5)\n", rel);
+  if (rel <= 1e-5) return 0;
+  std::fprintf(stderr, "vdt_attention: the output differs from --expect by %.3g (tolerance 1e-5)\n", rel);
+  return 1;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
   Options o;
-  for (int i = 1; i < argc; i += 2) {
-    const std::string_view a = argv[i];
-    const char* v = i + 1 < argc ? argv[i + 1] : nullptr;
-    if (a == "--help" || a == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    }
-    if (v == nullptr) return vdt_examples::usage_error("vdt_attention", "missing value for", argv[i]);
-    std::uint64_t u = 0;
-    const bool num = vdt_examples::parse_u64(v, u);
-    if (a == "--block") o.block = v;
-    else if (a == "--weights") o.weights = v;
-    else if (a == "--prefix") o.prefix = v;
-    else if (a == "--x") o.x = v;
-    else if (a == "--c") o.c = v;
-    else if (a == "--context") o.context = v;
-    else if (a == "--expect") o.expect = v;
-    else if (a == "--tokens" && num && u >= 1 && u <= 4096) o.tokens = static_cast<std::size_t>(u);
-    else if (a == "--cond" && num && u >= 1 && u <= 4096) o.cond = static_cast<std::size_t>(u);
-    else if (a == "--repeat" && num && u >= 1 && u <= 1000000) o.repeat = static_cast<int>(u);
-    else if (a == "--seed" && num) o.seed = u;
-    else return vdt_examples::usage_error("vdt_attention", "bad flag or value", argv[i]);
+  vdt_examples::Cli cli("vdt_attention", kHelp);
+  cli.choice("--block", o.block, "mha|dit|cross_dit");
+  cli.text("--weights", o.weights);
+  cli.text("--prefix", o.prefix);
+  cli.text("--x", o.x);
+  cli.text("--c", o.c);
+  cli.text("--context", o.context);
+  cli.text("--expect", o.expect);
+  cli.integer("--tokens", o.tokens, 1, kMaxRows);
+  cli.integer("--cond", o.cond, 1, kMaxRows);
+  cli.integer("--repeat", o.repeat, 1, 1000000);
+  cli.integer("--seed", o.seed, 0, UINT64_MAX);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
+  for (const int rc : {cli.only_with("--tokens", !cli.given("--x"), "random inputs (not with --x)"),
+                       cli.only_with("--cond", !cli.given("--context"), "random inputs (not with --context)"),
+                       cli.only_with("--cond|--context", o.block != "dit", "--block mha or cross_dit"),
+                       cli.only_with("--c", o.block != "mha", "--block dit or cross_dit"),
+                       cli.only_with("--prefix", cli.given("--weights"), "--weights")}) {
+    if (rc != vdt_examples::Cli::kGoOn) return rc;
   }
-  return run(o);
+  const std::pair<const char*, const std::string*> files[] = {
+      {"--weights", &o.weights}, {"--x", &o.x}, {"--c", &o.c}, {"--context", &o.context}, {"--expect", &o.expect}};
+  for (const auto& [flag, path] : files) {
+    if (cli.given(flag) && path->empty()) return cli.fail("needs a path:", flag);
+  }
+  return vdt_examples::finish("vdt_attention", run(o));
 }

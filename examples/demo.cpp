@@ -6,7 +6,6 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
-#include <string_view>
 #include <vector>
 
 #include <Eigen/Core>
@@ -45,22 +44,10 @@ double best_seconds(int reps, F&& f) {
 int main(int argc, char** argv) {
   bool quick = false;
   std::uint64_t seed = 2026;
-  for (int i = 1; i < argc; ++i) {
-    const std::string_view arg = argv[i];
-    if (arg == "--help" || arg == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    } else if (arg == "--quick") {
-      quick = true;
-    } else if (arg == "--seed") {
-      const char* value = i + 1 < argc ? argv[++i] : nullptr;
-      if (!vdt_examples::parse_u64(value, seed)) {
-        return vdt_examples::usage_error("vdt_demo", "not an unsigned 64-bit number:", value);
-      }
-    } else {
-      return vdt_examples::usage_error("vdt_demo", "unknown argument", argv[i]);
-    }
-  }
+  vdt_examples::Cli cli("vdt_demo", kHelp);
+  cli.flag("--quick", quick);
+  cli.integer("--seed", seed, 0, UINT64_MAX);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
 
   std::printf("vdt %s (C++%ld, Eigen %d.%d.%d, exceptions %s)\n", VDT_VERSION_STRING,
               static_cast<long>(VDT_CPLUSPLUS / 100 % 100), EIGEN_WORLD_VERSION,
@@ -75,6 +62,8 @@ int main(int argc, char** argv) {
   for (int i = 0; i < 4; ++i) std::printf(" %+.6f", rng.normal<double>());
   std::printf("\n  uniform ");
   for (int i = 0; i < 4; ++i) std::printf(" %.6f", static_cast<double>(rng.uniform<float>()));
+  // Stop before the timings when standard output cannot be written.
+  if (std::fflush(stdout) != 0 || std::ferror(stdout) != 0) return vdt_examples::finish("vdt_demo", 0);
   std::printf("\n\nMachine limits (one thread, best of %d; Eigen SIMD: %s):\n", quick ? 3 : 10,
               Eigen::SimdInstructionSetsInUse());
 
@@ -103,5 +92,5 @@ int main(int argc, char** argv) {
               static_cast<double>(bytes) / t_copy * 1e-9);
   std::printf("  memset 64 MiB            %7.1f GB/s\n", static_cast<double>(bytes) / t_set * 1e-9);
   std::printf("\nNext: `cmake --workflow --preset dev` runs the full test suite.\n");
-  return dst[bytes / 2] == 0 ? 1 : 0;  // the buffers were really written
+  return vdt_examples::finish("vdt_demo", dst[bytes / 2] == 0 ? 1 : 0);  // the buffers were really written
 }

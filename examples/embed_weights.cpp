@@ -15,6 +15,8 @@
 
 #include <vdt/io.hpp>
 
+#include "cli.hpp"
+
 namespace {
 
 constexpr const char* kHelp =
@@ -24,8 +26,38 @@ constexpr const char* kHelp =
     "`inline constexpr vdt::io::Archive archive`, which vdt::io::bind() accepts like a parsed\n"
     "file. Finite floats are bit-exact (hex literals); NaN payloads become the default quiet NaN.\n"
     "\n"
-    "  --namespace NAME  namespace of the generated names (default: embedded_weights)\n"
-    "  -o OUT            output path (default: standard output)\n";
+    "  --namespace NAME  namespace of the generated names, a C++ identifier path such as\n"
+    "                    planner::weights (default: embedded_weights)\n"
+    "  -o OUT            output path (default: standard output)\n"
+    "Tensor names holding a NUL byte are refused: the header's string literals cannot hold one.\n";
+
+// A namespace the header can open: identifiers joined by "::", none a keyword.
+bool valid_namespace(std::string_view ns) {
+  static constexpr std::string_view keywords[] = {
+      "alignas", "alignof", "and", "and_eq", "asm", "auto", "bitand", "bitor", "bool", "break", "case", "catch",
+      "char", "char8_t", "char16_t", "char32_t", "class", "compl", "concept", "const", "consteval", "constexpr",
+      "constinit", "const_cast", "continue", "co_await", "co_return", "co_yield", "decltype", "default",
+      "delete", "do", "double", "dynamic_cast", "else", "enum", "explicit", "export", "extern", "false", "float",
+      "for", "friend", "goto", "if", "inline", "int", "long", "mutable", "namespace", "new", "noexcept", "not",
+      "not_eq", "nullptr", "operator", "or", "or_eq", "private", "protected", "public", "register",
+      "reinterpret_cast", "requires", "return", "short", "signed", "sizeof", "static", "static_assert",
+      "static_cast", "struct", "switch", "template", "this", "thread_local", "throw", "true", "try", "typedef",
+      "typeid", "typename", "union", "unsigned", "using", "virtual", "void", "volatile", "wchar_t", "while",
+      "xor", "xor_eq"};
+  for (;;) {
+    const std::size_t sep = ns.find("::");
+    const std::string_view id = ns.substr(0, sep);
+    if (id.empty() || (id[0] >= '0' && id[0] <= '9')) return false;
+    for (const char c : id) {
+      if (!(c == '_' || (c >= '0' && c <= '9') || (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z'))) return false;
+    }
+    for (const std::string_view k : keywords) {
+      if (id == k) return false;
+    }
+    if (sep == std::string_view::npos) return true;
+    ns.remove_prefix(sep + 2);
+  }
+}
 
 // A C++ string literal body for raw bytes: printable ASCII as is, everything else octal.
 std::string cpp_literal(const std::string& bytes) {
@@ -118,33 +150,8 @@ std::string element_literal(const unsigned char* p, vdt::io::DType d) {
   return "0";
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  std::string ns = "embedded_weights";
-  const char* out_path = nullptr;
-  const char* in_path = nullptr;
-  for (int i = 1; i < argc; ++i) {
-    const std::string_view arg = argv[i];
-    if (arg == "--help" || arg == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    } else if (arg == "--namespace" && i + 1 < argc) {
-      ns = argv[++i];
-    } else if (arg == "-o" && i + 1 < argc) {
-      out_path = argv[++i];
-    } else if (!arg.empty() && arg[0] == '-') {
-      std::fprintf(stderr, "vdt_embed_weights: unknown or incomplete option '%s' (see --help)\n", argv[i]);
-      return 2;
-    } else {
-      in_path = argv[i];
-    }
-  }
-  if (in_path == nullptr) {
-    std::fputs(kHelp, stderr);
-    return 2;
-  }
-  auto file = vdt::io::FileBuffer::read(in_path);
+int run(const std::string& in_path, const std::string& out_path, const std::string& ns) {
+  auto file = vdt::io::FileBuffer::read(in_path.c_str());
   if (!file.has_value()) {
     std::fprintf(stderr, "vdt_embed_weights: %s\n", file.status().message());
     return 1;
@@ -152,17 +159,37 @@ int main(int argc, char** argv) {
   std::vector<vdt::io::TensorInfo> table(65536);
   auto parsed = vdt::io::parse_safetensors(file->data(), file->size(), table.data(), table.size());
   if (!parsed.has_value()) {
-    char line[256];
+    char line[512];
     parsed.status().describe(line, sizeof line);
-    std::fprintf(stderr, "vdt_embed_weights: %s: %s\n", in_path, line);
-    return 1;
-  }
-  std::FILE* out = out_path != nullptr ? std::fopen(out_path, "w") : stdout;
-  if (out == nullptr) {
-    std::fprintf(stderr, "vdt_embed_weights: cannot create '%s'\n", out_path);
+    std::fprintf(stderr, "vdt_embed_weights: %s: %s\n", vdt_examples::printable(in_path, 200).c_str(), line);
     return 1;
   }
   const vdt::io::Archive& archive = parsed->archive;
+  // Every name and size is checked before the header is started.
+  std::vector<std::string> names(archive.count);
+  for (std::size_t k = 0; k < archive.count; ++k) {
+    const vdt::io::TensorInfo& t = archive.tensors[k];
+    names[k] = decoded_name(t);
+    std::uint64_t n = 0, bytes = 0;
+    vdt::Status st = vdt::checked_numel(t.shape, t.rank, n, names[k].c_str());
+    if (st.is_ok() && (!vdt::checked_mul<std::uint64_t>(n, vdt::io::dtype_size(t.dtype), bytes) || bytes != t.nbytes)) {
+      st = vdt::Status(vdt::Errc::shape_mismatch, "tensor '", names[k], "': ", t.nbytes, " bytes for ", n, " elements");
+    }
+    if (st.is_ok() && names[k].find('\0') != std::string::npos) {
+      st = vdt::Status(vdt::Errc::invalid_argument, "tensor '", vdt_examples::printable(names[k]),
+                       "': a name holding a NUL byte cannot round-trip through a C++ string literal");
+    }
+    if (!st.is_ok()) {
+      std::fprintf(stderr, "vdt_embed_weights: %s: %s\n", vdt_examples::printable(in_path, 200).c_str(), st.message());
+      return 1;
+    }
+  }
+  vdt_examples::Output output;
+  if (const vdt::Status st = output.open(out_path); !st.is_ok()) {
+    std::fprintf(stderr, "vdt_embed_weights: %s\n", st.message());
+    return 1;
+  }
+  std::FILE* out = output.get();
   std::fprintf(out,
                "// Generated by vdt_embed_weights from %s: %zu tensors. Do not edit.\n"
                "#pragma once\n\n#include <cstdint>\n#include <limits>\n\n#include <vdt/io/tensor.hpp>\n\n"
@@ -171,13 +198,13 @@ int main(int argc, char** argv) {
                "#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__\n"
                "inline constexpr vdt::io::ByteOrder kByteOrder = vdt::io::ByteOrder::big;\n#else\n"
                "inline constexpr vdt::io::ByteOrder kByteOrder = vdt::io::ByteOrder::little;\n#endif\n\n",
-               in_path, archive.count, ns.c_str());
-  std::size_t k = 0;
-  for (const vdt::io::TensorInfo& t : archive) {
+               vdt_examples::printable(in_path, in_path.size()).c_str(), archive.count, ns.c_str());
+  for (std::size_t k = 0; k < archive.count && std::ferror(out) == 0; ++k) {
+    const vdt::io::TensorInfo& t = archive.tensors[k];
     if (archive.count > 20) std::fprintf(stderr, "\rtensor %zu/%zu", k + 1, archive.count);
-    const std::uint64_t n = t.numel();
+    const std::uint64_t n = t.nbytes / vdt::io::dtype_size(t.dtype);  // checked above
     if (n > 0) {
-      std::fprintf(out, "// \"%s\"\nalignas(64) inline constexpr %s data_%zu[%" PRIu64 "] = {", cpp_literal(decoded_name(t)).c_str(),
+      std::fprintf(out, "// \"%s\"\nalignas(64) inline constexpr %s data_%zu[%" PRIu64 "] = {", cpp_literal(names[k]).c_str(),
                    element_type(t.dtype), k, n);
       const std::size_t es = vdt::io::dtype_size(t.dtype);
       for (std::uint64_t i = 0; i < n; ++i) {
@@ -186,12 +213,11 @@ int main(int argc, char** argv) {
       }
       std::fprintf(out, "};\n\n");
     }
-    ++k;
   }
   std::fprintf(out, "inline constexpr vdt::io::TensorInfo tensors[%zu] = {\n", archive.count > 0 ? archive.count : 1);
-  k = 0;
-  for (const vdt::io::TensorInfo& t : archive) {
-    std::fprintf(out, "    {\"%s\", false, vdt::io::DType::", cpp_literal(decoded_name(t)).c_str());
+  for (std::size_t k = 0; k < archive.count; ++k) {
+    const vdt::io::TensorInfo& t = archive.tensors[k];
+    std::fprintf(out, "    {\"%s\", false, vdt::io::DType::", cpp_literal(names[k]).c_str());
     const std::string_view dn = vdt::io::dtype_name(t.dtype);
     const char* enumerator = dn == "BOOL" ? "bool_" : nullptr;
     std::string lower(dn);
@@ -199,21 +225,34 @@ int main(int argc, char** argv) {
     std::fprintf(out, "%s, %s, vdt::io::MemoryOrder::c, %zu, {", enumerator != nullptr ? enumerator : lower.c_str(),
                  vdt::io::dtype_size(t.dtype) == 1 ? "vdt::io::ByteOrder::little" : "kByteOrder", t.rank);
     for (std::size_t d = 0; d < t.rank; ++d) std::fprintf(out, "%s%" PRIu64, d > 0 ? ", " : "", t.shape[d]);
-    if (t.numel() > 0) {
+    if (t.nbytes > 0) {
       std::fprintf(out, "}, data_%zu, %" PRIu64 ", %" PRIu64 "},\n", k, t.nbytes, t.offset);
     } else {
       std::fprintf(out, "}, nullptr, 0, %" PRIu64 "},\n", t.offset);
     }
-    ++k;
   }
   if (archive.count == 0) std::fprintf(out, "    {},\n");
   std::fprintf(out, "};\n\n// Pass to vdt::io::bind(module, archive, prefix, report).\n"
                     "inline constexpr vdt::io::Archive archive{tensors, %zu};\n\n}  // namespace %s\n",
                archive.count, ns.c_str());
   if (archive.count > 20) std::fprintf(stderr, "\r");
-  if (out != stdout && std::fclose(out) != 0) {
-    std::fprintf(stderr, "vdt_embed_weights: cannot finish writing '%s'\n", out_path);
+  if (const vdt::Status st = output.close(); !st.is_ok()) {
+    std::fprintf(stderr, "vdt_embed_weights: %s\n", st.message());
     return 1;
   }
   return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string ns = "embedded_weights", out_path, in_path;
+  vdt_examples::Cli cli("vdt_embed_weights", kHelp);
+  cli.text("--namespace", ns);
+  cli.text("-o", out_path);
+  cli.positional("FILE.safetensors", in_path);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
+  if (!valid_namespace(ns)) return cli.fail("--namespace takes a C++ identifier path such as a::b_c, not", ns);
+  if (cli.given("-o") && out_path.empty()) return cli.fail("-o takes a path, not", out_path);
+  return vdt_examples::finish("vdt_embed_weights", run(in_path, out_path, ns));
 }

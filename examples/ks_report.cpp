@@ -3,6 +3,7 @@
 //
 //   vdt_ks_report --vlm vlm.npy --gt gt.npy --sizes 20235,37812,67113,111384 --sigma-out s.safetensors
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -12,6 +13,8 @@
 
 #include <vdt/io.hpp>
 #include <vdt/stats.hpp>
+
+#include "cli.hpp"
 
 namespace {
 
@@ -29,6 +32,9 @@ constexpr const char* kHelp =
     "  .npy  float64 or float32 array of shape (paths, waypoints, 2), C or Fortran order\n"
     "  .csv  one path per line: x0,y0,x1,y1,... (2 x waypoints numbers)\n"
     "Waypoints: 4 to 16 (the paper uses 6).\n"
+    "Every value must be finite; there must be at least one path.\n"
+    "  --sizes      increasing path counts, e.g. 1000,3000\n"
+    "  --alpha      the test level, in (0, 1)\n"
     "  --sigma-out  writes residual_mean [2n] and residual_cov [2n, 2n] (F64) as safetensors\n";
 
 struct Paths {
@@ -36,74 +42,70 @@ struct Paths {
   std::vector<double> xy;  // count x waypoints x 2
 };
 
-bool read_paths(const char* path, Paths& out) {
-  const std::string p(path);
-  if (p.size() > 4 && p.substr(p.size() - 4) == ".csv") {
-    std::FILE* f = std::fopen(path, "r");
-    if (f == nullptr) {
-      std::fprintf(stderr, "vdt_ks_report: cannot open '%s'\n", path);
-      return false;
-    }
-    std::string line;
-    std::size_t lineno = 0, cols = 0;
-    for (int c; (c = std::fgetc(f)) != EOF || !line.empty();) {
-      if (c != '\n' && c != EOF) {
-        line += static_cast<char>(c);
-        continue;
+// One path a line, "x0,y0,x1,y1,...": every field one finite number, every line as long as the first.
+vdt::Status read_csv(const std::string& path, std::string_view text, Paths& out) {
+  std::size_t cols = 0;
+  const vdt::Status st = vdt_examples::for_each_line(text, path.c_str(), [&](std::size_t lineno, std::string_view line) {
+    if (vdt_examples::trim(line).empty()) return vdt::Status{};
+    std::size_t n = 0;
+    for (std::string_view rest = line;;) {
+      const std::size_t comma = rest.find(',');
+      const std::string field(vdt_examples::trim(rest.substr(0, comma)));
+      double v = 0;
+      if (!vdt_examples::parse_real(field.c_str(), v) || !std::isfinite(v)) {
+        return vdt::Status(vdt::Errc::parse_error, path, ":", lineno, ": column ", n + 1, " is not a finite number: '",
+                           vdt_examples::printable(field), "'");
       }
-      ++lineno;
-      if (!line.empty()) {
-        std::size_t n = 0;
-        const char* s = line.c_str();
-        while (*s != '\0') {
-          char* end = nullptr;
-          const double v = std::strtod(s, &end);
-          if (end == s) {
-            std::fprintf(stderr, "vdt_ks_report: %s:%zu: not a number at column %zu\n", path, lineno, n + 1);
-            std::fclose(f);
-            return false;
-          }
-          out.xy.push_back(v);
-          ++n;
-          s = end;
-          while (*s == ',' || *s == ' ' || *s == '\r') ++s;
-        }
-        if (cols == 0) cols = n;
-        if (n != cols || n % 2 != 0) {
-          std::fprintf(stderr, "vdt_ks_report: %s:%zu: %zu values, expected %zu (x,y per waypoint)\n", path, lineno, n,
-                       cols);
-          std::fclose(f);
-          return false;
-        }
-        ++out.count;
-      }
-      line.clear();
-      if (c == EOF) break;
+      VDT_TRY(vdt_examples::check_buffer(out.xy.size() + 1, path.c_str()));
+      out.xy.push_back(v);
+      ++n;
+      if (comma == std::string_view::npos) break;
+      rest.remove_prefix(comma + 1);
     }
-    std::fclose(f);
-    out.waypoints = cols / 2;
-    return true;
+    if (cols == 0) cols = n;
+    if (n != cols || n % 2 != 0) {
+      return vdt::Status(vdt::Errc::shape_mismatch, path, ":", lineno, ": ", n, " values, expected ", cols,
+                         " (x,y per waypoint)");
+    }
+    ++out.count;
+    return vdt::Status{};
+  });
+  out.waypoints = cols / 2;
+  return st;
+}
+
+// (paths, waypoints, 2) from an .npy, its extents checked before anything is allocated.
+vdt::Status read_npy(const std::string& path, const vdt::io::FileBuffer& file, Paths& out) {
+  VDT_ASSIGN_OR_RETURN(const vdt::io::TensorInfo t, vdt::io::parse_npy(file.data(), file.size()));
+  if (t.rank != 3 || t.shape[2] != 2) {
+    return vdt::Status(vdt::Errc::shape_mismatch, path, ": expected shape (paths, waypoints, 2), got rank ", t.rank);
   }
-  auto file = vdt::io::FileBuffer::read(path);
-  if (!file.has_value()) {
-    std::fprintf(stderr, "vdt_ks_report: %s\n", file.status().message());
-    return false;
+  std::uint64_t n = 0;
+  VDT_TRY(vdt::checked_numel(t.shape, t.rank, n, path.c_str()));
+  VDT_TRY(vdt_examples::check_buffer(n, path.c_str()));
+  out.count = static_cast<std::size_t>(t.shape[0]);  // both bounded by the checks above
+  out.waypoints = static_cast<std::size_t>(t.shape[1]);
+  out.xy.resize(static_cast<std::size_t>(n));
+  return t.copy_to(out.xy.data(), n);
+}
+
+bool read_paths(const std::string& path, Paths& out) {
+  auto file = vdt::io::FileBuffer::read(path.c_str());
+  vdt::Status st = file.status();
+  if (st.is_ok()) {
+    const bool csv = path.size() > 4 && path.compare(path.size() - 4, 4, ".csv") == 0;
+    const std::string_view text(reinterpret_cast<const char*>(file->data()), file->size());
+    st = csv ? read_csv(path, text, out) : read_npy(path, *file, out);
   }
-  auto t = vdt::io::parse_npy(file->data(), file->size());
-  if (!t.has_value()) {
-    std::fprintf(stderr, "vdt_ks_report: %s: %s\n", path, t.status().message());
-    return false;
+  if (st.is_ok() && out.count == 0) st = vdt::Status(vdt::Errc::invalid_argument, path, ": no paths");
+  if (st.is_ok() && (out.waypoints < 4 || out.waypoints > 16)) {
+    st = vdt::Status(vdt::Errc::unsupported, path, ": ", out.waypoints, " waypoints; 4 to 16 are supported");
   }
-  if (t->rank != 3 || t->shape[2] != 2) {
-    std::fprintf(stderr, "vdt_ks_report: %s: expected shape (paths, waypoints, 2), got rank %zu\n", path, t->rank);
-    return false;
-  }
-  out.count = static_cast<std::size_t>(t->shape[0]);
-  out.waypoints = static_cast<std::size_t>(t->shape[1]);
-  out.xy.resize(static_cast<std::size_t>(t->numel()));
-  const vdt::Status st = t->copy_to(out.xy.data(), t->numel());
+  if (st.is_ok()) st = vdt::check_finite(vdt::Span<const double>(out.xy), path.c_str(), 2 * out.waypoints);
   if (!st.is_ok()) {
-    std::fprintf(stderr, "vdt_ks_report: %s: %s\n", path, st.message());
+    char msg[512];
+    st.describe(msg, sizeof msg);
+    std::fprintf(stderr, "vdt_ks_report: %s\n", msg);
     return false;
   }
   return true;
@@ -193,50 +195,35 @@ int dispatch(int n, const Paths& v, const Paths& g, const std::vector<std::size_
 }  // namespace
 
 int main(int argc, char** argv) {
-  const char *vlm_path = nullptr, *gt_path = nullptr, *sigma_out = nullptr;
-  std::vector<std::size_t> sizes;
+  std::string vlm_path, gt_path, sigma_out, sizes_text;
   double alpha = 0.05;
-  for (int i = 1; i < argc; i += 2) {  // every flag but --help takes a value
-    const std::string_view a = argv[i];
-    const char* v = i + 1 < argc ? argv[i + 1] : nullptr;
-    if (a == "--help" || a == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
+  vdt_examples::Cli cli("vdt_ks_report", kHelp);
+  cli.text("--vlm", vlm_path);
+  cli.text("--gt", gt_path);
+  cli.text("--sigma-out", sigma_out);
+  cli.text("--sizes", sizes_text);
+  cli.real("--alpha", alpha, 0, 1, true, true);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
+  if (!cli.given("--vlm") || !cli.given("--gt")) return cli.fail("needs --vlm and --gt:", cli.given("--vlm") ? "--gt" : "--vlm");
+  if (cli.given("--sigma-out") && sigma_out.empty()) return cli.fail("--sigma-out takes a path, not", sigma_out);
+  std::vector<std::size_t> sizes;
+  for (std::string_view rest = sizes_text; cli.given("--sizes");) {
+    const std::size_t comma = rest.find(',');
+    const std::string item(rest.substr(0, comma));
+    std::uint64_t n = 0;
+    if (!vdt_examples::parse_u64(item.c_str(), n) || n == 0 || n > vdt_examples::kMaxBufferElements) {
+      return cli.fail("--sizes takes increasing positive integers such as 100,1000, not", sizes_text);
     }
-    if (v == nullptr) {
-      std::fprintf(stderr, "vdt_ks_report: %s needs a value (see --help)\n", argv[i]);
-      return 2;
-    }
-    if (a == "--vlm") vlm_path = v;
-    else if (a == "--gt") gt_path = v;
-    else if (a == "--sigma-out") sigma_out = v;
-    else if (a == "--alpha") alpha = std::strtod(v, nullptr);
-    else if (a == "--sizes") {
-      for (const char* s = v; *s != '\0';) {
-        char* end = nullptr;
-        const unsigned long long n = std::strtoull(s, &end, 10);
-        if (end == s || n == 0) {
-          std::fprintf(stderr, "vdt_ks_report: --sizes takes positive integers, e.g. 100,1000\n");
-          return 2;
-        }
-        sizes.push_back(static_cast<std::size_t>(n));
-        s = *end == ',' ? end + 1 : end;
-      }
-    } else {
-      std::fprintf(stderr, "vdt_ks_report: unknown argument '%s' (see --help)\n", argv[i]);
-      return 2;
-    }
-  }
-  if (vlm_path == nullptr || gt_path == nullptr) {
-    std::fputs(kHelp, stderr);
-    return 2;
+    sizes.push_back(static_cast<std::size_t>(n));
+    if (comma == std::string_view::npos) break;
+    rest.remove_prefix(comma + 1);
   }
   Paths vlm, gt;
-  if (!read_paths(vlm_path, vlm) || !read_paths(gt_path, gt)) return 1;
+  if (!read_paths(vlm_path, vlm) || !read_paths(gt_path, gt)) return vdt_examples::finish("vdt_ks_report", 1);
   if (vlm.count != gt.count || vlm.waypoints != gt.waypoints) {
     std::fprintf(stderr, "vdt_ks_report: --vlm has %zu paths x %zu waypoints, --gt %zu x %zu\n", vlm.count,
                  vlm.waypoints, gt.count, gt.waypoints);
-    return 1;
+    return vdt_examples::finish("vdt_ks_report", 1);
   }
   if (sizes.empty() || sizes.back() != vlm.count) sizes.push_back(vlm.count);
   for (std::size_t i = 0; i < sizes.size(); ++i) {
@@ -245,5 +232,7 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  return dispatch<4>(static_cast<int>(vlm.waypoints), vlm, gt, sizes, alpha, sigma_out);
+  const int rc = dispatch<4>(static_cast<int>(vlm.waypoints), vlm, gt, sizes, alpha,
+                             sigma_out.empty() ? nullptr : sigma_out.c_str());
+  return vdt_examples::finish("vdt_ks_report", rc);
 }

@@ -3,7 +3,7 @@
 //
 //   seq 1 20 | awk '{print sin($1)}' | vdt_ks_test --scale 0.7
 //   vdt_ks_test --fit lilliefors < residuals.txt
-#include <cerrno>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -12,6 +12,8 @@
 #include <vector>
 
 #include <vdt/stats.hpp>
+
+#include "cli.hpp"
 
 namespace {
 
@@ -27,15 +29,11 @@ constexpr const char* kHelp =
     "  --loc, --scale  the normal's mean and standard deviation (default 0 and 1)\n"
     "  --fit plain     estimate loc and scale from the sample (ddof 0 unless --ddof) and use the\n"
     "                  plain KS p-value, as the VDT-Auto paper does (far too lenient)\n"
-    "  --fit lilliefors  the Lilliefors test (statsmodels' table; ddof 1 unless --ddof)\n";
-
-bool parse_double(const char* s, double& out) {
-  if (s == nullptr) return false;
-  errno = 0;
-  char* end = nullptr;
-  out = std::strtod(s, &end);
-  return errno == 0 && end != s && *end == '\0';
-}
+    "  --fit lilliefors  the Lilliefors test (statsmodels' table; ddof 1 unless --ddof)\n"
+    "  --alpha A       the level of the decision, in (0, 1)\n"
+    "--loc, --scale and --alternative are only used without --fit, --ddof only with it, and\n"
+    "--method not with --fit lilliefors. Lines may be of any length; a line holding anything\n"
+    "but one number (or a NUL byte) is an error naming the line.\n";
 
 }  // namespace
 
@@ -43,68 +41,45 @@ int main(int argc, char** argv) {
   double loc = 0, scale = 1, alpha = 0.05;
   int ddof = -1;
   std::string alt = "two-sided", method = "auto", fit;
-  for (int i = 1; i < argc; i += 2) {  // every flag but --help takes a value
-    const std::string_view a = argv[i];
-    const char* v = i + 1 < argc ? argv[i + 1] : nullptr;
-    if (a == "--help" || a == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    }
-    double num = 0;
-    if ((a == "--loc" || a == "--scale" || a == "--alpha" || a == "--ddof") && !parse_double(v, num)) {
-      std::fprintf(stderr, "vdt_ks_test: %s needs a number (see --help)\n", argv[i]);
-      return 2;
-    }
-    if (a == "--loc") loc = num;
-    else if (a == "--scale") scale = num;
-    else if (a == "--alpha") alpha = num;
-    else if (a == "--ddof") ddof = static_cast<int>(num);
-    else if (a == "--alternative" && v != nullptr) alt = v;
-    else if (a == "--method" && v != nullptr) method = v;
-    else if (a == "--fit" && v != nullptr) fit = v;
-    else {
-      std::fprintf(stderr, "vdt_ks_test: unknown or incomplete argument '%s' (see --help)\n", argv[i]);
-      return 2;
-    }
+  vdt_examples::Cli cli("vdt_ks_test", kHelp);
+  cli.real("--loc", loc);
+  cli.real("--scale", scale, 0, HUGE_VAL, true);
+  cli.real("--alpha", alpha, 0, 1, true, true);
+  cli.integer("--ddof", ddof, 0, 1000000);
+  cli.choice("--alternative", alt, "two-sided|less|greater");
+  cli.choice("--method", method, "auto|exact|asymp|approx");
+  cli.choice("--fit", fit, "plain|lilliefors");
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
+  for (const int rc : {cli.only_with("--loc|--scale|--alternative", fit.empty(), "no --fit (the normal is fitted)"),
+                       cli.only_with("--ddof", !fit.empty(), "--fit"),
+                       cli.only_with("--method", fit != "lilliefors", "the KS p-value (not --fit lilliefors)")}) {
+    if (rc != vdt_examples::Cli::kGoOn) return rc;
   }
   using namespace vdt::stats;
   const Alternative alternative = alt == "less" ? Alternative::less : alt == "greater" ? Alternative::greater : Alternative::two_sided;
-  if (alt != "two-sided" && alt != "less" && alt != "greater") {
-    std::fprintf(stderr, "vdt_ks_test: unknown alternative '%s'\n", alt.c_str());
-    return 2;
-  }
   const KsMethod m = method == "exact" ? KsMethod::exact : method == "asymp" ? KsMethod::asymp
                      : method == "approx" ? KsMethod::approx : KsMethod::automatic;
-  if (method != "auto" && method != "exact" && method != "asymp" && method != "approx") {
-    std::fprintf(stderr, "vdt_ks_test: unknown method '%s'\n", method.c_str());
-    return 2;
-  }
-  if (!fit.empty() && fit != "plain" && fit != "lilliefors") {
-    std::fprintf(stderr, "vdt_ks_test: --fit is plain or lilliefors, not '%s'\n", fit.c_str());
-    return 2;
-  }
-  if (!(scale > 0)) {
-    std::fprintf(stderr, "vdt_ks_test: --scale must be positive\n");
-    return 2;
-  }
 
+  // One number a line; blank lines are skipped. nan and inf are numbers here: the test reports them.
   std::vector<double> x;
-  char line[256];
-  for (std::size_t lineno = 1; std::fgets(line, sizeof line, stdin) != nullptr; ++lineno) {
-    std::string s(line);
-    while (!s.empty() && (s.back() == '\n' || s.back() == '\r' || s.back() == ' ')) s.pop_back();
-    if (s.empty()) continue;
+  std::string input;
+  vdt::Status st = vdt_examples::read_all(stdin, "standard input", input);
+  if (st.is_ok()) st = vdt_examples::for_each_line(input, "standard input", [&](std::size_t lineno, std::string_view raw) {
+    const std::string s(vdt_examples::trim(raw));
+    if (s.empty()) return vdt::Status{};
     double v = 0;
-    if (!parse_double(s.c_str(), v)) {
-      std::fprintf(stderr, "vdt_ks_test: line %zu is not a number: '%s'\n", lineno, s.c_str());
-      return 1;
+    if (!vdt_examples::parse_real(s.c_str(), v)) {
+      return vdt::Status(vdt::Errc::parse_error, "line ", lineno, " is not a number: '", vdt_examples::printable(s), "'");
     }
+    VDT_TRY(vdt_examples::check_buffer(x.size() + 1, "standard input"));
     x.push_back(v);
-  }
+    return vdt::Status{};
+  });
   std::vector<double> scratch(x.size());
-  vdt::Status st;
   KsResult r;
-  if (fit == "lilliefors") {
+  if (!st.is_ok()) {
+    // the input's error is reported below
+  } else if (fit == "lilliefors") {
     const auto l = lilliefors(x.data(), x.size(), ddof < 0 ? 1 : ddof, LillieforsPvalue::table, scratch.data());
     st = l.status();
     if (l.has_value()) r.statistic = l->statistic, r.pvalue = l->pvalue;
@@ -118,8 +93,11 @@ int main(int argc, char** argv) {
     st = k.status();
     if (k.has_value()) r = *k;
   }
+  if (st.is_ok() && !(std::isfinite(r.statistic) && std::isfinite(r.pvalue))) {
+    st = vdt::Status(vdt::Errc::not_finite, "the test gave statistic ", r.statistic, " and p-value ", r.pvalue);
+  }
   if (!st.is_ok()) {
-    char msg[256];
+    char msg[512];
     st.describe(msg, sizeof msg);
     std::fprintf(stderr, "vdt_ks_test: %s\n", msg);
     return 1;
@@ -130,5 +108,5 @@ int main(int argc, char** argv) {
   }
   std::printf("\"n\": %zu, \"normality_not_rejected\": %s}\n", x.size(),
               normality_not_rejected(r.pvalue, alpha) ? "true" : "false");
-  return 0;
+  return vdt_examples::finish("vdt_ks_test", 0);
 }

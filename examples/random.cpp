@@ -6,7 +6,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
-#include <string_view>
+#include <string>
 
 #include <vdt/core/random.hpp>
 
@@ -33,23 +33,13 @@ constexpr const char* kHelp =
 
 enum class Kind { u32, u64, uniform_float, uniform_double, normal_float, normal_double };
 
-bool parse_kind(std::string_view s, Kind& kind) {
-  const struct {
-    const char* name;
-    Kind kind;
-  } kinds[] = {{"u32", Kind::u32},
-               {"u64", Kind::u64},
-               {"uniform_float", Kind::uniform_float},
-               {"uniform_double", Kind::uniform_double},
-               {"normal_float", Kind::normal_float},
-               {"normal_double", Kind::normal_double}};
-  for (const auto& k : kinds) {
-    if (s == k.name) {
-      kind = k.kind;
-      return true;
-    }
-  }
-  return false;
+Kind kind_of(const std::string& s) {
+  return s == "u32"              ? Kind::u32
+         : s == "u64"            ? Kind::u64
+         : s == "uniform_float"  ? Kind::uniform_float
+         : s == "uniform_double" ? Kind::uniform_double
+         : s == "normal_float"   ? Kind::normal_float
+                                 : Kind::normal_double;
 }
 
 template <class T, class U>
@@ -99,38 +89,19 @@ void print(vdt::PhiloxStream& rng, Kind kind, bool hex) {
 
 int main(int argc, char** argv) {
   std::uint64_t seed = 0, stream = 0, start = 0, count = 8;
-  Kind kind = Kind::normal_double;
+  std::string kind = "normal_double";
   bool hex = false;
-  for (int i = 1; i < argc; ++i) {
-    const std::string_view arg = argv[i];
-    const char* value = i + 1 < argc ? argv[i + 1] : nullptr;
-    if (arg == "--help" || arg == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    } else if (arg == "--hex") {
-      hex = true;
-      continue;
-    }
-    std::uint64_t* target = arg == "--seed"     ? &seed
-                            : arg == "--stream" ? &stream
-                            : arg == "--start"  ? &start
-                            : arg == "--count"  ? &count
-                                                : nullptr;
-    if (target != nullptr) {
-      if (!vdt_examples::parse_u64(value, *target)) {
-        return vdt_examples::usage_error("vdt_random", "not an unsigned 64-bit number:", value);
-      }
-    } else if (arg == "--kind") {
-      if (value == nullptr || !parse_kind(value, kind)) {
-        return vdt_examples::usage_error("vdt_random", "unknown kind", value);
-      }
-    } else {
-      return vdt_examples::usage_error("vdt_random", "unknown argument", argv[i]);
-    }
-    ++i;
-  }
+  vdt_examples::Cli cli("vdt_random", kHelp);
+  cli.integer("--seed", seed, 0, UINT64_MAX);
+  cli.integer("--stream", stream, 0, UINT64_MAX);
+  cli.integer("--start", start, 0, UINT64_MAX);
+  cli.integer("--count", count, 0, UINT64_MAX);
+  cli.choice("--kind", kind, "u32|u64|uniform_float|uniform_double|normal_float|normal_double");
+  cli.flag("--hex", hex);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
   vdt::PhiloxStream rng(seed, stream);
   rng.seek(start);
-  for (std::uint64_t n = 0; n < count; ++n) print(rng, kind, hex);
-  return 0;
+  // A failed write stops the stream at once: a huge --count into a full disk must not spin.
+  for (std::uint64_t n = 0; n < count && std::ferror(stdout) == 0; ++n) print(rng, kind_of(kind), hex);
+  return vdt_examples::finish("vdt_random", 0);
 }

@@ -9,6 +9,7 @@
 #include <cstring>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include <vdt/diffusion.hpp>
@@ -48,17 +49,12 @@ constexpr const char* kHelp =
     "  fixed      a replayed buffer: --noise FILE.npy (float64, at least 2 x samples values),\n"
     "             or a buffer drawn once from the Gaussian source\n"
     "  --check    exit with status 1 unless every source puts 90% of its samples on the data\n"
-    "Progress goes to stderr.\n";
+    "Progress goes to stderr. --steps is 1 to 1000, --eta (ddim only) in [0, 1]; flags that the\n"
+    "chosen scheduler or mode does not use are refused. A schedule the scheduler refuses (a bad\n"
+    "--config value, say) is a usage error.\n";
 
 constexpr std::size_t kMaxSteps = 1000;
 constexpr std::size_t kDims = 2;
-
-bool parse_double(const char* s, double& out) {
-  if (s == nullptr) return false;
-  char* end = nullptr;
-  out = std::strtod(s, &end);
-  return end != s && *end == '\0';
-}
 
 // ---- the toy data set and its exact denoiser -------------------------------------------------------
 
@@ -120,16 +116,26 @@ struct Options {
   bool check = false;
 };
 
-// Prints "index timestep acp sigma" rows for the VP schedulers and "index sigma" for ei.
-template <class Sched>
-void print_vp(const Sched& s, vdt::Span<const int> timesteps, vdt::Span<const float> acp) {
+// The alphas_cumprod entry of a timestep (negative ones count from the end, as in numpy), or an
+// error when the schedule has no such entry.
+vdt::Status acp_at(vdt::Span<const float> acp, double t, double& a) {
+  const double i = t < 0 ? t + static_cast<double>(acp.size()) : t;
+  if (!(i >= 0 && i < static_cast<double>(acp.size()))) {
+    return vdt::Status(vdt::Errc::out_of_range, "timestep ", t, " is outside the ", acp.size(), " entries of alphas_cumprod");
+  }
+  a = static_cast<double>(acp[static_cast<std::size_t>(i)]);
+  return {};
+}
+
+// Prints "index timestep acp sigma" rows for the VP schedulers.
+vdt::Status print_vp(vdt::Span<const int> timesteps, vdt::Span<const float> acp) {
   std::printf("%5s %9s %16s %16s\n", "step", "timestep", "alphas_cumprod", "sigma");
   for (std::size_t i = 0; i < timesteps.size(); ++i) {
-    const int t = timesteps[i];
-    const double a = acp[static_cast<std::size_t>(t < 0 ? t + static_cast<int>(acp.size()) : t)];
-    std::printf("%5zu %9d %16.9g %16.9g\n", i, t, a, std::sqrt((1 - a) / a));
+    double a = 0;
+    VDT_TRY(acp_at(acp, timesteps[i], a));
+    std::printf("%5zu %9d %16.9g %16.9g\n", i, timesteps[i], a, std::sqrt((1 - a) / a));
   }
-  (void)s;
+  return {};
 }
 
 // The VP schedulers take an epsilon model; this wraps the toy's denoiser (VE) as one.
@@ -137,7 +143,8 @@ struct VpModel {
   const Toy* toy;
   vdt::Span<const float> acp;
   vdt::Status operator()(vdt::Span<const double> x, double t, vdt::Span<double> eps) const {
-    const double a = acp[static_cast<std::size_t>(t < 0 ? t + static_cast<double>(acp.size()) : t)];
+    double a = 0;
+    VDT_TRY(acp_at(acp, t, a));
     const double sigma = std::sqrt((1 - a) / a);
     for (std::size_t k = 0; k < x.size(); k += 2) {
       const double ve[2] = {x[k] / std::sqrt(a), x[k + 1] / std::sqrt(a)};
@@ -200,8 +207,8 @@ struct Runner {
     return ei.set_vp(ddim.schedule(), ddim.timesteps());
   }
 
-  void print() const {
-    if (opt.scheduler == "ddim") return print_vp(ddim, ddim.timesteps(), ddim.alphas_cumprod());
+  vdt::Status print() const {
+    if (opt.scheduler == "ddim") return print_vp(ddim.timesteps(), ddim.alphas_cumprod());
     if (opt.scheduler == "dpm") {
       std::printf("%5s %9s %16s\n", "step", "timestep", "sigma");
       for (std::size_t i = 0; i < dpm.sigmas().size(); ++i) {
@@ -211,7 +218,7 @@ struct Runner {
           std::printf("%5s %9s %16.9g\n", "end", "-", static_cast<double>(dpm.sigmas()[i]));
         }
       }
-      return;
+      return {};
     }
     std::printf("%5s %16s %16s\n", "step", "sigma", "model_time");
     for (int i = 0; i <= ei.num_steps(); ++i) {
@@ -219,6 +226,7 @@ struct Runner {
       if (i < ei.num_steps()) std::printf("%5d %16.9g %16.9g\n", i, s, ei.model_time(i));
       else std::printf("%5s %16.9g %16s\n", "end", s, "-");
     }
+    return {};
   }
 };
 
@@ -279,19 +287,26 @@ vdt::Status read_sigma_vlm(const std::string& path, double mean[2], double cov[4
   const vdt::io::TensorInfo* m = st.archive().find("residual_mean");
   const vdt::io::TensorInfo* c = st.archive().find("residual_cov");
   if (m == nullptr || c == nullptr) return vdt::Status(vdt::Errc::invalid_argument, path, ": needs residual_mean and residual_cov");
-  const std::uint64_t n = m->numel();
-  if (n < 2 || c->numel() != n * n) return vdt::Status(vdt::Errc::shape_mismatch, path, ": residual_cov is not ", n, "x", n);
-  std::vector<double> mv(n), cv(n * n);
+  std::uint64_t n = 0, nc = 0, nn = 0;
+  VDT_TRY(vdt::checked_numel(m->shape, m->rank, n, "residual_mean"));
+  VDT_TRY(vdt::checked_numel(c->shape, c->rank, nc, "residual_cov"));
+  if (n < 2 || !vdt::checked_mul(n, n, nn) || nc != nn) {
+    return vdt::Status(vdt::Errc::shape_mismatch, path, ": residual_cov is not ", n, "x", n);
+  }
+  std::vector<double> mv(n), cv(nn);  // both within the file's size
   VDT_TRY(m->copy_to(mv.data(), n));
-  VDT_TRY(c->copy_to(cv.data(), n * n));
+  VDT_TRY(c->copy_to(cv.data(), nn));
+  VDT_TRY(vdt::check_finite(vdt::Span<const double>(cv), "residual_cov"));
+  VDT_TRY(vdt::check_finite(vdt::Span<const double>(mv), "residual_mean"));
   mean[0] = mv[0], mean[1] = mv[1];
   cov[0] = cv[0], cov[1] = cv[1], cov[2] = cv[n], cov[3] = cv[n + 1];
   return {};
 }
 
 vdt::Status write_svg(const std::string& path, const Toy& toy, const std::vector<Panel>& panels) {
-  std::FILE* f = std::fopen(path.c_str(), "w");
-  if (f == nullptr) return vdt::Status(vdt::Errc::io_error, "cannot write '", path, "'");
+  vdt_examples::Output out;
+  VDT_TRY(out.open(path));
+  std::FILE* f = out.get();
   const int size = 260;
   std::fprintf(f, "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"%zu\" height=\"%d\" font-family=\"sans-serif\">\n",
                panels.size() * size, size + 24);
@@ -311,7 +326,7 @@ vdt::Status write_svg(const std::string& path, const Toy& toy, const std::vector
     }
   }
   std::fputs("</svg>\n", f);
-  return std::fclose(f) == 0 ? vdt::Status{} : vdt::Status(vdt::Errc::io_error, "cannot finish '", path, "'");
+  return out.close();
 }
 
 int demo(Runner& run, const Options& opt) {
@@ -357,10 +372,13 @@ int demo(Runner& run, const Options& opt) {
     file = vdt::io::FileBuffer::read(opt.noise_file.c_str());
     vdt::Expected<vdt::io::TensorInfo> t = file.has_value() ? vdt::io::parse_npy(file->data(), file->size())
                                                             : vdt::Expected<vdt::io::TensorInfo>(file.status());
-    if (t.has_value()) {
-      buffer.resize(t->numel());
-      st = t->copy_to(buffer.data(), t->numel());
-    } else {
+    std::uint64_t n = 0;
+    if (t.has_value()) st = vdt::checked_numel(t->shape, t->rank, n, opt.noise_file.c_str());
+    if (t.has_value() && st.is_ok()) st = vdt_examples::check_buffer(n, opt.noise_file.c_str());
+    if (t.has_value() && st.is_ok()) {
+      buffer.resize(static_cast<std::size_t>(n));
+      st = t->copy_to(buffer.data(), n);
+    } else if (!t.has_value()) {
       st = t.status();
     }
   } else {
@@ -401,48 +419,48 @@ int demo(Runner& run, const Options& opt) {
 
 int main(int argc, char** argv) {
   Options opt;
-  for (int i = 1; i < argc; i += 2) {
-    const std::string_view a = argv[i];
-    const char* v = i + 1 < argc ? argv[i + 1] : nullptr;
-    if (a == "--help" || a == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    }
-    if (a == "--check") {
-      opt.check = true;
-      --i;  // takes no value
-      continue;
-    }
-    if (v == nullptr) return vdt_examples::usage_error("vdt_schedule", "missing value for", argv[i]);
-    double num = 0;
-    std::uint64_t u = 0;
-    const bool is_num = parse_double(v, num);
-    if (a == "--scheduler") opt.scheduler = v;
-    else if (a == "--sigmas") opt.sigmas = v;
-    else if (a == "--config") opt.config = v;
-    else if (a == "--demo") opt.demo = v;
-    else if (a == "--svg") opt.svg = v;
-    else if (a == "--sigma-vlm") opt.sigma_vlm = v;
-    else if (a == "--noise") opt.noise_file = v;
-    else if (a == "--seed" && vdt_examples::parse_u64(v, u)) opt.seed = u;
-    else if (a == "--steps" && is_num && num >= 1 && num == std::floor(num)) opt.steps = static_cast<int>(num);
-    else if (a == "--order" && is_num && (num == 1 || num == 2)) opt.order = static_cast<int>(num);
-    else if (a == "--samples" && is_num && num >= 1 && num <= 1e6 && num == std::floor(num)) opt.samples = static_cast<int>(num);
-    else if (a == "--sigma-min" && is_num) opt.sigma_min = num;
-    else if (a == "--sigma-max" && is_num) opt.sigma_max = num;
-    else if (a == "--eta" && is_num && num >= 0) opt.eta = num;
-    else return vdt_examples::usage_error("vdt_schedule", "bad flag or value", argv[i]);
+  vdt_examples::Cli cli("vdt_schedule", kHelp);
+  cli.choice("--scheduler", opt.scheduler, "ddim|dpm|ei");
+  cli.integer("--steps", opt.steps, 1, static_cast<int>(kMaxSteps));
+  cli.text("--config", opt.config);
+  cli.choice("--sigmas", opt.sigmas, "vp|karras|log_uniform");
+  cli.real("--sigma-min", opt.sigma_min, 0, HUGE_VAL, true);
+  cli.real("--sigma-max", opt.sigma_max, 0, HUGE_VAL, true);
+  cli.integer("--order", opt.order, 1, 2);
+  cli.choice("--demo", opt.demo, "ring|moons");
+  cli.integer("--samples", opt.samples, 1, 1000000);
+  cli.integer("--seed", opt.seed, 0, UINT64_MAX);
+  cli.real("--eta", opt.eta, 0, 1);
+  cli.text("--svg", opt.svg);
+  cli.text("--sigma-vlm", opt.sigma_vlm);
+  cli.text("--noise", opt.noise_file);
+  cli.flag("--check", opt.check);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
+  const bool ei = opt.scheduler == "ei", demo_mode = !opt.demo.empty();
+  for (const int rc : {cli.only_with("--sigmas|--order", ei, "--scheduler ei"),
+                       cli.only_with("--sigma-min|--sigma-max", ei && opt.sigmas != "vp",
+                                     "--scheduler ei and --sigmas karras or log_uniform"),
+                       cli.only_with("--config", !ei || opt.sigmas == "vp", "--scheduler ddim, dpm or ei --sigmas vp"),
+                       cli.only_with("--samples|--seed|--svg|--sigma-vlm|--noise|--check|--eta", demo_mode, "--demo"),
+                       cli.only_with("--eta", opt.scheduler == "ddim", "--scheduler ddim")}) {
+    if (rc != vdt_examples::Cli::kGoOn) return rc;
+  }
+  const std::pair<const char*, const std::string*> files[] = {
+      {"--svg", &opt.svg}, {"--sigma-vlm", &opt.sigma_vlm}, {"--noise", &opt.noise_file}};
+  for (const auto& [flag, path] : files) {
+    if (cli.given(flag) && path->empty()) return cli.fail("needs a path:", flag);
   }
   Runner run;
   run.opt = opt;
   if (const vdt::Status st = run.setup(); !st.is_ok()) {
     std::fprintf(stderr, "vdt_schedule: %s\n", st.message());
-    return 2;
+    return 2;  // the flags asked for a schedule the scheduler refuses
   }
   std::printf("# %s, %d steps%s%s\n", opt.scheduler.c_str(), opt.steps, opt.config.empty() ? "" : ", ",
               opt.config.c_str());
-  run.print();
-  if (opt.demo.empty()) return 0;
-  if (opt.demo != "ring" && opt.demo != "moons") return vdt_examples::usage_error("vdt_schedule", "unknown --demo", opt.demo.c_str());
-  return demo(run, opt);
+  if (const vdt::Status st = run.print(); !st.is_ok()) {
+    std::fprintf(stderr, "vdt_schedule: %s\n", st.message());
+    return vdt_examples::finish("vdt_schedule", 1);
+  }
+  return vdt_examples::finish("vdt_schedule", demo_mode ? demo(run, opt) : 0);
 }

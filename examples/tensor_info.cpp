@@ -4,6 +4,7 @@
 //   vdt_tensor_info --json weights.npy
 //
 // A bad file gets the reader's Status (what is wrong and where) and exit code 1.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -13,6 +14,8 @@
 #include <vector>
 
 #include <vdt/io.hpp>
+
+#include "cli.hpp"
 
 namespace {
 
@@ -32,11 +35,14 @@ struct Stats {
   std::uint64_t non_finite = 0;
 };
 
-Stats stats_of(const vdt::io::TensorInfo& t) {
-  Stats s;
-  const std::uint64_t n = t.numel();
+// The statistics of one tensor; a tensor whose values cannot be read is an error, not a row of
+// dashes.
+vdt::Status stats_of(const vdt::io::TensorInfo& t, const std::string& name, Stats& s) {
+  std::uint64_t n = 0;
+  VDT_TRY(vdt::checked_numel(t.shape, t.rank, n, name.c_str()));
+  VDT_TRY(vdt_examples::check_buffer(n, name.c_str()));
   std::vector<double> v(static_cast<std::size_t>(n));
-  if (!t.copy_to(v.data(), n).is_ok()) return s;
+  VDT_TRY(t.copy_to(v.data(), n));
   double sum = 0;
   std::uint64_t finite = 0;
   for (double x : v) {
@@ -50,18 +56,33 @@ Stats stats_of(const vdt::io::TensorInfo& t) {
     ++finite;
   }
   s.mean = finite > 0 ? sum / static_cast<double>(finite) : std::nan("");
-  return s;
+  return {};
 }
 
-void print_name(const vdt::io::TensorInfo& t, bool json) {
-  // Safetensors names are stored as JSON string bodies: print them as they are for --json,
-  // decoded for the table.
-  if (json || !t.name_escaped) {
-    std::fwrite(t.name.data(), 1, t.name.size(), stdout);
-    return;
-  }
+// The name as the user sees it: safetensors stores a JSON string body, decoded here.
+std::string name_of(const vdt::io::TensorInfo& t) {
   std::string decoded(t.name.size(), '\0');  // decoding never lengthens a JSON string body
-  std::fwrite(decoded.data(), 1, t.decoded_name(decoded.data(), decoded.size()), stdout);
+  decoded.resize(t.decoded_name(decoded.data(), decoded.size()));
+  return decoded;
+}
+
+// The __metadata__ object re-encoded: its strings decoded and escaped again, so the output is
+// valid JSON whatever bytes the file's strings hold.
+void write_json_metadata(std::string_view raw) {
+  for (std::size_t i = 0; i < raw.size(); ++i) {
+    const char c = raw[i];
+    if (c == '"') {
+      const std::size_t start = ++i;
+      while (i < raw.size() && raw[i] != '"') i += raw[i] == '\\' ? 2 : 1;  // the parser checked the escapes
+      vdt::io::TensorInfo body;
+      body.name = raw.substr(start, std::min(i, raw.size()) - start);
+      body.name_escaped = true;
+      vdt_examples::write_json_string(stdout, name_of(body));
+    } else if (c == '{' || c == '}' || c == ':' || c == ',') {
+      std::fputc(c, stdout);
+      if (c == ':' || c == ',') std::fputc(' ', stdout);
+    }
+  }
 }
 
 void print_json_shape(const vdt::io::TensorInfo& t) {
@@ -80,34 +101,8 @@ void print_json_number(double v) {
   }
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  bool json = false;
-  const char* path = nullptr;
-  for (int i = 1; i < argc; ++i) {
-    const std::string_view arg = argv[i];
-    if (arg == "--help" || arg == "-h") {
-      std::fputs(kHelp, stdout);
-      return 0;
-    } else if (arg == "--json") {
-      json = true;
-    } else if (!arg.empty() && arg[0] == '-') {
-      std::fprintf(stderr, "vdt_tensor_info: unknown option '%s' (see --help)\n", argv[i]);
-      return 2;
-    } else if (path == nullptr) {
-      path = argv[i];
-    } else {
-      std::fprintf(stderr, "vdt_tensor_info: one file at a time (see --help)\n");
-      return 2;
-    }
-  }
-  if (path == nullptr) {
-    std::fputs(kHelp, stderr);
-    return 2;
-  }
-
-  auto file = vdt::io::FileBuffer::read(path);
+int run(const std::string& path, bool json) {
+  auto file = vdt::io::FileBuffer::read(path.c_str());
   if (!file.has_value()) {
     std::fprintf(stderr, "vdt_tensor_info: %s\n", file.status().message());
     return 1;
@@ -124,6 +119,7 @@ int main(int argc, char** argv) {
     if (t.has_value()) {
       single = *t;
       single.name = "(array)";
+      single.name_escaped = false;
       archive = vdt::io::Archive{&single, 1};
     }
   } else {
@@ -134,42 +130,52 @@ int main(int argc, char** argv) {
       metadata = f->metadata;
     }
   }
+  // Every tensor is read before anything is printed: a bad one leaves no partial listing.
+  std::vector<Stats> stats(archive.count);
+  std::vector<std::string> names(archive.count);
+  std::uint64_t total_bytes = 0;
+  for (std::size_t k = 0; k < archive.count && st.is_ok(); ++k) {
+    if (archive.count > 50 && !json) std::fprintf(stderr, "\r%zu/%zu", k + 1, archive.count);
+    names[k] = name_of(archive.tensors[k]);
+    st = stats_of(archive.tensors[k], names[k], stats[k]);
+    if (st.is_ok() && !vdt::checked_add(total_bytes, archive.tensors[k].nbytes, total_bytes)) {
+      st = vdt::Status(vdt::Errc::out_of_range, "the tensors' byte sizes overflow 64 bits");
+    }
+  }
+  if (archive.count > 50 && !json) std::fprintf(stderr, "\r");
   if (!st.is_ok()) {
-    char line[256];
+    char line[512];
     st.describe(line, sizeof line);
-    std::fprintf(stderr, "vdt_tensor_info: %s: %s\n", path, line);
+    std::fprintf(stderr, "vdt_tensor_info: %s: %s\n", vdt_examples::printable(path, 200).c_str(), line);
     return 1;
   }
 
-  std::uint64_t total_bytes = 0;
   if (json) {
-    std::printf("{\"file\": \"%s\", \"format\": \"%s\", ", path, is_npy ? "npy" : "safetensors");
+    std::printf("{\"file\": ");
+    vdt_examples::write_json_string(stdout, path);
+    std::printf(", \"format\": \"%s\", ", is_npy ? "npy" : "safetensors");
     if (!metadata.empty()) {
       std::printf("\"metadata\": ");
-      std::fwrite(metadata.data(), 1, metadata.size(), stdout);
+      write_json_metadata(metadata);
       std::printf(", ");
     }
     std::printf("\"tensors\": [");
   } else {
-    std::printf("%s: %s, %zu tensor%s\n", path, is_npy ? "npy" : "safetensors", archive.count,
-                archive.count == 1 ? "" : "s");
+    std::printf("%s: %s, %zu tensor%s\n", vdt_examples::printable(path, path.size()).c_str(),
+                is_npy ? "npy" : "safetensors", archive.count, archive.count == 1 ? "" : "s");
     if (!metadata.empty()) {
-      std::printf("metadata: ");
-      std::fwrite(metadata.data(), 1, metadata.size(), stdout);
-      std::printf("\n");
+      std::printf("metadata: %s\n", vdt_examples::printable(metadata, metadata.size()).c_str());
     }
     std::printf("%-40s %-5s %-18s %12s %12s %12s %10s\n", "name", "dtype", "shape", "min", "max",
                 "mean", "non-finite");
   }
-  std::size_t k = 0;
-  for (const vdt::io::TensorInfo& t : archive) {
-    if (archive.count > 50 && !json) std::fprintf(stderr, "\r%zu/%zu", k + 1, archive.count);
-    const Stats s = stats_of(t);
-    total_bytes += t.nbytes;
+  for (std::size_t k = 0; k < archive.count; ++k) {
+    const vdt::io::TensorInfo& t = archive.tensors[k];
+    const Stats& s = stats[k];
     if (json) {
-      std::printf("%s{\"name\": \"", k > 0 ? ", " : "");
-      print_name(t, true);
-      std::printf("\", \"dtype\": \"%s\", \"shape\": ", vdt::io::dtype_name(t.dtype).data());
+      std::printf("%s{\"name\": ", k > 0 ? ", " : "");
+      vdt_examples::write_json_string(stdout, names[k]);
+      std::printf(", \"dtype\": \"%s\", \"shape\": ", vdt::io::dtype_name(t.dtype).data());
       print_json_shape(t);
       std::printf(", \"min\": ");
       print_json_number(s.min);
@@ -186,8 +192,7 @@ int main(int argc, char** argv) {
                             d > 0 ? ", " : "", static_cast<unsigned long long>(t.shape[d]));
       }
       std::snprintf(shape + at, sizeof shape - static_cast<std::size_t>(at), t.rank == 1 ? ",)" : ")");
-      print_name(t, false);
-      std::printf("%*s %-5s %-18s", static_cast<int>(t.name.size() < 40 ? 40 - t.name.size() : 0), "",
+      std::printf("%-40s %-5s %-18s", vdt_examples::printable(names[k], names[k].size()).c_str(),
                   vdt::io::dtype_name(t.dtype).data(), shape);
       for (double v : {s.min, s.max, s.mean}) {
         if (std::isfinite(v)) {
@@ -198,13 +203,23 @@ int main(int argc, char** argv) {
       }
       std::printf(" %10llu\n", static_cast<unsigned long long>(s.non_finite));
     }
-    ++k;
   }
-  if (archive.count > 50 && !json) std::fprintf(stderr, "\r");
   if (json) {
     std::printf("], \"bytes\": %llu}\n", static_cast<unsigned long long>(total_bytes));
   } else {
     std::printf("%llu data bytes\n", static_cast<unsigned long long>(total_bytes));
   }
   return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  bool json = false;
+  std::string path;
+  vdt_examples::Cli cli("vdt_tensor_info", kHelp);
+  cli.flag("--json", json);
+  cli.positional("FILE", path);
+  if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
+  return vdt_examples::finish("vdt_tensor_info", run(path, json));
 }
