@@ -13,7 +13,7 @@
 //
 // bind(module, archive, "encoder.", report) checks every declared weight and every archive
 // tensor under the prefix, records *all* problems (missing, unexpected, wrong shape with both
-// shapes, wrong dtype, non-finite values) and copies nothing unless there are none. Nothing is
+// shapes, wrong dtype, non-finite values, invalid tensors) and copies nothing unless there are none. Nothing is
 // skipped silently and nothing allocates.
 #pragma once
 
@@ -23,7 +23,9 @@
 #include <string_view>
 #include <type_traits>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/detail/format.hpp"
 #include "vdt/io/tensor.hpp"
 
 namespace vdt::io {
@@ -34,10 +36,9 @@ struct WeightSpec {
   std::size_t rank = 0;
   std::uint64_t shape[kMaxRank] = {};
 
+  // The element count, or UINT64_MAX where the shape breaks checked_numel's rule.
   constexpr std::uint64_t numel() const noexcept {
-    std::uint64_t n = 1;
-    for (std::size_t i = 0; i < rank; ++i) n *= shape[i];
-    return n;
+    return rank <= kMaxRank ? numel_or_max(shape, rank) : UINT64_MAX;
   }
 };
 
@@ -54,7 +55,8 @@ constexpr WeightSpec weight(std::string_view name, Dims... dims) noexcept {
   return s;
 }
 
-enum class BindProblemKind : std::uint8_t { missing, unexpected, wrong_shape, wrong_dtype, not_finite };
+// invalid_tensor: a tensor that fails TensorInfo::validate() (an archive built by hand).
+enum class BindProblemKind : std::uint8_t { missing, unexpected, wrong_shape, wrong_dtype, not_finite, invalid_tensor };
 
 constexpr std::string_view to_string(BindProblemKind k) noexcept {
   switch (k) {
@@ -63,6 +65,7 @@ constexpr std::string_view to_string(BindProblemKind k) noexcept {
     case BindProblemKind::wrong_shape: return "wrong shape";
     case BindProblemKind::wrong_dtype: return "wrong dtype";
     case BindProblemKind::not_finite: return "not finite";
+    case BindProblemKind::invalid_tensor: return "invalid tensor";
   }
   return "?";
 }
@@ -107,6 +110,7 @@ class BindReport {
     Errc code = Errc::invalid_argument;
     if (p.kind == BindProblemKind::wrong_shape) code = Errc::shape_mismatch;
     if (p.kind == BindProblemKind::not_finite) code = Errc::not_finite;
+    if (p.kind == BindProblemKind::invalid_tensor) code = p.tensor->validate().code();
     Status s(code, "binding '", prefix, "': ", count_, count_ == 1 ? " problem: " : " problems, first: ");
     char line[Status::message_capacity];
     vdt::detail::FixedWriter w(line, sizeof line);
@@ -145,6 +149,9 @@ class BindReport {
         break;
       case BindProblemKind::not_finite:
         vdt::detail::format_to(w, ": non-finite value at flat index ", p.index);
+        break;
+      case BindProblemKind::invalid_tensor:
+        vdt::detail::format_to(w, ": ", p.tensor->validate().message());
         break;
     }
   }
@@ -221,7 +228,9 @@ Status bind(Module& module, const Archive& archive, std::string_view prefix,
     const bool half_ok = options.allow_half_to_float &&
                          (t->dtype == DType::f16 || t->dtype == DType::bf16) &&
                          (s.dtype == DType::f32 || s.dtype == DType::f64);
-    if (t->dtype != s.dtype && !half_ok) {
+    if (!t->validate().is_ok()) {
+      report.add({BindProblemKind::invalid_tensor, &s, t, 0});
+    } else if (t->dtype != s.dtype && !half_ok) {
       report.add({BindProblemKind::wrong_dtype, &s, t, 0});
     } else if (!detail::same_shape(s, *t)) {
       report.add({BindProblemKind::wrong_shape, &s, t, 0});

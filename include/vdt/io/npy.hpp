@@ -14,6 +14,7 @@
 #include <cstring>
 #include <string_view>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/detail/format.hpp"
@@ -204,14 +205,10 @@ inline Expected<TensorInfo> parse_npy(const void* bytes, std::size_t size) noexc
   }
   if (!p.only_space_left()) return p.error("unexpected text after the header dict");
 
-  std::uint64_t elems = 1;
-  for (std::size_t d = 0; d < t.rank; ++d) {
-    if (t.shape[d] != 0 && elems > UINT64_MAX / t.shape[d] / dtype_size(t.dtype)) {
-      return Status(Errc::out_of_range, "npy: the array size overflows 64 bits");
-    }
-    elems *= t.shape[d];
-  }
-  const std::uint64_t need = elems * dtype_size(t.dtype);
+  // A zero extent does not excuse the others: (2^61, 0) is refused here, not passed on as empty.
+  std::uint64_t elems = 0;
+  VDT_TRY(checked_numel(t.shape, t.rank, elems, "npy: shape"));
+  const std::uint64_t need = elems * dtype_size(t.dtype);  // elems <= max_elements: cannot wrap
   const std::uint64_t have = size - hstart - n;
   if (have < need) {
     return Status(Errc::out_of_range, "npy: the array needs ", need, " bytes, the file has ", have,
@@ -298,12 +295,14 @@ inline NpyLayout npy_layout(const char descr[4], const TensorInfo& t) noexcept {
 
 }  // namespace detail
 
-// Bytes write_npy() produces for t.
+// Bytes write_npy() produces for t; UINT64_MAX (saturated) for a t whose nbytes cannot be
+// written, which write_npy refuses.
 inline std::uint64_t npy_size(const TensorInfo& t) noexcept {
   char descr[4] = {'<', 'f', '4', '\0'};
   (void)detail::npy_descr(t, descr);  // an unsupported dtype fails in write_npy instead
+  if (t.rank > kMaxRank) return UINT64_MAX;
   const detail::NpyLayout l = detail::npy_layout(descr, t);
-  return l.prefix + l.hlen + l.pad + t.nbytes;
+  return add_sat<std::uint64_t>(l.prefix + l.hlen + l.pad, t.nbytes);
 }
 
 // Writes t as numpy's np.save would (version 1.0, or 2.0 when the header needs it) through
@@ -312,10 +311,7 @@ template <class Sink>
 Status write_npy(Sink&& sink, const TensorInfo& t) noexcept {
   char descr[4];
   VDT_TRY(detail::npy_descr(t, descr));
-  if (t.rank > kMaxRank || t.nbytes != t.numel() * dtype_size(t.dtype)) {
-    return Status(Errc::shape_mismatch, "npy writer: tensor '", t.name, "' has ", t.nbytes,
-                  " bytes, its shape and dtype need ", t.numel() * dtype_size(t.dtype));
-  }
+  if (Status st = t.validate(); !st.is_ok()) return st.append(" (npy writer)");
   const detail::NpyLayout l = detail::npy_layout(descr, t);
   const bool v1 = l.prefix == 10;
   const std::uint64_t total_len = l.hlen + l.pad;

@@ -15,6 +15,7 @@
 #include <string_view>
 #include <type_traits>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/status.hpp"
 
 namespace vdt::io {
@@ -195,10 +196,11 @@ struct TensorInfo {
   std::uint64_t nbytes = 0;
   std::uint64_t offset = 0;    // where the data starts inside its file's data section
 
+  // The element count, never wrapped: UINT64_MAX (a count no buffer matches) when the shape is
+  // not one vdt accepts (rank past kMaxRank, or checked_numel's rule broken). Parsed tensors
+  // always have an exact count; validate() says why a hand-built one has none.
   constexpr std::uint64_t numel() const noexcept {
-    std::uint64_t n = 1;
-    for (std::size_t i = 0; i < rank; ++i) n *= shape[i];
-    return n;
+    return rank <= kMaxRank ? numel_or_max(shape, rank) : UINT64_MAX;
   }
   const unsigned char* bytes() const noexcept { return static_cast<const unsigned char*>(data); }
 
@@ -223,6 +225,12 @@ struct TensorInfo {
     if (reinterpret_cast<std::uintptr_t>(data) % alignof(T) != 0) return nullptr;
     return static_cast<const T*>(data);
   }
+
+  // ok when the view is one vdt reads: rank at most kMaxRank, an element count within
+  // max_elements (checked_numel: a zero extent does not excuse the others), nbytes equal to that
+  // count times the dtype's size, and data present when there are bytes. The parsers return only
+  // such views; copy_to, check_finite and the writers call it on every other.
+  Status validate() const noexcept;
 
   // Converts every element into out[0..count) in C order. count must equal numel(). Integer
   // targets reject non-integral or out-of-range values; float targets round to nearest.
@@ -327,6 +335,7 @@ inline bool TensorInfo::name_equals(std::string_view key, std::string_view prefi
 template <class T>
 Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
   static_assert(std::is_arithmetic_v<T>, "copy_to needs an arithmetic element type");
+  VDT_TRY(validate());
   if (count != numel()) {
     return Status(Errc::shape_mismatch, "tensor '", name, "' has ", numel(),
                   " elements, the destination ", count);
@@ -378,6 +387,7 @@ Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
 
 namespace detail {
 // Flat index of the first NaN or infinity, UINT64_MAX when there is none (or no float dtype).
+// For a validated tensor (TensorInfo::validate).
 inline std::uint64_t first_non_finite(const TensorInfo& t) noexcept {
   if (t.dtype != DType::f16 && t.dtype != DType::bf16 && t.dtype != DType::f32 &&
       t.dtype != DType::f64) {
@@ -406,7 +416,26 @@ inline std::uint64_t first_non_finite(const TensorInfo& t) noexcept {
 }
 }  // namespace detail
 
+inline Status TensorInfo::validate() const noexcept {
+  if (rank > kMaxRank) {
+    return Status(Errc::capacity_exceeded, "tensor '", name, "': rank ", rank, " exceeds ", kMaxRank);
+  }
+  std::uint64_t n = 0;
+  if (const std::size_t d = vdt::detail::first_excess_extent(shape, rank, n); d < rank) {
+    return Status(Errc::capacity_exceeded, "tensor '", name, "': extent ", shape[d], " at dimension ", d,
+                  " takes the element count past the limit of ", max_elements);
+  }
+  if (dtype_size(dtype) == 0) return Status(Errc::invalid_argument, "tensor '", name, "': unknown dtype");
+  const std::uint64_t want = n * dtype_size(dtype);  // n <= max_elements: cannot wrap
+  if (nbytes != want) {
+    return Status(Errc::shape_mismatch, "tensor '", name, "' has ", nbytes, " bytes, its shape and dtype need ", want);
+  }
+  if (nbytes > 0 && data == nullptr) return Status(Errc::invalid_argument, "tensor '", name, "' has no data");
+  return Status{};
+}
+
 inline Status TensorInfo::check_finite() const noexcept {
+  VDT_TRY(validate());
   const std::uint64_t i = detail::first_non_finite(*this);
   if (i == UINT64_MAX) return Status{};
   const double v = detail::load_as_double(bytes() + i * dtype_size(dtype), dtype, byte_order);
