@@ -17,6 +17,7 @@
 
 #include <cstddef>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/attention.hpp"
@@ -77,14 +78,24 @@ struct BlockScratch {
   Span<S> mod, h, y;
 };
 
-// What every adaLN block does first: check x [rows x D], take its scratch, compute the chunks.
+// What every adaLN block checks first, root causes before derived ones: x [rows x D] (zero rows
+// by name), c [D], then NaN or infinity in either (which the attention would otherwise report as
+// scores hidden by the masks).
+template <class S, int D>
+Status check_block_input(Span<const S> x, std::size_t rows, Span<const S> c, const char* what) noexcept {
+  VDT_TRY(check_rows(x.size(), rows, D, what));
+  VDT_TRY(check_extents(c.size(), 1, D, "conditioning vector"));
+  VDT_TRY(check_finite(x, what, D));
+  return check_finite(c, "conditioning vector");
+}
+
+// Then: take the block's scratch and compute the chunks.
 template <class S, int D, int K>
-Status block_prologue(const Linear<S, D, K * D>& ada, Span<S> x, std::size_t rows, Span<const S> c, const char* what,
-                      Workspace<S>& ws, BlockScratch<S>& out) noexcept {
-  VDT_TRY(check_extents(x.size(), rows, D, what));
-  VDT_TRY(ws.take(static_cast<std::size_t>(K * D), out.mod, "adaLN chunks"));
-  VDT_TRY(ws.take(rows * D, out.h, "modulated tokens"));
-  VDT_TRY(ws.take(rows * D, out.y, "branch output"));
+Status block_prologue(const Linear<S, D, K * D>& ada, std::size_t rows, Span<const S> c, Workspace<S>& ws,
+                      BlockScratch<S>& out) noexcept {
+  VDT_TRY(ws.take(static_cast<std::size_t>(K) * D, out.mod, "adaLN chunks"));
+  VDT_TRY(ws.take(rows, D, out.h, "modulated tokens"));
+  VDT_TRY(ws.take(rows, D, out.y, "branch output"));
   return modulation<S, D, K>(ada, c, out.mod, ws);
 }
 
@@ -113,17 +124,20 @@ struct DiTBlock {
   }
 
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
-    return aligned_count<S>(6 * static_cast<std::size_t>(D)) + 2 * aligned_count<S>(rows * static_cast<std::size_t>(D)) +
-           MultiheadAttention<S, D, Heads>::workspace_size(rows, rows) + Mlp<S, D, MlpHidden>::workspace_size(rows) +
-           aligned_count<S>(static_cast<std::size_t>(D));
+    const auto d = static_cast<std::size_t>(D);
+    return workspace_sum(aligned_count<S>(6 * d), mul_sat<std::size_t>(2, aligned_count<S>(rows, d)),
+                         MultiheadAttention<S, D, Heads>::workspace_size(rows, rows),
+                         Mlp<S, D, MlpHidden>::workspace_size(rows), aligned_count<S>(d));
   }
 
   // x [rows x D] in place, conditioned on c [D].
   Status forward(Span<S> x, std::size_t rows, Span<const S> c, Workspace<S>& ws,
                  const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY((detail::check_block_input<S, D>(x, rows, c, "DiTBlock input")));
+    VDT_TRY(attn.check_masks(masks, rows, rows));
     ScopedMark<S> scope(ws);
     detail::BlockScratch<S> t;
-    VDT_TRY((detail::block_prologue<S, D, 6>(adaLN_modulation, x, rows, c, "DiTBlock input", ws, t)));
+    VDT_TRY((detail::block_prologue<S, D, 6>(adaLN_modulation, rows, c, ws, t)));
     const S* m = t.mod.data();
     const Span<S> h = t.h, y = t.y;
     VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
@@ -158,9 +172,10 @@ struct CrossDiTBlock {
     return MultiheadAttention<S, D, Heads>::kv_cache_size(cond_tokens);
   }
   static constexpr std::size_t workspace_size(std::size_t rows, std::size_t cond_tokens) noexcept {
-    return aligned_count<S>(9 * static_cast<std::size_t>(D)) + 2 * aligned_count<S>(rows * static_cast<std::size_t>(D)) +
-           MultiheadAttention<S, D, Heads>::workspace_size(rows, rows > cond_tokens ? rows : cond_tokens) +
-           Mlp<S, D, MlpHidden>::workspace_size(rows) + aligned_count<S>(static_cast<std::size_t>(D));
+    const auto d = static_cast<std::size_t>(D);
+    return workspace_sum(aligned_count<S>(9 * d), mul_sat<std::size_t>(2, aligned_count<S>(rows, d)),
+                         MultiheadAttention<S, D, Heads>::workspace_size(rows, rows > cond_tokens ? rows : cond_tokens),
+                         Mlp<S, D, MlpHidden>::workspace_size(rows), aligned_count<S>(d));
   }
 
   // The condition tokens' keys and values, once per plan.
@@ -170,9 +185,13 @@ struct CrossDiTBlock {
 
   Status forward(Span<S> x, std::size_t rows, Span<const S> c, const KvCache<S>& cond, Workspace<S>& ws,
                  const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
+    VDT_TRY((detail::check_block_input<S, D>(x, rows, c, "CrossDiTBlock input")));
+    VDT_TRY(attn.check_masks(self_masks, rows, rows));
+    VDT_TRY(cross_attn.check_cache(cond));
+    VDT_TRY(cross_attn.check_masks(cross_masks, rows, cond.keys));
     ScopedMark<S> scope(ws);
     detail::BlockScratch<S> t;
-    VDT_TRY((detail::block_prologue<S, D, 9>(adaLN_modulation, x, rows, c, "CrossDiTBlock input", ws, t)));
+    VDT_TRY((detail::block_prologue<S, D, 9>(adaLN_modulation, rows, c, ws, t)));
     const S* m = t.mod.data();
     const Span<S> h = t.h, y = t.y;
     VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
@@ -200,16 +219,18 @@ struct FinalLayer {
     return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
   }
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
-    return aligned_count<S>(2 * static_cast<std::size_t>(D)) + aligned_count<S>(rows * static_cast<std::size_t>(D)) +
-           aligned_count<S>(static_cast<std::size_t>(D)) + gemm_workspace_size<S>();
+    const auto d = static_cast<std::size_t>(D);
+    return workspace_sum(aligned_count<S>(2 * d), aligned_count<S>(rows, d), aligned_count<S>(d),
+                         gemm_workspace_size<S>());
   }
   // y [rows x Out] from x [rows x D] and c [D].
   Status forward(Span<const S> x, std::size_t rows, Span<const S> c, Span<S> y, Workspace<S>& ws) const noexcept {
-    VDT_TRY(check_extents(x.size(), rows, D, "FinalLayer input"));
+    VDT_TRY((detail::check_block_input<S, D>(x, rows, c, "FinalLayer input")));
+    VDT_TRY(check_extents(y.size(), rows, Out, "FinalLayer output"));
     ScopedMark<S> scope(ws);
     Span<S> mod, h;
     VDT_TRY(ws.take(2 * D, mod, "adaLN chunks"));
-    VDT_TRY(ws.take(rows * D, h, "FinalLayer modulated tokens"));
+    VDT_TRY(ws.take(rows, D, h, "FinalLayer modulated tokens"));
     VDT_TRY((detail::modulation<S, D, 2>(adaLN_modulation, c, mod, ws)));
     VDT_TRY(detail::norm_modulate(norm_final, x, rows, mod.data(), mod.data() + D, h));
     return linear.forward(Span<const S>(h), rows, y, ws);

@@ -14,6 +14,7 @@
 
 #include <Eigen/Core>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/layers.hpp"
@@ -116,7 +117,11 @@ Status sincos_1d(std::size_t positions, std::size_t dim, Span<S> out) noexcept {
 template <class S>
 Status sincos_2d(std::size_t grid, std::size_t dim, Span<S> out) noexcept {
   if (dim % 4 != 0) return Status(Errc::invalid_argument, "2-D sin-cos tables need dim divisible by 4, got ", dim);
-  VDT_TRY(check_extents(out.size(), grid * grid, dim, "2-D sin-cos table"));
+  std::size_t patches = 0;
+  if (!checked_mul(grid, grid, patches)) {
+    return Status(Errc::capacity_exceeded, "2-D sin-cos table: a ", grid, " x ", grid, " grid overflows");
+  }
+  VDT_TRY(check_extents(out.size(), patches, dim, "2-D sin-cos table"));
   const std::size_t half = dim / 2, quarter = dim / 4;
   for (std::size_t h = 0; h < grid; ++h) {
     for (std::size_t w = 0; w < grid; ++w) {

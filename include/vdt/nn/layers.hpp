@@ -1,7 +1,7 @@
 // vdt/nn/layers.hpp - Linear, LayerNorm, RMSNorm, the activations and the MLP, as torch.nn has them.
 //
 // Tokens are row-major [rows x features] spans (torch's (N, C) for one batch item); rows is a run-
-// time extent, features are compile-time. Weights use torch's layouts (Linear.weight is
+// time extent (at least 1: zero rows are refused by name), features are compile-time. Weights use torch's layouts (Linear.weight is
 // [out x in]) and state_dict names, so load_weights() (nn/weights.hpp) fills a module from a
 // PyTorch checkpoint. No forward allocates: scratch comes from a Workspace.
 #pragma once
@@ -25,10 +25,9 @@ namespace vdt::nn {
 struct WeightShape {
   std::size_t rank = 0;
   std::array<std::uint64_t, 4> dims{};
+  // The element count, or UINT64_MAX past max_elements (checked_numel's rule) or past rank 4.
   constexpr std::uint64_t numel() const noexcept {
-    std::uint64_t n = 1;
-    for (std::size_t i = 0; i < rank; ++i) n *= dims[i];
-    return n;
+    return rank <= dims.size() ? numel_or_max(dims.data(), rank) : UINT64_MAX;
   }
 };
 constexpr WeightShape shape_of(std::uint64_t a) noexcept { return {1, {a, 0, 0, 0}}; }
@@ -89,6 +88,8 @@ void activate(Activation a, Span<S> x) noexcept {
 template <class S, int In, int Out, bool HasBias = true>
 struct Linear {
   static_assert(In > 0 && Out > 0, "Linear<S, In, Out>: the extents are positive");
+  static_assert(static_cast<std::uint64_t>(In) * static_cast<std::uint64_t>(Out) <= max_elements,
+                "Linear<S, In, Out>: In x Out weights exceed vdt::max_elements");
   static constexpr int in_features = In;
   static constexpr int out_features = Out;
 
@@ -109,9 +110,8 @@ struct Linear {
 
   // y [rows x Out] = x [rows x In] W^T + b; with accumulate, y += instead.
   Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
-    VDT_TRY(check_extents(x.size(), rows, In, "Linear input"));
+    VDT_TRY(check_rows(x.size(), rows, In, "Linear input"));
     VDT_TRY(check_extents(y.size(), rows, Out, "Linear output"));
-    if (rows == 0) return {};
     const auto m = static_cast<Eigen::Index>(rows);
     VDT_TRY(linear_nt(m, x.data(), weight.data(), packed, y.data(), Out, accumulate, ws));
     if constexpr (HasBias) {
@@ -143,7 +143,7 @@ struct LayerNorm {
   }
 
   Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
-    VDT_TRY(check_extents(x.size(), rows, D, "LayerNorm input"));
+    VDT_TRY(check_rows(x.size(), rows, D, "LayerNorm input"));
     VDT_TRY(check_extents(y.size(), rows, D, "LayerNorm output"));
     // Eigen's vectorised sums (packet partial sums, as torch's kernel also reorders them).
     using Row = Eigen::Array<S, D, 1>;
@@ -177,7 +177,7 @@ struct RMSNorm {
   }
 
   Status forward(Span<const S> x, std::size_t rows, Span<S> y) const noexcept {
-    VDT_TRY(check_extents(x.size(), rows, D, "RMSNorm input"));
+    VDT_TRY(check_rows(x.size(), rows, D, "RMSNorm input"));
     VDT_TRY(check_extents(y.size(), rows, D, "RMSNorm output"));
     for (std::size_t r = 0; r < rows; ++r) {
       const S* xr = x.data() + r * D;
@@ -204,13 +204,15 @@ struct Mlp {
   Status visit_weights(F&& f) noexcept;
 
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
-    return aligned_count<S>(rows * static_cast<std::size_t>(H)) + gemm_workspace_size<S>();
+    return workspace_sum(aligned_count<S>(rows, static_cast<std::size_t>(H)), gemm_workspace_size<S>());
   }
 
   Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
+    VDT_TRY(check_rows(x.size(), rows, D, "Mlp input"));
+    VDT_TRY(check_extents(y.size(), rows, Out, "Mlp output"));
     ScopedMark<S> scope(ws);
     Span<S> hidden;
-    VDT_TRY(ws.take(rows * static_cast<std::size_t>(H), hidden, "Mlp hidden"));
+    VDT_TRY(ws.take(rows, static_cast<std::size_t>(H), hidden, "Mlp hidden"));
     VDT_TRY(fc1.forward(x, rows, hidden, ws));
     activate(act, hidden);
     return fc2.forward(Span<const S>(hidden), rows, y, ws, accumulate);

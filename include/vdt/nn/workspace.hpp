@@ -15,6 +15,7 @@
 #include <cstddef>
 #include <cstdint>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 
@@ -40,11 +41,35 @@ struct alignas(64) Params {
 // Every piece starts on a 64-byte boundary (an AVX-512 register, a cache line).
 inline constexpr std::size_t kWorkspaceAlign = 64;
 
-// Scalars a request of n scalars may use up, alignment included.
+// Scalars a request of n scalars may use up, alignment included. Like every size helper of nn
+// (workspace_size(), kv_cache_size()) it saturates: extents whose sizes overflow give SIZE_MAX,
+// which no buffer has and no Workspace satisfies (check_workspace_size() says so as a Status).
 template <class S>
 constexpr std::size_t aligned_count(std::size_t n) noexcept {
   constexpr std::size_t per_line = kWorkspaceAlign / sizeof(S);
+  if (n > SIZE_MAX - (per_line - 1)) return SIZE_MAX;
   return (n + per_line - 1) / per_line * per_line;
+}
+// aligned_count of a [rows x cols] piece.
+template <class S>
+constexpr std::size_t aligned_count(std::size_t rows, std::size_t cols) noexcept {
+  return aligned_count<S>(mul_sat(rows, cols));
+}
+// The sum of a size helper's pieces, saturating.
+template <class... N>
+constexpr std::size_t workspace_sum(std::size_t first, N... rest) noexcept {
+  std::size_t total = first;
+  ((total = add_sat(total, static_cast<std::size_t>(rest))), ...);
+  return total;
+}
+
+// A size helper's result before it is allocated: capacity_exceeded when it is past max_elements,
+// which is what a saturated (overflowing) size is.
+//   VDT_TRY(nn::check_workspace_size(Block::workspace_size(rows), "DiT workspace"));
+inline Status check_workspace_size(std::size_t scalars, const char* what) noexcept {
+  if (scalars <= max_elements) return {};
+  return Status(Errc::capacity_exceeded, what, ": ", scalars, " scalars exceed the limit of ", max_elements,
+                " (the extents it was sized for overflow)");
 }
 
 // Room for the Workspace to align its start: every workspace_size() helper includes it.
@@ -67,7 +92,7 @@ class Workspace {
 
   // n scalars, aligned; capacity_exceeded (naming who asked) when the workspace is too small.
   Status take(std::size_t n, Span<S>& out, const char* what) noexcept {
-    const std::size_t need = aligned_count<S>(n);
+    const std::size_t need = aligned_count<S>(n);  // saturates: a huge n fails below
     if (need > memory_.size() - used_) {
       return Status(Errc::capacity_exceeded, "workspace: ", what, " needs ", need, " more scalars, ",
                     memory_.size() - used_, " of ", memory_.size(), " are left (size it with workspace_size())");
@@ -76,6 +101,16 @@ class Workspace {
     used_ += need;
     high_water_ = used_ > high_water_ ? used_ : high_water_;
     return {};
+  }
+
+  // A [rows x cols] piece, its size checked: capacity_exceeded when rows x cols overflows.
+  Status take(std::size_t rows, std::size_t cols, Span<S>& out, const char* what) noexcept {
+    std::size_t n = 0;
+    if (!checked_mul(rows, cols, n)) {
+      return Status(Errc::capacity_exceeded, "workspace: ", what, " needs ", rows, " x ", cols,
+                    " scalars, which overflows");
+    }
+    return take(n, out, what);
   }
 
   // The position to come back to; restore() frees every piece taken since.
