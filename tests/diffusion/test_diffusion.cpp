@@ -1068,3 +1068,297 @@ TEST_CASE("bad input gets a Status naming what and where") {
   CHECK(vd::denoise(ddim, model, none, vdt::Span<float>(x), vdt::Span<float>(work), o).code() ==
         vdt::Errc::out_of_range);
 }
+
+// ---- semantic checks (issue 11): each refusal names its field, in root-cause order ---------------
+
+TEST_CASE("a steps_offset that walks past the schedule table is refused naming it") {
+  vd::DdimConfig c;
+  c.steps_offset = 950;  // valid on its own (< num_train_timesteps), but 9 * 100 + 950 = 1850
+  vd::Ddim<double> ddim;
+  REQUIRE(ddim.configure(c).is_ok());
+  vdt::Status st = ddim.set_timesteps(10);
+  CHECK(st.code() == vdt::Errc::out_of_range);
+  CHECK(std::string(st.message()) ==
+        "steps_offset 950 puts timestep 1850 past the end of the schedule table (num_train_timesteps = 1000)");
+  CHECK(ddim.timesteps().empty());
+  CHECK(ddim.num_inference_steps() == 0);
+  // The largest offset that fits: 900 + 99 = 999, the last entry of alphas_cumprod.
+  c.steps_offset = 99;
+  REQUIRE(ddim.configure(c).is_ok());
+  REQUIRE(ddim.set_timesteps(10).is_ok());
+  CHECK(ddim.timesteps()[0] == 999);
+  c.steps_offset = 100;
+  REQUIRE(ddim.configure(c).is_ok());
+  CHECK(std::string(ddim.set_timesteps(10).message()).find("steps_offset 100 puts timestep 1000 past") == 0);
+  // The exponential integrator driven by DDIM's timesteps never sees the bad table.
+  vd::ExponentialIntegrator<double, 2> ei;
+  CHECK(ei.set_vp(ddim.schedule(), ddim.timesteps()).code() == vdt::Errc::invalid_argument);  // no timesteps
+
+  vd::DpmSolverMultistepConfig d;
+  d.timestep_spacing = vd::TimestepSpacing::leading;
+  d.steps_offset = 950;  // 10 * (1000 / 11) + 950
+  vd::DpmSolverMultistep<double, 2> dpm;
+  REQUIRE(dpm.configure(d).is_ok());
+  st = dpm.set_timesteps(10);
+  CHECK(st.code() == vdt::Errc::out_of_range);
+  CHECK(std::string(st.message()) ==
+        "steps_offset 950 puts timestep 1850 past the end of the schedule table (num_train_timesteps = 1000)");
+  CHECK(dpm.sigmas().empty());
+  d.steps_offset = 99;  // 900 + 99
+  REQUIRE(dpm.configure(d).is_ok());
+  REQUIRE(dpm.set_timesteps(10).is_ok());
+  CHECK(dpm.timesteps()[0] == 999);
+}
+
+TEST_CASE("repeated timesteps and sigmas (a step of h = 0) are refused by every scheduler") {
+  // diffusers' linspace spacing with 1000 of 1000 steps: round(linspace(0, 999, 1001)) holds 500
+  // twice (numpy rounds 499.5 to even).
+  vd::DpmSolverMultistep<double, 2> dpm;
+  vdt::Status st = dpm.set_timesteps(1000);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) ==
+        "num_inference_steps 1000 with linspace spacing repeats timestep 500 (timesteps[499] and [500]): a step of h = "
+        "0 does not move or divides by zero");
+  CHECK(dpm.num_inference_steps() == 0);
+  REQUIRE(dpm.set_timesteps(999).is_ok());  // 999, 998, ..., 1: no repeat
+  CHECK(dpm.timesteps().size() == 999);
+
+  // leading spacing with n + 1 > T: step_ratio = T // (n + 1) = 0 makes every timestep 0.
+  vd::DpmSolverMultistepConfig c;
+  c.timestep_spacing = vd::TimestepSpacing::leading;
+  REQUIRE(dpm.configure(c).is_ok());
+  CHECK(std::string(dpm.set_timesteps(1000).message()).find("leading spacing repeats timestep 0 (timesteps[0] and [1])") !=
+        std::string::npos);
+
+  // trailing spacing ends at timestep 0; final_sigmas_type sigma_min is the sigma of timestep 0.
+  c.timestep_spacing = vd::TimestepSpacing::trailing;
+  c.final_sigmas_type = vd::FinalSigmas::sigma_min;
+  REQUIRE(dpm.configure(c).is_ok());
+  st = dpm.set_timesteps(1000);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()).find("the final sigma ") == 0);
+  CHECK(std::string(st.message()).find("(final_sigmas_type sigma_min) does not fall below") != std::string::npos);
+  c.final_sigmas_type = vd::FinalSigmas::zero;
+  REQUIRE(dpm.configure(c).is_ok());
+  CHECK(dpm.set_timesteps(1000).is_ok());
+
+  // Distinct timesteps of one sigma: trained betas that are 0 on (500, 599] keep alphas_cumprod
+  // constant there, so linspace's 599 -> 500 step does not move.
+  std::vector<float> betas(1000, 0.01f);
+  for (int t = 501; t <= 599; ++t) betas[static_cast<std::size_t>(t)] = 0.0f;
+  vd::DpmSolverMultistepConfig trained;
+  trained.beta_schedule = vd::BetaSchedule::trained;
+  trained.trained_betas = vdt::Span<const float>(betas.data(), betas.size());
+  REQUIRE(dpm.configure(trained).is_ok());
+  st = dpm.set_timesteps(10);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()).find("(timestep 500) does not fall below sigmas[4] = ") != std::string::npos);
+  CHECK(std::string(st.message()).find("(timestep 599)") != std::string::npos);
+  CHECK(dpm.set_timesteps(9).is_ok());  // 999, 888, ..., 111: 555 is the only timestep in the flat stretch
+
+  // The exponential integrator: a repeated VP timestep is named before the sigma it repeats.
+  vd::ExponentialIntegrator<double, 2> ei;
+  const vd::TrainSchedule<1000>& sched = vd::Ddim<double>().schedule();
+  const int repeated[4] = {900, 500, 500, 100};
+  st = ei.set_vp(sched, vdt::Span<const int>(repeated, 4));
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) == "timesteps must decrease: timesteps[2] = 500 after 500 (a step of h = 0 does not move)");
+  CHECK(ei.num_steps() == 0);
+  const double flat[4] = {2, 1, 1, 0};
+  CHECK(std::string(ei.set_sigmas(vdt::Span<const double>(flat, 4)).message()) ==
+        "sigmas must decrease: sigmas[2] = 1 after 1");
+
+  // DDIM: its timesteps cannot repeat, but a step from alphas_cumprod = 1 divides by 1 - acp = 0
+  // (beta_start = 0: diffusers computes 0 / 0 = NaN there), and epsilon prediction from a
+  // zero-SNR table's alphas_cumprod = 0 divides by sqrt(acp) = 0.
+  vd::DdimConfig z;
+  z.beta_start = 0;
+  z.clip_sample = false;
+  vd::Ddim<double> ddim;
+  REQUIRE(ddim.configure(z).is_ok());
+  st = ddim.set_timesteps(10);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) == "timestep 0 has alphas_cumprod 1: the DDIM step divides by 1 - alphas_cumprod = 0");
+  z.steps_offset = 1;  // the last step is now from timestep 1, where beta_1 > 0
+  REQUIRE(ddim.configure(z).is_ok());
+  CHECK(ddim.set_timesteps(10).is_ok());
+  vd::DdimConfig snr;
+  snr.rescale_betas_zero_snr = true;
+  snr.timestep_spacing = vd::TimestepSpacing::trailing;
+  REQUIRE(ddim.configure(snr).is_ok());
+  st = ddim.set_timesteps(10);
+  CHECK(std::string(st.message()) ==
+        "timestep 999 has alphas_cumprod 0: epsilon prediction divides by sqrt(alphas_cumprod) = 0");
+  snr.prediction_type = vd::PredictionType::v_prediction;  // diffusers' advice for zero SNR
+  REQUIRE(ddim.configure(snr).is_ok());
+  CHECK(ddim.set_timesteps(10).is_ok());
+}
+
+TEST_CASE("num_train_timesteps <= 0 is named before anything derived from it") {
+  for (const int T : {0, -3}) {
+    CAPTURE(T);
+    vd::DdimConfig c;
+    c.num_train_timesteps = T;
+    c.beta_start = NAN;  // also wrong, but the table size is the root cause
+    const std::string want = "num_train_timesteps must be positive, got " + std::to_string(T);
+    vd::Ddim<double> ddim;
+    vdt::Status st = ddim.configure(c);
+    CHECK(st.code() == vdt::Errc::invalid_argument);
+    CHECK(std::string(st.message()) == want);
+    vd::DpmSolverMultistepConfig d;
+    d.num_train_timesteps = T;
+    vd::DpmSolverMultistep<double, 2> dpm;
+    st = dpm.configure(d);
+    CHECK(std::string(st.message()) == want);
+    vd::TrainSchedule<16> s;
+    CHECK(std::string(s.configure(d).message()) == want);
+    CHECK(vd::set_fields(c, "num_train_timesteps=" + std::to_string(T)).is_ok());  // text is checked by configure
+  }
+  vd::DdimConfig big;
+  big.num_train_timesteps = 2000;
+  big.beta_end = INFINITY;
+  CHECK(vd::Ddim<double>().configure(big).code() == vdt::Errc::capacity_exceeded);  // size before finiteness
+}
+
+TEST_CASE("NaN and infinity in a floating config field are refused by name") {
+  const auto ddim_refuses = [](double vd::DdimConfig::*field, const char* name) {
+    for (const double bad : {double(NAN), double(INFINITY), -double(INFINITY)}) {
+      vd::DdimConfig c;
+      c.*field = bad;
+      const vdt::Status st = vd::Ddim<double>().configure(c);
+      CAPTURE(name);
+      CAPTURE(st.message());
+      CHECK(st.code() == vdt::Errc::not_finite);
+      CHECK(std::string(st.message()).find(std::string(name) + " is ") == 0);
+    }
+  };
+  ddim_refuses(&vd::DdimConfig::beta_start, "beta_start");
+  ddim_refuses(&vd::DdimConfig::beta_end, "beta_end");
+  ddim_refuses(&vd::DdimConfig::clip_sample_range, "clip_sample_range");
+  ddim_refuses(&vd::DdimConfig::dynamic_thresholding_ratio, "dynamic_thresholding_ratio");  // even unused
+  ddim_refuses(&vd::DdimConfig::sample_max_value, "sample_max_value");
+  const auto dpm_refuses = [](double vd::DpmSolverMultistepConfig::*field, const char* name, double bad) {
+    vd::DpmSolverMultistepConfig c;
+    c.*field = bad;
+    const vdt::Status st = vd::DpmSolverMultistep<double, 2>().configure(c);
+    CAPTURE(st.message());
+    CHECK(st.code() == vdt::Errc::not_finite);
+    CHECK(std::string(st.message()).find(std::string(name) + " is ") == 0);
+  };
+  dpm_refuses(&vd::DpmSolverMultistepConfig::sample_max_value, "sample_max_value", NAN);
+  dpm_refuses(&vd::DpmSolverMultistepConfig::dynamic_thresholding_ratio, "dynamic_thresholding_ratio", INFINITY);
+  dpm_refuses(&vd::DpmSolverMultistepConfig::lambda_min_clipped, "lambda_min_clipped", NAN);
+  dpm_refuses(&vd::DpmSolverMultistepConfig::lambda_min_clipped, "lambda_min_clipped", INFINITY);
+  vd::DpmSolverMultistepConfig ok;
+  ok.lambda_min_clipped = -INFINITY;  // the default: no clipping
+  CHECK(vd::DpmSolverMultistep<double, 2>().configure(ok).is_ok());
+  ok.lambda_min_clipped = 100;  // finite, but above every log-SNR
+  vd::DpmSolverMultistep<double, 2> clipped;
+  REQUIRE(clipped.configure(ok).is_ok());
+  CHECK(std::string(clipped.set_timesteps(10).message()).find("lambda_min_clipped 100 clips every timestep") == 0);
+  // A thresholding divisor of clamp(s, 1, sample_max_value) <= 0.
+  vd::DdimConfig th;
+  th.thresholding = true;
+  th.sample_max_value = 0;
+  CHECK(std::string(vd::Ddim<double>().configure(th).message()) == "sample_max_value must be positive, got 0");
+
+  // Config text: from_chars reads nan and inf, so set_fields refuses them before configure.
+  vd::DdimConfig text;
+  vdt::Status st = vd::set_fields(text, "beta_start=nan");
+  CHECK(st.code() == vdt::Errc::not_finite);
+  CHECK(std::string(st.message()) == "beta_start: 'nan' is not a finite number");
+  CHECK(text.beta_start == 0.0001);  // untouched
+  CHECK(std::string(vd::set_fields(text, "sample_max_value=-inf").message()) ==
+        "sample_max_value: '-inf' is not a finite number");
+  CHECK(std::string(vd::set_fields(text, "clip_sample_range=infinity").message()) ==
+        "clip_sample_range: 'infinity' is not a finite number");
+  CHECK(std::string(vd::set_fields(text, "beta_end=1e999").message()) == "beta_end: '1e999' is out of the range of a double");
+  CHECK(std::string(vd::set_fields(text, "steps_offset=99999999999").message()) ==
+        "steps_offset: '99999999999' is out of the range of an int");
+  vd::DpmSolverMultistepConfig dtext;
+  CHECK(vd::set_fields(dtext, "lambda_min_clipped=-inf").is_ok());
+  CHECK(std::string(vd::set_fields(dtext, "lambda_min_clipped=inf").message()) ==
+        "lambda_min_clipped: 'inf' is not a finite number");
+  CHECK(std::string(vd::set_fields(dtext, "dynamic_thresholding_ratio=nan").message()) ==
+        "dynamic_thresholding_ratio: 'nan' is not a finite number");
+  CHECK(vd::set_fields(dtext, "beta_end=4.9e-324").is_ok());  // a subnormal is a number
+  CHECK(dtext.beta_end == 4.9e-324);
+
+  // eta: DDIM's step option and the reverse loop's.
+  vd::Ddim<double> ddim;
+  REQUIRE(ddim.set_timesteps(10).is_ok());
+  std::array<double, 4> x{0.1, -0.2, 0.3, 0.0}, eps{0.5, 0.1, -0.4, 0.2}, x0{}, z{1, -1, 0.5, 0.25};
+  vd::DdimStepOptions<double> o;
+  o.variance_noise = z;
+  for (const double bad : {double(NAN), double(INFINITY), -0.5}) {
+    o.eta = bad;
+    CAPTURE(bad);
+    CHECK(std::string(ddim.step(eps, 900, x, x, x0, o).message()).find("eta must be finite and >= 0, got ") == 0);
+  }
+  CHECK(x[0] == 0.1);  // not stepped
+  o.eta = 50;          // std_dev^2 = 2500 variance: 1 - acp_prev - std_dev^2 < 0 (sqrt would give NaN)
+  st = ddim.step(eps, 900, x, x, x0, o);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()).find("eta 50 is too large at timestep 900") == 0);
+  o.eta = 1;
+  CHECK(ddim.step(eps, 900, x, x, x0, o).is_ok());
+  vd::DenoiseOptions loop;
+  loop.eta = NAN;  // DPM-Solver ignores eta, but a NaN there is still a caller's mistake
+  vd::DpmSolverMultistep<double, 4> dpm;
+  REQUIRE(dpm.set_timesteps(10).is_ok());
+  std::array<double, 4> work{};
+  vd::GaussianNoise<double> noise(1);
+  const auto model = [](vdt::Span<const double>, double, vdt::Span<double> out) {
+    for (double& v : out) v = 0.1;
+    return vdt::Status{};
+  };
+  CHECK(std::string(vd::denoise(dpm, model, noise, vdt::Span<double>(x), vdt::Span<double>(work), loop).message()) ==
+        "denoise: eta must be finite and >= 0, got nan");
+
+  // The exponential integrator's sigma range and rho.
+  vd::ExponentialIntegrator<double, 2> ei;
+  CHECK(std::string(ei.set_karras(10, NAN, 80.0).message()) == "sigma_min is nan; it must be finite");
+  CHECK(std::string(ei.set_karras(10, 0.002, INFINITY).message()) == "sigma_max is inf; it must be finite");
+  CHECK(std::string(ei.set_log_uniform(10, 0.002, NAN).message()) == "sigma_max is nan; it must be finite");
+  CHECK(std::string(ei.set_karras(10, 0.002, 80.0, INFINITY).message()) == "rho is inf; it must be finite");
+  CHECK(std::string(ei.set_karras(10, 0.002, 80.0, NAN).message()) == "rho is nan; it must be finite");
+  CHECK(ei.set_karras(10, 0.002, 80.0, 7.0).is_ok());
+
+  // A fitted noise source's target_sigma.
+  vd::EmpiricalNoise<double, 2> empirical;
+  const double mean[2] = {0, 0}, cov[4] = {1, 0, 0, 1};
+  REQUIRE(empirical.fit(mean, cov).is_ok());
+  empirical.set_whitening(vd::Whitening::scale, NAN);
+  std::array<double, 2> draw{};
+  CHECK(std::string(empirical.fill(draw).message()) == "target_sigma is nan; it must be finite");
+  vd::BootstrapNoise<double, 2> bootstrap;
+  const double residuals[6] = {0.1, 0.2, -0.3, 0.1, 0.2, -0.2};
+  REQUIRE(bootstrap.fit(residuals).is_ok());
+  bootstrap.set_whitening(vd::Whitening::none, INFINITY);
+  CHECK(bootstrap.fill(draw).code() == vdt::Errc::not_finite);
+  bootstrap.set_whitening(vd::Whitening::none, 1.0);
+  CHECK(bootstrap.fill(draw).is_ok());
+}
+
+TEST_CASE("an ExponentialIntegrator order other than 1 or 2 is refused, never run as another order") {
+  for (const int order : {3, 0, -1}) {
+    CAPTURE(order);
+    vd::ExponentialIntegrator<double, 2> ei(order);
+    CHECK(ei.order() == order);  // kept as given, not clamped to 2
+    const std::string want = "ExponentialIntegrator order " + std::to_string(order) + " (1 or 2)";
+    vdt::Status st = ei.set_karras(5, 0.1, 10.0);
+    CHECK(st.code() == vdt::Errc::unsupported);
+    CHECK(std::string(st.message()) == want);
+    CHECK(std::string(ei.set_log_uniform(5, 0.1, 10.0).message()) == want);
+    const double sigmas[3] = {2, 1, 0};
+    CHECK(std::string(ei.set_sigmas(vdt::Span<const double>(sigmas, 3)).message()) == want);
+    const int ts[2] = {900, 100};
+    CHECK(std::string(ei.set_vp(vd::Ddim<double>().schedule(), vdt::Span<const int>(ts, 2)).message()) == want);
+    std::array<double, 2> x{1, 2}, d{0, 0};
+    CHECK(std::string(ei.step(0, d, x).message()) == want);
+    CHECK(ei.set_order(order).code() == vdt::Errc::unsupported);
+    REQUIRE(ei.set_order(1).is_ok());
+    REQUIRE(ei.set_karras(5, 0.1, 10.0).is_ok());
+    CHECK(ei.step(0, d, x).is_ok());
+  }
+}

@@ -14,6 +14,14 @@
 // match diffusers. With prev_timestep_from_schedule = true, step() goes to the next entry of
 // timesteps() and trailing spacing no longer appends the stray -1 timestep.
 //
+// Refused where diffusers fails or computes NaN: a leading steps_offset that puts a timestep past
+// alphas_cumprod (diffusers' step() raises IndexError), a step from alphas_cumprod = 1 (the
+// variance divides by 1 - acp = 0), epsilon prediction at alphas_cumprod = 0 (zero-SNR tables),
+// and eta that is negative, not finite, or so large that 1 - acp_prev - std_dev^2 < 0. DDIM's
+// own timesteps cannot repeat (their stride is at least 1 for n <= T). set_alpha_to_one = false
+// makes the last step one between equal alphas that returns the sample unchanged: that is
+// diffusers' documented behaviour, and kept.
+//
 //   vdt::diffusion::Ddim<float> ddim;                       // diffusers' defaults
 //   VDT_TRY(ddim.set_timesteps(10));
 //   for (int t : ddim.timesteps()) {
