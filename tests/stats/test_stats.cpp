@@ -487,6 +487,134 @@ TEST_CASE("the report rejects paths of the wrong length and non-finite values") 
   vlm[7] = NAN;
   const vdt::Status nan = report.add_path(vlm, 12, gt, 12);
   CHECK(nan.code() == vdt::Errc::not_finite);
-  CHECK(std::string(nan.message()) == "residual report: path 0 waypoint 3 y is not finite");
+  CHECK(std::string(nan.message()) == "residual report: path 0 waypoint 3 y: the VLM value is nan");
   CHECK(report.totals().paths == 0);
+}
+
+// ---- semantic checks (issue 11): parameters, empty inputs and NaN data named, root cause first ---
+
+TEST_CASE("non-finite or out-of-range parameters are refused by name") {
+  using namespace vdt::stats;
+  double x[20];
+  vdt::PhiloxStream(5).fill_normal(x, 20);
+  // kstest(x, 'norm', args=(loc, scale)).
+  const auto want = ks_1samp(x, 20, [](double v) { return ndtr((v - 0.5) / 2.0); });
+  const auto got = ks_1samp_norm(x, 20, 0.5, 2.0);
+  REQUIRE(got.has_value());
+  CHECK(got->statistic == want->statistic);
+  CHECK(got->pvalue == want->pvalue);
+  vdt::Status st = ks_1samp_norm(x, 20, NAN, 1.0).status();
+  CHECK(st.code() == vdt::Errc::not_finite);
+  CHECK(std::string(st.message()) == "ks_1samp: loc is nan; it must be finite");
+  CHECK(std::string(ks_1samp_norm(x, 20, -INFINITY, 1.0).status().message()) == "ks_1samp: loc is -inf; it must be finite");
+  CHECK(std::string(ks_1samp_norm(x, 20, 0.0, NAN).status().message()) == "ks_1samp: scale is nan; it must be finite");
+  CHECK(std::string(ks_1samp_norm(x, 20, 0.0, INFINITY).status().message()) == "ks_1samp: scale is inf; it must be finite");
+  st = ks_1samp_norm(x, 20, 0.0, 0.0).status();
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) == "ks_1samp: scale must be positive, got 0");
+  CHECK(std::string(ks_1samp_norm(x, 20, 0.0, -1.0).status().message()) == "ks_1samp: scale must be positive, got -1");
+  // A user cdf that returns NaN (here a normal with loc = NaN) is named, not turned into a statistic.
+  const double loc = NAN;
+  st = ks_1samp(x, 20, [loc](double v) { return ndtr(v - loc); }).status();
+  CHECK(st.code() == vdt::Errc::not_finite);
+  CHECK(std::string(st.message()).find("ks_1samp: the cdf at ") == 0);
+  CHECK(std::string(st.message()).find(" is nan, not a probability in [0, 1]") != std::string::npos);
+  st = ks_1samp(x, 20, [](double v) { return v; }).status();  // not a cdf: values below 0
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+
+  // alpha.
+  CHECK(check_alpha(0.05).is_ok());
+  for (const double a : {0.0, 1.0, -0.1, 1.5, double(NAN), double(INFINITY)}) {
+    CAPTURE(a);
+    CHECK(check_alpha(a).code() == vdt::Errc::invalid_argument);
+    CHECK(std::string(check_alpha(a).message()).find("alpha must be in (0, 1), got ") == 0);
+  }
+
+  // ddof.
+  st = mean_std(x, 20, -1).status();
+  CHECK(std::string(st.message()) == "mean_std: ddof must be >= 0, got -1");
+  CHECK(std::string(mean_std(x, 20, -2).status().message()) == "mean_std: ddof must be >= 0, got -2");
+  CHECK(std::string(mean_std(x, 3, 3).status().message()) == "mean_std: ddof 3 needs more than 3 observations, got 3");
+  CHECK(std::string(ks_normal_fitted(x, 20, -1).status().message()) == "ks_normal_fitted: ddof must be >= 0, got -1");
+  CHECK(std::string(lilliefors(x, 20, -1).status().message()) == "lilliefors: ddof must be >= 0, got -1");
+  CHECK(std::string(lilliefors(x, 5, 5).status().message()) == "lilliefors: ddof 5 needs more than 5 observations, got 5");
+  CHECK(mean_std(x, 20, 0).has_value());
+  // A mean that overflows from finite values is not a standardisation.
+  const double huge[4] = {1.7e308, 1.7e308, -1e308, 1.6e308};
+  CHECK(ks_normal_fitted(huge, 4, 0).status().code() == vdt::Errc::not_finite);
+
+  // The report's config: refused by status() and by every add_path(), so nothing is counted.
+  ReportConfig bad;
+  bad.alpha = NAN;
+  ResidualReport<6> r1(bad);
+  double vlm[12] = {}, gt[12] = {};
+  vdt::PhiloxStream(9).fill_normal(vlm, 12);
+  CHECK(std::string(r1.status().message()) == "residual report: alpha must be in (0, 1), got nan");
+  CHECK(std::string(r1.add_path(vlm, 12, gt, 12).message()) == "residual report: alpha must be in (0, 1), got nan");
+  CHECK(r1.totals().paths == 0);
+  bad.alpha = 1.0;
+  CHECK(ResidualReport<6>(bad).status().code() == vdt::Errc::invalid_argument);
+  bad.alpha = 0.05;
+  bad.paper_ddof = -1;
+  CHECK(std::string(ResidualReport<6>(bad).status().message()) ==
+        "residual report: paper_ddof -1 is outside [0, 6) for 6 waypoints");
+  bad.paper_ddof = 0;
+  bad.lilliefors_ddof = 6;  // sd = sqrt(ss / 0): every path would be counted untestable
+  ResidualReport<6> r2(bad);
+  CHECK(std::string(r2.add_path(vlm, 12, gt, 12).message()) ==
+        "residual report: lilliefors_ddof 6 is outside [0, 6) for 6 waypoints");
+  CHECK(r2.totals().untestable_x == 0);
+  ResidualReport<6> good;
+  CHECK(good.status().is_ok());
+  CHECK(good.add_path(vlm, 12, gt, 12).is_ok());
+}
+
+TEST_CASE("empty inputs and NaN data are named, with the index of the NaN") {
+  using namespace vdt::stats;
+  const auto cdf = [](double v) { return ndtr(v); };
+  const double some[3] = {0.1, 0.2, 0.3};
+  CHECK(std::string(ks_1samp(some, 0, cdf).status().message()) == "ks_1samp: the sample is empty");
+  CHECK(std::string(ks_1samp(static_cast<const double*>(nullptr), 4, cdf).status().message()) ==
+        "ks_1samp: the sample is a null pointer with 4 values");
+  CHECK(std::string(ks_1samp_norm(some, 0, NAN, 1.0).status().message()) == "ks_1samp: the sample is empty");  // first
+  CHECK(std::string(mean_std(some, 0, -1).status().message()) == "mean_std: the sample is empty");
+  CHECK(std::string(ks_2samp(some, 3, some, 0).status().message()) == "ks_2samp (second sample): the sample is empty");
+  // NaN data: reported as NaN with its index, before what follows from the data.
+  const double nan_at_2[4] = {0.1, 0.2, NAN, 0.4};
+  CHECK(std::string(ks_1samp_norm(nan_at_2, 4, 0.0, 1.0).status().message()) == "ks_1samp: sample[2] is nan");
+  CHECK(std::string(ks_normal_fitted(nan_at_2, 4, 0).status().message()) == "ks_normal_fitted: sample[2] is nan");
+  CHECK(std::string(lilliefors(nan_at_2, 4).status().message()) == "lilliefors: sample[2] is nan");
+  const double inf_at_1[3] = {0.1, INFINITY, 0.2};
+  CHECK(std::string(ks_2samp(some, 3, inf_at_1, 3).status().message()) == "ks_2samp (second sample): sample[1] is inf");
+  const double flat_nan[3] = {2.0, 2.0, NAN};  // zero spread would also be wrong; NaN is the root cause
+  CHECK(ks_normal_fitted(flat_nan, 3, 0).status().code() == vdt::Errc::not_finite);
+
+  // The report: no paths is no sigma_VLM; mismatched shapes and non-finite inputs named.
+  ResidualReport<6> report;
+  ResidualReport<6>::Vector mean;
+  ResidualReport<6>::Matrix cov;
+  vdt::Status st = report.sigma_vlm(mean, cov);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()) == "residual report: sigma_VLM needs at least 2 paths, got 0");
+  double vlm[12], gt[12] = {};
+  vdt::PhiloxStream(21).fill_normal(vlm, 12);
+  REQUIRE(report.add_path(vlm, 12, gt, 12).is_ok());
+  CHECK(std::string(report.sigma_vlm(mean, cov).message()) == "residual report: sigma_VLM needs at least 2 paths, got 1");
+  CHECK(std::string(report.add_path(vlm, 12, gt, 0).message()) ==
+        "residual report: path 1 has 12 VLM and 0 ground-truth values, expected 12 (6 waypoints x 2)");
+  CHECK(std::string(report.add_path(vlm, 12, static_cast<const double*>(nullptr), 12).message()) ==
+        "residual report: path 1: a null ground-truth pointer");
+  gt[4] = -INFINITY;
+  CHECK(std::string(report.add_path(vlm, 12, gt, 12).message()) ==
+        "residual report: path 1 waypoint 2 x: the ground-truth value is -inf");
+  gt[4] = -1.7e308;
+  vlm[4] = 1.7e308;
+  CHECK(std::string(report.add_path(vlm, 12, gt, 12).message()).find("residual report: path 1 waypoint 2 x: the residual ") ==
+        0);
+  gt[4] = 0;
+  vdt::PhiloxStream(22).fill_normal(vlm, 12);
+  REQUIRE(report.add_path(vlm, 12, gt, 12).is_ok());
+  REQUIRE(report.sigma_vlm(mean, cov).is_ok());
+  CHECK(mean == report.residual_mean());
+  CHECK(cov == report.residual_covariance());
 }

@@ -13,6 +13,11 @@
 //
 // H0 is "the sample comes from the distribution". The decision is normality_not_rejected(p,
 // alpha), true when p >= alpha: consistent with normal, not proof of it.
+//
+// Bad input is refused in the order that names the root cause: an empty or null sample (or too
+// few observations), then a parameter that is not finite or out of range (loc, scale, ddof), then
+// the first NaN or infinity in the sample with its index, then what follows from the data (zero
+// spread, a cdf value outside [0, 1]).
 #pragma once
 
 #include <algorithm>
@@ -41,6 +46,15 @@ struct KsResult {
 // as "the data are normal".
 constexpr bool normality_not_rejected(double pvalue, double alpha) noexcept { return pvalue >= alpha; }
 
+// A significance level must lie in (0, 1): alpha = 0 never rejects, alpha = 1 always does, and a
+// NaN alpha makes every p >= alpha false.
+inline Status check_alpha(double alpha) noexcept {
+  if (std::isnan(alpha) || !(alpha > 0 && alpha < 1)) {
+    return Status(Errc::invalid_argument, "alpha must be in (0, 1), got ", alpha);
+  }
+  return {};
+}
+
 // Samples up to this size are sorted on the stack; larger ones need a caller scratch buffer.
 inline constexpr std::size_t kKsStackSamples = 256;
 
@@ -48,7 +62,8 @@ namespace detail {
 template <class T>
 Status check_sample(const T* x, std::size_t n, std::size_t min_n, const char* test) noexcept {
   static_assert(std::is_floating_point_v<T>, "samples are float or double");
-  if (x == nullptr || n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
+  if (n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
+  if (x == nullptr) return Status(Errc::invalid_argument, test, ": the sample is a null pointer with ", n, " values");
   if (n < min_n) {
     return Status(Errc::invalid_argument, test, ": needs at least ", min_n, " observations, got ", n);
   }
@@ -58,9 +73,13 @@ Status check_sample(const T* x, std::size_t n, std::size_t min_n, const char* te
   return Status{};
 }
 
-// D+ and D- over sorted x with cdf values F(x), and where each is attained.
+// D+ and D- over sorted x with cdf values F(x), and where each is attained. bad_x is the first
+// x whose F(x) is NaN or outside [0, 1] (a NaN would drop out of every comparison below and leave a
+// wrong statistic), with bad_f its value.
 struct KsStatistics {
   double dplus = -1, dminus = -1, loc_plus = 0, loc_minus = 0;
+  bool cdf_ok = true;
+  double bad_x = 0, bad_f = 0;
   double two_sided() const noexcept { return dplus > dminus ? dplus : dminus; }
 };
 template <class Cdf>
@@ -69,6 +88,7 @@ KsStatistics ks_statistics(const double* sorted, std::size_t n, Cdf&& cdf) noexc
   KsStatistics s;
   for (std::size_t i = 0; i < n; ++i) {
     const double f = cdf(sorted[i]);
+    if (!(f >= 0.0 && f <= 1.0) && s.cdf_ok) s.cdf_ok = false, s.bad_x = sorted[i], s.bad_f = f;
     const double up = (static_cast<double>(i) + 1.0) / nd - f;
     const double down = f - static_cast<double>(i) / nd;
     if (up > s.dplus) s.dplus = up, s.loc_plus = sorted[i];  // first maximum, as numpy's argmax
@@ -78,9 +98,14 @@ KsStatistics ks_statistics(const double* sorted, std::size_t n, Cdf&& cdf) noexc
 }
 
 template <class Cdf>
-KsResult ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative alt, KsMethod method) noexcept {
+Expected<KsResult> ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alternative alt, KsMethod method,
+                             const char* test) noexcept {
   const double nd = static_cast<double>(n);
   const KsStatistics st = ks_statistics(sorted, n, cdf);
+  if (!st.cdf_ok) {
+    return Status(st.bad_f == st.bad_f ? Errc::invalid_argument : Errc::not_finite, test, ": the cdf at ", st.bad_x,
+                  " is ", st.bad_f, ", not a probability in [0, 1]");
+  }
   const double dplus = st.dplus, dminus = st.dminus, loc_plus = st.loc_plus, loc_minus = st.loc_minus;
   const long ln = static_cast<long>(n);
   KsResult r;
@@ -125,9 +150,22 @@ Expected<KsResult> ks_1samp(const T* x, std::size_t n, Cdf&& cdf,
   VDT_TRY(detail::check_sample(x, n, 1, "ks_1samp"));
   double local[kKsStackSamples];
   VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, n, scratch, local, "ks_1samp"));
-  KsResult r = detail::ks_sorted(sorted, n, cdf, alt, method);
+  VDT_ASSIGN_OR_RETURN(const KsResult r, detail::ks_sorted(sorted, n, cdf, alt, method, "ks_1samp"));
   if (!std::isfinite(r.pvalue)) return Status(Errc::not_finite, "ks_1samp: the p-value is not finite");
   return r;
+}
+
+// scipy.stats.kstest(x, 'norm', args=(loc, scale)): ks_1samp against N(loc, scale^2), with loc
+// and scale checked first (finite, scale > 0) so that a bad parameter is named as such.
+template <class T>
+Expected<KsResult> ks_1samp_norm(const T* x, std::size_t n, double loc = 0, double scale = 1,
+                                 Alternative alt = Alternative::two_sided, KsMethod method = KsMethod::automatic,
+                                 double* scratch = nullptr) noexcept {
+  if (n == 0) return Status(Errc::invalid_argument, "ks_1samp: the sample is empty");
+  if (!std::isfinite(loc)) return Status(Errc::not_finite, "ks_1samp: loc is ", loc, "; it must be finite");
+  if (!std::isfinite(scale)) return Status(Errc::not_finite, "ks_1samp: scale is ", scale, "; it must be finite");
+  if (!(scale > 0)) return Status(Errc::invalid_argument, "ks_1samp: scale must be positive, got ", scale);
+  return ks_1samp(x, n, [loc, scale](double v) { return ndtr((v - loc) / scale); }, alt, method, scratch);
 }
 
 // The sample mean and standard deviation with the given delta degrees of freedom (np.std's
@@ -151,13 +189,28 @@ MeanSs mean_ss(const T* x, std::size_t n) noexcept {
 }
 }  // namespace detail
 
+namespace detail {
+template <class T>
+Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof, const char* test) noexcept {
+  if (n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
+  if (ddof < 0) return Status(Errc::invalid_argument, test, ": ddof must be >= 0, got ", ddof);
+  VDT_TRY(check_sample(x, n, 1, test));
+  if (n <= static_cast<std::size_t>(ddof)) {
+    return Status(Errc::invalid_argument, test, ": ddof ", ddof, " needs more than ", ddof, " observations, got ", n);
+  }
+  const auto [mean, ss] = mean_ss(x, n);
+  const double sd = std::sqrt(ss / (static_cast<double>(n) - ddof));
+  if (!(sd > 0)) return Status(Errc::invalid_argument, test, ": the sample has zero spread");
+  if (!std::isfinite(sd) || !std::isfinite(mean)) {
+    return Status(Errc::not_finite, test, ": the sample's mean or standard deviation overflows");
+  }
+  return MeanStd{mean, sd};
+}
+}  // namespace detail
+
 template <class T>
 Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof) noexcept {
-  VDT_TRY(detail::check_sample(x, n, static_cast<std::size_t>(ddof) + 1, "mean_std"));
-  const auto [mean, ss] = detail::mean_ss(x, n);
-  const double sd = std::sqrt(ss / (static_cast<double>(n) - ddof));
-  if (!(sd > 0)) return Status(Errc::invalid_argument, "mean_std: the sample has zero spread");
-  return MeanStd{mean, sd};
+  return detail::mean_std(x, n, ddof, "mean_std");
 }
 
 // The paper's check: KS against N(mean, std^2) fitted to the same sample, plain Kolmogorov-
@@ -166,7 +219,7 @@ template <class T>
 Expected<KsResult> ks_normal_fitted(const T* x, std::size_t n, int ddof,
                                            KsMethod method = KsMethod::automatic,
                                            double* scratch = nullptr) noexcept {
-  VDT_ASSIGN_OR_RETURN(const MeanStd ms, mean_std(x, n, ddof));
+  VDT_ASSIGN_OR_RETURN(const MeanStd ms, detail::mean_std(x, n, ddof, "ks_normal_fitted"));
   return ks_1samp(x, n, [ms](double v) { return ndtr((v - ms.mean) / ms.std); }, Alternative::two_sided, method,
                   scratch);
 }

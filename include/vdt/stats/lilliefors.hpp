@@ -77,7 +77,7 @@ Expected<LillieforsResult> lilliefors(const T* x, std::size_t n, int ddof = 1,
                                              LillieforsPvalue method = LillieforsPvalue::table,
                                              double* scratch = nullptr) noexcept {
   VDT_TRY(detail::check_sample(x, n, 4, "lilliefors"));
-  VDT_ASSIGN_OR_RETURN(const MeanStd ms, mean_std(x, n, ddof));
+  VDT_ASSIGN_OR_RETURN(const MeanStd ms, detail::mean_std(x, n, ddof, "lilliefors"));
   double local[kKsStackSamples];
   VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, n, scratch, local, "lilliefors"));
   // Only the statistic: the Kolmogorov p-value does not apply to fitted parameters.

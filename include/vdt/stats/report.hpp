@@ -59,9 +59,13 @@ class ResidualReport {
   using Vector = Eigen::Matrix<double, kDim, 1>;
   using Matrix = Eigen::Matrix<double, kDim, kDim>;
 
+  // A bad config (alpha outside (0, 1) or NaN, a ddof outside [0, Waypoints)) cannot be reported
+  // by a constructor: status() holds it and add_path() returns it, so no path is ever counted
+  // under it.
   explicit ResidualReport(const ReportConfig& config = {}) noexcept : config_(config) {
     mean_.setZero();
     m2_.setZero();
+    config_status_ = check_config(config);
     // Both p-values fall monotonically in D, so "p >= alpha" is "D <= the critical D", found
     // once here by bisection on the very p-value functions. And D <= Dc is a bound on each
     // sorted standardised value: i/n - Phi(z_i) <= Dc and Phi(z_i) - (i-1)/n <= Dc, i.e.
@@ -75,17 +79,32 @@ class ResidualReport {
   // row-major. The residual is formed in double.
   template <class T>
   Status add_path(const T* vlm, std::size_t vlm_count, const T* gt, std::size_t gt_count) noexcept {
+    VDT_TRY(config_status_);
     if (vlm_count != static_cast<std::size_t>(kDim) || gt_count != static_cast<std::size_t>(kDim)) {
       return Status(Errc::shape_mismatch, "residual report: path ", row_.paths, " has ", vlm_count,
                     " VLM and ", gt_count, " ground-truth values, expected ", kDim, " (", Waypoints,
                     " waypoints x 2)");
     }
+    if (vlm == nullptr || gt == nullptr) {
+      return Status(Errc::invalid_argument, "residual report: path ", row_.paths, ": a null ",
+                    vlm == nullptr ? "VLM" : "ground-truth", " pointer");
+    }
     Vector r;
     for (int i = 0; i < kDim; ++i) {
-      r(i) = static_cast<double>(vlm[i]) - static_cast<double>(gt[i]);
-      if (!std::isfinite(r(i))) {
-        return Status(Errc::not_finite, "residual report: path ", row_.paths, " waypoint ", i / 2,
-                      i % 2 == 0 ? " x" : " y", " is not finite");
+      const double v = static_cast<double>(vlm[i]), g = static_cast<double>(gt[i]);
+      r(i) = v - g;
+      if (!std::isfinite(r(i))) {  // name the input that is not finite, or the overflow
+        const char* xy = i % 2 == 0 ? " x" : " y";
+        if (!std::isfinite(v)) {
+          return Status(Errc::not_finite, "residual report: path ", row_.paths, " waypoint ", i / 2, xy,
+                        ": the VLM value is ", v);
+        }
+        if (!std::isfinite(g)) {
+          return Status(Errc::not_finite, "residual report: path ", row_.paths, " waypoint ", i / 2, xy,
+                        ": the ground-truth value is ", g);
+        }
+        return Status(Errc::not_finite, "residual report: path ", row_.paths, " waypoint ", i / 2, xy,
+                      ": the residual ", v, " - ", g, " overflows");
       }
     }
     bool paper_ok[2] = {false, false}, lil_ok[2] = {false, false};
@@ -125,10 +144,42 @@ class ResidualReport {
   std::size_t rows() const noexcept { return rows_used_; }
   const ReportRow& row(std::size_t i) const noexcept { return rows_[i]; }
 
+  // The config's check (see the constructor); add_path() returns it when it is an error.
+  const Status& status() const noexcept { return config_status_; }
+
   // sigma_VLM: the mean of the stacked residual vector and its covariance (divided by paths - 1).
+  // These two are zero below two paths; sigma_vlm() refuses that instead.
   const Vector& residual_mean() const noexcept { return mean_; }
   Matrix residual_covariance() const noexcept {
     return row_.paths > 1 ? Matrix(m2_ / static_cast<double>(row_.paths - 1)) : Matrix(Matrix::Zero());
+  }
+  // sigma_VLM into mean and cov, or an error naming the number of paths when there are fewer than
+  // two (an empty report has no residual distribution to fit).
+  Status sigma_vlm(Vector& mean, Matrix& cov) const noexcept {
+    VDT_TRY(config_status_);
+    if (row_.paths < 2) {
+      return Status(Errc::invalid_argument, "residual report: sigma_VLM needs at least 2 paths, got ", row_.paths);
+    }
+    mean = mean_;
+    cov = m2_ / static_cast<double>(row_.paths - 1);
+    return {};
+  }
+
+  // The checks the constructor runs: alpha in (0, 1), each ddof in [0, Waypoints) (the standard
+  // deviation divides by Waypoints - ddof).
+  static Status check_config(const ReportConfig& c) noexcept {
+    if (std::isnan(c.alpha) || !(c.alpha > 0 && c.alpha < 1)) {
+      return Status(Errc::invalid_argument, "residual report: alpha must be in (0, 1), got ", c.alpha);
+    }
+    if (c.paper_ddof < 0 || c.paper_ddof >= Waypoints) {
+      return Status(Errc::invalid_argument, "residual report: paper_ddof ", c.paper_ddof, " is outside [0, ",
+                    Waypoints, ") for ", Waypoints, " waypoints");
+    }
+    if (c.lilliefors_ddof < 0 || c.lilliefors_ddof >= Waypoints) {
+      return Status(Errc::invalid_argument, "residual report: lilliefors_ddof ", c.lilliefors_ddof,
+                    " is outside [0, ", Waypoints, ") for ", Waypoints, " waypoints");
+    }
+    return {};
   }
 
  private:
@@ -193,6 +244,7 @@ class ResidualReport {
   }
 
   ReportConfig config_;
+  Status config_status_;
   Bounds paper_, lilliefors_;
   ReportRow row_;
   std::array<ReportRow, MaxRows> rows_{};
