@@ -103,6 +103,12 @@ foreach(example IN LISTS VDT_EXAMPLES)
 endforeach()
 add_test(NAME examples.demo COMMAND vdt_demo --quick)
 set_tests_properties(examples.demo PROPERTIES LABELS "examples;demo")
+# Bad inputs (and a few good ones) thrown at every example program: no crash, sanitizer report or
+# hang, the documented exit status, the cause named on stderr (tests/examples/bad_inputs.py).
+add_test(NAME examples.bad_inputs
+  COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/bad_inputs.py" "$<TARGET_FILE_DIR:vdt_random>"
+          "${VDT_GENERATED_DIR}/bad_inputs" "${CMAKE_CXX_COMPILER}" "${PROJECT_SOURCE_DIR}/include")
+set_tests_properties(examples.bad_inputs PROPERTIES LABELS examples TIMEOUT 300)
 
 # ---- headers and packaging ------------------------------------------------------------------------
 if(VDT_HEADER_CHECK)
@@ -166,7 +172,7 @@ set_tests_properties(diffusion PROPERTIES FIXTURES_REQUIRED diffusion_reference)
 # ---- nn -------------------------------------------------------------------------------------------
 vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
   ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
-vdt_add_test_suite(nn nn/test_nn.cpp)
+vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 vdt_add_native_suite(nn.native nn nn/test_nn.cpp)
 if(TEST nn.native)
