@@ -26,17 +26,23 @@ inline void require(bool ok) {
   if (!ok) __builtin_trap();
 }
 
-// One temp file per process, removed at exit.
-inline char* temp_path() {
-  static char path[] = "/tmp/vdt_fuzz_file_XXXXXX";
-  static const bool made = [] {
-    const int fd = ::mkstemp(path);
+// One temp file per process, removed at exit; on tmpfs when there is one (a disk-backed /tmp
+// costs more per run than the parse).
+inline const char* temp_path() {
+  static char shm[] = "/dev/shm/vdt_fuzz_file_XXXXXX";
+  static char tmp[] = "/tmp/vdt_fuzz_file_XXXXXX";
+  static char* const path = [] {
+    char* p = shm;
+    int fd = ::mkstemp(p);
+    if (fd < 0) {
+      p = tmp;
+      fd = ::mkstemp(p);
+    }
     require(fd >= 0);
     ::close(fd);
     std::atexit([] { std::remove(path); });
-    return true;
+    return p;
   }();
-  (void)made;
   return path;
 }
 

@@ -1,7 +1,8 @@
 // libFuzzer target: a safetensors file end to end. The input is written to a temp file and
 // loaded with FileBuffer::read, parsed into a table of 65,536 entries (large tables included),
-// parsed again into a table one entry short (which must fail by capacity), and what parses is
-// used: every view's bytes, conversions, names, io::bind and nn::load_weights into small modules.
+// for small tables parsed again into a table one entry short (which must fail by capacity), and
+// what parses is used: every view's bytes, conversions, names, io::bind and nn::load_weights
+// into small modules.
 #include <array>
 #include <cstddef>
 #include <cstdint>
@@ -36,7 +37,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   char value[64];
   (void)parsed->metadata_value("format", value, sizeof value);
 
-  if (archive.count > 0) {
+  if (archive.count > 0 && archive.count <= 64) {  // a second parse of a large table would halve exec/s
     // Reuses the table: nothing reads the first parse after this.
     auto short_table = vdt::io::parse_safetensors(file.data(), file.size(), table.data(), archive.count - 1);
     require(!short_table.has_value() && short_table.status().code() == vdt::Errc::capacity_exceeded);

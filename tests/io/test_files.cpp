@@ -141,6 +141,14 @@ TEST_CASE("FileBuffer::read enforces max_file_bytes and reads regular files exac
   REQUIRE(exact->size() == 100);
   CHECK(std::memcmp(exact->data(), bytes.data(), 100) == 0);
 
+#if defined(__linux__)
+  // /proc files are regular but report size 0 and then hold more: a file that grows while read.
+  auto proc = FileBuffer::read("/proc/self/status");
+  REQUIRE_FALSE(proc.has_value());
+  CHECK(proc.status().code() == Errc::io_error);
+  CHECK(contains(proc.status(), "'/proc/self/status' grew while it was read"));
+#endif
+
   CHECK(vdt::io::ReadOptions{}.max_file_bytes == vdt::io::kDefaultMaxFileBytes);
   const std::string empty = dir.file("empty.bin");
   write_bytes(empty, "");
