@@ -213,11 +213,11 @@ int main(int argc, char** argv) {
   cli.integer("--repeat", o.repeat, 1, 1000000);
   cli.integer("--seed", o.seed, 0, UINT64_MAX);
   if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
-  for (const int rc : {cli.only_with("--tokens", !cli.given("--x"), "random inputs (not with --x)"),
-                       cli.only_with("--cond", !cli.given("--context"), "random inputs (not with --context)"),
-                       cli.only_with("--cond|--context", o.block != "dit", "--block mha or cross_dit"),
-                       cli.only_with("--c", o.block != "mha", "--block dit or cross_dit"),
-                       cli.only_with("--prefix", cli.given("--weights"), "--weights")}) {
+  for (const int rc : {cli.only_with("--tokens", !cli.given("--x"), "for random inputs (without --x)"),
+                       cli.only_with("--cond", !cli.given("--context"), "for random inputs (without --context)"),
+                       cli.only_with("--cond|--context", o.block != "dit", "with --block mha or cross_dit"),
+                       cli.only_with("--c", o.block != "mha", "with --block dit or cross_dit"),
+                       cli.only_with("--prefix", cli.given("--weights"), "with --weights")}) {
     if (rc != vdt_examples::Cli::kGoOn) return rc;
   }
   const std::pair<const char*, const std::string*> files[] = {

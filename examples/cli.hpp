@@ -269,14 +269,14 @@ class Cli {
   }
 
   // kGoOn when `used` or when none of the '|'-separated `names` was given; otherwise a usage error
-  // "--order is only used with --scheduler ei".
+  // "--order is only used with --scheduler ei" (mode: "with --scheduler ei").
   int only_with(const char* names, bool used, const char* mode) const {
     if (used) return kGoOn;
     for (std::string_view rest = names; !rest.empty();) {
       const std::size_t bar = rest.find('|');
       const std::string_view name = rest.substr(0, bar);
       if (given(name)) {
-        std::fprintf(stderr, "%s: %.*s is only used with %s (see --help)\n", program_, static_cast<int>(name.size()),
+        std::fprintf(stderr, "%s: %.*s is only used %s (see --help)\n", program_, static_cast<int>(name.size()),
                      name.data(), mode);
         return kUsage;
       }

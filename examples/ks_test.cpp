@@ -50,9 +50,9 @@ int main(int argc, char** argv) {
   cli.choice("--method", method, "auto|exact|asymp|approx");
   cli.choice("--fit", fit, "plain|lilliefors");
   if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
-  for (const int rc : {cli.only_with("--loc|--scale|--alternative", fit.empty(), "no --fit (the normal is fitted)"),
-                       cli.only_with("--ddof", !fit.empty(), "--fit"),
-                       cli.only_with("--method", fit != "lilliefors", "the KS p-value (not --fit lilliefors)")}) {
+  for (const int rc : {cli.only_with("--loc|--scale|--alternative", fit.empty(), "without --fit (--fit estimates the normal)"),
+                       cli.only_with("--ddof", !fit.empty(), "with --fit"),
+                       cli.only_with("--method", fit != "lilliefors", "for the KS p-value (not with --fit lilliefors)")}) {
     if (rc != vdt_examples::Cli::kGoOn) return rc;
   }
   using namespace vdt::stats;

@@ -437,12 +437,12 @@ int main(int argc, char** argv) {
   cli.flag("--check", opt.check);
   if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
   const bool ei = opt.scheduler == "ei", demo_mode = !opt.demo.empty();
-  for (const int rc : {cli.only_with("--sigmas|--order", ei, "--scheduler ei"),
+  for (const int rc : {cli.only_with("--sigmas|--order", ei, "with --scheduler ei"),
                        cli.only_with("--sigma-min|--sigma-max", ei && opt.sigmas != "vp",
-                                     "--scheduler ei and --sigmas karras or log_uniform"),
-                       cli.only_with("--config", !ei || opt.sigmas == "vp", "--scheduler ddim, dpm or ei --sigmas vp"),
-                       cli.only_with("--samples|--seed|--svg|--sigma-vlm|--noise|--check|--eta", demo_mode, "--demo"),
-                       cli.only_with("--eta", opt.scheduler == "ddim", "--scheduler ddim")}) {
+                                     "with --scheduler ei and --sigmas karras or log_uniform"),
+                       cli.only_with("--config", !ei || opt.sigmas == "vp", "with --scheduler ddim, dpm, or ei with --sigmas vp"),
+                       cli.only_with("--samples|--seed|--svg|--sigma-vlm|--noise|--check|--eta", demo_mode, "with --demo"),
+                       cli.only_with("--eta", opt.scheduler == "ddim", "with --scheduler ddim")}) {
     if (rc != vdt_examples::Cli::kGoOn) return rc;
   }
   const std::pair<const char*, const std::string*> files[] = {

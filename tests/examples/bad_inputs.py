@@ -1,0 +1,673 @@
+#!/usr/bin/python3
+"""Throws bad inputs (and a few good ones) at every example program.
+
+usage: bad_inputs.py BIN_DIR WORK_DIR CXX INCLUDE_DIR [-k SUBSTRING] [--list]
+
+BIN_DIR holds the example programs, WORK_DIR receives the generated bad files, CXX and
+INCLUDE_DIR compile a header written by vdt_embed_weights. Every case asserts that the program
+did not crash (no signal), raised no sanitizer report, did not hang (a per-case timeout), exited
+with the expected status (2 usage, 1 bad input or failed write, 0 success) and, for a failure,
+named the cause on stderr. Good cases check their output too.
+"""
+import concurrent.futures
+import json
+import os
+import struct
+import subprocess
+import sys
+import time
+
+TIMEOUT = 20  # seconds per case; generous for ASan on a loaded machine, short enough to flag a hang
+SANITIZER_MARKS = ("runtime error", "AddressSanitizer", "LeakSanitizer", "UndefinedBehaviorSanitizer")
+
+
+class Case:
+    def __init__(self, name, prog, args, rc, err=None, stdin=b"", stdout=None, check=None):
+        self.name, self.prog, self.args, self.rc, self.err = name, prog, list(args), rc, err
+        self.stdin, self.stdout, self.check = stdin, stdout, check
+
+
+# ---- writers of bad files --------------------------------------------------------------------------
+
+def npy_bytes(descr, shape, data=b"", fortran=False):
+    """An .npy (version 1.0) with any shape, even one numpy itself would refuse to allocate."""
+    shape_text = "(" + "".join(f"{s}, " if len(shape) == 1 else f"{s}," for s in shape).rstrip(",") + ")"
+    if len(shape) == 1:
+        shape_text = f"({shape[0]},)"
+    header = f"{{'descr': '{descr}', 'fortran_order': {fortran}, 'shape': {shape_text}, }}"
+    header += " " * ((64 - (10 + len(header) + 1) % 64) % 64) + "\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode("latin-1") + data
+
+
+def f32(values):
+    return struct.pack(f"<{len(values)}f", *values)
+
+
+def f64(values):
+    return struct.pack(f"<{len(values)}d", *values)
+
+
+def safetensors_bytes(tensors, metadata=None, raw_names=False):
+    """tensors: [(name, dtype, shape, bytes)]; names are JSON string bodies when raw_names."""
+    header, data = {}, b""
+    entries = []
+    for name, dtype, shape, blob in tensors:
+        key = name if raw_names else json.dumps(name)[1:-1]
+        entries.append(f'"{key}": {{"dtype": "{dtype}", "shape": {json.dumps(shape)}, '
+                       f'"data_offsets": [{len(data)}, {len(data) + len(blob)}]}}')
+        data += blob
+    if metadata is not None:
+        entries.insert(0, '"__metadata__": ' + json.dumps(metadata))
+    text = ("{" + ", ".join(entries) + "}").encode()
+    text += b" " * ((8 - len(text) % 8) % 8)
+    return struct.pack("<Q", len(text)) + text + data
+
+
+def make_files(work):
+    os.makedirs(work, exist_ok=True)
+    f = {}
+
+    def put(name, blob):
+        path = os.path.join(work, name)
+        with open(path, "wb") as out:
+            out.write(blob)
+        f[name] = path
+
+    d = 128
+    rows = [[((i * 7 + j * 3) % 17 - 8) / 8.0 for j in range(d)] for i in range(8)]
+    put("x8.npy", npy_bytes("<f4", (8, d), f32(sum(rows, []))))
+    put("x8_f64.npy", npy_bytes("<f8", (1, 8, d), f64(sum(rows, []))))
+    put("c.npy", npy_bytes("<f4", (d,), f32(rows[0])))
+    put("ctx.npy", npy_bytes("<f4", (4, d), f32(sum(rows[:4], []))))
+    put("zeros8.npy", npy_bytes("<f4", (8, d), f32([0.0] * (8 * d))))
+    put("nan_x.npy", npy_bytes("<f4", (8, d), f32([float("nan")] + [0.5] * (8 * d - 1))))
+    put("inf_c.npy", npy_bytes("<f4", (d,), f32([0.0] * 5 + [float("inf")] + [0.0] * (d - 6))))
+    put("huge61.npy", npy_bytes("<f4", (2 ** 61, 0)))
+    put("huge57.npy", npy_bytes("<f4", (2 ** 57, 0)))
+    put("huge_rows128.npy", npy_bytes("<f4", (2 ** 57, 0, d)))
+    put("wrap.npy", npy_bytes("<f4", (2 ** 32, 2 ** 32)))
+    put("zero_rows.npy", npy_bytes("<f4", (0, d)))
+    put("cols64.npy", npy_bytes("<f4", (8, 64), f32([0.0] * 512)))
+    put("rows5000.npy", npy_bytes("<f4", (5000, d), b"\0" * (5000 * d * 4)))
+    put("rank0.npy", npy_bytes("<f4", (), f32([1.0])))
+    put("truncated.npy", npy_bytes("<f4", (8, d), f32([0.0] * 100)))
+    put("trailing.npy", npy_bytes("<f4", (2,), f32([0.0] * 3)))
+    put("header_only.npy", b"\x93NUMPY\x01\x00")
+    put("not_npy.npy", b"hello, world\n" * 4)
+    put("bad_dict.npy", b"\x93NUMPY\x01\x00" + struct.pack("<H", 54) + b"{'descr': '<f4', 'shape': (2,), }" + b" " * 19 + b"\n")
+    put("empty.bin", b"")
+    put("int_frac.npy", npy_bytes("<i8", (8, d), struct.pack(f"<{8 * d}q", *range(8 * d))))
+    # Paths for vdt_ks_report: (paths, waypoints, 2)
+    import random
+    rng = random.Random(7)
+    good = [rng.gauss(0, 1) for _ in range(40 * 6 * 2)]
+    put("paths.npy", npy_bytes("<f8", (40, 6, 2), f64(good)))
+    put("paths_zero.npy", npy_bytes("<f8", (40, 6, 2), f64([0.0] * 480)))
+    put("paths_nan.npy", npy_bytes("<f8", (40, 6, 2), f64(good[:100] + [float("nan")] + good[101:])))
+    put("paths_none.npy", npy_bytes("<f8", (0, 6, 2)))
+    put("paths_huge61.npy", npy_bytes("<f8", (2 ** 61, 0, 2)))
+    put("paths_huge57.npy", npy_bytes("<f8", (2 ** 57, 6, 0)))
+    put("paths_wp3.npy", npy_bytes("<f8", (40, 3, 2), f64(good[:240])))
+    put("paths_wp17.npy", npy_bytes("<f8", (10, 17, 2), f64([0.1] * 340)))
+    put("paths_rank2.npy", npy_bytes("<f8", (40, 12), f64(good)))
+    put("paths_30.npy", npy_bytes("<f8", (30, 6, 2), f64(good[:360])))
+    csv = "\n".join(",".join(repr(v) for v in good[i * 12:(i + 1) * 12]) for i in range(40)) + "\n"
+    put("paths.csv", csv.encode())
+    put("paths_crlf.csv", csv.replace("\n", "\r\n").encode())
+    put("csv_junk.csv", csv.replace("\n", "x\n", 3).encode())
+    put("csv_nan.csv", ("nan," + csv[csv.index(",") + 1:]).encode())
+    put("csv_inf.csv", csv.replace("\n", ",inf,1\n", 1).encode())
+    put("csv_ragged.csv", (csv + "0.1,0.2\n").encode())
+    put("csv_odd.csv", "\n".join(["0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9"] * 5).encode())
+    put("csv_empty_field.csv", csv.replace(",", ",,", 1).encode())
+    put("csv_nul.csv", csv.encode().replace(b"\n", b"\0\n", 2))
+    put("csv_empty.csv", b"")
+    put("csv_long_line.csv", (csv + "1," * 700000 + "1\n").encode())
+    put("csv_hex_words.csv", csv.replace(repr(good[0]), "0x", 1).encode())
+    # Safetensors
+    one = f32([1.0, 2.0, 3.0])
+    put("good.safetensors", safetensors_bytes([("w", "F32", [3], one), ("b", "F64", [2], f64([0.5, -0.5]))],
+                                              metadata={"format": "pt"}))
+    weird = ['quote"d', "back\\slash", "tab\tname", "new\nline", "q??/mark", "ünïcode", "ctrl\x01\x1f", "sl/ash"]
+    put("weird_names.safetensors", safetensors_bytes([(n, "F32", [3], one) for n in weird],
+                                                     metadata={'k"ey': 'va\\l"ue\n', "x": "</script>"}))
+    put("nul_name.safetensors", safetensors_bytes([("a\\u0000b", "F32", [3], one)], raw_names=True))
+    put("st_huge61.safetensors", safetensors_bytes([("x", "F32", [2 ** 61, 0], b"")]))
+    put("st_wrap.safetensors", safetensors_bytes([("x", "F32", [2 ** 32, 2 ** 32], b"")]))
+    put("st_bad_offsets.safetensors", safetensors_bytes([("x", "F32", [3], b"\0" * 8)]))
+    put("st_truncated.safetensors", safetensors_bytes([("x", "F32", [3], one)])[:-5])
+    put("st_header_len.safetensors", struct.pack("<Q", 2 ** 63) + b"{}")
+    put("st_dup.safetensors", safetensors_bytes([("x", "F32", [3], one), ("x", "F32", [3], one)]))
+    put("st_empty.safetensors", safetensors_bytes([]))
+    put("st_nan.safetensors", safetensors_bytes([("w", "F32", [3], f32([float("nan"), 1.0, float("inf")]))]))
+    put("st_wrong_weights.safetensors", safetensors_bytes([("in_proj_weight", "F32", [3], one)]))
+    sigma = safetensors_bytes([("residual_mean", "F64", [2], f64([0.1, 0.2])),
+                               ("residual_cov", "F64", [2, 2], f64([1.0, 0.2, 0.2, 0.5]))])
+    put("sigma.safetensors", sigma)
+    put("sigma_nan.safetensors", safetensors_bytes([("residual_mean", "F64", [2], f64([0.1, 0.2])),
+                                                    ("residual_cov", "F64", [2, 2], f64([float("nan"), 0, 0, 1]))]))
+    put("sigma_shape.safetensors", safetensors_bytes([("residual_mean", "F64", [2], f64([0.1, 0.2])),
+                                                      ("residual_cov", "F64", [3], f64([1, 0, 1]))]))
+    put("sigma_missing.safetensors", safetensors_bytes([("residual_mean", "F64", [2], f64([0.1, 0.2]))]))
+    put("sigma_huge.safetensors", safetensors_bytes([("residual_mean", "F64", [2 ** 61, 0], b""),
+                                                     ("residual_cov", "F64", [2, 2], f64([1, 0, 0, 1]))]))
+    put("noise_short.npy", npy_bytes("<f8", (3,), f64([0.1, 0.2, 0.3])))
+    put("noise_nan.npy", npy_bytes("<f8", (200,), f64([float("nan")] * 200)))
+    put("noise_good.npy", npy_bytes("<f8", (200,), f64([rng.gauss(0, 1) for _ in range(200)])))
+    put("noise_huge.npy", npy_bytes("<f8", (2 ** 61, 0)))
+    f["dir"] = os.path.join(work, "a_directory")
+    os.makedirs(f["dir"], exist_ok=True)
+    f["fifo"] = os.path.join(work, "a_fifo")
+    if not os.path.exists(f["fifo"]):
+        os.mkfifo(f["fifo"])
+    f["missing"] = os.path.join(work, "does_not_exist.npy")
+    f["no_dir_out"] = os.path.join(work, "no_such_dir", "out.file")
+    f["out_dir"] = os.path.join(work, "out")
+    os.makedirs(f["out_dir"], exist_ok=True)
+    return f
+
+
+# ---- the cases ---------------------------------------------------------------------------------------
+
+PROGRAMS = ["vdt_random", "vdt_demo", "vdt_tensor_info", "vdt_embed_weights", "vdt_ks_test", "vdt_ks_report",
+            "vdt_schedule", "vdt_attention"]
+
+BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
+                "inf", "1e3"]
+BAD_REALS = ["", "nan", "inf", "-inf", "1e400", "-1e400", "1.5x", " 1", "0x", "1,5", "0.5.", "--", "nan(1)", "1e",
+             "infinity"]
+
+
+def json_check(keys):
+    def check(out):
+        obj = json.loads(out)
+        missing = [k for k in keys if k not in obj]
+        assert not missing, f"JSON lacks {missing}"
+    return check
+
+
+def lines_check(n):
+    def check(out):
+        got = out.decode().splitlines()
+        assert len(got) == n, f"{len(got)} lines, expected {n}"
+    return check
+
+
+def cases(f, embed_compile):
+    c = []
+
+    def add(*a, **k):
+        c.append(Case(*a, **k))
+
+    # Every program: help, unknown options, stray arguments, a full standard output.
+    for p in PROGRAMS:
+        add(f"{p}.help", p, ["--help"], 0, check=lambda out: None if b"usage:" in out and b"Exit status" in out
+            else (_ for _ in ()).throw(AssertionError("no usage/exit status in --help")))
+        add(f"{p}.help_to_dev_full", p, ["--help"], 1, err="write error", stdout="/dev/full")
+        add(f"{p}.unknown_option", p, ["--bogus"], 2, err="unknown option")
+        add(f"{p}.unknown_short_option", p, ["-z"], 2, err="unknown option")
+        add(f"{p}.equals_syntax", p, ["--seed=1"], 2, err="unknown option")
+
+    def numeric(prog, flag, bad, base=(), extra_bad=()):
+        for i, v in enumerate(list(bad) + list(extra_bad)):
+            add(f"{prog}.{flag.strip('-')}_bad_{i}", prog, list(base) + [flag, v], 2, err=flag)
+        add(f"{prog}.{flag.strip('-')}_missing_value", prog, list(base) + [flag], 2, err="needs a value")
+
+    def twice(prog, flag, value, base=()):
+        add(f"{prog}.{flag.strip('-')}_twice", prog, list(base) + [flag, value, flag, value], 2, err="given twice")
+
+    # ---- vdt_random
+    for flag in ["--seed", "--stream", "--start", "--count"]:
+        numeric("vdt_random", flag, BAD_INTEGERS, extra_bad=["18446744073709551616", "0x10000000000000000", "-0"])
+        twice("vdt_random", flag, "1")
+    numeric("vdt_random", "--kind", ["", "U32", "normal", "u32 "])
+    twice("vdt_random", "--kind", "u32")
+    add("vdt_random.hex_twice", "vdt_random", ["--hex", "--hex"], 2, err="given twice")
+    add("vdt_random.positional", "vdt_random", ["5"], 2, err="unexpected argument")
+    add("vdt_random.flag_as_value", "vdt_random", ["--seed", "--count"], 2, err="needs a value")
+    add("vdt_random.good_hex", "vdt_random", ["--count", "3", "--kind", "u32", "--hex"], 0, check=lines_check(3))
+    add("vdt_random.good_count0", "vdt_random", ["--count", "0"], 0, check=lines_check(0))
+    add("vdt_random.good_max_start", "vdt_random", ["--start", "0xffffffffffffffff", "--count", "4"], 0,
+        check=lines_check(4))
+    add("vdt_random.good_max_seed", "vdt_random", ["--seed", "18446744073709551615", "--stream", "0XFF"], 0,
+        check=lines_check(8))
+    add("vdt_random.endless_to_dev_full", "vdt_random", ["--count", "18446744073709551615"], 1, err="write error",
+        stdout="/dev/full")
+    add("vdt_random.small_to_dev_full", "vdt_random", ["--count", "5"], 1, err="write error", stdout="/dev/full")
+
+    # ---- vdt_demo (the good run is examples.demo; the timings are too slow for this suite)
+    numeric("vdt_demo", "--seed", BAD_INTEGERS)
+    twice("vdt_demo", "--seed", "1")
+    add("vdt_demo.quick_twice", "vdt_demo", ["--quick", "--quick"], 2, err="given twice")
+    add("vdt_demo.positional", "vdt_demo", ["quick"], 2, err="unexpected argument")
+    add("vdt_demo.to_dev_full", "vdt_demo", ["--quick"], 1, err="write error", stdout="/dev/full")
+
+    # ---- vdt_tensor_info
+    ti = "vdt_tensor_info"
+    add(f"{ti}.no_file", ti, [], 2, err="missing FILE")
+    add(f"{ti}.second_file", ti, [f["good.safetensors"], f["good.safetensors"]], 2, err="second")
+    add(f"{ti}.json_twice", ti, ["--json", "--json", f["good.safetensors"]], 2, err="given twice")
+    add(f"{ti}.good_table", ti, [f["good.safetensors"]], 0, check=lambda out: None if b"2 tensors" in out else 1 / 0)
+    add(f"{ti}.good_json", ti, ["--json", f["good.safetensors"]], 0, check=json_check(["tensors", "metadata"]))
+    add(f"{ti}.good_npy_json", ti, ["--json", f["x8.npy"]], 0, check=json_check(["tensors"]))
+    add(f"{ti}.good_nan_counted", ti, ["--json", f["st_nan.safetensors"]], 0,
+        check=lambda out: None if json.loads(out)["tensors"][0]["non_finite"] == 2 else 1 / 0)
+    add(f"{ti}.good_empty_archive", ti, ["--json", f["st_empty.safetensors"]], 0, check=json_check(["tensors"]))
+
+    def weird_json(out):
+        obj = json.loads(out)
+        names = [t["name"] for t in obj["tensors"]]
+        want = ['quote"d', "back\\slash", "tab\tname", "new\nline", "q??/mark", "ünïcode", "ctrl\x01\x1f", "sl/ash"]
+        assert sorted(names) == sorted(want), names
+        assert obj["metadata"] == {'k"ey': 'va\\l"ue\n', "x": "</script>"}, obj["metadata"]
+    add(f"{ti}.json_escapes_names_and_metadata", ti, ["--json", f["weird_names.safetensors"]], 0, check=weird_json)
+    add(f"{ti}.table_weird_names", ti, [f["weird_names.safetensors"]], 0,
+        check=lambda out: None if b"\n" not in out.split(b"new")[1][:4] else 1 / 0)
+    odd_path = os.path.join(f["out_dir"], 'odd "name"\\.npy')
+    with open(odd_path, "wb") as out:
+        out.write(open(f["x8.npy"], "rb").read())
+    add(f"{ti}.json_escapes_path", ti, ["--json", odd_path], 0,
+        check=lambda out: None if json.loads(out)["file"] == odd_path else 1 / 0)
+    add(f"{ti}.json_nul_name", ti, ["--json", f["nul_name.safetensors"]], 0,
+        check=lambda out: None if json.loads(out)["tensors"][0]["name"] == "a\0b" else 1 / 0)
+    add(f"{ti}.json_to_dev_full", ti, ["--json", f["good.safetensors"]], 1, err="write error", stdout="/dev/full")
+    file_cases(add, ti, [], f, npy_ok=True)
+    # (2^57, 0) is a valid empty array: listed, not refused.
+    add(f"{ti}.good_huge57_empty", ti, ["--json", f["huge57.npy"]], 0,
+        check=lambda out: None if json.loads(out)["tensors"][0]["shape"] == [2 ** 57, 0] else 1 / 0)
+    for name, err in [("huge61.npy", "limit"), ("wrap.npy", ""),
+                      ("st_huge61.safetensors", "limit"), ("st_wrap.safetensors", ""),
+                      ("st_bad_offsets.safetensors", "shape_mismatch"), ("st_truncated.safetensors", ""),
+                      ("st_header_len.safetensors", ""), ("st_dup.safetensors", "duplicate"),
+                      ("int_frac.npy", None), ("trailing.npy", ""), ("bad_dict.npy", "")]:
+        rc = 0 if name == "int_frac.npy" else 1
+        add(f"{ti}.{name}", ti, [f[name]], rc, err=err)
+        add(f"{ti}.json_{name}", ti, ["--json", f[name]], rc, err=err)
+
+    # ---- vdt_embed_weights
+    ew = "vdt_embed_weights"
+    add(f"{ew}.no_file", ew, [], 2, err="missing FILE")
+    add(f"{ew}.second_file", ew, [f["good.safetensors"], f["good.safetensors"]], 2, err="second")
+    add(f"{ew}.o_missing_value", ew, [f["good.safetensors"], "-o"], 2, err="needs a value")
+    add(f"{ew}.o_empty", ew, ["-o", "", f["good.safetensors"]], 2, err="-o")
+    add(f"{ew}.o_twice", ew, ["-o", "a", "-o", "b", f["good.safetensors"]], 2, err="given twice")
+    add(f"{ew}.namespace_twice", ew, ["--namespace", "a", "--namespace", "b", f["good.safetensors"]], 2,
+        err="given twice")
+    add(f"{ew}.namespace_missing_value", ew, [f["good.safetensors"], "--namespace"], 2, err="needs a value")
+    for i, ns in enumerate(["", "1abc", "a::", "::a", "a:::b", "a::::b", "a b", "class", "a::int", "a-b", "a\nb",
+                            "ünï", "a;b", "a::1b", "namespace", "a.b", "a::b::", "x{y}", "a//b"]):
+        add(f"{ew}.bad_namespace_{i}", ew, ["--namespace", ns, f["good.safetensors"]], 2, err="--namespace")
+    for i, ns in enumerate(["a::b_c", "_x", "A1::B2::c3", "int_", "classy"]):
+        add(f"{ew}.good_namespace_{i}", ew, ["--namespace", ns, f["good.safetensors"]], 0,
+            check=lambda out, ns=ns: None if f"namespace {ns} {{".encode() in out else 1 / 0)
+    add(f"{ew}.nul_name", ew, [f["nul_name.safetensors"]], 1, err="NUL")
+    add(f"{ew}.to_dev_full", ew, [f["good.safetensors"]], 1, err="write error", stdout="/dev/full")
+    add(f"{ew}.o_dev_full", ew, ["-o", "/dev/full", f["good.safetensors"]], 1, err="/dev/full")
+    add(f"{ew}.o_no_dir", ew, ["-o", f["no_dir_out"], f["good.safetensors"]], 1, err="cannot create")
+    add(f"{ew}.o_directory", ew, ["-o", f["dir"], f["good.safetensors"]], 1, err="cannot create")
+    add(f"{ew}.npy_input", ew, [f["x8.npy"]], 1)
+    for name, err in [("st_huge61.safetensors", "limit"), ("st_wrap.safetensors", ""),
+                      ("st_bad_offsets.safetensors", "shape_mismatch"), ("st_truncated.safetensors", ""),
+                      ("st_header_len.safetensors", ""), ("st_dup.safetensors", "duplicate")]:
+        add(f"{ew}.{name}", ew, [f[name]], 1, err=err)
+    file_cases(add, ew, [], f)
+    header = os.path.join(f["out_dir"], "weird.hpp")
+    add(f"{ew}.weird_names_round_trip", ew, ["--namespace", "w::x_y", "-o", header, f["weird_names.safetensors"]], 0,
+        check=embed_compile(header))
+
+    # ---- vdt_ks_test
+    ks = "vdt_ks_test"
+    sample = b"0.1\n-0.4\n1.3\n0.2\n-1.1\n0.7\n"
+    for flag, extra in [("--loc", []), ("--scale", ["0", "-0", "-1", "-5e-324"]), ("--alpha", ["0", "1", "-0.1", "1.5"])]:
+        numeric(ks, flag, BAD_REALS, extra_bad=extra)
+        twice(ks, flag, "0.5")
+    numeric(ks, "--ddof", BAD_INTEGERS, base=["--fit", "plain"], extra_bad=["1000001"])
+    for flag, bad, ok in [("--alternative", ["", "two_sided", "LESS"], "less"),
+                          ("--method", ["", "exacts", "Auto"], "exact"), ("--fit", ["", "normal", "Plain"], "plain")]:
+        numeric(ks, flag, bad)
+        twice(ks, flag, ok)
+    for name, args in [("loc_with_fit", ["--fit", "plain", "--loc", "1"]),
+                       ("scale_with_fit", ["--fit", "lilliefors", "--scale", "2"]),
+                       ("alternative_with_fit", ["--fit", "plain", "--alternative", "less"]),
+                       ("ddof_without_fit", ["--ddof", "1"]),
+                       ("method_with_lilliefors", ["--fit", "lilliefors", "--method", "exact"])]:
+        add(f"{ks}.ignored_{name}", ks, args, 2, err="only used", stdin=sample)
+    add(f"{ks}.positional", ks, ["data.txt"], 2, err="unexpected argument", stdin=sample)
+    ks_keys = ["statistic", "pvalue", "n", "normality_not_rejected"]
+    add(f"{ks}.good", ks, [], 0, stdin=sample, check=json_check(ks_keys))
+    add(f"{ks}.good_flags", ks, ["--loc", "-0", "--scale", "4.9e-324", "--alpha", "1e-320", "--alternative", "less",
+                                 "--method", "exact"], 0, stdin=sample, check=json_check(ks_keys))
+    add(f"{ks}.good_subnormal_lines", ks, [], 0, stdin=b"4.9e-324\n-2.5e-320\n1e-310\n0.5\n-0\n",
+        check=lambda out: None if json.loads(out)["n"] == 5 else 1 / 0)
+    add(f"{ks}.good_crlf_and_blank", ks, [], 0, stdin=b"0.1\r\n\r\n  0.2\t\n0.3\r\n\n",
+        check=lambda out: None if json.loads(out)["n"] == 3 else 1 / 0)
+    add(f"{ks}.good_no_final_newline", ks, [], 0, stdin=b"0.1\n0.2\n0.3",
+        check=lambda out: None if json.loads(out)["n"] == 3 else 1 / 0)
+    add(f"{ks}.good_long_line", ks, ["--fit", "plain"], 0, stdin=sample + b" " * 2_000_000 + b"0.25\n",
+        check=lambda out: None if json.loads(out)["n"] == 7 else 1 / 0)
+    add(f"{ks}.good_lilliefors_ddof", ks, ["--fit", "lilliefors", "--ddof", "0"], 0, stdin=sample,
+        check=json_check(["statistic", "pvalue"]))
+    add(f"{ks}.good_many_lines", ks, [], 0, stdin=b"".join(b"%.6f\n" % ((i * 0.618) % 1 - 0.5) for i in range(100000)),
+        check=lambda out: None if json.loads(out)["n"] == 100000 else 1 / 0)
+    for i, (text, err) in enumerate([(b"0.1\nnan?\n", "line 2 is not a number"),
+                                     (b"0.1\n1.5abc\n", "line 2"),
+                                     (b"0.1\n0.2 0.3\n", "line 2"),
+                                     (b"0.1\n0.2,0.3\n", "line 2"),
+                                     (b"0.1\n0x\n", "line 2"),
+                                     (b"0.1\n1e400\n", "line 2"),
+                                     (b"0.1\n-\n", "line 2"),
+                                     (b"0.1\n0.2\x00\n", "line 2 holds a NUL"),
+                                     (b"\x000.1\n", "line 1 holds a NUL"),
+                                     (b"0.1\n0.2\n0.3\x00", "line 3 holds a NUL"),
+                                     (b"0.1\n\xff\xfe\n", "line 2"),
+                                     (b"1" * 2_000_000 + b"\n", "line 1"),
+                                     (b"0.5\n" + b"7" * 1_500_000 + b"x\n", "line 2"),
+                                     (b"0.1\nnan\n0.3\n", "not_finite"),
+                                     (b"0.1\ninf\n0.3\n", "not_finite"),
+                                     (b"0.1\n-inf\n", "not_finite"),
+                                     (b"", "empty"),
+                                     (b"\n\n  \n", "empty")]):
+        add(f"{ks}.bad_stdin_{i}", ks, [], 1, err=err, stdin=text)
+    add(f"{ks}.stdin_directory", ks, [], 1, err="read error", stdin=("dir",))
+    add(f"{ks}.nan_with_fit", ks, ["--fit", "lilliefors"], 1, err="not_finite", stdin=b"0.1\nnan\n0.3\n0.5\n0.9\n")
+    add(f"{ks}.ddof_too_large", ks, ["--fit", "plain", "--ddof", "6"], 1, err="observations", stdin=sample)
+    add(f"{ks}.lilliefors_too_few", ks, ["--fit", "lilliefors"], 1, err="", stdin=b"0.1\n0.2\n")
+    add(f"{ks}.constant_sample_fit", ks, ["--fit", "plain"], 1, err="", stdin=b"1\n1\n1\n1\n")
+    add(f"{ks}.to_dev_full", ks, [], 1, err="write error", stdin=sample, stdout="/dev/full")
+
+    # ---- vdt_ks_report
+    kr = "vdt_ks_report"
+    good = ["--vlm", f["paths.npy"], "--gt", f["paths_zero.npy"]]
+    add(f"{kr}.no_inputs", kr, [], 2, err="--vlm")
+    add(f"{kr}.no_gt", kr, ["--vlm", f["paths.npy"]], 2, err="--gt")
+    add(f"{kr}.positional", kr, good + ["extra"], 2, err="unexpected argument")
+    for flag, value in [("--vlm", f["paths.npy"]), ("--gt", f["paths.npy"]), ("--sizes", "10"),
+                        ("--sigma-out", "s.safetensors"), ("--alpha", "0.1")]:
+        twice(kr, flag, value)
+        add(f"{kr}.{flag.strip('-')}_missing_value", kr, [flag], 2, err="needs a value")
+    for i, v in enumerate(BAD_REALS + ["0", "1", "-0.5", "2"]):
+        add(f"{kr}.alpha_bad_{i}", kr, good + ["--alpha", v], 2, err="--alpha")
+    for i, v in enumerate(["", "0", "1,,2", "2,1", "abc", "1e3", "-5", "10,", ",10", "10,10", "41", "1 0",
+                           "99999999999999999999", "0x"]):
+        add(f"{kr}.sizes_bad_{i}", kr, good + ["--sizes", v], 2, err="--sizes")
+    report_check = lambda out: None if b"paths in" in out and b"Lilliefors" in out else 1 / 0
+    add(f"{kr}.good_npy", kr, good + ["--sizes", "10,20", "--alpha", "0.1"], 0, check=report_check)
+    add(f"{kr}.good_csv", kr, ["--vlm", f["paths.csv"], "--gt", f["paths_zero.npy"]], 0, check=report_check)
+    add(f"{kr}.good_crlf_csv", kr, ["--vlm", f["paths_crlf.csv"], "--gt", f["paths.csv"]], 0, check=report_check)
+    add(f"{kr}.good_sigma_out", kr, good + ["--sigma-out", os.path.join(f["out_dir"], "sigma.safetensors")], 0,
+        check=report_check)
+    add(f"{kr}.sigma_out_dev_full", kr, good + ["--sigma-out", "/dev/full"], 1, err="/dev/full")
+    add(f"{kr}.sigma_out_no_dir", kr, good + ["--sigma-out", f["no_dir_out"]], 1, err="cannot create")
+    add(f"{kr}.sigma_out_empty", kr, good + ["--sigma-out", ""], 2, err="--sigma-out")
+    add(f"{kr}.to_dev_full", kr, good, 1, err="write error", stdout="/dev/full")
+    add(f"{kr}.count_mismatch", kr, ["--vlm", f["paths.npy"], "--gt", f["paths_30.npy"]], 1, err="--gt")
+    for name, err in [("paths_nan.npy", "nan"), ("paths_none.npy", "no paths"), ("paths_huge61.npy", "limit"),
+                      ("paths_huge57.npy", "limit"), ("paths_wp3.npy", "4 to 16"), ("paths_wp17.npy", "4 to 16"),
+                      ("paths_rank2.npy", "expected shape"), ("csv_junk.csv", ":1: column"),
+                      ("csv_nan.csv", "not a finite number"), ("csv_inf.csv", "not a finite number"),
+                      ("csv_ragged.csv", ":41:"), ("csv_odd.csv", "9 values"), ("csv_empty_field.csv", "column 2"),
+                      ("csv_nul.csv", "line 1 holds a NUL"), ("csv_empty.csv", "no paths"),
+                      ("csv_long_line.csv", ":41:"), ("csv_hex_words.csv", "column 1"),
+                      ("huge61.npy", "limit"), ("truncated.npy", ""), ("x8.npy", "expected shape")]:
+        add(f"{kr}.vlm_{name}", kr, ["--vlm", f[name], "--gt", f["paths_zero.npy"]], 1, err=err)
+        add(f"{kr}.gt_{name}", kr, ["--vlm", f["paths.npy"], "--gt", f[name]], 1, err=err)
+    file_cases(add, kr, ["--gt", f["paths.npy"], "--vlm"], f)
+
+    # ---- vdt_schedule
+    sc = "vdt_schedule"
+    sched_check = lambda out: None if out.startswith(b"# ") and b"step" in out else 1 / 0
+    numeric(sc, "--steps", BAD_INTEGERS, extra_bad=["0", "1001", "2147483648", "-2147483649", "1e100"])
+    numeric(sc, "--order", BAD_INTEGERS, base=["--scheduler", "ei"], extra_bad=["0", "3"])
+    numeric(sc, "--samples", BAD_INTEGERS, base=["--demo", "ring"], extra_bad=["0", "1000001"])
+    numeric(sc, "--seed", BAD_INTEGERS, base=["--demo", "ring"])
+    for flag in ["--sigma-min", "--sigma-max"]:
+        numeric(sc, flag, BAD_REALS, extra_bad=["0", "-0", "-1"])
+    numeric(sc, "--eta", BAD_REALS, base=["--scheduler", "ddim", "--demo", "ring"], extra_bad=["-0.1", "1.5"])
+    for flag, bad in [("--scheduler", ["", "DDIM", "euler"]), ("--sigmas", ["", "vp2", "Karras"]),
+                      ("--demo", ["", "circle", "Ring"])]:
+        numeric(sc, flag, bad)
+    for flag, value in [("--steps", "5"), ("--scheduler", "ddim"), ("--config", "steps_offset=1"),
+                        ("--sigmas", "karras"), ("--sigma-min", "0.1"), ("--order", "1")]:
+        twice(sc, flag, value)
+    twice(sc, "--svg", "a.svg", base=["--demo", "ring"])
+    add(f"{sc}.check_twice", sc, ["--demo", "ring", "--check", "--check"], 2, err="given twice")
+    add(f"{sc}.positional", sc, ["ddim"], 2, err="unexpected argument")
+    for name, args in [("order_with_ddim", ["--scheduler", "ddim", "--order", "1"]),
+                       ("sigmas_with_dpm", ["--scheduler", "dpm", "--sigmas", "vp"]),
+                       ("sigma_min_with_vp", ["--sigmas", "vp", "--sigma-min", "0.1"]),
+                       ("sigma_max_with_ddim", ["--scheduler", "ddim", "--sigma-max", "10"]),
+                       ("config_with_karras", ["--config", "steps_offset=1"]),
+                       ("seed_without_demo", ["--seed", "3"]),
+                       ("samples_without_demo", ["--samples", "3"]),
+                       ("svg_without_demo", ["--svg", "x.svg"]),
+                       ("check_without_demo", ["--check"]),
+                       ("noise_without_demo", ["--noise", f["noise_good.npy"]]),
+                       ("sigma_vlm_without_demo", ["--sigma-vlm", f["sigma.safetensors"]]),
+                       ("eta_with_ei", ["--demo", "ring", "--eta", "0.5"]),
+                       ("eta_with_dpm", ["--scheduler", "dpm", "--demo", "ring", "--eta", "0.5"])]:
+        add(f"{sc}.ignored_{name}", sc, args, 2, err="only used")
+    for name, args in [("ei", []), ("ddim", ["--scheduler", "ddim", "--steps", "10"]),
+                       ("ddim_trailing", ["--scheduler", "ddim", "--config", "timestep_spacing=trailing"]),
+                       ("dpm", ["--scheduler", "dpm", "--steps", "25"]),
+                       ("ei_vp", ["--sigmas", "vp", "--config", "steps_offset=1", "--steps", "50"]),
+                       ("ei_log_uniform", ["--sigmas", "log_uniform", "--sigma-min", "4.9e-324", "--order", "1"]),
+                       ("ddim_1000", ["--scheduler", "ddim", "--steps", "1000"]),
+                       ("steps_1", ["--steps", "1"])]:
+        add(f"{sc}.good_{name}", sc, args, 0, check=sched_check)
+    for i, (args, err) in enumerate([
+            (["--scheduler", "ddim", "--config", "steps_offset=2000"], "steps_offset"),
+            (["--scheduler", "ddim", "--config", "steps_offset=1,timestep_spacing=leading", "--steps", "1000"],
+             "steps_offset"),
+            (["--scheduler", "ddim", "--config", "num_train_timesteps=0"], "num_train_timesteps"),
+            (["--scheduler", "dpm", "--config", "num_train_timesteps=0"], "num_train_timesteps"),
+            (["--scheduler", "ddim", "--config", "bogus=1"], "bogus"),
+            (["--scheduler", "ddim", "--config", "timestep_spacing=sideways"], "timestep_spacing"),
+            (["--scheduler", "ddim", "--config", "beta_start=nan"], "beta_start"),
+            (["--scheduler", "ddim", "--config", "beta_end=inf"], "beta_end"),
+            (["--scheduler", "ddim", "--config", "steps_offset=1e10"], "steps_offset"),
+            (["--scheduler", "ddim", "--config", "steps_offset"], "steps_offset"),
+            (["--scheduler", "ddim", "--config", "=1"], ""),
+            (["--scheduler", "ddim", "--config", "steps_offset=1,steps_offset=2"], "steps_offset"),
+            (["--scheduler", "ddim", "--steps", "5", "--config", "num_train_timesteps=3"], ""),
+            (["--scheduler", "dpm", "--steps", "1000"], "repeat"),
+            (["--scheduler", "dpm", "--config", "solver_order=7"], "solver_order"),
+            (["--sigmas", "karras", "--sigma-min", "80", "--sigma-max", "0.002"], "sigma"),
+            (["--sigmas", "karras", "--sigma-min", "1", "--sigma-max", "1"], "sigma"),
+            (["--sigmas", "vp", "--config", "steps_offset=1", "--steps", "1000"], "steps_offset")]):
+        add(f"{sc}.bad_schedule_{i}", sc, args, 2, err=err)
+    quick = ["--samples", "8", "--steps", "4"]
+    demo_check = lambda out: None if b"on data" in out else 1 / 0
+    add(f"{sc}.good_demo", sc, ["--demo", "moons"] + quick, 0, check=demo_check)
+    add(f"{sc}.good_demo_files", sc, ["--demo", "ring", "--noise", f["noise_good.npy"], "--sigma-vlm",
+                                      f["sigma.safetensors"], "--svg", os.path.join(f["out_dir"], "ring.svg")] + quick,
+        0, check=demo_check)
+    add(f"{sc}.good_demo_ddim_eta", sc, ["--demo", "ring", "--scheduler", "ddim", "--eta", "1"] + quick, 0,
+        check=demo_check)
+    add(f"{sc}.demo_svg_dev_full", sc, ["--demo", "ring", "--svg", "/dev/full"] + quick, 1, err="/dev/full")
+    add(f"{sc}.demo_svg_no_dir", sc, ["--demo", "ring", "--svg", f["no_dir_out"]] + quick, 1, err="cannot create")
+    add(f"{sc}.demo_svg_empty", sc, ["--demo", "ring", "--svg", ""] + quick, 2, err="needs a path")
+    add(f"{sc}.to_dev_full", sc, [], 1, err="write error", stdout="/dev/full")
+    add(f"{sc}.demo_to_dev_full", sc, ["--demo", "ring"] + quick, 1, err="write error", stdout="/dev/full")
+    for name, err in [("noise_short.npy", ""), ("noise_nan.npy", "nan"), ("noise_huge.npy", "limit"),
+                      ("truncated.npy", ""), ("not_npy.npy", "")]:
+        add(f"{sc}.noise_{name}", sc, ["--demo", "ring", "--noise", f[name]] + quick, 1, err=err)
+    for name, err in [("sigma_nan.safetensors", "nan"), ("sigma_shape.safetensors", "residual_cov"),
+                      ("sigma_missing.safetensors", "residual_cov"), ("sigma_huge.safetensors", "limit"),
+                      ("st_truncated.safetensors", "")]:
+        add(f"{sc}.sigma_vlm_{name}", sc, ["--demo", "ring", "--sigma-vlm", f[name]] + quick, 1, err=err)
+    file_cases(add, sc, ["--demo", "ring"] + quick + ["--noise"], f)
+    file_cases(add, sc, ["--demo", "ring"] + quick + ["--sigma-vlm"], f, label="sigma_vlm")
+
+    # ---- vdt_attention
+    at = "vdt_attention"
+    att_check = lambda out: None if b"time per forward" in out else 1 / 0
+    numeric(at, "--tokens", BAD_INTEGERS, extra_bad=["0", "4097", "18446744073709551616"])
+    numeric(at, "--cond", BAD_INTEGERS, extra_bad=["0", "4097"])
+    numeric(at, "--repeat", BAD_INTEGERS, extra_bad=["0", "1000001", "2147483648"])
+    numeric(at, "--seed", BAD_INTEGERS)
+    numeric(at, "--block", ["", "MHA", "dit2", "cross-dit"])
+    for flag, value in [("--tokens", "2"), ("--block", "mha"), ("--x", f["x8.npy"]), ("--weights", f["good.safetensors"]),
+                        ("--repeat", "1")]:
+        twice(at, flag, value)
+    add(f"{at}.positional", at, [f["x8.npy"]], 2, err="unexpected argument")
+    add(f"{at}.x_flag_as_value", at, ["--x", "--c", f["c.npy"]], 2, err="needs a value")
+    for name, args in [("tokens_with_x", ["--x", f["x8.npy"], "--tokens", "8"]),
+                       ("cond_with_context", ["--context", f["ctx.npy"], "--cond", "4"]),
+                       ("context_with_dit", ["--block", "dit", "--context", f["ctx.npy"]]),
+                       ("cond_with_dit", ["--block", "dit", "--cond", "4"]),
+                       ("c_with_mha", ["--block", "mha", "--c", f["c.npy"]]),
+                       ("prefix_without_weights", ["--prefix", "m."])]:
+        add(f"{at}.ignored_{name}", at, args, 2, err="only used")
+    for flag in ["--x", "--c", "--context", "--expect", "--weights"]:
+        add(f"{at}.{flag.strip('-')}_empty_path", at, [flag, ""], 2, err="needs a path")
+    one = ["--repeat", "1"]
+    for name, args in [("mha", ["--block", "mha", "--tokens", "3", "--cond", "5"]),
+                       ("dit", ["--block", "dit", "--tokens", "1"]),
+                       ("cross_dit", ["--tokens", "2", "--cond", "1"]),
+                       ("files", ["--x", f["x8.npy"], "--c", f["c.npy"], "--context", f["ctx.npy"]]),
+                       ("f64_batch1", ["--block", "mha", "--x", f["x8_f64.npy"]]),
+                       ("max_tokens", ["--block", "dit", "--tokens", "4096"])]:
+        add(f"{at}.good_{name}", at, args + one, 0, check=att_check)
+    add(f"{at}.expect_mismatch", at, ["--block", "dit", "--expect", f["zeros8.npy"]] + one, 1, err="differs")
+    add(f"{at}.expect_nan", at, ["--block", "dit", "--expect", f["nan_x.npy"]] + one, 1, err="nan")
+    add(f"{at}.expect_size", at, ["--block", "dit", "--tokens", "4", "--expect", f["zeros8.npy"]] + one, 1,
+        err="--expect")
+    add(f"{at}.x_nan", at, ["--x", f["nan_x.npy"]] + one, 1, err="nan")
+    add(f"{at}.c_inf", at, ["--c", f["inf_c.npy"]] + one, 1, err="inf")
+    add(f"{at}.c_is_matrix", at, ["--c", f["x8.npy"]] + one, 1, err="--c")
+    add(f"{at}.to_dev_full", at, one, 1, err="write error", stdout="/dev/full")
+    add(f"{at}.weights_wrong", at, ["--block", "mha", "--weights", f["st_wrong_weights.safetensors"]] + one, 1, err="")
+    add(f"{at}.weights_missing_all", at, ["--block", "dit", "--weights", f["good.safetensors"]] + one, 1, err="")
+    for flag in ["--x", "--context", "--expect"]:
+        for name, err in [("huge61.npy", "limit"), ("huge57.npy", "rows"), ("huge_rows128.npy", "limit"),
+                          ("wrap.npy", ""), ("zero_rows.npy", "rows"), ("cols64.npy", "128"),
+                          ("rows5000.npy", "4096"), ("rank0.npy", "rank"), ("truncated.npy", "")]:
+            add(f"{at}.{flag.strip('-')}_{name}", at, ["--block", "cross_dit", flag, f[name]] + one, 1, err=err)
+        file_cases(add, at, one + [flag], f, label=flag.strip("-"))
+    add(f"{at}.good_integer_x", at, ["--x", f["int_frac.npy"]] + one, 0, check=att_check)
+    add(f"{at}.expect_integer_mismatch", at, ["--expect", f["int_frac.npy"]] + one, 1, err="differs")
+    file_cases(add, at, one + ["--weights"], f, label="weights")
+    for name in ["st_truncated.safetensors", "st_header_len.safetensors", "st_huge61.safetensors", "st_dup.safetensors"]:
+        add(f"{at}.weights_{name}", at, ["--weights", f[name]] + one, 1, err="")
+    return c
+
+
+def file_cases(add, prog, base, f, npy_ok=False, label="file"):
+    """A path that is missing, a directory, a FIFO, a device, empty, truncated or not the format."""
+    for name, path, err in [("missing", f["missing"], "cannot open"), ("directory", f["dir"], "not a regular file"),
+                            ("fifo", f["fifo"], "not a regular file"), ("dev_zero", "/dev/zero", "not a regular file"),
+                            ("dev_null", "/dev/null", "not a regular file"), ("empty", f["empty.bin"], ""),
+                            ("header_only", f["header_only.npy"], ""), ("garbage", f["not_npy.npy"], ""),
+                            ("truncated_npy", f["truncated.npy"], "")]:
+        add(f"{prog}.{label}_{name}", prog, list(base) + [path], 1, err=err)
+
+
+def embed_compile(cxx, include):
+    """Compiles the header vdt_embed_weights wrote and checks that every tensor name round-trips."""
+    def make(header):
+        def check(out):
+            src = header + ".check.cpp"
+            want = ['quote"d', "back\\slash", "tab\tname", "new\nline", "q??/mark", "ünïcode", "ctrl\x01\x1f", "sl/ash"]
+            lits = ", ".join('"' + "".join(f"\\{b:03o}" for b in n.encode()) + '"' for n in want)
+            with open(src, "w") as s:
+                s.write(f'#include "{header}"\n#include <cstring>\n#include <string_view>\n'
+                        f"int main() {{\n  const char* want[] = {{{lits}}};\n"
+                        f"  if (w::x_y::archive.count != {len(want)}) return 1;\n"
+                        "  for (const char* n : want) if (w::x_y::archive.find(n) == nullptr) return 2;\n"
+                        "  return w::x_y::archive.find(\"w\") == nullptr ? 0 : 3;\n}\n")
+            exe = header + ".check"
+            r = subprocess.run([cxx, "-std=c++17", "-Wall", "-Wextra", "-Werror", "-I", include, src, "-o", exe], capture_output=True, text=True, timeout=120)
+            assert r.returncode == 0, "the generated header does not compile:\n" + r.stderr[-2000:]
+            r = subprocess.run([exe], capture_output=True, timeout=30)
+            assert r.returncode == 0, f"the compiled names do not round-trip (check returned {r.returncode})"
+        return check
+    return make
+
+
+# ---- the runner --------------------------------------------------------------------------------------
+
+def run_case(bin_dir, f, case):
+    cmd = [os.path.join(bin_dir, case.prog)] + case.args
+    stdin = subprocess.DEVNULL
+    opened = []
+    if isinstance(case.stdin, tuple):
+        stdin = os.open(f[case.stdin[0]], os.O_RDONLY)
+        opened.append(stdin)
+    stdout = subprocess.PIPE
+    if case.stdout is not None:
+        stdout = open(case.stdout, "wb")
+        opened.append(stdout)
+    t0 = time.monotonic()
+    try:
+        r = subprocess.run(cmd, input=case.stdin if isinstance(case.stdin, bytes) else None,
+                           stdin=None if isinstance(case.stdin, bytes) else stdin, stdout=stdout,
+                           stderr=subprocess.PIPE, timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        return f"hang: no exit after {TIMEOUT} s"
+    finally:
+        for h in opened:
+            if isinstance(h, int):
+                os.close(h)
+            else:
+                h.close()
+    err = r.stderr.decode("utf-8", "replace")
+    problems = []
+    if r.returncode < 0:
+        problems.append(f"killed by signal {-r.returncode}")
+    marks = [m for m in SANITIZER_MARKS if m in err]
+    if marks:
+        problems.append(f"sanitizer report ({', '.join(marks)})")
+    if r.returncode != case.rc and r.returncode >= 0:
+        problems.append(f"exit status {r.returncode}, expected {case.rc}")
+    if case.rc != 0 and case.err and case.err.lower() not in err.lower():
+        problems.append(f"stderr does not name the cause '{case.err}'")
+    if case.rc != 0 and not err.strip():
+        problems.append("nothing on stderr")
+    if not problems and case.check is not None and r.returncode == 0:
+        try:
+            case.check(r.stdout if r.stdout is not None else b"")
+        except Exception as e:  # the check's own message says what is wrong
+            problems.append(f"bad output: {type(e).__name__}: {e}")
+    if problems:
+        return "; ".join(problems) + f"\n      stderr: {err.strip()[:600]!r}"
+    return None
+
+
+def main(argv):
+    if len(argv) < 4:
+        print(__doc__, file=sys.stderr)
+        return 2
+    bin_dir, work, cxx, include = argv[:4]
+    rest = argv[4:]
+    only = rest[rest.index("-k") + 1] if "-k" in rest else None
+    f = make_files(work)
+    all_cases = cases(f, embed_compile(cxx, include))
+    names = [c.name for c in all_cases]
+    dupes = {n for n in names if names.count(n) > 1}
+    assert not dupes, f"duplicate case names: {sorted(dupes)}"
+    if only:
+        all_cases = [c for c in all_cases if only in c.name]
+    if "--list" in rest:
+        for c in all_cases:
+            print(c.name, c.args)
+        return 0
+    t0 = time.monotonic()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
+        results = list(pool.map(lambda c: (c, run_case(bin_dir, f, c)), all_cases))
+    failed = [(c, p) for c, p in results if p is not None]
+    per_prog = {}
+    for c, p in results:
+        ok, total = per_prog.get(c.prog, (0, 0))
+        per_prog[c.prog] = (ok + (p is None), total + 1)
+    for c, p in failed:
+        print(f"FAIL {c.name}: {c.prog} {' '.join(repr(a) if not a or ' ' in a else a for a in c.args)[:300]}\n"
+              f"      {p}")
+    for prog in PROGRAMS:
+        ok, total = per_prog.get(prog, (0, 0))
+        print(f"{prog:18s} {ok:4d}/{total:<4d} cases pass")
+    print(f"{len(results) - len(failed)}/{len(results)} cases pass in {time.monotonic() - t0:.1f} s")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
