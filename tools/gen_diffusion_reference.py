@@ -24,6 +24,9 @@ Line formats (floats as float.hex, so nothing is lost in printing):
   kdiff <dtype> <config> : <value>...
   sigmas <kind> <dtype> <n> <sigma_min> <sigma_max> : <sigma>...
   trained <value>...                     (the table used by beta_schedule=trained)
+ddim_ts and dpm_ts record diffusers' tables as they are, including the degenerate ones (a DDIM
+timestep past alphas_cumprod, DPM-Solver sigmas that repeat); tests/diffusion expects vdt to
+refuse exactly those and to equal every other table.
 <config> is comma-separated key=value with diffusers' field names, plus loop keys: n (steps),
 eta, noise (the variance noise source: gaussian, or empirical / bootstrap with Whitening::scale on
 the test sigma_VLM of noise_mean_cov / noise_residuals), noise_seed, t_start (truncated loop),
