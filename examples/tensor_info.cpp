@@ -108,7 +108,7 @@ int run(const std::string& path, bool json) {
     return 1;
   }
   const bool is_npy = file->size() >= 6 && std::memcmp(file->data(), "\x93NUMPY", 6) == 0;
-  std::vector<vdt::io::TensorInfo> table(4096);
+  std::vector<vdt::io::TensorInfo> table(65536);
   vdt::io::Archive archive;
   vdt::io::TensorInfo single;
   std::string_view metadata;

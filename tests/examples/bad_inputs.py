@@ -526,7 +526,7 @@ def cases(f, embed_compile):
                        ("cross_dit", ["--tokens", "2", "--cond", "1"]),
                        ("files", ["--x", f["x8.npy"], "--c", f["c.npy"], "--context", f["ctx.npy"]]),
                        ("f64_batch1", ["--block", "mha", "--x", f["x8_f64.npy"]]),
-                       ("max_tokens", ["--block", "dit", "--tokens", "4096"])]:
+                       ("max_tokens", ["--block", "mha", "--tokens", "4096", "--cond", "1"])]:
         add(f"{at}.good_{name}", at, args + one, 0, check=att_check)
     add(f"{at}.expect_mismatch", at, ["--block", "dit", "--expect", f["zeros8.npy"]] + one, 1, err="differs")
     add(f"{at}.expect_nan", at, ["--block", "dit", "--expect", f["nan_x.npy"]] + one, 1, err="nan")
@@ -587,6 +587,13 @@ def embed_compile(cxx, include):
 # ---- the runner --------------------------------------------------------------------------------------
 
 def run_case(bin_dir, f, case):
+    t0 = time.monotonic()
+    problem = run_case_once(bin_dir, f, case)
+    case.seconds = time.monotonic() - t0
+    return problem
+
+
+def run_case_once(bin_dir, f, case):
     cmd = [os.path.join(bin_dir, case.prog)] + case.args
     stdin = subprocess.DEVNULL
     opened = []
@@ -597,7 +604,6 @@ def run_case(bin_dir, f, case):
     if case.stdout is not None:
         stdout = open(case.stdout, "wb")
         opened.append(stdout)
-    t0 = time.monotonic()
     try:
         r = subprocess.run(cmd, input=case.stdin if isinstance(case.stdin, bytes) else None,
                            stdin=None if isinstance(case.stdin, bytes) else stdin, stdout=stdout,
@@ -665,6 +671,8 @@ def main(argv):
     for prog in PROGRAMS:
         ok, total = per_prog.get(prog, (0, 0))
         print(f"{prog:18s} {ok:4d}/{total:<4d} cases pass")
+    slow = sorted(results, key=lambda r: -r[0].seconds)[:5]
+    print("slowest: " + ", ".join(f"{c.name} {c.seconds:.1f} s" for c, _ in slow))
     print(f"{len(results) - len(failed)}/{len(results)} cases pass in {time.monotonic() - t0:.1f} s")
     return 1 if failed else 0
 
