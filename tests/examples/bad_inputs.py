@@ -139,6 +139,7 @@ def make_files(work):
     put("st_header_len.safetensors", struct.pack("<Q", 2 ** 63) + b"{}")
     put("st_dup.safetensors", safetensors_bytes([("x", "F32", [3], one), ("x", "F32", [3], one)]))
     put("st_empty.safetensors", safetensors_bytes([]))
+    put("st_65536.safetensors", safetensors_bytes([(f"t{i}", "F32", [1], f32([float(i)])) for i in range(65536)]))
     put("st_nan.safetensors", safetensors_bytes([("w", "F32", [3], f32([float("nan"), 1.0, float("inf")]))]))
     put("st_wrong_weights.safetensors", safetensors_bytes([("in_proj_weight", "F32", [3], one)]))
     sigma = safetensors_bytes([("residual_mean", "F64", [2], f64([0.1, 0.2])),
@@ -252,6 +253,8 @@ def cases(f, embed_compile):
     add(f"{ti}.good_npy_json", ti, ["--json", f["x8.npy"]], 0, check=json_check(["tensors"]))
     add(f"{ti}.good_nan_counted", ti, ["--json", f["st_nan.safetensors"]], 0,
         check=lambda out: None if json.loads(out)["tensors"][0]["non_finite"] == 2 else 1 / 0)
+    add(f"{ti}.good_65536_tensors", ti, ["--json", f["st_65536.safetensors"]], 0,
+        check=lambda out: None if len(json.loads(out)["tensors"]) == 65536 else 1 / 0)
     add(f"{ti}.good_empty_archive", ti, ["--json", f["st_empty.safetensors"]], 0, check=json_check(["tensors"]))
 
     def weird_json(out):
@@ -392,6 +395,7 @@ def cases(f, embed_compile):
         add(f"{kr}.sizes_bad_{i}", kr, good + ["--sizes", v], 2, err="--sizes")
     report_check = lambda out: None if b"paths in" in out and b"Lilliefors" in out else 1 / 0
     add(f"{kr}.good_npy", kr, good + ["--sizes", "10,20", "--alpha", "0.1"], 0, check=report_check)
+    add(f"{kr}.good_sizes_all", kr, good + ["--sizes", "1,39,40"], 0, check=report_check)
     add(f"{kr}.good_csv", kr, ["--vlm", f["paths.csv"], "--gt", f["paths_zero.npy"]], 0, check=report_check)
     add(f"{kr}.good_crlf_csv", kr, ["--vlm", f["paths_crlf.csv"], "--gt", f["paths.csv"]], 0, check=report_check)
     add(f"{kr}.good_sigma_out", kr, good + ["--sigma-out", os.path.join(f["out_dir"], "sigma.safetensors")], 0,
@@ -473,7 +477,13 @@ def cases(f, embed_compile):
             (["--scheduler", "dpm", "--config", "solver_order=7"], "solver_order"),
             (["--sigmas", "karras", "--sigma-min", "80", "--sigma-max", "0.002"], "sigma"),
             (["--sigmas", "karras", "--sigma-min", "1", "--sigma-max", "1"], "sigma"),
-            (["--sigmas", "vp", "--config", "steps_offset=1", "--steps", "1000"], "steps_offset")]):
+            (["--sigmas", "vp", "--config", "steps_offset=1", "--steps", "1000"], "steps_offset"),
+            (["--scheduler", "ddim", "--config", "num_train_timesteps=2000"], "num_train_timesteps"),
+            (["--scheduler", "dpm", "--config", "num_train_timesteps=1"], "num_inference_steps"),
+            (["--scheduler", "ddim", "--config", "beta_end=1"], "alphas_cumprod"),
+            (["--scheduler", "dpm", "--config", "beta_start=0,beta_end=0"], "sigmas"),
+            (["--sigmas", "vp", "--config", "beta_end=1"], ""),
+            (["--scheduler", "ddim", "--config", "prediction_type=x"], "prediction_type")]):
         add(f"{sc}.bad_schedule_{i}", sc, args, 2, err=err)
     quick = ["--samples", "8", "--steps", "4"]
     demo_check = lambda out: None if b"on data" in out else 1 / 0
