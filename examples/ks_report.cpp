@@ -152,8 +152,12 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
   std::printf("%zu paths in %.1f ms (%.0f ns per path, both tests, both coordinates)\n", vlm.count, secs * 1e3,
               secs * 1e9 / static_cast<double>(vlm.count));
   if (sigma_out != nullptr) {
-    const auto mean = report.residual_mean();
-    const auto cov = report.residual_covariance();
+    typename vdt::stats::ResidualReport<N, 64>::Vector mean;
+    typename vdt::stats::ResidualReport<N, 64>::Matrix cov;
+    if (const vdt::Status fit = report.sigma_vlm(mean, cov); !fit.is_ok()) {  // refuses fewer than 2 paths
+      std::fprintf(stderr, "vdt_ks_report: --sigma-out: %s\n", fit.message());
+      return 1;
+    }
     vdt::io::TensorInfo ts[2];
     ts[0].name = "residual_mean";
     ts[0].dtype = vdt::io::DType::f64;

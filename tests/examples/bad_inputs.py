@@ -122,6 +122,7 @@ def make_files(work):
     put("csv_empty_field.csv", csv.replace(",", ",,", 1).encode())
     put("csv_nul.csv", csv.encode().replace(b"\n", b"\0\n", 2))
     put("csv_empty.csv", b"")
+    put("csv_one_path.csv", csv.split("\n")[0].encode() + b"\n")
     put("csv_long_line.csv", (csv + "1," * 700000 + "1\n").encode())
     put("csv_hex_words.csv", csv.replace(repr(good[0]), "0x", 1).encode())
     # Safetensors
@@ -399,6 +400,10 @@ def cases(f, embed_compile):
     add(f"{kr}.good_csv", kr, ["--vlm", f["paths.csv"], "--gt", f["paths_zero.npy"]], 0, check=report_check)
     add(f"{kr}.good_crlf_csv", kr, ["--vlm", f["paths_crlf.csv"], "--gt", f["paths.csv"]], 0, check=report_check)
     add(f"{kr}.good_sigma_out", kr, good + ["--sigma-out", os.path.join(f["out_dir"], "sigma.safetensors")], 0,
+        check=report_check)
+    add(f"{kr}.sigma_out_one_path", kr, ["--vlm", f["csv_one_path.csv"], "--gt", f["csv_one_path.csv"], "--sigma-out",
+                                         os.path.join(f["out_dir"], "one.safetensors")], 1, err="at least 2 paths")
+    add(f"{kr}.good_one_path", kr, ["--vlm", f["csv_one_path.csv"], "--gt", f["csv_one_path.csv"]], 0,
         check=report_check)
     add(f"{kr}.sigma_out_dev_full", kr, good + ["--sigma-out", "/dev/full"], 1, err="/dev/full")
     add(f"{kr}.sigma_out_no_dir", kr, good + ["--sigma-out", f["no_dir_out"]], 1, err="cannot create")
