@@ -4,6 +4,7 @@
 // and 2 on a usage error (an unknown, repeated, ignored or malformed flag).
 #pragma once
 
+#include <cctype>
 #include <cerrno>
 #include <cmath>
 #include <cstddef>
