@@ -13,8 +13,8 @@
 //
 // bind(module, archive, "encoder.", report) checks every declared weight and every archive
 // tensor under the prefix, records *all* problems (missing, unexpected, wrong shape with both
-// shapes, wrong dtype, non-finite values, invalid tensors) and copies nothing unless there are none. Nothing is
-// skipped silently and nothing allocates.
+// shapes, wrong dtype, non-finite values, invalid tensors) and copies nothing unless there are
+// none. Nothing is skipped silently and nothing allocates.
 #pragma once
 
 #include <array>

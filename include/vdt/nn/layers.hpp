@@ -1,9 +1,10 @@
 // vdt/nn/layers.hpp - Linear, LayerNorm, RMSNorm, the activations and the MLP, as torch.nn has them.
 //
 // Tokens are row-major [rows x features] spans (torch's (N, C) for one batch item); rows is a run-
-// time extent (at least 1: zero rows are refused by name), features are compile-time. Weights use torch's layouts (Linear.weight is
-// [out x in]) and state_dict names, so load_weights() (nn/weights.hpp) fills a module from a
-// PyTorch checkpoint. No forward allocates: scratch comes from a Workspace.
+// time extent (at least 1: zero rows are refused by name), features are compile-time. Weights use
+// torch's layouts (Linear.weight is [out x in]) and state_dict names, so load_weights()
+// (nn/weights.hpp) fills a module from a PyTorch checkpoint. No forward allocates: scratch comes
+// from a Workspace.
 #pragma once
 
 #include <array>
