@@ -1158,7 +1158,8 @@ TEST_CASE("repeated timesteps and sigmas (a step of h = 0) are refused by every 
 
   // The exponential integrator: a repeated VP timestep is named before the sigma it repeats.
   vd::ExponentialIntegrator<double, 2> ei;
-  const vd::TrainSchedule<1000>& sched = vd::Ddim<double>().schedule();
+  const vd::Ddim<double> vp;
+  const vd::TrainSchedule<1000>& sched = vp.schedule();
   const int repeated[4] = {900, 500, 500, 100};
   st = ei.set_vp(sched, vdt::Span<const int>(repeated, 4));
   CHECK(st.code() == vdt::Errc::invalid_argument);
@@ -1322,6 +1323,9 @@ TEST_CASE("NaN and infinity in a floating config field are refused by name") {
   CHECK(std::string(ei.set_log_uniform(10, 0.002, NAN).message()) == "sigma_max is nan; it must be finite");
   CHECK(std::string(ei.set_karras(10, 0.002, 80.0, INFINITY).message()) == "rho is inf; it must be finite");
   CHECK(std::string(ei.set_karras(10, 0.002, 80.0, NAN).message()) == "rho is nan; it must be finite");
+  const double two_sigmas[3] = {2, 1, 0}, nan_time[2] = {900, NAN};
+  CHECK(std::string(ei.set_sigmas(vdt::Span<const double>(two_sigmas, 3), vdt::Span<const double>(nan_time, 2)).message()) ==
+        "model_times[1] is nan");
   CHECK(ei.set_karras(10, 0.002, 80.0, 7.0).is_ok());
 
   // A fitted noise source's target_sigma.

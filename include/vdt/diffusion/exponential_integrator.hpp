@@ -69,6 +69,7 @@ class ExponentialIntegrator {
                     " (the MaxSteps template argument)");
     }
     VDT_TRY(check_finite(sigmas, "sigmas"));
+    VDT_TRY(check_finite(model_times, "model_times"));
     for (std::size_t i = 0; i < sigmas.size(); ++i) {
       const bool last = i + 1 == sigmas.size();
       if (!(sigmas[i] > 0) && !(last && sigmas[i] == 0)) {
