@@ -461,7 +461,8 @@ def cases(f, embed_compile):
                        ("ei_vp", ["--sigmas", "vp", "--config", "steps_offset=1", "--steps", "50"]),
                        ("ei_log_uniform", ["--sigmas", "log_uniform", "--sigma-min", "4.9e-324", "--order", "1"]),
                        ("ddim_1000", ["--scheduler", "ddim", "--steps", "1000"]),
-                       ("steps_1", ["--steps", "1"])]:
+                       ("steps_1", ["--steps", "1"]),
+                       ("subnormal_config", ["--scheduler", "ddim", "--config", "sample_max_value=4.9e-324"])]:
         add(f"{sc}.good_{name}", sc, args, 0, check=sched_check)
     for i, (args, err) in enumerate([
             (["--scheduler", "ddim", "--config", "steps_offset=2000"], "steps_offset"),
