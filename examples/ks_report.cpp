@@ -33,9 +33,12 @@ constexpr const char* kHelp =
     "  .csv  one path per line: x0,y0,x1,y1,... (2 x waypoints numbers)\n"
     "Waypoints: 4 to 16 (the paper uses 6).\n"
     "Every value must be finite; there must be at least one path.\n"
-    "  --sizes      increasing path counts, e.g. 1000,3000\n"
+    "  --sizes      increasing path counts, e.g. 1000,3000 (at most 64 rows, all paths included)\n"
     "  --alpha      the test level, in (0, 1)\n"
     "  --sigma-out  writes residual_mean [2n] and residual_cov [2n, 2n] (F64) as safetensors\n";
+
+// The rows the report holds: --sizes gives at most this many, the total included.
+constexpr std::size_t kMaxRows = 64;
 
 struct Paths {
   std::size_t count = 0, waypoints = 0;
@@ -122,7 +125,7 @@ template <int N>
 int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes, double alpha, const char* sigma_out) {
   vdt::stats::ReportConfig cfg;
   cfg.alpha = alpha;
-  vdt::stats::ResidualReport<N, 64> report(cfg);
+  vdt::stats::ResidualReport<N, kMaxRows> report(cfg);
   const auto t0 = std::chrono::steady_clock::now();
   std::size_t next = 0;
   for (std::size_t k = 0; k < vlm.count; ++k) {
@@ -134,7 +137,10 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
       return 1;
     }
     if (next < sizes.size() && k + 1 == sizes[next]) {
-      report.snapshot();
+      if (!report.snapshot()) {  // main() bounds the sizes; a dropped row would be a partial table
+        std::fprintf(stderr, "vdt_ks_report: more than %zu rows\n", kMaxRows);
+        return 1;
+      }
       ++next;
     }
     if ((k + 1) % 20000 == 0) std::fprintf(stderr, "\r%zu/%zu paths", k + 1, vlm.count);
@@ -152,8 +158,8 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
   std::printf("%zu paths in %.1f ms (%.0f ns per path, both tests, both coordinates)\n", vlm.count, secs * 1e3,
               secs * 1e9 / static_cast<double>(vlm.count));
   if (sigma_out != nullptr) {
-    typename vdt::stats::ResidualReport<N, 64>::Vector mean;
-    typename vdt::stats::ResidualReport<N, 64>::Matrix cov;
+    typename vdt::stats::ResidualReport<N, kMaxRows>::Vector mean;
+    typename vdt::stats::ResidualReport<N, kMaxRows>::Matrix cov;
     if (const vdt::Status fit = report.sigma_vlm(mean, cov); !fit.is_ok()) {  // refuses fewer than 2 paths
       std::fprintf(stderr, "vdt_ks_report: --sigma-out: %s\n", fit.message());
       return 1;
@@ -230,6 +236,11 @@ int main(int argc, char** argv) {
     return vdt_examples::finish("vdt_ks_report", 1);
   }
   if (sizes.empty() || sizes.back() != vlm.count) sizes.push_back(vlm.count);
+  if (sizes.size() > kMaxRows) {
+    std::fprintf(stderr, "vdt_ks_report: --sizes asks for %zu rows (the %zu paths included); at most %zu are reported\n",
+                 sizes.size(), vlm.count, kMaxRows);
+    return 2;
+  }
   for (std::size_t i = 0; i < sizes.size(); ++i) {
     if (sizes[i] > vlm.count || (i > 0 && sizes[i] <= sizes[i - 1])) {
       std::fprintf(stderr, "vdt_ks_report: --sizes must increase and stay within the %zu paths\n", vlm.count);

@@ -12,6 +12,7 @@ named the cause on stderr. Good cases check their output too.
 import concurrent.futures
 import json
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -123,6 +124,7 @@ def make_files(work):
     put("csv_nul.csv", csv.encode().replace(b"\n", b"\0\n", 2))
     put("csv_empty.csv", b"")
     put("csv_one_path.csv", csv.split("\n")[0].encode() + b"\n")
+    put("paths_100.csv", (csv * 2 + "\n".join(csv.split("\n")[:20]) + "\n").encode())
     put("csv_long_line.csv", (csv + "1," * 700000 + "1\n").encode())
     put("csv_hex_words.csv", csv.replace(repr(good[0]), "0x", 1).encode())
     # Safetensors
@@ -397,6 +399,14 @@ def cases(f, embed_compile):
     report_check = lambda out: None if b"paths in" in out and b"Lilliefors" in out else 1 / 0
     add(f"{kr}.good_npy", kr, good + ["--sizes", "10,20", "--alpha", "0.1"], 0, check=report_check)
     add(f"{kr}.good_sizes_all", kr, good + ["--sizes", "1,39,40"], 0, check=report_check)
+    # The report holds 64 rows: more sizes are refused, not dropped from the table.
+    p100 = ["--vlm", f["paths_100.csv"], "--gt", f["paths_100.csv"]]
+    rows_check = lambda n: lambda out: None if len(re.findall(rb"(?m)^ *[0-9]+ \|", out)) == n else 1 / 0
+    add(f"{kr}.good_sizes_64_rows", kr, p100 + ["--sizes", ",".join(map(str, range(1, 64)))], 0, check=rows_check(64))
+    add(f"{kr}.good_sizes_64_rows_last_is_all", kr, p100 + ["--sizes", ",".join(map(str, range(37, 101)))], 0,
+        check=rows_check(64))
+    add(f"{kr}.sizes_65_rows", kr, p100 + ["--sizes", ",".join(map(str, range(1, 65)))], 2, err="at most 64")
+    add(f"{kr}.sizes_70_rows", kr, p100 + ["--sizes", ",".join(map(str, range(1, 71)))], 2, err="at most 64")
     add(f"{kr}.good_csv", kr, ["--vlm", f["paths.csv"], "--gt", f["paths_zero.npy"]], 0, check=report_check)
     add(f"{kr}.good_crlf_csv", kr, ["--vlm", f["paths_crlf.csv"], "--gt", f["paths.csv"]], 0, check=report_check)
     add(f"{kr}.good_sigma_out", kr, good + ["--sigma-out", os.path.join(f["out_dir"], "sigma.safetensors")], 0,
