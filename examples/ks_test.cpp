@@ -88,8 +88,7 @@ int main(int argc, char** argv) {
     st = k.status();
     if (k.has_value()) r = *k;
   } else {
-    const auto k = ks_1samp(x.data(), x.size(), [&](double v) { return ndtr((v - loc) / scale); }, alternative, m,
-                            scratch.data());
+    const auto k = ks_1samp_norm(x.data(), x.size(), loc, scale, alternative, m, scratch.data());
     st = k.status();
     if (k.has_value()) r = *k;
   }

@@ -1036,6 +1036,11 @@ TEST_CASE("bad input gets a Status naming what and where") {
   CHECK(std::string(vd::set_fields(text, "steps_offset=1.5").message()) == "steps_offset: '1.5' is not an integer");
   CHECK(std::string(vd::set_fields(text, "solver_order=2").message()) == "unknown DDIMScheduler field 'solver_order'");
   CHECK(std::string(vd::set_fields(text, "clip_sample").message()) == "config item 'clip_sample' has no '='");
+  // A repeated key is refused, not last-wins; the first value has already been set.
+  vd::DdimConfig twice;
+  const vdt::Status repeated = vd::set_fields(twice, "steps_offset=1,clip_sample=false,steps_offset=2");
+  CHECK(std::string(repeated.message()) == "config field 'steps_offset' given twice");
+  CHECK(twice.steps_offset == 1);
   vd::DpmSolverMultistepConfig dpm_text;
   CHECK(vd::set_fields(dpm_text, "lambda_min_clipped=-inf,solver_type=heun").is_ok());
   CHECK((std::isinf(dpm_text.lambda_min_clipped) && dpm_text.solver_type == vd::SolverType::heun));

@@ -16,6 +16,7 @@
 #include <unistd.h>
 
 #include "vdt/io.hpp"
+#include "../support/tiny_module.hpp"
 #include "vdt/nn/layers.hpp"
 #include "vdt/nn/weights.hpp"
 #include "vdt/nn/workspace.hpp"
@@ -105,18 +106,7 @@ inline void use_tensor(const vdt::io::TensorInfo& t, const vdt::io::Archive& arc
   (void)t.name_starts_with("blocks.");
 }
 
-// A module declared for io::bind, with the names of test_io.cpp's TinyModule.
-struct TinyModule {
-  float weight[4][3];
-  float bias[4];
-  std::int64_t steps[2];
-  static constexpr std::array<vdt::io::WeightSpec, 3> weights = {
-      {vdt::io::weight<float>("weight", 4, 3), vdt::io::weight<float>("bias", 4),
-       vdt::io::weight<std::int64_t>("steps", 2)}};
-  void* weight_data(std::size_t i) noexcept {
-    return i == 0 ? static_cast<void*>(weight) : i == 1 ? static_cast<void*>(bias) : static_cast<void*>(steps);
-  }
-};
+using vdt_test::TinyModule;  // the io suite's bind module (tests/support/tiny_module.hpp)
 
 // Binds `archive` every way the library offers, then runs what bound.
 inline void bind_everything(const vdt::io::Archive& archive) {

@@ -15,6 +15,7 @@
 #include "alloc_counter.hpp"
 #include "vdt/core/random.hpp"
 #include "vdt/io.hpp"
+#include "tiny_module.hpp"
 
 namespace {
 
@@ -287,21 +288,7 @@ TEST_CASE("accepted variations: leading whitespace, empty and scalar tensors, ze
   CHECK((x->view<float>() != nullptr) == aligned);
 }
 
-namespace {
-
-struct TinyModule {
-  float weight[4][3];
-  float bias[4];
-  std::int64_t steps[2];
-  static constexpr std::array<vdt::io::WeightSpec, 3> weights = {
-      {vdt::io::weight<float>("weight", 4, 3), vdt::io::weight<float>("bias", 4),
-       vdt::io::weight<std::int64_t>("steps", 2)}};
-  void* weight_data(std::size_t i) noexcept {
-    return i == 0 ? static_cast<void*>(weight) : i == 1 ? static_cast<void*>(bias) : static_cast<void*>(steps);
-  }
-};
-
-}  // namespace
+using vdt_test::TinyModule;
 
 TEST_CASE("bind checks names, shapes, dtypes and values and reports every problem at once") {
   float w[12], b[4], wt[12], nan_b[4] = {0, NAN, 0, 0};

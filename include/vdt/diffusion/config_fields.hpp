@@ -117,15 +117,27 @@ inline Status set_field(DpmSolverMultistepConfig& c, std::string_view key, std::
   return {};
 }
 
-// "key=value,key=value" (an empty text sets nothing).
+// "key=value,key=value" (an empty text sets nothing). A key given twice is refused rather than
+// letting the last value win silently. Keys seen so far fit a small fixed table: an unknown key or
+// a repeat fails first, so there are never more distinct keys than a config has fields.
 template <class Config>
 Status set_fields(Config& c, std::string_view text) noexcept {
+  std::string_view seen[32];
+  std::size_t n_seen = 0;
   while (!text.empty()) {
     const std::size_t comma = text.find(',');
     const std::string_view item = text.substr(0, comma);
     const std::size_t eq = item.find('=');
     if (eq == std::string_view::npos) return Status(Errc::parse_error, "config item '", item, "' has no '='");
-    VDT_TRY(set_field(c, item.substr(0, eq), item.substr(eq + 1)));
+    const std::string_view key = item.substr(0, eq);
+    for (std::size_t i = 0; i < n_seen; ++i) {
+      if (seen[i] == key) return Status(Errc::invalid_argument, "config field '", key, "' given twice");
+    }
+    VDT_TRY(set_field(c, key, item.substr(eq + 1)));
+    if (n_seen == sizeof seen / sizeof seen[0]) {
+      return Status(Errc::capacity_exceeded, "config: more than ", n_seen, " fields");
+    }
+    seen[n_seen++] = key;
     text = comma == std::string_view::npos ? std::string_view{} : text.substr(comma + 1);
   }
   return {};
