@@ -145,6 +145,13 @@ def make_files(work):
     put("st_65536.safetensors", safetensors_bytes([(f"t{i}", "F32", [1], f32([float(i)])) for i in range(65536)]))
     put("st_nan.safetensors", safetensors_bytes([("w", "F32", [3], f32([float("nan"), 1.0, float("inf")]))]))
     put("st_wrong_weights.safetensors", safetensors_bytes([("in_proj_weight", "F32", [3], one)]))
+    # MultiheadAttention's tensors under a 145-byte prefix, "out_proj.weight" stored as the
+    # 159-byte cut "out_proj.weigh": a lookup of the cut name would bind it.
+    long_prefix = "p" * 144 + "."
+    put("st_mha_cut_name.safetensors", safetensors_bytes(
+        [(long_prefix + n, "F32", s, f32([0.01] * (s[0] * (s[1] if len(s) > 1 else 1))))
+         for n, s in [("in_proj_weight", [384, 128]), ("in_proj_bias", [384]), ("out_proj.weigh", [128, 128]),
+                      ("out_proj.bias", [128])]]))
     sigma = safetensors_bytes([("residual_mean", "F64", [2], f64([0.1, 0.2])),
                                ("residual_cov", "F64", [2, 2], f64([1.0, 0.2, 0.2, 0.5]))])
     put("sigma.safetensors", sigma)
@@ -563,6 +570,8 @@ def cases(f, embed_compile):
     add(f"{at}.c_is_matrix", at, ["--c", f["x8.npy"]] + one, 1, err="--c")
     add(f"{at}.to_dev_full", at, one, 1, err="write error", stdout="/dev/full")
     add(f"{at}.weights_wrong", at, ["--block", "mha", "--weights", f["st_wrong_weights.safetensors"]] + one, 1, err="")
+    add(f"{at}.weights_name_past_capacity", at, ["--block", "mha", "--weights", f["st_mha_cut_name.safetensors"],
+                                                 "--prefix", "p" * 144 + "."] + one, 1, err="longer than 159 bytes")
     add(f"{at}.weights_missing_all", at, ["--block", "dit", "--weights", f["good.safetensors"]] + one, 1, err="")
     for flag in ["--x", "--context", "--expect"]:
         for name, err in [("huge61.npy", "limit"), ("huge57.npy", "rows"), ("huge_rows128.npy", "limit"),

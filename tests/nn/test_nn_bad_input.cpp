@@ -374,3 +374,37 @@ TEST_CASE("sin-cos tables refuse grids whose patch count wraps") {
   std::vector<float> t(4 * 4 * 8);
   CHECK(nn::sincos_2d<float>(4, 8, t).is_ok());
 }
+
+TEST_CASE("load_weights refuses a prefixed name past WeightName's capacity instead of looking up a cut one") {
+  // With prefix P (155 bytes), "weight" would be cut to P + "weig": the checkpoint below holds
+  // exactly that name, so a lookup of the cut name would bind the wrong tensor.
+  const std::string prefix = std::string(154, 'p') + ".";
+  const std::string cut = prefix + "weig", bias = prefix + "bias";
+  const float w[4] = {1, 2, 3, 4}, b[2] = {5, 6};
+  vdt::io::TensorInfo t[2];
+  t[0].name = cut;
+  t[0].rank = 2;
+  t[0].shape[0] = t[0].shape[1] = 2;
+  t[0].data = w;
+  t[0].nbytes = sizeof w;
+  t[1].name = bias;
+  t[1].rank = 1;
+  t[1].shape[0] = 2;
+  t[1].data = b;
+  t[1].nbytes = sizeof b;
+  const vdt::io::Archive archive{t, 2};
+  nn::Linear<float, 2, 2> lin;
+  const vdt::Status st = nn::load_weights(lin, archive, prefix);
+  CHECK(st.code() == vdt::Errc::capacity_exceeded);
+  CHECK(msg(st).find("weight name longer than 159 bytes: '" + prefix.substr(0, 20)) == 0);
+  // 160 bytes are one too many; 159 fit, and the tensor is found by its whole name.
+  CHECK(nn::load_weights(lin, archive, std::string(153, 'p') + ".").code() == vdt::Errc::capacity_exceeded);
+  const std::string fits = std::string(152, 'p') + ".";
+  const std::string whole = fits + "weight", fits_bias = fits + "bias";
+  t[0].name = whole;
+  t[1].name = fits_bias;
+  const vdt::Status ok = nn::load_weights(lin, archive, fits);
+  REQUIRE_MESSAGE(ok.is_ok(), ok.message());
+  CHECK(lin.weight.data()[3] == 4.0f);
+  CHECK(lin.bias.data()[1] == 6.0f);
+}

@@ -44,6 +44,13 @@ class WeightName {
   bool truncated_ = false;
 };
 
+namespace detail {
+inline Status weight_name_too_long(std::string_view prefix, std::string_view name) noexcept {
+  return Status(Errc::capacity_exceeded, "weight name longer than ", WeightName::capacity - 1, " bytes: '", prefix, name,
+                "'");
+}
+}  // namespace detail
+
 // Wraps a visitor so that every name it sees gets `prefix` in front (submodule recursion).
 template <class F>
 struct Prefixed {
@@ -52,7 +59,7 @@ struct Prefixed {
   template <class S>
   Status operator()(std::string_view name, S* data, WeightShape shape) {
     const WeightName full(prefix, name);
-    if (full.truncated()) return Status(Errc::capacity_exceeded, "weight name longer than ", WeightName::capacity);
+    if (full.truncated()) return detail::weight_name_too_long(prefix, name);
     return f(full.view(), data, shape);
   }
 };
@@ -72,6 +79,8 @@ template <class Module>
 Status load_weights(Module& module, const io::Archive& archive, std::string_view prefix = {}) noexcept {
   const auto load = [&](std::string_view name, auto* data, WeightShape shape) -> Status {
     const WeightName full(prefix, name);
+    // A cut name could find another tensor (prefix + "out_proj.weigh"): refused, never looked up.
+    if (full.truncated()) return detail::weight_name_too_long(prefix, name);
     const io::TensorInfo* t = archive.find(full.view());
     if (t == nullptr) return Status(Errc::invalid_argument, "checkpoint has no tensor '", full.view(), "'");
     bool same = t->rank == shape.rank;
