@@ -143,6 +143,7 @@ def make_files(work):
     put("st_dup.safetensors", safetensors_bytes([("x", "F32", [3], one), ("x", "F32", [3], one)]))
     put("st_empty.safetensors", safetensors_bytes([]))
     put("st_65536.safetensors", safetensors_bytes([(f"t{i}", "F32", [1], f32([float(i)])) for i in range(65536)]))
+    put("st_bool_bytes.safetensors", safetensors_bytes([("mask", "BOOL", [4], bytes([0, 1, 2, 255]))]))
     put("st_nan.safetensors", safetensors_bytes([("w", "F32", [3], f32([float("nan"), 1.0, float("inf")]))]))
     put("st_wrong_weights.safetensors", safetensors_bytes([("in_proj_weight", "F32", [3], one)]))
     # MultiheadAttention's tensors under a 145-byte prefix, "out_proj.weight" stored as the
@@ -263,6 +264,10 @@ def cases(f, embed_compile):
     add(f"{ti}.good_npy_json", ti, ["--json", f["x8.npy"]], 0, check=json_check(["tensors"]))
     add(f"{ti}.good_nan_counted", ti, ["--json", f["st_nan.safetensors"]], 0,
         check=lambda out: None if json.loads(out)["tensors"][0]["non_finite"] == 2 else 1 / 0)
+    # A BOOL byte of 2 or 255 is True (numpy's reading), not a number above 1.
+    add(f"{ti}.good_bool_bytes_are_true", ti, ["--json", f["st_bool_bytes.safetensors"]], 0,
+        check=lambda out: None if [json.loads(out)["tensors"][0][k] for k in ("min", "max", "mean")] == [0, 1, 0.75]
+        else 1 / 0)
     add(f"{ti}.good_65536_tensors", ti, ["--json", f["st_65536.safetensors"]], 0,
         check=lambda out: None if len(json.loads(out)["tensors"]) == 65536 else 1 / 0)
     add(f"{ti}.good_empty_archive", ti, ["--json", f["st_empty.safetensors"]], 0, check=json_check(["tensors"]))

@@ -389,3 +389,26 @@ TEST_CASE("copy_to refuses what does not fit, and conversions are exact") {
     if (static_cast<double>(got) != want) FAIL_CHECK("f16 " << h << ": " << got << " != " << want);
   }
 }
+
+TEST_CASE("a BOOL byte other than 0 and 1 reads as true, never as 2 or as an invalid bool") {
+  // safetensors and .npy store a bool as one byte; numpy reads any non-zero byte as True.
+  const unsigned char bytes[4] = {0, 1, 2, 0xFF};
+  const auto t = make("mask", vdt::io::DType::bool_, {4}, bytes);
+  double d[4];
+  REQUIRE(t.copy_to(d, 4).is_ok());
+  CHECK(d[0] == 0.0);
+  CHECK(d[1] == 1.0);
+  CHECK(d[2] == 1.0);
+  CHECK(d[3] == 1.0);
+  bool b[4];  // through the converting path: a memcpy would leave bools holding 2 and 255
+  REQUIRE(t.copy_to(b, 4).is_ok());
+  unsigned char raw[4];
+  std::memcpy(raw, b, sizeof raw);
+  CHECK(raw[0] == 0);
+  CHECK(raw[1] == 1);
+  CHECK(raw[2] == 1);
+  CHECK(raw[3] == 1);
+  std::int32_t i[4];
+  REQUIRE(t.copy_to(i, 4).is_ok());
+  CHECK(i[3] == 1);
+}

@@ -159,7 +159,7 @@ inline std::uint64_t load_bits(const unsigned char* p, std::size_t size, ByteOrd
 inline double load_as_double(const unsigned char* p, DType t, ByteOrder order) noexcept {
   const std::uint64_t bits = load_bits(p, dtype_size(t), order);
   switch (t) {
-    case DType::bool_:
+    case DType::bool_: return bits != 0 ? 1.0 : 0.0;  // any non-zero byte is True, as numpy reads it
     case DType::u8: return static_cast<double>(bits);
     case DType::i8: return static_cast<double>(static_cast<std::int8_t>(bits));
     case DType::i16: return static_cast<double>(static_cast<std::int16_t>(bits));
@@ -341,9 +341,11 @@ Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
                   " elements, the destination ", count);
   }
   // Same dtype, host byte order, C order: the bytes are the result (memcpy needs no alignment).
+  // Not for bool: a file's byte 2 copied into a bool is undefined; converted, it is true.
   const bool host_order =
       (byte_order == ByteOrder::little) == detail::host_is_little_endian() || sizeof(T) == 1;
-  if (dtype == dtype_of_or_none<T>() && host_order && (memory_order == MemoryOrder::c || rank <= 1)) {
+  if (dtype == dtype_of_or_none<T>() && host_order && (memory_order == MemoryOrder::c || rank <= 1) &&
+      !std::is_same_v<T, bool>) {
     if (count > 0) std::memcpy(out, data, static_cast<std::size_t>(count) * sizeof(T));
     return Status{};
   }
