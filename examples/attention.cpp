@@ -67,7 +67,9 @@ vdt::Status read_npy(const std::string& path, const char* what, std::uint64_t ma
                        " rows, got rank ", t.rank, " with ", n, " elements");
   }
   out.resize(static_cast<std::size_t>(n));  // at most kMaxRows x D
-  VDT_TRY(t.copy_to(out.data(), n));
+  if (const vdt::Status st = t.copy_to(out.data(), n); !st.is_ok()) {  // a value with no float, say
+    return vdt::Status(st.code(), what, " '", path, "': ", st.message());
+  }
   rows = static_cast<std::size_t>(r);
   return vdt::check_finite(vdt::Span<const float>(out), what, D);
 }

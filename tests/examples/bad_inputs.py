@@ -82,6 +82,7 @@ def make_files(work):
     put("ctx.npy", npy_bytes("<f4", (4, d), f32(sum(rows[:4], []))))
     put("zeros8.npy", npy_bytes("<f4", (8, d), f32([0.0] * (8 * d))))
     put("nan_x.npy", npy_bytes("<f4", (8, d), f32([float("nan")] + [0.5] * (8 * d - 1))))
+    put("x_f64_past_float.npy", npy_bytes("<f8", (8, d), f64([0.5] * 9 + [1e300] + [0.5] * (8 * d - 10))))
     put("inf_c.npy", npy_bytes("<f4", (d,), f32([0.0] * 5 + [float("inf")] + [0.0] * (d - 6))))
     put("huge61.npy", npy_bytes("<f4", (2 ** 61, 0)))
     put("huge57.npy", npy_bytes("<f4", (2 ** 57, 0)))
@@ -571,6 +572,10 @@ def cases(f, embed_compile):
     add(f"{at}.expect_size", at, ["--block", "dit", "--tokens", "4", "--expect", f["zeros8.npy"]] + one, 1,
         err="--expect")
     add(f"{at}.x_nan", at, ["--x", f["nan_x.npy"]] + one, 1, err="nan")
+    # 1e300 has no float: named as out of range, not as an infinity the file does not hold.
+    add(f"{at}.x_f64_past_float", at, ["--x", f["x_f64_past_float.npy"]] + one, 1,
+        err=f"--x '{f['x_f64_past_float.npy']}': tensor")
+    add(f"{at}.x_f64_past_float_named", at, ["--x", f["x_f64_past_float.npy"]] + one, 1, err="element 9 (1e300) is outside")
     add(f"{at}.c_inf", at, ["--c", f["inf_c.npy"]] + one, 1, err="inf")
     add(f"{at}.c_is_matrix", at, ["--c", f["x8.npy"]] + one, 1, err="--c")
     add(f"{at}.to_dev_full", at, one, 1, err="write error", stdout="/dev/full")

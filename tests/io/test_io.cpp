@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <sstream>
 #include <string>
@@ -411,4 +412,21 @@ TEST_CASE("a BOOL byte other than 0 and 1 reads as true, never as 2 or as an inv
   std::int32_t i[4];
   REQUIRE(t.copy_to(i, 4).is_ok());
   CHECK(i[3] == 1);
+}
+
+TEST_CASE("copy_to refuses a finite value past a float destination's range instead of making it infinite") {
+  const double src[3] = {1.5, -1e300, 3.402823565e38};  // the last rounds to FLT_MAX
+  const auto t = make("w", vdt::io::DType::f64, {3}, src);
+  float f[3];
+  const vdt::Status st = t.copy_to(f, 3);
+  CHECK(st.code() == vdt::Errc::out_of_range);
+  CHECK(std::string(st.message()) == "tensor 'w' element 1 (-1e300) is outside the range of the float destination");
+  const double fits[2] = {3.402823565e38, -std::numeric_limits<double>::infinity()};  // an infinity stays one
+  const auto u = make("u", vdt::io::DType::f64, {2}, fits);
+  REQUIRE(u.copy_to(f, 2).is_ok());
+  CHECK(f[0] == std::numeric_limits<float>::max());
+  CHECK(std::isinf(f[1]));
+  double d[3];
+  REQUIRE(t.copy_to(d, 3).is_ok());
+  CHECK(d[1] == -1e300);
 }

@@ -372,7 +372,16 @@ Status TensorInfo::copy_to(T* out, std::uint64_t count) const noexcept {
     }
     const unsigned char* p = bytes() + src * esize;
     if constexpr (std::is_floating_point_v<T>) {
-      out[i] = static_cast<T>(detail::load_as_double(p, dtype, byte_order));
+      // A finite value past T's range (1e300 into float) is refused, not turned into an infinity
+      // that a later check would report as if the file held one.
+      const double v = detail::load_as_double(p, dtype, byte_order);
+      const T x = static_cast<T>(v);
+      if (std::isinf(x) && !std::isinf(v)) {
+        return Status(Errc::out_of_range, "tensor '", name, "' element ", i, " (", v,
+                      ") is outside the range of the ", sizeof(T) == sizeof(float) ? "float" : "floating-point",
+                      " destination");
+      }
+      out[i] = x;
     } else {
       const double v = detail::load_as_double(p, dtype, byte_order);
       if (!(v >= static_cast<double>(std::numeric_limits<T>::lowest()) &&
