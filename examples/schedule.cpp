@@ -3,10 +3,12 @@
 //
 //   vdt_schedule --scheduler ddim --steps 10 --config timestep_spacing=trailing
 //   vdt_schedule --scheduler ei --sigmas karras --steps 20 --demo ring --svg ring.svg
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <iterator>
 #include <string>
 #include <string_view>
 #include <utility>
@@ -37,6 +39,9 @@ constexpr const char* kHelp =
     "  --sigmas      for ei: the VP schedule's VE sigmas at DDIM-leading timesteps (vp), Karras\n"
     "                (rho 7), or log-uniform, between --sigma-min and --sigma-max (0.002, 80)\n"
     "  --order       for ei: 1 (the paper's update) or 2 (DPM-Solver++ 2M; default)\n"
+    "With --sigmas vp, --config takes only the schedule's fields (num_train_timesteps, beta_*,\n"
+    "rescale_betas_zero_snr, steps_offset, timestep_spacing); the demo's model answers in the\n"
+    "scheduler's prediction_type.\n"
     "\n"
     "With --demo, draws --samples starting points (default 400) from each noise source and\n"
     "denoises them with the exact denoiser of the toy data set (the posterior mean over its\n"
@@ -138,11 +143,13 @@ vdt::Status print_vp(vdt::Span<const int> timesteps, vdt::Span<const float> acp)
   return {};
 }
 
-// The VP schedulers take an epsilon model; this wraps the toy's denoiser (VE) as one.
+// The VP schedulers take a model of their --config prediction_type; this wraps the toy's
+// denoiser (VE) as one: epsilon, the sample x0 itself, or v = sqrt(a) eps - sqrt(1 - a) x0.
 struct VpModel {
   const Toy* toy;
   vdt::Span<const float> acp;
-  vdt::Status operator()(vdt::Span<const double> x, double t, vdt::Span<double> eps) const {
+  vd::PredictionType kind;
+  vdt::Status operator()(vdt::Span<const double> x, double t, vdt::Span<double> out) const {
     double a = 0;
     VDT_TRY(acp_at(acp, t, a));
     const double sigma = std::sqrt((1 - a) / a);
@@ -150,8 +157,12 @@ struct VpModel {
       const double ve[2] = {x[k] / std::sqrt(a), x[k + 1] / std::sqrt(a)};
       double d[2];
       toy->denoise(ve, sigma, d);
-      eps[k] = (x[k] - std::sqrt(a) * d[0]) / std::sqrt(1 - a);
-      eps[k + 1] = (x[k + 1] - std::sqrt(a) * d[1]) / std::sqrt(1 - a);
+      for (std::size_t j = 0; j < 2; ++j) {
+        const double eps = (x[k + j] - std::sqrt(a) * d[j]) / std::sqrt(1 - a);
+        out[k + j] = kind == vd::PredictionType::sample         ? d[j]
+                     : kind == vd::PredictionType::v_prediction ? std::sqrt(a) * eps - std::sqrt(1 - a) * d[j]
+                                                                : eps;
+      }
     }
     return {};
   }
@@ -246,14 +257,15 @@ vdt::Status denoise_one(Runner& run, const Toy& toy, Noise& noise, double* x) {
   vd::DenoiseOptions o;
   o.eta = run.opt.eta;
   if (run.opt.scheduler == "ddim") {
-    return vd::denoise(run.ddim, VpModel{&toy, run.ddim.alphas_cumprod()}, noise, xs, ws, o);
+    return vd::denoise(run.ddim, VpModel{&toy, run.ddim.alphas_cumprod(), run.ddim.config().prediction_type}, noise,
+                       xs, ws, o);
   }
   if (run.opt.scheduler == "dpm") {
     vd::DpmSolverMultistepConfig c;
     VDT_TRY(vd::set_fields(c, run.opt.config));
     vd::TrainSchedule<1000> sched;
     VDT_TRY(sched.configure(c));
-    return vd::denoise(run.dpm, VpModel{&toy, {sched.alphas_cumprod.data(), 1000}}, noise, xs, ws, o);
+    return vd::denoise(run.dpm, VpModel{&toy, {sched.alphas_cumprod.data(), 1000}, c.prediction_type}, noise, xs, ws, o);
   }
   const double s0 = run.ei.sigmas()[0];
   x[0] *= s0;  // the VE start: x_T = sigma_max * noise
@@ -455,6 +467,23 @@ int main(int argc, char** argv) {
   if (const vdt::Status st = run.setup(); !st.is_ok()) {
     std::fprintf(stderr, "vdt_schedule: %s\n", st.message());
     return 2;  // the flags asked for a schedule the scheduler refuses
+  }
+  // Every --config key is a valid DDIM field by now. With --sigmas vp only the schedule's fields
+  // matter: the EI takes the toy's x0 itself, so a prediction_type (or DDIM's clipping or final
+  // step) would be silently ignored.
+  for (std::string_view rest = opt.config; ei && opt.sigmas == "vp" && !rest.empty();) {
+    const std::size_t comma = rest.find(',');
+    const std::string_view key = rest.substr(0, std::min(comma, rest.find('=')));
+    static constexpr std::string_view used[] = {"num_train_timesteps", "beta_start", "beta_end", "beta_schedule",
+                                                "rescale_betas_zero_snr", "steps_offset", "timestep_spacing"};
+    if (std::find(std::begin(used), std::end(used), key) == std::end(used)) {
+      std::fprintf(stderr,
+                   "vdt_schedule: --config %s is not used with --sigmas vp (only the schedule's fields are: "
+                   "num_train_timesteps, beta_*, rescale_betas_zero_snr, steps_offset, timestep_spacing)\n",
+                   vdt_examples::printable(key).c_str());
+      return vdt_examples::kUsage;
+    }
+    rest = comma == std::string_view::npos ? std::string_view{} : rest.substr(comma + 1);
   }
   std::printf("# %s, %d steps%s%s\n", opt.scheduler.c_str(), opt.steps, opt.config.empty() ? "" : ", ",
               opt.config.c_str());

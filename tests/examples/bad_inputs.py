@@ -522,6 +522,17 @@ def cases(f, embed_compile):
         0, check=demo_check)
     add(f"{sc}.good_demo_ddim_eta", sc, ["--demo", "ring", "--scheduler", "ddim", "--eta", "1"] + quick, 0,
         check=demo_check)
+    # The toy model answers in the --config prediction_type the scheduler reads (exact model: every
+    # type lands on the data); with --sigmas vp the EI takes x0, so non-schedule fields are refused.
+    for name, args in [("ddim_sample", ["--scheduler", "ddim", "--config", "prediction_type=sample"]),
+                       ("ddim_v", ["--scheduler", "ddim", "--config", "prediction_type=v_prediction"]),
+                       ("dpm_sample", ["--scheduler", "dpm", "--config", "prediction_type=sample"]),
+                       ("dpm_v", ["--scheduler", "dpm", "--config", "prediction_type=v_prediction"])]:
+        add(f"{sc}.good_demo_prediction_{name}", sc, ["--demo", "ring", "--samples", "16", "--steps", "20", "--check"]
+            + args, 0, check=demo_check)
+    for key in ["prediction_type=v_prediction", "clip_sample=true", "set_alpha_to_one=true", "thresholding=true"]:
+        add(f"{sc}.ignored_config_{key.split('=')[0]}_with_vp", sc, ["--sigmas", "vp", "--config", key], 2,
+            err="not used with --sigmas vp")
     add(f"{sc}.demo_svg_dev_full", sc, ["--demo", "ring", "--svg", "/dev/full"] + quick, 1, err="/dev/full")
     add(f"{sc}.demo_svg_no_dir", sc, ["--demo", "ring", "--svg", f["no_dir_out"]] + quick, 1, err="cannot create")
     add(f"{sc}.demo_svg_empty", sc, ["--demo", "ring", "--svg", ""] + quick, 2, err="needs a path")
