@@ -214,9 +214,11 @@ struct TensorInfo {
 
   // The bytes as T without copying: only when the dtype is T's, the byte order is the host's,
   // the order is C (or rank <= 1) and the pointer is aligned for T. Otherwise nullptr: use
-  // copy_to(), which handles every case.
+  // copy_to(), which handles every case. Never for bool: a file's BOOL byte may be 2 or 255, which
+  // is not a valid bool object (copy_to<bool> reads any non-zero byte as true, as numpy does).
   template <class T>
   const T* view() const noexcept {
+    static_assert(!std::is_same_v<T, bool>, "view<bool>: BOOL bytes need not be 0 or 1; use copy_to<bool>()");
     if (dtype != dtype_of<T>()) return nullptr;
     if ((byte_order == ByteOrder::little) != detail::host_is_little_endian() && sizeof(T) > 1) {
       return nullptr;
