@@ -89,6 +89,16 @@ TEST_CASE("mul_sat and add_sat saturate, and work in constant expressions") {
   CHECK(vdt::add_sat<std::uint64_t>(kU64Max - 1, 2) == kU64Max);
 }
 
+TEST_CASE("round_up_sat pads to a multiple and saturates instead of wrapping") {
+  static_assert(vdt::round_up_sat<std::uint64_t>(0, 16) == 0, "zero stays zero");
+  static_assert(vdt::round_up_sat<std::uint64_t>(17, 16) == 32, "rounds up");
+  static_assert(vdt::round_up_sat<std::uint64_t>(32, 16) == 32, "a multiple stays");
+  CHECK(vdt::round_up_sat<std::uint64_t>(kU64Max - 15, 16) == kU64Max - 15);  // 2^64 - 16, exact
+  CHECK(vdt::round_up_sat<std::uint64_t>(kU64Max - 14, 16) == kU64Max);      // would wrap to 0
+  CHECK(vdt::round_up_sat<std::uint32_t>(kU32Max - 2, 4) == kU32Max);
+  CHECK(vdt::round_up_sat<std::uint64_t>(5, 1) == 5);
+}
+
 TEST_CASE("max_elements: the byte size of any element type fits Eigen's signed Index") {
   CHECK(vdt::max_elements == static_cast<std::uint64_t>(PTRDIFF_MAX) / 16);
   std::uint64_t bytes = 0;

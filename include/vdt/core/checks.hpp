@@ -51,6 +51,14 @@ constexpr U add_sat(U a, U b) noexcept {
   return checked_add(a, b, out) ? out : std::numeric_limits<U>::max();
 }
 
+// n rounded up to a multiple of m (m > 0), saturating like mul_sat: padding to SIMD packets and
+// cache lines.
+template <class U>
+constexpr U round_up_sat(U n, U m) noexcept {
+  U out = 0;
+  return checked_add(n, static_cast<U>(m - 1), out) ? static_cast<U>(out / m * m) : std::numeric_limits<U>::max();
+}
+
 // The largest element count vdt accepts for any tensor, view or buffer: the byte size of any
 // dtype (at most 16 bytes an element) still fits Eigen's signed Index and std::size_t.
 inline constexpr std::uint64_t max_elements = static_cast<std::uint64_t>(PTRDIFF_MAX) / 16;

@@ -255,7 +255,7 @@ struct MultiheadAttention {
   // like the other size helpers; scores_stride is for checked key counts.
   static constexpr std::size_t scores_cols(std::size_t keys) noexcept {
     constexpr std::size_t L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
-    return keys > SIZE_MAX - (L - 1) ? SIZE_MAX : (keys + L - 1) / L * L;
+    return round_up_sat(keys, L);
   }
   static constexpr Eigen::Index scores_stride(std::size_t keys) noexcept {
     return static_cast<Eigen::Index>(scores_cols(keys));

@@ -46,9 +46,7 @@ inline constexpr std::size_t kWorkspaceAlign = 64;
 // which no buffer has and no Workspace satisfies (check_workspace_size() says so as a Status).
 template <class S>
 constexpr std::size_t aligned_count(std::size_t n) noexcept {
-  constexpr std::size_t per_line = kWorkspaceAlign / sizeof(S);
-  if (n > SIZE_MAX - (per_line - 1)) return SIZE_MAX;
-  return (n + per_line - 1) / per_line * per_line;
+  return round_up_sat(n, kWorkspaceAlign / sizeof(S));
 }
 // aligned_count of a [rows x cols] piece.
 template <class S>
