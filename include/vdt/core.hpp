@@ -9,3 +9,4 @@
 #include "vdt/core/random.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"

@@ -244,7 +244,8 @@ struct MultiheadAttention {
   Status project(Span<const S> in, std::size_t rows, int r, S* out, Workspace<S>& ws) const noexcept {
     const auto m = static_cast<Eigen::Index>(rows);
     const std::size_t first = static_cast<std::size_t>(r) * D;
-    VDT_TRY(linear_nt(m, in.data(), in_proj_weight.data() + first * D, packed[r], out, D, false, ws));
+    VDT_TRY((linear_nt<S, D, D>(m, in.data(), in_proj_weight.data() + first * D, packed[r].panels_or_null(), out, D,
+                                false, ws)));
     Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, D, Eigen::RowMajor>> om(out, m, D);
     om.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, D>>(in_proj_bias.data() + first);
     return {};

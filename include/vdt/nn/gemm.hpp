@@ -4,7 +4,7 @@
 //   C[m x n] (+)= A[m x k] * B     with B [k x n] row-major
 // Every matrix is row-major with a leading dimension (row stride), so head slices of q/k/v
 // (columns h*hd .. h*hd+hd of a row-major [tokens x d] matrix) are used in place. Three kernels:
-//   - linear_nt: a Linear's weights packed once (PackedWeights, W^T in panels) through a
+//   - linear_nt: a Linear's weights packed once (the panel layout below, nn/packed.hpp) through a
 //     broadcast register-tile kernel (gemm_small_nn): no per-call packing, no horizontal sums;
 //     at d = 128-256 it is faster than Eigen's GEMM at every row count (BENCHMARKS.md).
 //   - gemm_small_nn / gemm_small_nt: few-row products straight from the operands (attention's
@@ -147,42 +147,17 @@ Eigen::Index gemm_small_nt_tiles(Eigen::Index rows, Eigen::Index n, const S* x, 
 
 }  // namespace detail
 
-// ---- packed weights --------------------------------------------------------------------------------------
+// ---- packed panels ---------------------------------------------------------------------------------------
 
-// A Linear weight W [N x K] (torch's layout) is also kept transposed, in panels of two SIMD packets
-// of columns: panel b holds W[b*NR + t][p] at [p*NR + t]. A product then streams each panel once,
-// multiplies it by broadcast inputs, and needs no horizontal sums: about twice the throughput of
-// dot products against W's rows, and above Eigen's GEMM, which packs the weights on every call
-// (BENCHMARKS.md). The copy costs the weight's memory again (VDT_NN_PACKED_WEIGHTS=0 drops it).
-// Columns past the last full panel are computed from W itself.
-template <class S, int K, int N>
-class PackedWeights {
- public:
-  static constexpr int panel_width = 2 * Eigen::internal::packet_traits<S>::size;
-  static constexpr int panels = VDT_NN_PACKED_WEIGHTS ? N / panel_width : 0;  // config.hpp
-  static constexpr int packed_columns = panels * panel_width;
-
-  // Builds the panels from W [N x K]. Modules call it when their weights are visited (loaded);
-  // code that writes a weight array directly calls the module's pack() afterwards.
-  void pack(const S* w) noexcept {
-    constexpr auto k = static_cast<std::size_t>(K), nr = static_cast<std::size_t>(panel_width);
-    for (std::size_t b = 0; b < static_cast<std::size_t>(panels); ++b) {
-      S* panel = data_.data() + b * k * nr;
-      for (std::size_t p = 0; p < k; ++p) {
-        for (std::size_t t = 0; t < nr; ++t) panel[p * nr + t] = w[(b * nr + t) * k + p];
-      }
-    }
-    ready_ = true;
-  }
-  bool ready() const noexcept { return ready_; }
-  const S* panel(int b) const noexcept {
-    return data_.data() + static_cast<std::size_t>(b) * static_cast<std::size_t>(K) * static_cast<std::size_t>(panel_width);
-  }
-
- private:
-  Params<S, static_cast<std::size_t>(packed_columns) * K> data_;
-  bool ready_ = false;
-};
+// The packed layout of a Linear weight W [N x K] (torch's layout): W^T in panels of two SIMD
+// packets of columns, panel b holding W[b*NR + t][p] at [p*NR + t], followed by W's rows past the
+// last full panel unchanged. It has W's size and puts those rows where torch's layout has them,
+// so one pointer serves both parts. A product streams each panel once against broadcast inputs
+// and needs no horizontal sums: about twice the throughput of dot products against W's rows.
+template <class S>
+inline constexpr int panel_width = 2 * Eigen::internal::packet_traits<S>::size;
+template <class S, int N>
+inline constexpr int panel_count = N / panel_width<S>;
 
 namespace detail {
 
@@ -344,20 +319,21 @@ Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::I
   return {};
 }
 
-// y [rows x N] (+)= x [rows x K] W^T for a weight W [N x K] (torch's Linear layout) with its packed
-// copy: the packed panels when they are ready, otherwise register tiles (few rows) or Eigen's GEMM,
-// and the same for the columns past the last panel.
+// y [rows x N] (+)= x [rows x K] W^T for a weight W [N x K] (torch's Linear layout): through the
+// packed panels of W when `panels` is not null (the layout above), otherwise register tiles (few
+// rows) or Eigen's GEMM, and the same for the columns past the last panel, read from w.
 template <class S, int K, int N>
-Status linear_nt(Eigen::Index rows, const S* x, const S* w, const PackedWeights<S, K, N>& packed, S* y,
-                 Eigen::Index ldy, bool accumulate, Workspace<S>& ws) noexcept {
+Status linear_nt(Eigen::Index rows, const S* x, const S* w, const S* panels, S* y, Eigen::Index ldy,
+                 bool accumulate, Workspace<S>& ws) noexcept {
   if (rows <= 0) return {};
   Eigen::Index done = 0;
-  if (packed.ready()) {
-    constexpr int W = PackedWeights<S, K, N>::panel_width;
-    for (int b = 0; b < packed.panels; ++b) {
-      detail::small_nn_columns<S, 2>(rows, K, x, K, packed.panel(b), W, y + b * W, ldy, accumulate);
+  if (panels != nullptr) {
+    constexpr int W = panel_width<S>;
+    for (int b = 0; b < panel_count<S, N>; ++b) {
+      detail::small_nn_columns<S, 2>(rows, K, x, K, panels + static_cast<std::ptrdiff_t>(b) * K * W, W, y + b * W,
+                                     ldy, accumulate);
     }
-    done = packed.packed_columns;
+    done = panel_count<S, N> * W;
   }
   if (done == N) return {};
   if (rows <= kGemmSmallRows) {

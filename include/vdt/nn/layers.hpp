@@ -18,6 +18,7 @@
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/gemm.hpp"
+#include "vdt/nn/packed.hpp"
 #include "vdt/nn/workspace.hpp"
 
 namespace vdt::nn {
@@ -114,7 +115,8 @@ struct Linear {
     VDT_TRY(check_rows(x.size(), rows, In, "Linear input"));
     VDT_TRY(check_extents(y.size(), rows, Out, "Linear output"));
     const auto m = static_cast<Eigen::Index>(rows);
-    VDT_TRY(linear_nt(m, x.data(), weight.data(), packed, y.data(), Out, accumulate, ws));
+    VDT_TRY((linear_nt<S, In, Out>(m, x.data(), weight.data(), packed.panels_or_null(), y.data(), Out, accumulate,
+                                   ws)));
     if constexpr (HasBias) {
       Eigen::Map<Eigen::Matrix<S, Eigen::Dynamic, Out, Eigen::RowMajor>> ym(y.data(), m, Out);
       ym.rowwise() += Eigen::Map<const Eigen::Matrix<S, 1, Out>>(bias.data());

@@ -1,23 +1,11 @@
 // vdt/nn/workspace.hpp - the memory of the nn blocks: their weights (Params) and the scratch a
-// forward pass borrows from its caller (Workspace).
-//
-// A forward pass needs intermediate buffers (normalised tokens, q/k/v, attention scores, the MLP's
-// hidden layer) and Eigen's GEMM needs packing buffers. vdt never allocates them: the caller lends
-// one Span as a Workspace, sized by the block's workspace_size(...) helper (constexpr, so
-// firmware can place it statically), and the forward takes 64-byte-aligned pieces from it. A
-// Mark restores the workspace when a sub-step is done with its pieces.
-//   std::vector<float> scratch(Block::workspace_size(tokens, cond_tokens));
-//   vdt::nn::Workspace<float> ws(scratch);
-//   VDT_TRY(block.forward(x, c, ws));
+// forward pass borrows from its caller (vdt::Workspace, core/workspace.hpp).
 #pragma once
 
 #include <array>
 #include <cstddef>
-#include <cstdint>
 
-#include "vdt/core/checks.hpp"
-#include "vdt/core/span.hpp"
-#include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 
 namespace vdt::nn {
 
@@ -38,109 +26,13 @@ struct alignas(64) Params {
   }
 };
 
-// Every piece starts on a 64-byte boundary (an AVX-512 register, a cache line).
-inline constexpr std::size_t kWorkspaceAlign = 64;
-
-// Scalars a request of n scalars may use up, alignment included. Like every size helper of nn
-// (workspace_size(), kv_cache_size()) it saturates: extents whose sizes overflow give SIZE_MAX,
-// which no buffer has and no Workspace satisfies (check_workspace_size() says so as a Status).
-template <class S>
-constexpr std::size_t aligned_count(std::size_t n) noexcept {
-  return round_up_sat(n, kWorkspaceAlign / sizeof(S));
-}
-// aligned_count of a [rows x cols] piece.
-template <class S>
-constexpr std::size_t aligned_count(std::size_t rows, std::size_t cols) noexcept {
-  return aligned_count<S>(mul_sat(rows, cols));
-}
-// The sum of a size helper's pieces, saturating.
-template <class... N>
-constexpr std::size_t workspace_sum(std::size_t first, N... rest) noexcept {
-  std::size_t total = first;
-  ((total = add_sat(total, static_cast<std::size_t>(rest))), ...);
-  return total;
-}
-
-// A size helper's result before it is allocated: capacity_exceeded when it is past max_elements,
-// which is what a saturated (overflowing) size is.
-//   VDT_TRY(nn::check_workspace_size(Block::workspace_size(rows), "DiT workspace"));
-inline Status check_workspace_size(std::size_t scalars, const char* what) noexcept {
-  if (scalars <= max_elements) return {};
-  return Status(Errc::capacity_exceeded, what, ": ", scalars, " scalars exceed the limit of ", max_elements,
-                " (the extents it was sized for overflow)");
-}
-
-// Room for the Workspace to align its start: every workspace_size() helper includes it.
-template <class S>
-constexpr std::size_t workspace_slack() noexcept {
-  return kWorkspaceAlign / sizeof(S);
-}
-
-template <class S>
-class Workspace {
- public:
-  explicit Workspace(Span<S> memory) noexcept : memory_(memory) {
-    // Skip to the first aligned element.
-    const auto address = reinterpret_cast<std::uintptr_t>(memory.data());
-    const std::size_t misalign = address % kWorkspaceAlign;
-    skip_ = misalign == 0 ? 0 : (kWorkspaceAlign - misalign) / sizeof(S);
-    if (skip_ > memory.size()) skip_ = memory.size();
-    used_ = skip_;
-  }
-
-  // n scalars, aligned; capacity_exceeded (naming who asked) when the workspace is too small.
-  Status take(std::size_t n, Span<S>& out, const char* what) noexcept {
-    const std::size_t need = aligned_count<S>(n);  // saturates: a huge n fails below
-    if (need > memory_.size() - used_) {
-      return Status(Errc::capacity_exceeded, "workspace: ", what, " needs ", need, " more scalars, ",
-                    memory_.size() - used_, " of ", memory_.size(), " are left (size it with workspace_size())");
-    }
-    out = Span<S>(memory_.data() + used_, n);
-    used_ += need;
-    high_water_ = used_ > high_water_ ? used_ : high_water_;
-    return {};
-  }
-
-  // A [rows x cols] piece, its size checked: capacity_exceeded when rows x cols overflows.
-  Status take(std::size_t rows, std::size_t cols, Span<S>& out, const char* what) noexcept {
-    std::size_t n = 0;
-    if (!checked_mul(rows, cols, n)) {
-      return Status(Errc::capacity_exceeded, "workspace: ", what, " needs ", rows, " x ", cols,
-                    " scalars, which overflows");
-    }
-    return take(n, out, what);
-  }
-
-  // The position to come back to; restore() frees every piece taken since.
-  struct Mark {
-    std::size_t used;
-  };
-  Mark mark() const noexcept { return {used_}; }
-  void restore(Mark m) noexcept { used_ = m.used; }
-
-  std::size_t capacity() const noexcept { return memory_.size(); }
-  // The most this workspace has held, alignment padding included: what workspace_size() must cover.
-  std::size_t high_water() const noexcept { return high_water_; }
-
- private:
-  Span<S> memory_;
-  std::size_t skip_ = 0;
-  std::size_t used_ = 0;
-  std::size_t high_water_ = 0;
-};
-
-// Restores a workspace mark at the end of a scope.
-template <class S>
-class ScopedMark {
- public:
-  explicit ScopedMark(Workspace<S>& ws) noexcept : ws_(ws), mark_(ws.mark()) {}
-  ~ScopedMark() { ws_.restore(mark_); }
-  ScopedMark(const ScopedMark&) = delete;
-  ScopedMark& operator=(const ScopedMark&) = delete;
-
- private:
-  Workspace<S>& ws_;
-  typename Workspace<S>::Mark mark_;
-};
+// The arena is core's; nn code names it unqualified.
+using vdt::aligned_count;
+using vdt::check_workspace_size;
+using vdt::kWorkspaceAlign;
+using vdt::ScopedMark;
+using vdt::Workspace;
+using vdt::workspace_slack;
+using vdt::workspace_sum;
 
 }  // namespace vdt::nn
