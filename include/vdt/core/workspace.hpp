@@ -41,6 +41,15 @@ constexpr std::size_t workspace_sum(std::size_t first, N... rest) noexcept {
   return total;
 }
 
+// The most any of several pieces needs, for pieces used one after another (each restored before
+// the next is taken): their sizes take the maximum where workspace_sum adds them.
+template <class... N>
+constexpr std::size_t workspace_max(std::size_t first, N... rest) noexcept {
+  std::size_t most = first;
+  ((most = static_cast<std::size_t>(rest) > most ? static_cast<std::size_t>(rest) : most), ...);
+  return most;
+}
+
 // A size helper's result before it is allocated: capacity_exceeded when it is past max_elements,
 // which is what a saturated (overflowing) size is.
 //   VDT_TRY(check_workspace_size(Block::workspace_size(rows), "DiT workspace"));

@@ -33,6 +33,7 @@ using vdt::kWorkspaceAlign;
 using vdt::ScopedMark;
 using vdt::Workspace;
 using vdt::workspace_slack;
+using vdt::workspace_max;
 using vdt::workspace_sum;
 
 }  // namespace vdt::nn
