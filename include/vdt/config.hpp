@@ -4,6 +4,9 @@
 // (the Eigen idiom). Nothing in this header has run-time state.
 #pragma once
 
+// Tells vdt/detail/internal_header.hpp that a public vdt header came first.
+#define VDT_CONFIG_INCLUDED 1
+
 #if defined(_MSVC_LANG)
 #define VDT_CPLUSPLUS _MSVC_LANG
 #else

@@ -5,6 +5,8 @@
 // is meant for error messages, where a readable number matters more than the last digit.
 #pragma once
 
+#include "vdt/detail/internal_header.hpp"
+
 #include <charconv>
 #include <cmath>
 #include <cstddef>

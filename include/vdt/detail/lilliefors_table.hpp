@@ -3,6 +3,8 @@
 // Lilliefors critical values for the normal distribution, in statsmodels' TableDist layout.
 #pragma once
 
+#include "vdt/detail/internal_header.hpp"
+
 namespace vdt::stats::detail {
 
 inline constexpr int kLillieforsAlphas = 14;

@@ -3,6 +3,8 @@
 // the format and the byte offset. One pass, no recursion, no allocation.
 #pragma once
 
+#include "vdt/detail/internal_header.hpp"
+
 #include <cstddef>
 #include <cstdint>
 
