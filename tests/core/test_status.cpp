@@ -202,3 +202,90 @@ TEST_CASE("making, formatting and returning errors never allocates") {
   });
   CHECK(counts.total() == 0);
 }
+
+TEST_CASE("success has an empty message and a zero length") {
+  const vdt::Status ok{};
+  CHECK(std::string(ok.message()).empty());
+  CHECK(ok.message_size() == 0);
+  char line[16];
+  CHECK(ok.describe(line, sizeof line) == 2);
+  CHECK(std::string(line) == "ok");
+  // A success copied over an error leaves no trace of the old message.
+  vdt::Status s(vdt::Errc::io_error, "disk on fire");
+  s = ok;
+  CHECK(s.is_ok());
+  CHECK(std::string(s.message()).empty());
+  CHECK(s.message_size() == 0);
+}
+
+TEST_CASE("copies and moves carry the whole message, short or cut") {
+  const vdt::Status short_error(vdt::Errc::not_finite, "NaN at x[", 3, "]");
+  CHECK(short_error.message_size() == std::strlen("NaN at x[3]"));
+  const vdt::Status a = short_error;  // NOLINT(performance-unnecessary-copy-initialization)
+  CHECK(a.code() == vdt::Errc::not_finite);
+  CHECK(std::string(a.message()) == "NaN at x[3]");
+  CHECK(a.message_size() == short_error.message_size());
+
+  const std::string long_name(500, 'q');
+  vdt::Status long_error(vdt::Errc::out_of_range, "index into '", long_name.c_str(), "'");
+  const std::string long_text = long_error.message();
+  REQUIRE(long_text.size() == vdt::Status::message_capacity - 1);
+  CHECK(long_error.message_size() == long_text.size());
+  vdt::Status b(vdt::Errc::io_error, "will be replaced by a longer message");
+  b = long_error;
+  CHECK(b.code() == vdt::Errc::out_of_range);
+  CHECK(std::string(b.message()) == long_text);
+  // Long over short and short over long: the terminator moves with the length.
+  vdt::Status c = long_error;
+  c = short_error;
+  CHECK(std::string(c.message()) == "NaN at x[3]");
+  c = long_error;
+  CHECK(std::string(c.message()) == long_text);
+
+  vdt::Status moved = std::move(long_error);
+  CHECK(std::string(moved.message()) == long_text);
+  vdt::Status target(vdt::Errc::unsupported, "x");
+  target = std::move(moved);
+  CHECK(std::string(target.message()) == long_text);
+  CHECK(target.code() == vdt::Errc::out_of_range);
+
+  // An appended message is copied with its tail.
+  vdt::Status d(vdt::Errc::io_error, "cannot open");
+  d.append(" '", "w.safetensors", "'");
+  const vdt::Status e = d;  // NOLINT(performance-unnecessary-copy-initialization)
+  CHECK(std::string(e.message()) == "cannot open 'w.safetensors'");
+  CHECK(e.message_size() == std::strlen("cannot open 'w.safetensors'"));
+  char line[64];
+  CHECK(e.describe(line, sizeof line) == std::strlen("io_error: cannot open 'w.safetensors'"));
+  CHECK(std::string(line) == "io_error: cannot open 'w.safetensors'");
+}
+
+TEST_CASE("assigning a Status to itself keeps it") {
+  vdt::Status s(vdt::Errc::parse_error, "bad byte at ", 17);
+  vdt::Status& alias = s;
+  s = alias;
+  CHECK(s.code() == vdt::Errc::parse_error);
+  CHECK(std::string(s.message()) == "bad byte at 17");
+  CHECK(s.message_size() == std::strlen("bad byte at 17"));
+  vdt::Status ok{};
+  vdt::Status& ok_alias = ok;
+  ok = ok_alias;
+  CHECK(ok.is_ok());
+  CHECK(std::string(ok.message()).empty());
+}
+
+TEST_CASE("append keeps the length in step with the text") {
+  vdt::Status s(vdt::Errc::io_error, "a");
+  for (int i = 0; i < 100; ++i) s.append("bc");
+  const std::string m = s.message();
+  CHECK(m.size() == vdt::Status::message_capacity - 1);
+  CHECK(s.message_size() == m.size());
+  CHECK(m.substr(m.size() - 3) == "...");
+  CHECK(m.substr(0, 5) == "abcbc");
+  // An error built without a message can gain one.
+  vdt::Status bare(vdt::Errc::unsupported);
+  CHECK(std::string(bare.message()).empty());
+  bare.append("dtype ", "F8_E4M3");
+  CHECK(std::string(bare.message()) == "dtype F8_E4M3");
+  CHECK(bare.message_size() == std::strlen("dtype F8_E4M3"));
+}

@@ -4,10 +4,16 @@
 // an error code and a message that names what is wrong and where ("tensor 'blocks.0.attn.qkv':
 // expected shape 384x128, got 128x384"). The message lives in a fixed-size member, so making,
 // copying and returning a Status never touches the heap.
+//
+// Success is cheap: `Status{}` writes the length, the code and the message's terminator (4 bytes,
+// one store with g++/clang -O2) and leaves the rest of the buffer unwritten; copies and moves copy
+// only the used part of a message. A forward pass that returns success through ten nested
+// VDT_TRYs therefore costs ten small stores, not ten 193-byte fills.
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <string_view>
 
 #include "vdt/config.hpp"
@@ -48,9 +54,11 @@ class [[nodiscard]] Status {
  public:
   static constexpr std::size_t message_capacity = VDT_STATUS_MESSAGE_CAPACITY;
   static_assert(message_capacity >= 8, "VDT_STATUS_MESSAGE_CAPACITY must be at least 8");
+  static_assert(message_capacity <= 65535, "VDT_STATUS_MESSAGE_CAPACITY must fit in 16 bits");
 
-  // The default Status is success.
-  constexpr Status() noexcept = default;
+  // The default Status is success. Only the first four bytes are written (see the top comment);
+  // the message bytes past the terminator are never read.
+  Status() noexcept : size_(0), code_(Errc::ok) { message_[0] = '\0'; }
 
   // An error with a message built from the arguments: strings, characters, integers and
   // floating-point values are rendered in order, e.g.
@@ -60,7 +68,22 @@ class [[nodiscard]] Status {
   explicit Status(Errc code, const Args&... args) noexcept : code_(code) {
     detail::FixedWriter writer(message_, message_capacity);
     detail::format_to(writer, args...);
+    size_ = static_cast<std::uint16_t>(writer.size());
   }
+
+  // Copies and moves copy the used part of the message and its terminator, nothing more.
+  Status(const Status& other) noexcept : size_(other.size_), code_(other.code_) {
+    copy_message(other);
+  }
+  Status& operator=(const Status& other) noexcept {
+    if (this != &other) {
+      size_ = other.size_;
+      code_ = other.code_;
+      copy_message(other);
+    }
+    return *this;
+  }
+  ~Status() = default;
 
   // Success is `Status{}`. There is deliberately no static ok(): `status.ok()` would compile as
   // a call of it and always be true.
@@ -68,26 +91,23 @@ class [[nodiscard]] Status {
   constexpr explicit operator bool() const noexcept { return is_ok(); }
   constexpr Errc code() const noexcept { return code_; }
 
-  // The message alone, without the code ("" for success).
+  // The message alone, without the code ("" for success), and its length.
   const char* message() const noexcept { return message_; }
+  std::size_t message_size() const noexcept { return size_; }
 
   // Appends more context to an existing error, e.g. the caller's own location:
   //   return status.append(" (while binding '", prefix, "')");
   template <class... Args>
   Status& append(const Args&... args) noexcept {
-    std::size_t used = 0;
-    while (used + 1 < message_capacity && message_[used] != '\0') ++used;
-    char tail[message_capacity];
-    detail::FixedWriter writer(tail, sizeof tail);
+    const std::size_t used = size_;
+    detail::FixedWriter writer(message_ + used, message_capacity - used);
     detail::format_to(writer, args...);
-    const std::size_t room = message_capacity - 1 - used;
-    const std::size_t n = writer.size() < room ? writer.size() : room;
-    for (std::size_t i = 0; i < n; ++i) message_[used + i] = tail[i];
-    message_[used + n] = '\0';
-    if (n < writer.size() || writer.truncated()) {
+    size_ = static_cast<std::uint16_t>(used + writer.size());
+    if (writer.truncated()) {
       // Cut: the whole message ends with "...", however little room was left.
       for (std::size_t i = message_capacity - 4; i < message_capacity - 1; ++i) message_[i] = '.';
       message_[message_capacity - 1] = '\0';
+      size_ = static_cast<std::uint16_t>(message_capacity - 1);
     }
     return *this;
   }
@@ -96,13 +116,21 @@ class [[nodiscard]] Status {
   std::size_t describe(char* buffer, std::size_t capacity) const noexcept {
     detail::FixedWriter writer(buffer, capacity);
     detail::format_to(writer, to_string(code_));
-    if (message_[0] != '\0') detail::format_to(writer, ": ", message_);
+    if (size_ != 0) detail::format_to(writer, ": ", std::string_view(message_, size_));
     return writer.size();
   }
 
  private:
-  Errc code_ = Errc::ok;
-  char message_[message_capacity] = {};
+  void copy_message(const Status& other) noexcept {
+    // size_ + 1 <= message_capacity: the terminator is always inside the buffer.
+    std::memcpy(message_, other.message_, std::size_t{other.size_} + 1);
+  }
+
+  // Length first, then the code and the message, so that success (0, ok, "") is one 4-byte
+  // store at the start of the object.
+  std::uint16_t size_;
+  Errc code_;
+  char message_[message_capacity];
 };
 
 // Evaluates an expression that yields a Status and returns it from the enclosing function if it
