@@ -18,7 +18,10 @@ vdt_target_warnings(vdt_bench_stats)
 add_executable(vdt_bench_diffusion diffusion_step.cpp)
 target_link_libraries(vdt_bench_diffusion PRIVATE vdt_bench_main)
 vdt_target_warnings(vdt_bench_diffusion)
-set(VDT_BENCHMARKS vdt_bench_machine vdt_bench_io vdt_bench_stats vdt_bench_diffusion)
+add_executable(vdt_bench_status status.cpp)
+target_link_libraries(vdt_bench_status PRIVATE vdt_bench_main)
+vdt_target_warnings(vdt_bench_status)
+set(VDT_BENCHMARKS vdt_bench_machine vdt_bench_io vdt_bench_stats vdt_bench_diffusion vdt_bench_status)
 
 # The LibTorch peer: Debian's libtorch-dev (python3-torch 1.13) ships TorchConfig.cmake.
 find_package(Torch QUIET)
