@@ -20,9 +20,13 @@ from torch import nn
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import vdt_io  # noqa: E402
+import vdt_torch  # noqa: E402
+from vdt_torch import export  # noqa: E402
 
 torch.set_num_threads(1)
 D, HEADS, TOKENS, COND = 128, 8, 8, 32
+# nn::panel_width<S> (two SIMD packets) of SSE/NEON, AVX2 and AVX-512 builds, per dtype.
+PANEL_WIDTHS = {"f32": (8, 16, 32), "f64": (4, 8, 16)}
 
 
 class RMSNorm(nn.Module):
@@ -214,6 +218,47 @@ def cases(gen):
             lambda m, i, ac=ac: nn.functional.interpolate(i["x"][None], size=(31, 45), mode="bilinear",
                                                           align_corners=ac)[0]
 
+    # Batched cases (vdt_torch's modules; appended so that the cases above draw the same numbers).
+    # Tensor names: inputs "x", "c", "context", "t"; outputs "y" and, for the composite, its
+    # intermediates; weights under "m.".
+    #   dit_block_batched:              x [3, 8, 128], c [3, 128] -> y [3, 8, 128]
+    #   cross_dit_block_batched:        x [3, 8, 128], c [3, 128], context [3, 32, 128] (per item) -> y [3, 8, 128]
+    #   cross_dit_block_batched_shared: the same with context [1, 32, 128], shared by the 3 items
+    #   final_layer_batched:            x [3, 8, 128], c [3, 128] -> y [3, 8, 2]
+    #   dit_model:  vdt_torch.DiT(in_channels 2, tokens 6, hidden 64, heads 4, depth 2, mlp_hidden 256,
+    #               out_channels 2, frequency_embedding_size 256, cross_attention True):
+    #               x [3, 6, 2], t [3] (one timestep per item), context [3, 10, 64] (per item)
+    #               -> y [3, 6, 2], and y.x_embedder [3, 6, 64] (x_embedder(x) + pos_embed),
+    #               y.t_embedder [3, 64] (c), y.blocks.0 and y.blocks.1 [3, 6, 64] (after each block)
+    #   dit_model_shared_cond: the same weights' names, context [1, 10, 64] shared by the 3 items
+    #   dit_model_self: the same config with cross_attention False (DiTBlocks), no context
+    B = 3
+    xb = torch.randn(B, TOKENS, D, generator=gen, dtype=torch.float64)
+    cb = torch.randn(B, D, generator=gen, dtype=torch.float64)
+    ctxb = torch.randn(B, COND, D, generator=gen, dtype=torch.float64)
+    yield "dit_block_batched", vdt_torch.DiTBlock(D, HEADS), dict(x=xb, c=cb), lambda m, i: m(i["x"], i["c"])
+    cross = vdt_torch.CrossDiTBlock(D, HEADS)
+    yield "cross_dit_block_batched", cross, dict(x=xb, c=cb, context=ctxb), \
+        lambda m, i: m(i["x"], i["c"], i["context"])
+    yield "cross_dit_block_batched_shared", cross, dict(x=xb, c=cb, context=ctxb[:1]), \
+        lambda m, i: m(i["x"], i["c"], i["context"])
+    yield "final_layer_batched", vdt_torch.FinalLayer(D, 2), dict(x=xb, c=cb), lambda m, i: m(i["x"], i["c"])
+
+    def dit_run(m, i):
+        trace = {}
+        y = m(i["x"], i["t"], i.get("context"), trace=trace)
+        return dict(trace, y=y)
+
+    config = dict(in_channels=2, tokens=6, hidden=64, heads=4, depth=2, mlp_hidden=256, out_channels=2,
+                  frequency_embedding_size=256)
+    xm = torch.randn(B, 6, 2, generator=gen, dtype=torch.float64)
+    tm = torch.tensor([3.0, 250.5, 999.0], dtype=torch.float64)
+    ctxm = torch.randn(B, 10, 64, generator=gen, dtype=torch.float64)
+    model = vdt_torch.DiT(**config, cross_attention=True)
+    yield "dit_model", model, dict(x=xm, t=tm, context=ctxm), dit_run
+    yield "dit_model_shared_cond", model, dict(x=xm, t=tm, context=ctxm[:1]), dit_run
+    yield "dit_model_self", vdt_torch.DiT(**config, cross_attention=False), dict(x=xm, t=tm), dit_run
+
 
 def to_numpy(v, dtype):
     if v.dtype == torch.bool:
@@ -232,11 +277,19 @@ def main(out):
             ins = {k: (v if v.dtype == torch.bool else v.to(dtype)) for k, v in inputs.items()}
             with torch.no_grad():
                 y = run(m, ins)
-            tensors = {"m." + k: v.detach().numpy().copy() for k, v in m.state_dict().items()}
+            weights = {k: v.detach().numpy().copy() for k, v in m.state_dict().items()}
+            tensors = {"m." + k: v for k, v in weights.items()}
             tensors.update({k: to_numpy(v, dtype) for k, v in ins.items()})
-            tensors["y"] = y.to(dtype).numpy()
+            outputs = y if isinstance(y, dict) else dict(y=y)
+            tensors.update({k: v.to(dtype).numpy() for k, v in outputs.items()})
             with open(os.path.join(out, f"{name}.{tag}.safetensors"), "wb") as f:
                 f.write(vdt_io.save_safetensors(tensors))
+            if weights:  # the weights alone, pre-packed for each panel width a build may have
+                packed = export.packed_weights(m)
+                for nr in PANEL_WIDTHS[tag]:
+                    vdt_io.save_file(os.path.join(out, f"{name}.packed{nr}.{tag}.safetensors"),
+                                     {"m." + k: v for k, v in export.pack_state_dict(weights, nr, packed).items()},
+                                     export.layout_metadata(nr))
             if tag == "f32" and name in ("cross_dit_block", "dit_block", "mha_cross"):
                 for k in ("x", "c", "context", "y"):  # .npy inputs and output for the vdt_attention example
                     if k in tensors:

@@ -1,9 +1,9 @@
 #!/usr/bin/python3
 """numpy-only safetensors reader and writer, and the io test data (no safetensors package here).
 
-The writer follows the reference (huggingface/safetensors `prepare`): tensors sorted by
-descending dtype alignment then name, compact JSON with "__metadata__" first, the header padded
-with spaces to a multiple of 8. The reader checks the reference's rules.
+The writer follows huggingface/safetensors' own (safetensors/src/tensor.rs `prepare`): tensors
+sorted by descending dtype alignment then name, compact JSON with "__metadata__" first, the
+header padded with spaces to a multiple of 8. The reader checks that crate's rules.
 
 Command line:
   vdt_io.py fixtures DIR     files Python writes for the C++ readers, and their expected values
@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import vdt_random  # noqa: E402
 
-# Reference Dtype order (increasing alignment); the writer sorts by it, descending.
+# safetensors' Dtype order (increasing alignment); the writer sorts by it, descending.
 DTYPE_ORDER = ["BOOL", "U8", "I8", "F8_E5M2", "F8_E4M3", "I16", "U16", "F16", "BF16", "I32",
                "U32", "F32", "F64", "I64", "U64"]
 NUMPY_OF = {"BOOL": np.bool_, "U8": np.uint8, "I8": np.int8, "I16": np.int16, "F16": np.float16,
@@ -54,7 +54,7 @@ def save_safetensors(tensors, metadata=None):
 
 
 def load_safetensors(buf):
-    """Returns ({name: (dtype, shape, bytes)}, metadata) after the reference reader's checks."""
+    """Returns ({name: (dtype, shape, bytes)}, metadata) after huggingface/safetensors' checks."""
     if len(buf) < 8:
         raise ValueError("HeaderTooSmall")
     n = struct.unpack("<Q", buf[:8])[0]
@@ -83,6 +83,19 @@ def load_safetensors(buf):
 def as_array(t):
     dtype, shape, data = t
     return np.frombuffer(data, dtype=np.dtype(NUMPY_OF[dtype]).newbyteorder("<")).reshape(shape)
+
+
+def save_file(path, tensors, metadata=None):
+    """Writes {name: np.ndarray} (or save_safetensors' tuples) to path, with string metadata."""
+    with open(path, "wb") as f:
+        f.write(save_safetensors(tensors, metadata))
+
+
+def load_file(path):
+    """({name: np.ndarray}, metadata or None) of the safetensors file at path."""
+    with open(path, "rb") as f:
+        tensors, metadata = load_safetensors(f.read())
+    return {k: as_array(v) for k, v in tensors.items()}, metadata
 
 
 def npy_bytes(a, version=None):

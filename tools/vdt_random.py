@@ -2,7 +2,7 @@
 """numpy mirror of vdt/core/random.hpp: the Philox4x32-10 stream, uniform and normal samples.
 
 Every function reproduces the C++ bits exactly (see the header comment of random.hpp for the
-specification). Only numpy is needed, so PyTorch reference runs can draw the noise a C++ run
+specification). Only numpy is needed, so PyTorch runs (parity data, training) can draw the noise a C++ run
 draws: torch.from_numpy(PhiloxStream(seed).normal_double(n)).
 
 Command line:
