@@ -4,13 +4,18 @@
 usage: gen_nn_reference.py OUT_DIR
 
 Writes OUT_DIR/<case>.<f32|f64>.safetensors for every case below. Each file holds the module's
-state_dict under "m." (torch's own names), the inputs ("x", "context", "c", masks) and the
-output "y", computed by torch in that dtype on one thread. Blocks torch has as modules
-(Linear, LayerNorm, MultiheadAttention, GELU/SiLU/Mish/ReLU) are torch's; the rest (RMSNorm,
-timm's Attention and Mlp, DiT's TimestepEmbedder, DiTBlock and FinalLayer, the cross-attention
-DiT block) are written here from reference/diffusion-planners-and-dit.md §4 with torch.nn parts.
+state_dict under "m." (the C++ binding names), the inputs ("x", "context", "c", "t", masks)
+and the output "y" (and a composite's intermediates "y.<part>"), computed by torch in that
+dtype on one thread. Blocks torch has as modules (Linear, LayerNorm, MultiheadAttention,
+GELU/SiLU/Mish/ReLU, Conv2d, BatchNorm2d, pooling) are torch's; the rest (RMSNorm, timm's
+Attention and Mlp, DiT's TimestepEmbedder, DiTBlock, FinalLayer, the cross-attention DiT block
+and the DiT composite) are the mirror's, tools/vdt_torch (DiT: Peebles & Xie 2023, models.py).
+
+For every case with weights it also writes them alone, pre-packed (vdt_torch.export, the panel
+layout of include/vdt/nn/gemm.hpp), as OUT_DIR/<case>.packed<NR>.<f32|f64>.safetensors for the
+panel widths NR of PANEL_WIDTHS, with metadata {"vdt.layout": "packed", "vdt.panel_width": NR}.
+The plain files carry no metadata (torch's layout).
 """
-import math
 import os
 import sys
 
@@ -27,132 +32,6 @@ torch.set_num_threads(1)
 D, HEADS, TOKENS, COND = 128, 8, 8, 32
 # nn::panel_width<S> (two SIMD packets) of SSE/NEON, AVX2 and AVX-512 builds, per dtype.
 PANEL_WIDTHS = {"f32": (8, 16, 32), "f64": (4, 8, 16)}
-
-
-class RMSNorm(nn.Module):
-    def __init__(self, d, eps=1e-6):
-        super().__init__()
-        self.eps = eps
-        self.weight = nn.Parameter(torch.ones(d))
-
-    def forward(self, x):
-        return x * torch.rsqrt(x.pow(2).mean(-1, keepdim=True) + self.eps) * self.weight
-
-
-class Mlp(nn.Module):  # timm
-    def __init__(self, d, hidden, act):
-        super().__init__()
-        self.fc1, self.act, self.fc2 = nn.Linear(d, hidden), act, nn.Linear(hidden, d)
-
-    def forward(self, x):
-        return self.fc2(self.act(self.fc1(x)))
-
-
-class Attention(nn.Module):  # timm: packed qkv rows [q | k | v], heads contiguous
-    def __init__(self, d, heads):
-        super().__init__()
-        self.heads, self.qkv, self.proj = heads, nn.Linear(d, 3 * d), nn.Linear(d, d)
-
-    def forward(self, x):
-        n, d = x.shape
-        hd = d // self.heads
-        q, k, v = self.qkv(x).reshape(n, 3, self.heads, hd).permute(1, 2, 0, 3)
-        attn = ((q * hd ** -0.5) @ k.transpose(-2, -1)).softmax(-1)
-        return self.proj((attn @ v).transpose(0, 1).reshape(n, d))
-
-
-def sincos_1d(dim, pos):  # MAE / DiT get_1d_sincos_pos_embed_from_grid, in numpy float64
-    omega = 1.0 / 10000 ** (np.arange(dim // 2, dtype=np.float64) / (dim / 2.0))
-    out = np.einsum("m,d->md", pos.reshape(-1), omega)
-    return np.concatenate([np.sin(out), np.cos(out)], axis=1)
-
-
-def sincos_2d(dim, grid_size):  # MAE / DiT get_2d_sincos_pos_embed: meshgrid(w, h), w first
-    grid = np.meshgrid(np.arange(grid_size, dtype=np.float32), np.arange(grid_size, dtype=np.float32))
-    grid = np.stack(grid, axis=0).reshape(2, 1, grid_size, grid_size)
-    return np.concatenate([sincos_1d(dim // 2, grid[0]), sincos_1d(dim // 2, grid[1])], axis=1)
-
-
-def modulate(x, shift, scale):
-    return x * (1 + scale) + shift
-
-
-def timestep_embedding(t, dim, flip_sin_to_cos=True, shift=0.0, max_period=10000):
-    half = dim // 2
-    dtype = torch.float64 if t.dtype == torch.float64 else torch.float32  # DiT: float32 always
-    exponent = -math.log(max_period) * torch.arange(0, half, dtype=dtype) / (half - shift)
-    args = t[:, None].to(dtype) * torch.exp(exponent)[None]
-    emb = torch.cat([torch.sin(args), torch.cos(args)], dim=-1)
-    if flip_sin_to_cos:
-        emb = torch.cat([emb[:, half:], emb[:, :half]], dim=-1)
-    return emb
-
-
-class TimestepEmbedder(nn.Module):  # DiT
-    def __init__(self, hidden, freq=256):
-        super().__init__()
-        self.freq = freq
-        self.mlp = nn.Sequential(nn.Linear(freq, hidden), nn.SiLU(), nn.Linear(hidden, hidden))
-
-    def forward(self, t):
-        return self.mlp(timestep_embedding(t.to(self.mlp[0].weight.dtype), self.freq).to(self.mlp[0].weight.dtype))
-
-
-class DiTBlock(nn.Module):
-    def __init__(self, d, heads):
-        super().__init__()
-        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        self.attn = Attention(d, heads)
-        self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        self.mlp = Mlp(d, 4 * d, nn.GELU(approximate="tanh"))
-        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 6 * d))
-
-    def forward(self, x, c):
-        s1, c1, g1, s2, c2, g2 = self.adaLN_modulation(c).chunk(6, dim=-1)
-        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1))
-        return x + g2 * self.mlp(modulate(self.norm2(x), s2, c2))
-
-
-class CrossDiTBlock(nn.Module):
-    def __init__(self, d, heads):
-        super().__init__()
-        self.norm1 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        self.attn = Attention(d, heads)
-        self.norm2 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        self.cross_attn = nn.MultiheadAttention(d, heads, batch_first=True)
-        self.norm3 = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        self.mlp = Mlp(d, 4 * d, nn.GELU(approximate="tanh"))
-        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 9 * d))
-
-    def forward(self, x, c, context):
-        s1, c1, g1, s2, c2, g2, s3, c3, g3 = self.adaLN_modulation(c).chunk(9, dim=-1)
-        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1))
-        h = modulate(self.norm2(x), s2, c2)
-        x = x + g2 * self.cross_attn(h[None], context[None], context[None], need_weights=False)[0][0]
-        return x + g3 * self.mlp(modulate(self.norm3(x), s3, c3))
-
-
-class FinalLayer(nn.Module):
-    def __init__(self, d, out):
-        super().__init__()
-        self.norm_final = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
-        self.linear = nn.Linear(d, out)
-        self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 2 * d))
-
-    def forward(self, x, c):
-        shift, scale = self.adaLN_modulation(c).chunk(2, dim=-1)
-        return self.linear(modulate(self.norm_final(x), shift, scale))
-
-
-def randomise(module, gen, std=0.1):
-    with torch.no_grad():
-        for p in module.parameters():
-            p.copy_(torch.randn(p.shape, generator=gen, dtype=torch.float64) * std)
-        for name, b in module.named_buffers():  # BatchNorm running statistics
-            if name.endswith("running_mean"):
-                b.copy_(torch.randn(b.shape, generator=gen, dtype=torch.float64) * 0.5)
-            elif name.endswith("running_var"):
-                b.copy_(torch.rand(b.shape, generator=gen, dtype=torch.float64) + 0.5)
 
 
 def mha(x, context, m, masks):
@@ -175,12 +54,12 @@ def cases(gen):
     yield "layer_norm", ln, dict(x=x * 3 + 1), lambda m, i: m(i["x"])
     yield "layer_norm_plain", nn.LayerNorm(D, elementwise_affine=False, eps=1e-6), dict(x=x * 3 + 1), \
         lambda m, i: m(i["x"])
-    yield "rms_norm", RMSNorm(D), dict(x=x * 2), lambda m, i: m(i["x"])
+    yield "rms_norm", vdt_torch.RMSNorm(D), dict(x=x * 2), lambda m, i: m(i["x"])
     grid = torch.linspace(-8, 8, 257, dtype=torch.float64).reshape(1, 257)
     for name, act in (("relu", nn.ReLU()), ("gelu", nn.GELU()), ("gelu_tanh", nn.GELU(approximate="tanh")),
                       ("silu", nn.SiLU()), ("mish", nn.Mish())):
         yield "act_" + name, act, dict(x=grid * 3), lambda m, i: m(i["x"])
-    yield "mlp", Mlp(D, 4 * D, nn.GELU(approximate="tanh")), dict(x=x), lambda m, i: m(i["x"])
+    yield "mlp", vdt_torch.Mlp(D, 4 * D, nn.GELU(approximate="tanh")), dict(x=x), lambda m, i: m(i["x"])
     self_attn = nn.MultiheadAttention(D, HEADS, batch_first=True)
     yield "mha_self", self_attn, dict(x=x), lambda m, i: mha(i["x"], None, m, {})
     yield "mha_causal", self_attn, dict(x=x, attn_mask_bool=causal), \
@@ -189,18 +68,18 @@ def cases(gen):
     yield "mha_cross_masked", self_attn, dict(x=x, context=ctx, key_padding_mask=padding, attn_mask=additive), \
         lambda m, i: mha(i["x"], i["context"], m, dict(key_padding_mask=i["key_padding_mask"][None],
                                                         attn_mask=i["attn_mask"]))
-    yield "timm_attention", Attention(D, HEADS), dict(x=x), lambda m, i: m(i["x"])
+    yield "timm_attention", vdt_torch.Attention(D, HEADS), dict(x=x), lambda m, i: m(i["x"])
     ts = torch.tensor([0.0, 1.0, 17.0, 250.5, 500.0, 999.0], dtype=torch.float64)
-    yield "timestep_dit", nn.Identity(), dict(t=ts), lambda m, i: timestep_embedding(i["t"], 256)
-    yield "timestep_dp", nn.Identity(), dict(t=ts), lambda m, i: timestep_embedding(i["t"], 128, False, 1.0)
-    yield "timestep_embedder", TimestepEmbedder(D), dict(t=ts), lambda m, i: m(i["t"])
-    yield "dit_block", DiTBlock(D, HEADS), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
-    yield "cross_dit_block", CrossDiTBlock(D, HEADS), dict(x=x, c=c, context=ctx), \
+    yield "timestep_dit", nn.Identity(), dict(t=ts), lambda m, i: vdt_torch.timestep_embedding(i["t"], 256)
+    yield "timestep_dp", nn.Identity(), dict(t=ts), lambda m, i: vdt_torch.timestep_embedding(i["t"], 128, False, 1.0)
+    yield "timestep_embedder", vdt_torch.TimestepEmbedder(D), dict(t=ts), lambda m, i: m(i["t"])
+    yield "dit_block", vdt_torch.DiTBlock(D, HEADS), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
+    yield "cross_dit_block", vdt_torch.CrossDiTBlock(D, HEADS), dict(x=x, c=c, context=ctx), \
         lambda m, i: m(i["x"], i["c"], i["context"])
-    yield "final_layer", FinalLayer(D, 2), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
+    yield "final_layer", vdt_torch.FinalLayer(D, 2), dict(x=x, c=c), lambda m, i: m(i["x"], i["c"])
     yield "sincos_1d", nn.Identity(), dict(), \
-        lambda m, i: torch.from_numpy(sincos_1d(64, np.arange(50, dtype=np.float64)))
-    yield "sincos_2d", nn.Identity(), dict(), lambda m, i: torch.from_numpy(sincos_2d(64, 7))
+        lambda m, i: torch.from_numpy(vdt_torch.sincos_1d(64, np.arange(50, dtype=np.float64)))
+    yield "sincos_2d", nn.Identity(), dict(), lambda m, i: torch.from_numpy(vdt_torch.sincos_2d(64, 7))
     yield "embedding", nn.Embedding(10, D), dict(index=torch.tensor([3.0, 0.0, 9.0, 3.0], dtype=torch.float64)), \
         lambda m, i: m(i["index"].long())
     # Convolution and resampling on one [C x H x W] feature map (torch's NCHW with N = 1).
@@ -271,7 +150,7 @@ def main(out):
     gen = torch.Generator().manual_seed(2026)
     count = 0
     for name, module, inputs, run in cases(gen):
-        randomise(module, gen)
+        vdt_torch.randomise(module, gen)
         for dtype, tag in ((torch.float32, "f32"), (torch.float64, "f64")):
             m = module.to(dtype).eval()
             ins = {k: (v if v.dtype == torch.bool else v.to(dtype)) for k, v in inputs.items()}
