@@ -14,6 +14,7 @@
 #include <doctest/doctest.h>
 
 #include "vdt/core/random.hpp"
+#include "vdt/io/bind.hpp"
 #include "vdt/nn.hpp"
 
 namespace nn = vdt::nn;

@@ -27,6 +27,7 @@
 #include "vdt/core/status.hpp"
 #include "vdt/detail/format.hpp"
 #include "vdt/io/tensor.hpp"
+#include "vdt/nn/weights.hpp"
 
 namespace vdt::io {
 
@@ -260,3 +261,32 @@ Status bind(Module& module, const Archive& archive, std::string_view prefix,
 }
 
 }  // namespace vdt::io
+
+namespace vdt::nn {
+namespace detail {
+template <class S>
+S* owned_array(S* p) noexcept { return p; }
+template <class S>
+S* owned_array(PackedSlot<S> p) noexcept { return p.data; }
+}  // namespace detail
+// Transitional: the visitor binder of before, for Owned modules (to be replaced by io::bind).
+template <class Module>
+Status load_weights(Module& module, const io::Archive& archive, std::string_view prefix = {}) noexcept {
+  const auto load = [&](std::string_view name, auto slot, WeightShape shape) -> Status {
+    auto* data = detail::owned_array(slot);
+    const WeightName full(prefix, name);
+    if (full.truncated()) return detail::weight_name_too_long(prefix, name);
+    const io::TensorInfo* t = archive.find(full.view());
+    if (t == nullptr) return Status(Errc::invalid_argument, "checkpoint has no tensor '", full.view(), "'");
+    bool same = t->rank == shape.rank;
+    for (std::size_t i = 0; same && i < shape.rank; ++i) same = t->shape[i] == shape.dims[i];
+    if (!same) {
+      return Status(Errc::shape_mismatch, "tensor '", full.view(), "' has ", t->numel(), " elements in rank ",
+                    t->rank, ", the module expects ", shape.numel(), " in rank ", shape.rank);
+    }
+    VDT_TRY(t->copy_to(data, shape.numel()));
+    return t->check_finite();
+  };
+  return module.visit_weights(load);
+}
+}  // namespace vdt::nn

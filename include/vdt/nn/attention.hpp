@@ -29,6 +29,7 @@
 #include "vdt/core/status.hpp"
 #include "vdt/nn/gemm.hpp"
 #include "vdt/nn/layers.hpp"
+#include "vdt/nn/params.hpp"
 #include "vdt/nn/weights.hpp"
 #include "vdt/nn/workspace.hpp"
 
@@ -53,21 +54,22 @@ struct KvCache {
   std::size_t keys = 0;
 };
 
-template <class S, int D, int Heads, AttentionNames Names = AttentionNames::torch_mha>
+template <class S, int D, int Heads, AttentionNames Names = AttentionNames::torch_mha, class Storage = Owned>
 struct MultiheadAttention {
   static_assert(D > 0 && Heads > 0 && D % Heads == 0, "MultiheadAttention<S, D, Heads>: Heads must divide D");
   static constexpr int head_dim = D / Heads;
+  using storage = Storage;
 
-  Params<S, static_cast<std::size_t>(3 * D) * D> in_proj_weight;  // [3D x D]: rows [W_q; W_k; W_v]
-  Params<S, 3 * D> in_proj_bias;
-  Linear<S, D, D> out_proj;
-  PackedWeights<S, D, D> packed[3];  // W_q, W_k, W_v (Linear's packed layout)
+  ParamsOf<Storage, S, static_cast<std::size_t>(3 * D) * D> in_proj_weight;  // [3D x D]: rows [W_q; W_k; W_v]
+  ParamsOf<Storage, S, 3 * D> in_proj_bias;
+  Linear<S, D, D, true, Storage> out_proj;
+  PackedWeights<S, D, D, Storage> packed[3];  // W_q, W_k, W_v (Linear's packed layout)
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     const bool timm = Names == AttentionNames::timm;
-    VDT_TRY(f(timm ? "qkv.weight" : "in_proj_weight", in_proj_weight.data(), shape_of(3 * D, D)));
-    VDT_TRY(f(timm ? "qkv.bias" : "in_proj_bias", in_proj_bias.data(), shape_of(3 * D)));
+    VDT_TRY(f(timm ? "qkv.weight" : "in_proj_weight", packed_slot(in_proj_weight, packed), shape_of(3 * D, D)));
+    VDT_TRY(f(timm ? "qkv.bias" : "in_proj_bias", slot_of(in_proj_bias), shape_of(3 * D)));
     pack_in_proj();
     return out_proj.visit_weights(prefixed(f, timm ? "proj." : "out_proj."));
   }

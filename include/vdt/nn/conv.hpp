@@ -27,6 +27,8 @@
 #include "vdt/core/status.hpp"
 #include "vdt/nn/gemm.hpp"
 #include "vdt/nn/layers.hpp"
+#include "vdt/nn/params.hpp"
+#include "vdt/nn/weights.hpp"
 #include "vdt/nn/workspace.hpp"
 
 namespace vdt::nn {
@@ -79,18 +81,19 @@ inline Status check_feature_map(std::size_t size, int c, int h, int w, const cha
   return Status(Errc::shape_mismatch, what, " has ", size, " elements, expected ", c, " x ", h, " x ", w);
 }
 
-template <class S, int Cin, int Cout, int K, bool HasBias = true>
+template <class S, int Cin, int Cout, int K, bool HasBias = true, class Storage = Owned>
 struct Conv2d {
   static_assert(Cin > 0 && Cout > 0 && K > 0, "Conv2d<S, Cin, Cout, K>: the extents are positive");
   static_assert(static_cast<long long>(Cin) * K * K <= INT_MAX, "Conv2d<S, Cin, Cout, K>: Cin x K x K exceeds INT_MAX");
-  Params<S, static_cast<std::size_t>(Cout) * Cin * K * K> weight;  // [Cout x Cin x K x K]
-  Params<S, Cout> bias;
+  using storage = Storage;
+  ParamsOf<Storage, S, static_cast<std::size_t>(Cout) * Cin * K * K> weight;  // [Cout x Cin x K x K]
+  ParamsOf<Storage, S, Cout> bias;
   int stride = 1, padding = 0, dilation = 1;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
-    VDT_TRY(f("weight", weight.data(), shape_of(Cout, Cin, K, K)));
-    if constexpr (HasBias) VDT_TRY(f("bias", bias.data(), shape_of(Cout)));
+    VDT_TRY(f("weight", slot_of(weight), shape_of(Cout, Cin, K, K)));
+    if constexpr (HasBias) VDT_TRY(f("bias", slot_of(bias), shape_of(Cout)));
     return {};
   }
   int out_h(int h) const noexcept { return conv_out_size(h, K, stride, padding, dilation); }
@@ -155,25 +158,27 @@ struct Conv2d {
 };
 
 // torch.nn.BatchNorm2d's inference state.
-template <class S, int C>
+template <class S, int C, class Storage = Owned>
 struct BatchNorm2d {
-  Params<S, C> weight = Params<S, C>::filled(S(1));
-  Params<S, C> bias;
-  Params<S, C> running_mean;
-  Params<S, C> running_var = Params<S, C>::filled(S(1));
+  using storage = Storage;
+  ParamsOf<Storage, S, C> weight = params_filled<Storage, S, C>(S(1));
+  ParamsOf<Storage, S, C> bias;
+  ParamsOf<Storage, S, C> running_mean;
+  ParamsOf<Storage, S, C> running_var = params_filled<Storage, S, C>(S(1));
   S eps = S(1e-5);
   template <class F>
   Status visit_weights(F&& f) noexcept {
-    VDT_TRY(f("weight", weight.data(), shape_of(C)));
-    VDT_TRY(f("bias", bias.data(), shape_of(C)));
-    VDT_TRY(f("running_mean", running_mean.data(), shape_of(C)));
-    return f("running_var", running_var.data(), shape_of(C));
+    VDT_TRY(f("weight", slot_of(weight), shape_of(C)));
+    VDT_TRY(f("bias", slot_of(bias), shape_of(C)));
+    VDT_TRY(f("running_mean", slot_of(running_mean), shape_of(C)));
+    return f("running_var", slot_of(running_var), shape_of(C));
   }
 };
 
-// Folds an eval-mode BatchNorm2d that follows `conv` into it (the conv needs a bias).
-template <class S, int Cin, int Cout, int K>
-Status fold_batchnorm(Conv2d<S, Cin, Cout, K, true>& conv, const BatchNorm2d<S, Cout>& bn) noexcept {
+// Folds an eval-mode BatchNorm2d that follows `conv` into it (the conv needs a bias, and owns its
+// weights: folding writes them; the BatchNorm may be borrowed).
+template <class S, int Cin, int Cout, int K, class BnStorage>
+Status fold_batchnorm(Conv2d<S, Cin, Cout, K, true, Owned>& conv, const BatchNorm2d<S, Cout, BnStorage>& bn) noexcept {
   constexpr std::size_t per_out = static_cast<std::size_t>(Cin) * K * K;
   for (std::size_t o = 0; o < static_cast<std::size_t>(Cout); ++o) {
     if (!(bn.running_var[o] + bn.eps > S(0))) {

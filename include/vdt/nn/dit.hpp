@@ -22,6 +22,7 @@
 #include "vdt/core/status.hpp"
 #include "vdt/nn/attention.hpp"
 #include "vdt/nn/layers.hpp"
+#include "vdt/nn/params.hpp"
 #include "vdt/nn/weights.hpp"
 #include "vdt/nn/workspace.hpp"
 
@@ -30,8 +31,8 @@ namespace vdt::nn {
 namespace detail {
 
 // chunks [K x D] = Linear(SiLU(c)) for the conditioning vector c [D].
-template <class S, int D, int K>
-Status modulation(const Linear<S, D, K * D>& ada, Span<const S> c, Span<S> chunks, Workspace<S>& ws) noexcept {
+template <class S, int D, int K, class Storage>
+Status modulation(const Linear<S, D, K * D, true, Storage>& ada, Span<const S> c, Span<S> chunks, Workspace<S>& ws) noexcept {
   VDT_TRY(check_extents(c.size(), 1, D, "conditioning vector"));
   ScopedMark<S> scope(ws);
   Span<S> act;
@@ -90,8 +91,8 @@ Status check_block_input(Span<const S> x, std::size_t rows, Span<const S> c, con
 }
 
 // Then: take the block's scratch and compute the chunks.
-template <class S, int D, int K>
-Status block_prologue(const Linear<S, D, K * D>& ada, std::size_t rows, Span<const S> c, Workspace<S>& ws,
+template <class S, int D, int K, class Storage>
+Status block_prologue(const Linear<S, D, K * D, true, Storage>& ada, std::size_t rows, Span<const S> c, Workspace<S>& ws,
                       BlockScratch<S>& out) noexcept {
   VDT_TRY(ws.take(static_cast<std::size_t>(K) * D, out.mod, "adaLN chunks"));
   VDT_TRY(ws.take(rows, D, out.h, "modulated tokens"));
@@ -108,19 +109,27 @@ LayerNorm<S, D, false> dit_norm() noexcept {
 
 }  // namespace detail
 
-template <class S, int D, int Heads, int MlpHidden = 4 * D>
+// Storage (nn/params.hpp) applies to every weight of the block; the norms hold none.
+template <class S, int D, int Heads, int MlpHidden = 4 * D, class Storage = Owned>
 struct DiTBlock {
+  using storage = Storage;
   LayerNorm<S, D, false> norm1 = detail::dit_norm<S, D>();
-  MultiheadAttention<S, D, Heads, AttentionNames::timm> attn;
+  MultiheadAttention<S, D, Heads, AttentionNames::timm, Storage> attn;
   LayerNorm<S, D, false> norm2 = detail::dit_norm<S, D>();
-  Mlp<S, D, MlpHidden> mlp{{}, {}, Activation::gelu_tanh};
-  Linear<S, D, 6 * D> adaLN_modulation;  // state_dict "adaLN_modulation.1" (index 0 is the SiLU)
+  Mlp<S, D, MlpHidden, D, Storage> mlp{{}, {}, Activation::gelu_tanh};
+  Linear<S, D, 6 * D, true, Storage> adaLN_modulation;  // state_dict "adaLN_modulation.1" (index 0 is the SiLU)
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     VDT_TRY(attn.visit_weights(prefixed(f, "attn.")));
     VDT_TRY(mlp.visit_weights(prefixed(f, "mlp.")));
     return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
+  }
+  // After writing Owned weight arrays directly (visit_weights does this itself).
+  void pack() noexcept {
+    attn.pack();
+    mlp.pack();
+    adaLN_modulation.pack();
   }
 
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
@@ -150,15 +159,16 @@ struct DiTBlock {
   }
 };
 
-template <class S, int D, int Heads, int MlpHidden = 4 * D>
+template <class S, int D, int Heads, int MlpHidden = 4 * D, class Storage = Owned>
 struct CrossDiTBlock {
+  using storage = Storage;
   LayerNorm<S, D, false> norm1 = detail::dit_norm<S, D>();
-  MultiheadAttention<S, D, Heads, AttentionNames::timm> attn;
+  MultiheadAttention<S, D, Heads, AttentionNames::timm, Storage> attn;
   LayerNorm<S, D, false> norm2 = detail::dit_norm<S, D>();
-  MultiheadAttention<S, D, Heads, AttentionNames::torch_mha> cross_attn;
+  MultiheadAttention<S, D, Heads, AttentionNames::torch_mha, Storage> cross_attn;
   LayerNorm<S, D, false> norm3 = detail::dit_norm<S, D>();
-  Mlp<S, D, MlpHidden> mlp{{}, {}, Activation::gelu_tanh};
-  Linear<S, D, 9 * D> adaLN_modulation;
+  Mlp<S, D, MlpHidden, D, Storage> mlp{{}, {}, Activation::gelu_tanh};
+  Linear<S, D, 9 * D, true, Storage> adaLN_modulation;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
@@ -166,6 +176,12 @@ struct CrossDiTBlock {
     VDT_TRY(cross_attn.visit_weights(prefixed(f, "cross_attn.")));
     VDT_TRY(mlp.visit_weights(prefixed(f, "mlp.")));
     return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
+  }
+  void pack() noexcept {
+    attn.pack();
+    cross_attn.pack();
+    mlp.pack();
+    adaLN_modulation.pack();
   }
 
   static constexpr std::size_t kv_cache_size(std::size_t cond_tokens) noexcept {
@@ -207,16 +223,21 @@ struct CrossDiTBlock {
   }
 };
 
-template <class S, int D, int Out>
+template <class S, int D, int Out, class Storage = Owned>
 struct FinalLayer {
+  using storage = Storage;
   LayerNorm<S, D, false> norm_final = detail::dit_norm<S, D>();
-  Linear<S, D, Out> linear;
-  Linear<S, D, 2 * D> adaLN_modulation;
+  Linear<S, D, Out, true, Storage> linear;
+  Linear<S, D, 2 * D, true, Storage> adaLN_modulation;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     VDT_TRY(linear.visit_weights(prefixed(f, "linear.")));
     return adaLN_modulation.visit_weights(prefixed(f, "adaLN_modulation.1."));
+  }
+  void pack() noexcept {
+    linear.pack();
+    adaLN_modulation.pack();
   }
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
     const auto d = static_cast<std::size_t>(D);

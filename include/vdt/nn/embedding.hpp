@@ -18,6 +18,7 @@
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/layers.hpp"
+#include "vdt/nn/params.hpp"
 #include "vdt/nn/weights.hpp"
 
 namespace vdt::nn {
@@ -49,16 +50,21 @@ Status timestep_embedding(S t, Span<S> out, const TimestepEmbeddingOptions& o = 
 }
 
 // DiT's TimestepEmbedder: Linear(F, H) -> SiLU -> Linear(H, H) on the F-dim DiT embedding of t.
-template <class S, int H, int F = 256>
+template <class S, int H, int F = 256, class Storage = Owned>
 struct TimestepEmbedder {
-  Linear<S, F, H> fc1;  // state_dict "mlp.0"
-  Linear<S, H, H> fc2;  // state_dict "mlp.2"
+  using storage = Storage;
+  Linear<S, F, H, true, Storage> fc1;  // state_dict "mlp.0"
+  Linear<S, H, H, true, Storage> fc2;  // state_dict "mlp.2"
   double max_period = 10000;
 
   template <class Fn>
   Status visit_weights(Fn&& f) noexcept {
     VDT_TRY(fc1.visit_weights(prefixed(f, "mlp.0.")));
     return fc2.visit_weights(prefixed(f, "mlp.2."));
+  }
+  void pack() noexcept {
+    fc1.pack();
+    fc2.pack();
   }
   static constexpr std::size_t workspace_size() noexcept {
     return aligned_count<S>(static_cast<std::size_t>(F + H)) + gemm_workspace_size<S>();
@@ -80,12 +86,13 @@ struct TimestepEmbedder {
 };
 
 // A learned table (torch.nn.Embedding, or a learned position embedding): N rows of D.
-template <class S, int N, int D>
+template <class S, int N, int D, class Storage = Owned>
 struct Embedding {
-  Params<S, static_cast<std::size_t>(N) * D> weight;  // [N x D]
+  using storage = Storage;
+  ParamsOf<Storage, S, static_cast<std::size_t>(N) * D> weight;  // [N x D]
   template <class F>
   Status visit_weights(F&& f) noexcept {
-    return f("weight", weight.data(), shape_of(N, D));
+    return f("weight", slot_of(weight), shape_of(N, D));
   }
   Status lookup(std::size_t index, Span<S> out) const noexcept {
     if (index >= static_cast<std::size_t>(N)) return Status(Errc::out_of_range, "embedding index ", index, " >= ", N);

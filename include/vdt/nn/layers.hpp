@@ -2,9 +2,10 @@
 //
 // Tokens are row-major [rows x features] spans (torch's (N, C) for one batch item); rows is a run-
 // time extent (at least 1: zero rows are refused by name), features are compile-time. Weights use
-// torch's layouts (Linear.weight is [out x in]) and state_dict names, so load_weights()
-// (nn/weights.hpp) fills a module from a PyTorch checkpoint. No forward allocates: scratch comes
-// from a Workspace.
+// torch's layouts (Linear.weight is [out x in]) and state_dict names, so io::bind (io/bind.hpp)
+// fills a module from a PyTorch checkpoint through its visit_weights (nn/weights.hpp). Each
+// module's last template parameter is its Storage (nn/params.hpp): Owned arrays or Borrowed views.
+// No forward allocates: scratch comes from a Workspace.
 #pragma once
 
 #include <array>
@@ -19,24 +20,11 @@
 #include "vdt/core/status.hpp"
 #include "vdt/nn/gemm.hpp"
 #include "vdt/nn/packed.hpp"
+#include "vdt/nn/params.hpp"
+#include "vdt/nn/weights.hpp"
 #include "vdt/nn/workspace.hpp"
 
 namespace vdt::nn {
-
-// The shape a weight visitor sees: up to 4 extents.
-struct WeightShape {
-  std::size_t rank = 0;
-  std::array<std::uint64_t, 4> dims{};
-  // The element count, or UINT64_MAX past max_elements (checked_numel's rule) or past rank 4.
-  constexpr std::uint64_t numel() const noexcept {
-    return rank <= dims.size() ? numel_or_max(dims.data(), rank) : UINT64_MAX;
-  }
-};
-constexpr WeightShape shape_of(std::uint64_t a) noexcept { return {1, {a, 0, 0, 0}}; }
-constexpr WeightShape shape_of(std::uint64_t a, std::uint64_t b) noexcept { return {2, {a, b, 0, 0}}; }
-constexpr WeightShape shape_of(std::uint64_t a, std::uint64_t b, std::uint64_t c, std::uint64_t d) noexcept {
-  return {4, {a, b, c, d}};
-}
 
 // ---- activations -------------------------------------------------------------------------------------
 
@@ -84,28 +72,31 @@ void activate(Activation a, Span<S> x) noexcept {
 
 // ---- Linear --------------------------------------------------------------------------------------------
 
-// y = x W^T + b, W [Out x In] (torch.nn.Linear). The forward runs on a packed copy of W
-// (PackedWeights), which visit_weights (and so load_weights) rebuilds; after writing `weight`
-// directly, call pack(). Unpacked, the forward is still right, only slower.
-template <class S, int In, int Out, bool HasBias = true>
+// y = x W^T + b, W [Out x In] (torch.nn.Linear). Owned, the forward runs on a packed copy of W
+// (PackedWeights), which visit_weights (and so io::bind) rebuilds; after writing `weight`
+// directly, call pack(). Unpacked, the forward is still right, only slower. Borrowed, it runs on
+// the bound panels when the bound file is pre-packed, on W otherwise.
+template <class S, int In, int Out, bool HasBias = true, class Storage = Owned>
 struct Linear {
   static_assert(In > 0 && Out > 0, "Linear<S, In, Out>: the extents are positive");
   static_assert(static_cast<std::uint64_t>(In) * static_cast<std::uint64_t>(Out) <= max_elements,
                 "Linear<S, In, Out>: In x Out weights exceed vdt::max_elements");
   static constexpr int in_features = In;
   static constexpr int out_features = Out;
+  using storage = Storage;
 
-  Params<S, static_cast<std::size_t>(Out) * In> weight;  // [Out x In] row-major
-  Params<S, Out> bias;
-  PackedWeights<S, In, Out> packed;
+  ParamsOf<Storage, S, static_cast<std::size_t>(Out) * In> weight;  // [Out x In] row-major
+  ParamsOf<Storage, S, Out> bias;
+  PackedWeights<S, In, Out, Storage> packed;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
-    VDT_TRY(f("weight", weight.data(), shape_of(Out, In)));
+    VDT_TRY(f("weight", packed_slot(weight, packed), shape_of(Out, In)));
     pack();
-    if constexpr (HasBias) VDT_TRY(f("bias", bias.data(), shape_of(Out)));
+    if constexpr (HasBias) VDT_TRY(f("bias", slot_of(bias), shape_of(Out)));
     return {};
   }
+  // Owned: rebuilds the packed copy from `weight`. Borrowed: nothing (packed offline or not at all).
   void pack() noexcept { packed.pack(weight.data()); }
 
   static constexpr std::size_t workspace_size(std::size_t /*rows*/ = 0) noexcept { return gemm_workspace_size<S>(); }
@@ -129,18 +120,19 @@ struct Linear {
 
 // torch.nn.LayerNorm(D, eps, elementwise_affine): (x - mean) / sqrt(var + eps) * gamma + beta, the
 // biased variance over the last dimension. In place when y aliases x.
-template <class S, int D, bool Affine = true>
+template <class S, int D, bool Affine = true, class Storage = Owned>
 struct LayerNorm {
   static_assert(D > 0, "LayerNorm<S, D>: D is positive");
+  using storage = Storage;
   S eps = S(1e-5);
-  Params<S, D> weight = Params<S, D>::filled(S(1));
-  Params<S, D> bias;
+  ParamsOf<Storage, S, D> weight = params_filled<Storage, S, D>(S(1));
+  ParamsOf<Storage, S, D> bias;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     if constexpr (Affine) {
-      VDT_TRY(f("weight", weight.data(), shape_of(D)));
-      VDT_TRY(f("bias", bias.data(), shape_of(D)));
+      VDT_TRY(f("weight", slot_of(weight), shape_of(D)));
+      VDT_TRY(f("bias", slot_of(bias), shape_of(D)));
     }
     return {};
   }
@@ -167,15 +159,16 @@ struct LayerNorm {
 };
 
 // RMSNorm (Zhang & Sennrich 2019, as in T5/LLaMA): x / sqrt(mean(x^2) + eps) * gamma.
-template <class S, int D, bool Affine = true>
+template <class S, int D, bool Affine = true, class Storage = Owned>
 struct RMSNorm {
   static_assert(D > 0, "RMSNorm<S, D>: D is positive");
+  using storage = Storage;
   S eps = S(1e-6);
-  Params<S, D> weight = Params<S, D>::filled(S(1));
+  ParamsOf<Storage, S, D> weight = params_filled<Storage, S, D>(S(1));
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
-    if constexpr (Affine) VDT_TRY(f("weight", weight.data(), shape_of(D)));
+    if constexpr (Affine) VDT_TRY(f("weight", slot_of(weight), shape_of(D)));
     return {};
   }
 
@@ -197,14 +190,22 @@ struct RMSNorm {
 // ---- MLP -------------------------------------------------------------------------------------------------
 
 // timm's Mlp: fc2(act(fc1(x))), hidden width H.
-template <class S, int D, int H, int Out = D>
+template <class S, int D, int H, int Out = D, class Storage = Owned>
 struct Mlp {
-  Linear<S, D, H> fc1;
-  Linear<S, H, Out> fc2;
+  using storage = Storage;
+  Linear<S, D, H, true, Storage> fc1;
+  Linear<S, H, Out, true, Storage> fc2;
   Activation act = Activation::gelu;
 
   template <class F>
-  Status visit_weights(F&& f) noexcept;
+  Status visit_weights(F&& f) noexcept {
+    VDT_TRY(fc1.visit_weights(prefixed(f, "fc1.")));
+    return fc2.visit_weights(prefixed(f, "fc2."));
+  }
+  void pack() noexcept {
+    fc1.pack();
+    fc2.pack();
+  }
 
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
     return workspace_sum(aligned_count<S>(rows, static_cast<std::size_t>(H)), gemm_workspace_size<S>());
