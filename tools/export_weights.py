@@ -14,4 +14,4 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from vdt_torch import export  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(export.main())
+    sys.exit(export.cli())

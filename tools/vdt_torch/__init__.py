@@ -14,7 +14,7 @@ pre-packed in the panel layout of include/vdt/nn/gemm.hpp. Run with Debian's /us
     vdt_torch.export.save_state_dict("dit.packed16.safetensors", model.state_dict(),
                                      panel_width=16, module=model)                       # pre-packed
 
-The command line is tools/export_weights.py (the same as `python3 -m vdt_torch.export`).
+The command line is tools/export_weights.py (the same as `python3 -m vdt_torch` from tools/).
 """
 from .modules import (Attention, CrossDiTBlock, DiT, DiTBlock, FinalLayer, Mlp, RMSNorm, TimestepEmbedder,
                       modulate, randomise, sincos_1d, sincos_2d, timestep_embedding)

@@ -15,7 +15,7 @@ for torch's layout (a file without "vdt.layout" is also in torch's layout).
 NR is the C++ build's nn::panel_width<S>: two SIMD packets of S (float: 8 with SSE/NEON, 16 with
 AVX2, 32 with AVX-512; double: 4, 8, 16).
 
-Command line: `python3 tools/export_weights.py --help` (or `python3 -m vdt_torch.export` from tools/).
+Command line: `python3 tools/export_weights.py --help` (or `python3 -m vdt_torch` from tools/).
 """
 import argparse
 import fnmatch
@@ -286,5 +286,10 @@ def main(argv=None):
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def cli(argv=None):
+    """main() with its errors as one line on stderr and exit status 1 (no traceback)."""
+    try:
+        return main(argv)
+    except (ValueError, KeyError, RuntimeError, OSError) as e:
+        print(f"export_weights.py: error: {e}", file=sys.stderr)
+        return 1

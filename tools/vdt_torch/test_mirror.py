@@ -286,6 +286,9 @@ class Export(unittest.TestCase):
         with self.assertRaisesRegex(RuntimeError, "fc3"):
             export.main(["export", self.path("bad.pt"), self.path("bad.safetensors")])
         self.assertFalse(os.path.exists(self.path("bad.safetensors")))
+        self.assertEqual(export.cli(["export", self.path("bad.pt"), self.path("bad.safetensors")]), 1)
+        self.assertEqual(export.cli(["export", self.path("p8.safetensors"), self.path("again.safetensors")]), 1)
+        self.assertFalse(os.path.exists(self.path("again.safetensors")))
 
     def test_config_inference(self):
         shapes = {k: tuple(v.shape) for k, v in vdt_torch.DiT(**CONFIG, cross_attention=False).state_dict().items()}
