@@ -148,7 +148,7 @@ def to_numpy(v, dtype):
 def main(out):
     os.makedirs(out, exist_ok=True)
     gen = torch.Generator().manual_seed(2026)
-    count = 0
+    count = packed_count = 0
     for name, module, inputs, run in cases(gen):
         vdt_torch.randomise(module, gen)
         for dtype, tag in ((torch.float32, "f32"), (torch.float64, "f64")):
@@ -169,12 +169,13 @@ def main(out):
                     vdt_io.save_file(os.path.join(out, f"{name}.packed{nr}.{tag}.safetensors"),
                                      {"m." + k: v for k, v in export.pack_state_dict(weights, nr, packed).items()},
                                      export.layout_metadata(nr))
+                    packed_count += 1
             if tag == "f32" and name in ("cross_dit_block", "dit_block", "mha_cross"):
                 for k in ("x", "c", "context", "y"):  # .npy inputs and output for the vdt_attention example
                     if k in tensors:
                         np.save(os.path.join(out, f"{name}.{k}.npy"), tensors[k])
             count += 1
-    print(f"{count} nn reference files in {out}")
+    print(f"{count} nn reference files and {packed_count} packed weight files in {out}")
     return 0
 
 
