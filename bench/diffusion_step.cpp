@@ -20,7 +20,7 @@ void bench_steps(const char* shape) {
     x[i] = static_cast<float>(i % 17) / 17.0f - 0.5f;
     out[i] = static_cast<float>(i % 5) / 5.0f - 0.4f;
   }
-  vd::Ddim<float, 50> ddim;
+  vd::Ddim<float, N, 50> ddim;
   REQUIRE(ddim.set_timesteps(50).is_ok());
   const int t = ddim.timesteps()[25];
   BENCHMARK(std::string("ddim step, ") + shape) {
@@ -34,18 +34,19 @@ void bench_steps(const char* shape) {
   };
 
   vd::FixedNoise<float> none;  // the deterministic steps draw no noise
+  vdt::Workspace<float> no_scratch(vdt::Span<float>{});  // DPM-Solver's and the EI's steps take none
   vd::DpmSolverMultistep<float, N, 50> dpm;
   REQUIRE(dpm.set_timesteps(50).is_ok());
-  for (int i = 0; i < 25; ++i) REQUIRE(dpm.step_at(i, out, prev, {}, none, 0.0f).is_ok());
+  for (int i = 0; i < 25; ++i) REQUIRE(dpm.step_at(i, out, prev, no_scratch, none, 0.0f).is_ok());
   // The multistep schedulers step in place: each iteration first copies the state back in, so a
   // repeated step does not feed on itself (the copy is included in the time).
   std::vector<float> state(N);
   BENCHMARK(std::string("dpmsolver++ 2M step, ") + shape) {
     std::copy(x.begin(), x.end(), state.begin());
-    return dpm.step_at(25, out, state, {}, none, 0.0f).is_ok();
+    return dpm.step_at(25, out, state, no_scratch, none, 0.0f).is_ok();
   };
 
-  vd::ExponentialIntegrator<float, N, 50> ei(2);
+  vd::ExponentialIntegrator<float, N, 50> ei(vd::IntegratorOrder::second);
   REQUIRE(ei.set_karras(50, 0.002f, 80.0f).is_ok());
   REQUIRE(ei.step(24, out, prev).is_ok());
   BENCHMARK(std::string("exponential integrator 2M step, ") + shape) {
@@ -59,6 +60,6 @@ void bench_steps(const char* shape) {
 TEST_CASE("scheduler steps", "[diffusion]") {
   bench_steps<12>("6x2");
   bench_steps<4 * 3 * 8 * 8>("4x3x8x8");
-  vd::Ddim<float, 1000> ddim;
+  vd::Ddim<float, vd::kAnySampleSize, 1000> ddim;
   BENCHMARK("ddim set_timesteps(50)") { return ddim.set_timesteps(50).is_ok(); };
 }

@@ -149,9 +149,9 @@ struct VpModel {
   const Toy* toy;
   vdt::Span<const float> acp;
   vd::PredictionType kind;
-  vdt::Status operator()(vdt::Span<const double> x, double t, vdt::Span<double> out) const {
+  vdt::Status operator()(vdt::Span<const double> x, const vd::Step<double>& step, vdt::Span<double> out) const {
     double a = 0;
-    VDT_TRY(acp_at(acp, t, a));
+    VDT_TRY(acp_at(acp, step.model_time, a));
     const double sigma = std::sqrt((1 - a) / a);
     for (std::size_t k = 0; k < x.size(); k += 2) {
       const double ve[2] = {x[k] / std::sqrt(a), x[k + 1] / std::sqrt(a)};
@@ -170,16 +170,9 @@ struct VpModel {
 
 struct VeModel {
   const Toy* toy;
-  const vd::ExponentialIntegrator<double, 2, kMaxSteps>* ei;
-  vdt::Status operator()(vdt::Span<const double> x, double time, vdt::Span<double> d) const {
-    // After set_vp the model is called with the timestep: find that step's sigma.
-    double sigma = time;
-    if (ei->has_timesteps()) {
-      for (int i = 0; i < ei->num_steps(); ++i) {
-        if (ei->model_time(i) == time) sigma = ei->sigmas()[static_cast<std::size_t>(i)];
-      }
-    }
-    toy->denoise(x.data(), sigma, d.data());
+  // The step says its VE sigma, after set_vp too (where the model time is the timestep).
+  vdt::Status operator()(vdt::Span<const double> x, const vd::Step<double>& step, vdt::Span<double> d) const {
+    toy->denoise(x.data(), step.sigma, d.data());
     return {};
   }
 };
@@ -187,7 +180,7 @@ struct VeModel {
 // One sample: x holds the noise drawn from the source; the scheduler turns it into a data point.
 struct Runner {
   Options opt;
-  vd::Ddim<double, kMaxSteps> ddim;
+  vd::Ddim<double, kDims, kMaxSteps> ddim;
   vd::DpmSolverMultistep<double, kDims, kMaxSteps> dpm;
   vd::ExponentialIntegrator<double, kDims, kMaxSteps> ei;
 
@@ -206,7 +199,8 @@ struct Runner {
       return dpm.set_timesteps(opt.steps);
     }
     if (opt.scheduler != "ei") return vdt::Status(vdt::Errc::invalid_argument, "unknown --scheduler '", opt.scheduler, "'");
-    VDT_TRY(ei.set_order(opt.order));
+    VDT_ASSIGN_OR_RETURN(const vd::IntegratorOrder order, vd::integrator_order(opt.order));
+    ei.set_order(order);
     if (opt.sigmas == "karras") return ei.set_karras(opt.steps, opt.sigma_min, opt.sigma_max);
     if (opt.sigmas == "log_uniform") return ei.set_log_uniform(opt.steps, opt.sigma_min, opt.sigma_max);
     if (opt.sigmas != "vp") return vdt::Status(vdt::Errc::invalid_argument, "unknown --sigmas '", opt.sigmas, "'");
@@ -252,8 +246,11 @@ struct Panel {
 // Denoises one sample (x holds the source's draw on entry) with the chosen scheduler.
 template <class Noise>
 vdt::Status denoise_one(Runner& run, const Toy& toy, Noise& noise, double* x) {
-  double work[3 * kDims];
-  const vdt::Span<double> xs(x, kDims), ws(work, 3 * kDims);
+  double work[vd::denoise_workspace_size<decltype(run.ddim)>(kDims)];  // the largest of the three
+  static_assert(vd::denoise_workspace_size<decltype(run.dpm)>(kDims) <= sizeof work / sizeof *work &&
+                vd::denoise_workspace_size<decltype(run.ei)>(kDims) <= sizeof work / sizeof *work);
+  const vdt::Span<double> xs(x, kDims);
+  vdt::Workspace<double> ws(work);
   vd::DenoiseOptions o;
   o.eta = run.opt.eta;
   if (run.opt.scheduler == "ddim") {
@@ -270,7 +267,7 @@ vdt::Status denoise_one(Runner& run, const Toy& toy, Noise& noise, double* x) {
   const double s0 = run.ei.sigmas()[0];
   x[0] *= s0;  // the VE start: x_T = sigma_max * noise
   x[1] *= s0;
-  return vd::denoise(run.ei, VeModel{&toy, &run.ei}, noise, xs, ws, o);
+  return vd::denoise(run.ei, VeModel{&toy}, noise, xs, ws, o);
 }
 
 template <class Noise>
@@ -357,9 +354,8 @@ int demo(Runner& run, const Options& opt) {
   // reverse process starts at its usual size with the residuals' correlation kept.
   double mean[2] = {0.3, -0.2}, cov[4] = {1.0, 0.6, 0.6, 0.5};
   if (st.is_ok() && !opt.sigma_vlm.empty()) st = read_sigma_vlm(opt.sigma_vlm, mean, cov);
-  vd::EmpiricalNoise<double, 2> empirical(opt.seed, 1);
+  vd::FittedGaussianNoise<double, 2> empirical(vd::Whitening::centred_scaled, opt.seed, 1);
   if (st.is_ok()) st = empirical.fit(mean, cov);
-  empirical.set_whitening(vd::Whitening::scale);
   if (st.is_ok()) st = run_source(run, toy, empirical, panels[1]);
 
   // Heavy-tailed observed residuals: cubed normals in x, normals in y.
@@ -370,8 +366,7 @@ int demo(Runner& run, const Options& opt) {
     residuals[i] = z * z * z;
     residuals[i + 1] = rng.normal<double>();
   }
-  vd::BootstrapNoise<double, 2> bootstrap(opt.seed, 3);
-  bootstrap.set_whitening(vd::Whitening::scale);
+  vd::BootstrapNoise<double, 2> bootstrap(vd::Whitening::centred_scaled, opt.seed, 3);
   if (st.is_ok()) st = bootstrap.fit(residuals);
   if (st.is_ok()) st = run_source(run, toy, bootstrap, panels[2]);
 

@@ -4,10 +4,11 @@
 usage: gen_diffusion_reference.py OUT.txt
 
 diffusers and k-diffusion cannot be installed here (Debian ships neither and there is no PyPI),
-so this file re-implements, in torch 1.13 operations, the formulas that
-../shared/reference/schedulers-and-ks.md §1-§2 records for diffusers' DDIMScheduler and
-DPMSolverMultistepScheduler and k-diffusion's sample_dpmpp_2m, in the order those formulas apply
-them. The tables are float32 torch tensors, as diffusers makes them (torch.linspace,
+so this file re-implements, in torch 1.13 operations, the formulas of diffusers'
+scheduling_ddim.py (DDIMScheduler.set_timesteps and .step), scheduling_dpmsolver_multistep.py
+(DPMSolverMultistepScheduler.set_timesteps, .convert_model_output and the first/second-order
+updates) and k-diffusion's sampling.py (get_sigmas_karras, get_sigmas_exponential,
+sample_dpmpp_2m), in the order those functions apply them (docs/diffusion.md summarises them). The tables are float32 torch tensors, as diffusers makes them (torch.linspace,
 torch.cumprod). Each loop runs twice:
   f32  every tensor float32: diffusers' own arithmetic for float32 samples;
   f64  tables float32, converted to float64, then every coefficient and element in float64
@@ -28,7 +29,8 @@ ddim_ts and dpm_ts record diffusers' tables as they are, including the degenerat
 timestep past alphas_cumprod, DPM-Solver sigmas that repeat); tests/diffusion expects vdt to
 refuse exactly those and to equal every other table.
 <config> is comma-separated key=value with diffusers' field names, plus loop keys: n (steps),
-eta, noise (the variance noise source: gaussian, or empirical / bootstrap with Whitening::scale on
+eta, noise (the variance noise source: gaussian, or empirical (FittedGaussianNoise) / bootstrap
+with Whitening::centred_scaled on
 the test sigma_VLM of noise_mean_cov / noise_residuals), noise_seed, t_start (truncated loop),
 use_clipped_model_output.
 """
@@ -344,7 +346,7 @@ def philox_noise(seed, count, dtype):
     return torch.from_numpy(np.asarray(z)).to(dtype)
 
 
-# ---- mirrors of vdt's EmpiricalNoise and BootstrapNoise (vdt/diffusion/noise.hpp) ---------------
+# ---- mirrors of vdt's FittedGaussianNoise and BootstrapNoise (vdt/diffusion/noise.hpp) ----------
 # Same arithmetic in the same order in Python floats (IEEE double), so the draws agree bit for bit.
 NOISE_D = 12
 
@@ -363,14 +365,28 @@ def noise_residuals(count=500):
 
 
 def cholesky(cov):
+    """Eigen 3.4's unblocked LLT (llt_inplace::unblocked, what Eigen::LLT runs for D < 32) in its
+    order: column k's diagonal is cov[k][k] - (the squared norm of row k, summed left to right),
+    and each entry below it is (cov[i][k] - (the dot product of rows i and k, summed from zero
+    left to right)) / L[k][k], as Eigen's gemv kernel accumulates it."""
     D = len(cov)
     L = [[0.0] * D for _ in range(D)]
-    for i in range(D):
-        for j in range(i + 1):
-            s = cov[i][j]
-            for k in range(j):
-                s -= L[i][k] * L[j][k]
-            L[i][j] = math.sqrt(s) if i == j else s / L[j][j]
+    for k in range(D):
+        x = cov[k][k]
+        if k > 0:
+            sq = L[k][0] * L[k][0]
+            for j in range(1, k):
+                sq += L[k][j] * L[k][j]
+            x -= sq
+        L[k][k] = x = math.sqrt(x)
+        for i in range(k + 1, D):
+            a = cov[i][k]
+            if k > 0:
+                acc = 0.0
+                for j in range(k):
+                    acc += L[i][j] * L[k][j]
+                a -= acc
+            L[i][k] = a / x
     return L
 
 
@@ -408,11 +424,10 @@ def bootstrap_noise(seed, count, dtype, target=1.0):
     n = len(res)
     mean = [0.0] * NOISE_D
     cov = [[0.0] * NOISE_D for _ in range(NOISE_D)]
-    for p, r in enumerate(res):  # Welford, as BootstrapNoise::fit
-        w = 1.0 / (p + 1)
+    for p, r in enumerate(res):  # Welford, as vdt::RunningMoments::add (BootstrapNoise::fit)
         delta = [r[i] - mean[i] for i in range(NOISE_D)]
         for i in range(NOISE_D):
-            mean[i] += delta[i] * w
+            mean[i] += delta[i] / (p + 1)
         for i in range(NOISE_D):
             for j in range(NOISE_D):
                 cov[i][j] += delta[i] * (r[j] - mean[j])

@@ -7,6 +7,7 @@
 #include "vdt/core/expected.hpp"
 #include "vdt/core/philox.hpp"
 #include "vdt/core/random.hpp"
+#include "vdt/core/running_moments.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/core/workspace.hpp"

@@ -10,5 +10,6 @@
 #include "vdt/diffusion/noise.hpp"
 #include "vdt/diffusion/options.hpp"
 #include "vdt/diffusion/reverse.hpp"
+#include "vdt/diffusion/step.hpp"
 #include "vdt/diffusion/thresholding.hpp"
 #include "vdt/diffusion/timesteps.hpp"

@@ -132,6 +132,13 @@ std::vector<S> dummy_sample(bool noise = false) {
 
 // dummy_model(sample, t) = sample * t / (t + 1), t in the sample's dtype.
 template <class S>
+vdt::Status dummy_model(vdt::Span<const S> x, S t, vdt::Span<S> out);
+// The same model as a denoise() denoiser: it is told the step, and takes its model time.
+template <class S>
+vdt::Status dummy_step_model(vdt::Span<const S> x, const vd::Step<S>& step, vdt::Span<S> out) {
+  return dummy_model<S>(x, step.model_time, out);
+}
+template <class S>
 vdt::Status dummy_model(vdt::Span<const S> x, S t, vdt::Span<S> out) {
   for (std::size_t i = 0; i < x.size(); ++i) out[i] = x[i] * t / (t + 1);
   return {};
@@ -186,7 +193,7 @@ std::vector<S> run_ddim_with(const vd::DdimConfig& c, const LoopSettings& loop, 
     }
     return x;
   }
-  const vdt::Status st = vd::denoise(ddim, dummy_model<S>, noise, vdt::Span<S>(x), vdt::Span<S>(work), options);
+  const vdt::Status st = vd::denoise(ddim, dummy_step_model<S>, noise, vdt::Span<S>(x), vdt::Workspace<S>(work), options);
   REQUIRE_MESSAGE(st.is_ok(), st.message());
   return x;
 }
@@ -220,15 +227,15 @@ std::vector<S> run_ddim(const vd::DdimConfig& c, const LoopSettings& loop) {
   if (loop.noise == "empirical") {
     std::vector<double> mean, cov;
     noise_mean_cov(mean, cov);
-    vd::EmpiricalNoise<S, kNoiseD> noise(loop.noise_seed);
+    vd::FittedGaussianNoise<S, kNoiseD> noise(vd::Whitening::as_fitted, loop.noise_seed);
     REQUIRE(noise.fit(mean, cov).is_ok());
-    noise.set_whitening(vd::Whitening::scale);
+    noise.set_whitening(vd::Whitening::centred_scaled);
     return run_ddim_with<S>(c, loop, noise);
   }
   if (loop.noise == "bootstrap") {
     static const std::vector<double> residuals = noise_residuals();
-    vd::BootstrapNoise<S, kNoiseD> noise(loop.noise_seed);
-    noise.set_whitening(vd::Whitening::scale);
+    vd::BootstrapNoise<S, kNoiseD> noise(vd::Whitening::as_fitted, loop.noise_seed);
+    noise.set_whitening(vd::Whitening::centred_scaled);
     REQUIRE(noise.fit(residuals).is_ok());
     return run_ddim_with<S>(c, loop, noise);
   }
@@ -489,7 +496,7 @@ TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffu
       }
       const auto run = [&](auto zero) {
         using S = decltype(zero);
-        vd::ExponentialIntegrator<S, kDummy> ei(std::stoi(kv["order"]));
+        vd::ExponentialIntegrator<S, kDummy> ei(vd::integrator_order(std::stoi(kv["order"])).value());
         const int n = std::stoi(kv["n"]);
         const auto lo = static_cast<S>(std::stod(kv["sigma_min"])), hi = static_cast<S>(std::stod(kv["sigma_max"]));
         const vdt::Status st = kv["sigmas"] == "karras" ? ei.set_karras(n, lo, hi, static_cast<S>(std::stod(kv["rho"])))
@@ -499,11 +506,12 @@ TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffu
         for (S& v : x) v *= ei.sigmas()[0];
         std::vector<S> work(vd::denoise_workspace_size<decltype(ei)>(kDummy));
         vd::FixedNoise<S> none;
-        const auto model = [](vdt::Span<const S> xs, S sigma, vdt::Span<S> out) {
+        const auto model = [](vdt::Span<const S> xs, const vd::Step<S>& sigma_step, vdt::Span<S> out) {
+    const S sigma = sigma_step.model_time;
           for (std::size_t i = 0; i < xs.size(); ++i) out[i] = xs[i] / (1 + sigma * sigma) + S(0.25) * sigma / (1 + sigma);
           return vdt::Status{};
         };
-        REQUIRE(vd::denoise(ei, model, none, vdt::Span<S>(x), vdt::Span<S>(work)).is_ok());
+        REQUIRE(vd::denoise(ei, model, none, vdt::Span<S>(x), vdt::Workspace<S>(work)).is_ok());
         return x;
       };
       err = f32 ? scaled_err(run(0.0f), want) : scaled_err(run(0.0), want);
@@ -560,15 +568,16 @@ TEST_CASE_TEMPLATE("exponential integrator order 1 is DDIM (eta 0) under the VE 
     REQUIRE(ddim.set_timesteps(10).is_ok());
     std::vector<S> x_vp = dummy_sample<S>(), work(vd::denoise_workspace_size<vd::Ddim<S>>(kDummy));
     vd::GaussianNoise<S> unused;
-    REQUIRE(vd::denoise(ddim, dummy_model<S>, unused, vdt::Span<S>(x_vp), vdt::Span<S>(work)).is_ok());
+    REQUIRE(vd::denoise(ddim, dummy_step_model<S>, unused, vdt::Span<S>(x_vp), vdt::Workspace<S>(work)).is_ok());
 
-    vd::ExponentialIntegrator<S, kDummy> ei(1);
+    vd::ExponentialIntegrator<S, kDummy> ei(vd::IntegratorOrder::first);
     REQUIRE(ei.set_vp(ddim.schedule(), ddim.timesteps()).is_ok());
     const auto acp = ddim.alphas_cumprod();
     std::vector<S> x_ve = dummy_sample<S>();
     const S a0 = static_cast<S>(acp[static_cast<std::size_t>(ddim.timesteps()[0])]);
     for (S& v : x_ve) v /= std::sqrt(a0);
-    const auto denoiser = [&](vdt::Span<const S> x, S t, vdt::Span<S> out) {
+    const auto denoiser = [&](vdt::Span<const S> x, const vd::Step<S>& t_step, vdt::Span<S> out) {
+      const S t = t_step.model_time;
       const S a = static_cast<S>(acp[static_cast<std::size_t>(t)]);
       for (std::size_t i = 0; i < x.size(); ++i) {
         const S xv = x[i] * std::sqrt(a);
@@ -577,8 +586,8 @@ TEST_CASE_TEMPLATE("exponential integrator order 1 is DDIM (eta 0) under the VE 
       }
       return vdt::Status{};
     };
-    std::vector<S> work2(kDummy);
-    REQUIRE(vd::denoise(ei, denoiser, unused, vdt::Span<S>(x_ve), vdt::Span<S>(work2)).is_ok());
+    std::vector<S> work2(vd::denoise_workspace_size<decltype(ei)>(kDummy));
+    REQUIRE(vd::denoise(ei, denoiser, unused, vdt::Span<S>(x_ve), vdt::Workspace<S>(work2)).is_ok());
     std::vector<double> want(x_vp.begin(), x_vp.end());
     CHECK(scaled_err(x_ve, want) <= (sizeof(S) == 4 ? 2e-6 : 1e-12));
     CHECK(sum_abs(x_vp) > 1);  // a non-trivial result
@@ -600,12 +609,13 @@ TEST_CASE_TEMPLATE("exponential integrator 2M is DPM-Solver++ midpoint order 2 u
     }
     std::vector<S> sigmas(dpm.sigmas().begin(), dpm.sigmas().end());
     std::vector<S> times(dpm.timesteps().begin(), dpm.timesteps().end());
-    vd::ExponentialIntegrator<S, kDummy> ei(2);
+    vd::ExponentialIntegrator<S, kDummy> ei(vd::IntegratorOrder::second);
     REQUIRE(ei.set_sigmas(sigmas, times).is_ok());
     std::vector<S> x_ve = dummy_sample<S>();
     for (S& v : x_ve) v *= std::sqrt(sigmas[0] * sigmas[0] + 1);
     int step = 0;
-    const auto denoiser = [&](vdt::Span<const S> x, S t, vdt::Span<S> d) {
+    const auto denoiser = [&](vdt::Span<const S> x, const vd::Step<S>& t_step, vdt::Span<S> d) {
+      const S t = t_step.model_time;
       const S sigma = sigmas[static_cast<std::size_t>(step++)];
       const S alpha = 1 / std::sqrt(sigma * sigma + 1), sigma_t = sigma * alpha;
       for (std::size_t i = 0; i < x.size(); ++i) {
@@ -615,8 +625,8 @@ TEST_CASE_TEMPLATE("exponential integrator 2M is DPM-Solver++ midpoint order 2 u
       return vdt::Status{};
     };
     vd::FixedNoise<S> none;
-    std::vector<S> work(kDummy);
-    REQUIRE(vd::denoise(ei, denoiser, none, vdt::Span<S>(x_ve), vdt::Span<S>(work)).is_ok());
+    std::vector<S> work(vd::denoise_workspace_size<decltype(ei)>(kDummy));
+    REQUIRE(vd::denoise(ei, denoiser, none, vdt::Span<S>(x_ve), vdt::Workspace<S>(work)).is_ok());
     std::vector<double> want(x_vp.begin(), x_vp.end());
     CAPTURE(n);
     CHECK(scaled_err(x_ve, want) <= (sizeof(S) == 4 ? 2e-6 : 1e-12));
@@ -644,7 +654,7 @@ TEST_CASE("float and double runs agree, and FixedNoise replays GaussianNoise bit
   std::vector<float> x = dummy_sample<float>(), work(vd::denoise_workspace_size<vd::Ddim<float>>(kDummy));
   vd::DenoiseOptions options;
   options.eta = 1.0;
-  REQUIRE(vd::denoise(ddim, dummy_model<float>, fixed, vdt::Span<float>(x), vdt::Span<float>(work), options).is_ok());
+  REQUIRE(vd::denoise(ddim, dummy_step_model<float>, fixed, vdt::Span<float>(x), vdt::Workspace<float>(work), options).is_ok());
   CHECK(std::memcmp(x.data(), xf.data(), kDummy * sizeof(float)) == 0);
   CHECK(fixed.offset() == buffer.size());
   // Exhausted: an 11th step would need more noise than the buffer holds.
@@ -657,13 +667,16 @@ TEST_CASE("float and double runs agree, and FixedNoise replays GaussianNoise bit
 TEST_CASE("truncated diffusion starts from a given state at an intermediate step") {
   // The loop started at step 5 from a state equals steps 5.. taken by hand from that state, and
   // its first step is first order (no history from before the start), as k-diffusion's would be.
-  const auto model = [](vdt::Span<const double> x, double sigma, vdt::Span<double> d) {
+  const auto model = [](vdt::Span<const double> x, const vd::Step<double>& sigma_step, vdt::Span<double> d) {
+    const double sigma = sigma_step.model_time;
     for (std::size_t i = 0; i < x.size(); ++i) d[i] = x[i] / (1 + sigma * sigma) + 0.1 * static_cast<double>(i);
     return vdt::Status{};
   };
-  std::vector<double> start(12), work(12);
+  std::vector<double> start(12), out(12);
   for (std::size_t i = 0; i < 12; ++i) start[i] = 3.0 * std::sin(static_cast<double>(i));
-  vd::ExponentialIntegrator<double, 12> loop_ei(2), hand(2), first(1);
+  vd::ExponentialIntegrator<double, 12> loop_ei(vd::IntegratorOrder::second), hand(vd::IntegratorOrder::second),
+      first(vd::IntegratorOrder::first);
+  std::vector<double> work(vd::denoise_workspace_size<decltype(loop_ei)>(12));
   for (auto* ei : {&loop_ei, &hand, &first}) REQUIRE(ei->set_karras(12, 0.01, 10.0).is_ok());
   const int k = loop_ei.step_for_sigma(3.0);  // the first sigma at or below the proposal's noise
   REQUIRE(k > 0);
@@ -674,15 +687,15 @@ TEST_CASE("truncated diffusion starts from a given state at an intermediate step
   vd::FixedNoise<double> none;
   vd::DenoiseOptions opts;
   opts.first_step = k;
-  REQUIRE(vd::denoise(loop_ei, model, none, vdt::Span<double>(x), vdt::Span<double>(work), opts).is_ok());
+  REQUIRE(vd::denoise(loop_ei, model, none, vdt::Span<double>(x), vdt::Workspace<double>(work), opts).is_ok());
 
   std::vector<double> y = start, y1 = start;
   hand.begin(k);
-  REQUIRE(model(y1, first.sigmas()[static_cast<std::size_t>(k)], work).is_ok());
-  REQUIRE(first.step(k, work, y1).is_ok());
+  REQUIRE(model(y1, first.step_descriptor(k), out).is_ok());
+  REQUIRE(first.step(k, out, y1).is_ok());
   for (int i = k; i < hand.num_steps(); ++i) {
-    REQUIRE(model(y, hand.sigmas()[static_cast<std::size_t>(i)], work).is_ok());
-    REQUIRE(hand.step(i, work, y).is_ok());
+    REQUIRE(model(y, hand.step_descriptor(i), out).is_ok());
+    REQUIRE(hand.step(i, out, y).is_ok());
     if (i == k) CHECK(y == y1);  // step k is first order
   }
   CHECK(x == y);
@@ -710,7 +723,7 @@ TEST_CASE("get_velocity is the v_prediction target, and the step to sigma = 0 re
     for (std::size_t i = 0; i < 12; ++i) CHECK(std::fabs(got[i] - x0[i]) <= 1e-15 * 4);
   }
   // The exponential integrator's last step (to sigma = 0) and DPM-Solver's (final zero) return D.
-  vd::ExponentialIntegrator<double, 12> ei(2);
+  vd::ExponentialIntegrator<double, 12> ei(vd::IntegratorOrder::second);
   REQUIRE(ei.set_karras(5, 0.1, 10.0).is_ok());
   std::vector<double> x(12, 1.0), d(12);
   for (int i = 0; i < 4; ++i) {
@@ -818,29 +831,29 @@ std::vector<double> example_covariance(std::vector<double>& mean) {
 
 }  // namespace
 
-TEST_CASE("EmpiricalNoise reproduces its fitted mean and covariance") {
+TEST_CASE("FittedGaussianNoise reproduces its fitted mean and covariance") {
   constexpr std::size_t D = 12, N = 100000;
   std::vector<double> mean;
   const std::vector<double> cov = example_covariance(mean);
-  vd::EmpiricalNoise<double, D> noise(77);
+  vd::FittedGaussianNoise<double, D> noise(vd::Whitening::as_fitted, 77);
   REQUIRE(noise.fit(mean, cov).is_ok());
   check_moments(sample_moments(noise, D, N), mean, cov, D, N);
 
-  // Whitening::scale: zero mean, covariance / s^2 * target^2 with s^2 = trace / D.
+  // Whitening::centred_scaled: zero mean, covariance / s^2 * target^2 with s^2 = trace / D.
   double trace = 0;
   for (std::size_t i = 0; i < D; ++i) trace += cov[i * D + i];
   const double target = 0.5, k = target * target / (trace / D);
   std::vector<double> scaled(D * D), zero(D, 0.0), identity(D * D, 0.0);
   for (std::size_t i = 0; i < D * D; ++i) scaled[i] = cov[i] * k;
-  noise.set_whitening(vd::Whitening::scale, target);
+  noise.set_whitening(vd::Whitening::centred_scaled, target);
   check_moments(sample_moments(noise, D, N), zero, scaled, D, N);
-  // Whitening::full: N(0, I).
+  // Whitening::centred_whitened: N(0, I).
   for (std::size_t i = 0; i < D; ++i) identity[i * D + i] = 1;
-  noise.set_whitening(vd::Whitening::full);
+  noise.set_whitening(vd::Whitening::centred_whitened);
   check_moments(sample_moments(noise, D, N), zero, identity, D, N);
   // The float source rounds the same draws.
-  vd::EmpiricalNoise<float, D> nf(77);
-  vd::EmpiricalNoise<double, D> nd(77);
+  vd::FittedGaussianNoise<float, D> nf(vd::Whitening::as_fitted, 77);
+  vd::FittedGaussianNoise<double, D> nd(vd::Whitening::as_fitted, 77);
   REQUIRE(nf.fit(mean, cov).is_ok());
   REQUIRE(nd.fit(mean, cov).is_ok());
   std::vector<float> bf(D * 3);
@@ -854,13 +867,13 @@ TEST_CASE("BootstrapNoise resamples the observed residuals") {
   constexpr std::size_t D = 12, M = 4000, N = 100000;
   std::vector<double> mean;
   const std::vector<double> cov = example_covariance(mean);
-  vd::EmpiricalNoise<double, D> source(5);
+  vd::FittedGaussianNoise<double, D> source(vd::Whitening::as_fitted, 5);
   REQUIRE(source.fit(mean, cov).is_ok());
   std::vector<double> residuals(D * M);
   REQUIRE(source.fill(residuals).is_ok());
   // Heavy-tail half the components so the bootstrap is not Gaussian.
   for (std::size_t p = 0; p < M; ++p) residuals[p * D + 3] = std::pow(residuals[p * D + 3], 3);
-  vd::BootstrapNoise<double, D> boot(9);
+  vd::BootstrapNoise<double, D> boot(vd::Whitening::as_fitted, 9);
   REQUIRE(boot.fit(residuals).is_ok());
   // Every draw is one of the observed vectors.
   std::vector<double> one(D);
@@ -871,7 +884,7 @@ TEST_CASE("BootstrapNoise resamples the observed residuals") {
     CHECK(found);
   }
   // The resampled moments are the data's (the empirical distribution's) within sampling bounds.
-  vd::EmpiricalNoise<double, D> dummy;
+  vd::FittedGaussianNoise<double, D> dummy(vd::Whitening::as_fitted);
   Moments data{std::vector<double>(D), std::vector<double>(D * D)};
   for (std::size_t i = 0; i < D; ++i) data.mean[i] = boot.mean()[i];
   for (std::size_t p = 0; p < M; ++p) {
@@ -912,38 +925,38 @@ TEST_CASE("a user noise type is accepted when it meets the requirements") {
   static_assert(!vd::is_noise_source_v<NotNoise>);
   static_assert(!vd::is_noise_source_v<int>);
   static_assert(vd::is_noise_source_v<vd::GaussianNoise<double>> && vd::is_noise_source_v<vd::FixedNoise<float>> &&
-                vd::is_noise_source_v<vd::EmpiricalNoise<float, 12>> && vd::is_noise_source_v<vd::BootstrapNoise<float, 2>>);
+                vd::is_noise_source_v<vd::FittedGaussianNoise<float, 12>> && vd::is_noise_source_v<vd::BootstrapNoise<float, 2>>);
 #if defined(__cpp_concepts) && __cpp_concepts >= 201907L
   static_assert(vd::NoiseSource<UserNoise> && !vd::NoiseSource<NotNoise>);
 #endif
   vd::Ddim<float> ddim;
   REQUIRE(ddim.set_timesteps(5).is_ok());
-  std::vector<float> x(12, 0.5f), work(36);
+  std::vector<float> x(12, 0.5f), work(vd::denoise_workspace_size<vd::Ddim<float>>(12));
   UserNoise user;
   vd::DenoiseOptions o;
   o.eta = 1.0;
-  const auto model = [](vdt::Span<const float> xs, float, vdt::Span<float> out) {
+  const auto model = [](vdt::Span<const float> xs, const vd::Step<float>&, vdt::Span<float> out) {
     for (std::size_t i = 0; i < xs.size(); ++i) out[i] = 0.1f * xs[i];
     return vdt::Status{};
   };
-  REQUIRE(vd::denoise(ddim, model, user, vdt::Span<float>(x), vdt::Span<float>(work), o).is_ok());
+  REQUIRE(vd::denoise(ddim, model, user, vdt::Span<float>(x), vdt::Workspace<float>(work), o).is_ok());
   CHECK(std::isfinite(x[0]));
 }
 
 // ---- allocation and bad input ---------------------------------------------------------------------
 
 TEST_CASE("set_timesteps, step and the reverse loop never allocate") {
-  vd::Ddim<float, 100> ddim;
+  vd::Ddim<float, vd::kAnySampleSize, 100> ddim;
   vd::DpmSolverMultistep<float, 12, 100> dpm;
   vd::ExponentialIntegrator<float, 12, 100> ei;
   std::vector<double> mean;
   const std::vector<double> cov = example_covariance(mean);
-  vd::EmpiricalNoise<float, 12> noise(1);
+  vd::FittedGaussianNoise<float, 12> noise(vd::Whitening::as_fitted, 1);
   REQUIRE(noise.fit(mean, cov).is_ok());
   std::array<float, 12> x{}, out{}, x0{};
-  std::array<float, 36> work{};
+  std::array<float, vd::denoise_workspace_size<decltype(ddim)>(12)> work{};
   for (std::size_t i = 0; i < 12; ++i) x[i] = 0.1f * static_cast<float>(i);
-  const auto model = [](vdt::Span<const float> xs, float, vdt::Span<float> o) {
+  const auto model = [](vdt::Span<const float> xs, const vd::Step<float>&, vdt::Span<float> o) {
     for (std::size_t i = 0; i < xs.size(); ++i) o[i] = 0.5f * xs[i];
     return vdt::Status{};
   };
@@ -952,14 +965,14 @@ TEST_CASE("set_timesteps, step and the reverse loop never allocate") {
   CHECK(ddim.step(out, ddim.timesteps()[0], x, x, x0).is_ok());
   vd::DenoiseOptions o;
   o.eta = 0.5;
-  CHECK(vd::denoise(ddim, model, noise, vdt::Span<float>(x), vdt::Span<float>(work), o).is_ok());
+  CHECK(vd::denoise(ddim, model, noise, vdt::Span<float>(x), vdt::Workspace<float>(work), o).is_ok());
   CHECK(dpm.set_timesteps(20).is_ok());
   CHECK(dpm.step(out, dpm.timesteps()[0], x, x).is_ok());
-  CHECK(vd::denoise(dpm, model, noise, vdt::Span<float>(x), vdt::Span<float>(work)).is_ok());
+  CHECK(vd::denoise(dpm, model, noise, vdt::Span<float>(x), vdt::Workspace<float>(work)).is_ok());
   CHECK(ei.set_karras(20, 0.01f, 20.0f).is_ok());
-  CHECK(vd::denoise(ei, model, noise, vdt::Span<float>(x), vdt::Span<float>(work)).is_ok());
+  CHECK(vd::denoise(ei, model, noise, vdt::Span<float>(x), vdt::Workspace<float>(work)).is_ok());
   CHECK(ei.set_vp(ddim.schedule(), ddim.timesteps()).is_ok());
-  CHECK(noise.fill(work).is_ok());
+  CHECK(noise.fill(vdt::Span<float>(work.data(), 36)).is_ok());
   CHECK(scope.counts().total() == 0);
 }
 
@@ -968,7 +981,7 @@ TEST_CASE("bad input gets a Status naming what and where") {
   vdt::Status st = ddim.set_timesteps(1001);
   CHECK(st.code() == vdt::Errc::out_of_range);
   CHECK(std::string(st.message()) == "num_inference_steps (1001) cannot be larger than num_train_timesteps (1000)");
-  vd::Ddim<float, 10> small;
+  vd::Ddim<float, vd::kAnySampleSize, 10> small;
   CHECK(small.set_timesteps(11).code() == vdt::Errc::capacity_exceeded);
   CHECK(vd::DpmSolverMultistep<float, 4>().set_timesteps(2000).code() == vdt::Errc::out_of_range);
 
@@ -1009,13 +1022,14 @@ TEST_CASE("bad input gets a Status naming what and where") {
   std::array<float, 24> big{};
   CHECK(dpm.step(big, 999, big, big).code() == vdt::Errc::capacity_exceeded);
 
-  // Covariances EmpiricalNoise refuses.
-  vd::EmpiricalNoise<double, 2> noise;
+  // Covariances FittedGaussianNoise refuses.
+  vd::FittedGaussianNoise<double, 2> noise(vd::Whitening::as_fitted);
   const double mean[2] = {0, 0};
   const double indefinite[4] = {1, 2, 2, 1};
   st = noise.fit(mean, indefinite);
   CHECK(st.code() == vdt::Errc::invalid_argument);
-  CHECK(std::string(st.message()) == "covariance is not positive definite: pivot 1 is -3");
+  CHECK(std::string(st.message()) ==
+        "covariance (2x2) is not positive definite: its Cholesky factorisation (Eigen::LLT) fails");
   const double asymmetric[4] = {1, 0.5, 0.2, 1};
   CHECK(std::string(noise.fit(mean, asymmetric).message()).find("not symmetric at [0,1]") != std::string::npos);
   const double nan_cov[4] = {1, 0, 0, NAN};
@@ -1069,8 +1083,8 @@ TEST_CASE("bad input gets a Status naming what and where") {
   vd::FixedNoise<float> none;
   REQUIRE(ddim.configure(vd::DdimConfig{}).is_ok());
   REQUIRE(ddim.set_timesteps(10).is_ok());
-  const auto model = [](vdt::Span<const float>, float, vdt::Span<float>) { return vdt::Status{}; };
-  CHECK(vd::denoise(ddim, model, none, vdt::Span<float>(x), vdt::Span<float>(work), o).code() ==
+  const auto model = [](vdt::Span<const float>, const vd::Step<float>&, vdt::Span<float>) { return vdt::Status{}; };
+  CHECK(vd::denoise(ddim, model, none, vdt::Span<float>(x), vdt::Workspace<float>(work), o).code() ==
         vdt::Errc::out_of_range);
 }
 
@@ -1314,11 +1328,11 @@ TEST_CASE("NaN and infinity in a floating config field are refused by name") {
   REQUIRE(dpm.set_timesteps(10).is_ok());
   std::array<double, 4> work{};
   vd::GaussianNoise<double> noise(1);
-  const auto model = [](vdt::Span<const double>, double, vdt::Span<double> out) {
+  const auto model = [](vdt::Span<const double>, const vd::Step<double>&, vdt::Span<double> out) {
     for (double& v : out) v = 0.1;
     return vdt::Status{};
   };
-  CHECK(std::string(vd::denoise(dpm, model, noise, vdt::Span<double>(x), vdt::Span<double>(work), loop).message()) ==
+  CHECK(std::string(vd::denoise(dpm, model, noise, vdt::Span<double>(x), vdt::Workspace<double>(work), loop).message()) ==
         "denoise: eta must be finite and >= 0, got nan");
 
   // The exponential integrator's sigma range and rho.
@@ -1334,40 +1348,47 @@ TEST_CASE("NaN and infinity in a floating config field are refused by name") {
   CHECK(ei.set_karras(10, 0.002, 80.0, 7.0).is_ok());
 
   // A fitted noise source's target_sigma.
-  vd::EmpiricalNoise<double, 2> empirical;
+  vd::FittedGaussianNoise<double, 2> empirical(vd::Whitening::as_fitted);
   const double mean[2] = {0, 0}, cov[4] = {1, 0, 0, 1};
   REQUIRE(empirical.fit(mean, cov).is_ok());
-  empirical.set_whitening(vd::Whitening::scale, NAN);
+  empirical.set_whitening(vd::Whitening::centred_scaled, NAN);
   std::array<double, 2> draw{};
   CHECK(std::string(empirical.fill(draw).message()) == "target_sigma is nan; it must be finite");
-  vd::BootstrapNoise<double, 2> bootstrap;
+  vd::BootstrapNoise<double, 2> bootstrap(vd::Whitening::as_fitted);
   const double residuals[6] = {0.1, 0.2, -0.3, 0.1, 0.2, -0.2};
   REQUIRE(bootstrap.fit(residuals).is_ok());
-  bootstrap.set_whitening(vd::Whitening::none, INFINITY);
+  bootstrap.set_whitening(vd::Whitening::as_fitted, INFINITY);
   CHECK(bootstrap.fill(draw).code() == vdt::Errc::not_finite);
-  bootstrap.set_whitening(vd::Whitening::none, 1.0);
+  bootstrap.set_whitening(vd::Whitening::as_fitted, 1.0);
   CHECK(bootstrap.fill(draw).is_ok());
 }
 
-TEST_CASE("an ExponentialIntegrator order other than 1 or 2 is refused, never run as another order") {
+TEST_CASE("an ExponentialIntegrator order other than 1 or 2 cannot be constructed or set") {
+  // The order is an IntegratorOrder; a number becomes one only through integrator_order(), which
+  // refuses every number but 1 and 2 by name.
+  static_assert(!std::is_constructible_v<vd::ExponentialIntegrator<double, 2>, int>,
+                "an int order must go through integrator_order()");
   for (const int order : {3, 0, -1}) {
     CAPTURE(order);
-    vd::ExponentialIntegrator<double, 2> ei(order);
-    CHECK(ei.order() == order);  // kept as given, not clamped to 2
-    const std::string want = "ExponentialIntegrator order " + std::to_string(order) + " (1 or 2)";
-    vdt::Status st = ei.set_karras(5, 0.1, 10.0);
-    CHECK(st.code() == vdt::Errc::unsupported);
-    CHECK(std::string(st.message()) == want);
-    CHECK(std::string(ei.set_log_uniform(5, 0.1, 10.0).message()) == want);
-    const double sigmas[3] = {2, 1, 0};
-    CHECK(std::string(ei.set_sigmas(vdt::Span<const double>(sigmas, 3)).message()) == want);
-    const int ts[2] = {900, 100};
-    CHECK(std::string(ei.set_vp(vd::Ddim<double>().schedule(), vdt::Span<const int>(ts, 2)).message()) == want);
-    std::array<double, 2> x{1, 2}, d{0, 0};
-    CHECK(std::string(ei.step(0, d, x).message()) == want);
-    CHECK(ei.set_order(order).code() == vdt::Errc::unsupported);
-    REQUIRE(ei.set_order(1).is_ok());
-    REQUIRE(ei.set_karras(5, 0.1, 10.0).is_ok());
-    CHECK(ei.step(0, d, x).is_ok());
+    const auto o = vd::integrator_order(order);
+    REQUIRE(!o.has_value());
+    CHECK(o.status().code() == vdt::Errc::unsupported);
+    CHECK(std::string(o.status().message()) == "ExponentialIntegrator order " + std::to_string(order) + " (1 or 2)");
   }
+  CHECK(vd::integrator_order(1).value() == vd::IntegratorOrder::first);
+  CHECK(vd::integrator_order(2).value() == vd::IntegratorOrder::second);
+  // The order runs as given: a second-order integrator set to first order steps as a first-order one.
+  vd::ExponentialIntegrator<double, 2> a(vd::IntegratorOrder::second), b(vd::IntegratorOrder::first);
+  CHECK(a.order() == 2);
+  a.set_order(vd::IntegratorOrder::first);
+  CHECK(a.order() == 1);
+  for (auto* ei : {&a, &b}) REQUIRE(ei->set_karras(5, 0.1, 10.0).is_ok());
+  std::array<double, 2> xa{1, 2}, xb{1, 2};
+  for (int i = 0; i < 5; ++i) {
+    const std::array<double, 2> d{0.5 * xa[0], 0.25 * xa[1]};
+    const std::array<double, 2> e{0.5 * xb[0], 0.25 * xb[1]};
+    REQUIRE(a.step(i, d, xa).is_ok());
+    REQUIRE(b.step(i, e, xb).is_ok());
+  }
+  CHECK(xa == xb);
 }

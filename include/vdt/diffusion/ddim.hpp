@@ -22,7 +22,11 @@
 // makes the last step one between equal alphas that returns the sample unchanged: that is
 // diffusers' documented behaviour, and kept.
 //
-//   vdt::diffusion::Ddim<float> ddim;                       // diffusers' defaults
+// Batches: a sample of B items of m elements is stepped at once with batch_size = B; every
+// formula is elementwise except thresholding (per item, as diffusers' _threshold_sample does per
+// batch row) and the variance noise (drawn per item, in item order).
+//
+//   vdt::diffusion::Ddim<float> ddim;                       // diffusers' defaults, any sample size
 //   VDT_TRY(ddim.set_timesteps(10));
 //   for (int t : ddim.timesteps()) {
 //     model(x, t, eps);
@@ -40,8 +44,10 @@
 #include "vdt/core/expected.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 #include "vdt/diffusion/betas.hpp"
 #include "vdt/diffusion/options.hpp"
+#include "vdt/diffusion/step.hpp"
 #include "vdt/diffusion/thresholding.hpp"
 #include "vdt/diffusion/timesteps.hpp"
 
@@ -70,9 +76,12 @@ struct DdimStepOptions {
   std::size_t batch_size = 1;              // thresholding works per batch item
 };
 
-template <class Scalar, int MaxSteps = 1000, int MaxTrainTimesteps = 1000>
+// Template parameters in every scheduler's order (step.hpp): the scalar, the sample capacity
+// (kAnySampleSize: DDIM keeps no per-sample state), the step capacity, the training-table size.
+template <class Scalar, std::size_t MaxSampleSize = kAnySampleSize, int MaxSteps = 1000, int MaxTrainTimesteps = 1000>
 class Ddim {
   static_assert(std::is_floating_point_v<Scalar>, "Ddim<Scalar>: Scalar is float or double");
+  static_assert(MaxSampleSize >= 1, "Ddim<Scalar, MaxSampleSize>: the sample capacity is at least 1");
   static_assert(MaxSteps >= 1, "Ddim needs room for at least one inference step");
 
  public:
@@ -80,8 +89,13 @@ class Ddim {
   using Config = DdimConfig;
   static constexpr int order = 1;
   static constexpr Scalar init_noise_sigma = 1;
-  // The reverse loop (reverse.hpp) lends step_at() this many scratch values per sample element.
-  static constexpr std::size_t workspace_per_element = 2;
+  static constexpr std::size_t max_sample_size = MaxSampleSize;
+
+  // The scratch step_at() takes from the loop's Workspace for a sample of n elements: the sum of
+  // its two pieces, x0 and the variance noise (taken only when eta > 0).
+  static constexpr std::size_t step_workspace_size(std::size_t n) noexcept {
+    return workspace_sum(aligned_count<Scalar>(n), aligned_count<Scalar>(n));
+  }
 
   // diffusers' default config when it fits the capacity; otherwise call configure().
   Ddim() noexcept {
@@ -186,6 +200,10 @@ class Ddim {
     VDT_TRY(check_size(model_output.size(), n, "model_output", "sample"));
     VDT_TRY(check_size(prev_sample.size(), n, "prev_sample", "sample"));
     VDT_TRY(check_size(pred_original_sample.size(), n, "pred_original_sample", "sample"));
+    if (n > MaxSampleSize) {
+      return Status(Errc::capacity_exceeded, "sample has ", n, " elements, the capacity is ", MaxSampleSize,
+                    " (the MaxSampleSize template argument)");
+    }
     if (num_inference_steps_ == 0) return Status(Errc::invalid_argument, "Ddim: call set_timesteps() before step()");
     const int T = schedule_.num_train_timesteps;
     if (timestep < -T || timestep >= T) {
@@ -269,22 +287,37 @@ class Ddim {
   int num_steps() const noexcept { return num_timesteps_; }
   void begin(int /*first_step*/) noexcept {}  // DDIM keeps no state between steps
   Scalar model_time(int i) const noexcept { return static_cast<Scalar>(timesteps_[at(i)]); }
-  // Step i of the schedule in place; workspace holds 2 n values (x0 and the variance noise).
+  // What the denoiser is told at step i: the timestep and its VE sigma sqrt((1 - acp) / acp),
+  // computed in Scalar from the float32 alphas_cumprod (the trailing -1 reads entry T - 1; a
+  // zero-SNR table's acp = 0 gives +inf).
+  Step<Scalar> step_descriptor(int i, std::size_t batch_size = 1) const noexcept {
+    const int t = timesteps_[at(i)];
+    const Scalar a = alpha_at(t);
+    return {i, static_cast<Scalar>(t), std::sqrt((1 - a) / a), batch_size};
+  }
+  // Step i of the schedule in place on batch_size items; takes x0 (and, for eta > 0, the
+  // variance noise, drawn per item in item order) from the workspace and gives them back.
   template <class Noise>
-  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Span<Scalar> workspace, Noise& noise,
-                 Scalar eta) const noexcept {
+  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Workspace<Scalar>& workspace,
+                 Noise& noise, Scalar eta, std::size_t batch_size = 1) const noexcept {
     const std::size_t n = sample.size();
-    if (workspace.size() < workspace_per_element * n) {
-      return Status(Errc::capacity_exceeded, "Ddim loop workspace has ", workspace.size(), " values, needs ",
-                    workspace_per_element * n);
+    if (batch_size == 0 || n % batch_size != 0) {
+      return Status(Errc::shape_mismatch, "Ddim: ", n, " elements do not split into ", batch_size, " batch items");
     }
+    ScopedMark<Scalar> mark(workspace);
+    Span<Scalar> x0;
+    VDT_TRY(workspace.take(n, x0, "Ddim step x0"));
     DdimStepOptions<Scalar> options;
     options.eta = eta;
+    options.batch_size = batch_size;
     if (eta > 0) {
-      VDT_TRY(noise.fill(workspace.subspan(n, n)));
-      options.variance_noise = workspace.subspan(n, n);
+      Span<Scalar> z;
+      VDT_TRY(workspace.take(n, z, "Ddim step variance noise"));
+      const std::size_t m = n / batch_size;
+      for (std::size_t b = 0; b < batch_size; ++b) VDT_TRY(noise.fill(z.subspan(b * m, m)));
+      options.variance_noise = z;
     }
-    return step(model_output, timesteps_[at(i)], sample, sample, workspace.subspan(0, n), options);
+    return step(model_output, timesteps_[at(i)], sample, sample, x0, options);
   }
 
  private:

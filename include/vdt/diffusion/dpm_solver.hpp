@@ -1,8 +1,10 @@
 // vdt/diffusion/dpm_solver.hpp - diffusers' DPMSolverMultistepScheduler, algorithm dpmsolver++
 // (Lu et al. 2022), orders 1 and 2, VP form.
 //
-// Config fields, defaults, timesteps, sigmas and the step logic follow
-// scheduling_dpmsolver_multistep.py (reference/schedulers-and-ks.md §2.1-§2.3). The tables are
+// Config fields, defaults, timesteps, sigmas and the step logic follow diffusers'
+// scheduling_dpmsolver_multistep.py (DPMSolverMultistepScheduler.set_timesteps, .step,
+// .convert_model_output, .multistep_dpm_solver_second_order_update; docs/diffusion.md,
+// "DPM-Solver++"). The tables are
 // float32 as there: sigmas are the VE sigmas sqrt((1 - acp) / acp) rounded to float32, and with
 // zero-SNR betas the last alphas_cumprod is patched to 2^-24. The update coefficients are
 // computed in Scalar from those float32 sigmas, in diffusers' operation order (which runs them in
@@ -23,6 +25,8 @@
 // timestep or sigma; every schedule diffusers computes without a repeat is reproduced bit for bit.
 // A leading steps_offset that puts a timestep past the table (diffusers: an IndexError) is refused
 // naming steps_offset, that timestep and num_train_timesteps.
+// Batches: B items of m elements step at once (batch_size = B); the history holds every item's
+// previous data prediction (MaxSampleSize is the whole sample, B x m) and thresholding is per item.
 // Not provided: the dpmsolver / sde variants, order 3, Karras/exponential/beta/Lu sigmas (the
 // ExponentialIntegrator has Karras and log-uniform sigmas in VE form) and variance_type.
 //
@@ -38,8 +42,10 @@
 
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 #include "vdt/diffusion/betas.hpp"
 #include "vdt/diffusion/options.hpp"
+#include "vdt/diffusion/step.hpp"
 #include "vdt/diffusion/thresholding.hpp"
 #include "vdt/diffusion/timesteps.hpp"
 
@@ -69,7 +75,9 @@ class DpmSolverMultistep {
  public:
   using scalar_type = Scalar;
   using Config = DpmSolverMultistepConfig;
-  static constexpr std::size_t workspace_per_element = 0;
+  static constexpr std::size_t max_sample_size = MaxSampleSize;
+  // step_at() takes no scratch: the history lives in the scheduler.
+  static constexpr std::size_t step_workspace_size(std::size_t /*n*/) noexcept { return 0; }
 
   DpmSolverMultistep() noexcept {
     if constexpr (MaxTrainTimesteps >= 1000) (void)configure(DpmSolverMultistepConfig{});
@@ -252,11 +260,15 @@ class DpmSolverMultistep {
     step_index_ = first_step;
     lower_order_nums_ = 0;
   }
+  // What the denoiser is told at step i: the timestep and sigmas()[i] (the float32 table).
+  Step<Scalar> step_descriptor(int i, std::size_t batch_size = 1) const noexcept {
+    return {i, static_cast<Scalar>(timesteps_[at(i)]), static_cast<Scalar>(sigmas_[at(i)]), batch_size};
+  }
   template <class Noise>
-  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Span<Scalar> /*workspace*/,
-                 Noise& /*noise*/, Scalar /*eta*/) noexcept {
+  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Workspace<Scalar>& /*workspace*/,
+                 Noise& /*noise*/, Scalar /*eta*/, std::size_t batch_size = 1) noexcept {
     step_index_ = i;
-    return step(model_output, timesteps_[at(i)], sample, sample);
+    return step(model_output, timesteps_[at(i)], sample, sample, batch_size);
   }
 
  private:

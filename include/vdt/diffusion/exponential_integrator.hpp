@@ -15,7 +15,12 @@
 //   set_karras    (sigma_max^(1/rho) + ramp (sigma_min^(1/rho) - sigma_max^(1/rho)))^rho
 //   set_log_uniform  exp(linspace(log sigma_max, log sigma_min, n))
 // Mixing a VP state with these VE formulas is the classic mistake: a VP sample is x_VE * alpha,
-// alpha = 1 / sqrt(1 + sigma^2) (reference/schedulers-and-ks.md §2.4).
+// alpha = 1 / sqrt(1 + sigma^2) (docs/diffusion.md, "VE and VP").
+//
+// The order is an IntegratorOrder, so no integrator holds an order it cannot run; a number from
+// a file or a command line becomes one through integrator_order(int), which refuses 3.
+// Batches: every formula is elementwise, so B items of m elements step at once; the previous
+// prediction is kept per item (MaxSampleSize is the whole sample, B x m).
 #pragma once
 
 #include <array>
@@ -23,14 +28,27 @@
 #include <cstddef>
 #include <type_traits>
 
+#include "vdt/core/expected.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 #include "vdt/diffusion/betas.hpp"
 #include "vdt/diffusion/options.hpp"
+#include "vdt/diffusion/step.hpp"
 #include "vdt/diffusion/thresholding.hpp"
 #include "vdt/diffusion/timesteps.hpp"
 
 namespace vdt::diffusion {
+
+// first: the paper's update (DPM-Solver++ order 1, DDIM eta 0); second: DPM-Solver++(2M).
+enum class IntegratorOrder : int { first = 1, second = 2 };
+
+// The IntegratorOrder of a number, or unsupported naming it (only 1 and 2 exist).
+inline Expected<IntegratorOrder> integrator_order(int order) noexcept {
+  if (order == 1) return IntegratorOrder::first;
+  if (order == 2) return IntegratorOrder::second;
+  return Status(Errc::unsupported, "ExponentialIntegrator order ", order, " (1 or 2)");
+}
 
 template <class Scalar, std::size_t MaxSampleSize, int MaxSteps = 1000>
 class ExponentialIntegrator {
@@ -40,25 +58,20 @@ class ExponentialIntegrator {
 
  public:
   using scalar_type = Scalar;
-  static constexpr std::size_t workspace_per_element = 0;
+  static constexpr std::size_t max_sample_size = MaxSampleSize;
+  // step_at() takes no scratch: the previous prediction lives in the integrator.
+  static constexpr std::size_t step_workspace_size(std::size_t /*n*/) noexcept { return 0; }
 
-  // order 1: the paper's update; order 2: DPM-Solver++(2M). A constructor cannot report an
-  // error, so another order is kept as given and every set_*() and step() refuse it (as
-  // set_order() does) until set_order() succeeds; it is never run as a different order.
-  explicit ExponentialIntegrator(int order = 2) noexcept : order_(order) {}
-  Status set_order(int order) noexcept {
-    VDT_TRY(check_order(order));
-    order_ = order;
-    return {};
-  }
-  int order() const noexcept { return order_; }
+  explicit ExponentialIntegrator(IntegratorOrder order = IntegratorOrder::second) noexcept : order_(order) {}
+  // Takes effect at the next step (a second-order step still needs a previous prediction).
+  void set_order(IntegratorOrder order) noexcept { order_ = order; }
+  int order() const noexcept { return static_cast<int>(order_); }
 
   // n + 1 sigmas: positive and strictly decreasing, the last one 0 or positive. model_times, if
   // given (n values), is what the model is called with at each step instead of the sigma, e.g. the
   // timesteps a VP-trained model expects.
   Status set_sigmas(Span<const Scalar> sigmas, Span<const Scalar> model_times = {}) noexcept {
     num_steps_ = 0;
-    VDT_TRY(check_order(order_));
     if (!model_times.empty() && model_times.size() + 1 != sigmas.size()) {
       return Status(Errc::shape_mismatch, "model_times has ", model_times.size(), " entries for ", sigmas.size(),
                     " sigmas; it needs one per step");
@@ -94,7 +107,6 @@ class ExponentialIntegrator {
   Status set_vp(const TrainSchedule<MaxT>& schedule, Span<const int> timesteps,
                 FinalSigmas final_sigma = FinalSigmas::zero) noexcept {
     num_steps_ = 0;
-    VDT_TRY(check_order(order_));
     if (schedule.num_train_timesteps == 0) return Status(Errc::invalid_argument, "set_vp: the schedule is not configured");
     if (timesteps.empty()) return Status(Errc::invalid_argument, "set_vp needs at least one timestep");
     if (timesteps.size() > static_cast<std::size_t>(MaxSteps)) {
@@ -172,7 +184,6 @@ class ExponentialIntegrator {
       return Status(Errc::capacity_exceeded, "x has ", n, " elements, the history holds ", MaxSampleSize,
                     " (the MaxSampleSize template argument)");
     }
-    VDT_TRY(check_order(order_));
     if (i < 0 || i >= num_steps_) return Status(Errc::out_of_range, "step ", i, " is outside [0, ", num_steps_, ")");
     VDT_TRY(check_finite(denoised, "denoised"));
     VDT_TRY(check_finite(Span<const Scalar>(x), "x"));
@@ -181,7 +192,7 @@ class ExponentialIntegrator {
     const Scalar h = t_next - t;
     const Scalar ratio = std::exp(-t_next) / std::exp(-t);
     const Scalar em = std::expm1(-h);
-    const bool second = order_ == 2 && has_previous_ && i > 0 && sigma_next != 0;
+    const bool second = order_ == IntegratorOrder::second && has_previous_ && i > 0 && sigma_next != 0;
     if (!second) {
       for (std::size_t k = 0; k < n; ++k) x[k] = ratio * x[k] - em * denoised[k];
     } else {
@@ -209,9 +220,13 @@ class ExponentialIntegrator {
   }
 
   // ---- the reverse loop's interface (reverse.hpp) ----
+  // What the denoiser is told at step i: model_time(i) and sigmas()[i].
+  Step<Scalar> step_descriptor(int i, std::size_t batch_size = 1) const noexcept {
+    return {i, model_times_[at(i)], sigmas_[at(i)], batch_size};
+  }
   template <class Noise>
-  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Span<Scalar> /*workspace*/,
-                 Noise& /*noise*/, Scalar /*eta*/) noexcept {
+  Status step_at(int i, Span<const Scalar> model_output, Span<Scalar> sample, Workspace<Scalar>& /*workspace*/,
+                 Noise& /*noise*/, Scalar /*eta*/, std::size_t /*batch_size*/ = 1) noexcept {
     return step(i, model_output, sample);
   }
 
@@ -221,10 +236,6 @@ class ExponentialIntegrator {
   static Scalar ve_sigma(const TrainSchedule<MaxT>& schedule, int t) noexcept {
     const auto a = static_cast<Scalar>(schedule.alphas_cumprod[at(t)]);
     return std::sqrt((1 - a) / a);
-  }
-  static Status check_order(int order) noexcept {
-    if (order == 1 || order == 2) return {};
-    return Status(Errc::unsupported, "ExponentialIntegrator order ", order, " (1 or 2)");
   }
   static Status check_range(int n, Scalar sigma_min, Scalar sigma_max) noexcept {
     if (n < 1) return Status(Errc::invalid_argument, "the number of steps must be positive, got ", n);
@@ -240,7 +251,7 @@ class ExponentialIntegrator {
   std::array<Scalar, MaxSteps + 1> sigmas_{};
   std::array<Scalar, MaxSteps + 1> model_times_{};
   std::array<Scalar, MaxSampleSize> previous_{};
-  int order_ = 2;
+  IntegratorOrder order_ = IntegratorOrder::second;
   int num_steps_ = 0;
   bool has_timesteps_ = false;
   bool has_previous_ = false;

@@ -6,18 +6,23 @@
 //   vdt::Status fill(vdt::Span<scalar_type> out);   // fills every element of out, or says why not
 // checked by vdt::diffusion::is_noise_source_v<N> (and the NoiseSource concept in C++20).
 // The library's sources:
-//   GaussianNoise    standard normal from vdt's Philox stream (tools/vdt_random.py mirrors it)
-//   EmpiricalNoise   sigma_VLM: a fitted mean and full covariance of D-vectors (a path's stacked
-//                    residuals x0, y0, x1, y1, ...), sampled as mean + L z through the Cholesky
-//                    factor L of the covariance
-//   BootstrapNoise   resamples the observed residual vectors themselves, uniformly with replacement
-//   FixedNoise       replays a caller buffer, so a run can use exactly a PyTorch run's noise
-// EmpiricalNoise and BootstrapNoise draw whole D-vectors (out.size() must be a multiple of D) and
-// transform each one r by their Whitening, then multiply by target_sigma:
-//   none   r                           the residual distribution as fitted
-//   scale  (r - mean) / s, s^2 = trace(cov) / D      zero mean, average variance 1, shape kept
-//   full   L^-1 (r - mean)             identity covariance (for EmpiricalNoise this is N(0, I))
-// The paper's training noise is sigma_VLM "whitened and rescaled": Whitening::scale keeps the
+//   GaussianNoise        standard normal from vdt's Philox stream (tools/vdt_random.py mirrors it)
+//   FittedGaussianNoise  sigma_VLM: the Gaussian N(mean, cov) fitted to D-vectors (a path's
+//                        stacked residuals x0, y0, x1, y1, ...), sampled as mean + L z through the
+//                        Cholesky factor L of the covariance (Eigen::LLT)
+//   BootstrapNoise       resamples the observed residual vectors themselves, uniformly with
+//                        replacement
+//   FixedNoise           replays a caller buffer, so a run can use exactly a PyTorch run's noise
+// FittedGaussianNoise and BootstrapNoise draw whole D-vectors (out.size() must be a multiple of D)
+// and transform each one r by the Whitening their constructor is given (so whether the draws are
+// centred is written at every construction), then multiply by target_sigma:
+//   as_fitted         r                        not centred: the residual distribution as fitted,
+//                                              mean included
+//   centred_scaled    (r - mean) / s, s^2 = trace(cov) / D    zero mean, average variance 1,
+//                                              the correlation shape kept
+//   centred_whitened  L^-1 (r - mean)          zero mean, identity covariance (for
+//                                              FittedGaussianNoise this is N(0, I))
+// The paper's training noise is sigma_VLM "whitened and rescaled": centred_scaled keeps the
 // residuals' correlation between waypoints, and target_sigma sets the overall size.
 #pragma once
 
@@ -28,7 +33,11 @@
 #include <type_traits>
 #include <utility>
 
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
+
 #include "vdt/core/random.hpp"
+#include "vdt/core/running_moments.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 
@@ -93,20 +102,23 @@ class FixedNoise {
   std::size_t offset_ = 0;
 };
 
-enum class Whitening { none, scale, full };
+enum class Whitening { as_fitted, centred_scaled, centred_whitened };
 
 namespace detail {
 
-// The fitted Gaussian shape shared by EmpiricalNoise and BootstrapNoise: mean, the lower Cholesky
-// factor L of the covariance (row-major), and the scale s = sqrt(trace / D).
+// The fitted Gaussian shape shared by FittedGaussianNoise and BootstrapNoise: mean, the lower
+// Cholesky factor L of the covariance (Eigen::LLT, and a row-major copy for the draws), and the
+// scale s = sqrt(trace / D).
 template <std::size_t D>
 struct ResidualShape {
+  using Matrix = Eigen::Matrix<double, static_cast<int>(D), static_cast<int>(D)>;
+  using Vector = Eigen::Matrix<double, static_cast<int>(D), 1>;
   std::array<double, D> mean{};
   std::array<double, D * D> chol{};
+  Eigen::LLT<Matrix> llt;
   double scale = 1;
   bool has_chol = false;
 
-  // Cholesky-Banachiewicz on a symmetric positive-definite covariance, in double.
   Status fit(Span<const double> m, Span<const double> cov, bool need_chol) noexcept {
     has_chol = false;
     if (m.size() != D) return Status(Errc::shape_mismatch, "mean has ", m.size(), " entries, expected ", D);
@@ -129,20 +141,18 @@ struct ResidualShape {
     if (!(trace > 0)) return Status(Errc::invalid_argument, "covariance has trace ", trace, "; it must be positive");
     scale = std::sqrt(trace / static_cast<double>(D));
     if (!need_chol) return {};
+    // LLT reads the lower triangle (the symmetry is checked above).
+    llt.compute(Eigen::Map<const Eigen::Matrix<double, static_cast<int>(D), static_cast<int>(D), Eigen::RowMajor>>(
+        cov.data()));
+    if (llt.info() != Eigen::Success) {
+      return Status(Errc::invalid_argument, "covariance (", D, "x", D,
+                    ") is not positive definite: its Cholesky factorisation (Eigen::LLT) fails");
+    }
+    const Matrix l = llt.matrixL();
     for (std::size_t i = 0; i < D; ++i) {
-      for (std::size_t j = 0; j <= i; ++j) {
-        double s = cov[i * D + j];
-        for (std::size_t k = 0; k < j; ++k) s -= chol[i * D + k] * chol[j * D + k];
-        if (i == j) {
-          if (!(s > 0)) {
-            return Status(Errc::invalid_argument, "covariance is not positive definite: pivot ", i, " is ", s);
-          }
-          chol[i * D + i] = std::sqrt(s);
-        } else {
-          chol[i * D + j] = s / chol[j * D + j];
-        }
+      for (std::size_t j = 0; j < D; ++j) {
+        chol[i * D + j] = l(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(j));
       }
-      for (std::size_t j = i + 1; j < D; ++j) chol[i * D + j] = 0;
     }
     has_chol = true;
     return {};
@@ -151,17 +161,14 @@ struct ResidualShape {
   // out[0..D) = target * whiten(r) (r is overwritten).
   template <class S>
   void emit(std::array<double, D>& r, Whitening w, double target, S* out) const noexcept {
-    if (w != Whitening::none) {
+    if (w != Whitening::as_fitted) {
       for (std::size_t i = 0; i < D; ++i) r[i] -= mean[i];
     }
-    if (w == Whitening::scale) {
+    if (w == Whitening::centred_scaled) {
       for (double& v : r) v /= scale;
-    } else if (w == Whitening::full) {
-      for (std::size_t i = 0; i < D; ++i) {  // forward substitution L y = r
-        double s = r[i];
-        for (std::size_t k = 0; k < i; ++k) s -= chol[i * D + k] * r[k];
-        r[i] = s / chol[i * D + i];
-      }
+    } else if (w == Whitening::centred_whitened) {
+      Eigen::Map<Vector> y(r.data());
+      llt.matrixL().solveInPlace(y);  // L y = r - mean
     }
     for (std::size_t i = 0; i < D; ++i) out[i] = static_cast<S>(r[i] * target);
   }
@@ -185,10 +192,11 @@ class FittedNoise {
     whitening_ = w;
     target_sigma_ = target_sigma;
   }
+  Whitening whitening() const noexcept { return whitening_; }
   const std::array<double, D>& mean() const noexcept { return shape_.mean; }
 
  protected:
-  explicit FittedNoise(std::uint64_t seed, std::uint64_t stream) noexcept : rng_(seed, stream) {}
+  FittedNoise(Whitening w, std::uint64_t seed, std::uint64_t stream) noexcept : rng_(seed, stream), whitening_(w) {}
   // A NaN or infinite target_sigma would turn every draw into NaN or inf.
   Status check_target() const noexcept {
     if (std::isfinite(target_sigma_)) return {};
@@ -199,19 +207,22 @@ class FittedNoise {
 
   ResidualShape<D> shape_{};
   PhiloxStream rng_;
-  Whitening whitening_ = Whitening::none;
+  Whitening whitening_ = Whitening::as_fitted;
   double target_sigma_ = 1.0;
 };
 
 }  // namespace detail
 
+// N(mean, cov) fitted to D-vectors, drawn as mean + L z (and then whitened as constructed):
+//   vdt::diffusion::FittedGaussianNoise<float, 12> sigma_vlm(Whitening::as_fitted, /*seed=*/7);
 template <class Scalar, std::size_t D>
-class EmpiricalNoise : public detail::FittedNoise<Scalar, D> {
-  static_assert(D >= 1, "EmpiricalNoise<Scalar, D>: D is the dimension of one residual vector");
+class FittedGaussianNoise : public detail::FittedNoise<Scalar, D> {
+  static_assert(D >= 1, "FittedGaussianNoise<Scalar, D>: D is the dimension of one residual vector");
   using Base = detail::FittedNoise<Scalar, D>;
 
  public:
-  explicit EmpiricalNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : Base(seed, stream) {}
+  explicit FittedGaussianNoise(Whitening whitening, std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept
+      : Base(whitening, seed, stream) {}
 
   // sigma_VLM from its mean [D] and row-major covariance [D x D] (the stats report's output,
   // `vdt_ks_report --sigma-out`). A covariance that is not symmetric positive definite is refused.
@@ -223,12 +234,13 @@ class EmpiricalNoise : public detail::FittedNoise<Scalar, D> {
 
   Status fill(Span<Scalar> out) noexcept {
     const auto& shape = this->shape_;
-    if (!shape.has_chol) return Status(Errc::invalid_argument, "EmpiricalNoise: fit() has not succeeded");
+    if (!shape.has_chol) return Status(Errc::invalid_argument, "FittedGaussianNoise: fit() has not succeeded");
     VDT_TRY(detail::check_multiple<D>(out.size()));
     VDT_TRY(this->check_target());
     std::array<double, D> z{}, r{};
     for (std::size_t v = 0; v < out.size(); v += D) {
       this->rng_.fill_normal(z.data(), D);
+      // mean + L z summed in index order (tools/gen_diffusion_reference.py mirrors it bit for bit).
       for (std::size_t i = 0; i < D; ++i) {
         double s = shape.mean[i];
         for (std::size_t k = 0; k <= i; ++k) s += shape.chol[i * D + k] * z[k];
@@ -240,14 +252,16 @@ class EmpiricalNoise : public detail::FittedNoise<Scalar, D> {
   }
 };
 
-// Whitening::full needs the Cholesky factor: set it (set_whitening) before fit().
+// Whitening::centred_whitened needs the Cholesky factor: construct with it (or set_whitening)
+// before fit().
 template <class Scalar, std::size_t D>
 class BootstrapNoise : public detail::FittedNoise<Scalar, D> {
   static_assert(D >= 1, "BootstrapNoise<Scalar, D>: D is the dimension of one residual vector");
   using Base = detail::FittedNoise<Scalar, D>;
 
  public:
-  explicit BootstrapNoise(std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept : Base(seed, stream) {}
+  explicit BootstrapNoise(Whitening whitening, std::uint64_t seed = 0, std::uint64_t stream = 0) noexcept
+      : Base(whitening, seed, stream) {}
 
   // The observed residual vectors, row-major [count x D]; they are viewed, not copied. Their mean
   // and covariance (divided by count - 1) are computed for the whitening.
@@ -260,32 +274,23 @@ class BootstrapNoise : public detail::FittedNoise<Scalar, D> {
     VDT_TRY(check_residuals(residuals));
     const std::size_t count = residuals.size() / D;
     if (static_cast<std::uint64_t>(count) > 0xFFFFFFFFULL) return Status(Errc::capacity_exceeded, "more than 2^32 - 1 residual vectors");
-    std::array<double, D> mean{};
-    std::array<double, D * D> cov{};
-    for (std::size_t p = 0; p < count; ++p) {  // Welford, one vector at a time
-      const double w = 1.0 / static_cast<double>(p + 1);
-      std::array<double, D> delta{};
-      for (std::size_t i = 0; i < D; ++i) {
-        delta[i] = residuals[p * D + i] - mean[i];
-        mean[i] += delta[i] * w;
-      }
-      for (std::size_t i = 0; i < D; ++i) {
-        for (std::size_t j = 0; j < D; ++j) cov[i * D + j] += delta[i] * (residuals[p * D + j] - mean[j]);
-      }
-    }
+    RunningMoments<double, D> moments;
+    for (std::size_t p = 0; p < count; ++p) moments.add(residuals.subspan(p * D, D));
+    std::array<double, D * D> cov = moments.m2();
     for (std::size_t i = 0; i < D; ++i) {  // symmetrise the rounding and divide by count - 1
       for (std::size_t j = 0; j < i; ++j) cov[i * D + j] = cov[j * D + i] = 0.5 * (cov[i * D + j] + cov[j * D + i]);
     }
     for (double& c : cov) c /= static_cast<double>(count - 1);
     residuals_ = residuals;
     count_ = count;
-    return this->shape_.fit(Span<const double>(mean), Span<const double>(cov), this->whitening_ == Whitening::full);
+    return this->shape_.fit(Span<const double>(moments.mean()), Span<const double>(cov),
+                            this->whitening_ == Whitening::centred_whitened);
   }
 
   Status fill(Span<Scalar> out) noexcept {
     if (count_ == 0) return Status(Errc::invalid_argument, "BootstrapNoise: fit() has not succeeded");
-    if (this->whitening_ == Whitening::full && !this->shape_.has_chol) {
-      return Status(Errc::invalid_argument, "BootstrapNoise: Whitening::full was set after fit(); fit again");
+    if (this->whitening_ == Whitening::centred_whitened && !this->shape_.has_chol) {
+      return Status(Errc::invalid_argument, "BootstrapNoise: Whitening::centred_whitened was set after fit(); fit again");
     }
     VDT_TRY(detail::check_multiple<D>(out.size()));
     VDT_TRY(this->check_target());

@@ -3,51 +3,64 @@
 //
 // denoise() runs any scheduler (Ddim, DpmSolverMultistep, ExponentialIntegrator, or a user type
 // with the same loop interface) with any noise source and any denoiser callable
-//   Status model(Span<const S> x, S model_time, Span<S> out)
-// where model_time is the scheduler's model_time(i) (a timestep, or a VE sigma) and out receives
-// what the scheduler expects (the prediction_type for the VP schedulers, the denoised x0 for the
-// exponential integrator). It starts at options.first_step, so a reverse process can begin from a
-// given intermediate state (truncated diffusion: the planner starts from the VLM's proposal,
-// which already carries the VLM's residual noise). It never allocates: the caller lends a
-// workspace of denoise_workspace_size<Scheduler>(n) values.
+//   Status model(Span<const S> x, const Step<S>& step, Span<S> out)
+// told the step's index, model time and VE sigma (step.hpp), so no denoiser searches a sigma
+// table. out receives what the scheduler expects (the prediction_type for the VP schedulers, the
+// denoised x0 for the exponential integrator). The sample holds options.batch_size items one
+// after another; the model is called once per step for all of them, and each item is stepped as
+// if alone (bit for bit: thresholding per item, noise drawn per item in item order, multistep
+// history per item). It starts at options.first_step, so a reverse process can begin from a given
+// intermediate state (truncated diffusion: the planner starts from the VLM's proposal, which
+// already carries the VLM's residual noise). It never allocates: its scratch comes from a
+// vdt::Workspace (core/workspace.hpp) of denoise_workspace_size<Scheduler>(n) scalars.
 //
 // The loop interface of a scheduler:
-//   int num_steps() const;                 S model_time(int i) const;
+//   int num_steps() const;
+//   Step<S> step_descriptor(int i, std::size_t batch_size) const;
 //   void begin(int first_step);            // reset multistep history
-//   Status step_at(int i, Span<const S> model_output, Span<S> sample, Span<S> workspace,
-//                  Noise& noise, S eta);   // sample updated in place
-//   static constexpr std::size_t workspace_per_element;
+//   Status step_at(int i, Span<const S> model_output, Span<S> sample, Workspace<S>& workspace,
+//                  Noise& noise, S eta, std::size_t batch_size);   // sample updated in place
+//   static constexpr std::size_t step_workspace_size(std::size_t n);  // what step_at takes
 #pragma once
 
+#include <array>
 #include <cmath>
 #include <cstddef>
 #include <type_traits>
 
+#include "vdt/core/running_moments.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 #include "vdt/diffusion/noise.hpp"
+#include "vdt/diffusion/step.hpp"
 
 namespace vdt::diffusion {
 
 struct DenoiseOptions {
-  int first_step = 0;  // start here (truncated diffusion); the sample is the state at that step
-  double eta = 0;      // DDIM's eta; the other schedulers ignore it
+  int first_step = 0;          // start here (truncated diffusion); the sample is the state at that step
+  double eta = 0;              // DDIM's eta; the other schedulers ignore it
+  std::size_t batch_size = 1;  // items in the sample, each of sample.size() / batch_size elements
 };
 
-// Values of workspace denoise() needs for a sample of n elements.
+// Scalars of workspace denoise() needs for a sample of n elements (all items): the sum of the
+// alignment slack, the model output and what the scheduler's step takes. Exact: over an aligned
+// buffer the loop's high-water mark is this minus the slack (for DDIM, when eta > 0; with eta = 0
+// its noise piece is not taken).
 template <class Scheduler>
 constexpr std::size_t denoise_workspace_size(std::size_t n) noexcept {
-  return (1 + Scheduler::workspace_per_element) * n;
+  using S = typename Scheduler::scalar_type;
+  return workspace_sum(workspace_slack<S>(), aligned_count<S>(n), Scheduler::step_workspace_size(n));
 }
 
 template <class Scheduler, class Denoiser, class Noise>
 Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typename Scheduler::scalar_type> sample,
-               Span<typename Scheduler::scalar_type> workspace, const DenoiseOptions& options = {}) noexcept {
+               Workspace<typename Scheduler::scalar_type>& workspace, const DenoiseOptions& options = {}) noexcept {
   using S = typename Scheduler::scalar_type;
   VDT_CHECK_NOISE_SOURCE(Noise);
   static_assert(std::is_same_v<typename Noise::scalar_type, S>, "the noise source's scalar_type must be the scheduler's");
-  static_assert(std::is_invocable_r_v<Status, Denoiser&, Span<const S>, S, Span<S>>,
-                "the denoiser must be callable as Status(Span<const S> x, S model_time, Span<S> out)");
+  static_assert(std::is_invocable_r_v<Status, Denoiser&, Span<const S>, const Step<S>&, Span<S>>,
+                "the denoiser must be callable as Status(Span<const S> x, const Step<S>& step, Span<S> out)");
   const std::size_t n = sample.size();
   const int steps = scheduler.num_steps();
   if (steps == 0) return Status(Errc::invalid_argument, "denoise: the scheduler has no steps (set its timesteps first)");
@@ -57,18 +70,26 @@ Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typena
   if (options.first_step < 0 || options.first_step >= steps) {
     return Status(Errc::out_of_range, "first_step ", options.first_step, " is outside [0, ", steps, ")");
   }
-  if (workspace.size() < denoise_workspace_size<Scheduler>(n)) {
-    return Status(Errc::capacity_exceeded, "denoise workspace has ", workspace.size(), " values, needs ",
-                  denoise_workspace_size<Scheduler>(n));
+  if (options.batch_size == 0 || n % options.batch_size != 0) {
+    return Status(Errc::shape_mismatch, "denoise: a sample of ", n, " elements does not split into ",
+                  options.batch_size, " batch items");
   }
-  const Span<S> out = workspace.subspan(0, n);
-  const Span<S> rest = workspace.subspan(n, workspace.size() - n);
+  ScopedMark<S> mark(workspace);
+  Span<S> out;
+  VDT_TRY(workspace.take(n, out, "denoise model output"));
   scheduler.begin(options.first_step);
   for (int i = options.first_step; i < steps; ++i) {
-    VDT_TRY(model(Span<const S>(sample), scheduler.model_time(i), out));
-    VDT_TRY(scheduler.step_at(i, Span<const S>(out), sample, rest, noise, static_cast<S>(options.eta)));
+    VDT_TRY(model(Span<const S>(sample), scheduler.step_descriptor(i, options.batch_size), out));
+    VDT_TRY(scheduler.step_at(i, Span<const S>(out), sample, workspace, noise, static_cast<S>(options.eta),
+                              options.batch_size));
   }
   return {};
+}
+// The same over a temporary Workspace: denoise(s, model, noise, x, vdt::Workspace<float>(scratch)).
+template <class Scheduler, class Denoiser, class Noise>
+Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typename Scheduler::scalar_type> sample,
+               Workspace<typename Scheduler::scalar_type>&& workspace, const DenoiseOptions& options = {}) noexcept {
+  return denoise(scheduler, static_cast<Denoiser&&>(model), noise, sample, workspace, options);
 }
 
 // The forward process with a custom noise source: draws noise into `noise_out` (the training
@@ -98,18 +119,19 @@ class Standardizer {
                     "-vectors");
     }
     const std::size_t count = batch.size() / D;
-    for (std::size_t i = 0; i < D; ++i) {
-      double mean = 0, m2 = 0;
-      for (std::size_t p = 0; p < count; ++p) {  // Welford
-        const double x = static_cast<double>(batch[p * D + i]);
-        if (!std::isfinite(x)) return Status(Errc::not_finite, "batch[", p, "][", i, "] is ", x);
-        const double delta = x - mean;
-        mean += delta / static_cast<double>(p + 1);
-        m2 += delta * (x - mean);
+    RunningMoments<double, D, Moments::variance> moments;
+    std::array<double, D> row{};
+    for (std::size_t p = 0; p < count; ++p) {
+      for (std::size_t i = 0; i < D; ++i) {
+        row[i] = static_cast<double>(batch[p * D + i]);
+        if (!std::isfinite(row[i])) return Status(Errc::not_finite, "batch[", p, "][", i, "] is ", row[i]);
       }
-      const double sd = std::sqrt(m2 / static_cast<double>(count - 1));
+      moments.add(Span<const double>(row));
+    }
+    for (std::size_t i = 0; i < D; ++i) {
+      const double sd = std::sqrt(moments.variance(i, 1));
       if (!(sd > 0)) return Status(Errc::invalid_argument, "component ", i, " has zero spread; cannot standardise");
-      mean_[i] = static_cast<Scalar>(mean);
+      mean_[i] = static_cast<Scalar>(moments.mean()[i]);
       std_[i] = static_cast<Scalar>(sd);
     }
     return {};
