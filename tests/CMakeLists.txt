@@ -115,6 +115,8 @@ if(VDT_HEADER_CHECK)
   include(VdtHeaderCheck)
   vdt_add_header_check()
 endif()
+include(VdtReadmeExamples)
+vdt_add_readme_examples("${PROJECT_SOURCE_DIR}/README.md")
 
 set(VDT_CONSUMER_DIR "${CMAKE_CURRENT_BINARY_DIR}/consumer")
 add_test(NAME package.install
@@ -166,7 +168,7 @@ set_tests_properties(io_embedded PROPERTIES LABELS io)
 # ---- diffusion ------------------------------------------------------------------------------------
 vdt_add_python_test(diffusion.generate_reference LABELS diffusion FIXTURES_SETUP diffusion_reference
   ARGS gen_diffusion_reference.py "${VDT_GENERATED_DIR}/diffusion_reference.txt")
-vdt_add_test_suite(diffusion diffusion/test_diffusion.cpp)
+vdt_add_test_suite(diffusion diffusion/test_diffusion.cpp diffusion/test_contract.cpp)
 set_tests_properties(diffusion PROPERTIES FIXTURES_REQUIRED diffusion_reference)
 
 # ---- nn -------------------------------------------------------------------------------------------
