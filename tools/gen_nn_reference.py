@@ -156,7 +156,8 @@ def main(out):
             ins = {k: (v if v.dtype == torch.bool else v.to(dtype)) for k, v in inputs.items()}
             with torch.no_grad():
                 y = run(m, ins)
-            weights = {k: v.detach().numpy().copy() for k, v in m.state_dict().items()}
+            # (without BatchNorm's num_batches_tracked: not a weight, and a strict bind refuses it)
+            weights = {k: v.detach().numpy().copy() for k, v in m.state_dict().items() if not export.is_torch_only(k)}
             tensors = {"m." + k: v for k, v in weights.items()}
             tensors.update({k: to_numpy(v, dtype) for k, v in ins.items()})
             outputs = y if isinstance(y, dict) else dict(y=y)

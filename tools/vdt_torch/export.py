@@ -8,7 +8,8 @@ buffer directly as its packed copy and reads the unpacked tail rows from the sam
 
 Packed: every nn.Linear weight, and attention's qkv.weight / in_proj_weight as three [D x D]
 row blocks (W_q, W_k, W_v) each packed on its own and concatenated, as the C++ attention keeps
-them. Not packed: biases, norms, pos_embed, embeddings, convolutions, BatchNorm.
+them. Not packed: biases, norms, pos_embed, embeddings, convolutions, BatchNorm. BatchNorm's
+num_batches_tracked (a step counter, not a weight) is left out of every file.
 File metadata: {"vdt.layout": "packed", "vdt.panel_width": "<NR>"}, or {"vdt.layout": "torch"}
 for torch's layout (a file without "vdt.layout" is also in torch's layout).
 
@@ -121,10 +122,22 @@ def layout_metadata(panel_width=None):
 
 # ---- files --------------------------------------------------------------------------------------
 
+# state_dict entries that are not weights: BatchNorm's step counter (used only for momentum=None
+# training). No vdt module binds them, and a strict bind reports them as unexpected.
+TORCH_ONLY = ("num_batches_tracked",)
+
+
+def is_torch_only(name):
+    return name.rsplit(".", 1)[-1] in TORCH_ONLY
+
+
 def to_numpy(state_dict, dtype=None):
-    """{name: tensor or ndarray} -> {name: contiguous ndarray}, floats converted to dtype if given."""
+    """{name: tensor or ndarray} -> {name: contiguous ndarray} without the TORCH_ONLY entries,
+    floats converted to dtype if given."""
     out = {}
     for k, v in state_dict.items():
+        if is_torch_only(k):
+            continue
         a = v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else np.asarray(v)
         if dtype is not None and a.dtype.kind == "f":
             a = a.astype(dtype)

@@ -290,6 +290,15 @@ class Export(unittest.TestCase):
         self.assertEqual(export.cli(["export", self.path("p8.safetensors"), self.path("again.safetensors")]), 1)
         self.assertFalse(os.path.exists(self.path("again.safetensors")))
 
+    def test_batchnorm_counter_is_left_out(self):
+        m = nn.Sequential(nn.Conv2d(2, 4, 3), nn.BatchNorm2d(4))
+        self.assertIn("1.num_batches_tracked", m.state_dict())
+        export.save_state_dict(self.path("bn.safetensors"), m.state_dict(), 8, m)
+        tensors, _ = vdt_io.load_file(self.path("bn.safetensors"))
+        self.assertEqual(sorted(tensors), ["0.bias", "0.weight", "1.bias", "1.running_mean", "1.running_var",
+                                           "1.weight"])
+        np.testing.assert_array_equal(tensors["0.weight"], m.state_dict()["0.weight"].numpy())  # convs not packed
+
     def test_config_inference(self):
         shapes = {k: tuple(v.shape) for k, v in vdt_torch.DiT(**CONFIG, cross_attention=False).state_dict().items()}
         self.assertEqual(export.dit_config_of(shapes), dict(CONFIG, heads=1, frequency_embedding_size=256,
