@@ -92,7 +92,8 @@ vdt::Status prepare(M& m, const Options& o, vdt::io::FileBuffer& file, vdt::io::
   }
   VDT_ASSIGN_OR_RETURN(file, vdt::io::FileBuffer::read(o.weights.c_str()));
   VDT_TRY(st.open(file.data(), file.size()));
-  return nn::load_weights(m, st.archive(), o.prefix);
+  vdt::io::BindReport<> report;
+  return vdt::io::bind(m, st.archive(), o.prefix, report);
 }
 
 template <class F>

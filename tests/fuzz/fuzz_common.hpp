@@ -1,6 +1,6 @@
 // What the file fuzz targets share: the input loaded back through FileBuffer::read from a temp
 // file, every view and conversion of a parsed tensor, and the two binding paths (io::bind into a
-// declared module, nn::load_weights into nn modules that then run). A broken invariant traps, so
+// visit_weights module, nn modules owned and borrowed that then run). A broken invariant traps, so
 // libFuzzer reports it like a crash.
 #pragma once
 
@@ -115,15 +115,25 @@ inline void bind_everything(const vdt::io::Archive& archive) {
   for (std::string_view prefix : {std::string_view(), std::string_view("m.")}) {
     (void)vdt::io::bind(tiny, archive, prefix, report);
     char text[512];
-    (void)report.describe(text, sizeof text, prefix);
+    (void)report.describe(text, sizeof text);
     vdt::io::BindOptions lax;
     lax.check_finite = false;
     lax.allow_half_to_float = true;
     (void)vdt::io::bind(tiny, archive, prefix, report, lax);
   }
 
+  vdt::io::BindOptions convert;
+  convert.convert_dtypes = true;
   static vdt::nn::Mlp<float, 4, 8, 4> mlp;
-  if (vdt::nn::load_weights(mlp, archive, "mlp.").is_ok()) {
+  static vdt::nn::Mlp<float, 4, 8, 4, vdt::nn::Borrowed> borrowed;
+  if (vdt::io::bind(borrowed, archive, "mlp.", report).is_ok()) {
+    static float work[vdt::nn::Mlp<float, 4, 8, 4>::workspace_size(2) + 64];
+    vdt::nn::Workspace<float> ws{vdt::Span<float>(work)};
+    const float x[8] = {0.5f, -1, 2, 0, 1, 1, -0.25f, 3};
+    float y[8];
+    (void)borrowed.forward(vdt::Span<const float>(x), 2, vdt::Span<float>(y), ws);  // views into the archive
+  }
+  if (vdt::io::bind(mlp, archive, "mlp.", report, convert).is_ok()) {
     static float work[vdt::nn::Mlp<float, 4, 8, 4>::workspace_size(2) + 64];
     vdt::nn::Workspace<float> ws{vdt::Span<float>(work)};
     const float x[8] = {0.5f, -1, 2, 0, 1, 1, -0.25f, 3};
@@ -131,13 +141,13 @@ inline void bind_everything(const vdt::io::Archive& archive) {
     (void)mlp.forward(vdt::Span<const float>(x), 2, vdt::Span<float>(y), ws);  // finite weights may still overflow
   }
   static vdt::nn::LayerNorm<float, 4> ln;
-  if (vdt::nn::load_weights(ln, archive, "ln.").is_ok()) {
+  if (vdt::io::bind(ln, archive, "ln.", report, convert).is_ok()) {
     const float x[4] = {1, 2, 3, 4};
     float y[4];
     (void)ln.forward(vdt::Span<const float>(x), 1, vdt::Span<float>(y));
   }
   static vdt::nn::Linear<float, 3, 4, false> linear;
-  if (vdt::nn::load_weights(linear, archive).is_ok()) {
+  if (vdt::io::bind(linear, archive, "", report, convert).is_ok()) {
     static float work[vdt::nn::Linear<float, 3, 4, false>::workspace_size() + 64];
     vdt::nn::Workspace<float> ws{vdt::Span<float>(work)};
     const float x[3] = {1, -2, 0.5f};

@@ -1,6 +1,6 @@
 // libFuzzer target: a .npy file end to end. The input is written to a temp file and loaded with
 // FileBuffer::read, parsed, converted every way, and bound as the weight "weight" (io::bind into
-// a declared [4, 3] module, nn::load_weights into a Linear<3, 4>).
+// a [4, 3] visit_weights module, and into nn modules, owned and borrowed, e.g. a Linear<3, 4>).
 #include <cstddef>
 #include <cstdint>
 

@@ -1,8 +1,8 @@
 // libFuzzer target: a safetensors file end to end. The input is written to a temp file and
 // loaded with FileBuffer::read, parsed into a table of 65,536 entries (large tables included),
 // for small tables parsed again into a table one entry short (which must fail by capacity), and
-// what parses is used: every view's bytes, conversions, names, io::bind and nn::load_weights
-// into small modules.
+// what parses is used: every view's bytes, conversions, names, io::bind into owned and borrowed
+// small modules.
 #include <array>
 #include <cstddef>
 #include <cstdint>

@@ -20,9 +20,11 @@ namespace {
 struct Encoder {
   float weight[4][3];
   float bias[4];
-  static constexpr std::array<vdt::io::WeightSpec, 2> weights = {
-      {vdt::io::weight<float>("weight", 4, 3), vdt::io::weight<float>("bias", 4)}};
-  void* weight_data(std::size_t i) noexcept { return i == 0 ? static_cast<void*>(weight) : static_cast<void*>(bias); }
+  template <class F>
+  vdt::Status visit_weights(F&& f) noexcept {
+    VDT_TRY(f("weight", &weight[0][0], vdt::nn::shape_of(4, 3)));
+    return f("bias", &bias[0], vdt::nn::shape_of(4));
+  }
 };
 }  // namespace
 

@@ -326,7 +326,7 @@ TEST_CASE("bind checks names, shapes, dtypes and values and reports every proble
           "binding 'enc.': 4 problems, first: wrong shape 'enc.weight': expected [4, 3], got [3, 4]");
     REQUIRE(report.count() == 4);
     char text[512];
-    report.describe(text, sizeof text, "enc.");
+    report.describe(text, sizeof text);
     CHECK(std::string(text) ==
           "wrong shape 'enc.weight': expected [4, 3], got [3, 4]\n"
           "not finite 'enc.bias': non-finite value at flat index 1\n"
@@ -343,7 +343,7 @@ TEST_CASE("bind checks names, shapes, dtypes and values and reports every proble
     CHECK(report.count() == 3);
     CHECK(report.stored() == 2);
     char text[256];
-    report.describe(text, sizeof text, "enc.");
+    report.describe(text, sizeof text);
     CHECK(std::string(text) == "missing 'enc.weight'\nmissing 'enc.bias'\n... and 1 more\n");
   }
 }

@@ -57,9 +57,11 @@ vdt::io::TensorInfo view(std::string_view name, DType dtype, std::initializer_li
 struct Module {
   float w[4][3];
   float b[4];
-  static constexpr std::array<vdt::io::WeightSpec, 2> weights = {
-      {vdt::io::weight<float>("w", 4, 3), vdt::io::weight<float>("b", 4)}};
-  void* weight_data(std::size_t i) noexcept { return i == 0 ? static_cast<void*>(w) : static_cast<void*>(b); }
+  template <class F>
+  vdt::Status visit_weights(F&& f) noexcept {
+    VDT_TRY(f("w", &w[0][0], vdt::nn::shape_of(4, 3)));
+    return f("b", &b[0], vdt::nn::shape_of(4));
+  }
 };
 
 }  // namespace
@@ -169,9 +171,9 @@ TEST_CASE("TensorInfo::numel and validate never wrap; copy_to and check_finite r
   const auto ok = view("ok", DType::f32, {2, 2}, data, 16);
   REQUIRE(ok.copy_to(out, 4).is_ok());
   CHECK(out[3] == 4.0f);
-  constexpr auto spec = vdt::io::weight<float>("w", p2(32), p2(32));
-  static_assert(spec.numel() == kU64Max, "a declared shape whose count wraps is not 0");
-  static_assert(vdt::io::weight<float>("w", 3, 0, 5).numel() == 0, "a zero extent within the limit");
+  constexpr auto shape = vdt::nn::shape_of(p2(32), p2(32));
+  static_assert(shape.numel() == kU64Max, "a declared shape whose count wraps is not 0");
+  static_assert(vdt::nn::WeightShape{3, {3, 0, 5, 0}}.numel() == 0, "a zero extent within the limit");
 }
 
 TEST_CASE("bind reports tensors with an invalid layout by name and copies nothing") {

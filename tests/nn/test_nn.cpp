@@ -53,8 +53,9 @@ struct Case {
     return b;
   }
   template <class M>
-  void load(M& m) const {
-    const vdt::Status s = nn::load_weights(m, st.archive(), "m.");
+  void load(M& m, const vdt::io::BindOptions& o = {}) const {
+    vdt::io::BindReport<> r;
+    const vdt::Status s = vdt::io::bind(m, st.archive(), "m.", r, o);
     REQUIRE_MESSAGE(s.is_ok(), s.message());
   }
 };
@@ -315,8 +316,9 @@ TEST_CASE_TEMPLATE("convolution, folded BatchNorm, pooling and bilinear resizing
     auto m = std::make_unique<nn::Conv2d<S, C, 32, 3>>();
     m->padding = 1;
     nn::BatchNorm2d<S, 32> bn;
-    REQUIRE(nn::load_weights(*m, c->st.archive(), "m.0.").is_ok());
-    REQUIRE(nn::load_weights(bn, c->st.archive(), "m.1.").is_ok());
+    vdt::io::BindReport<> r;
+    REQUIRE(vdt::io::bind(*m, c->st.archive(), "m.0.", r).is_ok());
+    REQUIRE(vdt::io::bind(bn, c->st.archive(), "m.1.", r).is_ok());
     REQUIRE(nn::fold_batchnorm(*m, bn).is_ok());
     const auto x = c->template get<S>("x");
     std::vector<S> y(32 * static_cast<std::size_t>(H * W));
@@ -402,7 +404,9 @@ TEST_CASE("cached keys and values give the uncached result; float follows double
   auto md = std::make_unique<nn::DiTBlock<double, D, Heads>>();
   auto mf = std::make_unique<nn::DiTBlock<float, D, Heads>>();
   cd->load(*md);
-  cd->load(*mf);  // load_weights converts F64 to float
+  vdt::io::BindOptions convert;
+  convert.convert_dtypes = true;
+  cd->load(*mf, convert);  // F64 to float, asked for
   auto xd = cd->get<double>("x");
   auto xf = cd->get<float>("x");
   const auto cdd = cd->get<double>("c");
@@ -489,11 +493,12 @@ TEST_CASE("bad input gets a Status naming what and where") {
   // A checkpoint without the tensor, or with the wrong shape.
   const auto c = Case::open("linear", true);
   nn::Linear<float, D, D> wrong;
-  st = nn::load_weights(wrong, c->st.archive(), "m.");
+  vdt::io::BindReport<> report;
+  st = vdt::io::bind(wrong, c->st.archive(), "m.", report);
   CHECK(st.code() == vdt::Errc::shape_mismatch);
-  CHECK(std::string(st.message()).find("tensor 'm.weight' has 32768 elements") == 0);
-  CHECK(std::string(nn::load_weights(wrong, c->st.archive(), "missing.").message()) ==
-        "checkpoint has no tensor 'missing.weight'");
+  CHECK(std::string(st.message()).find("binding 'm.': 2 problems, first: wrong shape 'm.weight': expected [128, 128], got [") == 0);
+  CHECK(std::string(vdt::io::bind(wrong, c->st.archive(), "missing.", report).message()) ==
+        "binding 'missing.': 2 problems, first: missing 'missing.weight'");
   // Embedding lookups out of range.
   nn::Embedding<float, 4, 8> table;
   std::vector<float> row(8);
@@ -825,8 +830,9 @@ TEST_CASE("the other double blocks match the plain loop too") {
     auto m = std::make_unique<nn::Conv2d<double, C, 32, 3>>();
     m->padding = 1;
     nn::BatchNorm2d<double, 32> bn;
-    REQUIRE(nn::load_weights(*m, c->st.archive(), "m.0.").is_ok());
-    REQUIRE(nn::load_weights(bn, c->st.archive(), "m.1.").is_ok());
+    vdt::io::BindReport<> r;
+    REQUIRE(vdt::io::bind(*m, c->st.archive(), "m.0.", r).is_ok());
+    REQUIRE(vdt::io::bind(bn, c->st.archive(), "m.1.", r).is_ok());
     const auto w = m->weight;
     const auto b = m->bias;
     REQUIRE(nn::fold_batchnorm(*m, bn).is_ok());

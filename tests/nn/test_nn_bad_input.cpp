@@ -376,7 +376,7 @@ TEST_CASE("sin-cos tables refuse grids whose patch count wraps") {
   CHECK(nn::sincos_2d<float>(4, 8, t).is_ok());
 }
 
-TEST_CASE("load_weights refuses a prefixed name past WeightName's capacity instead of looking up a cut one") {
+TEST_CASE("io::bind refuses a prefixed name past WeightName's capacity instead of looking up a cut one") {
   // With prefix P (155 bytes), "weight" would be cut to P + "weig": the checkpoint below holds
   // exactly that name, so a lookup of the cut name would bind the wrong tensor.
   const std::string prefix = std::string(154, 'p') + ".";
@@ -395,16 +395,17 @@ TEST_CASE("load_weights refuses a prefixed name past WeightName's capacity inste
   t[1].nbytes = sizeof b;
   const vdt::io::Archive archive{t, 2};
   nn::Linear<float, 2, 2> lin;
-  const vdt::Status st = nn::load_weights(lin, archive, prefix);
+  vdt::io::BindReport<> report;
+  const vdt::Status st = vdt::io::bind(lin, archive, prefix, report);
   CHECK(st.code() == vdt::Errc::capacity_exceeded);
   CHECK(msg(st).find("weight name longer than 159 bytes: '" + prefix.substr(0, 20)) == 0);
   // 160 bytes are one too many; 159 fit, and the tensor is found by its whole name.
-  CHECK(nn::load_weights(lin, archive, std::string(153, 'p') + ".").code() == vdt::Errc::capacity_exceeded);
+  CHECK(vdt::io::bind(lin, archive, std::string(153, 'p') + ".", report).code() == vdt::Errc::capacity_exceeded);
   const std::string fits = std::string(152, 'p') + ".";
   const std::string whole = fits + "weight", fits_bias = fits + "bias";
   t[0].name = whole;
   t[1].name = fits_bias;
-  const vdt::Status ok = nn::load_weights(lin, archive, fits);
+  const vdt::Status ok = vdt::io::bind(lin, archive, fits, report);
   REQUIRE_MESSAGE(ok.is_ok(), ok.message());
   CHECK(lin.weight.data()[3] == 4.0f);
   CHECK(lin.bias.data()[1] == 6.0f);

@@ -1,9 +1,8 @@
-// A module declared for io::bind (a WeightSpec table and weight_data), shared by the io suite and
-// the fuzz targets so both bind the same names: weight [4 x 3] f32, bias [4] f32, steps [2] i64.
+// A module bound by io::bind through visit_weights (the protocol of nn/weights.hpp), shared by the
+// io suite and the fuzz targets so both bind the same names: weight [4 x 3] f32, bias [4] f32,
+// steps [2] i64.
 #pragma once
 
-#include <array>
-#include <cstddef>
 #include <cstdint>
 
 #include "vdt/io/bind.hpp"
@@ -14,11 +13,11 @@ struct TinyModule {
   float weight[4][3];
   float bias[4];
   std::int64_t steps[2];
-  static constexpr std::array<vdt::io::WeightSpec, 3> weights = {
-      {vdt::io::weight<float>("weight", 4, 3), vdt::io::weight<float>("bias", 4),
-       vdt::io::weight<std::int64_t>("steps", 2)}};
-  void* weight_data(std::size_t i) noexcept {
-    return i == 0 ? static_cast<void*>(weight) : i == 1 ? static_cast<void*>(bias) : static_cast<void*>(steps);
+  template <class F>
+  vdt::Status visit_weights(F&& f) noexcept {
+    VDT_TRY(f("weight", &weight[0][0], vdt::nn::shape_of(4, 3)));
+    VDT_TRY(f("bias", &bias[0], vdt::nn::shape_of(4)));
+    return f("steps", &steps[0], vdt::nn::shape_of(2));
   }
 };
 

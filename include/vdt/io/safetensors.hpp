@@ -367,6 +367,12 @@ inline Status tensor_nbytes(const TensorInfo& t, const char* context, std::uint6
 
 }  // namespace detail
 
+namespace detail {
+// The weight layout of __metadata__ (io/bind.hpp): no "vdt.layout" or "torch" is torch's layout
+// (width 0), "packed" needs "vdt.panel_width", a decimal in [1, 1024].
+inline Status read_weight_layout(const SafetensorsFile& file, int& width) noexcept;
+}  // namespace detail
+
 // Parses a whole safetensors file held in `bytes` (which must outlive the result). Tensor
 // entries go into table[0..capacity); the result's archive points into it.
 inline Expected<SafetensorsFile> parse_safetensors(const void* bytes, std::size_t size,
@@ -482,6 +488,7 @@ inline Expected<SafetensorsFile> parse_safetensors(const void* bytes, std::size_
                   " trailing bytes after the last tensor");
   }
   file.archive = Archive{table, count};
+  VDT_TRY(detail::read_weight_layout(file, file.archive.panel_width));
   return file;
 }
 
@@ -511,6 +518,32 @@ inline bool SafetensorsFile::metadata_value(std::string_view key, char* out,
     }
   } while (p.eat(','));
   return false;
+}
+
+inline Status detail::read_weight_layout(const SafetensorsFile& file, int& width) noexcept {
+  width = 0;
+  char layout[16], pw[16];
+  if (!file.metadata_value("vdt.layout", layout, sizeof layout)) {
+    if (file.metadata.find("vdt.layout") == std::string_view::npos) return Status{};
+    return Status(Errc::unsupported, "safetensors: __metadata__ vdt.layout is neither 'torch' nor 'packed'");
+  }
+  const std::string_view l(layout);
+  if (l == "torch") return Status{};
+  if (l != "packed") {
+    return Status(Errc::unsupported, "safetensors: __metadata__ vdt.layout '", l, "' is neither 'torch' nor 'packed'");
+  }
+  int v = 0;
+  bool digits = file.metadata_value("vdt.panel_width", pw, sizeof pw) && pw[0] != '\0';
+  for (const char* c = pw; digits && *c != '\0'; ++c) {
+    digits = *c >= '0' && *c <= '9' && v <= 1024;
+    v = v * 10 + (*c - '0');
+  }
+  if (!digits || v < 1 || v > 1024) {
+    return Status(Errc::parse_error,
+                  "safetensors: __metadata__ vdt.layout is 'packed' but vdt.panel_width is not a number in [1, 1024]");
+  }
+  width = v;
+  return Status{};
 }
 
 // A safetensors file with a fixed-capacity tensor table, for firmware and tests:

@@ -488,6 +488,10 @@ inline bool TensorInfo::name_starts_with(std::string_view prefix) const noexcept
 struct Archive {
   const TensorInfo* tensors = nullptr;
   std::size_t count = 0;
+  // 0: every tensor in torch's layout. Otherwise the archive is pre-packed: the weights a module
+  // marks as panel-layout (io/bind.hpp) are in the panel layout of nn/gemm.hpp with this many
+  // columns a panel (a safetensors file's __metadata__ "vdt.layout": "packed", "vdt.panel_width").
+  int panel_width = 0;
 
   const TensorInfo* begin() const noexcept { return tensors; }
   const TensorInfo* end() const noexcept { return tensors + count; }
