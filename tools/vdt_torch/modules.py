@@ -51,19 +51,37 @@ class Mlp(nn.Module):
         return self.fc2(self.act(self.fc1(x)))
 
 
+def _mask_bias(attn_mask, key_padding_mask, like):
+    """torch's mask conventions as an additive bias for scores [..., H, n, keys]: a float
+    attn_mask [n, keys] is added, a bool one hides the keys where it is true, and so does
+    key_padding_mask [keys] or [B, keys] (true = ignore that key)."""
+    bias = torch.zeros((), dtype=like.dtype)
+    if attn_mask is not None:
+        bias = bias + (torch.zeros_like(attn_mask, dtype=like.dtype).masked_fill(attn_mask, float("-inf"))
+                       if attn_mask.dtype == torch.bool else attn_mask.to(like.dtype))
+    if key_padding_mask is not None:
+        pad = torch.zeros_like(key_padding_mask, dtype=like.dtype).masked_fill(key_padding_mask, float("-inf"))
+        bias = bias + (pad[:, None, None, :] if pad.dim() == 2 else pad)
+    return bias
+
+
 class Attention(nn.Module):
-    """timm's self-attention: qkv rows [W_q; W_k; W_v], heads contiguous in each, then proj."""
+    """timm's self-attention: qkv rows [W_q; W_k; W_v], heads contiguous in each, then proj.
+    Optional masks as torch.nn.MultiheadAttention takes them (vdt::nn::AttentionMasks)."""
 
     def __init__(self, d, heads):
         super().__init__()
         self.heads, self.qkv, self.proj = heads, nn.Linear(d, 3 * d), nn.Linear(d, d)
 
-    def forward(self, x):  # x [..., n, d]
+    def forward(self, x, attn_mask=None, key_padding_mask=None):  # x [..., n, d]
         *lead, n, d = x.shape
         hd = d // self.heads
         # [..., n, 3, H, hd] -> [3, ..., H, n, hd]
         q, k, v = self.qkv(x).reshape(*lead, n, 3, self.heads, hd).movedim(-3, 0).transpose(-3, -2)
-        attn = ((q * hd ** -0.5) @ k.transpose(-2, -1)).softmax(-1)
+        scores = (q * hd ** -0.5) @ k.transpose(-2, -1)
+        if attn_mask is not None or key_padding_mask is not None:
+            scores = scores + _mask_bias(attn_mask, key_padding_mask, scores)
+        attn = scores.softmax(-1)
         return self.proj((attn @ v).transpose(-3, -2).reshape(*lead, n, d))
 
 
@@ -135,9 +153,10 @@ class DiTBlock(nn.Module):
         self.mlp = Mlp(d, mlp_hidden or 4 * d, _gelu_tanh())
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 6 * d))
 
-    def forward(self, x, c, cond=None):  # cond is ignored: the composite passes it to every block
+    def forward(self, x, c, cond=None, self_mask=None, cond_padding_mask=None):
+        """cond and cond_padding_mask are ignored: the composite passes them to every block."""
         s1, c1, g1, s2, c2, g2 = _chunks(self.adaLN_modulation, c, 6)
-        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1))
+        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1), self_mask)
         return x + g2 * self.mlp(modulate(self.norm2(x), s2, c2))
 
 
@@ -154,18 +173,23 @@ class CrossDiTBlock(nn.Module):
         self.mlp = Mlp(d, mlp_hidden or 4 * d, _gelu_tanh())
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 9 * d))
 
-    def cross(self, h, cond):
-        """MultiheadAttention of h [T, D] / [B, T, D] on cond [Nc, D] / [B or 1, Nc, D]."""
+    def cross(self, h, cond, cond_padding_mask=None):
+        """MultiheadAttention of h [T, D] / [B, T, D] on cond [Nc, D] / [B or 1, Nc, D];
+        cond_padding_mask [Nc] / [B or 1, Nc], true = ignore that condition token."""
+        pad = cond_padding_mask
         if h.dim() == 2:
-            return self.cross_attn(h[None], cond[None], cond[None], need_weights=False)[0][0]
+            pad = pad[None] if pad is not None else None
+            return self.cross_attn(h[None], cond[None], cond[None], key_padding_mask=pad, need_weights=False)[0][0]
         if cond.shape[0] != h.shape[0]:  # one set of condition tokens shared by every item
             cond = cond.expand(h.shape[0], -1, -1)
-        return self.cross_attn(h, cond, cond, need_weights=False)[0]
+        if pad is not None and pad.shape[0] != h.shape[0]:
+            pad = pad.expand(h.shape[0], -1)
+        return self.cross_attn(h, cond, cond, key_padding_mask=pad, need_weights=False)[0]
 
-    def forward(self, x, c, cond):
+    def forward(self, x, c, cond, self_mask=None, cond_padding_mask=None):
         s1, c1, g1, s2, c2, g2, s3, c3, g3 = _chunks(self.adaLN_modulation, c, 9)
-        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1))
-        x = x + g2 * self.cross(modulate(self.norm2(x), s2, c2), cond)
+        x = x + g1 * self.attn(modulate(self.norm1(x), s1, c1), self_mask)
+        x = x + g2 * self.cross(modulate(self.norm2(x), s2, c2), cond, cond_padding_mask)
         return x + g3 * self.mlp(modulate(self.norm3(x), s3, c3))
 
 
@@ -226,8 +250,10 @@ class DiT(nn.Module):
         nn.init.zeros_(self.final_layer.linear.weight)
         nn.init.zeros_(self.final_layer.linear.bias)
 
-    def forward(self, x, t, cond=None, trace=None):
-        """trace, when a dict, receives the intermediate outputs under the parity files' names
+    def forward(self, x, t, cond=None, self_mask=None, cond_padding_mask=None, trace=None):
+        """self_mask [T, T] (bool: true = hidden, or additive) for every block's self-attention,
+        cond_padding_mask [B or 1, Nc] (true = ignore that condition token) for its cross-attention.
+        trace, when a dict, receives the intermediate outputs under the parity files' names
         ("y.x_embedder", "y.t_embedder", "y.blocks.<i>")."""
         if x.shape[-2] > self.tokens:
             raise ValueError(f"DiT: {x.shape[-2]} tokens > the {self.tokens} of pos_embed")
@@ -238,7 +264,7 @@ class DiT(nn.Module):
         if trace is not None:
             trace["y.x_embedder"], trace["y.t_embedder"] = h, c
         for i, blk in enumerate(self.blocks):
-            h = blk(h, c, cond)
+            h = blk(h, c, cond, self_mask, cond_padding_mask)
             if trace is not None:
                 trace[f"y.blocks.{i}"] = h
         return self.final_layer(h, c)

@@ -160,6 +160,44 @@ class Batched(unittest.TestCase):
         self.check(cross(x, c, cond[:1]), lambda b: cross(x[b], c[b], cond[0]))  # shared condition tokens
 
     @torch.no_grad()
+    def test_timm_attention_is_torch_mha(self):
+        """One weight layout, two spellings: timm's Attention with qkv/proj equals torch's
+        MultiheadAttention given the same rows, with and without masks."""
+        a = self.module(vdt_torch.Attention(self.D, 4))
+        mha = nn.MultiheadAttention(self.D, 4, batch_first=True).double()
+        mha.load_state_dict({"in_proj_weight": a.qkv.weight, "in_proj_bias": a.qkv.bias,
+                             "out_proj.weight": a.proj.weight, "out_proj.bias": a.proj.bias})
+        x = self.x
+        causal = torch.triu(torch.ones(self.T, self.T, dtype=torch.bool), diagonal=1)
+        pad = torch.zeros(self.B, self.T, dtype=torch.bool)
+        pad[0, 3:] = pad[2, 1] = True
+        additive = torch.randn(self.T, self.T, generator=self.gen, dtype=torch.float64)
+        for kw in ({}, dict(attn_mask=causal), dict(key_padding_mask=pad), dict(attn_mask=additive),
+                   dict(attn_mask=causal, key_padding_mask=pad)):
+            want = mha(x, x, x, need_weights=False, **kw)[0]
+            torch.testing.assert_close(a(x, **kw), want, rtol=1e-12, atol=1e-12, msg=str(list(kw)))
+
+    @torch.no_grad()
+    def test_padded_condition_tokens_are_ignored(self):
+        """A padded condition token changes nothing: the same as calling without it."""
+        cross = self.module(vdt_torch.CrossDiTBlock(self.D, 4))
+        x, c, cond = self.x, self.c, self.cond
+        keep = [self.NC, 4, 6]  # item b attends to its first keep[b] tokens
+        pad = torch.arange(self.NC)[None, :] >= torch.tensor(keep)[:, None]
+        self.check(cross(x, c, cond, cond_padding_mask=pad), lambda b: cross(x[b], c[b], cond[b, :keep[b]]))
+        shared = pad[1:2]  # [1, Nc] with shared tokens
+        self.check(cross(x, c, cond[:1], cond_padding_mask=shared), lambda b: cross(x[b], c[b], cond[0, :4]))
+        causal = torch.triu(torch.ones(self.T, self.T, dtype=torch.bool), diagonal=1)
+        y = cross(x, c, cond, self_mask=causal)
+        self.check(y, lambda b: cross(x[b], c[b], cond[b], self_mask=causal))
+        # A causal self-attention: the first tokens do not see the last one.
+        x2 = x.clone()
+        x2[:, -1] += torch.randn(self.D, generator=self.gen, dtype=torch.float64)  # (a constant would be normed away)
+        y2 = cross(x2, c, cond, self_mask=causal)
+        torch.testing.assert_close(y2[:, :-1], y[:, :-1], rtol=1e-12, atol=1e-12)
+        self.assertGreater(float((y2[:, -1] - y[:, -1]).abs().max()), 1e-3)
+
+    @torch.no_grad()
     def test_dit(self):
         m = random_dit()
         g = torch.Generator().manual_seed(3)
