@@ -174,8 +174,10 @@ set_tests_properties(diffusion PROPERTIES FIXTURES_REQUIRED diffusion_reference)
 # ---- nn -------------------------------------------------------------------------------------------
 vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
   ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
-# tools/vdt_torch (the PyTorch mirror): packed layout, binding names, batching, the exporter.
-vdt_add_python_test(nn.vdt_torch LABELS nn ARGS -m vdt_torch.test_mirror)
+# tools/vdt_torch (the PyTorch mirror): packed layout, binding names, batching, the exporter,
+# and the generator's packed copies.
+vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
+  ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
 vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 vdt_add_native_suite(nn.native nn nn/test_nn.cpp)

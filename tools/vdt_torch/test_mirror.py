@@ -1,6 +1,7 @@
 """Tests of vdt_torch: the packed layout, the binding names, batching and the exporter.
 
-Run from tools/: /usr/bin/python3 -m vdt_torch.test_mirror (ctest: nn.vdt_torch).
+Run from tools/: /usr/bin/python3 -m vdt_torch.test_mirror [--reference DIR] (ctest: nn.vdt_torch,
+with DIR the output of gen_nn_reference.py).
 """
 import math
 import os
@@ -344,5 +345,40 @@ class Export(unittest.TestCase):
         self.assertIsNone(export.dit_config_of({"weight": (4, 4)}))
 
 
+class ReferenceFiles(unittest.TestCase):
+    """gen_nn_reference's packed copies hold the plain files' weights in the panel layout
+    (run with --reference DIR, the generator's output directory)."""
+    WIDTHS = {"f32": (8, 16, 32), "f64": (4, 8, 16)}
+    NOT_LINEAR = {"embedding": ["m.weight"]}  # an nn.Embedding table, 2-D but not packed
+
+    def test_packed_copies(self):
+        d = os.environ.get("VDT_NN_REFERENCE_DIR")
+        if not d:
+            self.skipTest("needs --reference DIR")
+        plain = sorted(f for f in os.listdir(d) if f.endswith(".safetensors") and ".packed" not in f)
+        checked = 0
+        for f in plain:
+            case, tag, _ = f.rsplit(".", 2)
+            tensors, _ = vdt_io.load_file(os.path.join(d, f))
+            weights = {k: v for k, v in tensors.items() if k.startswith("m.")}
+            if not weights:
+                continue
+            expect = export.packed_weights_by_name({k: v.shape for k, v in weights.items()},
+                                                   self.NOT_LINEAR.get(case, ()))
+            for nr in self.WIDTHS[tag]:
+                packed, meta = vdt_io.load_file(os.path.join(d, f"{case}.packed{nr}.{tag}.safetensors"))
+                self.assertEqual(meta, {"vdt.layout": "packed", "vdt.panel_width": str(nr)}, f)
+                self.assertEqual(sorted(packed), sorted(weights), f)
+                for k, v in weights.items():
+                    self.assertEqual((packed[k].shape, packed[k].dtype), (v.shape, v.dtype), k)
+                    want = export.pack_blocks(v, nr, expect[k]) if k in expect else v
+                    np.testing.assert_array_equal(packed[k], want, err_msg=f"{case} NR {nr} {k}")
+                checked += 1
+        self.assertGreater(checked, 60)
+
+
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[1] == "--reference":
+        os.environ["VDT_NN_REFERENCE_DIR"] = sys.argv[2]
+        del sys.argv[1:3]
     unittest.main(verbosity=2)
