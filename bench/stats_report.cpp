@@ -35,14 +35,14 @@ TEST_CASE("Table I report, 6 waypoints", "[stats][report]") {
     std::size_t passed = 0;
     for (std::size_t k = 0; k < n_vlm; ++k) {
       if (paper && lil) {
-        (void)report.add_path(vlm.data() + 12 * k, 12, gt.data() + 12 * k, 12);
+        (void)report.add_path(vdt::Span(vlm.data() + 12 * k, 12), vdt::Span(gt.data() + 12 * k, 12));
         continue;
       }
       for (int c = 0; c < 2; ++c) {
         double x[6];
         for (int w = 0; w < 6; ++w) x[w] = vlm[12 * k + 2 * w + c] - gt[12 * k + 2 * w + c];
-        if (paper) passed += vdt::stats::ks_normal_fitted(x, 6, 0)->pvalue >= 0.05;
-        if (lil) passed += vdt::stats::lilliefors(x, 6)->pvalue >= 0.05;
+        if (paper) passed += vdt::stats::ks_normal_fitted(vdt::Span(x, 6), 0)->pvalue >= 0.05;
+        if (lil) passed += vdt::stats::lilliefors(vdt::Span(x, 6))->pvalue >= 0.05;
       }
     }
     return paper && lil ? report.totals().lilliefors.pass_both : passed;

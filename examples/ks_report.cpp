@@ -131,7 +131,7 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
   for (std::size_t k = 0; k < vlm.count; ++k) {
     const double* v = vlm.xy.data() + k * 2 * N;
     const double* g = gt.xy.data() + k * 2 * N;
-    const vdt::Status st = report.add_path(v, 2 * N, g, 2 * N);
+    const vdt::Status st = report.add_path(vdt::Span(v, 2 * N), vdt::Span(g, 2 * N));
     if (!st.is_ok()) {
       std::fprintf(stderr, "vdt_ks_report: %s\n", st.message());
       return 1;

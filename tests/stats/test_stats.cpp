@@ -133,8 +133,7 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       vdt::PhiloxStream(seed).fill_normal(x.data(), n1);
       vdt::PhiloxStream(seed, 1).fill_normal(y.data(), n2);
       for (double& v : y) v += shift;
-      const auto r = vdt::stats::ks_2samp(x.data(), n1, y.data(), n2, alternative(parts[1]), method(parts[2]),
-                                          scratch.data());
+      const auto r = vdt::stats::ks_2samp(vdt::Span(x.data(), n1), vdt::Span(y.data(), n2), alternative(parts[1]), method(parts[2]), vdt::Span<double>(scratch));
       REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
       got = {r->statistic, r->pvalue, r->statistic_location};
       CHECK_MESSAGE(r->statistic_sign == std::stoi(want[3]), line);
@@ -151,10 +150,8 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       const auto n = static_cast<std::size_t>(std::stoul(args[1]));
       const std::vector<double> x = sample(parts[1], std::stoull(args[0]), n);
       std::vector<double> scratch(n);
-      const auto r = vdt::stats::lilliefors(x.data(), n, 1,
-                                            parts[2] == "approx" ? vdt::stats::LillieforsPvalue::approx
-                                                                 : vdt::stats::LillieforsPvalue::table,
-                                            scratch.data());
+      const auto r = vdt::stats::lilliefors(vdt::Span(x.data(), n), 1, parts[2] == "approx" ? vdt::stats::LillieforsPvalue::approx
+                                                                 : vdt::stats::LillieforsPvalue::table, vdt::Span<double>(scratch));
       REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
       got = {r->statistic, r->pvalue};
       key = "lilliefors";
@@ -170,10 +167,8 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       std::vector<double> scratch(n);
       vdt::Expected<vdt::stats::KsResult> r =
           parts[0] == "ks_1samp"
-              ? vdt::stats::ks_1samp(x.data(), n, [](double v) { return vdt::stats::ndtr(v); },
-                                     alternative(parts[2]), method(parts[3]), scratch.data())
-              : vdt::stats::ks_normal_fitted(x.data(), n, std::stoi(parts[2]), vdt::stats::KsMethod::automatic,
-                                             scratch.data());
+              ? vdt::stats::ks_1samp(vdt::Span(x.data(), n), [](double v) { return vdt::stats::ndtr(v); }, alternative(parts[2]), method(parts[3]), vdt::Span<double>(scratch))
+              : vdt::stats::ks_normal_fitted(vdt::Span(x.data(), n), std::stoi(parts[2]), vdt::stats::KsMethod::automatic, vdt::Span<double>(scratch));
       REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
       got = {r->statistic, r->pvalue};
       if (parts[0] == "ks_1samp") {
@@ -212,21 +207,21 @@ TEST_CASE("public vectors: scipy's and R's KS tests, and the closed forms") {
   // scipy TestKSOneSample.test_agree_with_r (values from R), rtol 1e-12 here.
   std::vector<double> x(9);
   for (int i = 0; i < 9; ++i) x[static_cast<std::size_t>(i)] = -1.0 + 0.25 * i;
-  auto r = ks_1samp(x.data(), x.size(), ndtr_cdf);
+  auto r = ks_1samp(vdt::Span(x.data(), x.size()), ndtr_cdf);
   REQUIRE(r.has_value());
   CHECK(r->statistic == doctest::Approx(0.15865525393145705).epsilon(1e-12));
   CHECK(r->pvalue == doctest::Approx(0.95164069201518386).epsilon(1e-12));
   for (int i = 0; i < 9; ++i) x[static_cast<std::size_t>(i)] = -15.0 + 3.75 * i;
-  r = ks_1samp(x.data(), x.size(), ndtr_cdf);
+  r = ks_1samp(vdt::Span(x.data(), x.size()), ndtr_cdf);
   CHECK(r->statistic == doctest::Approx(0.44435602715924361).epsilon(1e-12));
   CHECK(r->pvalue == doctest::Approx(0.038850140086788665).epsilon(1e-12));
   const double y[] = {-1.23, 0.06, -0.60, 0.17, 0.66, -0.17, -0.08, 0.27, -0.98, -0.99};
-  r = ks_1samp(y, 10, ndtr_cdf);
+  r = ks_1samp(vdt::Span(y, 10), ndtr_cdf);
   CHECK(r->statistic == doctest::Approx(0.293580126801961).epsilon(1e-12));
   CHECK(r->pvalue == doctest::Approx(0.293408463684361).epsilon(1e-12));
-  r = ks_1samp(y, 10, ndtr_cdf, Alternative::greater);
+  r = ks_1samp(vdt::Span(y, 10), ndtr_cdf, Alternative::greater);
   CHECK(r->pvalue == doctest::Approx(0.146988835042376).epsilon(1e-12));
-  r = ks_1samp(y, 10, ndtr_cdf, Alternative::less);
+  r = ks_1samp(vdt::Span(y, 10), ndtr_cdf, Alternative::less);
   CHECK(r->statistic == doctest::Approx(0.109348552425692).epsilon(1e-12));
   CHECK(r->pvalue == doctest::Approx(0.732768892470675).epsilon(1e-12));
 
@@ -274,12 +269,12 @@ TEST_CASE("Lilliefors: statsmodels' bound test, the clips, and the paper's test'
   double x[10];
   for (int i = 0; i < 10; ++i) x[i] = ndtri((i + 0.5) / 10);
   for (auto m : {LillieforsPvalue::table, LillieforsPvalue::approx}) {
-    const auto r = lilliefors(x, 10, 1, m);
+    const auto r = lilliefors(vdt::Span(x, 10), 1, m);
     REQUIRE(r.has_value());
     CHECK(r->pvalue == doctest::Approx(0.99).epsilon(1e-12));
   }
   const double three[] = {1, 2, 3};
-  CHECK(lilliefors(three, 3).status().code() == vdt::Errc::invalid_argument);
+  CHECK(lilliefors(vdt::Span(three, 3)).status().code() == vdt::Errc::invalid_argument);
   // Size and power at alpha = 5 %, n = 10, 4000 Philox samples each. Under normal data the
   // paper's plain test (ddof 0) rejects almost never (its real size is ~0.01-0.03 %), while
   // Lilliefors holds its 5 % (4 sigma band: 3.6-6.4 %). Against lognormal data the plain test
@@ -290,11 +285,11 @@ TEST_CASE("Lilliefors: statsmodels' bound test, the clips, and the paper's test'
   double s10[10];
   for (int t = 0; t < trials; ++t) {
     rng.fill_normal(s10, 10);
-    plain_normal += !normality_not_rejected(ks_normal_fitted(s10, 10, 0)->pvalue, 0.05);
-    lil_normal += !normality_not_rejected(lilliefors(s10, 10)->pvalue, 0.05);
+    plain_normal += !normality_not_rejected(ks_normal_fitted(vdt::Span(s10, 10), 0)->pvalue, 0.05);
+    lil_normal += !normality_not_rejected(lilliefors(vdt::Span(s10, 10))->pvalue, 0.05);
     for (double& v : s10) v = std::exp(v);
-    plain_logn += !normality_not_rejected(ks_normal_fitted(s10, 10, 0)->pvalue, 0.05);
-    lil_logn += !normality_not_rejected(lilliefors(s10, 10)->pvalue, 0.05);
+    plain_logn += !normality_not_rejected(ks_normal_fitted(vdt::Span(s10, 10), 0)->pvalue, 0.05);
+    lil_logn += !normality_not_rejected(lilliefors(vdt::Span(s10, 10))->pvalue, 0.05);
   }
   MESSAGE("n=10, 5 %: size plain " << 100.0 * plain_normal / trials << " %, Lilliefors " << 100.0 * lil_normal / trials
                                    << " %; power vs lognormal plain " << 100.0 * plain_logn / trials << " %, Lilliefors "
@@ -330,19 +325,19 @@ TEST_CASE("the decision rule and bad input") {
   CHECK(normality_not_rejected(0.8, 0.05));
   CHECK_FALSE(normality_not_rejected(0.049, 0.05));
   auto ndtr_cdf = [](double v) { return ndtr(v); };
-  CHECK(ks_1samp(static_cast<const double*>(nullptr), 0, ndtr_cdf).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_1samp(vdt::Span(static_cast<const double*>(nullptr), 0), ndtr_cdf).status().code() == vdt::Errc::invalid_argument);
   const float fnan[] = {0.1f, NAN};
-  CHECK(ks_1samp(fnan, 2, ndtr_cdf).status().code() == vdt::Errc::not_finite);
+  CHECK(ks_1samp(vdt::Span(fnan, 2), ndtr_cdf).status().code() == vdt::Errc::not_finite);
   const double bad[] = {0.1, NAN, 0.3};
-  const auto r = ks_1samp(bad, 3, ndtr_cdf);
+  const auto r = ks_1samp(vdt::Span(bad, 3), ndtr_cdf);
   CHECK(r.status().code() == vdt::Errc::not_finite);
   CHECK(std::string(r.status().message()) == "ks_1samp: sample[1] is nan");
   const double flat[] = {2.0, 2.0, 2.0};
-  CHECK(ks_normal_fitted(flat, 3, 1).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_normal_fitted(vdt::Span(flat, 3), 1).status().code() == vdt::Errc::invalid_argument);
   const double one[] = {1.0};
-  CHECK(ks_normal_fitted(one, 1, 1).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_normal_fitted(vdt::Span(one, 1), 1).status().code() == vdt::Errc::invalid_argument);
   std::vector<double> big(300, 0.5);
-  CHECK(ks_1samp(big.data(), big.size(), ndtr_cdf).status().code() == vdt::Errc::capacity_exceeded);
+  CHECK(ks_1samp(vdt::Span(big.data(), big.size()), ndtr_cdf).status().code() == vdt::Errc::capacity_exceeded);
 }
 
 TEST_CASE("float samples give the results of their exact double values") {
@@ -352,15 +347,15 @@ TEST_CASE("float samples give the results of their exact double values") {
   vdt::PhiloxStream(77).fill_normal(xf, 40);
   for (int i = 0; i < 40; ++i) xd[i] = static_cast<double>(xf[i]);
   auto cdf = [](double v) { return ndtr(v); };
-  CHECK(ks_1samp(xf, 40, cdf)->pvalue == ks_1samp(xd, 40, cdf)->pvalue);
-  CHECK(lilliefors(xf, 40)->pvalue == lilliefors(xd, 40)->pvalue);
-  CHECK(ks_normal_fitted(xf, 40, 0)->statistic == ks_normal_fitted(xd, 40, 0)->statistic);
-  CHECK(ks_2samp(xf, 20, xf + 20, 20)->pvalue == ks_2samp(xd, 20, xd + 20, 20)->pvalue);
+  CHECK(ks_1samp(vdt::Span(xf, 40), cdf)->pvalue == ks_1samp(vdt::Span(xd, 40), cdf)->pvalue);
+  CHECK(lilliefors(vdt::Span(xf, 40))->pvalue == lilliefors(vdt::Span(xd, 40))->pvalue);
+  CHECK(ks_normal_fitted(vdt::Span(xf, 40), 0)->statistic == ks_normal_fitted(vdt::Span(xd, 40), 0)->statistic);
+  CHECK(ks_2samp(vdt::Span(xf, 20), vdt::Span(xf + 20, 20))->pvalue == ks_2samp(vdt::Span(xd, 20), vdt::Span(xd + 20, 20))->pvalue);
   ResidualReport<6> rf, rd;
   float zf[12] = {};
   double zd[12] = {};
-  REQUIRE(rf.add_path(xf, 12, zf, 12).is_ok());
-  REQUIRE(rd.add_path(xd, 12, zd, 12).is_ok());
+  REQUIRE(rf.add_path(vdt::Span(xf, 12), vdt::Span(zf, 12)).is_ok());
+  REQUIRE(rd.add_path(vdt::Span(xd, 12), vdt::Span(zd, 12)).is_ok());
   CHECK(rf.totals().lilliefors.pass_both == rd.totals().lilliefors.pass_both);
   CHECK(rf.residual_mean() == rd.residual_mean());
 }
@@ -369,19 +364,19 @@ TEST_CASE("ks_2samp: closed forms and bad input") {
   using namespace vdt::stats;
   // Disjoint samples of 3 and 3: D = 1, exact two-sided p = 2 / binom(6, 3) = 0.1.
   const double a[] = {1, 2, 3}, b[] = {4, 5, 6};
-  const auto r = ks_2samp(a, 3, b, 3);
+  const auto r = ks_2samp(vdt::Span(a, 3), vdt::Span(b, 3));
   REQUIRE(r.has_value());
   CHECK(r->statistic == 1.0);
   CHECK(r->pvalue == doctest::Approx(0.1).epsilon(1e-15));
   CHECK(r->exact);
-  const auto same = ks_2samp(a, 3, a, 3);
+  const auto same = ks_2samp(vdt::Span(a, 3), vdt::Span(a, 3));
   CHECK(same->pvalue == 1.0);
-  CHECK(ks_2samp(a, 3, b, 0).status().code() == vdt::Errc::invalid_argument);
-  CHECK(ks_2samp(a, 3, b, 3, Alternative::two_sided, KsMethod::approx).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(b, 0)).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(b, 3), Alternative::two_sided, KsMethod::approx).status().code() == vdt::Errc::invalid_argument);
   const double nan_b[] = {4, NAN};
-  CHECK(ks_2samp(a, 3, nan_b, 2).status().code() == vdt::Errc::not_finite);
+  CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(nan_b, 2)).status().code() == vdt::Errc::not_finite);
   std::vector<double> big(400, 1.0);
-  CHECK(ks_2samp(big.data(), big.size(), big.data(), big.size()).status().code() == vdt::Errc::capacity_exceeded);
+  CHECK(ks_2samp(vdt::Span(big.data(), big.size()), vdt::Span(big.data(), big.size())).status().code() == vdt::Errc::capacity_exceeded);
 }
 
 TEST_CASE("a per-path test (n = 6) allocates nothing") {
@@ -390,9 +385,9 @@ TEST_CASE("a per-path test (n = 6) allocates nothing") {
   vdt::PhiloxStream(3).fill_normal(path, 6);
   const auto counts = vdt::testing::count_allocations([&] {
     for (int i = 0; i < 100; ++i) {
-      auto r = ks_normal_fitted(path, 6, 1);
+      auto r = ks_normal_fitted(vdt::Span(path, 6), 1);
       CHECK(r.has_value());
-      auto s = ks_1samp(path, 6, [](double v) { return ndtr(v); }, Alternative::two_sided, KsMethod::exact);
+      auto s = ks_1samp(vdt::Span(path, 6), [](double v) { return ndtr(v); }, Alternative::two_sided, KsMethod::exact);
       CHECK(s.has_value());
     }
   });
@@ -440,7 +435,7 @@ TEST_CASE("the Table I report counts what scipy and statsmodels count, and fits 
   const auto counts = vdt::testing::count_allocations([&] {
     for (int k = 0; k < 400; ++k) {
       report_path(k, vlm, gt);
-      REQUIRE(report.add_path(vlm, 12, gt, 12).is_ok());
+      REQUIRE(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).is_ok());
       if (k == 199) report.snapshot();
     }
   });
@@ -480,12 +475,12 @@ TEST_CASE("the report rejects paths of the wrong length and non-finite values") 
   using namespace vdt::stats;
   ResidualReport<6> report;
   double vlm[12] = {}, gt[12] = {};
-  const vdt::Status st = report.add_path(vlm, 10, gt, 12);
+  const vdt::Status st = report.add_path(vdt::Span(vlm, 10), vdt::Span(gt, 12));
   CHECK(st.code() == vdt::Errc::shape_mismatch);
   CHECK(std::string(st.message()) ==
         "residual report: path 0 has 10 VLM and 12 ground-truth values, expected 12 (6 waypoints x 2)");
   vlm[7] = NAN;
-  const vdt::Status nan = report.add_path(vlm, 12, gt, 12);
+  const vdt::Status nan = report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12));
   CHECK(nan.code() == vdt::Errc::not_finite);
   CHECK(std::string(nan.message()) == "residual report: path 0 waypoint 3 y: the VLM value is nan");
   CHECK(report.totals().paths == 0);
@@ -498,28 +493,28 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   double x[20];
   vdt::PhiloxStream(5).fill_normal(x, 20);
   // kstest(x, 'norm', args=(loc, scale)).
-  const auto want = ks_1samp(x, 20, [](double v) { return ndtr((v - 0.5) / 2.0); });
-  const auto got = ks_1samp_norm(x, 20, 0.5, 2.0);
+  const auto want = ks_1samp(vdt::Span(x, 20), [](double v) { return ndtr((v - 0.5) / 2.0); });
+  const auto got = ks_1samp_norm(vdt::Span(x, 20), 0.5, 2.0);
   REQUIRE(got.has_value());
   CHECK(got->statistic == want->statistic);
   CHECK(got->pvalue == want->pvalue);
-  vdt::Status st = ks_1samp_norm(x, 20, NAN, 1.0).status();
+  vdt::Status st = ks_1samp_norm(vdt::Span(x, 20), NAN, 1.0).status();
   CHECK(st.code() == vdt::Errc::not_finite);
   CHECK(std::string(st.message()) == "ks_1samp: loc is nan; it must be finite");
-  CHECK(std::string(ks_1samp_norm(x, 20, -INFINITY, 1.0).status().message()) == "ks_1samp: loc is -inf; it must be finite");
-  CHECK(std::string(ks_1samp_norm(x, 20, 0.0, NAN).status().message()) == "ks_1samp: scale is nan; it must be finite");
-  CHECK(std::string(ks_1samp_norm(x, 20, 0.0, INFINITY).status().message()) == "ks_1samp: scale is inf; it must be finite");
-  st = ks_1samp_norm(x, 20, 0.0, 0.0).status();
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), -INFINITY, 1.0).status().message()) == "ks_1samp: loc is -inf; it must be finite");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, NAN).status().message()) == "ks_1samp: scale is nan; it must be finite");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, INFINITY).status().message()) == "ks_1samp: scale is inf; it must be finite");
+  st = ks_1samp_norm(vdt::Span(x, 20), 0.0, 0.0).status();
   CHECK(st.code() == vdt::Errc::invalid_argument);
   CHECK(std::string(st.message()) == "ks_1samp: scale must be positive, got 0");
-  CHECK(std::string(ks_1samp_norm(x, 20, 0.0, -1.0).status().message()) == "ks_1samp: scale must be positive, got -1");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, -1.0).status().message()) == "ks_1samp: scale must be positive, got -1");
   // A user cdf that returns NaN (here a normal with loc = NaN) is named, not turned into a statistic.
   const double loc = NAN;
-  st = ks_1samp(x, 20, [loc](double v) { return ndtr(v - loc); }).status();
+  st = ks_1samp(vdt::Span(x, 20), [loc](double v) { return ndtr(v - loc); }).status();
   CHECK(st.code() == vdt::Errc::not_finite);
   CHECK(std::string(st.message()).find("ks_1samp: the cdf at ") == 0);
   CHECK(std::string(st.message()).find(" is nan, not a probability in [0, 1]") != std::string::npos);
-  st = ks_1samp(x, 20, [](double v) { return v; }).status();  // not a cdf: values below 0
+  st = ks_1samp(vdt::Span(x, 20), [](double v) { return v; }).status();  // not a cdf: values below 0
   CHECK(st.code() == vdt::Errc::invalid_argument);
 
   // alpha.
@@ -531,17 +526,17 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   }
 
   // ddof.
-  st = mean_std(x, 20, -1).status();
+  st = mean_std(vdt::Span(x, 20), -1).status();
   CHECK(std::string(st.message()) == "mean_std: ddof must be >= 0, got -1");
-  CHECK(std::string(mean_std(x, 20, -2).status().message()) == "mean_std: ddof must be >= 0, got -2");
-  CHECK(std::string(mean_std(x, 3, 3).status().message()) == "mean_std: ddof 3 needs more than 3 observations, got 3");
-  CHECK(std::string(ks_normal_fitted(x, 20, -1).status().message()) == "ks_normal_fitted: ddof must be >= 0, got -1");
-  CHECK(std::string(lilliefors(x, 20, -1).status().message()) == "lilliefors: ddof must be >= 0, got -1");
-  CHECK(std::string(lilliefors(x, 5, 5).status().message()) == "lilliefors: ddof 5 needs more than 5 observations, got 5");
-  CHECK(mean_std(x, 20, 0).has_value());
+  CHECK(std::string(mean_std(vdt::Span(x, 20), -2).status().message()) == "mean_std: ddof must be >= 0, got -2");
+  CHECK(std::string(mean_std(vdt::Span(x, 3), 3).status().message()) == "mean_std: ddof 3 needs more than 3 observations, got 3");
+  CHECK(std::string(ks_normal_fitted(vdt::Span(x, 20), -1).status().message()) == "ks_normal_fitted: ddof must be >= 0, got -1");
+  CHECK(std::string(lilliefors(vdt::Span(x, 20), -1).status().message()) == "lilliefors: ddof must be >= 0, got -1");
+  CHECK(std::string(lilliefors(vdt::Span(x, 5), 5).status().message()) == "lilliefors: ddof 5 needs more than 5 observations, got 5");
+  CHECK(mean_std(vdt::Span(x, 20), 0).has_value());
   // A mean that overflows from finite values is not a standardisation.
   const double huge[4] = {1.7e308, 1.7e308, -1e308, 1.6e308};
-  CHECK(ks_normal_fitted(huge, 4, 0).status().code() == vdt::Errc::not_finite);
+  CHECK(ks_normal_fitted(vdt::Span(huge, 4), 0).status().code() == vdt::Errc::not_finite);
 
   // The report's config: refused by status() and by every add_path(), so nothing is counted.
   ReportConfig bad;
@@ -550,7 +545,7 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   double vlm[12] = {}, gt[12] = {};
   vdt::PhiloxStream(9).fill_normal(vlm, 12);
   CHECK(std::string(r1.status().message()) == "residual report: alpha must be in (0, 1), got nan");
-  CHECK(std::string(r1.add_path(vlm, 12, gt, 12).message()) == "residual report: alpha must be in (0, 1), got nan");
+  CHECK(std::string(r1.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()) == "residual report: alpha must be in (0, 1), got nan");
   CHECK(r1.totals().paths == 0);
   bad.alpha = 1.0;
   CHECK(ResidualReport<6>(bad).status().code() == vdt::Errc::invalid_argument);
@@ -561,33 +556,33 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   bad.paper_ddof = 0;
   bad.lilliefors_ddof = 6;  // sd = sqrt(ss / 0): every path would be counted untestable
   ResidualReport<6> r2(bad);
-  CHECK(std::string(r2.add_path(vlm, 12, gt, 12).message()) ==
+  CHECK(std::string(r2.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()) ==
         "residual report: lilliefors_ddof 6 is outside [0, 6) for 6 waypoints");
   CHECK(r2.totals().untestable_x == 0);
   ResidualReport<6> good;
   CHECK(good.status().is_ok());
-  CHECK(good.add_path(vlm, 12, gt, 12).is_ok());
+  CHECK(good.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).is_ok());
 }
 
 TEST_CASE("empty inputs and NaN data are named, with the index of the NaN") {
   using namespace vdt::stats;
   const auto cdf = [](double v) { return ndtr(v); };
   const double some[3] = {0.1, 0.2, 0.3};
-  CHECK(std::string(ks_1samp(some, 0, cdf).status().message()) == "ks_1samp: the sample is empty");
-  CHECK(std::string(ks_1samp(static_cast<const double*>(nullptr), 4, cdf).status().message()) ==
+  CHECK(std::string(ks_1samp(vdt::Span(some, 0), cdf).status().message()) == "ks_1samp: the sample is empty");
+  CHECK(std::string(ks_1samp(vdt::Span(static_cast<const double*>(nullptr), 4), cdf).status().message()) ==
         "ks_1samp: the sample is a null pointer with 4 values");
-  CHECK(std::string(ks_1samp_norm(some, 0, NAN, 1.0).status().message()) == "ks_1samp: the sample is empty");  // first
-  CHECK(std::string(mean_std(some, 0, -1).status().message()) == "mean_std: the sample is empty");
-  CHECK(std::string(ks_2samp(some, 3, some, 0).status().message()) == "ks_2samp (second sample): the sample is empty");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(some, 0), NAN, 1.0).status().message()) == "ks_1samp: the sample is empty");  // first
+  CHECK(std::string(mean_std(vdt::Span(some, 0), -1).status().message()) == "mean_std: the sample is empty");
+  CHECK(std::string(ks_2samp(vdt::Span(some, 3), vdt::Span(some, 0)).status().message()) == "ks_2samp (second sample): the sample is empty");
   // NaN data: reported as NaN with its index, before what follows from the data.
   const double nan_at_2[4] = {0.1, 0.2, NAN, 0.4};
-  CHECK(std::string(ks_1samp_norm(nan_at_2, 4, 0.0, 1.0).status().message()) == "ks_1samp: sample[2] is nan");
-  CHECK(std::string(ks_normal_fitted(nan_at_2, 4, 0).status().message()) == "ks_normal_fitted: sample[2] is nan");
-  CHECK(std::string(lilliefors(nan_at_2, 4).status().message()) == "lilliefors: sample[2] is nan");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(nan_at_2, 4), 0.0, 1.0).status().message()) == "ks_1samp: sample[2] is nan");
+  CHECK(std::string(ks_normal_fitted(vdt::Span(nan_at_2, 4), 0).status().message()) == "ks_normal_fitted: sample[2] is nan");
+  CHECK(std::string(lilliefors(vdt::Span(nan_at_2, 4)).status().message()) == "lilliefors: sample[2] is nan");
   const double inf_at_1[3] = {0.1, INFINITY, 0.2};
-  CHECK(std::string(ks_2samp(some, 3, inf_at_1, 3).status().message()) == "ks_2samp (second sample): sample[1] is inf");
+  CHECK(std::string(ks_2samp(vdt::Span(some, 3), vdt::Span(inf_at_1, 3)).status().message()) == "ks_2samp (second sample): sample[1] is inf");
   const double flat_nan[3] = {2.0, 2.0, NAN};  // zero spread would also be wrong; NaN is the root cause
-  CHECK(ks_normal_fitted(flat_nan, 3, 0).status().code() == vdt::Errc::not_finite);
+  CHECK(ks_normal_fitted(vdt::Span(flat_nan, 3), 0).status().code() == vdt::Errc::not_finite);
 
   // The report: no paths is no sigma_VLM; mismatched shapes and non-finite inputs named.
   ResidualReport<6> report;
@@ -598,22 +593,22 @@ TEST_CASE("empty inputs and NaN data are named, with the index of the NaN") {
   CHECK(std::string(st.message()) == "residual report: sigma_VLM needs at least 2 paths, got 0");
   double vlm[12], gt[12] = {};
   vdt::PhiloxStream(21).fill_normal(vlm, 12);
-  REQUIRE(report.add_path(vlm, 12, gt, 12).is_ok());
+  REQUIRE(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).is_ok());
   CHECK(std::string(report.sigma_vlm(mean, cov).message()) == "residual report: sigma_VLM needs at least 2 paths, got 1");
-  CHECK(std::string(report.add_path(vlm, 12, gt, 0).message()) ==
+  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 0)).message()) ==
         "residual report: path 1 has 12 VLM and 0 ground-truth values, expected 12 (6 waypoints x 2)");
-  CHECK(std::string(report.add_path(vlm, 12, static_cast<const double*>(nullptr), 12).message()) ==
+  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(static_cast<const double*>(nullptr), 12)).message()) ==
         "residual report: path 1: a null ground-truth pointer");
   gt[4] = -INFINITY;
-  CHECK(std::string(report.add_path(vlm, 12, gt, 12).message()) ==
+  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()) ==
         "residual report: path 1 waypoint 2 x: the ground-truth value is -inf");
   gt[4] = -1.7e308;
   vlm[4] = 1.7e308;
-  CHECK(std::string(report.add_path(vlm, 12, gt, 12).message()).find("residual report: path 1 waypoint 2 x: the residual ") ==
+  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()).find("residual report: path 1 waypoint 2 x: the residual ") ==
         0);
   gt[4] = 0;
   vdt::PhiloxStream(22).fill_normal(vlm, 12);
-  REQUIRE(report.add_path(vlm, 12, gt, 12).is_ok());
+  REQUIRE(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).is_ok());
   REQUIRE(report.sigma_vlm(mean, cov).is_ok());
   CHECK(mean == report.residual_mean());
   CHECK(cov == report.residual_covariance());

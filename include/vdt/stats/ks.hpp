@@ -9,7 +9,8 @@
 // sample (ddof explicit), then the plain Kolmogorov distribution. It is far too lenient at small
 // n (size ~0.01-0.03 % at 5 %); use lilliefors for the correct test.
 //
-// Samples may be float or double; every computation runs in double (float widens exactly).
+// Samples are Spans of float or double (const or not), as everywhere in vdt; every computation
+// runs in double (float widens exactly). Scratch buffers are Spans of double, checked for size.
 //
 // H0 is "the sample comes from the distribution". The decision is normality_not_rejected(p,
 // alpha), true when p >= alpha: consistent with normal, not proof of it.
@@ -26,6 +27,7 @@
 #include <type_traits>
 
 #include "vdt/core/expected.hpp"
+#include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/stats/kolmogorov.hpp"
 #include "vdt/stats/normal.hpp"
@@ -60,8 +62,10 @@ inline constexpr std::size_t kKsStackSamples = 256;
 
 namespace detail {
 template <class T>
-Status check_sample(const T* x, std::size_t n, std::size_t min_n, const char* test) noexcept {
-  static_assert(std::is_floating_point_v<T>, "samples are float or double");
+Status check_sample(Span<T> sample, std::size_t min_n, const char* test) noexcept {
+  static_assert(std::is_floating_point_v<std::remove_const_t<T>>, "samples are float or double");
+  const T* x = sample.data();
+  const std::size_t n = sample.size();
   if (n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
   if (x == nullptr) return Status(Errc::invalid_argument, test, ": the sample is a null pointer with ", n, " values");
   if (n < min_n) {
@@ -125,31 +129,35 @@ Expected<KsResult> ks_sorted(const double* sorted, std::size_t n, Cdf&& cdf, Alt
   r.pvalue = std::clamp(r.pvalue, 0.0, 1.0);
   return r;
 }
-// Copies x into scratch (or `local`, kKsStackSamples doubles, when scratch is null) and sorts it.
+// Copies x into scratch (or `local`, kKsStackSamples doubles, when scratch is empty) and sorts it.
 template <class T>
-Expected<const double*> sorted_copy(const T* x, std::size_t n, double* scratch, double* local,
-                                    const char* test) noexcept {
-  if (scratch == nullptr && n > kKsStackSamples) {
+Expected<const double*> sorted_copy(Span<T> x, Span<double> scratch, double* local, const char* test) noexcept {
+  const std::size_t n = x.size();
+  if (scratch.empty() && n > kKsStackSamples) {
     return Status(Errc::capacity_exceeded, test, ": ", n, " observations need a scratch buffer (the stack holds ",
                   kKsStackSamples, ")");
   }
-  double* buf = scratch != nullptr ? scratch : local;
+  if (!scratch.empty() && scratch.size() < n) {
+    return Status(Errc::capacity_exceeded, test, ": the scratch buffer holds ", scratch.size(), " doubles, ", n,
+                  " observations need ", n);
+  }
+  double* buf = !scratch.empty() ? scratch.data() : local;
   for (std::size_t i = 0; i < n; ++i) buf[i] = static_cast<double>(x[i]);  // float samples widen exactly
   std::sort(buf, buf + n);
   return static_cast<const double*>(buf);
 }
 }  // namespace detail
 
-// One-sample KS test of x[0..n) against `cdf` (a callable double -> double). The sample is
-// copied and sorted into `scratch` (n doubles) or, when scratch is null and n <= 256, on the
-// stack; it never allocates.
+// One-sample KS test of the sample x against `cdf` (a callable double -> double). The sample is
+// copied and sorted into `scratch` (at least x.size() doubles) or, when scratch is empty and
+// x.size() <= 256, on the stack; it never allocates.
 template <class T, class Cdf>
-Expected<KsResult> ks_1samp(const T* x, std::size_t n, Cdf&& cdf,
-                            Alternative alt = Alternative::two_sided,
-                            KsMethod method = KsMethod::automatic, double* scratch = nullptr) noexcept {
-  VDT_TRY(detail::check_sample(x, n, 1, "ks_1samp"));
+Expected<KsResult> ks_1samp(Span<T> x, Cdf&& cdf, Alternative alt = Alternative::two_sided,
+                            KsMethod method = KsMethod::automatic, Span<double> scratch = {}) noexcept {
+  VDT_TRY(detail::check_sample(x, 1, "ks_1samp"));
+  const std::size_t n = x.size();
   double local[kKsStackSamples];
-  VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, n, scratch, local, "ks_1samp"));
+  VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, scratch, local, "ks_1samp"));
   VDT_ASSIGN_OR_RETURN(const KsResult r, detail::ks_sorted(sorted, n, cdf, alt, method, "ks_1samp"));
   if (!std::isfinite(r.pvalue)) return Status(Errc::not_finite, "ks_1samp: the p-value is not finite");
   return r;
@@ -158,14 +166,13 @@ Expected<KsResult> ks_1samp(const T* x, std::size_t n, Cdf&& cdf,
 // scipy.stats.kstest(x, 'norm', args=(loc, scale)): ks_1samp against N(loc, scale^2), with loc
 // and scale checked first (finite, scale > 0) so that a bad parameter is named as such.
 template <class T>
-Expected<KsResult> ks_1samp_norm(const T* x, std::size_t n, double loc = 0, double scale = 1,
-                                 Alternative alt = Alternative::two_sided, KsMethod method = KsMethod::automatic,
-                                 double* scratch = nullptr) noexcept {
-  if (n == 0) return Status(Errc::invalid_argument, "ks_1samp: the sample is empty");
+Expected<KsResult> ks_1samp_norm(Span<T> x, double loc = 0, double scale = 1, Alternative alt = Alternative::two_sided,
+                                 KsMethod method = KsMethod::automatic, Span<double> scratch = {}) noexcept {
+  if (x.empty()) return Status(Errc::invalid_argument, "ks_1samp: the sample is empty");
   if (!std::isfinite(loc)) return Status(Errc::not_finite, "ks_1samp: loc is ", loc, "; it must be finite");
   if (!std::isfinite(scale)) return Status(Errc::not_finite, "ks_1samp: scale is ", scale, "; it must be finite");
   if (!(scale > 0)) return Status(Errc::invalid_argument, "ks_1samp: scale must be positive, got ", scale);
-  return ks_1samp(x, n, [loc, scale](double v) { return ndtr((v - loc) / scale); }, alt, method, scratch);
+  return ks_1samp(x, [loc, scale](double v) { return ndtr((v - loc) / scale); }, alt, method, scratch);
 }
 
 // The sample mean and standard deviation with the given delta degrees of freedom (np.std's
@@ -179,7 +186,9 @@ struct MeanSs {
   double mean, ss;
 };
 template <class T>
-MeanSs mean_ss(const T* x, std::size_t n) noexcept {
+MeanSs mean_ss(Span<T> sample) noexcept {
+  const T* x = sample.data();
+  const std::size_t n = sample.size();
   double mean = 0;
   for (std::size_t i = 0; i < n; ++i) mean += static_cast<double>(x[i]);
   mean /= static_cast<double>(n);
@@ -191,14 +200,15 @@ MeanSs mean_ss(const T* x, std::size_t n) noexcept {
 
 namespace detail {
 template <class T>
-Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof, const char* test) noexcept {
+Expected<MeanStd> mean_std(Span<T> x, int ddof, const char* test) noexcept {
+  const std::size_t n = x.size();
   if (n == 0) return Status(Errc::invalid_argument, test, ": the sample is empty");
   if (ddof < 0) return Status(Errc::invalid_argument, test, ": ddof must be >= 0, got ", ddof);
-  VDT_TRY(check_sample(x, n, 1, test));
+  VDT_TRY(check_sample(x, 1, test));
   if (n <= static_cast<std::size_t>(ddof)) {
     return Status(Errc::invalid_argument, test, ": ddof ", ddof, " needs more than ", ddof, " observations, got ", n);
   }
-  const auto [mean, ss] = mean_ss(x, n);
+  const auto [mean, ss] = mean_ss(x);
   const double sd = std::sqrt(ss / (static_cast<double>(n) - ddof));
   if (!(sd > 0)) return Status(Errc::invalid_argument, test, ": the sample has zero spread");
   if (!std::isfinite(sd) || !std::isfinite(mean)) {
@@ -209,18 +219,17 @@ Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof, const char* test
 }  // namespace detail
 
 template <class T>
-Expected<MeanStd> mean_std(const T* x, std::size_t n, int ddof) noexcept {
-  return detail::mean_std(x, n, ddof, "mean_std");
+Expected<MeanStd> mean_std(Span<T> x, int ddof) noexcept {
+  return detail::mean_std(x, ddof, "mean_std");
 }
 
 // The paper's check: KS against N(mean, std^2) fitted to the same sample, plain Kolmogorov-
 // Smirnov p-value (kstwo for 'exact'). Kept for reproducing Table I; it hardly ever rejects.
 template <class T>
-Expected<KsResult> ks_normal_fitted(const T* x, std::size_t n, int ddof,
-                                           KsMethod method = KsMethod::automatic,
-                                           double* scratch = nullptr) noexcept {
-  VDT_ASSIGN_OR_RETURN(const MeanStd ms, detail::mean_std(x, n, ddof, "ks_normal_fitted"));
-  return ks_1samp(x, n, [ms](double v) { return ndtr((v - ms.mean) / ms.std); }, Alternative::two_sided, method,
+Expected<KsResult> ks_normal_fitted(Span<T> x, int ddof, KsMethod method = KsMethod::automatic,
+                                    Span<double> scratch = {}) noexcept {
+  VDT_ASSIGN_OR_RETURN(const MeanStd ms, detail::mean_std(x, ddof, "ks_normal_fitted"));
+  return ks_1samp(x, [ms](double v) { return ndtr((v - ms.mean) / ms.std); }, Alternative::two_sided, method,
                   scratch);
 }
 

@@ -18,8 +18,10 @@
 #include <cmath>
 #include <cstddef>
 #include <numeric>
+#include <type_traits>
 
 #include "vdt/core/expected.hpp"
+#include "vdt/core/span.hpp"
 #include "vdt/stats/ks.hpp"
 
 namespace vdt::stats {
@@ -117,25 +119,26 @@ inline double ks2_count_paths_outside(long m, long n, long g, long h, double* b)
 
 }  // namespace detail
 
-// Two-sample KS test of x[0..n1) against y[0..n2). scratch: ks_2samp_scratch_size(n1, n2)
-// doubles, or null for small samples (see ks_2samp_scratch_size).
-template <class T>
-Expected<Ks2Result> ks_2samp(const T* x, std::size_t n1, const T* y, std::size_t n2,
-                                    Alternative alt = Alternative::two_sided,
-                                    KsMethod method = KsMethod::automatic, double* scratch = nullptr) noexcept {
-  VDT_TRY(detail::check_sample(x, n1, 1, "ks_2samp (first sample)"));
-  VDT_TRY(detail::check_sample(y, n2, 1, "ks_2samp (second sample)"));
+// Two-sample KS test of the sample x against the sample y. scratch: ks_2samp_scratch_size(n1, n2)
+// doubles, or empty for small samples (see ks_2samp_scratch_size).
+template <class T, class U>
+Expected<Ks2Result> ks_2samp(Span<T> x, Span<U> y, Alternative alt = Alternative::two_sided,
+                             KsMethod method = KsMethod::automatic, Span<double> scratch = {}) noexcept {
+  static_assert(std::is_same_v<std::remove_const_t<T>, std::remove_const_t<U>>, "both samples have one type");
+  VDT_TRY(detail::check_sample(x, 1, "ks_2samp (first sample)"));
+  VDT_TRY(detail::check_sample(y, 1, "ks_2samp (second sample)"));
+  const std::size_t n1 = x.size(), n2 = y.size();
   if (method == KsMethod::approx) {
     return Status(Errc::invalid_argument, "ks_2samp: method approx does not exist for two samples (auto, exact, asymp)");
   }
   constexpr std::size_t kStack = 512;
   double local[kStack];
   const std::size_t need = ks_2samp_scratch_size(n1, n2);
-  if (scratch == nullptr && need > kStack) {
+  if (scratch.empty() ? need > kStack : scratch.size() < need) {
     return Status(Errc::capacity_exceeded, "ks_2samp: samples of ", n1, " and ", n2, " need a scratch buffer of ",
-                  need, " doubles");
+                  need, " doubles", scratch.empty() ? "" : ", it holds fewer");
   }
-  double* s1 = scratch != nullptr ? scratch : local;
+  double* s1 = !scratch.empty() ? scratch.data() : local;
   double* s2 = s1 + n1;
   double* work = s2 + n2;
   for (std::size_t i = 0; i < n1; ++i) s1[i] = static_cast<double>(x[i]);

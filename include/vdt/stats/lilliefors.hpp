@@ -71,15 +71,16 @@ struct LillieforsResult {
   double pvalue = 1;
 };
 
-// The Lilliefors normality test of x[0..n), n >= 4. ddof 1 is statsmodels' (sample std).
+// The Lilliefors normality test of the sample x, at least 4 values. ddof 1 is statsmodels'
+// (sample std). scratch: as ks_1samp's.
 template <class T>
-Expected<LillieforsResult> lilliefors(const T* x, std::size_t n, int ddof = 1,
-                                             LillieforsPvalue method = LillieforsPvalue::table,
-                                             double* scratch = nullptr) noexcept {
-  VDT_TRY(detail::check_sample(x, n, 4, "lilliefors"));
-  VDT_ASSIGN_OR_RETURN(const MeanStd ms, detail::mean_std(x, n, ddof, "lilliefors"));
+Expected<LillieforsResult> lilliefors(Span<T> x, int ddof = 1, LillieforsPvalue method = LillieforsPvalue::table,
+                                      Span<double> scratch = {}) noexcept {
+  VDT_TRY(detail::check_sample(x, 4, "lilliefors"));
+  const std::size_t n = x.size();
+  VDT_ASSIGN_OR_RETURN(const MeanStd ms, detail::mean_std(x, ddof, "lilliefors"));
   double local[kKsStackSamples];
-  VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, n, scratch, local, "lilliefors"));
+  VDT_ASSIGN_OR_RETURN(const double* sorted, detail::sorted_copy(x, scratch, local, "lilliefors"));
   // Only the statistic: the Kolmogorov p-value does not apply to fitted parameters.
   const double d =
       detail::ks_statistics(sorted, n, [ms](double v) { return ndtr((v - ms.mean) / ms.std); }).two_sided();

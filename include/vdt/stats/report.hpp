@@ -11,7 +11,8 @@
 // prefixes of the data: 20,235 ... 111,384 paths).
 //
 // The residuals are also accumulated into the per-component mean and the full covariance of the
-// stacked residual vector (x0, y0, x1, y1, ...), by Welford's update; that is sigma_VLM. Nothing
+// stacked residual vector (x0, y0, x1, y1, ...) by vdt::RunningMoments (Welford's update, shared
+// with the diffusion noise fit); that is sigma_VLM. Nothing
 // here allocates. The decisions equal what ks_normal_fitted() and lilliefors() with the same
 // settings decide (tested against scipy and statsmodels); the per-path cdf and p-value
 // evaluations are replaced by precomputed bounds (see the constructor).
@@ -21,9 +22,12 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <type_traits>
 
 #include <Eigen/Core>
 
+#include "vdt/core/running_moments.hpp"
+#include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/stats/ks.hpp"
 #include "vdt/stats/lilliefors.hpp"
@@ -63,8 +67,6 @@ class ResidualReport {
   // by a constructor: status() holds it and add_path() returns it, so no path is ever counted
   // under it.
   explicit ResidualReport(const ReportConfig& config = {}) noexcept : config_(config) {
-    mean_.setZero();
-    m2_.setZero();
     config_status_ = check_config(config);
     // Both p-values fall monotonically in D, so "p >= alpha" is "D <= the critical D", found
     // once here by bisection on the very p-value functions. And D <= Dc is a bound on each
@@ -75,11 +77,15 @@ class ResidualReport {
     lilliefors_ = bounds(critical_d([this](double d) { return lilliefors_pvalue(d); }));
   }
 
-  // One path: vlm and gt hold `count` values each (float or double), Waypoints rows of (x, y),
-  // row-major. The residual is formed in double.
-  template <class T>
-  Status add_path(const T* vlm, std::size_t vlm_count, const T* gt, std::size_t gt_count) noexcept {
+  // One path: vlm and gt hold 2 x Waypoints values each (float or double), Waypoints rows of
+  // (x, y), row-major. The residual is formed in double.
+  template <class T, class U>
+  Status add_path(Span<T> vlm_path, Span<U> gt_path) noexcept {
+    static_assert(std::is_same_v<std::remove_const_t<T>, std::remove_const_t<U>>, "both paths have one type");
     VDT_TRY(config_status_);
+    const T* vlm = vlm_path.data();
+    const U* gt = gt_path.data();
+    const std::size_t vlm_count = vlm_path.size(), gt_count = gt_path.size();
     if (vlm_count != static_cast<std::size_t>(kDim) || gt_count != static_cast<std::size_t>(kDim)) {
       return Status(Errc::shape_mismatch, "residual report: path ", row_.paths, " has ", vlm_count,
                     " VLM and ", gt_count, " ground-truth values, expected ", kDim, " (", Waypoints,
@@ -112,7 +118,7 @@ class ResidualReport {
       double v[Waypoints];
       for (int w = 0; w < Waypoints; ++w) v[w] = r(2 * w + c);
       // The same mean and sum of squares as mean_std(), shared by both tests.
-      const auto [mean, ss] = detail::mean_ss(v, Waypoints);
+      const auto [mean, ss] = detail::mean_ss(Span<const double>(v, Waypoints));
       const double sd_paper = std::sqrt(ss / (Waypoints - config_.paper_ddof));
       const double sd_lil = std::sqrt(ss / (Waypoints - config_.lilliefors_ddof));
       if (!(sd_paper > 0) || !(sd_lil > 0)) {  // zero spread: not testable
@@ -125,11 +131,8 @@ class ResidualReport {
     }
     count(row_.paper, paper_ok);
     count(row_.lilliefors, lil_ok);
-    // Welford: the running mean and the sum of outer products of deviations.
     ++row_.paths;
-    const Vector delta = r - mean_;
-    mean_ += delta / static_cast<double>(row_.paths);
-    m2_.noalias() += delta * (r - mean_).transpose();
+    moments_.add(Span<const double>(r.data(), static_cast<std::size_t>(kDim)));
     return Status{};
   }
 
@@ -149,9 +152,9 @@ class ResidualReport {
 
   // sigma_VLM: the mean of the stacked residual vector and its covariance (divided by paths - 1).
   // These two are zero below two paths; sigma_vlm() refuses that instead.
-  const Vector& residual_mean() const noexcept { return mean_; }
+  Vector residual_mean() const noexcept { return Vector(moments_.mean().data()); }
   Matrix residual_covariance() const noexcept {
-    return row_.paths > 1 ? Matrix(m2_ / static_cast<double>(row_.paths - 1)) : Matrix(Matrix::Zero());
+    return row_.paths > 1 ? Matrix(m2() / static_cast<double>(row_.paths - 1)) : Matrix(Matrix::Zero());
   }
   // sigma_VLM into mean and cov, or an error naming the number of paths when there are fewer than
   // two (an empty report has no residual distribution to fit).
@@ -160,8 +163,8 @@ class ResidualReport {
     if (row_.paths < 2) {
       return Status(Errc::invalid_argument, "residual report: sigma_VLM needs at least 2 paths, got ", row_.paths);
     }
-    mean = mean_;
-    cov = m2_ / static_cast<double>(row_.paths - 1);
+    mean = residual_mean();
+    cov = m2() / static_cast<double>(row_.paths - 1);
     return {};
   }
 
@@ -183,6 +186,10 @@ class ResidualReport {
   }
 
  private:
+  // The running sum of outer products, row-major as RunningMoments keeps it.
+  Eigen::Map<const Eigen::Matrix<double, kDim, kDim, Eigen::RowMajor>> m2() const noexcept {
+    return Eigen::Map<const Eigen::Matrix<double, kDim, kDim, Eigen::RowMajor>>(moments_.m2().data());
+  }
   double paper_pvalue(double d) const noexcept {
     switch (config_.paper_method) {
       case KsMethod::asymp: return std::fmin(1.0, kolmogorov(d * std::sqrt(static_cast<double>(Waypoints))));
@@ -249,8 +256,7 @@ class ResidualReport {
   ReportRow row_;
   std::array<ReportRow, MaxRows> rows_{};
   std::size_t rows_used_ = 0;
-  Vector mean_;
-  Matrix m2_;
+  RunningMoments<double, static_cast<std::size_t>(kDim)> moments_;
 };
 
 }  // namespace vdt::stats
