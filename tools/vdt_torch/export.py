@@ -133,12 +133,16 @@ def is_torch_only(name):
 
 def to_numpy(state_dict, dtype=None):
     """{name: tensor or ndarray} -> {name: contiguous ndarray} without the TORCH_ONLY entries,
-    floats converted to dtype if given."""
+    floats converted to dtype if given (bfloat16 becomes float32 otherwise)."""
     out = {}
     for k, v in state_dict.items():
         if is_torch_only(k):
             continue
-        a = v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else np.asarray(v)
+        if isinstance(v, torch.Tensor):
+            v = v.detach().cpu()
+            a = (v.float() if v.dtype == torch.bfloat16 else v).numpy()  # numpy has no bfloat16
+        else:
+            a = np.asarray(v)
         if dtype is not None and a.dtype.kind == "f":
             a = a.astype(dtype)
         out[k] = np.ascontiguousarray(a)

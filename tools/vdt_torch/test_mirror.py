@@ -338,6 +338,13 @@ class Export(unittest.TestCase):
                                            "1.weight"])
         np.testing.assert_array_equal(tensors["0.weight"], m.state_dict()["0.weight"].numpy())  # convs not packed
 
+    def test_dtypes(self):
+        sd = {"a.weight": torch.ones(4, 2, dtype=torch.bfloat16) * 1.5, "b": torch.arange(3), "c": torch.ones(2).half()}
+        got = export.to_numpy(sd)
+        self.assertEqual((got["a.weight"].dtype, got["b"].dtype, got["c"].dtype), (np.float32, np.int64, np.float16))
+        np.testing.assert_array_equal(got["a.weight"], np.full((4, 2), 1.5, np.float32))
+        self.assertEqual(export.to_numpy(sd, np.float64)["b"].dtype, np.int64)  # only floats convert
+
     def test_config_inference(self):
         shapes = {k: tuple(v.shape) for k, v in vdt_torch.DiT(**CONFIG, cross_attention=False).state_dict().items()}
         self.assertEqual(export.dit_config_of(shapes), dict(CONFIG, heads=1, frequency_embedding_size=256,
