@@ -164,6 +164,24 @@ def save_state_dict(path, state_dict, panel_width=None, module=None, keep=(), pr
     return sorted(prefix + k for k in packed)
 
 
+def load_state_dict(path, module=None, prefix="", keep=()):
+    """The torch-layout state_dict {name: torch.Tensor} of a file save_state_dict wrote, packed
+    or not, with `prefix` removed (names without it are left out): a packed file is unpacked
+    with the packed names of `module` (else packed_weights_by_name with `keep`), so
+    module.load_state_dict(load_state_dict(path, module)) reads an exported file back."""
+    tensors, meta = vdt_io.load_file(path)
+    tensors = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    layout = (meta or {}).get(LAYOUT_KEY, "torch")
+    if layout == "packed":
+        nr = int(meta[PANEL_KEY])
+        packed = packed_weights(module) if module is not None else \
+            packed_weights_by_name({k: v.shape for k, v in tensors.items()}, keep)
+        tensors = {k: unpack_blocks(v, nr, packed[k]) if k in packed else v for k, v in tensors.items()}
+    elif layout != "torch":
+        raise ValueError(f"{path}: vdt.layout is {layout!r}, neither 'torch' nor 'packed'")
+    return {k: torch.from_numpy(np.array(v)) for k, v in tensors.items()}
+
+
 def load_checkpoint(path, key=None):
     """{name: ndarray} from a .safetensors (torch layout), .npz, or torch .pt/.pth/.bin file (a
     state_dict, an nn.Module, or a dict holding one under `key` or "state_dict")."""

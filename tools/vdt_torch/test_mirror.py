@@ -293,6 +293,13 @@ class Export(unittest.TestCase):
                 np.testing.assert_array_equal(got, v.numpy(), err_msg=k)
         with self.assertRaisesRegex(ValueError, "torch-layout"):
             export.load_checkpoint(self.path("p.safetensors"))
+        # Read back into torch: the packed file holds the same model.
+        back = vdt_torch.DiT(**CONFIG)
+        back.load_state_dict(export.load_state_dict(self.path("p.safetensors"), back, prefix="m."), strict=True)
+        for k, v in m.state_dict().items():
+            torch.testing.assert_close(back.state_dict()[k], v, rtol=0, atol=0, msg=k)
+        by_name = export.load_state_dict(self.path("p.safetensors"), prefix="m.")  # no module: the name rule
+        self.assertTrue(all(torch.equal(by_name[k], v) for k, v in m.state_dict().items()))
 
     def test_cli(self):
         cfg = ["--in-channels", "2", "--tokens", "6", "--hidden", "64", "--heads", "4", "--depth", "2",
