@@ -201,7 +201,7 @@ set_tests_properties(examples.attention_random PROPERTIES LABELS "examples;nn")
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
   ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")
-vdt_add_test_suite(stats stats/test_stats.cpp)
+vdt_add_test_suite(stats stats/test_stats.cpp stats/test_stats_span.cpp)
 set_tests_properties(stats PROPERTIES FIXTURES_REQUIRED stats_reference)
 vdt_add_python_test(stats.lilliefors_table_fresh LABELS stats
   ARGS gen_lilliefors_table.py "${VDT_GENERATED_DIR}/lilliefors_table.hpp")
