@@ -44,8 +44,9 @@ class Mlp(nn.Module):
 
     def __init__(self, d, hidden, act=None, out=None):
         super().__init__()
-        self.fc1, self.act, self.fc2 = nn.Linear(d, hidden), act if act is not None else nn.GELU(), \
-            nn.Linear(hidden, out if out is not None else d)
+        self.fc1 = nn.Linear(d, hidden)
+        self.act = act if act is not None else nn.GELU()
+        self.fc2 = nn.Linear(hidden, out if out is not None else d)
 
     def forward(self, x):
         return self.fc2(self.act(self.fc1(x)))
