@@ -278,7 +278,7 @@ TEST_CASE("Lilliefors: statsmodels' bound test, the clips, and the paper's test'
   // Size and power at alpha = 5 %, n = 10, 4000 Philox samples each. Under normal data the
   // paper's plain test (ddof 0) rejects almost never (its real size is ~0.01-0.03 %), while
   // Lilliefors holds its 5 % (4 sigma band: 3.6-6.4 %). Against lognormal data the plain test
-  // has ~3 % power and Lilliefors ~46 % (reference/schedulers-and-ks.md 4.3).
+  // has ~3 % power and Lilliefors ~46 % (docs/stats.md, "One-sample tests"; Lilliefors 1967).
   int plain_normal = 0, lil_normal = 0, plain_logn = 0, lil_logn = 0;
   constexpr int trials = 4000;
   vdt::PhiloxStream rng(4242);

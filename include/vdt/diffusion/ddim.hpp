@@ -1,7 +1,7 @@
 // vdt/diffusion/ddim.hpp - diffusers' DDIMScheduler (Song et al. 2020), VP form.
 //
 // The config has diffusers' field names and defaults, and set_timesteps/step/add_noise/
-// get_velocity follow scheduling_ddim.py (reference/schedulers-and-ks.md §1). Every scalar
+// get_velocity follow diffusers' scheduling_ddim.py (DDIMScheduler; docs/diffusion.md, "DDIM"). Every scalar
 // coefficient is computed in Scalar from the float32 alphas_cumprod table; for Scalar = float this
 // is diffusers' float32 operation sequence, so a float run equals a torch float32 run bit for bit
 // when the compiler does not contract a * b + c into an FMA (the default on x86-64 without

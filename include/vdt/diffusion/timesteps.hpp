@@ -1,7 +1,7 @@
 // vdt/diffusion/timesteps.hpp - numpy's linspace, arange and round, as set_timesteps uses them.
 //
 // diffusers builds its inference timesteps with numpy in double and then truncates to int64, so
-// matching it needs numpy's exact semantics (reference/schedulers-and-ks.md §1.3):
+// matching it needs numpy's exact semantics (docs/diffusion.md, "Inference timesteps"):
 //   - np.round rounds half to even (std::nearbyint in the default rounding mode, not std::round);
 //   - np.linspace(start, stop, num)[i] = i * ((stop - start) / (num - 1)) + start, and the last
 //     element is stop itself;
