@@ -1,42 +1,95 @@
-# Header self-containment: every public header (include/vdt/**/*.hpp outside detail/) is compiled
-# alone, included twice, in a generated translation unit of its own. Four variants: C++17 and
-# C++20, each with exceptions and RTTI and without them, all with the full warning set as errors.
-# The objects are not part of `all`; the ctest test `headers` builds target vdt_header_check.
+# Header hygiene, three checks (label `headers`; the dev workflow runs them, no other preset):
+#
+# 1. Self-containment: every public header (include/vdt/**/*.hpp outside detail/) is compiled
+#    alone, included twice, in a generated translation unit of its own, with the full warning set
+#    as errors. Each such TU is compiled twice: C++17 with exceptions and RTTI, and C++20 without
+#    them, so a header is proved self-contained under both standards (libstdc++'s transitive
+#    includes differ between them) and both exception modes. The two other combinations (C++20
+#    with exceptions, C++17 without) compile one TU that includes every public header. That is
+#    2N + 2 TUs instead of 4N; every header still compiles in all four modes.
+# 2. Linking: the C++17 objects are linked into one program together with tests/headers/
+#    instantiate_*.cpp (one per module), which explicitly instantiate each module's typical
+#    templates. A header that compiles but defines a non-inline function (a multiple definition
+#    once two TUs include it) or a template that does not instantiate fails here.
+# 3. detail/ refuses direct inclusion: for each detail header, a TU including only it must fail
+#    with vdt/detail/internal_header.hpp's error, and the same TU with vdt/config.hpp first must
+#    compile (so the failure is the guard, not something else).
+#
+# Nothing here is part of `all`; the ctest tests build the targets they need.
 function(vdt_add_header_check)
-  file(GLOB_RECURSE headers RELATIVE "${PROJECT_SOURCE_DIR}/include"
-       CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/include/vdt/*.hpp")
+  set(include_root "${PROJECT_SOURCE_DIR}/include")
+  file(GLOB_RECURSE headers RELATIVE "${include_root}" CONFIGURE_DEPENDS "${include_root}/vdt/*.hpp")
+  set(details "${headers}")
   list(FILTER headers EXCLUDE REGEX "/detail/")
+  list(FILTER details INCLUDE REGEX "/detail/")
   set(dir "${CMAKE_CURRENT_BINARY_DIR}/header_check")
   set(sources "")
+  set(all_includes "")
   foreach(header IN LISTS headers)
     string(MAKE_C_IDENTIFIER "${header}" id)
     set(src "${dir}/${id}.cpp")
     file(CONFIGURE OUTPUT "${src}" CONTENT
       "// generated: ${header} must compile on its own and survive a second inclusion\n#include <${header}>\n#include <${header}>\n")
     list(APPEND sources "${src}")
+    string(APPEND all_includes "#include <${header}>\n")
   endforeach()
+  set(all_src "${dir}/all_public_headers.cpp")
+  file(CONFIGURE OUTPUT "${all_src}" CONTENT "// generated: every public header in one TU\n${all_includes}")
 
-  set(variants cxx17 cxx20 cxx17_noexcept cxx20_noexcept)
+  # -O0 -g0: these check that headers compile cleanly, not code generation.
+  set(flags ${VDT_WARNING_FLAGS} -Werror -O0 -g0)
   set(targets "")
-  foreach(variant IN LISTS variants)
+  foreach(variant cxx17 cxx20_noexcept cxx20 cxx17_noexcept)
     set(target vdt_header_check_${variant})
-    add_library(${target} OBJECT EXCLUDE_FROM_ALL ${sources})
+    if(variant STREQUAL "cxx17" OR variant STREQUAL "cxx20_noexcept")
+      set(variant_sources ${sources})
+    else()
+      set(variant_sources ${all_src})
+    endif()
+    add_library(${target} OBJECT EXCLUDE_FROM_ALL ${variant_sources})
     target_link_libraries(${target} PRIVATE vdt)
     string(REGEX MATCH "[0-9]+" std "${variant}")
     set_target_properties(${target} PROPERTIES CXX_STANDARD ${std} CXX_STANDARD_REQUIRED ON CXX_EXTENSIONS OFF)
-    # -O0 -g0: this checks that headers compile cleanly, not code generation, and keeps 80 TUs cheap.
-    target_compile_options(${target} PRIVATE ${VDT_WARNING_FLAGS} -Werror -O0 -g0)
+    target_compile_options(${target} PRIVATE ${flags})
     if(variant MATCHES "noexcept")
       target_compile_options(${target} PRIVATE -fno-exceptions -fno-rtti)
     endif()
     list(APPEND targets ${target})
   endforeach()
+
+  # 2. One program: every header's C++17 object plus the per-module instantiations.
+  file(GLOB instantiations CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/tests/headers/instantiate_*.cpp")
+  add_executable(vdt_header_link EXCLUDE_FROM_ALL "${PROJECT_SOURCE_DIR}/tests/headers/link_main.cpp"
+    ${instantiations} $<TARGET_OBJECTS:vdt_header_check_cxx17>)
+  target_link_libraries(vdt_header_link PRIVATE vdt)
+  set_target_properties(vdt_header_link PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUIRED ON CXX_EXTENSIONS OFF)
+  target_compile_options(vdt_header_link PRIVATE ${flags})
+  list(APPEND targets vdt_header_link)
+
   add_custom_target(vdt_header_check)
   add_dependencies(vdt_header_check ${targets})
   list(LENGTH headers n)
-  message(STATUS "vdt: header self-containment check covers ${n} public headers x ${variants}")
+  list(LENGTH instantiations n_inst)
+  message(STATUS "vdt: header check: ${n} public headers alone (C++17; C++20 -fno-exceptions), "
+                 "all together (C++20; C++17 -fno-exceptions), linked with ${n_inst} instantiation TUs")
 
   add_test(NAME headers
     COMMAND "${CMAKE_COMMAND}" --build "${PROJECT_BINARY_DIR}" --target vdt_header_check)
-  set_tests_properties(headers PROPERTIES LABELS headers)
+  add_test(NAME headers.link COMMAND vdt_header_link)
+  # The longest test: a high COST makes ctest start it first even without cost data (a clean
+  # clone), so the other tests fill the second core instead of waiting for it at the end.
+  set_tests_properties(headers PROPERTIES LABELS headers FIXTURES_SETUP vdt_header_link COST 10000)
+  set_tests_properties(headers.link PROPERTIES LABELS headers FIXTURES_REQUIRED vdt_header_link)
+
+  # 3. detail/ headers refuse direct inclusion.
+  get_target_property(eigen_includes Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
+  string(JOIN "|" includes "${include_root}" ${eigen_includes})
+  foreach(detail IN LISTS details)
+    get_filename_component(name "${detail}" NAME_WE)
+    add_test(NAME headers.detail_refused.${name}
+      COMMAND "${CMAKE_COMMAND}" "-DCXX=${CMAKE_CXX_COMPILER}" "-DHEADER=${detail}"
+              "-DINCLUDES=${includes}" "-DWORK=${dir}/detail_${name}"
+              -P "${PROJECT_SOURCE_DIR}/tests/headers/detail_refused.cmake")
+    set_tests_properties(headers.detail_refused.${name} PROPERTIES LABELS headers)
+  endforeach()
 endfunction()
