@@ -5,6 +5,9 @@
 // The header holds one aligned constexpr array per tensor and a constexpr vdt::io::Archive over
 // them, so the same bind() call that binds a file binds the compiled-in weights, without
 // allocating. Floats are written as hexadecimal literals, so every finite value is bit-exact.
+// A pre-packed file's layout (__metadata__ "vdt.layout": "packed", "vdt.panel_width") is carried
+// into the Archive's panel_width, so a Borrowed module binds the arrays in place: a firmware image
+// holds its weights once, in flash (the arrays are constexpr, so they live in read-only data).
 #include <cinttypes>
 #include <cmath>
 #include <cstdio>
@@ -25,6 +28,8 @@ constexpr const char* kHelp =
     "Writes a C++17 header with the tensors of FILE as aligned constexpr arrays and\n"
     "`inline constexpr vdt::io::Archive archive`, which vdt::io::bind() accepts like a parsed\n"
     "file. Finite floats are bit-exact (hex literals); NaN payloads become the default quiet NaN.\n"
+    "A pre-packed FILE (__metadata__ vdt.layout = packed) keeps its panel width in the archive,\n"
+    "so Borrowed modules bind the arrays in place.\n"
     "\n"
     "  --namespace NAME  namespace of the generated names, a C++ identifier path such as\n"
     "                    planner::weights (default: embedded_weights)\n"
@@ -232,9 +237,11 @@ int run(const std::string& in_path, const std::string& out_path, const std::stri
     }
   }
   if (archive.count == 0) std::fprintf(out, "    {},\n");
-  std::fprintf(out, "};\n\n// Pass to vdt::io::bind(module, archive, prefix, report).\n"
-                    "inline constexpr vdt::io::Archive archive{tensors, %zu};\n\n}  // namespace %s\n",
-               archive.count, ns.c_str());
+  std::fprintf(out,
+               "};\n\n// Pass to vdt::io::bind(module, archive, prefix, report). The last field is the panel\n"
+               "// width of a pre-packed source file (0: torch's layout).\n"
+               "inline constexpr vdt::io::Archive archive{tensors, %zu, %d};\n\n}  // namespace %s\n",
+               archive.count, archive.panel_width, ns.c_str());
   if (archive.count > 20) std::fprintf(stderr, "\r");
   if (const vdt::Status st = output.close(); !st.is_ok()) {
     std::fprintf(stderr, "vdt_embed_weights: %s\n", st.message());

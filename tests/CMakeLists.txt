@@ -178,12 +178,39 @@ vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
 # and the generator's packed copies.
 vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
   ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
-vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp)
+vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp nn/test_batch.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
-vdt_add_native_suite(nn.native nn nn/test_nn.cpp)
+# One binder for every module: each nn header bound from a TU that includes only it (bind_*.cpp),
+# and io::bind's reports, conversions, borrowed and pre-packed weights (test_bind.cpp).
+vdt_add_test_suite(nn_bind nn/test_bind.cpp nn/bind_layers.cpp nn/bind_conv.cpp nn/bind_embedding.cpp
+  nn/bind_attention.cpp nn/bind_dit.cpp)
+set_tests_properties(nn_bind PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
+# Again at this machine's widest SIMD (panel width 32 for float on AVX-512): vdt_add_native_suite
+# names its target by label, so this one is spelled out.
+if(VDT_HAVE_MARCH_NATIVE)
+  add_executable(vdt_test_nn_bind_native nn/test_bind.cpp)
+  target_link_libraries(vdt_test_nn_bind_native PRIVATE vdt_doctest_main vdt_alloc_counter)
+  target_compile_definitions(vdt_test_nn_bind_native PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
+  vdt_target_warnings(vdt_test_nn_bind_native)
+  target_compile_options(vdt_test_nn_bind_native PRIVATE -march=native -ffp-contract=fast)
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(vdt_test_nn_bind_native PRIVATE -Wno-uninitialized -Wno-maybe-uninitialized)
+  endif()
+  add_test(NAME nn_bind.native COMMAND vdt_test_nn_bind_native)
+  set_tests_properties(nn_bind.native PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
+endif()
+vdt_add_native_suite(nn.native nn nn/test_nn.cpp nn/test_batch.cpp)
 if(TEST nn.native)
   set_tests_properties(nn.native PROPERTIES FIXTURES_REQUIRED nn_reference)
 endif()
+# The plain-loop kernels that replace Eigen's packet primitives before Eigen 3.4
+# (VDT_NN_PLAIN_KERNELS=1 forces them): the same parity, batch and workspace tests.
+add_executable(vdt_test_nn_plain nn/test_nn.cpp nn/test_batch.cpp)
+target_link_libraries(vdt_test_nn_plain PRIVATE vdt_doctest_main vdt_alloc_counter)
+target_compile_definitions(vdt_test_nn_plain PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}" VDT_NN_PLAIN_KERNELS=1)
+vdt_target_warnings(vdt_test_nn_plain)
+add_test(NAME nn.plain_kernels COMMAND vdt_test_nn_plain)
+set_tests_properties(nn.plain_kernels PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
 # vdt_attention on the torch reference's weights and .npy inputs, checked against torch's output.
 foreach(block cross_dit dit)
   set(ref "${VDT_GENERATED_DIR}/nn/${block}_block")

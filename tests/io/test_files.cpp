@@ -158,6 +158,41 @@ TEST_CASE("FileBuffer::read enforces max_file_bytes and reads regular files exac
   CHECK(e->data() != nullptr);
 }
 
+TEST_CASE("FileBuffer maps a regular file read-only, reads it with map = false, and moves either") {
+  TempDir dir;
+  const std::string path = dir.file("mapped.bin");
+  std::string bytes(10000, '\0');
+  for (std::size_t i = 0; i < bytes.size(); ++i) bytes[i] = static_cast<char>(i * 13 + 1);
+  write_bytes(path, bytes);
+  auto m = FileBuffer::read(path.c_str());
+  REQUIRE_MESSAGE(m.has_value(), m.status().message());
+  CHECK(m->mapped() == (VDT_IO_POSIX != 0));
+  REQUIRE(m->size() == bytes.size());
+  CHECK(std::memcmp(m->data(), bytes.data(), bytes.size()) == 0);
+#if VDT_IO_POSIX
+  CHECK(reinterpret_cast<std::uintptr_t>(m->data()) % static_cast<std::uintptr_t>(::sysconf(_SC_PAGESIZE)) == 0);
+  // Mapping copies nothing: no allocation at all.
+  const auto counts = vdt::testing::count_allocations([&] {
+    auto again = FileBuffer::read(path.c_str());
+    CHECK(again.has_value());
+  });
+  CHECK(counts.total() == 0);
+#endif
+  vdt::io::ReadOptions copy;
+  copy.map = false;
+  auto r = FileBuffer::read(path.c_str(), copy);
+  REQUIRE(r.has_value());
+  CHECK_FALSE(r->mapped());
+  CHECK(std::memcmp(r->data(), bytes.data(), bytes.size()) == 0);
+  // Moves carry the mapping (unmapped once, by the last owner).
+  FileBuffer moved = std::move(*m);
+  CHECK(m->data() == nullptr);
+  CHECK(moved.mapped() == (VDT_IO_POSIX != 0));
+  moved = std::move(*r);
+  CHECK_FALSE(moved.mapped());
+  CHECK(std::memcmp(moved.data(), bytes.data(), bytes.size()) == 0);
+}
+
 TEST_CASE("write_file reports write errors with the path") {
   // /dev/full accepts open() and buffered fwrite(); the failure (ENOSPC) shows at fflush.
   const float small[4] = {1, 2, 3, 4};

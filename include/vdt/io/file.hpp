@@ -1,6 +1,16 @@
 // vdt/io/file.hpp - load a whole file into memory, or write one. Outside the allocation-free
-// core: a FileBuffer owns one malloc'ed copy of the file. Parse its bytes with
-// parse_safetensors() or parse_npy(); the buffer must outlive the views they return.
+// core: a FileBuffer owns the file's bytes, either a read-only mapping of the file or one
+// malloc'ed copy. Parse its bytes with parse_safetensors() or parse_npy(); the buffer must outlive
+// the views they return (and any Borrowed module bound to them, nn/params.hpp).
+//
+// On POSIX (VDT_IO_POSIX=1) a non-empty regular file is mapped with mmap(PROT_READ, MAP_PRIVATE)
+// unless ReadOptions::map is false: nothing is copied, pages are read on first touch and shared
+// with the page cache, so a Borrowed module bound to the mapping costs no weight memory of its
+// own. The mapping shows the file as it is on disk: do not modify or truncate a file while it is
+// mapped (on Linux a truncated mapping raises SIGBUS when touched). When mmap fails, when the
+// file is empty (a /proc file reports size 0) or with map = false, the file is read into a
+// malloc'ed buffer, and a file that shrinks or grows while it is read is an error naming the path.
+// The portable stdio path (VDT_IO_POSIX=0) always reads.
 //
 // FileBuffer::read accepts regular files only: a directory, FIFO, socket or device is refused
 // by name before anything is read from it (on POSIX the path is stat'ed first, then opened
@@ -32,6 +42,7 @@
 
 #if VDT_IO_POSIX
 #include <fcntl.h>
+#include <sys/mman.h>
 #include <sys/stat.h>
 #include <unistd.h>
 #endif
@@ -44,31 +55,36 @@ inline constexpr std::uint64_t kDefaultMaxFileBytes = std::uint64_t{1} << 32;
 
 struct ReadOptions {
   std::uint64_t max_file_bytes = kDefaultMaxFileBytes;  // larger files are refused (capacity_exceeded)
+  bool map = true;  // POSIX: map the file read-only when possible; false: always read a copy
 };
 
 class FileBuffer {
  public:
   FileBuffer() noexcept = default;
-  FileBuffer(FileBuffer&& o) noexcept : data_(std::exchange(o.data_, nullptr)), size_(std::exchange(o.size_, 0)) {}
+  FileBuffer(FileBuffer&& o) noexcept
+      : data_(std::exchange(o.data_, nullptr)), size_(std::exchange(o.size_, 0)), mapped_(std::exchange(o.mapped_, false)) {}
   FileBuffer& operator=(FileBuffer&& o) noexcept {
     if (this != &o) {
-      std::free(data_);
+      release();
       data_ = std::exchange(o.data_, nullptr);
       size_ = std::exchange(o.size_, 0);
+      mapped_ = std::exchange(o.mapped_, false);
     }
     return *this;
   }
   FileBuffer(const FileBuffer&) = delete;
   FileBuffer& operator=(const FileBuffer&) = delete;
-  ~FileBuffer() { std::free(data_); }
+  ~FileBuffer() { release(); }
 
   const unsigned char* data() const noexcept { return data_; }
   std::size_t size() const noexcept { return size_; }
+  // True when data() is a read-only mapping of the file, false for a malloc'ed copy.
+  bool mapped() const noexcept { return mapped_; }
 
-  // Reads the whole regular file at `path`. The buffer is malloc'ed, so its start is aligned
-  // for any type. Errors: invalid_argument (not a regular file), capacity_exceeded (over
-  // options.max_file_bytes, or out of memory), io_error (cannot open or read, or the file
-  // changed size while it was read).
+  // Maps or reads (see the header comment) the whole regular file at `path`. Either way the start
+  // is aligned for any type (a page, or malloc's alignment). Errors: invalid_argument (not a
+  // regular file), capacity_exceeded (over options.max_file_bytes, or out of memory), io_error
+  // (cannot open or read, or the file changed size while it was read).
   static Expected<FileBuffer> read(const char* path, const ReadOptions& options = {}) noexcept {
     if (path == nullptr) return Status(Errc::invalid_argument, "FileBuffer::read: null path");
 #if VDT_IO_POSIX
@@ -144,6 +160,16 @@ class FileBuffer {
     const auto size64 = static_cast<std::uint64_t>(info.st_size);
     VDT_TRY(check_size(path, size64, options));
     const auto size = static_cast<std::size_t>(size64);
+    if (options.map && size > 0) {
+      void* p = ::mmap(nullptr, size, PROT_READ, MAP_PRIVATE, fd, 0);
+      if (p != MAP_FAILED) {
+        data_ = static_cast<unsigned char*>(p);
+        size_ = size;
+        mapped_ = true;
+        return Status{};
+      }
+      // Not mappable (a file system without mmap): read it instead.
+    }
     VDT_TRY(allocate(path, size));
     std::size_t got = 0;
     while (got < size) {
@@ -195,8 +221,19 @@ class FileBuffer {
   }
 #endif
 
+  void release() noexcept {
+#if VDT_IO_POSIX
+    if (mapped_) {
+      ::munmap(data_, size_);
+      return;
+    }
+#endif
+    std::free(data_);
+  }
+
   unsigned char* data_ = nullptr;
   std::size_t size_ = 0;
+  bool mapped_ = false;
 };
 
 // A sink for write_safetensors()/write_npy() that appends to an open FILE*.

@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <type_traits>
 
 #include <Eigen/Core>
 
@@ -124,9 +125,11 @@ template <class S, int D, bool Affine = true, class Storage = Owned>
 struct LayerNorm {
   static_assert(D > 0, "LayerNorm<S, D>: D is positive");
   using storage = Storage;
+  // Without an affine map there is nothing to store: a null view instead of two unused arrays.
+  using weight_storage = std::conditional_t<Affine, Storage, Borrowed>;
   S eps = S(1e-5);
-  ParamsOf<Storage, S, D> weight = params_filled<Storage, S, D>(S(1));
-  ParamsOf<Storage, S, D> bias;
+  ParamsOf<weight_storage, S, D> weight = params_filled<weight_storage, S, D>(S(1));
+  ParamsOf<weight_storage, S, D> bias;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
@@ -163,8 +166,9 @@ template <class S, int D, bool Affine = true, class Storage = Owned>
 struct RMSNorm {
   static_assert(D > 0, "RMSNorm<S, D>: D is positive");
   using storage = Storage;
+  using weight_storage = std::conditional_t<Affine, Storage, Borrowed>;  // as LayerNorm's
   S eps = S(1e-6);
-  ParamsOf<Storage, S, D> weight = params_filled<Storage, S, D>(S(1));
+  ParamsOf<weight_storage, S, D> weight = params_filled<weight_storage, S, D>(S(1));
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
