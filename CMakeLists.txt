@@ -55,7 +55,13 @@ if(VDT_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
 if(VDT_BUILD_BENCHMARKS)
+  # Outside the bench preset (Release, where the numbers come from) the benchmarks are only
+  # smoke-run by ctest, so they are built without debug info: the LibTorch TUs' DWARF was about
+  # a third of their compile time. The option is scoped to bench/ (restored afterwards).
+  get_directory_property(vdt_saved_options COMPILE_OPTIONS)
+  add_compile_options($<$<CONFIG:RelWithDebInfo,Debug>:-g0>)
   add_subdirectory(bench)
+  set_directory_properties(PROPERTIES COMPILE_OPTIONS "${vdt_saved_options}")
 endif()
 if(VDT_BUILD_FUZZERS)
   enable_testing()
