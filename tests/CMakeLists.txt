@@ -185,6 +185,21 @@ set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 vdt_add_test_suite(nn_bind nn/test_bind.cpp nn/test_bind_sizes.cpp nn/bind_layers.cpp nn/bind_conv.cpp nn/bind_embedding.cpp
   nn/bind_attention.cpp nn/bind_dit.cpp)
 set_tests_properties(nn_bind PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
+# A pre-packed block compiled into the program: a generator writes it for this build's panel width,
+# vdt_embed_weights turns it into packed_block.hpp (build-time data, like io_embedded's).
+add_executable(vdt_bind_packed_fixture nn/bind_packed_fixture.cpp)
+target_link_libraries(vdt_bind_packed_fixture PRIVATE vdt)
+vdt_target_warnings(vdt_bind_packed_fixture)
+set(VDT_PACKED_EMBED_DIR "${VDT_GENERATED_DIR}/embed_packed")
+add_custom_command(OUTPUT "${VDT_PACKED_EMBED_DIR}/packed_block.hpp"
+  COMMAND "${CMAKE_COMMAND}" -E make_directory "${VDT_PACKED_EMBED_DIR}"
+  COMMAND vdt_bind_packed_fixture "${VDT_PACKED_EMBED_DIR}/packed_block.safetensors"
+  COMMAND vdt_embed_weights --namespace packed_block -o "${VDT_PACKED_EMBED_DIR}/packed_block.hpp"
+          "${VDT_PACKED_EMBED_DIR}/packed_block.safetensors"
+  DEPENDS vdt_bind_packed_fixture vdt_embed_weights
+  COMMENT "Embedding a pre-packed CrossDiTBlock into a header")
+target_sources(vdt_test_nn_bind PRIVATE nn/test_bind_embedded.cpp "${VDT_PACKED_EMBED_DIR}/packed_block.hpp")
+target_include_directories(vdt_test_nn_bind PRIVATE "${VDT_PACKED_EMBED_DIR}")
 # Again at this machine's widest SIMD (panel width 32 for float on AVX-512): vdt_add_native_suite
 # names its target by label, so this one is spelled out.
 if(VDT_HAVE_MARCH_NATIVE)
