@@ -150,6 +150,17 @@ def nn_table(t):
     return rows
 
 
+def plain_table(t):
+    """Any other executable's benchmarks, in their order, against the first one."""
+    if not t:
+        return []
+    first = next(iter(t.values()))[0]
+    rows = ["| benchmark | time | time / first row |", "|---|---:|---:|"]
+    for name, (ns, _) in t.items():
+        rows.append(f"| {name} | {fmt_time(ns)} | {ns / first:.2f} |")
+    return rows
+
+
 def fmt_time(ns):
     for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
         if ns >= scale:
@@ -176,10 +187,20 @@ def main(paths):
                            ("Scheduler steps, float, one thread", results.get("vdt_bench_diffusion", {}),
                             diffusion_table(results.get("vdt_bench_diffusion", {}), results.get("python_diffusion", {})))):
         if rows:
-            runs = max(n for _, n in t.values())
-            print(f"{title} (median over {runs} runs of Catch2's mean per run):\n")
-            print("\n".join(rows) + "\n")
+            print_table(title, t, rows)
+    # Executables without a table of their own (a new benchmark shows up before it gets one).
+    tabled = {"vdt_bench_torch_mm", "vdt_bench_machine", "vdt_bench_io", "vdt_bench_stats", "vdt_bench_torch_nn",
+              "vdt_bench_diffusion", "python", "python_stats", "python_diffusion"}
+    for exe, t in results.items():
+        if exe not in tabled and t:
+            print_table(exe, t, plain_table(t))
     return 0
+
+
+def print_table(title, t, rows):
+    runs = max(n for _, n in t.values())
+    print(f"{title} (median over {runs} runs of Catch2's mean per run):\n")
+    print("\n".join(rows) + "\n")
 
 
 if __name__ == "__main__":
