@@ -1,5 +1,6 @@
-// vdt/nn/dit.hpp - DiT blocks (Peebles & Xie 2023): adaLN-Zero, a cross-attention variant, and the
-// final layer (reference/diffusion-planners-and-dit.md §4).
+// vdt/nn/dit.hpp - DiT blocks (Peebles & Xie 2023, "Scalable Diffusion Models with Transformers",
+// section 3.2; facebookresearch/DiT models.py DiTBlock and FinalLayer): adaLN-Zero, a
+// cross-attention variant, and the final layer (docs/nn.md).
 //
 //   modulate(x, shift, scale) = x (1 + scale) + shift
 //   DiTBlock: [shift, scale, gate]_msa, [shift, scale, gate]_mlp = adaLN_modulation(c)
@@ -13,6 +14,11 @@
 // Norms are LayerNorm(D, elementwise_affine = false, eps = 1e-6), the MLP is timm's Mlp with
 // GELU(tanh), the self-attention uses timm's names (attn.qkv, attn.proj) and the
 // cross-attention torch.nn.MultiheadAttention's (cross_attn.in_proj_weight, cross_attn.out_proj).
+//
+// Batches (nn/batch.hpp): x [items x rows x D], c [items x D] (one conditioning vector per item).
+// The adaLN products, norms, projections and MLP run on every item's rows at once; each item's
+// attention stays within the item, and the cross-attention reads one KvCache per item or one
+// shared by every item (K samples of one scene).
 #pragma once
 
 #include <cstddef>
@@ -21,6 +27,8 @@
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/nn/attention.hpp"
+#include "vdt/nn/batch.hpp"
+#include "vdt/nn/gemm.hpp"
 #include "vdt/nn/layers.hpp"
 #include "vdt/nn/params.hpp"
 #include "vdt/nn/weights.hpp"
@@ -30,74 +38,103 @@ namespace vdt::nn {
 
 namespace detail {
 
-// chunks [K x D] = Linear(SiLU(c)) for the conditioning vector c [D].
+// chunks [items x K*D] = Linear(SiLU(c)) for the conditioning vectors c [items x D]: one product
+// for the whole batch.
 template <class S, int D, int K, class Storage>
-Status modulation(const Linear<S, D, K * D, true, Storage>& ada, Span<const S> c, Span<S> chunks, Workspace<S>& ws) noexcept {
-  VDT_TRY(check_extents(c.size(), 1, D, "conditioning vector"));
+Status modulation(const Linear<S, D, K * D, true, Storage>& ada, Span<const S> c, std::size_t items, Span<S> chunks,
+                  Workspace<S>& ws) noexcept {
+  VDT_TRY(check_extents(c.size(), items, D, "conditioning vector"));
   ScopedMark<S> scope(ws);
   Span<S> act;
-  VDT_TRY(ws.take(D, act, "adaLN input"));
-  for (std::size_t i = 0; i < static_cast<std::size_t>(D); ++i) act[i] = c[i];
+  VDT_TRY(ws.take(items, D, act, "adaLN input"));
+  for (std::size_t i = 0; i < act.size(); ++i) act[i] = c[i];
   activate(Activation::silu, act);
-  return ada.forward(Span<const S>(act), 1, chunks, ws);
+  return ada.forward(Span<const S>(act), items, chunks, ws);
+}
+// Its workspace: SiLU(c), then the product.
+template <class S, int D, int K>
+constexpr std::size_t modulation_workspace_size(std::size_t items) noexcept {
+  return workspace_sum(aligned_count<S>(items, static_cast<std::size_t>(D)), linear_workspace_size<S, D, K * D>(items));
 }
 
-// out = norm(x) * (1 + scale) + shift, row by row.
+// timm's Mlp's forward (layers.hpp): its hidden activations, then fc1 or fc2.
+template <class S, int D, int H, int Out>
+constexpr std::size_t mlp_workspace_size(std::size_t rows) noexcept {
+  return workspace_sum(aligned_count<S>(rows, static_cast<std::size_t>(H)),
+                       workspace_max(linear_workspace_size<S, D, H>(rows), linear_workspace_size<S, H, Out>(rows)));
+}
+
+// out = norm(x) * (1 + scale) + shift for each item's rows, with item i's shift and scale at
+// shift + i * stride and scale + i * stride.
 template <class S, int D>
-Status norm_modulate(const LayerNorm<S, D, false>& norm, Span<const S> x, std::size_t rows, const S* shift,
-                     const S* scale, Span<S> out) noexcept {
-  VDT_TRY(norm.forward(x, rows, out));
-  for (std::size_t r = 0; r < rows; ++r) {
-    S* o = out.data() + r * static_cast<std::size_t>(D);
-    for (int i = 0; i < D; ++i) o[i] = o[i] * (S(1) + scale[i]) + shift[i];
+Status norm_modulate(const LayerNorm<S, D, false>& norm, Span<const S> x, Batch b, const S* shift, const S* scale,
+                     std::size_t stride, Span<S> out) noexcept {
+  VDT_TRY(norm.forward(x, b.tokens(), out));
+  for (std::size_t item = 0; item < b.items; ++item) {
+    const S* sh = shift + item * stride;
+    const S* sc = scale + item * stride;
+    for (std::size_t r = 0; r < b.rows; ++r) {
+      S* o = out.data() + (item * b.rows + r) * static_cast<std::size_t>(D);
+      for (int i = 0; i < D; ++i) o[i] = o[i] * (S(1) + sc[i]) + sh[i];
+    }
   }
   return {};
 }
 
-// x += gate * y, row by row.
+// x += gate * y for each item's rows, item i's gate at gate + i * stride.
 template <class S, int D>
-void gated_residual(Span<S> x, std::size_t rows, const S* gate, Span<const S> y) noexcept {
-  for (std::size_t r = 0; r < rows; ++r) {
-    for (int i = 0; i < D; ++i) x[r * D + static_cast<std::size_t>(i)] += gate[i] * y[r * D + static_cast<std::size_t>(i)];
+void gated_residual(Span<S> x, Batch b, const S* gate, std::size_t stride, Span<const S> y) noexcept {
+  for (std::size_t item = 0; item < b.items; ++item) {
+    const S* g = gate + item * stride;
+    for (std::size_t r = item * b.rows; r < (item + 1) * b.rows; ++r) {
+      for (int i = 0; i < D; ++i) x[r * D + static_cast<std::size_t>(i)] += g[i] * y[r * D + static_cast<std::size_t>(i)];
+    }
   }
 }
 
-// One residual branch: x += gate * branch(modulate(norm(x), shift, scale)), with the chunk's
-// [shift | scale | gate] at chunk[0 .. 3D) and h, y as scratch.
+// One residual branch: x += gate * branch(modulate(norm(x), shift, scale)), with each item's
+// chunk [shift | scale | gate] at chunk[i * stride + (0 .. 3D)] and h, y as scratch.
 template <class S, int D, class Branch>
-Status modulated_branch(const LayerNorm<S, D, false>& norm, Span<S> x, std::size_t rows, const S* chunk, Span<S> h,
-                        Span<S> y, Branch&& branch) noexcept {
-  VDT_TRY(norm_modulate(norm, Span<const S>(x), rows, chunk, chunk + D, h));
+Status modulated_branch(const LayerNorm<S, D, false>& norm, Span<S> x, Batch b, const S* chunk, std::size_t stride,
+                        Span<S> h, Span<S> y, Branch&& branch) noexcept {
+  VDT_TRY(norm_modulate(norm, Span<const S>(x), b, chunk, chunk + D, stride, h));
   VDT_TRY(branch(Span<const S>(h), y));
-  gated_residual<S, D>(x, rows, chunk + 2 * D, Span<const S>(y));
+  gated_residual<S, D>(x, b, chunk + 2 * D, stride, Span<const S>(y));
   return {};
 }
 
-// A block's scratch: the K adaLN chunks of c, the modulated tokens h and a branch's output y.
+// A block's scratch: the K adaLN chunks of each item's c, the modulated tokens h and a branch's
+// output y.
 template <class S>
 struct BlockScratch {
   Span<S> mod, h, y;
 };
 
-// What every adaLN block checks first, root causes before derived ones: x [rows x D] (zero rows
-// by name), c [D], then NaN or infinity in either (which the attention would otherwise report as
-// scores hidden by the masks).
+// What every adaLN block checks first, root causes before derived ones: x [items x rows x D]
+// (zero rows by name), c [items x D], then NaN or infinity in either (which the attention would
+// otherwise report as scores hidden by the masks).
 template <class S, int D>
-Status check_block_input(Span<const S> x, std::size_t rows, Span<const S> c, const char* what) noexcept {
-  VDT_TRY(check_rows(x.size(), rows, D, what));
-  VDT_TRY(check_extents(c.size(), 1, D, "conditioning vector"));
+Status check_block_input(Span<const S> x, Batch b, Span<const S> c, const char* what) noexcept {
+  VDT_TRY(check_batch(x.size(), b, D, what));
+  VDT_TRY(check_extents(c.size(), b.items, D, "conditioning vector"));
   VDT_TRY(check_finite(x, what, D));
-  return check_finite(c, "conditioning vector");
+  return check_finite(c, "conditioning vector", b.items > 1 ? static_cast<std::size_t>(D) : 0);  // [i] or [item, i]
 }
 
 // Then: take the block's scratch and compute the chunks.
 template <class S, int D, int K, class Storage>
-Status block_prologue(const Linear<S, D, K * D, true, Storage>& ada, std::size_t rows, Span<const S> c, Workspace<S>& ws,
+Status block_prologue(const Linear<S, D, K * D, true, Storage>& ada, Batch b, Span<const S> c, Workspace<S>& ws,
                       BlockScratch<S>& out) noexcept {
-  VDT_TRY(ws.take(static_cast<std::size_t>(K) * D, out.mod, "adaLN chunks"));
-  VDT_TRY(ws.take(rows, D, out.h, "modulated tokens"));
-  VDT_TRY(ws.take(rows, D, out.y, "branch output"));
-  return modulation<S, D, K>(ada, c, out.mod, ws);
+  VDT_TRY(ws.take(b.items, static_cast<std::size_t>(K) * D, out.mod, "adaLN chunks"));
+  VDT_TRY(ws.take(b.tokens(), D, out.h, "modulated tokens"));
+  VDT_TRY(ws.take(b.tokens(), D, out.y, "branch output"));
+  return modulation<S, D, K>(ada, c, b.items, out.mod, ws);
+}
+// Its pieces (the chunks, h and y), which stay taken during the branches.
+template <class S, int D, int K>
+constexpr std::size_t block_scratch_size(Batch b) noexcept {
+  return workspace_sum(aligned_count<S>(b.items, static_cast<std::size_t>(K) * D),
+                       mul_sat<std::size_t>(2, aligned_count<S>(b.tokens(), static_cast<std::size_t>(D))));
 }
 
 template <class S, int D>
@@ -132,28 +169,31 @@ struct DiTBlock {
     adaLN_modulation.pack();
   }
 
-  static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
-    const auto d = static_cast<std::size_t>(D);
-    return workspace_sum(aligned_count<S>(6 * d), mul_sat<std::size_t>(2, aligned_count<S>(rows, d)),
-                         MultiheadAttention<S, D, Heads>::workspace_size(rows, rows),
-                         Mlp<S, D, MlpHidden>::workspace_size(rows), aligned_count<S>(d));
+  // What forward(x, b, ...) takes, exactly (with the slack): the chunks, h and y, then the largest
+  // of the adaLN product, the attention and the MLP.
+  static constexpr std::size_t workspace_size(Batch b) noexcept {
+    return workspace_sum(detail::block_scratch_size<S, D, 6>(b),
+                         workspace_max(detail::modulation_workspace_size<S, D, 6>(b.items),
+                                       decltype(attn)::workspace_size(b, b),
+                                       detail::mlp_workspace_size<S, D, MlpHidden, D>(b.tokens())));
   }
 
-  // x [rows x D] in place, conditioned on c [D].
-  Status forward(Span<S> x, std::size_t rows, Span<const S> c, Workspace<S>& ws,
-                 const AttentionMasks<S>& masks = {}) const noexcept {
-    VDT_TRY((detail::check_block_input<S, D>(x, rows, c, "DiTBlock input")));
-    VDT_TRY(attn.check_masks(masks, rows, rows));
+  // x [items x rows x D] in place, item i conditioned on c[i] (c [items x D]); each item's
+  // self-attention sees only its own rows (masks: one item's, or one per item).
+  Status forward(Span<S> x, Batch b, Span<const S> c, Workspace<S>& ws, const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY((detail::check_block_input<S, D>(x, b, c, "DiTBlock input")));
+    VDT_TRY(attn.check_masks(masks, b, b.rows));
     ScopedMark<S> scope(ws);
     detail::BlockScratch<S> t;
-    VDT_TRY((detail::block_prologue<S, D, 6>(adaLN_modulation, rows, c, ws, t)));
+    VDT_TRY((detail::block_prologue<S, D, 6>(adaLN_modulation, b, c, ws, t)));
     const S* m = t.mod.data();
+    const std::size_t stride = 6 * static_cast<std::size_t>(D);
     const Span<S> h = t.h, y = t.y;
-    VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
-      return attn.forward(in, rows, out, ws, masks);
+    VDT_TRY(detail::modulated_branch(norm1, x, b, m, stride, h, y, [&](Span<const S> in, Span<S> out) {
+      return attn.forward(in, b, out, ws, masks);
     }));
-    VDT_TRY(detail::modulated_branch(norm2, x, rows, m + 3 * D, h, y, [&](Span<const S> in, Span<S> out) {
-      return mlp.forward(in, rows, out, ws);
+    VDT_TRY(detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
+      return mlp.forward(in, b.tokens(), out, ws);
     }));
     return {};
   }
@@ -184,40 +224,58 @@ struct CrossDiTBlock {
     adaLN_modulation.pack();
   }
 
-  static constexpr std::size_t kv_cache_size(std::size_t cond_tokens) noexcept {
-    return MultiheadAttention<S, D, Heads>::kv_cache_size(cond_tokens);
+  // A cache of `items` items' condition tokens (1: shared by every item of a batch).
+  static constexpr std::size_t kv_cache_size(std::size_t cond_tokens, std::size_t items = 1) noexcept {
+    return decltype(cross_attn)::kv_cache_size(cond_tokens, items);
   }
-  static constexpr std::size_t workspace_size(std::size_t rows, std::size_t cond_tokens) noexcept {
-    const auto d = static_cast<std::size_t>(D);
-    return workspace_sum(aligned_count<S>(9 * d), mul_sat<std::size_t>(2, aligned_count<S>(rows, d)),
-                         MultiheadAttention<S, D, Heads>::workspace_size(rows, rows > cond_tokens ? rows : cond_tokens),
-                         Mlp<S, D, MlpHidden>::workspace_size(rows), aligned_count<S>(d));
+  // What forward(x, b, c, cache) takes, exactly (with the slack): the chunks, h and y, then the
+  // largest of the adaLN product, the self-attention, the cross-attention to `cond_tokens` cached
+  // keys and the MLP.
+  static constexpr std::size_t forward_workspace_size(Batch b, std::size_t cond_tokens) noexcept {
+    return workspace_sum(detail::block_scratch_size<S, D, 9>(b),
+                         workspace_max(detail::modulation_workspace_size<S, D, 9>(b.items),
+                                       decltype(attn)::workspace_size(b, b),
+                                       decltype(cross_attn)::cached_workspace_size(b, cond_tokens),
+                                       detail::mlp_workspace_size<S, D, MlpHidden, D>(b.tokens())));
+  }
+  // What precompute(cond, cond_extents) takes, exactly.
+  static constexpr std::size_t precompute_workspace_size(Batch cond) noexcept {
+    return decltype(cross_attn)::precompute_workspace_size(cond);
+  }
+  // One workspace for both (they run one after another): their maximum. cond is the condition
+  // tokens' extents: a token count (one set, shared), or {items, tokens}.
+  static constexpr std::size_t workspace_size(Batch b, Batch cond) noexcept {
+    return workspace_max(forward_workspace_size(b, cond.rows), precompute_workspace_size(cond));
   }
 
-  // The condition tokens' keys and values, once per plan.
-  Status precompute(Span<const S> cond, std::size_t cond_tokens, KvCache<S>& cache, Workspace<S>& ws) const noexcept {
+  // The condition tokens' keys and values [items x cond_tokens x D], once per plan: one cache per
+  // item, or one shared by every item of a batch (items 1).
+  Status precompute(Span<const S> cond, Batch cond_tokens, KvCache<S>& cache, Workspace<S>& ws) const noexcept {
     return cross_attn.precompute_kv(cond, cond_tokens, cache, ws);
   }
 
-  Status forward(Span<S> x, std::size_t rows, Span<const S> c, const KvCache<S>& cond, Workspace<S>& ws,
+  // x [items x rows x D] in place, item i conditioned on c[i] (c [items x D]) and cross-attending
+  // to its own cached condition (a cache of `items` items) or the shared one (a cache of 1).
+  Status forward(Span<S> x, Batch b, Span<const S> c, const KvCache<S>& cond, Workspace<S>& ws,
                  const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
-    VDT_TRY((detail::check_block_input<S, D>(x, rows, c, "CrossDiTBlock input")));
-    VDT_TRY(attn.check_masks(self_masks, rows, rows));
-    VDT_TRY(cross_attn.check_cache(cond));
-    VDT_TRY(cross_attn.check_masks(cross_masks, rows, cond.keys));
+    VDT_TRY((detail::check_block_input<S, D>(x, b, c, "CrossDiTBlock input")));
+    VDT_TRY(attn.check_masks(self_masks, b, b.rows));
+    VDT_TRY(cross_attn.check_cache(cond, b.items));
+    VDT_TRY(cross_attn.check_masks(cross_masks, b, cond.keys));
     ScopedMark<S> scope(ws);
     detail::BlockScratch<S> t;
-    VDT_TRY((detail::block_prologue<S, D, 9>(adaLN_modulation, rows, c, ws, t)));
+    VDT_TRY((detail::block_prologue<S, D, 9>(adaLN_modulation, b, c, ws, t)));
     const S* m = t.mod.data();
+    const std::size_t stride = 9 * static_cast<std::size_t>(D);
     const Span<S> h = t.h, y = t.y;
-    VDT_TRY(detail::modulated_branch(norm1, x, rows, m, h, y, [&](Span<const S> in, Span<S> out) {
-      return attn.forward(in, rows, out, ws, self_masks);
+    VDT_TRY(detail::modulated_branch(norm1, x, b, m, stride, h, y, [&](Span<const S> in, Span<S> out) {
+      return attn.forward(in, b, out, ws, self_masks);
     }));
-    VDT_TRY(detail::modulated_branch(norm2, x, rows, m + 3 * D, h, y, [&](Span<const S> in, Span<S> out) {
-      return cross_attn.forward_cached(in, rows, cond, out, ws, cross_masks);
+    VDT_TRY(detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
+      return cross_attn.forward_cached(in, b, cond, out, ws, cross_masks);
     }));
-    VDT_TRY(detail::modulated_branch(norm3, x, rows, m + 6 * D, h, y, [&](Span<const S> in, Span<S> out) {
-      return mlp.forward(in, rows, out, ws);
+    VDT_TRY(detail::modulated_branch(norm3, x, b, m + 6 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
+      return mlp.forward(in, b.tokens(), out, ws);
     }));
     return {};
   }
@@ -239,22 +297,25 @@ struct FinalLayer {
     linear.pack();
     adaLN_modulation.pack();
   }
-  static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
-    const auto d = static_cast<std::size_t>(D);
-    return workspace_sum(aligned_count<S>(2 * d), aligned_count<S>(rows, d), aligned_count<S>(d),
-                         gemm_workspace_size<S>());
+  // What forward(x, b, ...) takes, exactly (with the slack): the chunks and the modulated tokens,
+  // then the adaLN product or the linear.
+  static constexpr std::size_t workspace_size(Batch b) noexcept {
+    return workspace_sum(aligned_count<S>(b.items, 2 * static_cast<std::size_t>(D)),
+                         aligned_count<S>(b.tokens(), static_cast<std::size_t>(D)),
+                         workspace_max(detail::modulation_workspace_size<S, D, 2>(b.items),
+                                       linear_workspace_size<S, D, Out>(b.tokens())));
   }
-  // y [rows x Out] from x [rows x D] and c [D].
-  Status forward(Span<const S> x, std::size_t rows, Span<const S> c, Span<S> y, Workspace<S>& ws) const noexcept {
-    VDT_TRY((detail::check_block_input<S, D>(x, rows, c, "FinalLayer input")));
-    VDT_TRY(check_extents(y.size(), rows, Out, "FinalLayer output"));
+  // y [items x rows x Out] from x [items x rows x D] and c [items x D].
+  Status forward(Span<const S> x, Batch b, Span<const S> c, Span<S> y, Workspace<S>& ws) const noexcept {
+    VDT_TRY((detail::check_block_input<S, D>(x, b, c, "FinalLayer input")));
+    VDT_TRY(check_batch(y.size(), b, Out, "FinalLayer output"));
     ScopedMark<S> scope(ws);
     Span<S> mod, h;
-    VDT_TRY(ws.take(2 * D, mod, "adaLN chunks"));
-    VDT_TRY(ws.take(rows, D, h, "FinalLayer modulated tokens"));
-    VDT_TRY((detail::modulation<S, D, 2>(adaLN_modulation, c, mod, ws)));
-    VDT_TRY(detail::norm_modulate(norm_final, x, rows, mod.data(), mod.data() + D, h));
-    return linear.forward(Span<const S>(h), rows, y, ws);
+    VDT_TRY(ws.take(b.items, 2 * static_cast<std::size_t>(D), mod, "adaLN chunks"));
+    VDT_TRY(ws.take(b.tokens(), D, h, "FinalLayer modulated tokens"));
+    VDT_TRY((detail::modulation<S, D, 2>(adaLN_modulation, c, b.items, mod, ws)));
+    VDT_TRY(detail::norm_modulate(norm_final, x, b, mod.data(), mod.data() + D, 2 * static_cast<std::size_t>(D), h));
+    return linear.forward(Span<const S>(h), b.tokens(), y, ws);
   }
 };
 

@@ -17,6 +17,7 @@
 #include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/nn/gemm.hpp"
 #include "vdt/nn/layers.hpp"
 #include "vdt/nn/params.hpp"
 #include "vdt/nn/weights.hpp"
@@ -66,22 +67,35 @@ struct TimestepEmbedder {
     fc1.pack();
     fc2.pack();
   }
-  static constexpr std::size_t workspace_size() noexcept {
-    return aligned_count<S>(static_cast<std::size_t>(F + H)) + gemm_workspace_size<S>();
+  // What forward of `items` timesteps takes, exactly (with the slack): the frequencies and the
+  // hidden activations, then fc1 or fc2.
+  static constexpr std::size_t workspace_size(std::size_t items = 1) noexcept {
+    return workspace_sum(aligned_count<S>(items, static_cast<std::size_t>(F)),
+                         aligned_count<S>(items, static_cast<std::size_t>(H)),
+                         workspace_max(linear_workspace_size<S, F, H>(items), linear_workspace_size<S, H, H>(items)));
   }
   // out [H] = the embedding of timestep t.
   Status forward(S t, Span<S> out, Workspace<S>& ws) const noexcept {
-    VDT_TRY(check_extents(out.size(), 1, H, "TimestepEmbedder output"));
+    return forward(Span<const S>(&t, 1), out, ws);
+  }
+  // out [items x H] = the embeddings of t [items] (one timestep per item), through one product
+  // per layer for the whole batch.
+  Status forward(Span<const S> t, Span<S> out, Workspace<S>& ws) const noexcept {
+    const std::size_t items = t.size();
+    if (items == 0) return Status(Errc::invalid_argument, "TimestepEmbedder: no timesteps");
+    VDT_TRY(check_extents(out.size(), items, H, "TimestepEmbedder output"));
     ScopedMark<S> scope(ws);
     Span<S> freq, hidden;
-    VDT_TRY(ws.take(F, freq, "timestep frequencies"));
-    VDT_TRY(ws.take(H, hidden, "TimestepEmbedder hidden"));
+    VDT_TRY(ws.take(items, F, freq, "timestep frequencies"));
+    VDT_TRY(ws.take(items, H, hidden, "TimestepEmbedder hidden"));
     TimestepEmbeddingOptions o;
     o.max_period = max_period;
-    VDT_TRY(timestep_embedding(t, freq, o));
-    VDT_TRY(fc1.forward(Span<const S>(freq), 1, hidden, ws));
+    for (std::size_t i = 0; i < items; ++i) {
+      VDT_TRY(timestep_embedding(t[i], Span<S>(freq.data() + i * F, F), o));
+    }
+    VDT_TRY(fc1.forward(Span<const S>(freq), items, hidden, ws));
     activate(Activation::silu, hidden);
-    return fc2.forward(Span<const S>(hidden), 1, out, ws);
+    return fc2.forward(Span<const S>(hidden), items, out, ws);
   }
 };
 
