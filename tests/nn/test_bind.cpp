@@ -225,14 +225,24 @@ TEST_CASE("a Borrowed module refuses data it cannot view: dtype, byte order, mem
   st = vdt::io::bind(view, a.archive(), "lin.", report);
   CHECK(report.count() == 2);
   CHECK(report[0].kind == BindProblemKind::wrong_memory_order);
-  CHECK(describe(report).find("wrong memory order 'lin.weight': a borrowed view needs C order, the data is in Fortran "
-                              "order\n") == 0);
+  CHECK(describe(report).find("wrong memory order 'lin.weight': a borrowed view or a pre-packed tensor needs C order, "
+                              "the data is in Fortran order\n") == 0);
   CHECK(untouched(view));
   // An Owned module copies all of these (the copy converts byte and memory order, memcpy needs no
   // alignment).
   nn::Linear<float, 8, 16> owned;
   REQUIRE(vdt::io::bind(owned, a.archive(), "lin.", report).is_ok());
   CHECK(owned.weight[1] == static_cast<float>(vdt_test::weight_value(a.seed_of("lin.weight"), 16)));  // transposed
+  // Pre-packed panels are C-order bytes for Owned modules too.
+  vdt_test::WeightArchive packed(nn::panel_width<float>);
+  packed.add(proto, "lin.");
+  tensor(packed, "lin.weight").memory_order = vdt::io::MemoryOrder::fortran;
+  nn::Linear<float, 8, 16> from_packed;
+  CHECK(vdt::io::bind(from_packed, packed.archive(), "lin.", report).code() == Errc::unsupported);
+  CHECK(report[0].kind == BindProblemKind::wrong_memory_order);
+  tensor(packed, "lin.weight").memory_order = vdt::io::MemoryOrder::c;
+  REQUIRE(vdt::io::bind(from_packed, packed.archive(), "lin.", report).is_ok());
+  CHECK(vdt_test::check_bound(from_packed, packed, "lin.", nn::panel_width<float>) == 2);
   w.memory_order = vdt::io::MemoryOrder::c;
   b.data = bias_data;
   REQUIRE(vdt::io::bind(view, a.archive(), "lin.", report).is_ok());

@@ -57,8 +57,8 @@ namespace vdt::io {
 
 // invalid_tensor: a tensor that fails TensorInfo::validate() (an archive built by hand).
 // not_convertible: a value the requested conversion cannot represent (1e300 into float, 2.5 into
-// an integer). The last four are Borrowed-only (misaligned, wrong_byte_order, wrong_memory_order)
-// or pre-packed-only (wrong_panel_width).
+// an integer). The last four concern Borrowed views (misaligned, wrong_byte_order,
+// wrong_memory_order) and pre-packed archives (wrong_memory_order, wrong_panel_width).
 enum class BindProblemKind : std::uint8_t {
   missing,
   unexpected,
@@ -227,7 +227,7 @@ class BindReport {
                                "-byte elements)");
         break;
       case BindProblemKind::wrong_memory_order:
-        w.put(std::string_view(": a borrowed view needs C order, the data is in Fortran order"));
+        w.put(std::string_view(": a borrowed view or a pre-packed tensor needs C order, the data is in Fortran order"));
         break;
       case BindProblemKind::wrong_panel_width:
         vdt::detail::format_to(w, ": the archive is packed with panel width ", p.archive_panel_width,
@@ -406,7 +406,8 @@ Status bind(Module& module, const Archive& archive, std::string_view prefix, Bin
     } else if (Traits::borrowed && sizeof(S) > 1 &&
                (t->byte_order == ByteOrder::little) != detail::host_is_little_endian()) {
       add(BindProblemKind::wrong_byte_order);
-    } else if (Traits::borrowed && t->memory_order == MemoryOrder::fortran && t->rank > 1) {
+    } else if ((Traits::borrowed || (blocks > 0 && width > 0)) && t->memory_order == MemoryOrder::fortran &&
+               t->rank > 1) {  // a view, or panels, are C-order bytes
       add(BindProblemKind::wrong_memory_order);
     } else if (Traits::borrowed && reinterpret_cast<std::uintptr_t>(t->data) % alignof(S) != 0) {
       add(BindProblemKind::misaligned, alignof(S));
