@@ -35,7 +35,8 @@ TEST_CASE("Table I report, 6 waypoints", "[stats][report]") {
     std::size_t passed = 0;
     for (std::size_t k = 0; k < n_vlm; ++k) {
       if (paper && lil) {
-        (void)report.add_path(vdt::Span(vlm.data() + 12 * k, 12), vdt::Span(gt.data() + 12 * k, 12));
+        (void)report.add_path(vdt::Span(vlm.data() + 12 * k, 12),
+                              vdt::Span(gt.data() + 12 * k, 12));
         continue;
       }
       for (int c = 0; c < 2; ++c) {

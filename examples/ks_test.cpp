@@ -80,15 +80,18 @@ int main(int argc, char** argv) {
   if (!st.is_ok()) {
     // the input's error is reported below
   } else if (fit == "lilliefors") {
-    const auto l = lilliefors(vdt::Span(x.data(), x.size()), ddof < 0 ? 1 : ddof, LillieforsPvalue::table, vdt::Span<double>(scratch));
+    const auto l = lilliefors(vdt::Span(x.data(), x.size()), ddof < 0 ? 1 : ddof,
+                              LillieforsPvalue::table, vdt::Span<double>(scratch));
     st = l.status();
     if (l.has_value()) r.statistic = l->statistic, r.pvalue = l->pvalue;
   } else if (fit == "plain") {
-    const auto k = ks_normal_fitted(vdt::Span(x.data(), x.size()), ddof < 0 ? 0 : ddof, m, vdt::Span<double>(scratch));
+    const auto k = ks_normal_fitted(vdt::Span(x.data(), x.size()), ddof < 0 ? 0 : ddof, m,
+                                    vdt::Span<double>(scratch));
     st = k.status();
     if (k.has_value()) r = *k;
   } else {
-    const auto k = ks_1samp_norm(vdt::Span(x.data(), x.size()), loc, scale, alternative, m, vdt::Span<double>(scratch));
+    const auto k = ks_1samp_norm(vdt::Span(x.data(), x.size()), loc, scale, alternative, m,
+                                 vdt::Span<double>(scratch));
     st = k.status();
     if (k.has_value()) r = *k;
   }

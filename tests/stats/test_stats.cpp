@@ -133,7 +133,9 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       vdt::PhiloxStream(seed).fill_normal(x.data(), n1);
       vdt::PhiloxStream(seed, 1).fill_normal(y.data(), n2);
       for (double& v : y) v += shift;
-      const auto r = vdt::stats::ks_2samp(vdt::Span(x.data(), n1), vdt::Span(y.data(), n2), alternative(parts[1]), method(parts[2]), vdt::Span<double>(scratch));
+      const auto r =
+          vdt::stats::ks_2samp(vdt::Span(x.data(), n1), vdt::Span(y.data(), n2),
+                               alternative(parts[1]), method(parts[2]), vdt::Span<double>(scratch));
       REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
       got = {r->statistic, r->pvalue, r->statistic_location};
       CHECK_MESSAGE(r->statistic_sign == std::stoi(want[3]), line);
@@ -150,8 +152,11 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       const auto n = static_cast<std::size_t>(std::stoul(args[1]));
       const std::vector<double> x = sample(parts[1], std::stoull(args[0]), n);
       std::vector<double> scratch(n);
-      const auto r = vdt::stats::lilliefors(vdt::Span(x.data(), n), 1, parts[2] == "approx" ? vdt::stats::LillieforsPvalue::approx
-                                                                 : vdt::stats::LillieforsPvalue::table, vdt::Span<double>(scratch));
+      const auto r =
+          vdt::stats::lilliefors(vdt::Span(x.data(), n), 1,
+                                 parts[2] == "approx" ? vdt::stats::LillieforsPvalue::approx
+                                                      : vdt::stats::LillieforsPvalue::table,
+                                 vdt::Span<double>(scratch));
       REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
       got = {r->statistic, r->pvalue};
       key = "lilliefors";
@@ -167,8 +172,12 @@ TEST_CASE("every function matches scipy 1.10 across its support") {
       std::vector<double> scratch(n);
       vdt::Expected<vdt::stats::KsResult> r =
           parts[0] == "ks_1samp"
-              ? vdt::stats::ks_1samp(vdt::Span(x.data(), n), [](double v) { return vdt::stats::ndtr(v); }, alternative(parts[2]), method(parts[3]), vdt::Span<double>(scratch))
-              : vdt::stats::ks_normal_fitted(vdt::Span(x.data(), n), std::stoi(parts[2]), vdt::stats::KsMethod::automatic, vdt::Span<double>(scratch));
+              ? vdt::stats::ks_1samp(
+                    vdt::Span(x.data(), n), [](double v) { return vdt::stats::ndtr(v); },
+                    alternative(parts[2]), method(parts[3]), vdt::Span<double>(scratch))
+              : vdt::stats::ks_normal_fitted(vdt::Span(x.data(), n), std::stoi(parts[2]),
+                                             vdt::stats::KsMethod::automatic,
+                                             vdt::Span<double>(scratch));
       REQUIRE_MESSAGE(r.has_value(), line << ": " << r.status().message());
       got = {r->statistic, r->pvalue};
       if (parts[0] == "ks_1samp") {
@@ -325,7 +334,8 @@ TEST_CASE("the decision rule and bad input") {
   CHECK(normality_not_rejected(0.8, 0.05));
   CHECK_FALSE(normality_not_rejected(0.049, 0.05));
   auto ndtr_cdf = [](double v) { return ndtr(v); };
-  CHECK(ks_1samp(vdt::Span(static_cast<const double*>(nullptr), 0), ndtr_cdf).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_1samp(vdt::Span(static_cast<const double*>(nullptr), 0), ndtr_cdf).status().code() ==
+        vdt::Errc::invalid_argument);
   const float fnan[] = {0.1f, NAN};
   CHECK(ks_1samp(vdt::Span(fnan, 2), ndtr_cdf).status().code() == vdt::Errc::not_finite);
   const double bad[] = {0.1, NAN, 0.3};
@@ -337,7 +347,8 @@ TEST_CASE("the decision rule and bad input") {
   const double one[] = {1.0};
   CHECK(ks_normal_fitted(vdt::Span(one, 1), 1).status().code() == vdt::Errc::invalid_argument);
   std::vector<double> big(300, 0.5);
-  CHECK(ks_1samp(vdt::Span(big.data(), big.size()), ndtr_cdf).status().code() == vdt::Errc::capacity_exceeded);
+  CHECK(ks_1samp(vdt::Span(big.data(), big.size()), ndtr_cdf).status().code() ==
+        vdt::Errc::capacity_exceeded);
 }
 
 TEST_CASE("float samples give the results of their exact double values") {
@@ -349,8 +360,10 @@ TEST_CASE("float samples give the results of their exact double values") {
   auto cdf = [](double v) { return ndtr(v); };
   CHECK(ks_1samp(vdt::Span(xf, 40), cdf)->pvalue == ks_1samp(vdt::Span(xd, 40), cdf)->pvalue);
   CHECK(lilliefors(vdt::Span(xf, 40))->pvalue == lilliefors(vdt::Span(xd, 40))->pvalue);
-  CHECK(ks_normal_fitted(vdt::Span(xf, 40), 0)->statistic == ks_normal_fitted(vdt::Span(xd, 40), 0)->statistic);
-  CHECK(ks_2samp(vdt::Span(xf, 20), vdt::Span(xf + 20, 20))->pvalue == ks_2samp(vdt::Span(xd, 20), vdt::Span(xd + 20, 20))->pvalue);
+  CHECK(ks_normal_fitted(vdt::Span(xf, 40), 0)->statistic ==
+        ks_normal_fitted(vdt::Span(xd, 40), 0)->statistic);
+  CHECK(ks_2samp(vdt::Span(xf, 20), vdt::Span(xf + 20, 20))->pvalue ==
+        ks_2samp(vdt::Span(xd, 20), vdt::Span(xd + 20, 20))->pvalue);
   ResidualReport<6> rf, rd;
   float zf[12] = {};
   double zd[12] = {};
@@ -372,11 +385,15 @@ TEST_CASE("ks_2samp: closed forms and bad input") {
   const auto same = ks_2samp(vdt::Span(a, 3), vdt::Span(a, 3));
   CHECK(same->pvalue == 1.0);
   CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(b, 0)).status().code() == vdt::Errc::invalid_argument);
-  CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(b, 3), Alternative::two_sided, KsMethod::approx).status().code() == vdt::Errc::invalid_argument);
+  CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(b, 3), Alternative::two_sided, KsMethod::approx)
+            .status()
+            .code() == vdt::Errc::invalid_argument);
   const double nan_b[] = {4, NAN};
   CHECK(ks_2samp(vdt::Span(a, 3), vdt::Span(nan_b, 2)).status().code() == vdt::Errc::not_finite);
   std::vector<double> big(400, 1.0);
-  CHECK(ks_2samp(vdt::Span(big.data(), big.size()), vdt::Span(big.data(), big.size())).status().code() == vdt::Errc::capacity_exceeded);
+  CHECK(ks_2samp(vdt::Span(big.data(), big.size()), vdt::Span(big.data(), big.size()))
+            .status()
+            .code() == vdt::Errc::capacity_exceeded);
 }
 
 TEST_CASE("a per-path test (n = 6) allocates nothing") {
@@ -387,7 +404,9 @@ TEST_CASE("a per-path test (n = 6) allocates nothing") {
     for (int i = 0; i < 100; ++i) {
       auto r = ks_normal_fitted(vdt::Span(path, 6), 1);
       CHECK(r.has_value());
-      auto s = ks_1samp(vdt::Span(path, 6), [](double v) { return ndtr(v); }, Alternative::two_sided, KsMethod::exact);
+      auto s = ks_1samp(
+          vdt::Span(path, 6), [](double v) { return ndtr(v); }, Alternative::two_sided,
+          KsMethod::exact);
       CHECK(s.has_value());
     }
   });
@@ -501,20 +520,25 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   vdt::Status st = ks_1samp_norm(vdt::Span(x, 20), NAN, 1.0).status();
   CHECK(st.code() == vdt::Errc::not_finite);
   CHECK(std::string(st.message()) == "ks_1samp: loc is nan; it must be finite");
-  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), -INFINITY, 1.0).status().message()) == "ks_1samp: loc is -inf; it must be finite");
-  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, NAN).status().message()) == "ks_1samp: scale is nan; it must be finite");
-  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, INFINITY).status().message()) == "ks_1samp: scale is inf; it must be finite");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), -INFINITY, 1.0).status().message()) ==
+        "ks_1samp: loc is -inf; it must be finite");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, NAN).status().message()) ==
+        "ks_1samp: scale is nan; it must be finite");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, INFINITY).status().message()) ==
+        "ks_1samp: scale is inf; it must be finite");
   st = ks_1samp_norm(vdt::Span(x, 20), 0.0, 0.0).status();
   CHECK(st.code() == vdt::Errc::invalid_argument);
   CHECK(std::string(st.message()) == "ks_1samp: scale must be positive, got 0");
-  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, -1.0).status().message()) == "ks_1samp: scale must be positive, got -1");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(x, 20), 0.0, -1.0).status().message()) ==
+        "ks_1samp: scale must be positive, got -1");
   // A user cdf that returns NaN (here a normal with loc = NaN) is named, not turned into a statistic.
   const double loc = NAN;
   st = ks_1samp(vdt::Span(x, 20), [loc](double v) { return ndtr(v - loc); }).status();
   CHECK(st.code() == vdt::Errc::not_finite);
   CHECK(std::string(st.message()).find("ks_1samp: the cdf at ") == 0);
   CHECK(std::string(st.message()).find(" is nan, not a probability in [0, 1]") != std::string::npos);
-  st = ks_1samp(vdt::Span(x, 20), [](double v) { return v; }).status();  // not a cdf: values below 0
+  st =
+      ks_1samp(vdt::Span(x, 20), [](double v) { return v; }).status();  // not a cdf: values below 0
   CHECK(st.code() == vdt::Errc::invalid_argument);
 
   // alpha.
@@ -528,11 +552,16 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   // ddof.
   st = mean_std(vdt::Span(x, 20), -1).status();
   CHECK(std::string(st.message()) == "mean_std: ddof must be >= 0, got -1");
-  CHECK(std::string(mean_std(vdt::Span(x, 20), -2).status().message()) == "mean_std: ddof must be >= 0, got -2");
-  CHECK(std::string(mean_std(vdt::Span(x, 3), 3).status().message()) == "mean_std: ddof 3 needs more than 3 observations, got 3");
-  CHECK(std::string(ks_normal_fitted(vdt::Span(x, 20), -1).status().message()) == "ks_normal_fitted: ddof must be >= 0, got -1");
-  CHECK(std::string(lilliefors(vdt::Span(x, 20), -1).status().message()) == "lilliefors: ddof must be >= 0, got -1");
-  CHECK(std::string(lilliefors(vdt::Span(x, 5), 5).status().message()) == "lilliefors: ddof 5 needs more than 5 observations, got 5");
+  CHECK(std::string(mean_std(vdt::Span(x, 20), -2).status().message()) ==
+        "mean_std: ddof must be >= 0, got -2");
+  CHECK(std::string(mean_std(vdt::Span(x, 3), 3).status().message()) ==
+        "mean_std: ddof 3 needs more than 3 observations, got 3");
+  CHECK(std::string(ks_normal_fitted(vdt::Span(x, 20), -1).status().message()) ==
+        "ks_normal_fitted: ddof must be >= 0, got -1");
+  CHECK(std::string(lilliefors(vdt::Span(x, 20), -1).status().message()) ==
+        "lilliefors: ddof must be >= 0, got -1");
+  CHECK(std::string(lilliefors(vdt::Span(x, 5), 5).status().message()) ==
+        "lilliefors: ddof 5 needs more than 5 observations, got 5");
   CHECK(mean_std(vdt::Span(x, 20), 0).has_value());
   // A mean that overflows from finite values is not a standardisation.
   const double huge[4] = {1.7e308, 1.7e308, -1e308, 1.6e308};
@@ -545,7 +574,8 @@ TEST_CASE("non-finite or out-of-range parameters are refused by name") {
   double vlm[12] = {}, gt[12] = {};
   vdt::PhiloxStream(9).fill_normal(vlm, 12);
   CHECK(std::string(r1.status().message()) == "residual report: alpha must be in (0, 1), got nan");
-  CHECK(std::string(r1.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()) == "residual report: alpha must be in (0, 1), got nan");
+  CHECK(std::string(r1.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()) ==
+        "residual report: alpha must be in (0, 1), got nan");
   CHECK(r1.totals().paths == 0);
   bad.alpha = 1.0;
   CHECK(ResidualReport<6>(bad).status().code() == vdt::Errc::invalid_argument);
@@ -568,19 +598,28 @@ TEST_CASE("empty inputs and NaN data are named, with the index of the NaN") {
   using namespace vdt::stats;
   const auto cdf = [](double v) { return ndtr(v); };
   const double some[3] = {0.1, 0.2, 0.3};
-  CHECK(std::string(ks_1samp(vdt::Span(some, 0), cdf).status().message()) == "ks_1samp: the sample is empty");
-  CHECK(std::string(ks_1samp(vdt::Span(static_cast<const double*>(nullptr), 4), cdf).status().message()) ==
+  CHECK(std::string(ks_1samp(vdt::Span(some, 0), cdf).status().message()) ==
+        "ks_1samp: the sample is empty");
+  CHECK(std::string(
+            ks_1samp(vdt::Span(static_cast<const double*>(nullptr), 4), cdf).status().message()) ==
         "ks_1samp: the sample is a null pointer with 4 values");
-  CHECK(std::string(ks_1samp_norm(vdt::Span(some, 0), NAN, 1.0).status().message()) == "ks_1samp: the sample is empty");  // first
-  CHECK(std::string(mean_std(vdt::Span(some, 0), -1).status().message()) == "mean_std: the sample is empty");
-  CHECK(std::string(ks_2samp(vdt::Span(some, 3), vdt::Span(some, 0)).status().message()) == "ks_2samp (second sample): the sample is empty");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(some, 0), NAN, 1.0).status().message()) ==
+        "ks_1samp: the sample is empty");  // first
+  CHECK(std::string(mean_std(vdt::Span(some, 0), -1).status().message()) ==
+        "mean_std: the sample is empty");
+  CHECK(std::string(ks_2samp(vdt::Span(some, 3), vdt::Span(some, 0)).status().message()) ==
+        "ks_2samp (second sample): the sample is empty");
   // NaN data: reported as NaN with its index, before what follows from the data.
   const double nan_at_2[4] = {0.1, 0.2, NAN, 0.4};
-  CHECK(std::string(ks_1samp_norm(vdt::Span(nan_at_2, 4), 0.0, 1.0).status().message()) == "ks_1samp: sample[2] is nan");
-  CHECK(std::string(ks_normal_fitted(vdt::Span(nan_at_2, 4), 0).status().message()) == "ks_normal_fitted: sample[2] is nan");
-  CHECK(std::string(lilliefors(vdt::Span(nan_at_2, 4)).status().message()) == "lilliefors: sample[2] is nan");
+  CHECK(std::string(ks_1samp_norm(vdt::Span(nan_at_2, 4), 0.0, 1.0).status().message()) ==
+        "ks_1samp: sample[2] is nan");
+  CHECK(std::string(ks_normal_fitted(vdt::Span(nan_at_2, 4), 0).status().message()) ==
+        "ks_normal_fitted: sample[2] is nan");
+  CHECK(std::string(lilliefors(vdt::Span(nan_at_2, 4)).status().message()) ==
+        "lilliefors: sample[2] is nan");
   const double inf_at_1[3] = {0.1, INFINITY, 0.2};
-  CHECK(std::string(ks_2samp(vdt::Span(some, 3), vdt::Span(inf_at_1, 3)).status().message()) == "ks_2samp (second sample): sample[1] is inf");
+  CHECK(std::string(ks_2samp(vdt::Span(some, 3), vdt::Span(inf_at_1, 3)).status().message()) ==
+        "ks_2samp (second sample): sample[1] is inf");
   const double flat_nan[3] = {2.0, 2.0, NAN};  // zero spread would also be wrong; NaN is the root cause
   CHECK(ks_normal_fitted(vdt::Span(flat_nan, 3), 0).status().code() == vdt::Errc::not_finite);
 
@@ -596,16 +635,18 @@ TEST_CASE("empty inputs and NaN data are named, with the index of the NaN") {
   REQUIRE(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).is_ok());
   CHECK(std::string(report.sigma_vlm(mean, cov).message()) == "residual report: sigma_VLM needs at least 2 paths, got 1");
   CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 0)).message()) ==
-        "residual report: path 1 has 12 VLM and 0 ground-truth values, expected 12 (6 waypoints x 2)");
-  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(static_cast<const double*>(nullptr), 12)).message()) ==
-        "residual report: path 1: a null ground-truth pointer");
+        "residual report: path 1 has 12 VLM and 0 ground-truth values, expected 12 (6 waypoints x "
+        "2)");
+  CHECK(std::string(
+            report.add_path(vdt::Span(vlm, 12), vdt::Span(static_cast<const double*>(nullptr), 12))
+                .message()) == "residual report: path 1: a null ground-truth pointer");
   gt[4] = -INFINITY;
   CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()) ==
         "residual report: path 1 waypoint 2 x: the ground-truth value is -inf");
   gt[4] = -1.7e308;
   vlm[4] = 1.7e308;
-  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message()).find("residual report: path 1 waypoint 2 x: the residual ") ==
-        0);
+  CHECK(std::string(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).message())
+            .find("residual report: path 1 waypoint 2 x: the residual ") == 0);
   gt[4] = 0;
   vdt::PhiloxStream(22).fill_normal(vlm, 12);
   REQUIRE(report.add_path(vdt::Span(vlm, 12), vdt::Span(gt, 12)).is_ok());
