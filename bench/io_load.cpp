@@ -1,7 +1,9 @@
 // Loading a planner-sized checkpoint (~6.3 MB, 24 float tensors of two d = 256 DiT blocks, written
-// by `tools/vdt_io.py checkpoint`): read + parse + bind, and parse + bind from memory. The
+// by `tools/vdt_io.py checkpoint`): read (FileBuffer maps the file) + parse + bind, and parse +
+// bind from memory. The
 // Python peers (torch.load of the same state_dict, np.load of an .npz) are timed by
 // tools/bench_io_peer.py on the same files; tools/bench_report.py puts them side by side.
+#include <array>
 #include <cstdlib>
 #include <memory>
 #include <string>
@@ -14,35 +16,43 @@ namespace {
 constexpr int d = 256;
 
 // The state_dict layout of tools/vdt_io.py checkpoint(): two blocks, twelve tensors each.
+struct Spec {
+  const char* name;
+  vdt::nn::WeightShape shape;
+};
 #define VDT_BLOCK_WEIGHTS(b)                                                                   \
-  vdt::io::weight<float>("blocks." #b ".attn.qkv.weight", 3 * d, d),                            \
-      vdt::io::weight<float>("blocks." #b ".attn.qkv.bias", 3 * d),                             \
-      vdt::io::weight<float>("blocks." #b ".attn.proj.weight", d, d),                           \
-      vdt::io::weight<float>("blocks." #b ".attn.proj.bias", d),                                \
-      vdt::io::weight<float>("blocks." #b ".cross.q.weight", d, d),                             \
-      vdt::io::weight<float>("blocks." #b ".cross.kv.weight", 2 * d, d),                        \
-      vdt::io::weight<float>("blocks." #b ".mlp.fc1.weight", 2 * d, d),                         \
-      vdt::io::weight<float>("blocks." #b ".mlp.fc1.bias", 2 * d),                              \
-      vdt::io::weight<float>("blocks." #b ".mlp.fc2.weight", d, 2 * d),                         \
-      vdt::io::weight<float>("blocks." #b ".mlp.fc2.bias", d),                                  \
-      vdt::io::weight<float>("blocks." #b ".adaLN_modulation.1.weight", 6 * d, 64),             \
-      vdt::io::weight<float>("blocks." #b ".adaLN_modulation.1.bias", 6 * d)
+  Spec{"blocks." #b ".attn.qkv.weight", vdt::nn::shape_of(3 * d, d)},                           \
+      Spec{"blocks." #b ".attn.qkv.bias", vdt::nn::shape_of(3 * d)},                            \
+      Spec{"blocks." #b ".attn.proj.weight", vdt::nn::shape_of(d, d)},                          \
+      Spec{"blocks." #b ".attn.proj.bias", vdt::nn::shape_of(d)},                               \
+      Spec{"blocks." #b ".cross.q.weight", vdt::nn::shape_of(d, d)},                            \
+      Spec{"blocks." #b ".cross.kv.weight", vdt::nn::shape_of(2 * d, d)},                       \
+      Spec{"blocks." #b ".mlp.fc1.weight", vdt::nn::shape_of(2 * d, d)},                        \
+      Spec{"blocks." #b ".mlp.fc1.bias", vdt::nn::shape_of(2 * d)},                             \
+      Spec{"blocks." #b ".mlp.fc2.weight", vdt::nn::shape_of(d, 2 * d)},                        \
+      Spec{"blocks." #b ".mlp.fc2.bias", vdt::nn::shape_of(d)},                                 \
+      Spec{"blocks." #b ".adaLN_modulation.1.weight", vdt::nn::shape_of(6 * d, 64)},            \
+      Spec{"blocks." #b ".adaLN_modulation.1.bias", vdt::nn::shape_of(6 * d)}
 
-constexpr std::array<vdt::io::WeightSpec, 24> kPlannerWeights = {{VDT_BLOCK_WEIGHTS(0), VDT_BLOCK_WEIGHTS(1)}};
+constexpr std::array<Spec, 24> kPlannerWeights = {{VDT_BLOCK_WEIGHTS(0), VDT_BLOCK_WEIGHTS(1)}};
 
 constexpr std::size_t total_floats() {
   std::size_t n = 0;
-  for (const auto& w : kPlannerWeights) n += static_cast<std::size_t>(w.numel());
+  for (const auto& w : kPlannerWeights) n += static_cast<std::size_t>(w.shape.numel());
   return n;
 }
 
+// Bound through visit_weights like every module (io/bind.hpp).
 struct Planner {
-  static constexpr std::array<vdt::io::WeightSpec, 24> weights = kPlannerWeights;
   float storage[total_floats()];
-  void* weight_data(std::size_t i) noexcept {
+  template <class F>
+  vdt::Status visit_weights(F&& f) noexcept {
     std::size_t off = 0;
-    for (std::size_t k = 0; k < i; ++k) off += static_cast<std::size_t>(weights[k].numel());
-    return storage + off;
+    for (const Spec& w : kPlannerWeights) {
+      VDT_TRY(f(w.name, storage + off, w.shape));
+      off += static_cast<std::size_t>(w.shape.numel());
+    }
+    return vdt::Status{};
   }
 };
 
