@@ -1,5 +1,5 @@
-// One scheduler step on the planner's 6x2 path and on diffusers' 4x3x8x8 test sample, float, and
-// DDIM's set_timesteps. The peers, tools/bench_diffusion_peer.py, time the same steps in torch
+// One scheduler step on the planner's 6x2 path and on diffusers' 4x3x8x8 test sample, float,
+// DDIM's set_timesteps, and a batch of 16 paths stepped at once against 16 single steps. The peers, tools/bench_diffusion_peer.py, time the same steps in torch
 // (the re-implementation of diffusers' and k-diffusion's formulas the parity tests use).
 #include <algorithm>
 #include <cstddef>
@@ -55,6 +55,37 @@ void bench_steps(const char* shape) {
   };
 }
 
+// B items in one step_at against B calls of one item, DDIM with dynamic thresholding (per item)
+// and eta = 1 (noise drawn per item): the batch saves only the per-call checks, a scheduler step
+// being elementwise; what batching buys is one model call for all items.
+void bench_batch() {
+  constexpr std::size_t B = 16, n = 12;
+  vd::DdimConfig c;
+  c.thresholding = true;
+  vd::Ddim<float, B * n, 50> ddim;
+  REQUIRE(ddim.configure(c).is_ok());
+  REQUIRE(ddim.set_timesteps(50).is_ok());
+  std::vector<float> x(B * n), out(B * n), scratch(vd::Ddim<float, B * n, 50>::step_workspace_size(B * n) + 64);
+  for (std::size_t i = 0; i < x.size(); ++i) out[i] = static_cast<float>(i % 5) / 5.0f - 0.4f;
+  vd::GaussianNoise<float> noise(1);
+  vdt::Workspace<float> ws(scratch);
+  BENCHMARK("ddim step_at thresholding eta=1, 16 items of 6x2 in one call") {
+    for (std::size_t i = 0; i < x.size(); ++i) x[i] = static_cast<float>(i % 17) / 17.0f - 0.5f;
+    return ddim.step_at(25, out, x, ws, noise, 1.0f, B).is_ok();
+  };
+  BENCHMARK("ddim step_at thresholding eta=1, 16 calls of one 6x2 item") {
+    for (std::size_t i = 0; i < x.size(); ++i) x[i] = static_cast<float>(i % 17) / 17.0f - 0.5f;
+    bool ok = true;
+    for (std::size_t b = 0; b < B; ++b) {
+      ok = ddim.step_at(25, vdt::Span<const float>(out.data() + b * n, n), vdt::Span<float>(x.data() + b * n, n), ws,
+                        noise, 1.0f, 1)
+               .is_ok() &&
+           ok;
+    }
+    return ok;
+  };
+}
+
 }  // namespace
 
 TEST_CASE("scheduler steps", "[diffusion]") {
@@ -62,4 +93,5 @@ TEST_CASE("scheduler steps", "[diffusion]") {
   bench_steps<4 * 3 * 8 * 8>("4x3x8x8");
   vd::Ddim<float, vd::kAnySampleSize, 1000> ddim;
   BENCHMARK("ddim set_timesteps(50)") { return ddim.set_timesteps(50).is_ok(); };
+  bench_batch();
 }
