@@ -1,11 +1,11 @@
 // vdt/diffusion/ddim.hpp - diffusers' DDIMScheduler (Song et al. 2020), VP form.
 //
 // The config has diffusers' field names and defaults, and set_timesteps/step/add_noise/
-// get_velocity follow diffusers' scheduling_ddim.py (DDIMScheduler; docs/diffusion.md, "DDIM"). Every scalar
-// coefficient is computed in Scalar from the float32 alphas_cumprod table; for Scalar = float this
-// is diffusers' float32 operation sequence, so a float run equals a torch float32 run bit for bit
-// when the compiler does not contract a * b + c into an FMA (the default on x86-64 without
-// -mfma/-march=native; pass -ffp-contract=off otherwise). For double the same formulas run in
+// get_velocity follow diffusers' scheduling_ddim.py (DDIMScheduler; docs/diffusion.md, "DDIM").
+// Every scalar coefficient is computed in Scalar from the float32 alphas_cumprod table; for
+// Scalar = float this is diffusers' float32 operation sequence, so a float run equals a torch
+// float32 run bit for bit when the compiler does not contract a * b + c into an FMA (the default
+// on x86-64 without -mfma/-march=native; pass -ffp-contract=off otherwise). For double the same formulas run in
 // double (diffusers would round the coefficients to float32 first).
 //
 // The prev_timestep quirk: diffusers' step() always takes prev = t - T // n, whatever the spacing,

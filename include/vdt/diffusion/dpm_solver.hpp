@@ -4,9 +4,9 @@
 // Config fields, defaults, timesteps, sigmas and the step logic follow diffusers'
 // scheduling_dpmsolver_multistep.py (DPMSolverMultistepScheduler.set_timesteps, .step,
 // .convert_model_output, .multistep_dpm_solver_second_order_update; docs/diffusion.md,
-// "DPM-Solver++"). The tables are
-// float32 as there: sigmas are the VE sigmas sqrt((1 - acp) / acp) rounded to float32, and with
-// zero-SNR betas the last alphas_cumprod is patched to 2^-24. The update coefficients are
+// "DPM-Solver++"). The tables are float32 as there: sigmas are the VE sigmas
+// sqrt((1 - acp) / acp) rounded to float32, and with zero-SNR betas the last alphas_cumprod is
+// patched to 2^-24. The update coefficients are
 // computed in Scalar from those float32 sigmas, in diffusers' operation order (which runs them in
 // float32 even for double samples; vdt keeps double samples in double).
 //   first order  x_t = (s_t / s_s) x - a_t (e^-h - 1) D
