@@ -1,5 +1,5 @@
 // vdt/detail/gemm_kernels.hpp - the register-tile kernels behind nn/gemm.hpp and the attention's
-// softmax, on Eigen's packet primitives.
+// softmax, on Eigen's packet primitives, and the call into Eigen's blocked GEMM.
 //
 // Internal: included by vdt/nn/gemm.hpp (the public products: linear_nt, gemm) and
 // vdt/nn/attention.hpp. Every use of Eigen::internal sits behind EIGEN_VERSION_AT_LEAST(3, 4, 0)
@@ -300,6 +300,42 @@ void softmax_exp_rows(S* scores, std::size_t rows, std::size_t keys, std::size_t
       sum = padd(sum, e);
     }
     sums[i] = Eigen::internal::predux(sum);
+  }
+}
+
+// C [m x n] += A [m x k] op(B) through Eigen 3.4's blocked kernel (internal::
+// general_matrix_matrix_product, the code behind `c.noalias() += a * b`), with its packing
+// buffers block_a [kc x mc] and block_b [kc x nc] given (from a Workspace) so it allocates
+// nothing. C is row-major, so Eigen runs the transposed product C^T = op(B)^T A^T: n rows, m columns.
+template <class S>
+class WorkspaceBlocking : public Eigen::internal::level3_blocking<S, S> {
+ public:
+  // Eigen's own choice of blocks for this product and this machine's caches, clamped to the
+  // buffers' capacity (m, n are the rows and columns as Eigen's column-major kernel sees them).
+  WorkspaceBlocking(S* a, S* b, Eigen::Index k, Eigen::Index m, Eigen::Index n, Eigen::Index kc_max, Eigen::Index mc_max,
+                    Eigen::Index nc_max) noexcept {
+    this->m_blockA = a;
+    this->m_blockB = b;
+    Eigen::internal::computeProductBlockingSizes<S, S, 1, Eigen::Index>(k, m, n, Eigen::Index(1));
+    this->m_kc = k < kc_max ? k : kc_max;
+    this->m_mc = m < mc_max ? m : mc_max;
+    this->m_nc = n < nc_max ? n : nc_max;
+  }
+};
+
+template <class S>
+void eigen_gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eigen::Index ldb,
+                bool transpose_b, S* c, Eigen::Index ldc, S* block_a, S* block_b, Eigen::Index kc, Eigen::Index mc,
+                Eigen::Index nc) noexcept {
+  WorkspaceBlocking<S> blocking(block_a, block_b, k, n, m, kc, mc, nc);
+  using Eigen::ColMajor;
+  using Eigen::RowMajor;
+  if (transpose_b) {  // B^T: B [n x k] row-major is a column-major [k x n]
+    Eigen::internal::general_matrix_matrix_product<Eigen::Index, S, RowMajor, false, S, ColMajor, false, RowMajor,
+                                                   1>::run(m, n, k, a, lda, b, ldb, c, 1, ldc, S(1), blocking);
+  } else {
+    Eigen::internal::general_matrix_matrix_product<Eigen::Index, S, RowMajor, false, S, RowMajor, false, RowMajor,
+                                                   1>::run(m, n, k, a, lda, b, ldb, c, 1, ldc, S(1), blocking);
   }
 }
 

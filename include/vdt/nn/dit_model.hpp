@@ -183,13 +183,15 @@ struct DiT {
   // y [items x T x out_channels] from x [items x T x in_channels] (b = {items, T}, T <= tokens),
   // t [items] (model times) and, with cross-attention, the cache of precompute (shared or one per
   // item).
+  // (Each overload exists only for the configs it fits: a template, so that an explicit
+  // instantiation of the class does not reach the other one.)
+  template <bool Cross = cross_attention, std::enable_if_t<Cross, int> = 0>
   Status forward(Span<const S> x, Batch b, Span<const S> t, const Cache& cond, Span<S> y, Workspace<S>& ws) const noexcept {
-    static_assert(cross_attention, "DiT::forward with a Cache: the config has cross_attention = false");
     return forward_impl(x, b, t, &cond, y, ws);
   }
   // The same without cross-attention.
+  template <bool Cross = cross_attention, std::enable_if_t<!Cross, int> = 0>
   Status forward(Span<const S> x, Batch b, Span<const S> t, Span<S> y, Workspace<S>& ws) const noexcept {
-    static_assert(!cross_attention, "DiT::forward without a Cache: the config has cross-attention, precompute one");
     return forward_impl(x, b, t, nullptr, y, ws);
   }
 

@@ -17,7 +17,6 @@
 // those calls take (nothing for products that never pack), plus the Workspace's alignment slack.
 #pragma once
 
-#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 
@@ -63,23 +62,6 @@ constexpr GemmBlocks gemm_blocks(std::size_t m, std::size_t n, std::size_t k) no
   return {clamp_block(k, kGemmKc), clamp_block(n, kGemmMc), clamp_block(m, kGemmNc)};
 }
 
-#if VDT_NN_EIGEN_PACKETS
-template <class S>
-class WorkspaceBlocking : public Eigen::internal::level3_blocking<S, S> {
- public:
-  // Eigen's own choice of blocks for this product and this machine's caches, clamped to the
-  // buffers of gemm_blocks() (taken from the workspace). (m, n are the product's rows and columns
-  // as Eigen's column-major kernel sees them.)
-  WorkspaceBlocking(S* a, S* b, Eigen::Index k, Eigen::Index m, Eigen::Index n, const GemmBlocks& most) noexcept {
-    this->m_blockA = a;
-    this->m_blockB = b;
-    Eigen::internal::computeProductBlockingSizes<S, S, 1, Eigen::Index>(k, m, n, Eigen::Index(1));
-    this->m_kc = std::min<Eigen::Index>(k, static_cast<Eigen::Index>(most.kc));
-    this->m_mc = std::min<Eigen::Index>(m, static_cast<Eigen::Index>(most.mc));
-    this->m_nc = std::min<Eigen::Index>(n, static_cast<Eigen::Index>(most.nc));
-  }
-};
-#endif
 
 }  // namespace detail
 
@@ -138,17 +120,9 @@ Status gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eigen::I
       for (Eigen::Index j = 0; j < n; ++j) c[i * ldc + j] = S(0);
     }
   }
-  // C is row-major, so Eigen runs the transposed product C^T = op(B)^T A^T: n rows, m columns.
-  detail::WorkspaceBlocking<S> blocking(pack_a.data(), pack_b.data(), k, n, m, blocks);
-  using Eigen::ColMajor;
-  using Eigen::RowMajor;
-  if (op_b == Op::transpose) {  // B^T: B [n x k] row-major is a column-major [k x n]
-    Eigen::internal::general_matrix_matrix_product<Eigen::Index, S, RowMajor, false, S, ColMajor, false, RowMajor,
-                                                   1>::run(m, n, k, a, lda, b, ldb, c, 1, ldc, S(1), blocking);
-  } else {
-    Eigen::internal::general_matrix_matrix_product<Eigen::Index, S, RowMajor, false, S, RowMajor, false, RowMajor,
-                                                   1>::run(m, n, k, a, lda, b, ldb, c, 1, ldc, S(1), blocking);
-  }
+  detail::eigen_gemm<S>(m, n, k, a, lda, b, ldb, op_b == Op::transpose, c, ldc, pack_a.data(), pack_b.data(),
+                        static_cast<Eigen::Index>(blocks.kc), static_cast<Eigen::Index>(blocks.mc),
+                        static_cast<Eigen::Index>(blocks.nc));
 #else
   (void)ws;
 #endif
