@@ -6,12 +6,20 @@
 # built against vdt::vdt with the warning set as errors, and run: a nonzero exit fails the test.
 # Blocks without the marker are fragments and are not compiled. A README without any marked
 # block fails the test `readme.examples_marked`, so the check cannot silently vanish.
+# vdt_add_readme_examples(<README.md> [SETUP <command>...]): SETUP runs first, in the blocks'
+# working directory, to write the files they read (a test fixture).
 function(vdt_add_readme_examples readme)
+  cmake_parse_arguments(arg "" "" "SETUP" ${ARGN})
   set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${readme}")
   file(READ "${readme}" text)
   # The marker counts only as a line of its own (the README also names it inside prose).
   set(marker "\n<!-- vdt:compile -->\n")
   set(dir "${CMAKE_CURRENT_BINARY_DIR}/readme")
+  file(MAKE_DIRECTORY "${dir}")
+  if(arg_SETUP)
+    add_test(NAME readme.setup COMMAND ${arg_SETUP} WORKING_DIRECTORY "${dir}")
+    set_tests_properties(readme.setup PROPERTIES LABELS readme FIXTURES_SETUP readme_files)
+  endif()
   set(n 0)
   set(line 1)  # README.md's line number at the start of `text`
   while(TRUE)
@@ -53,7 +61,7 @@ function(vdt_add_readme_examples readme)
     add_test(NAME readme.build_${n} COMMAND "${CMAKE_COMMAND}" --build "${PROJECT_BINARY_DIR}" --target ${target})
     add_test(NAME readme.run_${n} COMMAND ${target} WORKING_DIRECTORY "${dir}")
     set_tests_properties(readme.build_${n} PROPERTIES LABELS readme FIXTURES_SETUP readme_${n})
-    set_tests_properties(readme.run_${n} PROPERTIES LABELS readme FIXTURES_REQUIRED readme_${n})
+    set_tests_properties(readme.run_${n} PROPERTIES LABELS readme FIXTURES_REQUIRED "readme_${n};readme_files")
   endwhile()
   add_test(NAME readme.examples_marked COMMAND "${CMAKE_COMMAND}" -E echo "${n} marked C++ blocks in README.md")
   set_tests_properties(readme.examples_marked PROPERTIES LABELS readme)

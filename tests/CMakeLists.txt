@@ -116,7 +116,10 @@ if(VDT_HEADER_CHECK)
   vdt_add_header_check()
 endif()
 include(VdtReadmeExamples)
-vdt_add_readme_examples("${PROJECT_SOURCE_DIR}/README.md")
+# The README's program binds blocks.0 of a DiT checkpoint (tools/vdt_torch's random-dit).
+vdt_add_readme_examples("${PROJECT_SOURCE_DIR}/README.md" SETUP "${VDT_PYTHON}" "${VDT_TOOLS_DIR}/export_weights.py"
+  random-dit dit.safetensors --in-channels 2 --tokens 6 --hidden 128 --heads 8 --depth 1 --mlp-hidden 512
+  --out-channels 2)
 
 set(VDT_CONSUMER_DIR "${CMAKE_CURRENT_BINARY_DIR}/consumer")
 add_test(NAME package.install
