@@ -639,6 +639,9 @@ def self_check():
     got = stats(dpm_loop(DPM_TEST + ",t_start=5", F32))
     assert abs(got[0] - 318.4111) < 1e-2 and abs(got[1] - 0.4146) < 1e-3, got
     assert list(ddim_timesteps(1000, 5, "leading", 1, 0)) == [801, 601, 401, 201, 1]
+    # The Eigen-order Cholesky mirror is a Cholesky factor: LAPACK's within rounding.
+    _, cov = noise_mean_cov()
+    assert np.allclose(np.array(cholesky(cov)), np.linalg.cholesky(np.array(cov)), rtol=1e-13, atol=1e-15)
 
 
 def main(argv):
