@@ -27,6 +27,8 @@ def main(out):
 // Lilliefors critical values for the normal distribution, in statsmodels' TableDist layout.
 #pragma once
 
+#include "vdt/detail/internal_header.hpp"
+
 namespace vdt::stats::detail {{
 
 inline constexpr int kLillieforsAlphas = {len(t.alpha)};
