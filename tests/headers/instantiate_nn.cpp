@@ -43,8 +43,9 @@ struct CrossDiT : SmallDiT {
 using vdt_header_check::BorrowedDiT;
 using vdt_header_check::CrossDiT;
 using vdt_header_check::SmallDiT;
-// nn::DiT is not explicitly instantiated: each config compiles only one of its forward
-// overloads (a static_assert names the other), so the composite is exercised by calls below.
+template struct nn::DiT<SmallDiT>;
+template struct nn::DiT<BorrowedDiT>;
+template struct nn::DiT<CrossDiT>;
 
 // Every module's binding walked with a visitor that accepts any slot.
 template <class M>
