@@ -1,5 +1,6 @@
 // The scheduler/denoiser contract: the step descriptor, batches, the workspace convention, and the
 // running moments the noise fit and the standardisation share.
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
@@ -285,6 +286,60 @@ TEST_CASE("denoise_workspace_size is exact: the loop's high-water mark, and one 
   CHECK(vd::denoise_workspace_size<vd::Ddim<float>>(SIZE_MAX / 2) == SIZE_MAX);
   CHECK(vdt::check_workspace_size(vd::denoise_workspace_size<vd::Ddim<float>>(SIZE_MAX / 2), "denoise").code() ==
         vdt::Errc::capacity_exceeded);
+}
+
+TEST_CASE("a denoiser that takes scratch from denoise()'s workspace: exactly model_workspace more, given back") {
+  // The model runs before step_at and gives its pieces back, so the two share one region: the
+  // size is the output plus the larger of the two, and one scalar less fails.
+  constexpr std::size_t n = 2 * kItem + 3;
+  alignas(64) static float buffer[2048];
+  const auto run = [&](auto& scheduler, std::size_t model_workspace, double eta) {
+    using Sched = std::remove_reference_t<decltype(scheduler)>;
+    CAPTURE(model_workspace);
+    std::size_t calls = 0;
+    // toy_model's output, computed through a scratch piece of exactly model_workspace scalars.
+    const auto model = [&](vdt::Span<const float> x, const vd::Step<float>& step, vdt::Span<float> out,
+                           vdt::Workspace<float>& ws) -> vdt::Status {
+      vdt::Span<float> scratch;
+      VDT_TRY(ws.take(model_workspace, scratch, "test model scratch"));
+      VDT_TRY(toy_model<float>(x, step, vdt::Span<float>(scratch.data(), x.size())));
+      for (std::size_t k = 0; k < x.size(); ++k) out[k] = scratch[k];
+      ++calls;
+      return {};
+    };
+    const std::size_t need = vd::denoise_workspace_size<Sched>(n, model_workspace) - vdt::workspace_slack<float>();
+    CHECK(need == vdt::aligned_count<float>(n) + std::max(model_workspace, Sched::step_workspace_size(n)));
+    std::vector<float> x(n, 0.25f), y(n, 0.25f);
+    vd::DenoiseOptions o;
+    o.eta = eta;
+    vd::GaussianNoise<float> noise(3), noise2(3);
+    vdt::Workspace<float> exact(vdt::Span<float>(buffer, need));
+    const vdt::Status ok = vd::denoise(scheduler, model, noise, vdt::Span<float>(x), exact, o);
+    REQUIRE_MESSAGE(ok.is_ok(), ok.message());
+    CHECK(calls == static_cast<std::size_t>(scheduler.num_steps()));
+    CHECK(exact.high_water() == need);
+    // The same result as the three-argument form of the same model.
+    std::vector<float> work(vd::denoise_workspace_size<Sched>(n));
+    REQUIRE(vd::denoise(scheduler, toy_model<float>, noise2, vdt::Span<float>(y), vdt::Workspace<float>(work), o).is_ok());
+    CHECK(std::memcmp(x.data(), y.data(), n * sizeof(float)) == 0);
+    vdt::Workspace<float> short_by_one(vdt::Span<float>(buffer, need - 1));
+    std::fill(x.begin(), x.end(), 0.25f);
+    const vdt::Status st = vd::denoise(scheduler, model, noise, vdt::Span<float>(x), short_by_one, o);
+    CHECK(st.code() == vdt::Errc::capacity_exceeded);
+  };
+  const std::size_t big = vdt::aligned_count<float>(5 * n);  // more than any step takes
+  const std::size_t small = vdt::aligned_count<float>(n);    // less than DDIM's step (x0 and noise)
+  vd::Ddim<float> ddim;
+  REQUIRE(ddim.set_timesteps(5).is_ok());
+  run(ddim, big, 1.0);
+  run(ddim, small, 1.0);
+  vd::DpmSolverMultistep<float, n> dpm;
+  REQUIRE(dpm.set_timesteps(5).is_ok());
+  run(dpm, big, 0.0);
+  vd::ExponentialIntegrator<float, n> ei;
+  REQUIRE(ei.set_karras(5, 0.1f, 10.0f).is_ok());
+  run(ei, small, 0.0);
+  static_assert(vd::denoise_workspace_size<vd::Ddim<float>>(n, 0) == vd::denoise_workspace_size<vd::Ddim<float>>(n));
 }
 
 TEST_CASE("FittedGaussianNoise: Eigen::LLT's factor, and a covariance it refuses by name") {

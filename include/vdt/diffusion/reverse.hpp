@@ -3,16 +3,19 @@
 //
 // denoise() runs any scheduler (Ddim, DpmSolverMultistep, ExponentialIntegrator, or a user type
 // with the same loop interface) with any noise source and any denoiser callable
-//   Status model(Span<const S> x, const Step<S>& step, Span<S> out)
-// told the step's index, model time and VE sigma (step.hpp), so no denoiser searches a sigma
-// table. out receives what the scheduler expects (the prediction_type for the VP schedulers, the
+//   Status model(Span<const S> x, const Step<S>& step, Span<S> out, Workspace<S>& workspace)
+// (or, for a model that needs no scratch, the same without the workspace) told the step's index,
+// model time and VE sigma (step.hpp), so no denoiser searches a sigma table. The workspace is
+// denoise()'s own, so a network (an nn::DiT) runs from the same arena; what the model takes is
+// given back before the scheduler steps. out receives what the scheduler expects (the prediction_type for the VP schedulers, the
 // denoised x0 for the exponential integrator). The sample holds options.batch_size items one
 // after another; the model is called once per step for all of them, and each item is stepped as
 // if alone (bit for bit: thresholding per item, noise drawn per item in item order, multistep
 // history per item). It starts at options.first_step, so a reverse process can begin from a given
 // intermediate state (truncated diffusion: the planner starts from the VLM's proposal, which
 // already carries the VLM's residual noise). It never allocates: its scratch comes from a
-// vdt::Workspace (core/workspace.hpp) of denoise_workspace_size<Scheduler>(n) scalars.
+// vdt::Workspace (core/workspace.hpp) of denoise_workspace_size<Scheduler>(n, model_workspace)
+// scalars.
 //
 // The loop interface of a scheduler:
 //   int num_steps() const;
@@ -43,15 +46,39 @@ struct DenoiseOptions {
   std::size_t batch_size = 1;  // items in the sample, each of sample.size() / batch_size elements
 };
 
-// Scalars of workspace denoise() needs for a sample of n elements (all items): the sum of the
-// alignment slack, the model output and what the scheduler's step takes. Exact: over an aligned
-// buffer the loop's high-water mark is this minus the slack (for DDIM, when eta > 0; with eta = 0
-// its noise piece is not taken).
+// Scalars of workspace denoise() needs for a sample of n elements (all items), with a denoiser
+// that takes model_workspace scalars (its own workspace_size(), alignment included; 0 for one that
+// takes none): the alignment slack, the model output, and the larger of the model's scratch and
+// the scheduler step's (the model's pieces are given back before step_at takes its own). Exact:
+// over an aligned buffer the loop's high-water mark is this minus the slack (for DDIM, when
+// eta > 0; with eta = 0 its noise piece is not taken).
 template <class Scheduler>
-constexpr std::size_t denoise_workspace_size(std::size_t n) noexcept {
+constexpr std::size_t denoise_workspace_size(std::size_t n, std::size_t model_workspace = 0) noexcept {
   using S = typename Scheduler::scalar_type;
-  return workspace_sum(workspace_slack<S>(), aligned_count<S>(n), Scheduler::step_workspace_size(n));
+  return workspace_sum(workspace_slack<S>(), aligned_count<S>(n),
+                       workspace_max(model_workspace, Scheduler::step_workspace_size(n)));
 }
+
+namespace detail {
+template <class S, class Denoiser>
+inline constexpr bool denoiser_takes_workspace_v =
+    std::is_invocable_r_v<Status, Denoiser&, Span<const S>, const Step<S>&, Span<S>, Workspace<S>&>;
+template <class S, class Denoiser>
+inline constexpr bool denoiser_v = denoiser_takes_workspace_v<S, Denoiser> ||
+                                   std::is_invocable_r_v<Status, Denoiser&, Span<const S>, const Step<S>&, Span<S>>;
+
+// One model call; every piece the model takes from the workspace is given back when it returns.
+template <class S, class Denoiser>
+Status call_denoiser(Denoiser& model, Span<const S> x, const Step<S>& step, Span<S> out,
+                     Workspace<S>& workspace) noexcept {
+  ScopedMark<S> mark(workspace);
+  if constexpr (denoiser_takes_workspace_v<S, Denoiser>) {
+    return model(x, step, out, workspace);
+  } else {
+    return model(x, step, out);
+  }
+}
+}  // namespace detail
 
 template <class Scheduler, class Denoiser, class Noise>
 Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typename Scheduler::scalar_type> sample,
@@ -59,8 +86,9 @@ Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typena
   using S = typename Scheduler::scalar_type;
   VDT_CHECK_NOISE_SOURCE(Noise);
   static_assert(std::is_same_v<typename Noise::scalar_type, S>, "the noise source's scalar_type must be the scheduler's");
-  static_assert(std::is_invocable_r_v<Status, Denoiser&, Span<const S>, const Step<S>&, Span<S>>,
-                "the denoiser must be callable as Status(Span<const S> x, const Step<S>& step, Span<S> out)");
+  static_assert(detail::denoiser_v<S, Denoiser>,
+                "the denoiser must be callable as Status(Span<const S> x, const Step<S>& step, Span<S> out, "
+                "Workspace<S>& workspace) or Status(Span<const S> x, const Step<S>& step, Span<S> out)");
   const std::size_t n = sample.size();
   const int steps = scheduler.num_steps();
   if (steps == 0) return Status(Errc::invalid_argument, "denoise: the scheduler has no steps (set its timesteps first)");
@@ -79,7 +107,8 @@ Status denoise(Scheduler& scheduler, Denoiser&& model, Noise& noise, Span<typena
   VDT_TRY(workspace.take(n, out, "denoise model output"));
   scheduler.begin(options.first_step);
   for (int i = options.first_step; i < steps; ++i) {
-    VDT_TRY(model(Span<const S>(sample), scheduler.step_descriptor(i, options.batch_size), out));
+    VDT_TRY(detail::call_denoiser<S>(model, Span<const S>(sample), scheduler.step_descriptor(i, options.batch_size),
+                                     out, workspace));
     VDT_TRY(scheduler.step_at(i, Span<const S>(out), sample, workspace, noise, static_cast<S>(options.eta),
                               options.batch_size));
   }

@@ -7,7 +7,10 @@
 // so its sample capacity defaults to kAnySampleSize (no bound).
 //
 // A denoiser is any callable
-//   vdt::Status model(vdt::Span<const S> x, const vdt::diffusion::Step<S>& step, vdt::Span<S> out)
+//   vdt::Status model(vdt::Span<const S> x, const vdt::diffusion::Step<S>& step, vdt::Span<S> out,
+//                     vdt::Workspace<S>& workspace)
+// or the same without the workspace (a model that needs no scratch); the workspace is denoise()'s,
+// sized by denoise_workspace_size<Scheduler>(n, model_workspace) (reverse.hpp).
 // x holds step.batch_size items one after another; out receives what the scheduler expects (the
 // prediction_type of a VP scheduler, the denoised x0 for the exponential integrator).
 #pragma once
