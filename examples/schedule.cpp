@@ -200,7 +200,7 @@ struct Runner {
     }
     if (opt.scheduler != "ei") return vdt::Status(vdt::Errc::invalid_argument, "unknown --scheduler '", opt.scheduler, "'");
     VDT_ASSIGN_OR_RETURN(const vd::IntegratorOrder order, vd::integrator_order(opt.order));
-    ei.set_order(order);
+    VDT_TRY(ei.set_order(order));
     if (opt.sigmas == "karras") return ei.set_karras(opt.steps, opt.sigma_min, opt.sigma_max);
     if (opt.sigmas == "log_uniform") return ei.set_log_uniform(opt.steps, opt.sigma_min, opt.sigma_max);
     if (opt.sigmas != "vp") return vdt::Status(vdt::Errc::invalid_argument, "unknown --sigmas '", opt.sigmas, "'");

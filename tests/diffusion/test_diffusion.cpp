@@ -1363,7 +1363,7 @@ TEST_CASE("NaN and infinity in a floating config field are refused by name") {
   CHECK(bootstrap.fill(draw).is_ok());
 }
 
-TEST_CASE("an ExponentialIntegrator order other than 1 or 2 cannot be constructed or set") {
+TEST_CASE("an ExponentialIntegrator order other than 1 or 2 is refused: cast from an int, constructed or set") {
   // The order is an IntegratorOrder; a number becomes one only through integrator_order(), which
   // refuses every number but 1 and 2 by name.
   static_assert(!std::is_constructible_v<vd::ExponentialIntegrator<double, 2>, int>,
@@ -1380,8 +1380,36 @@ TEST_CASE("an ExponentialIntegrator order other than 1 or 2 cannot be constructe
   // The order runs as given: a second-order integrator set to first order steps as a first-order one.
   vd::ExponentialIntegrator<double, 2> a(vd::IntegratorOrder::second), b(vd::IntegratorOrder::first);
   CHECK(a.order() == 2);
-  a.set_order(vd::IntegratorOrder::first);
+  REQUIRE(a.set_order(vd::IntegratorOrder::first).is_ok());
   CHECK(a.order() == 1);
+  // An IntegratorOrder cast from any other int: set_order refuses it and keeps the order it had;
+  // an integrator constructed with one refuses every set_*() and step() until set_order fixes it.
+  for (const int order : {3, 0, -1}) {
+    CAPTURE(order);
+    const auto bad = static_cast<vd::IntegratorOrder>(order);
+    const std::string why = "ExponentialIntegrator order " + std::to_string(order) + " (1 or 2)";
+    const vdt::Status set = a.set_order(bad);
+    CHECK(set.code() == vdt::Errc::unsupported);
+    CHECK(std::string(set.message()) == why);
+    CHECK(a.order() == 1);
+    vd::ExponentialIntegrator<double, 2> c(bad);
+    std::array<double, 2> x{1, 2};
+    const std::array<double, 2> d{0.5, 0.5};
+    const std::array<double, 3> sig{2.0, 1.0, 0.0};
+    const int ts[2] = {900, 400};
+    vd::TrainSchedule<1000> sched;
+    REQUIRE(sched.configure(vd::BetaConfig{}).is_ok());
+    for (const vdt::Status& st : {c.set_karras(5, 0.1, 10.0), c.set_log_uniform(5, 0.1, 10.0),
+                                 c.set_sigmas(sig), c.set_vp(sched, vdt::Span<const int>(ts, 2)), c.step(0, d, x)}) {
+      CHECK(st.code() == vdt::Errc::unsupported);
+      CHECK(std::string(st.message()) == why);
+    }
+    CHECK(c.num_steps() == 0);
+    CHECK(x == std::array<double, 2>{1, 2});
+    REQUIRE(c.set_order(vd::IntegratorOrder::second).is_ok());
+    CHECK(c.set_karras(5, 0.1, 10.0).is_ok());
+    CHECK(c.step(0, d, x).is_ok());
+  }
   for (auto* ei : {&a, &b}) REQUIRE(ei->set_karras(5, 0.1, 10.0).is_ok());
   std::array<double, 2> xa{1, 2}, xb{1, 2};
   for (int i = 0; i < 5; ++i) {

@@ -62,9 +62,17 @@ class ExponentialIntegrator {
   // step_at() takes no scratch: the previous prediction lives in the integrator.
   static constexpr std::size_t step_workspace_size(std::size_t /*n*/) noexcept { return 0; }
 
+  // An order that is neither first nor second (static_cast<IntegratorOrder>(3)) cannot be refused
+  // here; it is kept, and every set_*() and step() refuses it (unsupported) until set_order()
+  // gives one that exists: it is never run as a different order.
   explicit ExponentialIntegrator(IntegratorOrder order = IntegratorOrder::second) noexcept : order_(order) {}
-  // Takes effect at the next step (a second-order step still needs a previous prediction).
-  void set_order(IntegratorOrder order) noexcept { order_ = order; }
+  // Takes effect at the next step (a second-order step still needs a previous prediction). An
+  // order other than first or second is refused and the current one kept.
+  Status set_order(IntegratorOrder order) noexcept {
+    VDT_TRY(check_order(order));
+    order_ = order;
+    return {};
+  }
   int order() const noexcept { return static_cast<int>(order_); }
 
   // n + 1 sigmas: positive and strictly decreasing, the last one 0 or positive. model_times, if
@@ -72,6 +80,7 @@ class ExponentialIntegrator {
   // timesteps a VP-trained model expects.
   Status set_sigmas(Span<const Scalar> sigmas, Span<const Scalar> model_times = {}) noexcept {
     num_steps_ = 0;
+    VDT_TRY(check_order(order_));
     if (!model_times.empty() && model_times.size() + 1 != sigmas.size()) {
       return Status(Errc::shape_mismatch, "model_times has ", model_times.size(), " entries for ", sigmas.size(),
                     " sigmas; it needs one per step");
@@ -107,6 +116,7 @@ class ExponentialIntegrator {
   Status set_vp(const TrainSchedule<MaxT>& schedule, Span<const int> timesteps,
                 FinalSigmas final_sigma = FinalSigmas::zero) noexcept {
     num_steps_ = 0;
+    VDT_TRY(check_order(order_));
     if (schedule.num_train_timesteps == 0) return Status(Errc::invalid_argument, "set_vp: the schedule is not configured");
     if (timesteps.empty()) return Status(Errc::invalid_argument, "set_vp needs at least one timestep");
     if (timesteps.size() > static_cast<std::size_t>(MaxSteps)) {
@@ -134,6 +144,7 @@ class ExponentialIntegrator {
   // k-diffusion get_sigmas_karras(n, sigma_min, sigma_max, rho) with a final 0.
   Status set_karras(int n, Scalar sigma_min, Scalar sigma_max, Scalar rho = 7) noexcept {
     num_steps_ = 0;
+    VDT_TRY(check_order(order_));
     VDT_TRY(check_range(n, sigma_min, sigma_max));
     if (!std::isfinite(rho)) return Status(Errc::not_finite, "rho is ", rho, "; it must be finite");
     if (!(rho > 0)) return Status(Errc::invalid_argument, "rho must be positive, got ", rho);
@@ -151,6 +162,7 @@ class ExponentialIntegrator {
   // k-diffusion get_sigmas_exponential(n, sigma_min, sigma_max): log-uniform, with a final 0.
   Status set_log_uniform(int n, Scalar sigma_min, Scalar sigma_max) noexcept {
     num_steps_ = 0;
+    VDT_TRY(check_order(order_));
     VDT_TRY(check_range(n, sigma_min, sigma_max));
     std::array<Scalar, MaxSteps + 1>& s = sigmas_;
     const double lo = std::log(static_cast<double>(sigma_min)), hi = std::log(static_cast<double>(sigma_max));
@@ -178,6 +190,7 @@ class ExponentialIntegrator {
 
   // Step i in place: x is the VE state at sigmas[i], denoised = D(x, sigmas[i]).
   Status step(int i, Span<const Scalar> denoised, Span<Scalar> x) noexcept {
+    VDT_TRY(check_order(order_));
     const std::size_t n = x.size();
     VDT_TRY(check_size(denoised.size(), n, "denoised", "x"));
     if (n > MaxSampleSize) {
@@ -232,6 +245,10 @@ class ExponentialIntegrator {
 
  private:
   static constexpr std::size_t at(int i) noexcept { return static_cast<std::size_t>(i); }
+  static Status check_order(IntegratorOrder order) noexcept {
+    if (order == IntegratorOrder::first || order == IntegratorOrder::second) return {};
+    return integrator_order(static_cast<int>(order)).status();
+  }
   template <int MaxT>
   static Scalar ve_sigma(const TrainSchedule<MaxT>& schedule, int t) noexcept {
     const auto a = static_cast<Scalar>(schedule.alphas_cumprod[at(t)]);
