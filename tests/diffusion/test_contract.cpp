@@ -12,6 +12,8 @@
 
 #include <doctest/doctest.h>
 
+#include "alloc_counter.hpp"
+
 #include "vdt/core/running_moments.hpp"
 #include "vdt/diffusion.hpp"
 
@@ -408,11 +410,31 @@ TEST_CASE("RunningMoments: the two-pass moments, the previous loops, and no allo
   }
   vdt::RunningMoments<double, D> full;
   vdt::RunningMoments<double, D, vdt::Moments::variance> diag;
-  for (std::size_t p = 0; p < N; ++p) {
-    full.add(vdt::Span<const double>(r.data() + p * D, D));
-    diag.add(vdt::Span<const double>(r.data() + p * D, D));
+  {
+    vdt::testing::AllocationScope scope;
+    bool all_ok = true;
+    for (std::size_t p = 0; p < N; ++p) {
+      all_ok = full.add(vdt::Span<const double>(r.data() + p * D, D)).is_ok() && all_ok;
+      all_ok = diag.add(vdt::Span<const double>(r.data() + p * D, D)).is_ok() && all_ok;
+    }
+    const std::size_t allocations = scope.counts().total();
+    CHECK(allocations == 0);
+    CHECK(all_ok);
   }
   CHECK(full.count() == N);
+  // An observation of any other size is refused by name, and nothing is added.
+  for (const std::size_t size : {D - 1, D + 1, std::size_t{0}}) {
+    CAPTURE(size);
+    const auto before = full.m2();
+    const vdt::Status st = full.add(vdt::Span<const double>(r.data(), size));
+    CHECK(st.code() == vdt::Errc::shape_mismatch);
+    CHECK(std::string(st.message()) ==
+          "RunningMoments::add: an observation of " + std::to_string(size) + " values, the dimension is 5");
+    CHECK(diag.add(vdt::Span<const double>(r.data(), size)).code() == vdt::Errc::shape_mismatch);
+    CHECK(full.count() == N);
+    CHECK(diag.count() == N);
+    CHECK(full.m2() == before);
+  }
   // Two passes in long double: the mean, then the centred sums (numpy's np.cov is the same).
   for (std::size_t i = 0; i < D; ++i) {
     long double m = 0;

@@ -6,7 +6,7 @@
 // The noise fit (diffusion/noise.hpp BootstrapNoise), the standardisation (diffusion/reverse.hpp
 // Standardizer) and the stats report's sigma_VLM (stats/report.hpp) all accumulate with it.
 //   vdt::RunningMoments<double, 12> m;
-//   for (const auto& r : residuals) m.add(r);
+//   for (const auto& r : residuals) VDT_TRY(m.add(r));  // shape_mismatch unless r has 12 values
 //   double c01 = m.covariance(0, 1, /*ddof=*/1);
 #pragma once
 
@@ -15,6 +15,7 @@
 #include <type_traits>
 
 #include "vdt/core/span.hpp"
+#include "vdt/core/status.hpp"
 
 namespace vdt {
 
@@ -29,8 +30,13 @@ class RunningMoments {
   static constexpr bool full = Kind == Moments::covariance;
   using M2 = std::array<T, full ? D * D : D>;
 
-  // One observation of D values (x.size() must be D; only the first D are read).
-  void add(Span<const T> x) noexcept {
+  // One observation of D values. Any other size is refused (shape_mismatch naming both sizes)
+  // and nothing is added.
+  Status add(Span<const T> x) noexcept {
+    if (x.size() != D) {
+      return Status(Errc::shape_mismatch, "RunningMoments::add: an observation of ", x.size(),
+                    " values, the dimension is ", D);
+    }
     ++count_;
     const T n = static_cast<T>(count_);
     std::array<T, D> delta;
@@ -45,6 +51,7 @@ class RunningMoments {
     } else {
       for (std::size_t i = 0; i < D; ++i) m2_[i] += delta[i] * (x[i] - mean_[i]);
     }
+    return {};
   }
 
   void reset() noexcept { *this = RunningMoments{}; }

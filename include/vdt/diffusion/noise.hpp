@@ -275,7 +275,7 @@ class BootstrapNoise : public detail::FittedNoise<Scalar, D> {
     const std::size_t count = residuals.size() / D;
     if (static_cast<std::uint64_t>(count) > 0xFFFFFFFFULL) return Status(Errc::capacity_exceeded, "more than 2^32 - 1 residual vectors");
     RunningMoments<double, D> moments;
-    for (std::size_t p = 0; p < count; ++p) moments.add(residuals.subspan(p * D, D));
+    for (std::size_t p = 0; p < count; ++p) VDT_TRY(moments.add(residuals.subspan(p * D, D)));
     std::array<double, D * D> cov = moments.m2();
     for (std::size_t i = 0; i < D; ++i) {  // symmetrise the rounding and divide by count - 1
       for (std::size_t j = 0; j < i; ++j) cov[i * D + j] = cov[j * D + i] = 0.5 * (cov[i * D + j] + cov[j * D + i]);

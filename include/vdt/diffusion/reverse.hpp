@@ -155,7 +155,7 @@ class Standardizer {
         row[i] = static_cast<double>(batch[p * D + i]);
         if (!std::isfinite(row[i])) return Status(Errc::not_finite, "batch[", p, "][", i, "] is ", row[i]);
       }
-      moments.add(Span<const double>(row));
+      VDT_TRY(moments.add(Span<const double>(row)));
     }
     for (std::size_t i = 0; i < D; ++i) {
       const double sd = std::sqrt(moments.variance(i, 1));

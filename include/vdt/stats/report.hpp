@@ -132,7 +132,7 @@ class ResidualReport {
     count(row_.paper, paper_ok);
     count(row_.lilliefors, lil_ok);
     ++row_.paths;
-    moments_.add(Span<const double>(r.data(), static_cast<std::size_t>(kDim)));
+    VDT_TRY(moments_.add(Span<const double>(r.data(), static_cast<std::size_t>(kDim))));  // kDim values: cannot fail
     return Status{};
   }
 
