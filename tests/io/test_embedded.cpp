@@ -12,6 +12,7 @@
 #include "alloc_counter.hpp"
 #include "embedded_sample.hpp"  // generated at build time from tools/vdt_io.py's fixture
 #include "vdt/io.hpp"
+#include "vdt/nn/layers.hpp"
 
 static_assert(embedded_sample::archive.count == 17, "the fixture has 17 tensors");
 static_assert(embedded_sample::tensors[0].rank <= vdt::io::kMaxRank);
@@ -61,4 +62,17 @@ TEST_CASE("binding from the embedded header allocates nothing") {
   const auto* w = embedded_sample::archive.find("enc.weight");
   REQUIRE(w != nullptr);
   CHECK(std::memcmp(enc.weight, w->data, sizeof enc.weight) == 0);
+}
+
+TEST_CASE("a Borrowed nn module binds the embedded archive in place: no copy, no allocation") {
+  static vdt::nn::Linear<float, 3, 4, true, vdt::nn::Borrowed> lin;  // views into the header's arrays
+  static_assert(embedded_sample::archive.panel_width == 0, "a plain file embeds as torch's layout");
+  vdt::io::BindReport<> report;
+  const auto counts = vdt::testing::count_allocations([&] {
+    CHECK(vdt::io::bind(lin, embedded_sample::archive, "enc.", report).is_ok());
+  });
+  CHECK(counts.total() == 0);
+  CHECK(lin.weight.data() == embedded_sample::archive.find("enc.weight")->data);
+  CHECK(lin.bias.data() == embedded_sample::archive.find("enc.bias")->data);
+  CHECK(lin.packed.panels_or_null() == nullptr);
 }
