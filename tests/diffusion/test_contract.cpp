@@ -249,6 +249,26 @@ TEST_CASE_TEMPLATE("B items in one call equal B single-item calls bit for bit", 
     CHECK(st.code() == vdt::Errc::shape_mismatch);
     CHECK(std::string(st.message()) == "denoise: a sample of 13 elements does not split into 4 batch items");
   }
+  SUBCASE("Ddim::step and DpmSolverMultistep::step refuse such a batch_size without thresholding too") {
+    for (const std::size_t batch : {std::size_t{4}, std::size_t{0}}) {
+      CAPTURE(batch);
+      const std::string split = "13 elements do not split into " + std::to_string(batch) + " batch items";
+      std::vector<S> y(13, S(0.5)), out(13, S(0.1)), x0(13);
+      vd::Ddim<S> ddim;
+      REQUIRE(ddim.set_timesteps(4).is_ok());
+      vd::DdimStepOptions<S> opts;
+      opts.batch_size = batch;
+      const vdt::Status a = ddim.step(out, ddim.timesteps()[0], y, y, x0, opts);
+      CHECK(a.code() == vdt::Errc::shape_mismatch);
+      CHECK(std::string(a.message()) == "Ddim: " + split);
+      vd::DpmSolverMultistep<S, 13> dpm;
+      REQUIRE(dpm.set_timesteps(4).is_ok());
+      const vdt::Status b = dpm.step(out, dpm.timesteps()[0], y, y, batch);
+      CHECK(b.code() == vdt::Errc::shape_mismatch);
+      CHECK(std::string(b.message()) == "DpmSolverMultistep: " + split);
+      CHECK(y == std::vector<S>(13, S(0.5)));  // nothing was written
+    }
+  }
 }
 
 TEST_CASE("denoise_workspace_size is exact: the loop's high-water mark, and one scalar less fails") {

@@ -205,6 +205,10 @@ class Ddim {
                     " (the MaxSampleSize template argument)");
     }
     if (num_inference_steps_ == 0) return Status(Errc::invalid_argument, "Ddim: call set_timesteps() before step()");
+    if (options.batch_size == 0 || n % options.batch_size != 0) {  // whether or not thresholding uses it
+      return Status(Errc::shape_mismatch, "Ddim: ", n, " elements do not split into ", options.batch_size,
+                    " batch items");
+    }
     const int T = schedule_.num_train_timesteps;
     if (timestep < -T || timestep >= T) {
       return Status(Errc::out_of_range, "timestep ", timestep, " is outside [0, ", T, ")");

@@ -174,8 +174,8 @@ class DpmSolverMultistep {
     if (num_steps_ == 0) return Status(Errc::invalid_argument, "DpmSolverMultistep: call set_timesteps() before step()");
     VDT_TRY(check_finite(model_output, "model_output"));
     VDT_TRY(check_finite(sample, "sample"));
-    if (config_.thresholding && (batch_size == 0 || n % batch_size != 0)) {
-      return Status(Errc::shape_mismatch, "thresholding: ", n, " elements do not split into ", batch_size,
+    if (batch_size == 0 || n % batch_size != 0) {  // whether or not thresholding uses it
+      return Status(Errc::shape_mismatch, "DpmSolverMultistep: ", n, " elements do not split into ", batch_size,
                     " batch items");
     }
     if (step_index_ < 0) init_step_index(timestep);
