@@ -150,7 +150,8 @@ TEST_CASE("dtypes convert only when BindOptions asks, and the report names every
         "converted 'mlp.fc1.weight': F64 to F32\nconverted 'mlp.fc1.bias': F64 to F32\n"
         "converted 'mlp.fc2.weight': F64 to F32\nconverted 'mlp.fc2.bias': F64 to F32\n");
   CHECK(vdt_test::check_bound(m, a, "mlp.", 0) == 4);
-  CHECK(m.fc1.packed.ready() == (VDT_NN_PACKED_WEIGHTS != 0));  // rebuilt from the converted weights
+  CHECK(m.fc1.packed.ready());  // rebuilt from the converted weights
+  CHECK((m.fc1.packed.panels_or_null() != nullptr) == (VDT_NN_PACKED_WEIGHTS != 0));
 
   // A Borrowed module never converts: a view has the file's dtype.
   nn::Mlp<float, 4, 8, 4, nn::Borrowed> view;
