@@ -164,6 +164,53 @@ TEST_CASE_TEMPLATE("the step descriptor is the scheduler's table entry, and deno
   }
 }
 
+TEST_CASE_TEMPLATE("Ddim's step descriptor: the stray trailing -1 reads entry T - 1, zero SNR gives a finite sigma", S, float,
+                   double) {
+  // Trailing n = 61: numpy's arange(1000, 0, -1000 / 61) has 62 entries, the last rounds to 0,
+  // so diffusers' timesteps end in -1 and its step reads alphas_cumprod[-1].
+  vd::DdimConfig c;
+  c.timestep_spacing = vd::TimestepSpacing::trailing;
+  vd::Ddim<S> ddim;
+  REQUIRE(ddim.configure(c).is_ok());
+  REQUIRE(ddim.set_timesteps(61).is_ok());
+  REQUIRE(ddim.timesteps().size() == 62);
+  CHECK(ddim.timesteps()[0] == 999);
+  CHECK(ddim.timesteps()[61] == -1);
+  const vd::Step<S> last = ddim.step_descriptor(61);
+  const auto a_last = static_cast<S>(ddim.alphas_cumprod()[999]);
+  CHECK(last.model_time == S(-1));
+  CHECK(last.sigma == std::sqrt((1 - a_last) / a_last));
+  CHECK(last.sigma == ddim.step_descriptor(0).sigma);  // the same entry as t = 999
+  // rescale_betas_zero_snr: acp[T - 1] = 0 would give sigma = +inf at t = 999 and at -1; both
+  // read DpmSolverMultistep's 2^-24 floor instead, and every other step is unchanged.
+  c.rescale_betas_zero_snr = true;
+  c.prediction_type = vd::PredictionType::v_prediction;
+  REQUIRE(ddim.configure(c).is_ok());
+  REQUIRE(ddim.set_timesteps(61).is_ok());
+  REQUIRE(ddim.alphas_cumprod()[999] == 0.0f);
+  const S floor = static_cast<S>(0x1p-24f);
+  const S expected = std::sqrt((1 - floor) / floor);
+  for (const int i : {0, 61}) {
+    CAPTURE(i);
+    CHECK(std::isfinite(ddim.step_descriptor(i).sigma));
+    CHECK(ddim.step_descriptor(i).sigma == expected);
+  }
+  for (int i = 1; i < 61; ++i) {
+    const int t = ddim.timesteps()[static_cast<std::size_t>(i)];
+    const auto a = static_cast<S>(ddim.alphas_cumprod()[static_cast<std::size_t>(t)]);
+    CHECK(ddim.step_descriptor(i).sigma == std::sqrt((1 - a) / a));
+  }
+  vd::DpmSolverMultistepConfig dc;
+  dc.timestep_spacing = vd::TimestepSpacing::trailing;
+  dc.rescale_betas_zero_snr = true;
+  dc.prediction_type = vd::PredictionType::v_prediction;
+  vd::DpmSolverMultistep<S, 4> dpm;
+  REQUIRE(dpm.configure(dc).is_ok());
+  REQUIRE(dpm.set_timesteps(61).is_ok());
+  REQUIRE(dpm.timesteps()[0] == 999);
+  if constexpr (std::is_same_v<S, float>) CHECK(ddim.step_descriptor(0).sigma == dpm.step_descriptor(0).sigma);
+}
+
 TEST_CASE_TEMPLATE("B items in one call equal B single-item calls bit for bit", S, float, double) {
   const std::vector<S> x = batch_sample<S>(kBatch);
 

@@ -292,11 +292,13 @@ class Ddim {
   void begin(int /*first_step*/) noexcept {}  // DDIM keeps no state between steps
   Scalar model_time(int i) const noexcept { return static_cast<Scalar>(timesteps_[at(i)]); }
   // What the denoiser is told at step i: the timestep and its VE sigma sqrt((1 - acp) / acp),
-  // computed in Scalar from the float32 alphas_cumprod (the trailing -1 reads entry T - 1; a
-  // zero-SNR table's acp = 0 gives +inf).
+  // computed in Scalar from the float32 alphas_cumprod (the trailing -1 reads entry T - 1). A
+  // zero-SNR table's acp = 0 (rescale_betas_zero_snr, entry T - 1) is read as 2^-24, the floor
+  // DpmSolverMultistep puts there, so the sigma is finite (about 4096) and the same as its sigmas().
   Step<Scalar> step_descriptor(int i, std::size_t batch_size = 1) const noexcept {
     const int t = timesteps_[at(i)];
-    const Scalar a = alpha_at(t);
+    const Scalar acp = alpha_at(t);
+    const Scalar a = acp > 0 ? acp : static_cast<Scalar>(0x1p-24f);
     return {i, static_cast<Scalar>(t), std::sqrt((1 - a) / a), batch_size};
   }
   // Step i of the schedule in place on batch_size items; takes x0 (and, for eta > 0, the

@@ -27,9 +27,15 @@ inline constexpr std::size_t kAnySampleSize = SIZE_MAX;
 //   index       the step's position in the scheduler's schedule (0 is the noisiest)
 //   model_time  what a model conditioned on time takes: the training timestep for Ddim,
 //               DpmSolverMultistep and ExponentialIntegrator::set_vp, else the VE sigma
-//   sigma       the VE noise level of the state at this step, sigma = sqrt((1 - acp) / acp) for
-//               the VP schedulers (k-diffusion's and diffusers' `sigmas`; the VP state is
-//               x_VE / sqrt(1 + sigma^2)); the exponential integrator's own sigmas[index]
+//   sigma       the VE noise level the update assumes x is at: the exponential integrator's own
+//               sigmas[index]; DpmSolverMultistep's sigmas()[index] (diffusers' `sigmas`, float32);
+//               for Ddim sqrt((1 - acp) / acp) of model_time (the VP state is x_VE / sqrt(1 + sigma^2)).
+//               For Ddim that is the sigma of the timestep the model is called at, not always of
+//               the state: with diffusers' prev = t - T // n (ddim.hpp) a step of linspace or
+//               trailing spacing lands between scheduled timesteps, and the next step still
+//               reports its scheduled timestep's sigma. The stray trailing timestep -1 reads
+//               alphas_cumprod[-1] = entry T - 1, as diffusers' Python indexing does, and a
+//               zero-SNR acp = 0 is read as 2^-24 (DpmSolverMultistep's floor), so sigma is finite.
 //   batch_size  the number of items in x (each of x.size() / batch_size elements)
 template <class S>
 struct Step {
