@@ -347,7 +347,9 @@ def philox_noise(seed, count, dtype):
 
 
 # ---- mirrors of vdt's FittedGaussianNoise and BootstrapNoise (vdt/diffusion/noise.hpp) ----------
-# Same arithmetic in the same order in Python floats (IEEE double), so the draws agree bit for bit.
+# Same arithmetic in the same order in Python floats (IEEE double), so the draws agree bit for bit
+# with the default x86-64 build (SSE2, no FMA). Eigen's LLT uses FMA packets when it is built for a
+# CPU that has them (-march=native): those builds round differently and agree to about 1e-15.
 NOISE_D = 12
 
 
@@ -368,7 +370,8 @@ def cholesky(cov):
     """Eigen 3.4's unblocked LLT (llt_inplace::unblocked, what Eigen::LLT runs for D < 32) in its
     order: column k's diagonal is cov[k][k] - (the squared norm of row k, summed left to right),
     and each entry below it is (cov[i][k] - (the dot product of rows i and k, summed from zero
-    left to right)) / L[k][k], as Eigen's gemv kernel accumulates it."""
+    left to right)) / L[k][k], as Eigen's gemv kernel accumulates it without FMA (the default
+    SSE2 build; an FMA build agrees to about 1e-15)."""
     D = len(cov)
     L = [[0.0] * D for _ in range(D)]
     for k in range(D):

@@ -240,7 +240,9 @@ class FittedGaussianNoise : public detail::FittedNoise<Scalar, D> {
     std::array<double, D> z{}, r{};
     for (std::size_t v = 0; v < out.size(); v += D) {
       this->rng_.fill_normal(z.data(), D);
-      // mean + L z summed in index order (tools/gen_diffusion_reference.py mirrors it bit for bit).
+      // mean + L z summed in index order. tools/gen_diffusion_reference.py mirrors it and Eigen's
+      // LLT: bit for bit in the default x86-64 build (SSE2, no FMA); where Eigen's packets use FMA
+      // (-march=native on a CPU that has it) the factor, and so the draws, agree to about 1e-15.
       for (std::size_t i = 0; i < D; ++i) {
         double s = shape.mean[i];
         for (std::size_t k = 0; k <= i; ++k) s += shape.chol[i * D + k] * z[k];
