@@ -8,6 +8,7 @@
 #include <cstring>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 #include <doctest/doctest.h>
@@ -438,12 +439,16 @@ TEST_CASE("FittedGaussianNoise: Eigen::LLT's factor, and a covariance it refuses
   // Not positive definite (semi-definite, and indefinite): refused, nothing drawn.
   const double singular[D * D] = {1, 1, 0, 1, 1, 0, 0, 0, 1};
   const double indefinite[D * D] = {1, 0, 0, 0, -1, 0, 0, 0, 1};
-  for (const double* bad : {singular, indefinite}) {
+  const double late[D * D] = {4, 2, 0, 2, 2, 1, 0, 1, 0.25};  // pivots 4, 1, then 0.25 - 1 = -0.75
+  const std::pair<const double*, std::string> cases[] = {{singular, "1, whose pivot cov[1,1] - sum_j L[1,j]^2 is 0"},
+                                                         {indefinite, "1, whose pivot cov[1,1] - sum_j L[1,j]^2 is -1"},
+                                                         {late, "2, whose pivot cov[2,2] - sum_j L[2,j]^2 is -0.75"}};
+  for (const auto& [bad, where] : cases) {
     vd::FittedGaussianNoise<double, D> refused(vd::Whitening::as_fitted);
     const vdt::Status st = refused.fit(mean, vdt::Span<const double>(bad, D * D));
     CHECK(st.code() == vdt::Errc::invalid_argument);
     CHECK(std::string(st.message()) ==
-          "covariance (3x3) is not positive definite: its Cholesky factorisation (Eigen::LLT) fails");
+          "covariance (3x3) is not positive definite: its Cholesky factorisation (Eigen::LLT) fails at column " + where);
     std::array<double, D> out{};
     CHECK(refused.fill(out).code() == vdt::Errc::invalid_argument);
   }

@@ -1029,7 +1029,8 @@ TEST_CASE("bad input gets a Status naming what and where") {
   st = noise.fit(mean, indefinite);
   CHECK(st.code() == vdt::Errc::invalid_argument);
   CHECK(std::string(st.message()) ==
-        "covariance (2x2) is not positive definite: its Cholesky factorisation (Eigen::LLT) fails");
+        "covariance (2x2) is not positive definite: its Cholesky factorisation (Eigen::LLT) fails at column 1, "
+        "whose pivot cov[1,1] - sum_j L[1,j]^2 is -3");
   const double asymmetric[4] = {1, 0.5, 0.2, 1};
   CHECK(std::string(noise.fit(mean, asymmetric).message()).find("not symmetric at [0,1]") != std::string::npos);
   const double nan_cov[4] = {1, 0, 0, NAN};

@@ -145,6 +145,21 @@ struct ResidualShape {
     llt.compute(Eigen::Map<const Eigen::Matrix<double, static_cast<int>(D), static_cast<int>(D), Eigen::RowMajor>>(
         cov.data()));
     if (llt.info() != Eigen::Success) {
+      // Name the pivot that failed: Eigen stops at the first column k whose pivot
+      // cov[k,k] - sum_j<k L[k,j]^2 is not positive, with the columns before it already factored.
+      const Matrix& partial = llt.matrixLLT();
+      for (std::size_t k = 0; k < D; ++k) {
+        double pivot = cov[k * D + k];
+        for (std::size_t j = 0; j < k; ++j) {
+          const double l = partial(static_cast<Eigen::Index>(k), static_cast<Eigen::Index>(j));
+          pivot -= l * l;
+        }
+        if (!(pivot > 0) || !std::isfinite(pivot)) {
+          return Status(Errc::invalid_argument, "covariance (", D, "x", D,
+                        ") is not positive definite: its Cholesky factorisation (Eigen::LLT) fails at column ", k,
+                        ", whose pivot cov[", k, ",", k, "] - sum_j L[", k, ",j]^2 is ", pivot);
+        }
+      }
       return Status(Errc::invalid_argument, "covariance (", D, "x", D,
                     ") is not positive definite: its Cholesky factorisation (Eigen::LLT) fails");
     }
