@@ -304,7 +304,7 @@ TEST_CASE("nn blocks vs LibTorch, one thread", "[peer][nn]") {
     auto lin = std::make_unique<nn::Linear<float, 256, 256>>();
     randomise(*lin, 7);
     const auto t = static_cast<std::size_t>(tokens);
-    std::vector<float> x(t * 256), y(t * 256), memory(lin->workspace_size());
+    std::vector<float> x(t * 256), y(t * 256), memory(lin->workspace_size(t));
     fill(x.data(), x.size(), 8, 1.0f);
     nn::Workspace<float> ws(memory);
     const auto tx = view(x.data(), {tokens, 256});

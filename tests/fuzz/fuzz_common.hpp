@@ -148,7 +148,7 @@ inline void bind_everything(const vdt::io::Archive& archive) {
   }
   static vdt::nn::Linear<float, 3, 4, false> linear;
   if (vdt::io::bind(linear, archive, "", report, convert).is_ok()) {
-    static float work[vdt::nn::Linear<float, 3, 4, false>::workspace_size() + 64];
+    static float work[vdt::nn::Linear<float, 3, 4, false>::workspace_size(1)];
     vdt::nn::Workspace<float> ws{vdt::Span<float>(work)};
     const float x[3] = {1, -2, 0.5f};
     float y[4];

@@ -478,6 +478,11 @@ void check_sizes_at(std::size_t items, std::size_t rows) {
   check_exact<S>("Linear", nn::linear_workspace_size<S, Dim, 3 * Dim + 5>(n), [&](nn::Workspace<S>& ws) {
     return lin->forward(x, n, ly, ws);
   });
+  CHECK(decltype(lin)::element_type::workspace_size(n) == nn::linear_workspace_size<S, Dim, 3 * Dim + 5>(n));
+  using Mlp = nn::Mlp<S, Dim, 2 * Dim + 3, 5>;
+  auto mlp = random_module<Mlp>(11);
+  std::vector<S> my(n * 5);
+  check_exact<S>("Mlp", Mlp::workspace_size(n), [&](nn::Workspace<S>& ws) { return mlp->forward(x, n, my, ws); });
 }
 
 template <class S, bool Cross>
@@ -537,6 +542,20 @@ TEST_CASE_TEMPLATE("workspace_size is what a forward takes, at several row count
   // packing that every size used to include: 8 query rows never pack.
   using Cross = nn::CrossDiTBlock<S, 128, 8>;
   CHECK(Cross::forward_workspace_size({1, 8}, 64) < nn::gemm_workspace_size<S>() / 4);
+  // Conv2d: im2col, then one product of Cout rows by the output pixels (4 rows: never packs;
+  // 20 rows: packs).
+  auto small = random_module<nn::Conv2d<S, 3, 4, 3>>(12);
+  auto tall = random_module<nn::Conv2d<S, 3, 20, 3>>(13);
+  for (const int hw : {5, 12}) {
+    const auto pixels = static_cast<std::size_t>(small->out_h(hw) * small->out_w(hw));
+    std::vector<S> img(static_cast<std::size_t>(3 * hw * hw)), out(20 * pixels);
+    random_fill(img.data(), img.size(), 14);
+    check_exact<S>("Conv2d, 4 out", small->workspace_size(hw, hw), [&](nn::Workspace<S>& ws) {
+      return small->forward(img, hw, hw, vdt::Span<S>(out.data(), 4 * pixels), ws);
+    });
+    check_exact<S>("Conv2d, 20 out", tall->workspace_size(hw, hw),
+                   [&](nn::Workspace<S>& ws) { return tall->forward(img, hw, hw, out, ws); });
+  }
 }
 
 // ---- bad batches ---------------------------------------------------------------------------------

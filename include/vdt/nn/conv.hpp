@@ -101,7 +101,10 @@ struct Conv2d {
   // Saturates like every size helper (aligned_count).
   std::size_t workspace_size(int h, int w) const noexcept {
     const auto pixels = mul_sat(static_cast<std::size_t>(out_h(h)), static_cast<std::size_t>(out_w(w)));
-    return workspace_sum(aligned_count<S>(static_cast<std::size_t>(Cin) * K * K, pixels), gemm_workspace_size<S>());
+    const auto depth = static_cast<std::size_t>(Cin) * K * K;
+    // im2col, then the product [Cout x depth] x [depth x pixels] (exact: nn/gemm.hpp).
+    return workspace_sum(aligned_count<S>(depth, pixels),
+                         gemm_workspace_size<S>(static_cast<std::size_t>(Cout), pixels, depth));
   }
 
   // x [Cin x h x w] -> y [Cout x out_h(h) x out_w(w)].

@@ -60,8 +60,7 @@ constexpr std::size_t modulation_workspace_size(std::size_t items) noexcept {
 // timm's Mlp's forward (layers.hpp): its hidden activations, then fc1 or fc2.
 template <class S, int D, int H, int Out>
 constexpr std::size_t mlp_workspace_size(std::size_t rows) noexcept {
-  return workspace_sum(aligned_count<S>(rows, static_cast<std::size_t>(H)),
-                       workspace_max(linear_workspace_size<S, D, H>(rows), linear_workspace_size<S, H, Out>(rows)));
+  return Mlp<S, D, H, Out>::workspace_size(rows);
 }
 
 // out = norm(x) * (1 + scale) + shift for each item's rows, with item i's shift and scale at

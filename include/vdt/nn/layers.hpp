@@ -100,7 +100,8 @@ struct Linear {
   // Owned: rebuilds the packed copy from `weight`. Borrowed: nothing (packed offline or not at all).
   void pack() noexcept { packed.pack(weight.data()); }
 
-  static constexpr std::size_t workspace_size(std::size_t /*rows*/ = 0) noexcept { return gemm_workspace_size<S>(); }
+  // Exact: nothing but the slack unless a product packs (nn/gemm.hpp's linear_workspace_size).
+  static constexpr std::size_t workspace_size(std::size_t rows) noexcept { return linear_workspace_size<S, In, Out>(rows); }
 
   // y [rows x Out] = x [rows x In] W^T + b; with accumulate, y += instead.
   Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
@@ -211,8 +212,10 @@ struct Mlp {
     fc2.pack();
   }
 
+  // The hidden activations, then fc1 or fc2 (one after the other: the larger of the two).
   static constexpr std::size_t workspace_size(std::size_t rows) noexcept {
-    return workspace_sum(aligned_count<S>(rows, static_cast<std::size_t>(H)), gemm_workspace_size<S>());
+    return workspace_sum(aligned_count<S>(rows, static_cast<std::size_t>(H)),
+                         workspace_max(linear_workspace_size<S, D, H>(rows), linear_workspace_size<S, H, Out>(rows)));
   }
 
   Status forward(Span<const S> x, std::size_t rows, Span<S> y, Workspace<S>& ws, bool accumulate = false) const noexcept {
