@@ -15,6 +15,7 @@
 #include <doctest/doctest.h>
 
 #include "alloc_counter.hpp"
+#include "nn_reference.hpp"
 #include "vdt/core/random.hpp"
 #include "vdt/io.hpp"
 #include "vdt/nn.hpp"
@@ -26,55 +27,9 @@ namespace {
 constexpr int D = 128, Heads = 8;
 constexpr std::size_t Tokens = 8, Cond = 32, B = 3;
 
-struct Case {
-  vdt::io::FileBuffer file;
-  vdt::io::SafetensorsArchive<256> st;
-
-  static std::unique_ptr<Case> open(const std::string& name, bool f32) {
-    auto c = std::make_unique<Case>();
-    const std::string path = std::string(VDT_GENERATED_DIR) + "/nn/" + name + (f32 ? ".f32" : ".f64") + ".safetensors";
-    auto f = vdt::io::FileBuffer::read(path.c_str());
-    REQUIRE_MESSAGE(f.has_value(), "run through ctest: nn.generate_reference writes " << path);
-    c->file = std::move(*f);
-    const vdt::Status s = c->st.open(c->file.data(), c->file.size());
-    REQUIRE_MESSAGE(s.is_ok(), s.message());
-    return c;
-  }
-  template <class S>
-  std::vector<S> get(const char* name) const {
-    const vdt::io::TensorInfo* t = st.archive().find(name);
-    REQUIRE_MESSAGE(t != nullptr, "no tensor " << name);
-    std::vector<S> v(static_cast<std::size_t>(t->numel()));
-    REQUIRE(t->copy_to(v.data(), t->numel()).is_ok());
-    return v;
-  }
-  // Strict binding: every weight found with its dtype and shape, no tensor under "m." unused
-  // (so the C++ names are exactly the mirror's state_dict names).
-  template <class M>
-  void load(M& m) const {
-    vdt::io::BindReport<> r;
-    const vdt::Status s = vdt::io::bind(m, st.archive(), "m.", r);
-    REQUIRE_MESSAGE(s.is_ok(), s.message());
-  }
-};
-
-template <class S>
-double scaled_err(const std::vector<S>& got, const std::vector<S>& want) {
-  REQUIRE(got.size() == want.size());
-  double err = 0, scale = 0;
-  for (std::size_t i = 0; i < want.size(); ++i) {
-    err = std::max(err, std::fabs(static_cast<double>(got[i]) - static_cast<double>(want[i])));
-    scale = std::max(scale, std::fabs(static_cast<double>(want[i])));
-  }
-  return err / scale;
-}
-
-// The tolerances of the unbatched parity tests (test_nn.cpp): float 1e-5, double 1e-12 of the
-// output's largest value.
-template <class S>
-double tolerance() {
-  return sizeof(S) == 4 ? 1e-5 : 1e-12;
-}
+using nn_reference::Case;
+using nn_reference::scaled_err;
+using nn_reference::tolerance;
 
 template <class S>
 void check(const char* name, const std::vector<S>& got, const std::vector<S>& want, double tol = tolerance<S>()) {
@@ -178,19 +133,8 @@ TEST_CASE_TEMPLATE("batched blocks match the PyTorch mirror: per-item c, per-ite
 }
 
 namespace {
-// gen_nn_reference's dit_model config.
 template <class S, bool Cross>
-struct SmallDiT : nn::DiTConfig {
-  using scalar = S;
-  static constexpr int in_channels = 2;
-  static constexpr int tokens = 6;
-  static constexpr int hidden = 64;
-  static constexpr int heads = 4;
-  static constexpr int depth = 2;
-  static constexpr int mlp_hidden = 256;
-  static constexpr int out_channels = 2;
-  static constexpr bool cross_attention = Cross;
-};
+using SmallDiT = nn_reference::MirrorDiT<S, Cross>;
 }  // namespace
 
 TEST_CASE_TEMPLATE("DiT<Config> matches vdt_torch.DiT: per-item timesteps, per-item and shared condition tokens", S,

@@ -13,6 +13,7 @@
 #include "vdt/io/bind.hpp"
 #include "vdt/io/file.hpp"
 #include "vdt/io/safetensors.hpp"
+#include "nn_reference.hpp"
 #include "vdt/nn/dit_model.hpp"
 
 namespace {
@@ -20,18 +21,7 @@ namespace nn = vdt::nn;
 
 // gen_nn_reference's dit_model config, with a storage policy.
 template <class S, class Storage>
-struct Config : nn::DiTConfig {
-  using scalar = S;
-  static constexpr int in_channels = 2;
-  static constexpr int tokens = 6;
-  static constexpr int hidden = 64;
-  static constexpr int heads = 4;
-  static constexpr int depth = 2;
-  static constexpr int mlp_hidden = 256;
-  static constexpr int out_channels = 2;
-  static constexpr bool cross_attention = true;
-  using storage = Storage;
-};
+using Config = nn_reference::MirrorDiT<S, true, Storage>;
 
 struct Mapped {
   vdt::io::FileBuffer file;
