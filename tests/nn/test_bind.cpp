@@ -151,7 +151,9 @@ TEST_CASE("dtypes convert only when BindOptions asks, and the report names every
         "converted 'mlp.fc2.weight': F64 to F32\nconverted 'mlp.fc2.bias': F64 to F32\n");
   CHECK(vdt_test::check_bound(m, a, "mlp.", 0) == 4);
   CHECK(m.fc1.packed.ready());  // rebuilt from the converted weights
-  CHECK((m.fc1.packed.panels_or_null() != nullptr) == (VDT_NN_PACKED_WEIGHTS != 0));
+  // Panels exist where the build keeps packed copies and fc1's 8 outputs fill one (SSE: width 8;
+  // AVX-512's width 32 leaves them all to the tail rows).
+  CHECK((m.fc1.packed.panels_or_null() != nullptr) == (decltype(m.fc1.packed)::panels > 0));
 
   // A Borrowed module never converts: a view has the file's dtype.
   nn::Mlp<float, 4, 8, 4, nn::Borrowed> view;
