@@ -110,7 +110,7 @@ std::size_t check_bound(Module& module, const WeightArchive& archive, std::strin
       CHECK(static_cast<const void*>(*slot.data) == t->data);
       const std::uint64_t block = shape.numel() / static_cast<std::uint64_t>(Traits::blocks(slot) > 0 ? Traits::blocks(slot) : 1);
       for (int b = 0; b < Traits::blocks(slot); ++b) {
-        const S* want = panel_width > 0 ? static_cast<const S*>(t->data) + b * block : nullptr;
+        const S* want = panel_width > 0 ? static_cast<const S*>(t->data) + static_cast<std::uint64_t>(b) * block : nullptr;
         CHECK(*slot.panels[static_cast<std::size_t>(b)] == want);
       }
     } else {
