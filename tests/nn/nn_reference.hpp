@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <memory>
 #include <string>
 #include <vector>
@@ -74,6 +75,18 @@ double scaled_err(const std::vector<S>& got, const std::vector<S>& want) {
 template <class S>
 double tolerance() {
   return sizeof(S) == 4 ? 1e-5 : 1e-12;
+}
+
+// Checks got against want within tol and prints the error, e.g. "linear f32: 3.1e-07".
+template <class S>
+void check(const char* name, const std::vector<S>& got, const std::vector<S>& want, double tol = tolerance<S>()) {
+  const double err = scaled_err(got, want);
+  const std::string case_name = name;
+  CAPTURE(case_name);
+  CHECK(err <= tol);
+  char line[96];
+  std::snprintf(line, sizeof line, "%s %s: %.3g", name, sizeof(S) == 4 ? "f32" : "f64", err);
+  MESSAGE(line);
 }
 
 // gen_nn_reference's dit_model config (vdt_torch.DiT(2, 6, 64, 4, 2, 256, 2)).

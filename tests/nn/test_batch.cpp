@@ -31,16 +31,7 @@ using nn_reference::Case;
 using nn_reference::scaled_err;
 using nn_reference::tolerance;
 
-template <class S>
-void check(const char* name, const std::vector<S>& got, const std::vector<S>& want, double tol = tolerance<S>()) {
-  const double err = scaled_err(got, want);
-  const std::string case_name = name;
-  CAPTURE(case_name);
-  CHECK(err <= tol);
-  char line[96];
-  std::snprintf(line, sizeof line, "%s %s: %.3g", name, sizeof(S) == 4 ? "f32" : "f64", err);
-  MESSAGE(line);
-}
+using nn_reference::check;
 
 template <class S>
 struct Scratch {

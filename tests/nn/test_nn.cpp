@@ -36,13 +36,7 @@ struct Scratch {
 
 template <class S>
 void check(const char* name, const std::vector<S>& got, const Case& c, double tol = tolerance<S>()) {
-  const double err = scaled_err(got, c.template get<S>("y"));
-  const std::string case_name = name;
-  CAPTURE(case_name);
-  CHECK(err <= tol);
-  char line[96];
-  std::snprintf(line, sizeof line, "%s %s: %.3g", name, sizeof(S) == 4 ? "f32" : "f64", err);
-  MESSAGE(line);
+  nn_reference::check(name, got, c.template get<S>("y"), tol);
 }
 
 }  // namespace
