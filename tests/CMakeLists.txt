@@ -243,6 +243,14 @@ endforeach()
 add_test(NAME examples.attention_random COMMAND vdt_attention --block mha --tokens 8 --cond 64 --repeat 20)
 set_tests_properties(examples.attention_random PROPERTIES LABELS "examples;nn")
 
+# ---- bev: the LSS reference cases (peer) ----------------------------------------------------------
+# LSS's create_frustum / get_geometry / voxel_pooling (QuickCumsum) in torch: one safetensors per
+# case in ${VDT_GENERATED_DIR}/bev; --check asserts the cumsum result is within its float32 bound
+# of the float64 direct sum. Suites reading the cases declare FIXTURES_REQUIRED bev_reference.
+vdt_add_python_test(bev.generate_reference LABELS bev FIXTURES_SETUP bev_reference
+  ARGS gen_bev_reference.py --out "${VDT_GENERATED_DIR}/bev" --check)
+# ---- end bev reference cases --------------------------------------------------------------------
+
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
   ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")
