@@ -38,6 +38,15 @@ if(Torch_FOUND)
   target_link_libraries(vdt_bench_nn_batch PRIVATE vdt_bench_main ${TORCH_LIBRARIES})
   target_include_directories(vdt_bench_nn_batch SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
   list(APPEND VDT_BENCHMARKS vdt_bench_torch_mm vdt_bench_torch_nn vdt_bench_nn_batch)
+  # bev (peer): LSS's lift + voxel pooling (cumsum trick) ported to LibTorch, behind a header
+  # without torch types (torch_bev.hpp). Link it into a benchmark executable to get the peer and
+  # LibTorch: target_link_libraries(<exe> PRIVATE vdt_bench_torch_bev).
+  add_library(vdt_bench_torch_bev OBJECT torch_bev.cpp)
+  target_link_libraries(vdt_bench_torch_bev PUBLIC ${TORCH_LIBRARIES})
+  target_include_directories(vdt_bench_torch_bev SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+  target_include_directories(vdt_bench_torch_bev INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}")
+  vdt_target_warnings(vdt_bench_torch_bev)
+  # ---- end bev (peer)
   message(STATUS "vdt: LibTorch ${Torch_VERSION} found, building the torch::mm and nn peer benchmarks")
 else()
   message(STATUS "vdt: LibTorch not found (install libtorch-dev), skipping the vdt_bench_torch_mm peer benchmark")
