@@ -280,3 +280,11 @@ vdt_add_python_test(examples.schedule_svg LABELS examples diffusion FIXTURES_REQ
   ARGS schedule_check.py svg "${VDT_GENERATED_DIR}/ring.svg" 4 400 256)
 add_test(NAME examples.schedule_demo_ddim COMMAND vdt_schedule --scheduler ddim --steps 50 --eta 1 --demo moons --check)
 set_tests_properties(examples.schedule_demo_ddim PROPERTIES LABELS "examples;diffusion")
+# ---- bev.splat: lift, the direct splat loop, SplatPlan, multi-frame (splat) ---------------------
+add_executable(vdt_test_bev_splat bev/test_splat.cpp)
+target_link_libraries(vdt_test_bev_splat PRIVATE vdt_doctest_main vdt_alloc_counter)
+target_compile_definitions(vdt_test_bev_splat PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
+vdt_target_warnings(vdt_test_bev_splat)
+add_test(NAME bev.splat COMMAND vdt_test_bev_splat)
+set_tests_properties(bev.splat PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
+# ---- end bev.splat ------------------------------------------------------------------------------
