@@ -291,7 +291,7 @@ std::array<Box<S>, 8> round_trip_scene() noexcept {
       {-18.0, -6.0, 8.0, 2.5, 3.2, 0.2},  // a truck behind on the right: CAM_BACK
       {-8.0, 3.0, 4.5, 1.9, 1.6, 0.0},    // close behind on the left: CAM_BACK
       {8.0, -4.0, 0.8, 0.8, 1.8, 0.0},    // a pedestrian front right: CAM_FRONT and CAM_FRONT_RIGHT
-      {38.0, -9.0, 4.5, 1.9, 1.6, -0.3},  // far ahead on the right: CAM_FRONT
+      {30.0, -8.0, 10.0, 2.5, 3.2, -0.3}, // a bus far ahead on the right: CAM_FRONT
       {1.0, -10.0, 4.5, 1.9, 1.6, 0.0},   // right: CAM_BACK_RIGHT
   };
   std::array<Box<S>, 8> boxes{};
