@@ -221,11 +221,11 @@ void lss_test_augmentation(Camera<S>& cam, int raw_h, int raw_w, int final_h, in
 }
 
 namespace detail {
-// Camera -> ego rotation of a camera looking along ego direction `yaw` (radians, counter-clockwise
+// Camera -> ego rotation of a camera looking along ego direction `yaw_deg` (degrees, counter-clockwise
 // from ego x): Rz(yaw) times CAM_FRONT's axis permutation (camera z -> ego x, x -> -y, y -> -z).
 template <class S>
 Mat3<S> yawed_camera_rotation(double yaw_deg) noexcept {
-  const double h = yaw_deg / 180.0 * 3.14159265358979323846;
+  const double h = yaw_deg * (3.14159265358979323846 / 180.0);  // Python's math.radians
   const double c = std::cos(h), s = std::sin(h);
   Eigen::Matrix3d rz;
   rz << c, -s, 0, s, c, 0, 0, 0, 1;
@@ -263,10 +263,10 @@ std::array<Camera<S>, 6> nuscenes_rig() noexcept {
   return {{
       detail::rig_camera<S>(55.0, 1.52, 0.49, 1.51, 1272.598, 826.615, 479.752),     // CAM_FRONT_LEFT
       detail::rig_camera<S>(0.0, 1.70, 0.016, 1.51, 1266.417, 816.267, 491.507),     // CAM_FRONT
-      detail::rig_camera<S>(-55.0, 1.52, -0.49, 1.51, 1260.847, 807.968, 495.334),   // CAM_FRONT_RIGHT
-      detail::rig_camera<S>(110.0, 1.04, 0.48, 1.56, 1256.741, 792.113, 492.776),    // CAM_BACK_LEFT
-      detail::rig_camera<S>(180.0, 0.03, 0.0, 1.57, 809.221, 829.220, 481.778),      // CAM_BACK
-      detail::rig_camera<S>(-110.0, 1.04, -0.48, 1.56, 1259.514, 807.253, 501.196),  // CAM_BACK_RIGHT
+      detail::rig_camera<S>(-55.0, 1.55, -0.49, 1.50, 1260.847, 807.968, 495.334),   // CAM_FRONT_RIGHT
+      detail::rig_camera<S>(110.0, 1.04, 0.48, 1.59, 1256.741, 792.113, 492.776),    // CAM_BACK_LEFT
+      detail::rig_camera<S>(180.0, 0.03, 0.0, 1.58, 809.221, 829.220, 481.778),      // CAM_BACK
+      detail::rig_camera<S>(-110.0, 1.01, -0.48, 1.56, 1259.514, 807.253, 501.196),  // CAM_BACK_RIGHT
   }};
 }
 
