@@ -2,8 +2,9 @@
 // op LSS runs in Python (nv-tlabs/lift-splat-shoot src/models.py, src/tools.py), in the same
 // order and dtype (float32, int64 indices), so the time measured is LibTorch's for LSS's graph.
 //
-// Only the ATen headers this file needs: <torch/torch.h> (autograd, nn, optim) or
-// <ATen/ATen.h> cost several times the compile time. So no Tensor operators
+// Only the ATen headers this file needs: compiling this TU takes 6.5 s of CPU (g++ 12, -O2;
+// user + sys), against 10.9 s with <ATen/ATen.h> and 23.5 s with <torch/torch.h> (autograd, nn,
+// optim) added. So no Tensor operators
 // (ATen/TensorOperators.h pulls in every function): a - b is written a.sub(b), which is the op
 // Python's Tensor.__sub__ dispatches to.
 #include "torch_bev.hpp"

@@ -4,7 +4,7 @@
 // QuickCumsum's forward, the cumsum trick). One thread (at::set_num_threads(1)), InferenceMode.
 //
 // No torch type appears here, so a benchmark can include this header without LibTorch's
-// (a TU including <torch/torch.h> costs tens of seconds to compile). Use it from CMake by
+// (a TU including <torch/torch.h> costs 23 s of CPU to compile here, torch_bev.cpp 6.5 s). Use it from CMake by
 // linking the target `vdt_bench_torch_bev` (an OBJECT library, defined in bench/CMakeLists.txt
 // only when Torch is found; it brings ${TORCH_LIBRARIES}), and in code:
 //
