@@ -270,7 +270,8 @@ LSS_GRID = dict(xbound=(-50.0, 50.0, 0.5), ybound=(-50.0, 50.0, 0.5), zbound=(-1
 CASES = {
     # LSS's evaluation setting: 6 cameras, test-time augmentation, the default grid, C = 64.
     "lss_default": dict(LSS_GRID, cams=CAMS, C=64, train=False, seed=1),
-    # Train-style augmentation (resize, crop, flip, rotate drawn per camera as LSS's NuscData).
+    # Train-style augmentation (resize, crop, flip, rotate drawn per camera as LSS's NuscData;
+    # all six cameras, where LSS's training samples 5 of them with choose_cams).
     "augmented": dict(LSS_GRID, cams=CAMS, C=16, train=True, seed=2),
     # Four z cells, so Z is folded into channels as z*C + c; a finer x/y grid over a smaller area.
     "multi_z": dict(LSS_GRID, xbound=(-32.0, 32.0, 0.5), ybound=(-32.0, 32.0, 0.5), zbound=(-8.0, 8.0, 4.0),
