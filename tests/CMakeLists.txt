@@ -250,6 +250,16 @@ set_tests_properties(examples.attention_random PROPERTIES LABELS "examples;nn")
 vdt_add_python_test(bev.generate_reference LABELS bev FIXTURES_SETUP bev_reference
   ARGS gen_bev_reference.py --out "${VDT_GENERATED_DIR}/bev" --check)
 # ---- end bev reference cases --------------------------------------------------------------------
+# ---- bev.geometry: camera model, grid, frustum, get_geometry, voxel cells (geom) -----------------
+# Parity with the reference cases (frustum bit for bit, geometry within a float32 bound, trunc
+# cells bit for bit on torch's points) and the consistency tests (tests/bev/test_geometry.cpp).
+add_executable(vdt_test_bev_geometry bev/test_geometry.cpp)
+target_link_libraries(vdt_test_bev_geometry PRIVATE vdt_doctest_main vdt_alloc_counter)
+target_compile_definitions(vdt_test_bev_geometry PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
+vdt_target_warnings(vdt_test_bev_geometry)
+add_test(NAME bev.geometry COMMAND vdt_test_bev_geometry)
+set_tests_properties(bev.geometry PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
+# ---- end bev.geometry ---------------------------------------------------------------------------
 
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
@@ -288,3 +298,12 @@ vdt_target_warnings(vdt_test_bev_splat)
 add_test(NAME bev.splat COMMAND vdt_test_bev_splat)
 set_tests_properties(bev.splat PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
 # ---- end bev.splat ------------------------------------------------------------------------------
+# ---- bev.roundtrip: the geometric round trip (scene) ----------------------------------------------
+# A synthetic scene ray-cast into the nuScenes rig, lifted back at its true depth bins: each box's
+# features must land on the box (tests/bev/test_roundtrip.cpp states the metrics and thresholds).
+add_executable(vdt_test_bev_roundtrip bev/test_roundtrip.cpp)
+target_link_libraries(vdt_test_bev_roundtrip PRIVATE vdt_doctest_main vdt_alloc_counter)
+vdt_target_warnings(vdt_test_bev_roundtrip)
+add_test(NAME bev.roundtrip COMMAND vdt_test_bev_roundtrip)
+set_tests_properties(bev.roundtrip PROPERTIES LABELS bev)
+# ---- end bev.roundtrip --------------------------------------------------------------------------
