@@ -1,6 +1,7 @@
 // vdt/vdt.hpp - everything in vdt. Each module also has its own umbrella (vdt/core.hpp, ...).
 #pragma once
 
+#include "vdt/bev.hpp"
 #include "vdt/config.hpp"
 #include "vdt/core.hpp"
 #include "vdt/diffusion.hpp"
