@@ -9,6 +9,10 @@ add_executable(vdt_ks_test ks_test.cpp)
 add_executable(vdt_ks_report ks_report.cpp)
 add_executable(vdt_schedule schedule.cpp)
 add_executable(vdt_attention attention.cpp)
+# bev: LSS's lift-splat on a safetensors file of LSS tensors, or the synthetic round-trip scene (scene).
+add_executable(vdt_lift_splat lift_splat.cpp)
+list(APPEND VDT_EXAMPLES vdt_lift_splat)
+# ---- end bev lift_splat
 foreach(example IN LISTS VDT_EXAMPLES)
   target_link_libraries(${example} PRIVATE vdt)
   vdt_target_warnings(${example})

@@ -342,7 +342,7 @@ TEST_CASE("round trip: the boxes' features land on the boxes, 8 x 22 and 32 x 88
   //   IoU footprint, reported: a camera sees at most the two nearest faces of a box, about 13 of
   //     a car's 40 to 52 footprint cells, so even continuous rays and exact depth reach about
   //     0.3; at 8 x 22 a car at 20 m is 2 rays. Its mean over the boxes must grow with the
-  //     finer feature grid [0.10 -> 0.15].
+  //     finer feature grid [0.09 -> 0.13].
   struct Config {
     bev::GridSpec grid;
     const char* name;

@@ -26,10 +26,12 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <utility>
 
 #include <Eigen/Core>
 
 #include "vdt/bev/camera.hpp"
+#include "vdt/bev/geometry.hpp"
 #include "vdt/bev/grid.hpp"
 #include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
@@ -99,15 +101,6 @@ S box_entry(const Box<S>& b, const Eigen::Matrix<S, 3, 1>& origin, const Eigen::
   return t_near <= t_far && t_near > 0 ? t_near : inf;
 }
 
-// torch.linspace(start, end, steps)[i] computed in S as PyTorch's CPU kernel does: the step in S,
-// start + step i for the first half, end - step (steps - 1 - i) for the second.
-template <class S>
-S torch_linspace_at(S start, S end, int steps, int i) noexcept {
-  if (steps == 1) return start;
-  const S step = (end - start) / static_cast<S>(steps - 1);
-  return i < steps / 2 ? start + step * static_cast<S>(i) : end - step * static_cast<S>(steps - 1 - i);
-}
-
 }  // namespace detail
 
 // The nearest surface along origin + t dir, t > 0: the boxes and, when `ground`, the plane
@@ -128,15 +121,16 @@ RayHit<S> cast_ray(const Eigen::Matrix<S, 3, 1>& origin, const Eigen::Matrix<S, 
   return hit;
 }
 
-// The frustum's pixel positions (create_frustum): u_j = linspace(0, final_w - 1, fW)[j] and
-// v_i = linspace(0, final_h - 1, fH)[i], in augmented-image pixels.
+// The frustum's pixel positions, create_frustum's own (torch's CPU linspace, bit for bit):
+// u_j = linspace(0, final_w - 1, fW)[j] and v_i = linspace(0, final_h - 1, fH)[i], in
+// augmented-image pixels.
 template <class S>
 S frustum_u(const GridSpec& grid, int j) noexcept {
-  return detail::torch_linspace_at(S(0), static_cast<S>(grid.final_w - 1), grid.feature_w(), j);
+  return detail::torch_linspace<S>(S(0), static_cast<S>(grid.final_w - 1), grid.feature_w(), j);
 }
 template <class S>
 S frustum_v(const GridSpec& grid, int i) noexcept {
-  return detail::torch_linspace_at(S(0), static_cast<S>(grid.final_h - 1), grid.feature_h(), i);
+  return detail::torch_linspace<S>(S(0), static_cast<S>(grid.final_h - 1), grid.feature_h(), i);
 }
 
 // LSS's ray of feature pixel (i, j) of a checked camera in the ego frame: the direction
