@@ -321,6 +321,37 @@ TEST_CASE("bev.geometry: lss_augmentation composes resize, crop, flip and rotati
   }
 }
 
+TEST_CASE("bev.geometry: lss_augmentation reproduces the train-style augmentation of the reference case") {
+  // The script draws resize, crop, flip and rotate per camera as LSS's sample_augmentation and
+  // records them in __metadata__ "augmentation" (resize and rotate printed to 6 decimals). From
+  // those parameters our post_rot must be torch's within 6e-7 (resize rounded by <= 5e-7, entries
+  // |cos|, |sin| <= 1 times it; float rounding of 0.2-sized entries 1.5e-8) and post_tran within
+  // 1e-4 px (rotate rounded by 1.7e-8 rad times the |crop| + |centre| ~ 600 px lever, plus a few
+  // float32 ulp of 352-sized values, 3e-5 each).
+  const auto c = RefCase::open("augmented");
+  char text[1024];
+  REQUIRE(c->st.file().metadata_value("augmentation", text, sizeof text));
+  REQUIRE(std::strncmp(text, "train ", 6) == 0);
+  const char* p = text + 6;
+  for (std::size_t k = 0; k < c->cams.size(); ++k) {
+    const char* colon = std::strchr(p, ':');
+    REQUIRE(colon != nullptr);
+    double resize = 0, rotate = 0;
+    int crop_x = 0, crop_y = 0, flip = 0;
+    REQUIRE(std::sscanf(colon + 1, "resize=%lf,crop=%d/%d,flip=%d,rotate=%lf", &resize, &crop_x, &crop_y, &flip,
+                        &rotate) == 5);
+    CAPTURE(k);
+    Camera<float> ours;
+    lss_augmentation(ours, resize, crop_x, crop_y, c->grid.final_h, c->grid.final_w, flip != 0, rotate);
+    const Camera<float>& ref = c->cams[k];
+    CHECK((ours.post_rot - ref.post_rot).cwiseAbs().maxCoeff() <= 6e-7f);
+    CHECK((ours.post_tran - ref.post_tran).cwiseAbs().maxCoeff() <= 1e-4f);
+    p = std::strchr(colon, ';');
+    if (p == nullptr) break;
+    ++p;
+  }
+}
+
 TEST_CASE("bev.geometry: check_camera names the camera and the field") {
   Camera<float> good = front_camera<float>();
   REQUIRE(check_camera(good, 0).is_ok());
