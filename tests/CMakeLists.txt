@@ -297,6 +297,19 @@ target_compile_definitions(vdt_test_bev_splat PRIVATE VDT_GENERATED_DIR="${VDT_G
 vdt_target_warnings(vdt_test_bev_splat)
 add_test(NAME bev.splat COMMAND vdt_test_bev_splat)
 set_tests_properties(bev.splat PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
+# Again with FMA (AVX-512 here): the plan's pmadd and the loop's madd fuse alike, still bit for bit.
+if(VDT_HAVE_MARCH_NATIVE)
+  add_executable(vdt_test_bev_splat_native bev/test_splat.cpp)
+  target_link_libraries(vdt_test_bev_splat_native PRIVATE vdt_doctest_main vdt_alloc_counter)
+  target_compile_definitions(vdt_test_bev_splat_native PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
+  vdt_target_warnings(vdt_test_bev_splat_native)
+  target_compile_options(vdt_test_bev_splat_native PRIVATE -march=native -ffp-contract=fast)
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(vdt_test_bev_splat_native PRIVATE -Wno-uninitialized -Wno-maybe-uninitialized)
+  endif()
+  add_test(NAME bev.splat_native COMMAND vdt_test_bev_splat_native)
+  set_tests_properties(bev.splat_native PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
+endif()
 # ---- end bev.splat ------------------------------------------------------------------------------
 # ---- bev.roundtrip: the geometric round trip (scene) ----------------------------------------------
 # A synthetic scene ray-cast into the nuScenes rig, lifted back at its true depth bins: each box's

@@ -192,11 +192,19 @@ void plan_equals_reference(const SplatShape& s, BevLayout layout, std::uint64_t 
   // Same per-cell summation order (frustum order, the stable sort's), same expression acc += d * f:
   // identical bits in float as in double.
   CHECK(bitwise_equal(got, ref));
-  if (layout == BevLayout::lss) {
-    std::vector<S> scatter(s.bev_size(), S(-7));
-    REQUIRE(plan.splat_lss_zero_then_scatter(Span<const S>(f.depth), Span<const S>(ws), Span<S>(scatter)).is_ok());
-    CHECK(bitwise_equal(scatter, ref));
+  // Only the occupied cells written, into a grid that holds zeros elsewhere (this plan's last
+  // output with the occupied cells spoiled): the same bits.
+  std::vector<S> reuse = got;
+  for (std::size_t k = 0; k < plan.intervals(); ++k) {
+    const auto r = static_cast<std::size_t>(plan.ranks_bev()[static_cast<std::size_t>(plan.interval_starts()[k])]);
+    for (std::size_t c = 0; c < static_cast<std::size_t>(s.channels); ++c) {
+      reuse[layout == BevLayout::bevdet ? r * static_cast<std::size_t>(s.channels) + c
+                                        : vdt::bev::bev_index(s, layout, r, c)] = S(-3);
+    }
   }
+  REQUIRE(plan.splat(Span<const S>(f.depth), Span<const S>(ws), Span<S>(reuse), vdt::bev::SplatWrite::occupied_cells)
+              .is_ok());
+  CHECK(bitwise_equal(reuse, ref));
   // Deterministic: a second run and a second build give the same bits and ranks.
   std::vector<S> again(s.bev_size());
   REQUIRE(plan.splat(Span<const S>(f.depth), Span<const S>(ws), Span<S>(again)).is_ok());
@@ -222,10 +230,11 @@ void plan_equals_reference(const SplatShape& s, BevLayout layout, std::uint64_t 
 }  // namespace
 
 TEST_CASE("bev.splat: the plan equals the reference loop bit for bit (float and double, both layouts)") {
-  // C = 40: one 32-channel pass plus a tail (float), five 8-channel passes... (double: 16 + 16 + 8).
-  // nz = 3 exercises the z * C + c folding; 7 x 5 cells with y tiles of 5 (float) or fewer.
+  // C = 40: four-packet, one-packet and scalar passes (SSE2 float: 16 + 16 + 4 + 4; double
+  // 8 + 8 + 8 + 8 + 2 + 2 + 2 + 2; AVX-512 float 40 = 16 + 16 + 8 scalars).
+  // nz = 3 exercises the z * C + c folding.
   const SplatShape multi_z{2, 5, 3, 4, 40, 7, 5, 3};
-  const SplatShape lss_like{2, 6, 4, 6, 64, 30, 40, 1};  // y tiles of 40 (float) and 32 + 8 (double)
+  const SplatShape lss_like{2, 6, 4, 6, 64, 30, 40, 1};
   for (BevLayout layout : {BevLayout::lss, BevLayout::bevdet}) {
     CAPTURE(vdt::bev::to_string(layout));
     plan_equals_reference<float>(multi_z, layout, 1);
@@ -233,7 +242,7 @@ TEST_CASE("bev.splat: the plan equals the reference loop bit for bit (float and 
     plan_equals_reference<float>(lss_like, layout, 3);
     plan_equals_reference<double>(lss_like, layout, 4);
   }
-  // nz * C past the 16 KB stack tile (2 x 2100 floats): the lss writer falls back to zero-then-scatter.
+  // C = 2100: the lss writer gathers 256 channels per pass (its stack batch holds 16 cells of 256).
   plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 2}, BevLayout::lss, 5);
 }
 

@@ -100,10 +100,12 @@ Status check_finite_nhwc(Span<const S> x, const SplatShape& s, const char* what)
 
 // LSS's depth distribution: softmax over the D bins of each pixel, computed as torch's softmax
 // does (subtract the pixel's maximum logit, exponentiate, sum, divide). Vectorised across the
-// pixels of a camera (the bins of one pixel are fH * fW apart), with Eigen's packet exp. Against
-// a float64 softmax of the same float logits the float result is within a few ulp per bin
-// (exp's ~1 ulp, the sum's D roundings, the division): tests/bev/test_splat.cpp states the bound.
-// logits and depth are (N, D, fH, fW); depth may alias logits (in place).
+// pixels of a camera (the bins of one pixel are fH * fW apart) with Eigen's packet exp, which every
+// pixel gets, the last partial packet included (it is padded on the stack), so the result does not
+// depend on the buffers' alignment. Against a float64 softmax of the same float logits the float
+// result is within a few ulp per bin (exp's ~1 ulp, the sum's D roundings, the division):
+// tests/bev/test_splat.cpp states the bound. logits and depth are (N, D, fH, fW); depth may alias
+// logits (in place).
 template <class S>
 Status depth_softmax(Span<const S> depth_logits, const SplatShape& shape, Span<S> depth) noexcept {
   VDT_TRY(shape.check());
@@ -111,30 +113,38 @@ Status depth_softmax(Span<const S> depth_logits, const SplatShape& shape, Span<S
   VDT_TRY(check_size(depth.size(), shape.points(), "depth", "depth_logits"));
   VDT_TRY(detail::check_finite_nahw(depth_logits, static_cast<std::size_t>(shape.depth_bins), shape, "depth_logits",
                                     "bin"));
-  using Row = Eigen::Array<S, Eigen::Dynamic, 1>;
-  constexpr Eigen::Index kBlock = 64;  // pixels per pass: max and sum stay on the stack
-  const auto D = static_cast<Eigen::Index>(shape.depth_bins);
-  const auto hw = static_cast<Eigen::Index>(shape.pixels_per_camera());
-  for (int n = 0; n < shape.cameras; ++n) {
-    const std::size_t base = static_cast<std::size_t>(n) * static_cast<std::size_t>(D * hw);
-    for (Eigen::Index p0 = 0; p0 < hw; p0 += kBlock) {
-      const Eigen::Index m = hw - p0 < kBlock ? hw - p0 : kBlock;
-      S max_buf[kBlock], sum_buf[kBlock];
-      Eigen::Map<Row> mx(max_buf, m), sum(sum_buf, m);
-      auto in = [&](Eigen::Index d) {
-        return Eigen::Map<const Row>(depth_logits.data() + base + static_cast<std::size_t>(d * hw + p0), m);
+  namespace ei = Eigen::internal;
+  using P = typename ei::packet_traits<S>::type;
+  constexpr auto L = static_cast<std::size_t>(ei::packet_traits<S>::size);
+  const auto D = static_cast<std::size_t>(shape.depth_bins);
+  const std::size_t hw = shape.pixels_per_camera();
+  for (std::size_t n = 0; n < static_cast<std::size_t>(shape.cameras); ++n) {
+    const S* in = depth_logits.data() + n * D * hw;
+    S* out = depth.data() + n * D * hw;
+    for (std::size_t p0 = 0; p0 < hw; p0 += L) {
+      const std::size_t m = hw - p0 < L ? hw - p0 : L;  // pixels in this packet
+      // A partial packet goes through a zero-padded stack copy (the padding lanes are discarded).
+      auto load = [&](const S* src) {
+        if (m == L) return ei::ploadu<P>(src);
+        alignas(64) S tmp[L] = {};
+        for (std::size_t j = 0; j < m; ++j) tmp[j] = src[j];
+        return ei::ploadu<P>(tmp);
       };
-      auto out = [&](Eigen::Index d) {
-        return Eigen::Map<Row>(depth.data() + base + static_cast<std::size_t>(d * hw + p0), m);
+      auto store = [&](S* dst, const P& v) {
+        if (m == L) return ei::pstoreu(dst, v);
+        alignas(64) S tmp[L];
+        ei::pstoreu(tmp, v);
+        for (std::size_t j = 0; j < m; ++j) dst[j] = tmp[j];
       };
-      mx = in(0);
-      for (Eigen::Index d = 1; d < D; ++d) mx = mx.max(in(d));
-      sum.setZero();
-      for (Eigen::Index d = 0; d < D; ++d) {
-        out(d) = (in(d) - mx).exp();
-        sum += out(d);
+      P mx = load(in + p0);
+      for (std::size_t d = 1; d < D; ++d) mx = ei::pmax(mx, load(in + d * hw + p0));
+      P sum = ei::pset1<P>(S(0));
+      for (std::size_t d = 0; d < D; ++d) {
+        const P e = ei::pexp(ei::psub(load(in + d * hw + p0), mx));
+        sum = ei::padd(sum, e);
+        store(out + d * hw + p0, e);
       }
-      for (Eigen::Index d = 0; d < D; ++d) out(d) /= sum;
+      for (std::size_t d = 0; d < D; ++d) store(out + d * hw + p0, ei::pdiv(load(out + d * hw + p0), sum));
     }
   }
   return {};

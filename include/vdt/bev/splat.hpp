@@ -15,6 +15,7 @@
 //           mmdet3d/ops/bev_pool_v2), channel-last, rows = ego y.
 #pragma once
 
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
@@ -41,6 +42,18 @@ constexpr std::size_t bev_index(const SplatShape& s, BevLayout layout, std::size
 }
 
 namespace detail {
+
+// acc + a * b, the one multiply-add of every splat: fused (one rounding) exactly when the target
+// has FMA (__FMA__), as Eigen's pmadd is, so the reference loop and the plan's packet kernel
+// perform the same operation on every channel.
+template <class S>
+inline S madd(S a, S b, S acc) noexcept {
+#ifdef __FMA__
+  return std::fma(a, b, acc);
+#else
+  return a * b + acc;
+#endif
+}
 
 // The checks of every splat, in the order that names the root cause: the shape, the depth span,
 // the feature span, the output storage (capacity_exceeded when smaller than the grid; a larger
@@ -95,7 +108,7 @@ Status splat_reference(const SplatShape& shape, Span<const std::int32_t> cells, 
     const std::size_t n = p / (D * hw), pix = p % hw, cell = static_cast<std::size_t>(cells[p]);
     const S* f = features_nchw.data() + n * C * hw + pix;
     const std::size_t o = bev_index(shape, layout, cell, 0), stride = bev_index(shape, layout, cell, 1) - o;
-    for (std::size_t c = 0; c < C; ++c) bev[o + c * stride] += depth[p] * f[c * hw];
+    for (std::size_t c = 0; c < C; ++c) bev[o + c * stride] = detail::madd(depth[p], f[c * hw], bev[o + c * stride]);
   }
   return {};
 }

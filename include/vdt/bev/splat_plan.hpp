@@ -11,14 +11,14 @@
 // (torch's argsort, which LSS and BEVPoolv2 use, leaves that order unspecified); then
 //   interval_starts[k], interval_lengths[k]  the run of points of the k-th occupied cell.
 // Each frame is one fused pass: for every interval, acc[c] = sum_i depth[ranks_depth[i]] *
-// features[ranks_feat[i], c] in registers, written once into the cell, which the interval owns
-// (no atomics, no (N, D, fH, fW, C) tensor). Cells no point reaches are written as zeros in the
-// same pass, so the output is written exactly once, in address order:
-//   bevdet  cells in address order already: zeros for the gap, then the interval's C values;
-//   lss     channel-major, so a tile of cells (one x, a run of y) is accumulated channel-major on the
-//           stack and copied out row by row (a contiguous run per channel plane).
-// The summation order of each cell is the reference loop's (frustum order), so the plan equals
-// splat_reference() bit for bit, in float and in double.
+// features[ranks_feat[i], c] in SIMD registers, then stored into the cell, which the interval
+// owns (no atomics, no (N, D, fH, fW, C) tensor). Writing the grid:
+//   bevdet  cells are in address order: zeros for each gap, then the interval's C values, one pass;
+//   lss     channel-major: one memset of the grid, then batches of cells stored plane by plane.
+// SplatWrite::occupied_cells skips the zeros (the same cells are occupied every frame).
+// The summation order of each cell is the reference loop's (frustum order) and the operation is
+// the same multiply-add (detail::madd), so the plan equals splat_reference() bit for bit, in
+// float and in double.
 //
 // Storage: the plan's arrays live in caller storage of storage_size(points, cells) int32 values
 // (static for firmware); OwnedSplatPlan holds its own for tests and examples.
@@ -28,6 +28,8 @@
 #include <cstdint>
 #include <cstring>
 #include <vector>
+
+#include <Eigen/Core>
 
 #include "vdt/bev/lift.hpp"
 #include "vdt/bev/splat.hpp"
@@ -39,24 +41,8 @@ namespace vdt::bev {
 
 namespace detail {
 
-// Channels per accumulator pass: 32 floats are 2 AVX-512, 4 AVX or 8 SSE registers, so the
-// accumulator never spills; wider C runs several passes over the interval's points.
-template <class S>
-inline constexpr std::size_t kSplatChunk = 64 / sizeof(S) * 2;
-
-// acc[0, n) = sum over the interval's points of depth * features[row, c0 + j], in point order.
-template <std::size_t W, class S>
-inline void gather_chunk(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
-                         const S* feat, std::size_t C, std::size_t c0, S* acc) noexcept {
-  S a[W] = {};
-  for (std::size_t i = 0; i < len; ++i) {
-    const S dv = depth[rd[i]];
-    const S* f = feat + static_cast<std::size_t>(rf[i]) * C + c0;
-    for (std::size_t j = 0; j < W; ++j) a[j] += dv * f[j];
-  }
-  for (std::size_t j = 0; j < W; ++j) acc[j] = a[j];
-}
-
+// acc[0, n) = sum over the interval's points of depth * features[row, c0 + j], in point order,
+// one scalar at a time (the tail past the last whole packet).
 template <class S>
 inline void gather_tail(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
                         const S* feat, std::size_t C, std::size_t c0, std::size_t n, S* acc) noexcept {
@@ -64,25 +50,53 @@ inline void gather_tail(const std::int32_t* rd, const std::int32_t* rf, std::siz
   for (std::size_t i = 0; i < len; ++i) {
     const S dv = depth[rd[i]];
     const S* f = feat + static_cast<std::size_t>(rf[i]) * C + c0;
-    for (std::size_t j = 0; j < n; ++j) acc[j] += dv * f[j];
+    for (std::size_t j = 0; j < n; ++j) acc[j] = madd(dv, f[j], acc[j]);
   }
 }
 
-// All C channels of one interval into acc[0, C).
-template <class S>
-inline void gather_interval(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
-                            const S* feat, std::size_t C, S* acc) noexcept {
-  constexpr std::size_t W = kSplatChunk<S>;
-  std::size_t c0 = 0;
-  for (; c0 + W <= C; c0 += W) gather_chunk<W>(rd, rf, len, depth, feat, C, c0, acc + c0);
-  if (c0 < C) gather_tail(rd, rf, len, depth, feat, C, c0, C - c0, acc + c0);
+// NP packets of channels [c0, c0 + NP * L) accumulated in registers over the interval's points.
+// Eigen's pmadd is the same operation as madd (fused exactly when __FMA__ is defined), so every
+// channel sees the reference loop's operations in the reference loop's order.
+template <int NP, class S>
+inline void gather_packets(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
+                           const S* feat, std::size_t C, std::size_t c0, S* acc) noexcept {
+  using P = typename Eigen::internal::packet_traits<S>::type;
+  constexpr int L = Eigen::internal::packet_traits<S>::size;
+  P a[NP];
+  for (int q = 0; q < NP; ++q) a[q] = Eigen::internal::pset1<P>(S(0));
+  for (std::size_t i = 0; i < len; ++i) {
+    const P dv = Eigen::internal::pset1<P>(depth[rd[i]]);
+    const S* f = feat + static_cast<std::size_t>(rf[i]) * C + c0;
+    for (int q = 0; q < NP; ++q) a[q] = Eigen::internal::pmadd(dv, Eigen::internal::ploadu<P>(f + q * L), a[q]);
+  }
+  for (int q = 0; q < NP; ++q) Eigen::internal::pstoreu(acc + q * L, a[q]);
 }
 
-// Stack scalars of the lss layout's tile (16 KB in float): a tile is one x row, a run of y cells
-// and all nz * C planes.
-inline constexpr std::size_t kLssTileBytes = 16384;
+// Channels [c0, c0 + n) of one interval into acc[0, n): four packets at a time (64 floats with
+// AVX-512, 16 with SSE2: the accumulators stay in registers), then single packets, then scalars.
+template <class S>
+inline void gather_interval(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
+                            const S* feat, std::size_t C, std::size_t c0, std::size_t n, S* acc) noexcept {
+  constexpr auto L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
+  std::size_t j = 0;
+  for (; j + 4 * L <= n; j += 4 * L) gather_packets<4>(rd, rf, len, depth, feat, C, c0 + j, acc + j);
+  for (; j + L <= n; j += L) gather_packets<1>(rd, rf, len, depth, feat, C, c0 + j, acc + j);
+  if (j < n) gather_tail(rd, rf, len, depth, feat, C, c0 + j, n - j, acc + j);
+}
+
+// The lss writer's stack buffer of gathered cells (cell-major), and the most channels it gathers per pass.
+inline constexpr std::size_t kLssBatchBytes = std::size_t{16} << 10;
+inline constexpr std::size_t kLssChannelChunk = 256;
 
 }  // namespace detail
+
+// What a splat writes. The plan's occupied cells are the same every frame (fixed calibration), so
+// a grid this plan has written once already holds zeros everywhere else.
+enum class SplatWrite {
+  full,            // every scalar of the grid: zeros where no point lands (the default)
+  occupied_cells,  // only the plan's intervals() cells; the caller guarantees the rest is zero
+                   // (storage zeroed once, or last written by a splat of this same plan)
+};
 
 class SplatPlan {
  public:
@@ -165,14 +179,16 @@ class SplatPlan {
   // One frame: bev (the plan's layout, first shape().bev_size() scalars) from depth (N, D, fH, fW)
   // and channel-last features (N, fH, fW, C). No allocation; refuses wrong span sizes, storage
   // smaller than the grid, and NaN or infinity in depth or features (naming camera and pixel).
+  // SplatWrite::occupied_cells writes only the intervals' cells (see SplatWrite).
   template <class S>
-  Status splat(Span<const S> depth, Span<const S> features_nhwc, Span<S> bev) const noexcept {
+  Status splat(Span<const S> depth, Span<const S> features_nhwc, Span<S> bev,
+               SplatWrite write = SplatWrite::full) const noexcept {
     VDT_TRY(check_ready());
     VDT_TRY(detail::check_splat_io(shape_, depth, features_nhwc, true, bev));
     if (layout_ == BevLayout::bevdet) {
-      splat_bevdet(depth.data(), features_nhwc.data(), bev.data());
-    } else if (!splat_lss_tiled(depth.data(), features_nhwc.data(), bev.data())) {
-      splat_lss_scatter(depth.data(), features_nhwc.data(), bev.data());
+      splat_bevdet(depth.data(), features_nhwc.data(), bev.data(), write);
+    } else {
+      splat_lss(depth.data(), features_nhwc.data(), bev.data(), write);
     }
     return {};
   }
@@ -180,21 +196,11 @@ class SplatPlan {
   // The same from LSS's channel-first features (N, C, fH, fW): they are transposed into
   // features_nhwc (caller scratch of shape().feature_size() scalars) first.
   template <class S>
-  Status splat_nchw(Span<const S> depth, Span<const S> features_nchw, Span<S> features_nhwc, Span<S> bev) const noexcept {
+  Status splat_nchw(Span<const S> depth, Span<const S> features_nchw, Span<S> features_nhwc, Span<S> bev,
+                    SplatWrite write = SplatWrite::full) const noexcept {
     VDT_TRY(check_ready());
     VDT_TRY(transpose_features(features_nchw, shape_, features_nhwc));
-    return splat(depth, Span<const S>(features_nhwc), bev);
-  }
-
-  // The lss layout written by zeroing the whole grid and then scattering each interval's C values
-  // (one per channel plane): the simple alternative to the tiled writer, kept for the benchmark.
-  template <class S>
-  Status splat_lss_zero_then_scatter(Span<const S> depth, Span<const S> features_nhwc, Span<S> bev) const noexcept {
-    VDT_TRY(check_ready());
-    if (layout_ != BevLayout::lss) return Status(Errc::invalid_argument, "splat plan: built for the bevdet layout");
-    VDT_TRY(detail::check_splat_io(shape_, depth, features_nhwc, true, bev));
-    splat_lss_scatter(depth.data(), features_nhwc.data(), bev.data());
-    return {};
+    return splat(depth, Span<const S>(features_nhwc), bev, write);
   }
 
   bool ready() const noexcept { return ready_; }
@@ -272,83 +278,64 @@ class SplatPlan {
     return Status(Errc::invalid_argument, "splat plan: not built (SplatPlan::build or build_from_ranks)");
   }
 
-  template <class S>
-  void gather(std::size_t k, const S* depth, const S* feat, S* acc) const noexcept {
-    const auto start = static_cast<std::size_t>(interval_starts_[k]);
-    detail::gather_interval(ranks_depth_ + start, ranks_feat_ + start, static_cast<std::size_t>(interval_lengths_[k]),
-                            depth, feat, static_cast<std::size_t>(shape_.channels), acc);
-  }
   std::size_t interval_rank(std::size_t k) const noexcept {
     return static_cast<std::size_t>(ranks_bev_[interval_starts_[k]]);
   }
-
-  // bevdet: ranks are output addresses / C, so the grid is written once, in order.
+  // Channels [c0, c0 + n) of interval k into acc[0, n).
   template <class S>
-  void splat_bevdet(const S* depth, const S* feat, S* bev) const noexcept {
+  void gather(std::size_t k, const S* depth, const S* feat, std::size_t c0, std::size_t n, S* acc) const noexcept {
+    const auto start = static_cast<std::size_t>(interval_starts_[k]);
+    detail::gather_interval(ranks_depth_ + start, ranks_feat_ + start, static_cast<std::size_t>(interval_lengths_[k]),
+                            depth, feat, static_cast<std::size_t>(shape_.channels), c0, n, acc);
+  }
+
+  // bevdet: ranks are output addresses / C, so the grid is written once, in order: the gap of
+  // empty cells as zeros (unless only occupied cells are written), then the interval's C values
+  // straight from the accumulators.
+  template <class S>
+  void splat_bevdet(const S* depth, const S* feat, S* bev, SplatWrite write) const noexcept {
     const std::size_t C = static_cast<std::size_t>(shape_.channels);
+    const bool zero = write == SplatWrite::full;
     std::size_t next = 0;  // first cell not yet written
     for (std::size_t k = 0; k < intervals_; ++k) {
       const std::size_t r = interval_rank(k);
-      if (r > next) std::memset(static_cast<void*>(bev + next * C), 0, (r - next) * C * sizeof(S));
-      gather(k, depth, feat, bev + r * C);
+      if (zero && r > next) std::memset(static_cast<void*>(bev + next * C), 0, (r - next) * C * sizeof(S));
+      gather(k, depth, feat, 0, C, bev + r * C);
       next = r + 1;
     }
-    if (shape_.cells() > next) std::memset(static_cast<void*>(bev + next * C), 0, (shape_.cells() - next) * C * sizeof(S));
-  }
-
-  // lss: tiles of one x row, ty consecutive y and all nz * C planes, accumulated on the stack and
-  // copied out as contiguous runs of ty scalars per plane. false when one cell's nz * C planes do
-  // not fit the tile (then splat_lss_scatter runs).
-  template <class S>
-  bool splat_lss_tiled(const S* depth, const S* feat, S* bev) const noexcept {
-    constexpr std::size_t cap = detail::kLssTileBytes / sizeof(S);
-    const auto nx = static_cast<std::size_t>(shape_.nx), ny = static_cast<std::size_t>(shape_.ny),
-               nz = static_cast<std::size_t>(shape_.nz), C = static_cast<std::size_t>(shape_.channels);
-    const std::size_t planes = nz * C;
-    if (planes > cap) return false;
-    const std::size_t ty_max = cap / planes < ny ? cap / planes : ny;
-    alignas(64) S tile[cap];
-    S acc[cap];  // one cell's C values (C <= planes <= cap)
-    std::size_t k = 0;
-    for (std::size_t ix = 0; ix < nx; ++ix) {
-      for (std::size_t y0 = 0; y0 < ny; y0 += ty_max) {
-        const std::size_t ty = ny - y0 < ty_max ? ny - y0 : ty_max;
-        const std::size_t r_end = (ix * ny + y0 + ty) * nz;  // first rank past the tile
-        S* out0 = bev + ix * ny + y0;                         // plane 0 of this tile
-        const std::size_t plane_stride = nx * ny;
-        if (k == intervals_ || interval_rank(k) >= r_end) {
-          for (std::size_t q = 0; q < planes; ++q) std::memset(static_cast<void*>(out0 + q * plane_stride), 0, ty * sizeof(S));
-          continue;
-        }
-        std::memset(static_cast<void*>(tile), 0, planes * ty * sizeof(S));
-        for (; k < intervals_ && interval_rank(k) < r_end; ++k) {
-          const std::size_t r = interval_rank(k), iz = r % nz, iy = r / nz % ny - y0;
-          gather(k, depth, feat, acc);
-          S* t = tile + iz * C * ty + iy;
-          for (std::size_t c = 0; c < C; ++c) t[c * ty] = acc[c];
-        }
-        for (std::size_t q = 0; q < planes; ++q) std::memcpy(out0 + q * plane_stride, tile + q * ty, ty * sizeof(S));
-      }
+    if (zero && shape_.cells() > next) {
+      std::memset(static_cast<void*>(bev + next * C), 0, (shape_.cells() - next) * C * sizeof(S));
     }
-    return true;
   }
 
+  // lss (channel-major, one plane of nx * ny per z * C + c): the whole grid is zeroed with one
+  // memset (unless only occupied cells are written), then the intervals are gathered in batches
+  // of up to kLssBatchBytes of cell-major values on the stack and stored plane by plane, so
+  // consecutive stores stay within a page of one plane. Storing each cell's C values at once
+  // touches C pages per cell and ran 1.5-3x slower (docs/bev.md, "Splat plan").
   template <class S>
-  void splat_lss_scatter(const S* depth, const S* feat, S* bev) const noexcept {
-    const auto nx = static_cast<std::size_t>(shape_.nx), ny = static_cast<std::size_t>(shape_.ny),
-               nz = static_cast<std::size_t>(shape_.nz), C = static_cast<std::size_t>(shape_.channels);
-    std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
-    constexpr std::size_t kChunk = 256;
-    S acc[kChunk];
-    for (std::size_t k = 0; k < intervals_; ++k) {
-      const std::size_t r = interval_rank(k), iz = r % nz, xy = r / nz;
-      const auto start = static_cast<std::size_t>(interval_starts_[k]);
-      const auto len = static_cast<std::size_t>(interval_lengths_[k]);
-      // Channels in chunks of kChunk, so a wide C needs no larger stack buffer.
-      for (std::size_t c0 = 0; c0 < C; c0 += kChunk) {
-        const std::size_t n = C - c0 < kChunk ? C - c0 : kChunk;
-        detail::gather_tail(ranks_depth_ + start, ranks_feat_ + start, len, depth, feat, C, c0, n, acc);
-        for (std::size_t c = 0; c < n; ++c) bev[(iz * C + c0 + c) * nx * ny + xy] = acc[c];
+  void splat_lss(const S* depth, const S* feat, S* bev, SplatWrite write) const noexcept {
+    const auto nz = static_cast<std::size_t>(shape_.nz), C = static_cast<std::size_t>(shape_.channels);
+    const std::size_t plane = static_cast<std::size_t>(shape_.nx) * static_cast<std::size_t>(shape_.ny);
+    constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
+    const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;  // channels per pass
+    const std::size_t batch = cap / width;                                                    // cells per pass
+    alignas(64) S buf[cap];
+    std::size_t offset[cap];  // batch <= cap
+    if (write == SplatWrite::full) std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
+    for (std::size_t kb = 0; kb < intervals_; kb += batch) {
+      const std::size_t m = intervals_ - kb < batch ? intervals_ - kb : batch;
+      for (std::size_t j = 0; j < m; ++j) {  // channel 0's address of each cell
+        const std::size_t r = interval_rank(kb + j);
+        offset[j] = (r % nz) * C * plane + r / nz;
+      }
+      for (std::size_t c0 = 0; c0 < C; c0 += width) {
+        const std::size_t n = C - c0 < width ? C - c0 : width;
+        for (std::size_t j = 0; j < m; ++j) gather(kb + j, depth, feat, c0, n, buf + j * n);
+        for (std::size_t c = 0; c < n; ++c) {
+          S* out = bev + (c0 + c) * plane;
+          for (std::size_t j = 0; j < m; ++j) out[offset[j]] = buf[j * n + c];
+        }
       }
     }
   }
