@@ -299,7 +299,7 @@ def build(cfg):
         resize, _, crop, flip, rotate = sample_augmentation(cfg["final_dim"], cfg["train"], rng)
         pr, pt = img_transform(resize, crop, flip, rotate)
         rots.append(r), trans.append(t), intrins.append(k), post_rots.append(pr), post_trans.append(pt)
-        augs.append(f"{name}:resize={resize:.6f},crop={crop[0]}/{crop[1]},flip={int(flip)},rotate={rotate:.6f}")
+        augs.append(f"{name}:resize={float(resize)!r},crop={crop[0]}/{crop[1]},flip={int(flip)},rotate={float(rotate)!r}")
     rots, trans, intrins = torch.stack(rots), torch.stack(trans), torch.stack(intrins)
     post_rots, post_trans = torch.stack(post_rots), torch.stack(post_trans)
     N = len(cfg["cams"])
