@@ -75,8 +75,8 @@ bool is_flag_name(std::string_view s) {
 }
 
 // "--xbound -50 50 0.5" becomes "--xbound -50,50,0.5" (the single-value form the parser takes);
-// a value already holding a comma is kept. Fewer numbers than the flag takes are left alone, so
-// that the parser reports them.
+// a value already holding a comma is kept. Fewer numbers than the flag takes are joined too, so
+// that the grid check refuses them by name.
 std::vector<std::string> join_multi_values(int argc, char** argv) {
   std::vector<std::string> out;
   for (int i = 0; i < argc; ++i) {
@@ -87,11 +87,11 @@ std::vector<std::string> join_multi_values(int argc, char** argv) {
       if (std::strchr(argv[i + 1], ',') != nullptr) break;
       int n = 0;
       while (n < m.values && i + 1 + n < argc && !is_flag_name(argv[i + 1 + n])) ++n;
-      if (n < m.values) break;
-      std::string joined = argv[i + 1];
-      for (int k = 1; k < m.values; ++k) joined += std::string(",") + argv[i + 1 + k];
+      if (n == 0) break;  // no value: the parser says so
+      std::string joined = argv[i + 1];  // too few numbers: joined anyway, and refused as such
+      for (int k = 1; k < n; ++k) joined += std::string(",") + argv[i + 1 + k];
       out.push_back(joined);
-      i += m.values;
+      i += n;
       break;
     }
   }
@@ -185,19 +185,28 @@ std::string metadata_hint(const vdt::io::SafetensorsFile& file) {
   return hint.empty() ? hint : hint + ")";
 }
 
-// Tensor `name` with shape `want` (-1: any extent >= 1, reported in `got`), converted to float.
+// Tensor `name` with shape `want` (-1: any extent >= 1, reported in `got`), converted to float and
+// checked finite. The file's grid metadata is named as a hint when one of the extents the grid
+// fixes (`grid_dims`, a bit per dimension) disagrees.
 vdt::Status read_tensor(const vdt::io::SafetensorsFile& file, const char* name, const long long* want, std::size_t rank,
-                        const char* layout, std::vector<float>& out, std::uint64_t* got, bool grid_hint) {
+                        const char* layout, std::vector<float>& out, std::uint64_t* got, unsigned grid_dims = 0) {
   std::string want_text = "(";
-  for (std::size_t d = 0; d < rank; ++d) want_text += (d ? ", " : "") + (want[d] < 0 ? std::string("any") : std::to_string(want[d]));
-  want_text += ") " + std::string(layout);
+  for (std::size_t d = 0; d < rank; ++d) {
+    want_text += (d ? ", " : "") + (want[d] < 0 ? std::string("any") : std::to_string(want[d]));
+  }
+  want_text += ") = " + std::string(layout);
   const vdt::io::TensorInfo* t = file.archive.find(name);
-  if (t == nullptr) return vdt::Status(vdt::Errc::invalid_argument, "the file has no tensor '", name, "' ", want_text);
-  bool ok = t->rank == rank;
-  for (std::size_t d = 0; ok && d < rank; ++d) ok = want[d] < 0 ? t->shape[d] >= 1 : t->shape[d] == static_cast<std::uint64_t>(want[d]);
+  if (t == nullptr) {
+    return vdt::Status(vdt::Errc::invalid_argument, "the file has no tensor '", name, "' (expected shape ", want_text, ")");
+  }
+  bool ok = t->rank == rank, grid_off = false;
+  for (std::size_t d = 0; ok && d < rank; ++d) {
+    ok = want[d] < 0 ? t->shape[d] >= 1 : t->shape[d] == static_cast<std::uint64_t>(want[d]);
+    grid_off = !ok && (grid_dims >> d & 1U) != 0;
+  }
   if (!ok) {
     return vdt::Status(vdt::Errc::shape_mismatch, "tensor '", name, "': expected shape ", want_text, ", got ",
-                       shape_text(t->shape, t->rank), grid_hint ? metadata_hint(file) : std::string());
+                       shape_text(t->shape, t->rank), grid_off ? metadata_hint(file) : std::string());
   }
   std::uint64_t n = 0;
   VDT_TRY(vdt::checked_numel(t->shape, t->rank, n, name));
@@ -207,6 +216,15 @@ vdt::Status read_tensor(const vdt::io::SafetensorsFile& file, const char* name, 
     return vdt::Status(st.code(), "tensor '", name, "': ", st.message());
   }
   for (std::size_t d = 0; d < rank; ++d) got[d] = t->shape[d];
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    if (std::isfinite(out[i])) continue;
+    std::string at = "[";  // the element's index in every dimension
+    for (std::size_t d = 0, stride = out.size(); d < rank; ++d) {
+      stride /= static_cast<std::size_t>(got[d]);
+      at += (d ? ", " : "") + std::to_string(i / stride % got[d]);
+    }
+    return vdt::Status(vdt::Errc::not_finite, "tensor '", name, "' ", layout, ": element ", at, "] is ", out[i]);
+  }
   return {};
 }
 
@@ -218,20 +236,20 @@ vdt::Status read_inputs(const std::string& path, const bev::GridSpec& g, Inputs&
   std::uint64_t got[4] = {};
   std::vector<float> rots, trans, intrins, post_rots, post_trans;
   const long long any3[] = {-1, 3, 3};
-  VDT_TRY(read_tensor(file, "rots", any3, 3, "(N, 3, 3)", rots, got, false));
+  VDT_TRY(read_tensor(file, "rots", any3, 3, "(N, 3, 3)", rots, got));
   if (got[0] > static_cast<std::uint64_t>(kMaxCameras)) {
     return vdt::Status(vdt::Errc::capacity_exceeded, "tensor 'rots': ", got[0], " cameras, more than ", kMaxCameras);
   }
   const auto N = static_cast<long long>(got[0]);
   const long long n33[] = {N, 3, 3}, n3[] = {N, 3};
-  VDT_TRY(read_tensor(file, "trans", n3, 2, "(N, 3)", trans, got, false));
-  VDT_TRY(read_tensor(file, "intrins", n33, 3, "(N, 3, 3)", intrins, got, false));
-  VDT_TRY(read_tensor(file, "post_rots", n33, 3, "(N, 3, 3)", post_rots, got, false));
-  VDT_TRY(read_tensor(file, "post_trans", n3, 2, "(N, 3)", post_trans, got, false));
+  VDT_TRY(read_tensor(file, "trans", n3, 2, "(N, 3)", trans, got));
+  VDT_TRY(read_tensor(file, "intrins", n33, 3, "(N, 3, 3)", intrins, got));
+  VDT_TRY(read_tensor(file, "post_rots", n33, 3, "(N, 3, 3)", post_rots, got));
+  VDT_TRY(read_tensor(file, "post_trans", n3, 2, "(N, 3)", post_trans, got));
   const long long depth_shape[] = {N, g.depth_bins(), g.feature_h(), g.feature_w()};
-  VDT_TRY(read_tensor(file, "depth_logits", depth_shape, 4, "(N, D, fH, fW)", in.depth, got, true));
+  VDT_TRY(read_tensor(file, "depth_logits", depth_shape, 4, "(N, D, fH, fW)", in.depth, got, 0xEU));
   const long long feat_shape[] = {N, -1, g.feature_h(), g.feature_w()};
-  VDT_TRY(read_tensor(file, "features", feat_shape, 4, "(N, C, fH, fW)", in.features, got, true));
+  VDT_TRY(read_tensor(file, "features", feat_shape, 4, "(N, C, fH, fW)", in.features, got, 0xCU));
   if (got[1] > static_cast<std::uint64_t>(kMaxChannels)) {
     return vdt::Status(vdt::Errc::capacity_exceeded, "tensor 'features': ", got[1], " channels, more than ", kMaxChannels);
   }

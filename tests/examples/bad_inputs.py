@@ -177,13 +177,66 @@ def make_files(work):
     f["no_dir_out"] = os.path.join(work, "no_such_dir", "out.file")
     f["out_dir"] = os.path.join(work, "out")
     os.makedirs(f["out_dir"], exist_ok=True)
+    lift_splat_files(put)
     return f
+
+
+def lift_splat_files(put):
+    """LSS tensors for vdt_lift_splat: 2 cameras on the grid LS_GRID (D = 10, 4 x 11 features, C = 3)."""
+    import math
+    import random
+    rng = random.Random(13)
+    n, d, h, w, c = 2, 10, 4, 11, 3
+    rots, trans, intrins = [], [], []
+    for yaw, t in [(55.0, (1.52, 0.49, 1.51)), (0.0, (1.70, 0.016, 1.51))]:  # CAM_FRONT_LEFT, CAM_FRONT
+        trans += list(t)
+        intrins += [1266.4, 0.0, 816.3, 0.0, 1266.4, 491.5, 0.0, 0.0, 1.0]
+        # camera -> ego: Rz(yaw) times CAM_FRONT's axes (z forward -> x, x right -> -y, y down -> -z)
+        a = math.radians(yaw)
+        ca, sa = math.cos(a), math.sin(a)
+        rz = [[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]]
+        front = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
+        rots += [sum(rz[i][k] * front[k][j] for k in range(3)) for i in range(3) for j in range(3)]
+    post_rots = [0.22, 0.0, 0.0, 0.0, 0.22, 0.0, 0.0, 0.0, 1.0] * n
+    post_trans = [0.0, -48.0, 0.0] * n
+    logits = [rng.gauss(0, 1) for _ in range(n * d * h * w)]
+    feats = [rng.gauss(0, 1) for _ in range(n * c * h * w)]
+
+    def tensors(**change):
+        t = {"rots": ("F32", [n, 3, 3], rots), "trans": ("F32", [n, 3], trans),
+             "intrins": ("F32", [n, 3, 3], intrins), "post_rots": ("F32", [n, 3, 3], post_rots),
+             "post_trans": ("F32", [n, 3], post_trans), "depth_logits": ("F32", [n, d, h, w], logits),
+             "features": ("F32", [n, c, h, w], feats)}
+        t.update(change)
+        return safetensors_bytes([(k, v[0], v[1], f32(v[2])) for k, v in t.items() if v is not None],
+                                 metadata={"dbound": "4,44,4", "final_dim": "128,352", "downsample": "32"})
+    nan = float("nan")
+    put("ls_good.safetensors", tensors())
+    put("ls_f64.safetensors", safetensors_bytes(
+        [(k, "F64", s, f64(v)) for k, s, v in [("rots", [n, 3, 3], rots), ("trans", [n, 3], trans),
+                                               ("intrins", [n, 3, 3], intrins), ("post_rots", [n, 3, 3], post_rots),
+                                               ("post_trans", [n, 3], post_trans),
+                                               ("depth_logits", [n, d, h, w], logits),
+                                               ("features", [n, c, h, w], feats)]]))
+    put("ls_truncated.safetensors", tensors()[:-7])
+    put("ls_depth_shape.safetensors", tensors(depth_logits=("F32", [n, d - 1, h, w], logits[:n * (d - 1) * h * w])))
+    put("ls_features_rank.safetensors", tensors(features=("F32", [n, c, h * w], feats)))
+    put("ls_features_cams.safetensors", tensors(features=("F32", [1, c, h, w], feats[:c * h * w])))
+    put("ls_rots_shape.safetensors", tensors(rots=("F32", [n, 9], rots)))
+    put("ls_no_post_trans.safetensors", tensors(post_trans=None))
+    put("ls_nan_intrins.safetensors", tensors(intrins=("F32", [n, 3, 3], intrins[:9] + [nan] + intrins[10:])))
+    put("ls_nan_trans.safetensors", tensors(trans=("F32", [n, 3], trans[:4] + [nan] + trans[5:])))
+    put("ls_singular_intrins.safetensors", tensors(intrins=("F32", [n, 3, 3], [0.0] * 9 + intrins[9:])))
+    put("ls_nan_logits.safetensors", tensors(depth_logits=("F32", [n, d, h, w], logits[:5] + [nan] + logits[6:])))
+    put("ls_inf_features.safetensors", tensors(features=("F32", [n, c, h, w], feats[:7] + [float("inf")] + feats[8:])))
+    m = 65
+    put("ls_65_cams.safetensors", safetensors_bytes([("rots", "F32", [m, 3, 3], f32(rots[:9] * m))]))
 
 
 # ---- the cases ---------------------------------------------------------------------------------------
 
 PROGRAMS = ["vdt_random", "vdt_demo", "vdt_tensor_info", "vdt_embed_weights", "vdt_ks_test", "vdt_ks_report",
-            "vdt_schedule", "vdt_attention"]
+            "vdt_schedule", "vdt_attention", "vdt_lift_splat"]
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -605,7 +658,67 @@ def cases(f, embed_compile):
     file_cases(add, at, one + ["--weights"], f, label="weights")
     for name in ["st_truncated.safetensors", "st_header_len.safetensors", "st_huge61.safetensors", "st_dup.safetensors"]:
         add(f"{at}.weights_{name}", at, ["--weights", f[name]] + one, 1, err="")
+    lift_splat_cases(add, numeric, twice, f)
     return c
+
+
+LS_GRID = ["--dbound", "4", "44", "4", "--downsample", "32"]  # lift_splat_files' grid
+
+
+def lift_splat_cases(add, numeric, twice, f):
+    ls = "vdt_lift_splat"
+    one = ["--repeat", "1"]
+    ok = lambda out: None if b"non-zero cells" in out and b"per frame" in out else 1 / 0
+    add(f"{ls}.good_scene", ls, one, 0, check=ok)
+    add(f"{ls}.good_scene_fine_floor", ls, ["--final-dim", "256", "704", "--downsample", "8", "--voxel", "floor"] + one,
+        0, check=ok)
+    add(f"{ls}.good_file", ls, [f["ls_good.safetensors"]] + LS_GRID + one, 0, check=ok)
+    add(f"{ls}.good_file_f64_comma_form", ls, [f["ls_f64.safetensors"], "--dbound", "4,44,4", "--downsample", "32",
+                                                 "--xbound", "-50,50,0.5"] + one, 0, check=ok)
+    add(f"{ls}.good_outputs", ls, LS_GRID + ["--out", os.path.join(f["out_dir"], "ls.npy"), "--image",
+                                             os.path.join(f["out_dir"], "ls.svg")] + one, 0, check=ok)
+    # The file's grid is not the default one: named, with the file's own metadata as a hint.
+    add(f"{ls}.grid_mismatch", ls, [f["ls_good.safetensors"]] + one, 1, err="expected shape (2, 41, 8, 22)")
+    add(f"{ls}.grid_mismatch_hint", ls, [f["ls_good.safetensors"]] + one, 1, err="__metadata__: dbound 4,44,4")
+    for name, err in [("ls_truncated.safetensors", ""), ("ls_depth_shape.safetensors", "'depth_logits': expected shape (2, 10, 4, 11)"),
+                      ("ls_features_rank.safetensors", "'features': expected shape"),
+                      ("ls_features_cams.safetensors", "got (1, 3, 4, 11)"),
+                      ("ls_rots_shape.safetensors", "'rots': expected shape (any, 3, 3)"),
+                      ("ls_no_post_trans.safetensors", "no tensor 'post_trans' (expected shape (2, 3) = (N, 3))"),
+                      ("ls_nan_intrins.safetensors", "'intrins' (N, 3, 3): element [1, 0, 0] is nan"),
+                      ("ls_nan_trans.safetensors", "'trans' (N, 3): element [1, 1] is nan"),
+                      ("ls_singular_intrins.safetensors", "camera 0: intrins is singular"),
+                      ("ls_nan_logits.safetensors", "'depth_logits' (N, D, fH, fW): element [0, 0, 0, 5] is nan"),
+                      ("ls_inf_features.safetensors", "'features' (N, C, fH, fW): element [0, 0, 0, 7] is inf"),
+                      ("ls_65_cams.safetensors", "more than 64"), ("st_truncated.safetensors", ""),
+                      ("good.safetensors", "no tensor 'rots'")]:
+        add(f"{ls}.{name.split('.')[0]}", ls, [f[name]] + LS_GRID + one, 1, err=err)
+    file_cases(add, ls, LS_GRID + one, f)
+    add(f"{ls}.second_file", ls, [f["ls_good.safetensors"], f["ls_good.safetensors"]], 2, err="second")
+    for flag in ["--xbound", "--ybound", "--zbound", "--dbound"]:
+        for i, v in enumerate([["1", "2"], ["1,2"], ["1,2,3,4"], ["a", "b", "c"], ["nan", "1", "2"], ["1", "inf", "2"],
+                               ["1,,2"], [""]]):
+            add(f"{ls}.{flag.strip('-')}_bad_{i}", ls, [flag] + v, 2, err=flag)
+        add(f"{ls}.{flag.strip('-')}_missing_value", ls, [flag], 2, err="needs a value")
+        add(f"{ls}.{flag.strip('-')}_inverted", ls, [flag, "5", "1", "1"], 2, err=flag.strip("-") + ": upper")
+        add(f"{ls}.{flag.strip('-')}_zero_step", ls, [flag, "1", "5", "0"], 2, err="step 0 must be positive")
+        twice(ls, flag, "1,5,1")
+    for i, v in enumerate([["128"], ["0", "352"], ["128.5", "352"], ["a", "b"], ["9000", "352"], ["-128", "352"]]):
+        add(f"{ls}.final_dim_bad_{i}", ls, ["--final-dim"] + v, 2, err="--final-dim")
+    add(f"{ls}.downsample_not_dividing", ls, ["--downsample", "3"], 2, err="does not divide")
+    add(f"{ls}.grid_too_many_cells", ls, ["--xbound", "-1e6", "1e6", "0.01"], 2, err="int32")
+    numeric(ls, "--downsample", BAD_INTEGERS, extra_bad=["0", "8193"])
+    numeric(ls, "--repeat", BAD_INTEGERS, extra_bad=["0"])
+    numeric(ls, "--voxel", ["", "Trunc", "round", "floor "])
+    for flag, value in [("--voxel", "floor"), ("--downsample", "16"), ("--out", "a.npy"), ("--final-dim", "128,352")]:
+        twice(ls, flag, value)
+    add(f"{ls}.image_png", ls, ["--image", os.path.join(f["out_dir"], "ls.png")], 2, err=".svg")
+    for flag in ["--out", "--image"]:
+        add(f"{ls}.{flag.strip('-')}_empty_path", ls, [flag, ""], 2, err="needs a path")
+    add(f"{ls}.out_dev_full", ls, ["--out", "/dev/full"] + one, 1, err="/dev/full")
+    add(f"{ls}.image_no_dir", ls, ["--image", f["no_dir_out"] + ".svg"] + one, 1, err="cannot create")
+    add(f"{ls}.out_no_dir", ls, ["--out", f["no_dir_out"]] + one, 1, err="cannot create")
+    add(f"{ls}.to_dev_full", ls, one, 1, err="write error", stdout="/dev/full")
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
