@@ -29,6 +29,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -40,6 +41,7 @@
 #include "vdt/bev/raycast.hpp"
 #include "vdt/bev/splat.hpp"
 #include "vdt/bev/splat_plan.hpp"
+#include "alloc_counter.hpp"
 
 namespace bev = vdt::bev;
 
@@ -302,6 +304,78 @@ TEST_CASE("raycast: every hit lies on its surface and projects back to its frust
   CHECK(bev::frustum_u<double>(g, 21) == 351.0);
   CHECK(bev::frustum_u<double>(g, 1) == doctest::Approx(351.0 / 21).epsilon(1e-15));
   CHECK(bev::frustum_v<double>(g, 7) == 127.0);
+}
+
+TEST_CASE("raycast: bad input is refused by name, nothing is allocated") {
+  const bev::GridSpec g = lss_grid();
+  std::array<Cam, kCams> cams = test_rig(g);
+  std::vector<double> depth(kCams * pixels(g)), one_hot(kCams * pixels(g) * static_cast<std::size_t>(g.depth_bins()));
+  std::vector<double> features(kCams * pixels(g) * C);
+  std::vector<std::int32_t> cls(kCams * pixels(g));
+  const auto msg = [](const vdt::Status& st) { return std::string(st.message()); };
+  // The whole synthetic input path runs in caller storage.
+  const vdt::testing::AllocationCounts counts = vdt::testing::count_allocations([&] {
+    REQUIRE(bev::raycast<double>(g, cams, kBoxes, depth, cls).is_ok());
+    REQUIRE(bev::one_hot_depth<double>(g, depth, one_hot).is_ok());
+    REQUIRE(bev::class_features<double>(cls, pixels(g), C, features).is_ok());
+  });
+  CHECK(counts.total() == 0);
+
+  std::array<Box, 1> box{kBoxes[0]};
+  box[0].size.y() = 0;
+  vdt::Status st = bev::raycast<double>(g, cams, box, depth, cls);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(msg(st).find("boxes[0] has size 4.5 x 0 x 1.6") != std::string::npos);
+  box[0] = kBoxes[0];
+  box[0].yaw = std::nan("");
+  st = bev::raycast<double>(g, cams, box, depth, cls);
+  CHECK(st.code() == vdt::Errc::not_finite);
+  CHECK(msg(st).find("boxes[0]") != std::string::npos);
+  box[0] = kBoxes[0];
+  box[0].class_id = 0;
+  CHECK(msg(bev::raycast<double>(g, cams, box, depth, cls)).find("class_id 0") != std::string::npos);
+  // A camera check_camera refuses, named by index; then LSS's assumptions the caster needs.
+  cams[3].trans.y() = std::nan("");
+  CHECK(msg(bev::raycast<double>(g, cams, kBoxes, depth, cls)).find("camera 3: trans[1] is nan") != std::string::npos);
+  cams = test_rig(g);
+  cams[2].post_rot(2, 0) = 0.1;
+  CHECK(msg(bev::raycast<double>(g, cams, kBoxes, depth, cls)).find("camera 2: post_rot's third row") !=
+        std::string::npos);
+  cams = test_rig(g);
+  cams[5].intrins(2, 2) = 2;
+  CHECK(msg(bev::raycast<double>(g, cams, kBoxes, depth, cls)).find("camera 5: intrins's last row") !=
+        std::string::npos);
+  cams = test_rig(g);
+  // Output spans of the wrong size.
+  std::vector<double> short_depth(depth.size() - 1);
+  st = bev::raycast<double>(g, cams, kBoxes, short_depth, cls);
+  CHECK(st.code() == vdt::Errc::shape_mismatch);
+  CHECK(msg(st).find("depth (N, fH, fW)") != std::string::npos);
+  CHECK(bev::raycast<double>(g, cams, kBoxes, depth, vdt::Span<std::int32_t>(cls.data(), 5)).code() ==
+        vdt::Errc::shape_mismatch);
+  // one_hot_depth and class_features.
+  CHECK(bev::one_hot_depth<double>(g, depth, vdt::Span<double>(one_hot.data(), 7)).code() == vdt::Errc::shape_mismatch);
+  depth[17] = std::nan("");
+  CHECK(msg(bev::one_hot_depth<double>(g, depth, one_hot)).find("depth[17] is nan") != std::string::npos);
+  cls[9] = static_cast<std::int32_t>(C);
+  CHECK(msg(bev::class_features<double>(cls, pixels(g), C, features)).find("class_id[9] is 9") != std::string::npos);
+  cls[9] = -1;
+  CHECK(bev::class_features<double>(cls, pixels(g), C, features).code() == vdt::Errc::out_of_range);
+  // A depth outside the bins (or no hit) lifts nothing; the nearest bin otherwise.
+  std::vector<double> d1(pixels(g), 3.4), oh1(pixels(g) * static_cast<std::size_t>(g.depth_bins()), -1.0);
+  d1[0] = 4.49;   // bin 0 (4 m)
+  d1[1] = 4.51;   // bin 1 (5 m)
+  d1[2] = 44.49;  // bin 40 (44 m), the last
+  d1[3] = 44.51;  // past the last bin
+  d1[4] = std::numeric_limits<double>::infinity();
+  REQUIRE(bev::one_hot_depth<double>(g, d1, oh1).is_ok());
+  const std::size_t hw = pixels(g);
+  double total = 0;
+  for (double v : oh1) total += v;
+  CHECK(total == 3.0);
+  CHECK(oh1[0 * hw + 0] == 1.0);
+  CHECK(oh1[1 * hw + 1] == 1.0);
+  CHECK(oh1[40 * hw + 2] == 1.0);
 }
 
 TEST_CASE("raycast: depth is the camera z, not the ray length") {
