@@ -259,6 +259,27 @@ target_compile_definitions(vdt_test_bev_geometry PRIVATE VDT_GENERATED_DIR="${VD
 vdt_target_warnings(vdt_test_bev_geometry)
 add_test(NAME bev.geometry COMMAND vdt_test_bev_geometry)
 set_tests_properties(bev.geometry PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
+# FixedGrid<Config> refuses a nonsensical config at compile time, naming the field: each TU below
+# must fail to compile with its static_assert's message (grid.hpp needs no Eigen).
+foreach(bad_grid "xbound_upper|static constexpr vdt::bev::Bound x{50, -50, 0.5}@xbound upper must exceed lower"
+                 "downsample|static constexpr int downsample = 15@downsample must divide final_dim"
+                 "zero_cells|static constexpr vdt::bev::Bound z{-10, 10, 25}@every axis needs at least one cell")
+  string(REPLACE "@" ";" bad_grid "${bad_grid}")
+  list(GET bad_grid 0 member)
+  list(GET bad_grid 1 want)
+  string(REPLACE "|" ";" member "${member}")
+  list(GET member 0 name)
+  list(GET member 1 decl)
+  set(src "${CMAKE_CURRENT_BINARY_DIR}/bev_fixed_grid_${name}.cpp")
+  file(CONFIGURE OUTPUT "${src}" CONTENT "#include <vdt/bev/grid.hpp>
+struct Bad : vdt::bev::LssGridConfig { ${decl}; };
+constexpr std::size_t n = vdt::bev::FixedGrid<Bad>::cells;
+int main() { return static_cast<int>(n); }
+")
+  add_test(NAME bev.geometry.fixed_grid_refuses_${name}
+    COMMAND "${CMAKE_CXX_COMPILER}" -std=c++17 -fsyntax-only "-I${PROJECT_SOURCE_DIR}/include" "${src}")
+  set_tests_properties(bev.geometry.fixed_grid_refuses_${name} PROPERTIES LABELS bev PASS_REGULAR_EXPRESSION "${want}")
+endforeach()
 # ---- end bev.geometry ---------------------------------------------------------------------------
 
 # ---- stats --------------------------------------------------------------------------------------

@@ -226,6 +226,9 @@ TEST_CASE("bev.geometry: GridSpec::check names the bad field") {
   // 1e6 x 1e6 cells: each axis fits an int, the cell index does not.
   bad([](GridSpec& g) { g.x.step = g.y.step = 1e-4; }, "1000000 x 1000000 x 1", vdt::Errc::capacity_exceeded);
   bad([](GridSpec& g) { g.x.step = 1e-8; }, "xbound: (upper - lower) / step", vdt::Errc::capacity_exceeded);
+  // 41 x 2^30 x 2^30 x 3 frustum elements: past any buffer (and the size arithmetic saturates).
+  bad([](GridSpec& g) { g.final_h = g.final_w = 1 << 30, g.downsample = 1; }, "frustum: D x fH x fW x 3 = 41 x",
+      vdt::Errc::capacity_exceeded);
 }
 
 // ---- camera ---------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <limits>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/status.hpp"
 
 namespace vdt::bev {
@@ -48,6 +49,7 @@ constexpr int ceil_count(double q) noexcept {
   const int t = static_cast<int>(q);
   return static_cast<double>(t) < q ? t + 1 : t;
 }
+constexpr std::size_t size_of(int v) noexcept { return v < 0 ? 0 : static_cast<std::size_t>(v); }
 constexpr bool bound_finite(const Bound& b) noexcept {
   // |v| <= DBL_MAX is false for NaN and infinities; written without <cmath> so it is constexpr.
   return b.lower - b.lower == 0 && b.upper - b.upper == 0 && b.step - b.step == 0;
@@ -68,13 +70,14 @@ struct GridSpec {
   constexpr int feature_h() const noexcept { return downsample > 0 ? final_h / downsample : 0; }
   constexpr int feature_w() const noexcept { return downsample > 0 ? final_w / downsample : 0; }
   // D * fH * fW: the frustum points of one camera.
+  // D * fH * fW: the frustum points of one camera (SIZE_MAX when it overflows; check() refuses
+  // such a grid).
   constexpr std::size_t points_per_camera() const noexcept {
-    return static_cast<std::size_t>(depth_bins()) * static_cast<std::size_t>(feature_h()) *
-           static_cast<std::size_t>(feature_w());
+    return mul_sat(mul_sat(detail::size_of(depth_bins()), detail::size_of(feature_h())), detail::size_of(feature_w()));
   }
   // nx * ny * nz: the BEV cells (one channel, one z slice each times nz).
   constexpr std::size_t cells() const noexcept {
-    return static_cast<std::size_t>(nx()) * static_cast<std::size_t>(ny()) * static_cast<std::size_t>(nz());
+    return mul_sat(mul_sat(detail::size_of(nx()), detail::size_of(ny())), detail::size_of(nz()));
   }
 
   // invalid_argument naming the first bad field ("zbound: step 0 must be positive"), or
@@ -109,6 +112,10 @@ struct GridSpec {
     if (final_h % downsample != 0 || final_w % downsample != 0) {
       return Status(Errc::invalid_argument, "downsample ", downsample, " does not divide final_dim ", final_h, " x ",
                     final_w);
+    }
+    if (mul_sat(points_per_camera(), std::size_t{3}) > max_elements) {
+      return Status(Errc::capacity_exceeded, "frustum: D x fH x fW x 3 = ", depth_bins(), " x ", feature_h(), " x ",
+                    feature_w(), " x 3 exceeds the limit of ", max_elements, " elements");
     }
     const double cell_count = static_cast<double>(nx()) * ny() * nz();
     if (cell_count > 2147483647.0) {
