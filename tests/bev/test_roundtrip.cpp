@@ -443,7 +443,7 @@ TEST_CASE("round trip: the boxes' features land on the boxes, 8 x 22 and 32 x 88
       mean_iou_footprint[run] += s.iou_footprint / K;
     }
     // Boxes 2, 3, 6 and 8 stand in the overlap of two cameras (raycast.hpp's scene).
-    for (std::size_t k : {1, 2, 5, 7}) {
+    for (std::size_t k : {std::size_t{1}, std::size_t{2}, std::size_t{5}, std::size_t{7}}) {
       CAPTURE(k);
       CHECK(r.score[k].cameras == 2);
     }
