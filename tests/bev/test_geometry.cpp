@@ -469,6 +469,31 @@ TEST_CASE("bev.geometry: get_geometry matches LSS's torch get_geometry (float an
   }
 }
 
+TEST_CASE("bev.geometry: get_geometry in float is within the one-sided bound of double") {
+  // The per-side half of the bound above: our float points against our double points (whose own
+  // error is ~1e-16 relative) from the same float32 inputs, at most 20 u m per coordinate.
+  const auto c = RefCase::open("augmented");  // rotated and flipped post_rots: full 2x2 inverses
+  const auto cams_d = cast_cams<double>(c->cams);
+  const std::size_t per_cam = c->grid.points_per_camera();
+  std::vector<float> pf(c->cams.size() * per_cam * 3);
+  std::vector<double> pd(pf.size()), frustum(per_cam * 3);
+  REQUIRE(get_geometry(c->grid, Span<const Camera<float>>(c->cams.data(), c->cams.size()), Span<float>(pf)).is_ok());
+  REQUIRE(get_geometry(c->grid, Span<const Camera<double>>(cams_d.data(), cams_d.size()), Span<double>(pd)).is_ok());
+  REQUIRE(create_frustum(c->grid, Span<double>(frustum)).is_ok());
+  double worst = 0;
+  for (std::size_t n = 0; n < cams_d.size(); ++n) {
+    for (std::size_t p = 0; p < per_cam; ++p) {
+      const Eigen::Vector3d m = magnitude(cams_d[n], frustum[3 * p], frustum[3 * p + 1], frustum[3 * p + 2]);
+      for (std::size_t a = 0; a < 3; ++a) {
+        const std::size_t i = 3 * (n * per_cam + p) + a;
+        worst = std::max(worst, std::fabs(static_cast<double>(pf[i]) - pd[i]) / (u32 * m(static_cast<int>(a))));
+      }
+    }
+  }
+  MESSAGE("max |float - double| / (u m) = " << worst);
+  CHECK(worst <= 20);
+}
+
 TEST_CASE("bev.geometry: get_geometry round trip - every ego point projects back to its pixel and depth") {
   // In double, through the camera model directly: cam = rot^T (P - trans), K cam / cam_z is the
   // raw pixel, post_rot * raw + post_tran the frustum pixel, and cam_z the depth. Relative 1e-12:
@@ -592,16 +617,21 @@ TEST_CASE("bev.geometry: on our own points, trunc cells differ from torch's only
     std::vector<std::int32_t> got(want.size());
     REQUIRE(voxel_cells(c->grid, Voxelize::trunc, Span<const float>(geom), Span<std::int32_t>(got)).is_ok());
     const Bound* axes[3] = {&c->grid.x, &c->grid.y, &c->grid.z};
+    const auto cams_d = cast_cams<double>(c->cams);
+    const auto frustum = c->get<float>("frustum");
+    const std::size_t per_cam = c->grid.points_per_camera();
     std::size_t differ = 0, unexplained = 0;
     for (std::size_t i = 0; i < got.size(); ++i) {
       if (got[i] == want[i]) continue;
       ++differ;
+      const float* f = &frustum[3 * (i % per_cam)];
+      const Eigen::Vector3d m = magnitude(cams_d[i / per_cam], f[0], f[1], f[2]);
       bool near = false;
       for (int a = 0; a < 3; ++a) {
         const double p = torch_geom[3 * i + static_cast<std::size_t>(a)];
         const double q = (p - axes[a]->lower) / axes[a]->step;
         const double dist = std::fabs(q - std::round(q)) * axes[a]->step;  // metres to the nearest boundary
-        near = near || dist <= 40 * u32 * (std::fabs(p) + 100);          // |p| + the magnitude's spread
+        near = near || dist <= 40 * u32 * m(a) + 2 * u32 * std::fabs(p);  // the geometry bound + q's rounding
       }
       unexplained += !near;
     }
