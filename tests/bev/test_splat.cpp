@@ -12,6 +12,9 @@
 #include <doctest/doctest.h>
 
 #include "alloc_counter.hpp"
+#include "vdt/bev/camera.hpp"
+#include "vdt/bev/geometry.hpp"
+#include "vdt/bev/grid.hpp"
 #include "vdt/bev/lift.hpp"
 #include "vdt/bev/splat.hpp"
 #include "vdt/bev/splat_plan.hpp"
@@ -537,4 +540,162 @@ void check_case(const char* name) {
 
 TEST_CASE("bev.splat: parity with LSS voxel_pooling (torch 1.13, QuickCumsum), trunc cells") {
   for (const char* name : {"lss_default", "augmented", "multi_z", "small", "front_only"}) check_case(name);
+}
+
+// ---- multi-frame: a static scene seen from two ego poses ------------------------------------------
+
+namespace {
+// Four pillars (vertical cylinders, radius 1.5 m) standing in the current ego frame.
+constexpr double kPillarX[4] = {14.0, -9.0, -7.0, 1.0}, kPillarY[4] = {3.0, 11.0, -14.0, 19.0}, kRadius = 1.5;
+
+// A frame's depth and features, rendered in that frame's own ego coordinates (uncompensated
+// geometry): each pixel's ray stops at its first frustum point inside a pillar, depth one-hot at
+// that bin, feature = one-hot of the pillar (channel k). Pixels that hit nothing carry zero depth.
+// pillar_x / pillar_y are the pillars in that frame's ego coordinates.
+void render(const vdt::bev::GridSpec& grid, const std::vector<vdt::bev::Camera<double>>& cams, const double* pillar_x,
+            const double* pillar_y, std::vector<double>& depth, std::vector<double>& feat) {
+  const SplatShape s = vdt::bev::splat_shape(grid, static_cast<int>(cams.size()), 4);
+  std::vector<double> pts(s.points() * 3);
+  REQUIRE(vdt::bev::get_geometry(grid, Span<const vdt::bev::Camera<double>>(cams.data(), cams.size()), Span<double>(pts))
+              .is_ok());
+  depth.assign(s.points(), 0.0);
+  feat.assign(s.feature_size(), 0.0);
+  const std::size_t hw = s.pixels_per_camera(), D = static_cast<std::size_t>(s.depth_bins);
+  for (std::size_t n = 0; n < cams.size(); ++n) {
+    for (std::size_t px = 0; px < hw; ++px) {
+      for (std::size_t d = 0; d < D; ++d) {
+        const std::size_t p = (n * D + d) * hw + px;
+        int hit = -1;
+        for (int k = 0; k < 4; ++k) {
+          if (std::hypot(pts[3 * p] - pillar_x[k], pts[3 * p + 1] - pillar_y[k]) < kRadius) hit = k;
+        }
+        if (hit < 0) continue;
+        depth[p] = 1.0;
+        feat[(n * 4 + static_cast<std::size_t>(hit)) * hw + px] = 1.0;
+        break;
+      }
+    }
+  }
+}
+
+// Centroid (x, y in metres, cell centres of the floor grid) and mass of channel k of an lss grid.
+struct Blob {
+  double x = 0, y = 0, mass = 0, far = 0;  // far: the largest distance of a non-zero cell from the pillar
+};
+Blob blob(const vdt::bev::GridSpec& g, const std::vector<double>& bev, int k) {
+  Blob b;
+  const int nx = g.nx(), ny = g.ny();
+  for (int ix = 0; ix < nx; ++ix)
+    for (int iy = 0; iy < ny; ++iy) {
+      const double v = bev[(static_cast<std::size_t>(k) * static_cast<std::size_t>(nx) + static_cast<std::size_t>(ix)) *
+                               static_cast<std::size_t>(ny) +
+                           static_cast<std::size_t>(iy)];
+      if (v == 0) continue;
+      const double x = g.x.lower + (ix + 0.5) * g.x.step, y = g.y.lower + (iy + 0.5) * g.y.step;
+      b.x += v * x;
+      b.y += v * y;
+      b.mass += v;
+      b.far = std::max(b.far, std::hypot(x - kPillarX[k], y - kPillarY[k]));
+    }
+  if (b.mass > 0) {
+    b.x /= b.mass;
+    b.y /= b.mass;
+  }
+  return b;
+}
+}  // namespace
+
+TEST_CASE("bev.splat: two ego poses of a static scene land on the same objects' cells once compensated (stack_frames)") {
+  using Cam = vdt::bev::Camera<double>;
+  const vdt::bev::GridSpec grid;  // LSS's: 200 x 200 x 1 cells of 0.5 m, D = 41, 8 x 22 features
+  std::vector<Cam> rig;
+  for (Cam c : vdt::bev::nuscenes_rig<double>()) {
+    vdt::bev::lss_test_augmentation(c, 900, 1600, grid.final_h, grid.final_w);
+    rig.push_back(c);
+  }
+  // The past frame: the ego was 4 m behind and 1 m to the right, yawed by 10 degrees. (R, t) maps
+  // past-ego coordinates into current-ego ones; the pillars in past-ego coordinates are R^T (W - t).
+  const double yaw = 10.0 * 3.14159265358979323846 / 180.0;
+  vdt::bev::Mat3<double> R;
+  R << std::cos(yaw), -std::sin(yaw), 0, std::sin(yaw), std::cos(yaw), 0, 0, 0, 1;
+  const vdt::bev::Vec3<double> t(-4.0, -1.0, 0.0);
+  double past_x[4], past_y[4];
+  for (int k = 0; k < 4; ++k) {
+    const vdt::bev::Vec3<double> w(kPillarX[k], kPillarY[k], 0.0), q = R.transpose() * (w - t);
+    past_x[k] = q.x();
+    past_y[k] = q.y();
+  }
+  std::vector<double> depth_now, feat_now, depth_past, feat_past;
+  render(grid, rig, kPillarX, kPillarY, depth_now, feat_now);
+  render(grid, rig, past_x, past_y, depth_past, feat_past);
+
+  // Both frames as one rig of 12 cameras: [current (identity), past (R, t)].
+  std::vector<Cam> frames(rig);
+  frames.insert(frames.end(), rig.begin(), rig.end());
+  const vdt::bev::Mat3<double> rots[2] = {vdt::bev::Mat3<double>::Identity(), R};
+  const vdt::bev::Vec3<double> trans[2] = {vdt::bev::Vec3<double>::Zero(), t};
+  std::vector<Cam> stacked(12);
+  REQUIRE(vdt::bev::stack_frames(Span<const Cam>(frames.data(), 12), 6, Span<const vdt::bev::Mat3<double>>(rots),
+                                 Span<const vdt::bev::Vec3<double>>(trans), Span<Cam>(stacked.data(), 12))
+              .is_ok());
+  auto splat_cams = [&](const Cam* cams, std::size_t n, const std::vector<double>& depth, const std::vector<double>& feat) {
+    const SplatShape s = vdt::bev::splat_shape(grid, static_cast<int>(n), 4);
+    std::vector<double> pts(s.points() * 3), bev(s.bev_size());
+    std::vector<std::int32_t> cells(s.points());
+    REQUIRE(vdt::bev::get_geometry(grid, Span<const Cam>(cams, n), Span<double>(pts)).is_ok());
+    REQUIRE(vdt::bev::voxel_cells(grid, vdt::bev::Voxelize::floor, Span<const double>(pts), Span<std::int32_t>(cells)).is_ok());
+    vdt::bev::OwnedSplatPlan plan;
+    REQUIRE(plan.build(s, BevLayout::lss, Span<const std::int32_t>(cells)).is_ok());
+    std::vector<double> ws(s.feature_size());
+    REQUIRE(plan.plan().splat_nchw(Span<const double>(depth), Span<const double>(feat), Span<double>(ws), Span<double>(bev)).is_ok());
+    return bev;
+  };
+  const auto now = splat_cams(stacked.data(), 6, depth_now, feat_now);
+  const auto past = splat_cams(stacked.data() + 6, 6, depth_past, feat_past);
+  const auto uncompensated = splat_cams(rig.data(), 6, depth_past, feat_past);
+  std::vector<double> both_depth(depth_now), both_feat(feat_now);
+  both_depth.insert(both_depth.end(), depth_past.begin(), depth_past.end());
+  both_feat.insert(both_feat.end(), feat_past.begin(), feat_past.end());
+  const auto both = splat_cams(stacked.data(), 12, both_depth, both_feat);
+
+  for (int k = 0; k < 4; ++k) {
+    CAPTURE(k);
+    const Blob a = blob(grid, now, k), b = blob(grid, past, k), u = blob(grid, uncompensated, k), ab = blob(grid, both, k);
+    MESSAGE("pillar " << k << " at (" << kPillarX[k] << ", " << kPillarY[k] << "): current centroid (" << a.x << ", "
+                      << a.y << ") mass " << a.mass << ", compensated past (" << b.x << ", " << b.y << ") mass " << b.mass
+                      << ", uncompensated past (" << u.x << ", " << u.y << ")");
+    REQUIRE(a.mass > 0);
+    REQUIRE(b.mass > 0);
+    // Every cell a frame puts pillar k into lies within the pillar's radius plus one cell diagonal
+    // (0.71 m) of its centre: the ray's first hit is inside the disk, and floor puts it in the cell
+    // that contains it, whose centre is at most half a diagonal away.
+    CHECK(a.far <= kRadius + 0.71);
+    CHECK(b.far <= kRadius + 0.71);
+    // Both frames' mass sits on the front face of the pillar as each frame sees it, so the
+    // centroids differ by at most the radius (the two faces differ by the 10 degree yaw and the
+    // offset); both within the radius of the pillar's centre.
+    CHECK(std::hypot(a.x - kPillarX[k], a.y - kPillarY[k]) <= kRadius);
+    CHECK(std::hypot(b.x - kPillarX[k], b.y - kPillarY[k]) <= kRadius);
+    // The two frames' blobs within 1 m of each other (measured 0.1-0.6 m: 1 m depth bins and the
+    // 22-column rays sample the pillar's face at different points from the two poses).
+    CHECK(std::hypot(a.x - b.x, a.y - b.y) <= 1.0);
+    // Negative control: without compensation the past frame's pillar lands where the past ego saw
+    // it, metres away (|R^T (W - t) - W| >= 3 m for these pillars).
+    CHECK(std::hypot(u.x - kPillarX[k], u.y - kPillarY[k]) > 3.0);
+    // The 12-camera rig is the sum of the two frames.
+    CHECK(ab.mass == doctest::Approx(a.mass + b.mass).epsilon(1e-12));
+  }
+  // Bad input: an ego rotation that is not one, and mismatched sizes.
+  vdt::bev::Mat3<double> bad[2] = {vdt::bev::Mat3<double>::Identity(), 2.0 * R};
+  Status st = vdt::bev::stack_frames(Span<const Cam>(frames.data(), 12), 6, Span<const vdt::bev::Mat3<double>>(bad),
+                                     Span<const vdt::bev::Vec3<double>>(trans), Span<Cam>(stacked.data(), 12));
+  CHECK(st.code() == Errc::invalid_argument);
+  CHECK_MESSAGE(contains(st, "frame 1: ego_rot is not a rotation"), std::string(st.message()));
+  st = vdt::bev::stack_frames(Span<const Cam>(frames.data(), 11), 6, Span<const vdt::bev::Mat3<double>>(rots),
+                              Span<const vdt::bev::Vec3<double>>(trans), Span<Cam>(stacked.data(), 12));
+  CHECK(st.code() == Errc::shape_mismatch);
+  bad[1](0, 0) = std::nan("");
+  st = vdt::bev::stack_frames(Span<const Cam>(frames.data(), 12), 6, Span<const vdt::bev::Mat3<double>>(bad),
+                              Span<const vdt::bev::Vec3<double>>(trans), Span<Cam>(stacked.data(), 12));
+  CHECK(st.code() == Errc::not_finite);
 }

@@ -20,6 +20,8 @@
 #include <cstdint>
 #include <cstring>
 
+#include "vdt/bev/camera.hpp"
+#include "vdt/bev/grid.hpp"
 #include "vdt/bev/lift.hpp"
 #include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
@@ -28,6 +30,13 @@
 namespace vdt::bev {
 
 enum class BevLayout { lss, bevdet };
+
+// The splat sizes of a grid for `cameras` cameras (all frames) and `channels` context channels.
+// A grid that fails grid.check() gives a shape that fails check().
+constexpr SplatShape splat_shape(const GridSpec& grid, int cameras, int channels) noexcept {
+  return SplatShape{cameras, grid.depth_bins(), grid.feature_h(), grid.feature_w(), channels,
+                    grid.nx(), grid.ny(), grid.nz()};
+}
 
 constexpr const char* to_string(BevLayout layout) noexcept {
   return layout == BevLayout::lss ? "lss (Z*C, X, Y)" : "bevdet (Z, Y, X, C)";
@@ -109,6 +118,45 @@ Status splat_reference(const SplatShape& shape, Span<const std::int32_t> cells, 
     const S* f = features_nchw.data() + n * C * hw + pix;
     const std::size_t o = bev_index(shape, layout, cell, 0), stride = bev_index(shape, layout, cell, 1) - o;
     for (std::size_t c = 0; c < C; ++c) bev[o + c * stride] = detail::madd(depth[p], f[c * hw], bev[o + c * stride]);
+  }
+  return {};
+}
+
+// Multi-frame BEV: T frames of N cameras become T * N cameras of the current frame. frames holds
+// the T * N cameras frame-major (frame 0 first), as each frame's rig was calibrated in its own ego
+// frame; ego_to_current[f] = (R, t) maps frame f's ego coordinates into the current ego frame
+// (identity for the current frame). out[f * N + n] = ego_motion_compensated(frames[f * N + n], R, t);
+// get_geometry of `out` then puts every frame's frustum into the current frame, and the T * N
+// cameras' depth and features (frame-major, like out) are splatted as one rig (SplatShape
+// cameras = T * N). Refuses mismatched sizes and a non-finite or non-rotation R (naming the frame).
+template <class S>
+Status stack_frames(Span<const Camera<S>> frames, std::size_t cameras_per_frame, Span<const Mat3<S>> ego_rot,
+                    Span<const Vec3<S>> ego_trans, Span<Camera<S>> out) noexcept {
+  if (cameras_per_frame == 0) return Status(Errc::invalid_argument, "stack_frames: cameras_per_frame is 0");
+  const std::size_t T = ego_rot.size();
+  VDT_TRY(check_size(ego_trans.size(), T, "ego_trans", "ego_rot"));
+  std::size_t want = 0;
+  if (!checked_mul(T, cameras_per_frame, want)) {
+    return Status(Errc::capacity_exceeded, "stack_frames: ", T, " frames x ", cameras_per_frame, " cameras overflow");
+  }
+  VDT_TRY(check_size(frames.size(), want, "frames", "ego_rot frames x cameras_per_frame"));
+  VDT_TRY(check_size(out.size(), want, "out", "frames"));
+  for (std::size_t f = 0; f < T; ++f) {
+    if (!ego_rot[f].allFinite() || !ego_trans[f].allFinite()) {
+      return Status(Errc::not_finite, "stack_frames: frame ", f, ": ego_rot or ego_trans is not finite");
+    }
+    // A rotation: R^T R = I within a float-level tolerance (an unnormalised quaternion, a scale).
+    const Mat3<S>& r = ego_rot[f];
+    const S err = (r.transpose() * r - Mat3<S>::Identity()).cwiseAbs().maxCoeff();
+    const S det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1)) - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0)) +
+                  r(0, 2) * (r(1, 0) * r(2, 1) - r(1, 1) * r(2, 0));
+    if (!(err <= S(1e-4)) || det < S(0)) {
+      return Status(Errc::invalid_argument, "stack_frames: frame ", f, ": ego_rot is not a rotation (|R^T R - I| = ",
+                    static_cast<double>(err), ")");
+    }
+    for (std::size_t n = 0; n < cameras_per_frame; ++n) {
+      out[f * cameras_per_frame + n] = ego_motion_compensated(frames[f * cameras_per_frame + n], ego_rot[f], ego_trans[f]);
+    }
   }
   return {};
 }
