@@ -17,6 +17,7 @@
 #include <cmath>
 #include <cstddef>
 #include <limits>
+#include <type_traits>
 #include <utility>
 
 #include <Eigen/Core>
@@ -210,7 +211,8 @@ double kolmogn_dmtw_fixed(long n, double d) noexcept {
   return kolmogn_dmtw_impl(n, d, H, P, T);
 }
 
-inline double kolmogn_dmtw(long n, double d) noexcept {
+template <class Real>  // a template only to defer the Eigen products (see kstwo_cdf)
+double kolmogn_dmtw(long n, double d) noexcept {
   if (d >= 1.0) return 1.0;
   const double nd = static_cast<double>(n) * d;
   if (nd <= 0.5) return 0.0;
@@ -381,7 +383,9 @@ inline double kolmogn_pelz_good(long n, double x, bool cdf) noexcept {
 }
 
 // P(D_n <= x) (cdf = true) or P(D_n > x), by scipy's _kolmogn dispatch.
-inline double kolmogn(long n, double x, bool cdf) noexcept {
+template <class Real>
+double kolmogn(long n, Real x_arg, bool cdf) noexcept {
+  const double x = static_cast<double>(x_arg);
   if (n <= 0 || std::isnan(x)) return kNaN;
   auto pick = [cdf](double c, double s) {
     const double p = cdf ? c : s;
@@ -413,7 +417,7 @@ inline double kolmogn(long n, double x, bool cdf) noexcept {
   const double nx2 = t * x;
   if (n <= 140) {
     if (nx2 <= 0.754693) {
-      const double prob = kolmogn_dmtw(n, x);
+      const double prob = kolmogn_dmtw<Real>(n, x);
       return pick(prob, 1.0 - prob);
     }
     if (nx2 <= 4) {
@@ -432,7 +436,7 @@ inline double kolmogn(long n, double x, bool cdf) noexcept {
   }
   if (nx2 >= 18.0) return pick(1.0, 0.0);
   if (n <= 100000 && nd * std::pow(x, 1.5) <= 1.4) {
-    const double c = kolmogn_dmtw(n, x);
+    const double c = kolmogn_dmtw<Real>(n, x);
     return pick(c, 1.0 - c);
   }
   const double pg = kolmogn_pelz_good(n, x, cdf);
@@ -441,7 +445,18 @@ inline double kolmogn(long n, double x, bool cdf) noexcept {
 
 }  // namespace detail
 
-inline double kstwo_cdf(long n, double d) noexcept { return detail::kolmogn(n, d, true); }
-inline double kstwo_sf(long n, double d) noexcept { return detail::kolmogn(n, d, false); }
+// kstwo_cdf / kstwo_sf are templates (any arithmetic d, computed in double) only so that Durbin's
+// Eigen matrix powers are compiled in the translation units that call them: as plain inline
+// functions they cost about 3 s of compile time in every file that includes vdt/stats.
+template <class Real = double>
+double kstwo_cdf(long n, Real d) noexcept {
+  static_assert(std::is_arithmetic_v<Real>, "kstwo_cdf: d must be a number");
+  return detail::kolmogn(n, d, true);
+}
+template <class Real = double>
+double kstwo_sf(long n, Real d) noexcept {
+  static_assert(std::is_arithmetic_v<Real>, "kstwo_sf: d must be a number");
+  return detail::kolmogn(n, d, false);
+}
 
 }  // namespace vdt::stats
