@@ -8,7 +8,7 @@ src/models.py: depth softmax, the lift depth.unsqueeze(1) * feat.unsqueeze(2), g
 permute, voxel_pooling with QuickCumsum's cumsum trick; the functions are those of
 tools/gen_bev_reference.py) under torch.inference_mode on one thread
 (torch.set_num_threads(1), OPENBLAS_NUM_THREADS=1 / OMP_NUM_THREADS=1 set before torch loads),
-and prints the median wall and CPU (process) time in ms of:
+and prints the median wall and CPU (process) time in ms, and the minor page faults per call, of:
   lift+splat      softmax + lift + voxel_pooling, geometry precomputed (fixed calibration)
   forward         the same plus get_geometry each frame (what LSS's forward does)
   voxel_pooling   voxel_pooling alone on the lifted (N, D, fH, fW, C) features
@@ -17,6 +17,13 @@ Configurations: lss = LSS's defaults (6 cameras, D = 41, 8x22 features, C = 64, 
 bevdet = BEVDet-R50 256x704 (D = 59 from dbound 1..60, 16x44 features, C = 64, a 128x128x1 grid
 of 0.8 m, z -5..3; HuangJunJie2017/BEVDet configs/bevdet/bevdet-r50.py) with LSS's test-time
 augmentation formula at final_dim 256x704. Cameras: the nuScenes rig of gen_bev_reference.py.
+
+Page faults. Each call allocates its tensors afresh; glibc serves blocks over its mmap threshold
+(adaptive, at most 32 MiB) with new mappings, so every call faults them in again (BEVDet's lifted
+tensor is 64 MB). Where faults are expensive (about 9 us each in the sandbox this was measured in)
+that dominates and makes the timing depend on the allocator's state. --warm-allocator re-runs the
+script with glibc told to keep freed memory, which times torch's work without the faults; report
+both.
 """
 import os
 
@@ -25,6 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import resource  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
@@ -42,17 +50,19 @@ CONFIGS = {
 
 
 def median_ms(fn, repeat):
-    """(median wall ms, median CPU ms of this process): on a shared machine the CPU time is the
-    one thread's own work, the wall time adds waiting for a core."""
+    """(median wall ms, median CPU ms of this process, minor page faults per call): on a shared
+    machine the CPU time is the one thread's own work, the wall time adds waiting for a core."""
     fn()  # warm up (allocator, first-call dispatch)
     wall, cpu = [], []
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
         fn()
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / repeat
     wall.sort(), cpu.sort()
-    return wall[len(wall) // 2], cpu[len(cpu) // 2]
+    return wall[len(wall) // 2], cpu[len(cpu) // 2], faults
 
 
 def run(name, cfg, repeat):
@@ -106,7 +116,14 @@ def main(argv=None):
     p.add_argument("--repeat", type=int, default=21, help="timed runs per measurement (default 21)")
     p.add_argument("--config", choices=["lss", "bevdet", "all"], default="all")
     p.add_argument("--json", action="store_true", help="one JSON object per configuration")
+    p.add_argument("--warm-allocator", action="store_true",
+                   help="re-run under glibc settings that keep freed memory (MALLOC_MMAP_MAX_=0, "
+                        "MALLOC_TRIM_THRESHOLD_ 64 GiB, MALLOC_TOP_PAD_ 256 MiB): no page faults per call")
     a = p.parse_args(argv)
+    if a.warm_allocator and os.environ.get("MALLOC_MMAP_MAX_") != "0":
+        env = dict(os.environ, MALLOC_MMAP_MAX_="0", MALLOC_TRIM_THRESHOLD_=str(64 << 30),
+                   MALLOC_TOP_PAD_=str(256 << 20))
+        os.execve(sys.executable, [sys.executable, os.path.abspath(__file__)] + (argv if argv is not None else sys.argv[1:]), env)
     torch.set_num_threads(1)
     assert torch.get_num_threads() == 1
     for name in (CONFIGS if a.config == "all" else [a.config]):
@@ -116,9 +133,9 @@ def main(argv=None):
         else:
             print(f"{name}: {r['cams']} cams, D={r['D']}, {r['fH']}x{r['fW']}, C={r['C']}, grid {'x'.join(map(str, r['grid']))}, "
                   f"{r['kept']}/{r['points']} points kept; median ms over {a.repeat} (torch {torch.__version__}, 1 thread):")
-            print(f"  {'':14s} {'wall':>8s} {'cpu':>8s}")
+            print(f"  {'':14s} {'wall':>8s} {'cpu':>8s} {'faults':>8s}")
             for label in ("lift+splat", "forward", "voxel_pooling", "lift"):
-                print(f"  {label:14s} {r[label][0]:8.2f} {r[label][1]:8.2f}")
+                print(f"  {label:14s} {r[label][0]:8.2f} {r[label][1]:8.2f} {r[label][2]:8.0f}")
     return 0
 
 
