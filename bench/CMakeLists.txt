@@ -52,6 +52,17 @@ else()
   message(STATUS "vdt: LibTorch not found (install libtorch-dev), skipping the vdt_bench_torch_mm peer benchmark")
 endif()
 
+# ---- bev splat (splat): ours always; the LibTorch LSS port (vdt_bench_torch_bev) when Torch is found.
+add_executable(vdt_bench_bev_splat bev_splat.cpp)
+target_link_libraries(vdt_bench_bev_splat PRIVATE vdt_bench_main)
+vdt_target_warnings(vdt_bench_bev_splat)
+if(TARGET vdt_bench_torch_bev)
+  target_link_libraries(vdt_bench_bev_splat PRIVATE vdt_bench_torch_bev)
+  target_compile_definitions(vdt_bench_bev_splat PRIVATE VDT_BENCH_HAVE_TORCH_BEV=1)
+endif()
+list(APPEND VDT_BENCHMARKS vdt_bench_bev_splat)
+# ---- end bev splat
+
 # Smoke runs in ctest (label bench): a few samples each, so the benchmarks and their result
 # checks run in every test pass. Real numbers come from tools/run_benchmarks.sh.
 if(VDT_BUILD_TESTS)
