@@ -2,7 +2,9 @@
 // adaptive-average pooling and bilinear resizing: enough for BEV feature compression and an
 // LSS-style BevEncode. Feature maps are one batch item, channel-first [C x H x W] (torch's NCHW
 // without the N), row-major.
-//   Conv2d       im2col into the workspace, then one GEMM: y [Cout x HoWo] = W [Cout x Cin K K] col
+//   Conv2d       y [Cout x HoWo] = W [Cout x Cin K K] col, with col (im2col) built one band of
+//                output pixels at a time in the workspace and multiplied by nn/gemm.hpp's
+//                register tiles (a 1x1 convolution multiplies the input itself)
 //   fold_batchnorm  w' = w g / sqrt(var + eps), b' = (b - mean) g / sqrt(var + eps) + beta, so an
 //                eval-mode Conv2d -> BatchNorm2d pair runs as one convolution
 //   pooling      torch's index formulas (count_include_pad for average pooling, -inf padding for
@@ -18,6 +20,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 
 #include <Eigen/Core>
@@ -81,11 +84,167 @@ inline Status check_feature_map(std::size_t size, int c, int h, int w, const cha
   return Status(Errc::shape_mismatch, what, " has ", size, " elements, expected ", c, " x ", h, " x ", w);
 }
 
+namespace detail {
+
+// The convolution as a product y [Cout x pixels] = W [Cout x depth] col [depth x pixels], with
+// col (im2col) built one band of output pixels at a time into the workspace, so that a band is
+// written once and read back from L2, never from memory (an image-sized im2col of a 64 x 200 x 200
+// grid is 23 MB). Each band goes through the register-tile kernels of nn/gemm.hpp (gemm_small_nn:
+// broadcasts of W against packets of col's rows), in depth blocks of kConvDepthBlock so that the
+// two packets of columns a tile streams stay in L1 while every output-channel tile passes.
+// A band's row stride is an odd number of cache lines: at a power-of-two stride the rows a tile
+// reads share a few L1 sets and evict each other.
+inline constexpr std::size_t kConvBandBytes = 512 * 1024;
+// Output channels per pass over a depth block of the band: their weights (64 x kConvDepthBlock)
+// stay in L1/L2 while the band's column blocks pass.
+inline constexpr int kConvRowBlock = 64;
+
+template <class S>
+inline constexpr std::size_t conv_depth_block =
+    static_cast<std::size_t>(16 * 1024) / (sizeof(S) * static_cast<std::size_t>(panel_columns<S>));
+
+// Output pixels per band: a whole number of panel widths whose im2col fits kConvBandBytes (at
+// least two: fewer reload every weight for too few pixels), or every pixel when they fit in one band.
+template <class S>
+constexpr std::size_t conv_band_pixels(std::size_t depth, std::size_t pixels) noexcept {
+  const auto nr = static_cast<std::size_t>(panel_columns<S>);
+  std::size_t band = kConvBandBytes / sizeof(S) / (depth == 0 ? 1 : depth) / nr * nr;
+  band = band < 2 * nr ? 2 * nr : band;
+  return pixels < band ? pixels : band;
+}
+
+// The band's row stride: its pixels rounded up to cache lines, made an odd number of lines.
+template <class S>
+constexpr std::size_t conv_band_stride(std::size_t band) noexcept {
+  constexpr std::size_t line = 64 / sizeof(S);
+  std::size_t lines = (band + line - 1) / line;
+  lines += lines % 2 == 0 ? 1 : 0;
+  return lines * line;
+}
+
+// dst[i] = src[2 i] for i < n. With GCC or clang, 64 bytes of results at a time from two
+// unaligned 64-byte loads and one shuffle of their even lanes (vpermt2ps on AVX-512, four
+// shufps without it), while src[2 i + 2 L - 1] lies before the last element read, src[2 (n - 1)].
+template <class S>
+void copy_even(const S* src, S* dst, int n) noexcept {
+  int i = 0;
+#if defined(__GNUC__)
+  if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
+    constexpr int L = static_cast<int>(64 / sizeof(S));
+    typedef S V __attribute__((vector_size(64)));
+    for (; i + L < n; i += L) {
+      V a, b, e;
+      std::memcpy(&a, src + 2 * i, sizeof(V));
+      std::memcpy(&b, src + 2 * i + L, sizeof(V));
+      if constexpr (sizeof(S) == 4) {
+        e = __builtin_shufflevector(a, b, 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+      } else {
+        e = __builtin_shufflevector(a, b, 0, 2, 4, 6, 8, 10, 12, 14);
+      }
+      std::memcpy(dst + i, &e, sizeof(V));
+    }
+  }
+#endif
+  for (; i < n; ++i) dst[i] = src[2 * i];
+}
+
+// dst[i] = src[i * stride] for i < n: strides 1 and 2 (the BEV encoders') at memory speed.
+template <class S>
+void copy_strided(const S* src, int stride, S* dst, int n) noexcept {
+  if (stride == 1) {
+    std::copy(src, src + n, dst);
+  } else if (stride == 2) {
+    copy_even(src, dst, n);
+  } else {
+    for (int i = 0; i < n; ++i) dst[i] = src[static_cast<std::ptrdiff_t>(i) * stride];
+  }
+}
+
+// The input rows that output pixels [first, first + count) read, as [lo, hi) (empty: lo == hi).
+struct RowSpan {
+  int lo, hi;
+};
+inline RowSpan conv_input_rows(int h, int k, int stride, int padding, int dilation, int wo, std::size_t first,
+                               std::size_t count) noexcept {
+  if (count == 0) return {0, 0};
+  const auto oy_a = static_cast<long long>(first / static_cast<std::size_t>(wo));
+  const auto oy_b = static_cast<long long>((first + count - 1) / static_cast<std::size_t>(wo));
+  const long long lo = std::max(0LL, oy_a * stride - padding);
+  const long long hi = std::min<long long>(h, oy_b * stride - padding + static_cast<long long>(k - 1) * dilation + 1);
+  return lo < hi ? RowSpan{static_cast<int>(lo), static_cast<int>(hi)} : RowSpan{0, 0};
+}
+
+// Asks for the lines of rows [lo, hi) of one channel (contiguous in memory): the bands read each
+// of Cin channels in short runs, more streams than the hardware prefetchers follow.
+template <class S>
+void prefetch_rows(const S* channel, int w, RowSpan rows) noexcept {
+#if defined(__GNUC__)
+  const char* p = reinterpret_cast<const char*>(channel + static_cast<std::size_t>(rows.lo) * static_cast<std::size_t>(w));
+  const char* end = reinterpret_cast<const char*>(channel + static_cast<std::size_t>(rows.hi) * static_cast<std::size_t>(w));
+  for (; p < end; p += 64) __builtin_prefetch(p);
+#else
+  (void)channel;
+  (void)w;
+  (void)rows;
+#endif
+}
+
+// Rows (c, ky, kx) of im2col for the output pixels [first, first + count) of a [cin x h x w]
+// input: band[row * ld + j] holds input pixel (oy s - p + ky d, ox s - p + kx d) of output pixel
+// first + j = oy wo + ox, zero outside the image. The valid ox range is computed once per row.
+// The input rows of the next band (`next`) are prefetched channel by channel.
+template <class S>
+void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int padding, int dilation, int wo,
+                 std::size_t first, std::size_t count, S* band, std::size_t ld, RowSpan next) noexcept {
+  for (int c = 0; c < cin; ++c) {
+    prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
+    for (int ky = 0; ky < k; ++ky) {
+      for (int kx = 0; kx < k; ++kx) {
+        S* row = band + static_cast<std::size_t>((c * k + ky) * k + kx) * ld;
+        const int shift = kx * dilation - padding;  // ix = ox * stride + shift
+        // In 64 bits: padding + stride may pass INT_MAX (a stride wider than the input).
+        const int ox_begin =
+            shift >= 0 ? 0
+                       : static_cast<int>(std::min<long long>(wo, (-static_cast<long long>(shift) + stride - 1) / stride));
+        // The last ox with ix <= w - 1, by floor division: a tap past the right edge has none
+        // (C++'s truncation of a negative quotient would have read one pixel past the row).
+        const long long last = static_cast<long long>(w) - 1 - shift;
+        const int ox_end =
+            last < 0 ? ox_begin : std::max(ox_begin, static_cast<int>(std::min<long long>(wo, last / stride + 1)));
+        int oy = static_cast<int>(first / static_cast<std::size_t>(wo));
+        int ox0 = static_cast<int>(first % static_cast<std::size_t>(wo));
+        for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
+          // Output row oy, pixels ox0 .. ox1 - 1, at band columns j ..
+          const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), ox0 + (count - j)));
+          S* out = row + j - static_cast<std::size_t>(ox0);  // indexed by ox
+          j += static_cast<std::size_t>(ox1 - ox0);
+          const int iy = oy * stride - padding + ky * dilation;
+          if (iy < 0 || iy >= h) {
+            std::fill(out + ox0, out + ox1, S(0));
+            continue;
+          }
+          const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
+          const int a = std::clamp(ox_begin, ox0, ox1), b = std::clamp(ox_end, a, ox1);
+          std::fill(out + ox0, out + a, S(0));
+          if (b > a) copy_strided(in + static_cast<std::ptrdiff_t>(a) * stride + shift, stride, out + a, b - a);
+          std::fill(out + b, out + ox1, S(0));
+        }
+      }
+    }
+  }
+}
+
+}  // namespace detail
+
 template <class S, int Cin, int Cout, int K, bool HasBias = true, class Storage = Owned>
 struct Conv2d {
   static_assert(Cin > 0 && Cout > 0 && K > 0, "Conv2d<S, Cin, Cout, K>: the extents are positive");
   static_assert(static_cast<long long>(Cin) * K * K <= INT_MAX, "Conv2d<S, Cin, Cout, K>: Cin x K x K exceeds INT_MAX");
   using storage = Storage;
+  static constexpr int in_channels = Cin;
+  static constexpr int out_channels = Cout;
+  static constexpr int kernel_size = K;
+  static constexpr std::size_t depth = static_cast<std::size_t>(Cin) * K * K;  // im2col rows
   ParamsOf<Storage, S, static_cast<std::size_t>(Cout) * Cin * K * K> weight;  // [Cout x Cin x K x K]
   ParamsOf<Storage, S, Cout> bias;
   int stride = 1, padding = 0, dilation = 1;
@@ -98,13 +257,18 @@ struct Conv2d {
   }
   int out_h(int h) const noexcept { return conv_out_size(h, K, stride, padding, dilation); }
   int out_w(int w) const noexcept { return conv_out_size(w, K, stride, padding, dilation); }
-  // Saturates like every size helper (aligned_count).
+  // A 1x1 convolution without stride or padding is already a product: the input is its im2col
+  // matrix (unless its row stride is a multiple of 1 KB, which the band's copy avoids).
+  bool reads_input_directly(int h, int w) const noexcept {
+    const auto pixels = static_cast<std::size_t>(h) * static_cast<std::size_t>(w);
+    return K == 1 && stride == 1 && padding == 0 && pixels * sizeof(S) % 1024 != 0;
+  }
+  // Exact (one im2col band; the products pack nothing). Saturates like every size helper.
   std::size_t workspace_size(int h, int w) const noexcept {
+    if (reads_input_directly(h, w)) return workspace_slack<S>();
     const auto pixels = mul_sat(static_cast<std::size_t>(out_h(h)), static_cast<std::size_t>(out_w(w)));
-    const auto depth = static_cast<std::size_t>(Cin) * K * K;
-    // im2col, then the product [Cout x depth] x [depth x pixels] (exact: nn/gemm.hpp).
-    return workspace_sum(aligned_count<S>(depth, pixels),
-                         gemm_workspace_size<S>(static_cast<std::size_t>(Cout), pixels, depth));
+    const std::size_t band = detail::conv_band_pixels<S>(depth, pixels);
+    return workspace_sum(aligned_count<S>(depth, detail::conv_band_stride<S>(band)), workspace_slack<S>());
   }
 
   // x [Cin x h x w] -> y [Cout x out_h(h) x out_w(w)].
@@ -114,46 +278,36 @@ struct Conv2d {
     const int ho = out_h(h), wo = out_w(w);
     VDT_TRY(check_feature_map(y.size(), Cout, ho, wo, "Conv2d output"));
     const auto n = static_cast<std::size_t>(ho) * static_cast<std::size_t>(wo);
+    const bool direct = reads_input_directly(h, w);
+    const std::size_t band = direct ? n : detail::conv_band_pixels<S>(depth, n);
+    const std::size_t ld = direct ? n : detail::conv_band_stride<S>(band);
     ScopedMark<S> scope(ws);
     Span<S> col;
-    VDT_TRY(ws.take(static_cast<std::size_t>(Cin) * K * K, n, col, "Conv2d im2col"));
-    // im2col: row (c, ky, kx) holds input pixel (oy s - p + ky d, ox s - p + kx d) for every
-    // output pixel, zero outside the image. The valid ox range is computed once per row.
-    for (int c = 0; c < Cin; ++c) {
-      for (int ky = 0; ky < K; ++ky) {
-        for (int kx = 0; kx < K; ++kx) {
-          S* row = col.data() + static_cast<std::size_t>((c * K + ky) * K + kx) * n;
-          const int shift = kx * dilation - padding;  // ix = ox * stride + shift
-          // In 64 bits: padding + stride may pass INT_MAX (a stride wider than the input).
-          const int ox_begin =
-              shift >= 0 ? 0
-                         : static_cast<int>(std::min<long long>(wo, (-static_cast<long long>(shift) + stride - 1) / stride));
-          // The last ox with ix <= w - 1, by floor division: a tap past the right edge has none
-          // (C++'s truncation of a negative quotient would have read one pixel past the row).
-          const long long last = static_cast<long long>(w) - 1 - shift;
-          const int ox_end =
-              last < 0 ? ox_begin : std::max(ox_begin, static_cast<int>(std::min<long long>(wo, last / stride + 1)));
-          for (int oy = 0; oy < ho; ++oy) {
-            S* out = row + oy * wo;
-            const int iy = oy * stride - padding + ky * dilation;
-            if (iy < 0 || iy >= h) {
-              std::fill(out, out + wo, S(0));
-              continue;
-            }
-            const S* in = x.data() + static_cast<std::size_t>((c * h + iy) * w);
-            std::fill(out, out + ox_begin, S(0));
-            for (int ox = ox_begin; ox < ox_end; ++ox) out[ox] = in[ox * stride + shift];
-            std::fill(out + ox_end, out + wo, S(0));
-          }
-        }
+    if (!direct) VDT_TRY(ws.take(depth, ld, col, "Conv2d im2col band"));
+    const auto ldy = static_cast<Eigen::Index>(n);
+    for (std::size_t first = 0; first < n; first += band) {
+      const std::size_t count = std::min(band, n - first);
+      const S* b = x.data() + first;
+      if (!direct) {
+        const std::size_t next = first + count;
+        detail::im2col_band(x.data(), Cin, h, w, K, stride, padding, dilation, wo, first, count, col.data(), ld,
+                            detail::conv_input_rows(h, K, stride, padding, dilation, wo, next,
+                                                    std::min(band, n - next)));
+        b = col.data();
       }
-    }
-    VDT_TRY(gemm<S>(Cout, static_cast<Eigen::Index>(n), Cin * K * K, weight.data(), Cin * K * K, col.data(),
-                    static_cast<Eigen::Index>(n), Op::none, y.data(), static_cast<Eigen::Index>(n), false, ws));
-    if constexpr (HasBias) {
+      // The band's outputs start at the bias; every depth block accumulates onto them.
       for (int o = 0; o < Cout; ++o) {
-        S* yo = y.data() + static_cast<std::size_t>(o) * n;
-        for (std::size_t i = 0; i < n; ++i) yo[i] += bias[static_cast<std::size_t>(o)];
+        S* yo = y.data() + static_cast<std::size_t>(o) * n + first;
+        std::fill(yo, yo + count, HasBias ? bias[static_cast<std::size_t>(o)] : S(0));
+      }
+      for (std::size_t p = 0; p < depth; p += detail::conv_depth_block<S>) {
+        const std::size_t kc = std::min(detail::conv_depth_block<S>, depth - p);
+        for (int o = 0; o < Cout; o += detail::kConvRowBlock) {
+          detail::gemm_small_nn<S>(std::min(detail::kConvRowBlock, Cout - o), static_cast<Eigen::Index>(count), static_cast<Eigen::Index>(kc),
+                                   weight.data() + static_cast<std::size_t>(o) * depth + p,
+                                   static_cast<Eigen::Index>(depth), b + p * ld, static_cast<Eigen::Index>(ld),
+                                   y.data() + static_cast<std::size_t>(o) * n + first, ldy, true);
+        }
       }
     }
     return {};
