@@ -144,6 +144,7 @@ def img_transform(resize, crop, flip, rotate):
 
 # ---- the model: src/tools.py gen_dx_bx, src/models.py LiftSplatShoot -----------------------------
 
+# src/tools.py gen_dx_bx: cell size dx, first cell centre bx, cell counts nx (int() truncates).
 def gen_dx_bx(xbound, ybound, zbound):
     dx = torch.Tensor([row[2] for row in (xbound, ybound, zbound)])
     bx = torch.Tensor([row[0] + row[2] / 2.0 for row in (xbound, ybound, zbound)])
@@ -151,6 +152,8 @@ def gen_dx_bx(xbound, ybound, zbound):
     return dx, bx, nx
 
 
+# src/models.py LiftSplatShoot.create_frustum: linspace pixel positions (first 0, last ogfW - 1),
+# not cell centres; (D, fH, fW, 3) in (u, v, d) order.
 def create_frustum(final_dim, downsample, dbound):
     ogfH, ogfW = final_dim
     fH, fW = ogfH // downsample, ogfW // downsample
@@ -161,6 +164,7 @@ def create_frustum(final_dim, downsample, dbound):
     return torch.stack((xs, ys, ds), -1)
 
 
+# src/models.py LiftSplatShoot.get_geometry (torch.inverse in float32, as LSS).
 def get_geometry(frustum, rots, trans, intrins, post_rots, post_trans):
     """(B, N, D, fH, fW, 3) ego points: undo the augmentation, scale by depth, rot K^-1, + trans."""
     B, N, _ = trans.shape
@@ -174,6 +178,7 @@ def get_geometry(frustum, rots, trans, intrins, post_rots, post_trans):
     return points
 
 
+# src/models.py CamEncode.get_depth_feat (softmax over D, outer product) and LiftSplatShoot.get_cam_feats.
 def lift(depth_logits, features):
     """CamEncode's lift for (B*N, D, fH, fW) logits and (B*N, C, fH, fW) context features, then
     get_cam_feats' permute: (B*N, D, fH, fW, C) float32, and the softmaxed depth."""
@@ -192,13 +197,16 @@ def cumsum_trick(x, geom_feats, ranks):
     return x, geom_feats
 
 
+# src/models.py voxel_pooling's voxel index: .long() truncates toward zero (x in (-50.5, -49.5) -> 0).
 def voxel_index(geom, dx, bx):
     return ((geom - (bx - dx / 2.0)) / dx).long()
 
 
+# src/models.py LiftSplatShoot.voxel_pooling (use_quickcumsum: QuickCumsum.apply, whose forward is
+# cumsum_trick above; B = 1 here).
 def voxel_pooling(geom_feats, x, dx, bx, nx, sort=lambda r: r.argsort()):
-    """LSS voxel_pooling for x (B, N, D, fH, fW, C): (B, Z*C, X, Y). Also returns what the
-    tolerance story needs: the sorted kept cells, prefix sums and products."""
+    """LSS voxel_pooling for x (B, N, D, fH, fW, C): (B, Z*C, X, Y), and the sorted kept products
+    x and their ranks, which cumsum_bound needs."""
     B, N, D, H, W, C = x.shape
     Nprime = B * N * D * H * W
     x = x.reshape(Nprime, C)
