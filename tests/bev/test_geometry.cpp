@@ -64,13 +64,15 @@ struct RefCase {
     c->cams.resize(n);
     for (std::size_t k = 0; k < n; ++k) {  // row-major (N, 3, 3) and (N, 3)
       for (int r = 0; r < 3; ++r) {
+        const auto ur = static_cast<std::size_t>(r);
         for (int col = 0; col < 3; ++col) {
-          c->cams[k].rot(r, col) = rots[9 * k + 3 * r + col];
-          c->cams[k].intrins(r, col) = intrins[9 * k + 3 * r + col];
-          c->cams[k].post_rot(r, col) = post_rots[9 * k + 3 * r + col];
+          const std::size_t at = 9 * k + 3 * ur + static_cast<std::size_t>(col);
+          c->cams[k].rot(r, col) = rots[at];
+          c->cams[k].intrins(r, col) = intrins[at];
+          c->cams[k].post_rot(r, col) = post_rots[at];
         }
-        c->cams[k].trans(r) = trans[3 * k + r];
-        c->cams[k].post_tran(r) = post_trans[3 * k + r];
+        c->cams[k].trans(r) = trans[3 * k + ur];
+        c->cams[k].post_tran(r) = post_trans[3 * k + ur];
       }
     }
     return c;
@@ -494,6 +496,25 @@ TEST_CASE("bev.geometry: get_geometry in float is within the one-sided bound of 
   CHECK(worst <= 20);
 }
 
+namespace {
+std::size_t ego_point_mismatches(const GridSpec& g, const std::array<Camera<float>, 6>& rig) {
+  std::vector<float> pts(rig.size() * g.points_per_camera() * 3), frustum(g.points_per_camera() * 3);
+  REQUIRE(get_geometry(g, Span<const Camera<float>>(rig.data(), rig.size()), Span<float>(pts)).is_ok());
+  REQUIRE(create_frustum(g, Span<float>(frustum)).is_ok());
+  std::size_t differ = 0;
+  for (std::size_t n = 0; n < rig.size(); ++n) {
+    CameraGeometry<float> cg;
+    REQUIRE(prepare_geometry(rig[n], static_cast<int>(n), cg).is_ok());
+    for (std::size_t p = 0; p < g.points_per_camera(); ++p) {
+      const Vec3<float> e = cg.ego_point(frustum[3 * p], frustum[3 * p + 1], frustum[3 * p + 2]);
+      const float* got = &pts[3 * (n * g.points_per_camera() + p)];
+      differ += e(0) != got[0] || e(1) != got[1] || e(2) != got[2];
+    }
+  }
+  return differ;
+}
+}  // namespace
+
 TEST_CASE("bev.geometry: get_geometry round trip - every ego point projects back to its pixel and depth") {
   // In double, through the camera model directly: cam = rot^T (P - trans), K cam / cam_z is the
   // raw pixel, post_rot * raw + post_tran the frustum pixel, and cam_z the depth. Relative 1e-12:
@@ -518,6 +539,16 @@ TEST_CASE("bev.geometry: get_geometry round trip - every ego point projects back
     }
   }
   CHECK(worst <= 1e-12);
+
+  // CameraGeometry::ego_point (one point) and get_geometry's row loop run the same operations in
+  // the same order: equal bit for bit, also across get_geometry's 64-column blocks (fW = 100).
+  auto rig_f = nuscenes_rig<float>();
+  for (auto& cam : rig_f) lss_test_augmentation(cam, 900, 1600, 128, 352);
+  GridSpec wide = g;
+  wide.final_h = 32;
+  wide.final_w = 1600;
+  CHECK(ego_point_mismatches(g, rig_f) == 0);
+  CHECK(ego_point_mismatches(wide, rig_f) == 0);
 }
 
 TEST_CASE("bev.geometry: get_geometry and create_frustum refuse bad input by name") {

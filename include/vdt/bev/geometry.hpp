@@ -50,6 +50,8 @@ S unfused_product(S a, S b) noexcept {
 
 // Element i of torch.linspace(start, end, steps, dtype=S): step = (end - start) / (steps - 1) in S;
 // start + step * i for i < steps / 2, else end - step * (steps - 1 - i), each one rounding (FMA).
+// (Exact below torch's parallel grain size of 32768 elements; larger outputs are split across
+// threads, each part starting its own vector blocks. Frustum axes are far shorter.)
 template <class S>
 S torch_linspace(S start, S end, long long steps, long long i) noexcept {
   if (steps == 1) return start;
@@ -175,6 +177,47 @@ Status prepare_geometry(const Camera<S>& cam, int index, CameraGeometry<S>& out)
   return {};
 }
 
+namespace detail {
+// ego_point for the columns u[0, wn) of one frustum row (v, d fixed), written as plain scalar
+// arithmetic in the same operation order so the compiler can vectorise across columns.
+template <class S>
+void geometry_row(const CameraGeometry<S>& g, const S* u, long long wn, S v, S d, S* out) noexcept {
+  const S a1 = v - g.post_tran(1), a2 = d - g.post_tran(2);
+  const S p00 = g.post_rot_inv(0, 0), p01 = g.post_rot_inv(0, 1), p02 = g.post_rot_inv(0, 2);
+  const S p10 = g.post_rot_inv(1, 0), p11 = g.post_rot_inv(1, 1), p12 = g.post_rot_inv(1, 2);
+  const S p20 = g.post_rot_inv(2, 0), p21 = g.post_rot_inv(2, 1), p22 = g.post_rot_inv(2, 2);
+  const S c00 = g.combine(0, 0), c01 = g.combine(0, 1), c02 = g.combine(0, 2);
+  const S c10 = g.combine(1, 0), c11 = g.combine(1, 1), c12 = g.combine(1, 2);
+  const S c20 = g.combine(2, 0), c21 = g.combine(2, 1), c22 = g.combine(2, 2);
+  const S t0 = g.trans(0), t1 = g.trans(1), t2 = g.trans(2), pt0 = g.post_tran(0);
+  for (long long k = 0; k < wn; ++k) {
+    const S a0 = u[k] - pt0;
+    S q0 = p00 * a0;
+    q0 += p01 * a1;
+    q0 += p02 * a2;
+    S q1 = p10 * a0;
+    q1 += p11 * a1;
+    q1 += p12 * a2;
+    S q2 = p20 * a0;
+    q2 += p21 * a1;
+    q2 += p22 * a2;
+    const S r0 = q0 * q2, r1 = q1 * q2;
+    S x = c00 * r0;
+    x += c01 * r1;
+    x += c02 * q2;
+    S y = c10 * r0;
+    y += c11 * r1;
+    y += c12 * q2;
+    S z = c20 * r0;
+    z += c21 * r1;
+    z += c22 * q2;
+    out[3 * k] = x + t0;
+    out[3 * k + 1] = y + t1;
+    out[3 * k + 2] = z + t2;
+  }
+}
+}  // namespace detail
+
 // LSS's get_geometry for N cameras: points (N, D, fH, fW, 3), the ego xyz of every frustum point.
 // Matches torch (float32) up to the rounding of the two 3x3 inverses (ours LU in S, LAPACK's in
 // torch); see docs/bev.md for the tolerance. On error, `points` is unspecified.
@@ -185,19 +228,23 @@ Status get_geometry(const GridSpec& grid, Span<const Camera<S>> cams,
   VDT_TRY(detail::check_points_size(points.size(), cams.size(), grid, "points"));
   const long long D = grid.depth_bins(), fH = grid.feature_h(), fW = grid.feature_w();
   const S u_end = static_cast<S>(grid.final_w - 1), v_end = static_cast<S>(grid.final_h - 1);
-  std::size_t o = 0;
+  // The u positions of a block of columns, computed once per block (std::fma is a library call
+  // on targets without FMA instructions) in a fixed stack buffer.
+  constexpr long long block = 64;
+  S u[block];
   for (std::size_t n = 0; n < cams.size(); ++n) {
-    CameraGeometry<S> g;
-    VDT_TRY(prepare_geometry(cams[n], static_cast<int>(n), g));
-    for (long long d = 0; d < D; ++d) {
-      const S depth = detail::torch_arange<S>(grid.d.lower, grid.d.step, D, d);
-      for (long long h = 0; h < fH; ++h) {
-        const S v = detail::torch_linspace<S>(S(0), v_end, fH, h);
-        for (long long w = 0; w < fW; ++w) {
-          const Vec3<S> p = g.ego_point(detail::torch_linspace<S>(S(0), u_end, fW, w), v, depth);
-          points[o++] = p(0);
-          points[o++] = p(1);
-          points[o++] = p(2);
+    CameraGeometry<S> prepared;
+    VDT_TRY(prepare_geometry(cams[n], static_cast<int>(n), prepared));
+    const CameraGeometry<S> g = prepared;  // a copy whose address never escapes: kept in registers
+    S* const out = points.data() + n * grid.points_per_camera() * 3;
+    for (long long w0 = 0; w0 < fW; w0 += block) {
+      const long long wn = fW - w0 < block ? fW - w0 : block;
+      for (long long k = 0; k < wn; ++k) u[k] = detail::torch_linspace<S>(S(0), u_end, fW, w0 + k);
+      for (long long d = 0; d < D; ++d) {
+        const S depth = detail::torch_arange<S>(grid.d.lower, grid.d.step, D, d);
+        for (long long h = 0; h < fH; ++h) {
+          const S v = detail::torch_linspace<S>(S(0), v_end, fH, h);
+          detail::geometry_row(g, u, wn, v, depth, out + static_cast<std::size_t>(((d * fH + h) * fW + w0) * 3));
         }
       }
     }
@@ -221,8 +268,10 @@ struct VoxelAxis {
   // The index along the axis, or -1 when the point is outside (NaN compares false: outside).
   int index(S p, Voxelize mode) const noexcept {
     const S q = (p - lower) / step;
-    const bool inside = mode == Voxelize::trunc ? (q > S(-1) && q < static_cast<S>(n)) : (q >= S(0) && q < static_cast<S>(n));
-    // In (-1, n) the cast truncates toward zero, which is trunc (and floor for q >= 0).
+    const auto ns = static_cast<S>(n);
+    const bool inside = mode == Voxelize::trunc ? (q > S(-1) && q < ns) : (q >= S(0) && q < ns);
+    // In (-1, n) the cast truncates toward zero, which is trunc (and floor for q >= 0); it is
+    // only reached there, so it is always defined.
     return inside ? static_cast<int>(q) : -1;
   }
 };
@@ -250,7 +299,7 @@ Status voxel_cells(const GridSpec& grid, Voxelize mode, Span<const S> points /* 
       return Status(Errc::not_finite, "point ", i, " (", x, ", ", y, ", ", z, ") is not finite");
     }
     const int ix = ax.index(x, mode), iy = ay.index(y, mode), iz = az.index(z, mode);
-    // grid.check() bounds nx * ny * nz by INT32_MAX, so the rank cannot wrap.
+    // GridSpec::check() bounds nx * ny * nz by INT32_MAX, so the rank cannot wrap.
     cells[i] = (ix < 0 || iy < 0 || iz < 0) ? -1 : (ix * ay.n + iy) * az.n + iz;
   }
   return {};
