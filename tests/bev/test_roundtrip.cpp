@@ -170,29 +170,51 @@ std::vector<char> dilate(const bev::GridSpec& g, const std::vector<char>& mask) 
   return out;
 }
 
-// Ray-casts with `truth`, lifts with `lift` (the same rig, or a wrong one), splats and scores.
+template <class S>
+std::array<bev::Camera<S>, kCams> cast_rig(const std::array<Cam, kCams>& cams) {
+  std::array<bev::Camera<S>, kCams> out;
+  for (std::size_t n = 0; n < kCams; ++n) {
+    out[n].rot = cams[n].rot.cast<S>();
+    out[n].trans = cams[n].trans.cast<S>();
+    out[n].intrins = cams[n].intrins.cast<S>();
+    out[n].post_rot = cams[n].post_rot.cast<S>();
+    out[n].post_tran = cams[n].post_tran.cast<S>();
+  }
+  return out;
+}
+
+// Ray-casts with `truth`, lifts with `lift` (the same rig, or a wrong one), splats and scores; the
+// whole pipeline in S (double, or float, the deployment type), the scores in double.
+template <class S = double>
 RoundTrip round_trip(const bev::GridSpec& g, const std::array<Cam, kCams>& truth, const std::array<Cam, kCams>& lift) {
   REQUIRE(g.nz() == 1);
-  const Cast hits = cast(g, truth);
+  const auto truth_s = cast_rig<S>(truth), lift_s = cast_rig<S>(lift);
+  const std::array<bev::Box<S>, K> boxes = bev::round_trip_scene<S>();
   const std::size_t hw = pixels(g), D = static_cast<std::size_t>(g.depth_bins());
-  std::vector<double> depth(kCams * D * hw), features(kCams * C * hw), points(kCams * D * hw * 3);
+  struct {
+    std::vector<S> depth;
+    std::vector<std::int32_t> cls;
+  } hits{std::vector<S>(kCams * hw), std::vector<std::int32_t>(kCams * hw)};
+  REQUIRE(bev::raycast<S>(g, truth_s, boxes, hits.depth, hits.cls).is_ok());
+  std::vector<S> depth(kCams * D * hw), features(kCams * C * hw), points(kCams * D * hw * 3);
   std::vector<std::int32_t> cells(kCams * D * hw);
-  REQUIRE(bev::one_hot_depth<double>(g, hits.depth, depth).is_ok());
-  REQUIRE(bev::class_features<double>(hits.cls, hw, C, features).is_ok());
-  REQUIRE(bev::get_geometry<double>(g, lift, points).is_ok());
-  REQUIRE(bev::voxel_cells<double>(g, bev::Voxelize::floor, points, cells).is_ok());
+  REQUIRE(bev::one_hot_depth<S>(g, hits.depth, depth).is_ok());
+  REQUIRE(bev::class_features<S>(hits.cls, hw, C, features).is_ok());
+  REQUIRE(bev::get_geometry<S>(g, lift_s, points).is_ok());
+  REQUIRE(bev::voxel_cells<S>(g, bev::Voxelize::floor, points, cells).is_ok());
   const bev::SplatShape shape{static_cast<int>(kCams), g.depth_bins(), g.feature_h(), g.feature_w(),
                               static_cast<int>(C), g.nx(), g.ny(), g.nz()};
-  RoundTrip r;
-  r.bev.assign(shape.bev_size(), 0.0);
-  REQUIRE(bev::splat_reference<double>(shape, cells, depth, features, bev::BevLayout::lss, r.bev).is_ok());
+  std::vector<S> grid(shape.bev_size());
+  REQUIRE(bev::splat_reference<S>(shape, cells, depth, features, bev::BevLayout::lss, grid).is_ok());
   // The plan (BEVPoolv2's ranks and intervals) must give the reference loop's grid bit for bit.
   std::vector<std::int32_t> storage(bev::SplatPlan::storage_size(shape));
   bev::SplatPlan plan;
   REQUIRE(bev::SplatPlan::build(shape, bev::BevLayout::lss, cells, storage, plan).is_ok());
-  std::vector<double> nhwc(shape.feature_size()), planned(shape.bev_size());
-  REQUIRE(plan.splat_nchw<double>(depth, features, nhwc, planned).is_ok());
-  CHECK(std::memcmp(planned.data(), r.bev.data(), planned.size() * sizeof(double)) == 0);
+  std::vector<S> nhwc(shape.feature_size()), planned(shape.bev_size());
+  REQUIRE(plan.splat_nchw<S>(depth, features, nhwc, planned).is_ok());
+  CHECK(std::memcmp(planned.data(), grid.data(), planned.size() * sizeof(S)) == 0);
+  RoundTrip r;
+  r.bev.assign(grid.begin(), grid.end());
 
   const auto nx = static_cast<std::size_t>(g.nx()), ny = static_cast<std::size_t>(g.ny());
   for (std::size_t k = 0; k < K; ++k) {
@@ -205,7 +227,7 @@ RoundTrip round_trip(const bev::GridSpec& g, const std::array<Cam, kCams>& truth
       for (std::size_t p = 0; p < hw; ++p) {
         if (hits.cls[n * hw + p] != box.class_id) continue;
         const int i = static_cast<int>(p) / g.feature_w(), j = static_cast<int>(p) % g.feature_w();
-        const V3 hit = truth[n].trans + hits.depth[n * hw + p] * bev::pixel_ray(g, truth[n], i, j);
+        const V3 hit = truth[n].trans + static_cast<double>(hits.depth[n * hw + p]) * bev::pixel_ray(g, truth[n], i, j);
         int ix = 0, iy = 0;
         if (cell_of(g, hit, ix, iy)) visible[static_cast<std::size_t>(ix) * ny + static_cast<std::size_t>(iy)] = 1;
         seen = true;
@@ -486,5 +508,24 @@ TEST_CASE("round trip: a wrong rig fails (CAM_FRONT yawed by 10 degrees)") {
   for (std::size_t k = 0; k < K; ++k) {
     CAPTURE(k);
     CHECK(raw.score[k].precision < 0.9);
+  }
+}
+
+TEST_CASE("round trip in float, the deployment type: the same thresholds at 8 x 22") {
+  // Every stage in float (ray cast, one-hot depth, get_geometry, voxel_cells, both splats). The
+  // float rounding of a point (about 1e-6 of 50 m) is far below the 0.5 m cells, so the
+  // thresholds of the double test hold unchanged, and the scores match double's to within a
+  // cell flip at a boundary.
+  const bev::GridSpec g = lss_grid();
+  const std::array<Cam, kCams> cams = test_rig(g);
+  const double bound = far_bound(g, cams);
+  const RoundTrip f = round_trip<float>(g, cams, cams), d = round_trip<double>(g, cams, cams);
+  for (std::size_t k = 0; k < K; ++k) {
+    CAPTURE(k);
+    CHECK(f.score[k].rays == d.score[k].rays);
+    CHECK(f.score[k].precision >= 0.9);
+    CHECK(f.score[k].max_distance <= bound);
+    CHECK(f.score[k].iou_visible >= 0.45);
+    CHECK(f.score[k].mass == d.score[k].mass);
   }
 }
