@@ -454,7 +454,7 @@ TEST_CASE("bev.geometry: get_geometry matches LSS's torch get_geometry (float an
   // Tolerance, per coordinate: |ours - torch| <= 40 u m, u = 2^-24, m = sum_j |rot K^-1|_ij |r_j| +
   // |trans_i| (magnitude() above). Both sides run the same float operations in the same order
   // (torch's small-bmm kernel sums ((a0 x0 + a1 x1) + a2 x2), as detail::matvec), except the two
-  // 3x3 inverses (our LU against LAPACK's getrf/getri). Each side's error relative to m is at
+  // 3x3 inverses (our LU against LAPACK's getrf and solves). Each side's error relative to m is at
   // most: post_rot^-1 and K^-1 entries 4u each (LU with partial pivoting of these near-triangular
   // matrices: |L||U| = |A|), p - post_tran u, q = post_rot^-1 a 3u (gamma_3), r = q q_z u,
   // rot K^-1 3u, the final 3-term product 3u, + trans u: below 20u, so 40u for the difference of

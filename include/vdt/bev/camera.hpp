@@ -41,10 +41,10 @@ struct Camera {
 
 namespace detail {
 
-// The inverse of a 3x3 matrix by LU with partial pivoting (the algorithm of LAPACK's getrf/getri
-// that torch.inverse runs), column by column: L U x = P e_j. Returns false, leaving `inv`
-// unspecified, when a pivot is zero or negligible (|u_kk| <= 3 eps max|a_ij|, the usual
-// rank-revealing threshold of a 3x3 LU) or the result is not finite.
+// The inverse of a 3x3 matrix by LU with partial pivoting (the algorithm of LAPACK's getrf and
+// its triangular solves, which torch.inverse runs), column by column: L U x = P e_j. Returns
+// false, leaving `inv` unspecified, when a pivot is zero or negligible (|u_kk| <= 3 eps
+// max|a_ij|, the usual rank-revealing threshold of a 3x3 LU) or the result is not finite.
 template <class S>
 bool lu_inverse3(const Mat3<S>& a, Mat3<S>& inv) noexcept {
   S lu[3][3];
