@@ -350,3 +350,15 @@ endforeach()
 vdt_add_python_test(examples.lift_splat_scene LABELS examples bev
   ARGS lift_splat_check.py synthetic "$<TARGET_FILE:vdt_lift_splat>" "${VDT_GENERATED_DIR}/lift_splat")
 # ---- end bev.roundtrip --------------------------------------------------------------------------
+# ---- bev.compress: BEV feature compression and the DepthNet head (bfc) ---------------------------
+# torch 1.13's AdaptiveAvgPool2d + Linear, Conv2d + BatchNorm2d (eval) + ReLU stages and LSS
+# CamEncode's depthnet, with random weights (tools/gen_bev_compress_reference.py), in f32 and f64.
+vdt_add_python_test(bev.generate_compress_reference LABELS bev FIXTURES_SETUP bev_compress_reference
+  ARGS gen_bev_compress_reference.py "${VDT_GENERATED_DIR}/bev_compress")
+add_executable(vdt_test_bev_compress bev/test_compress.cpp)
+target_link_libraries(vdt_test_bev_compress PRIVATE vdt_doctest_main vdt_alloc_counter)
+target_compile_definitions(vdt_test_bev_compress PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
+vdt_target_warnings(vdt_test_bev_compress)
+add_test(NAME bev.compress COMMAND vdt_test_bev_compress)
+set_tests_properties(bev.compress PROPERTIES LABELS bev FIXTURES_REQUIRED bev_compress_reference)
+# ---- end bev.compress ---------------------------------------------------------------------------

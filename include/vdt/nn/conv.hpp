@@ -259,17 +259,20 @@ struct Conv2d {
   int out_w(int w) const noexcept { return conv_out_size(w, K, stride, padding, dilation); }
   // A 1x1 convolution without stride or padding is already a product: the input is its im2col
   // matrix (unless its row stride is a multiple of 1 KB, which the band's copy avoids).
-  bool reads_input_directly(int h, int w) const noexcept {
+  static constexpr bool reads_input_directly(int h, int w, int stride_, int padding_) noexcept {
     const auto pixels = static_cast<std::size_t>(h) * static_cast<std::size_t>(w);
-    return K == 1 && stride == 1 && padding == 0 && pixels * sizeof(S) % 1024 != 0;
+    return K == 1 && stride_ == 1 && padding_ == 0 && pixels * sizeof(S) % 1024 != 0;
   }
-  // Exact (one im2col band; the products pack nothing). Saturates like every size helper.
-  std::size_t workspace_size(int h, int w) const noexcept {
-    if (reads_input_directly(h, w)) return workspace_slack<S>();
-    const auto pixels = mul_sat(static_cast<std::size_t>(out_h(h)), static_cast<std::size_t>(out_w(w)));
+  // Exact (one im2col band; the products pack nothing), for any window: what a stack of
+  // convolutions sizes at compile time. Saturates like every size helper.
+  static constexpr std::size_t workspace_size(int h, int w, int stride_, int padding_, int dilation_) noexcept {
+    if (reads_input_directly(h, w, stride_, padding_)) return workspace_slack<S>();
+    const auto pixels = mul_sat(static_cast<std::size_t>(conv_out_size(h, K, stride_, padding_, dilation_)),
+                                static_cast<std::size_t>(conv_out_size(w, K, stride_, padding_, dilation_)));
     const std::size_t band = detail::conv_band_pixels<S>(depth, pixels);
     return workspace_sum(aligned_count<S>(depth, detail::conv_band_stride<S>(band)), workspace_slack<S>());
   }
+  std::size_t workspace_size(int h, int w) const noexcept { return workspace_size(h, w, stride, padding, dilation); }
 
   // x [Cin x h x w] -> y [Cout x out_h(h) x out_w(w)].
   Status forward(Span<const S> x, int h, int w, Span<S> y, Workspace<S>& ws) const noexcept {
@@ -278,7 +281,7 @@ struct Conv2d {
     const int ho = out_h(h), wo = out_w(w);
     VDT_TRY(check_feature_map(y.size(), Cout, ho, wo, "Conv2d output"));
     const auto n = static_cast<std::size_t>(ho) * static_cast<std::size_t>(wo);
-    const bool direct = reads_input_directly(h, w);
+    const bool direct = reads_input_directly(h, w, stride, padding);
     const std::size_t band = direct ? n : detail::conv_band_pixels<S>(depth, n);
     const std::size_t ld = direct ? n : detail::conv_band_stride<S>(band);
     ScopedMark<S> scope(ws);
