@@ -50,3 +50,60 @@ template Status bev::voxel_cells<float>(const bev::GridSpec&, bev::Voxelize, Spa
                                         Span<std::int32_t>) noexcept;
 template Status bev::voxel_cells<double>(const bev::GridSpec&, bev::Voxelize, Span<const double>,
                                          Span<std::int32_t>) noexcept;
+
+// lift.hpp
+template Status bev::depth_softmax<float>(Span<const float>, const bev::SplatShape&, Span<float>) noexcept;
+template Status bev::depth_softmax<double>(Span<const double>, const bev::SplatShape&, Span<double>) noexcept;
+template Status bev::depth_softmax<float>(Span<const float>, int, int, int, int, Span<float>) noexcept;
+template Status bev::transpose_features<float>(Span<const float>, const bev::SplatShape&, Span<float>) noexcept;
+template Status bev::lift_outer_product<float>(Span<const float>, Span<const float>, const bev::SplatShape&,
+                                               Span<float>) noexcept;
+
+// splat.hpp
+template Status bev::splat_reference<float>(const bev::SplatShape&, Span<const std::int32_t>, Span<const float>,
+                                            Span<const float>, bev::BevLayout, Span<float>) noexcept;
+template Status bev::splat_reference<double>(const bev::SplatShape&, Span<const std::int32_t>, Span<const double>,
+                                             Span<const double>, bev::BevLayout, Span<double>) noexcept;
+template Status bev::stack_frames<float>(Span<const bev::Camera<float>>, std::size_t, Span<const bev::Mat3<float>>,
+                                         Span<const bev::Vec3<float>>, Span<bev::Camera<float>>) noexcept;
+
+// splat_plan.hpp
+template Status bev::SplatPlan::splat<float>(Span<const float>, Span<const float>, Span<float>,
+                                             bev::SplatWrite) const noexcept;
+template Status bev::SplatPlan::splat<double>(Span<const double>, Span<const double>, Span<double>,
+                                              bev::SplatWrite) const noexcept;
+template Status bev::SplatPlan::splat_nchw<float>(Span<const float>, Span<const float>, Span<float>, Span<float>,
+                                                  bev::SplatWrite) const noexcept;
+
+// raycast.hpp
+template struct bev::Box<float>;
+template struct bev::RayHit<float>;
+template Status bev::raycast<float>(const bev::GridSpec&, Span<const bev::Camera<float>>, Span<const bev::Box<float>>,
+                                    Span<float>, Span<std::int32_t>, bool) noexcept;
+template Status bev::raycast<double>(const bev::GridSpec&, Span<const bev::Camera<double>>,
+                                     Span<const bev::Box<double>>, Span<double>, Span<std::int32_t>, bool) noexcept;
+template Status bev::one_hot_depth<float>(const bev::GridSpec&, Span<const float>, Span<float>) noexcept;
+template Status bev::class_features<float>(Span<const std::int32_t>, std::size_t, std::size_t, Span<float>) noexcept;
+template std::array<bev::Box<float>, 8> bev::round_trip_scene<float>() noexcept;
+
+// compress.hpp, depth_net.hpp (the default configs: LSS's 64 x 200 x 200 grid to 10 x 10 tokens
+// of 128; CamEncode's 512 -> 41 + 64 depthnet), Owned and Borrowed.
+namespace vdt_header_check {
+struct BorrowedBfcPool : bev::BfcPoolConfig {
+  using storage = vdt::nn::Borrowed;
+};
+}  // namespace vdt_header_check
+template struct bev::BfcPool<>;
+template struct bev::BfcPool<vdt_header_check::BorrowedBfcPool>;
+template struct bev::BfcConv<>;
+template struct bev::DepthNet<float>;
+template struct bev::DepthNet<double, 64, 8, 16, vdt::nn::Borrowed>;
+
+// The plan's build and the owning form (non-templates, compiled through a call).
+vdt::Status vdt_instantiate_bev(Span<const std::int32_t> cells, Span<std::int32_t> storage) {
+  const bev::SplatShape shape = bev::splat_shape(bev::GridSpec{}, 6, 64);
+  bev::SplatPlan plan;
+  VDT_TRY(bev::SplatPlan::build(shape, bev::BevLayout::lss, cells, storage, plan));
+  bev::OwnedSplatPlan owned;
+  return owned.build(shape, bev::BevLayout::bevdet, cells);
+}
