@@ -22,11 +22,14 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <string_view>
 #include <tuple>
 #include <utility>
 
+#include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 #include "vdt/nn/conv.hpp"
 #include "vdt/nn/layers.hpp"
 #include "vdt/nn/params.hpp"
@@ -130,7 +133,7 @@ struct BfcPool {
     for (int c = 0; c < channels; ++c) {
       for (int i = 0; i < token_h; ++i) {
         for (int j = 0; j < token_w; ++j) {
-          if (std::isfinite(pooled[(static_cast<std::size_t>(c) * token_h + i) * token_w + j])) continue;
+          if (std::isfinite(pooled[static_cast<std::size_t>((c * token_h + i) * token_w + j)])) continue;
           // torch's window of token (i, j) (nn::adaptive_avg_pool2d's).
           const int x0 = i * nx / token_h, x1 = ((i + 1) * nx + token_h - 1) / token_h;
           const int y0 = j * ny / token_w, y1 = ((j + 1) * ny + token_w - 1) / token_w;

@@ -215,7 +215,7 @@ void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int paddi
         int ox0 = static_cast<int>(first % static_cast<std::size_t>(wo));
         for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
           // Output row oy, pixels ox0 .. ox1 - 1, at band columns j ..
-          const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), ox0 + (count - j)));
+          const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), static_cast<std::size_t>(ox0) + (count - j)));
           S* out = row + j - static_cast<std::size_t>(ox0);  // indexed by ox
           j += static_cast<std::size_t>(ox1 - ox0);
           const int iy = oy * stride - padding + ky * dilation;
