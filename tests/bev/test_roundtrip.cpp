@@ -183,23 +183,26 @@ std::array<bev::Camera<S>, kCams> cast_rig(const std::array<Cam, kCams>& cams) {
   return out;
 }
 
-// Ray-casts with `truth`, lifts with `lift` (the same rig, or a wrong one), splats and scores; the
-// whole pipeline in S (double, or float, the deployment type), the scores in double.
-template <class S = double>
-RoundTrip round_trip(const bev::GridSpec& g, const std::array<Cam, kCams>& truth, const std::array<Cam, kCams>& lift) {
-  REQUIRE(g.nz() == 1);
+// The scene ray-cast with `truth` and lifted with `lift` (the same rig, or a wrong one): the hits
+// and the BEV grid (Z*C, X, Y), the whole pipeline in S (double, or float, the deployment type).
+template <class S>
+struct Lifted {
+  std::vector<S> depth;             // (N, fH, fW) hit depth (camera z)
+  std::vector<std::int32_t> cls;    // (N, fH, fW) hit class
+  std::vector<double> bev;          // (Z*C, X, Y)
+};
+
+template <class S>
+Lifted<S> lift_scene(const bev::GridSpec& g, const std::array<Cam, kCams>& truth, const std::array<Cam, kCams>& lift) {
   const auto truth_s = cast_rig<S>(truth), lift_s = cast_rig<S>(lift);
   const std::array<bev::Box<S>, K> boxes = bev::round_trip_scene<S>();
   const std::size_t hw = pixels(g), D = static_cast<std::size_t>(g.depth_bins());
-  struct {
-    std::vector<S> depth;
-    std::vector<std::int32_t> cls;
-  } hits{std::vector<S>(kCams * hw), std::vector<std::int32_t>(kCams * hw)};
-  REQUIRE(bev::raycast<S>(g, truth_s, boxes, hits.depth, hits.cls).is_ok());
+  Lifted<S> out{std::vector<S>(kCams * hw), std::vector<std::int32_t>(kCams * hw), {}};
+  REQUIRE(bev::raycast<S>(g, truth_s, boxes, out.depth, out.cls).is_ok());
   std::vector<S> depth(kCams * D * hw), features(kCams * C * hw), points(kCams * D * hw * 3);
   std::vector<std::int32_t> cells(kCams * D * hw);
-  REQUIRE(bev::one_hot_depth<S>(g, hits.depth, depth).is_ok());
-  REQUIRE(bev::class_features<S>(hits.cls, hw, C, features).is_ok());
+  REQUIRE(bev::one_hot_depth<S>(g, out.depth, depth).is_ok());
+  REQUIRE(bev::class_features<S>(out.cls, hw, C, features).is_ok());
   REQUIRE(bev::get_geometry<S>(g, lift_s, points).is_ok());
   REQUIRE(bev::voxel_cells<S>(g, bev::Voxelize::floor, points, cells).is_ok());
   const bev::SplatShape shape{static_cast<int>(kCams), g.depth_bins(), g.feature_h(), g.feature_w(),
@@ -213,8 +216,18 @@ RoundTrip round_trip(const bev::GridSpec& g, const std::array<Cam, kCams>& truth
   std::vector<S> nhwc(shape.feature_size()), planned(shape.bev_size());
   REQUIRE(plan.splat_nchw<S>(depth, features, nhwc, planned).is_ok());
   CHECK(std::memcmp(planned.data(), grid.data(), planned.size() * sizeof(S)) == 0);
+  out.bev.assign(grid.begin(), grid.end());
+  return out;
+}
+
+// lift_scene on a one-slice grid, scored box by box (the metrics at the top of the file).
+template <class S = double>
+RoundTrip round_trip(const bev::GridSpec& g, const std::array<Cam, kCams>& truth, const std::array<Cam, kCams>& lift) {
+  REQUIRE(g.nz() == 1);
+  const std::size_t hw = pixels(g);
+  const Lifted<S> hits = lift_scene<S>(g, truth, lift);
   RoundTrip r;
-  r.bev.assign(grid.begin(), grid.end());
+  r.bev = hits.bev;
 
   const auto nx = static_cast<std::size_t>(g.nx()), ny = static_cast<std::size_t>(g.ny());
   for (std::size_t k = 0; k < K; ++k) {
@@ -527,5 +540,57 @@ TEST_CASE("round trip in float, the deployment type: the same thresholds at 8 x 
     CHECK(f.score[k].max_distance <= bound);
     CHECK(f.score[k].iou_visible >= 0.45);
     CHECK(f.score[k].mass == d.score[k].mass);
+  }
+}
+
+TEST_CASE("round trip in height: a 12-slice z grid puts each ray's mass in the slices its hit height allows") {
+  // zbound [-2, 4, 0.5]: Z = 12 slices folded into channels as z * C + c (LSS's collapse of Z).
+  // The nearest-bin depth moves a point vertically by at most half a bin times the largest
+  // vertical component of a ray (camera-z-normalised), bz. So, per class and slice, the lifted
+  // mass (one per lifted ray) is at least the number of its rays whose true hit height +- bz lies
+  // inside the slice and at most the number whose +- bz interval meets it; the ground sits at
+  // z = 0 and each box within its height. A wrong folding order or vertical geometry breaks it.
+  bev::GridSpec g = lss_grid();
+  g.z = bev::Bound{-2, 4, 0.5};
+  const std::array<Cam, kCams> cams = test_rig(g);
+  double vertical = 0;
+  for (const Cam& cam : cams) {
+    for (int i = 0; i < g.feature_h(); ++i) {
+      for (int j = 0; j < g.feature_w(); ++j) vertical = std::max(vertical, std::fabs(bev::pixel_ray(g, cam, i, j).z()));
+    }
+  }
+  const double bz = 0.5 * g.d.step * vertical;
+  MESSAGE("vertical bound " << bz << " m");
+  CHECK(bz < 0.25);
+  const Lifted<double> lifted = lift_scene<double>(g, cams, cams);
+  const auto plane = static_cast<std::size_t>(g.nx()) * static_cast<std::size_t>(g.ny());
+  const std::size_t hw = pixels(g);
+  for (std::size_t c = 0; c < C; ++c) {
+    CAPTURE(c);
+    int occupied_slices = 0;
+    for (int z = 0; z < g.nz(); ++z) {
+      CAPTURE(z);
+      const double lo = g.z.lower + z * g.z.step, hi = lo + g.z.step;
+      double mass = 0;
+      const double* ch = lifted.bev.data() + (static_cast<std::size_t>(z) * C + c) * plane;
+      for (std::size_t i = 0; i < plane; ++i) mass += ch[i];
+      int surely = 0, maybe = 0;  // rays that must / may land in this slice
+      for (std::size_t n = 0; n < kCams; ++n) {
+        for (std::size_t p = 0; p < hw; ++p) {
+          if (lifted.cls[n * hw + p] != static_cast<std::int32_t>(c)) continue;
+          const double d = lifted.depth[n * hw + p];
+          const double bin = std::nearbyint((d - g.d.lower) / g.d.step);
+          if (!(bin >= 0 && bin < g.depth_bins())) continue;  // not lifted
+          const int i = static_cast<int>(p) / g.feature_w(), j = static_cast<int>(p) % g.feature_w();
+          const double zh = (cams[n].trans + d * bev::pixel_ray(g, cams[n], i, j)).z();
+          surely += zh - bz >= lo && zh + bz < hi ? 1 : 0;
+          maybe += zh + bz >= lo && zh - bz < hi ? 1 : 0;
+        }
+      }
+      CHECK(mass >= surely);
+      CHECK(mass <= maybe);
+      occupied_slices += mass > 0 ? 1 : 0;
+    }
+    CHECK(occupied_slices >= 1);
   }
 }
