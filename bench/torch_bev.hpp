@@ -19,6 +19,14 @@
 //   geom (N,D,fH,fW,3) ego xyz         bev (Z*C, X, Y), channel z*C + c
 // Voxelisation is LSS's `.long()` (trunc toward zero). Every call writes the whole bev.
 // Errors (a bad config) throw std::exception (c10::Error); this is benchmark code.
+//
+// Timing caveat: like LSS, every call allocates its temporaries (the lifted features alone are
+// 11 MB at the LSS config, 64 MB at BEVDet's). glibc serves blocks above its adaptive mmap
+// threshold (at most 32 MiB) from fresh mappings, so a call may page-fault all of them in again;
+// on the machine this was written on (~9 us per fault) that took the LSS config from 30 ms to
+// 140-190 ms of CPU, depending on the allocator's state. To time LibTorch's work alone, run with
+// MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=68719476736 MALLOC_TOP_PAD_=268435456 (glibc keeps
+// freed memory; no fault after the first call), and say which numbers are which.
 #pragma once
 
 #include <cstddef>
