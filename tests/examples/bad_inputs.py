@@ -695,30 +695,33 @@ def lift_splat_cases(add, numeric, twice, f):
         add(f"{ls}.{name.split('.')[0]}", ls, [f[name]] + LS_GRID + one, 1, err=err)
     file_cases(add, ls, LS_GRID + one, f)
     add(f"{ls}.second_file", ls, [f["ls_good.safetensors"], f["ls_good.safetensors"]], 2, err="second")
+    # The bound parser is one function for the four flags: every malformed form on --xbound, one
+    # each on the others (the suite's time under ASan is bounded by its ctest TIMEOUT).
     for flag in ["--xbound", "--ybound", "--zbound", "--dbound"]:
-        for i, v in enumerate([["1", "2"], ["1,2"], ["1,2,3,4"], ["a", "b", "c"], ["nan", "1", "2"], ["1", "inf", "2"],
-                               ["1,,2"], [""]]):
+        bad = [["1", "2"], ["1,2"], ["1,2,3,4"], ["a", "b", "c"], ["nan", "1", "2"], ["1", "inf", "2"], ["1,,2"], [""]]
+        for i, v in enumerate(bad if flag == "--xbound" else bad[:1]):
             add(f"{ls}.{flag.strip('-')}_bad_{i}", ls, [flag] + v, 2, err=flag)
-        add(f"{ls}.{flag.strip('-')}_missing_value", ls, [flag], 2, err="needs a value")
         add(f"{ls}.{flag.strip('-')}_inverted", ls, [flag, "5", "1", "1"], 2, err=flag.strip("-") + ": upper")
-        add(f"{ls}.{flag.strip('-')}_zero_step", ls, [flag, "1", "5", "0"], 2, err="step 0 must be positive")
-        twice(ls, flag, "1,5,1")
+    add(f"{ls}.xbound_missing_value", ls, ["--xbound"], 2, err="needs a value")
+    add(f"{ls}.dbound_zero_step", ls, ["--dbound", "1", "5", "0"], 2, err="step 0 must be positive")
+    twice(ls, "--xbound", "1,5,1")
     for i, v in enumerate([["128"], ["0", "352"], ["128.5", "352"], ["a", "b"], ["9000", "352"], ["-128", "352"]]):
         add(f"{ls}.final_dim_bad_{i}", ls, ["--final-dim"] + v, 2, err="--final-dim")
     add(f"{ls}.downsample_not_dividing", ls, ["--downsample", "3"], 2, err="does not divide")
     add(f"{ls}.grid_too_many_cells", ls, ["--xbound", "-1e6", "1e6", "0.01"], 2, err="int32")
-    numeric(ls, "--downsample", BAD_INTEGERS, extra_bad=["0", "8193"])
-    numeric(ls, "--repeat", BAD_INTEGERS, extra_bad=["0"])
+    numeric(ls, "--downsample", ["", "-1", "1.5", "x"], extra_bad=["0", "8193"])  # the shared parser's integers
+    numeric(ls, "--repeat", ["", "-1"], extra_bad=["0"])
     numeric(ls, "--voxel", ["", "Trunc", "round", "floor "])
     for flag, value in [("--voxel", "floor"), ("--downsample", "16"), ("--out", "a.npy"), ("--final-dim", "128,352")]:
         twice(ls, flag, value)
     add(f"{ls}.image_png", ls, ["--image", os.path.join(f["out_dir"], "ls.png")], 2, err=".svg")
     for flag in ["--out", "--image"]:
         add(f"{ls}.{flag.strip('-')}_empty_path", ls, [flag, ""], 2, err="needs a path")
-    add(f"{ls}.out_dev_full", ls, ["--out", "/dev/full"] + one, 1, err="/dev/full")
-    add(f"{ls}.image_no_dir", ls, ["--image", f["no_dir_out"] + ".svg"] + one, 1, err="cannot create")
-    add(f"{ls}.out_no_dir", ls, ["--out", f["no_dir_out"]] + one, 1, err="cannot create")
-    add(f"{ls}.to_dev_full", ls, one, 1, err="write error", stdout="/dev/full")
+    # Outputs on the small grid (the scene is slow under ASan at LSS's).
+    add(f"{ls}.out_dev_full", ls, ["--out", "/dev/full"] + LS_GRID + one, 1, err="/dev/full")
+    add(f"{ls}.image_no_dir", ls, ["--image", f["no_dir_out"] + ".svg"] + LS_GRID + one, 1, err="cannot create")
+    add(f"{ls}.out_no_dir", ls, ["--out", f["no_dir_out"]] + LS_GRID + one, 1, err="cannot create")
+    add(f"{ls}.to_dev_full", ls, LS_GRID + one, 1, err="write error", stdout="/dev/full")
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
