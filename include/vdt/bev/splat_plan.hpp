@@ -319,9 +319,10 @@ class SplatPlan {
     const std::size_t plane = static_cast<std::size_t>(shape_.nx) * static_cast<std::size_t>(shape_.ny);
     constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
     const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;  // channels per pass
-    const std::size_t batch = cap / width;                                                    // cells per pass
+    constexpr std::size_t max_batch = 256;
+    const std::size_t batch = cap / width < max_batch ? cap / width : max_batch;             // cells per pass
     alignas(64) S buf[cap];
-    std::size_t offset[cap];  // batch <= cap
+    std::size_t offset[max_batch];
     if (write == SplatWrite::full) std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
     for (std::size_t kb = 0; kb < intervals_; kb += batch) {
       const std::size_t m = intervals_ - kb < batch ? intervals_ - kb : batch;
