@@ -597,6 +597,11 @@ TEST_CASE("bev.geometry: voxel_cells trunc reproduces LSS's .long() quirks; floo
   for (int i = 0; i < 6; ++i) CHECK(cells[i] == trunc_want[i]);
   REQUIRE(voxel_cells(g, Voxelize::floor, Span<const float>(pts), Span<std::int32_t>(cells)).is_ok());
   for (int i = 0; i < 6; ++i) CHECK(cells[i] == floor_want[i]);
+  // floor is the default, and the value-initialised mode.
+  CHECK(Voxelize{} == Voxelize::floor);
+  std::int32_t cells_default[6];
+  REQUIRE(voxel_cells(g, Span<const float>(pts), Span<std::int32_t>(cells_default)).is_ok());
+  for (int i = 0; i < 6; ++i) CHECK(cells_default[i] == floor_want[i]);
   // In double the same decisions (the quirk is in the rounding mode, not the precision).
   const double ptsd[] = {-50.2, 0, 0, -50.5, 0, 0, -49.5, 0, 0, 0, 0, -29.9, 49.9, -50, 9.9, 50, 0, 0};
   REQUIRE(voxel_cells(g, Voxelize::trunc, Span<const double>(ptsd), Span<std::int32_t>(cells)).is_ok());

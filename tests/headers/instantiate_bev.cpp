@@ -50,6 +50,7 @@ template Status bev::voxel_cells<float>(const bev::GridSpec&, bev::Voxelize, Spa
                                         Span<std::int32_t>) noexcept;
 template Status bev::voxel_cells<double>(const bev::GridSpec&, bev::Voxelize, Span<const double>,
                                          Span<std::int32_t>) noexcept;
+template Status bev::voxel_cells<float>(const bev::GridSpec&, Span<const float>, Span<std::int32_t>) noexcept;
 
 // lift.hpp
 template Status bev::depth_softmax<float>(Span<const float>, const bev::SplatShape&, Span<float>) noexcept;

@@ -305,4 +305,11 @@ Status voxel_cells(const GridSpec& grid, Voxelize mode, Span<const S> points /* 
   return {};
 }
 
+// The default voxelisation, Voxelize::floor (the geometric grid; also Voxelize{}).
+template <class S>
+Status voxel_cells(const GridSpec& grid, Span<const S> points /* (P, 3) ego xyz */,
+                   Span<std::int32_t> cells /* (P) */) noexcept {
+  return voxel_cells(grid, Voxelize::floor, points, cells);
+}
+
 }  // namespace vdt::bev

@@ -28,7 +28,7 @@ struct Bound {
 // How a point's coordinate becomes a cell index along an axis, q = (p - lower) / step:
 //   floor  floor(q), kept when 0 <= q < n: the geometrically correct grid, the default;
 //   trunc  trunc(q) (toward zero), kept when -1 < q < n: LSS/BEVDet's `.long()`, bit-compatible
-//          with them, so cell 0 also takes q in (-1, 0) (x in (-50.5, -50] for LSS's grid).
+//          with them, so cell 0 also takes q in (-1, 0) (x in (-50.5, -50) for LSS's grid).
 enum class Voxelize { floor, trunc };
 
 namespace detail {
