@@ -4,25 +4,11 @@
 #pragma once
 
 #include "vdt/bev/camera.hpp"
-#include "vdt/bev/grid.hpp"
-#if __has_include("vdt/bev/geometry.hpp")
-#include "vdt/bev/geometry.hpp"
-#endif
-#if __has_include("vdt/bev/lift.hpp")
-#include "vdt/bev/lift.hpp"
-#endif
-#if __has_include("vdt/bev/splat.hpp")
-#include "vdt/bev/splat.hpp"
-#endif
-#if __has_include("vdt/bev/splat_plan.hpp")
-#include "vdt/bev/splat_plan.hpp"
-#endif
-#if __has_include("vdt/bev/compress.hpp")
 #include "vdt/bev/compress.hpp"
-#endif
-#if __has_include("vdt/bev/depth_net.hpp")
 #include "vdt/bev/depth_net.hpp"
-#endif
-#if __has_include("vdt/bev/raycast.hpp")
+#include "vdt/bev/geometry.hpp"
+#include "vdt/bev/grid.hpp"
+#include "vdt/bev/lift.hpp"
 #include "vdt/bev/raycast.hpp"
-#endif
+#include "vdt/bev/splat.hpp"
+#include "vdt/bev/splat_plan.hpp"
