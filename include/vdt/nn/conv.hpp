@@ -216,18 +216,18 @@ void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int paddi
         for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
           // Output row oy, pixels ox0 .. ox1 - 1, at band columns j ..
           const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), static_cast<std::size_t>(ox0) + (count - j)));
-          S* out = row + j - static_cast<std::size_t>(ox0);  // indexed by ox
+          S* seg = row + j;  // band column j holds ox0
           j += static_cast<std::size_t>(ox1 - ox0);
           const int iy = oy * stride - padding + ky * dilation;
           if (iy < 0 || iy >= h) {
-            std::fill(out + ox0, out + ox1, S(0));
+            std::fill(seg, seg + (ox1 - ox0), S(0));
             continue;
           }
           const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
           const int a = std::clamp(ox_begin, ox0, ox1), b = std::clamp(ox_end, a, ox1);
-          std::fill(out + ox0, out + a, S(0));
-          if (b > a) copy_strided(in + static_cast<std::ptrdiff_t>(a) * stride + shift, stride, out + a, b - a);
-          std::fill(out + b, out + ox1, S(0));
+          std::fill(seg, seg + (a - ox0), S(0));
+          if (b > a) copy_strided(in + static_cast<std::ptrdiff_t>(a) * stride + shift, stride, seg + (a - ox0), b - a);
+          std::fill(seg + (b - ox0), seg + (ox1 - ox0), S(0));
         }
       }
     }
