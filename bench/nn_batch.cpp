@@ -5,8 +5,6 @@
 // result is checked against the others first. "vdt ... B=1" is the single call that
 // BENCHMARKS.md compares with earlier versions (this file also builds against a vdt without the
 // batch API, which then runs only the single-call benchmarks).
-#include <dlfcn.h>
-
 #include <algorithm>
 #include <cmath>
 #include <memory>
@@ -17,6 +15,8 @@
 #include <torch/torch.h>
 #include <vdt/core/random.hpp>
 #include <vdt/nn.hpp>
+
+#include "torch_support.hpp"
 
 #if __has_include(<vdt/nn/batch.hpp>)
 #define VDT_BENCH_HAS_BATCH 1
@@ -30,29 +30,10 @@ namespace {
 
 constexpr int D = 128, Heads = 8, T = 8, Nc = 64, K = 16;
 
-int openblas_threads() {
-  using Fn = int (*)();
-  auto fn = reinterpret_cast<Fn>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
-  return fn != nullptr ? fn() : 0;
-}
-
-void fill(float* p, std::size_t n, std::uint64_t seed, float scale) {
-  vdt::PhiloxStream rng(seed);
-  for (std::size_t i = 0; i < n; ++i) p[i] = scale * rng.normal<float>();
-}
-
-torch::Tensor view(const float* p, std::vector<int64_t> shape) {
-  return torch::from_blob(const_cast<float*>(p), shape, torch::TensorOptions().dtype(torch::kFloat32));
-}
-
-double max_rel(const float* got, const std::vector<float>& want) {
-  double err = 0, scale = 0;
-  for (std::size_t i = 0; i < want.size(); ++i) {
-    err = std::max(err, static_cast<double>(std::fabs(got[i] - want[i])));
-    scale = std::max(scale, static_cast<double>(std::fabs(want[i])));
-  }
-  return err / scale;
-}
+using vdt_bench::fill;
+using vdt_bench::max_rel;
+using vdt_bench::openblas_threads;
+using vdt_bench::view;
 
 // The block's weights as torch tensors (views of ours), and the batched forward of
 // facebookresearch/DiT's block with a cross-attention branch, as torch 1.13's

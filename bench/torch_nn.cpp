@@ -3,8 +3,6 @@
 // (8 query tokens, 64-256 condition tokens). The peers use InferenceMode, at::set_num_threads(1)
 // and OpenBLAS on one thread (checked at run time), and each result is checked against ours.
 // "eigen gemm 256" in the same run is the machine's GEMM peak that BENCHMARKS.md divides by.
-#include <dlfcn.h>
-
 #include <algorithm>
 #include <cmath>
 #include <memory>
@@ -17,25 +15,16 @@
 #include <vdt/nn.hpp>
 
 #include "gemm_inputs.hpp"
+#include "torch_support.hpp"
 
 namespace nn = vdt::nn;
 
 namespace {
 
-int openblas_threads() {
-  using Fn = int (*)();
-  auto fn = reinterpret_cast<Fn>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
-  return fn != nullptr ? fn() : 0;
-}
-
-void fill(float* p, std::size_t n, std::uint64_t seed, float scale) {
-  vdt::PhiloxStream rng(seed);
-  for (std::size_t i = 0; i < n; ++i) p[i] = scale * rng.normal<float>();
-}
-
-torch::Tensor view(const float* p, std::vector<int64_t> shape) {
-  return torch::from_blob(const_cast<float*>(p), shape, torch::TensorOptions().dtype(torch::kFloat32));
-}
+using vdt_bench::fill;
+using vdt_bench::max_rel;
+using vdt_bench::openblas_threads;
+using vdt_bench::view;
 
 template <class M>
 void randomise(M& m, std::uint64_t seed) {
@@ -45,16 +34,6 @@ void randomise(M& m, std::uint64_t seed) {
     return vdt::Status{};
   };
   REQUIRE(m.visit_weights(f).is_ok());
-}
-
-double max_rel(const torch::Tensor& got, const std::vector<float>& want) {
-  const float* g = got.contiguous().data_ptr<float>();
-  double err = 0, scale = 0;
-  for (std::size_t i = 0; i < want.size(); ++i) {
-    err = std::max(err, static_cast<double>(std::fabs(g[i] - want[i])));
-    scale = std::max(scale, static_cast<double>(std::fabs(want[i])));
-  }
-  return err / scale;
 }
 
 torch::Tensor modulate(const torch::Tensor& x, const torch::Tensor& shift, const torch::Tensor& scale) {
@@ -266,23 +245,41 @@ void other_blocks() {
     BENCHMARK("vdt timestep embedder 256->128") { return te->forward(500.0f, out, ws).is_ok(); };
     BENCHMARK("torch timestep embedder 256->128") { return peer(); };
   }
-  {
-    // BEV compression: 3x3 convolution, 64 -> 64 channels, stride 2, on a 64 x 64 grid.
-    auto conv = std::make_unique<nn::Conv2d<float, 64, 64, 3>>();
-    conv->stride = 2;
-    conv->padding = 1;
-    randomise(*conv, 30);
-    std::vector<float> fmap(64 * 64 * 64), out(64 * 32 * 32), memory(conv->workspace_size(64, 64));
-    fill(fmap.data(), fmap.size(), 31, 1.0f);
-    nn::Workspace<float> ws(memory);
-    const auto tf = view(fmap.data(), {1, 64, 64, 64});
-    const auto cw = view(conv->weight.data(), {64, 64, 3, 3}), cb = view(conv->bias.data(), {64});
-    const auto peer = [&] { return at::conv2d(tf, cw, cb, {2, 2}, {1, 1}); };
-    REQUIRE(conv->forward(fmap, 64, 64, out, ws).is_ok());
-    CHECK(max_rel(peer(), out) <= 1e-5);
-    BENCHMARK("vdt conv2d 3x3 64->64 stride 2, 64x64") { return conv->forward(fmap, 64, 64, out, ws).is_ok(); };
-    BENCHMARK("torch conv2d 3x3 64->64 stride 2, 64x64") { return peer(); };
-  }
+}
+
+// One convolution against at::conv2d (oneDNN in LibTorch 1.13) on the same weights and input,
+// checked first: the BEV compression stages (bev/compress.hpp) and LSS's DepthNet head.
+template <int Cin, int Cout, int K>
+void conv_vs_torch(int h, int w, int stride, int padding, const std::string& what) {
+  auto conv = std::make_unique<nn::Conv2d<float, Cin, Cout, K>>();
+  conv->stride = stride;
+  conv->padding = padding;
+  randomise(*conv, 30);
+  const int ho = conv->out_h(h), wo = conv->out_w(w);
+  std::vector<float> fmap(static_cast<std::size_t>(Cin) * h * w), out(static_cast<std::size_t>(Cout) * ho * wo);
+  std::vector<float> memory(conv->workspace_size(h, w));
+  fill(fmap.data(), fmap.size(), 31, 1.0f);
+  nn::Workspace<float> ws(memory);
+  const auto tf = view(fmap.data(), {1, Cin, h, w});
+  const auto cw = view(conv->weight.data(), {Cout, Cin, K, K}), cb = view(conv->bias.data(), {Cout});
+  const auto peer = [&] { return at::conv2d(tf, cw, cb, {stride, stride}, {padding, padding}); };
+  REQUIRE(conv->forward(fmap, h, w, out, ws).is_ok());
+  CHECK(max_rel(peer(), out) <= 1e-5);
+  const std::string name = "conv2d " + std::to_string(K) + "x" + std::to_string(K) + " " + std::to_string(Cin) + "->" +
+                           std::to_string(Cout) + (stride > 1 ? " stride " + std::to_string(stride) : std::string()) +
+                           ", " + std::to_string(h) + "x" + std::to_string(w) + what;
+  BENCHMARK("vdt " + name) { return conv->forward(fmap, h, w, out, ws).is_ok(); };
+  BENCHMARK("torch " + name) { return peer(); };
+}
+
+void bev_convs() {
+  conv_vs_torch<64, 64, 3>(64, 64, 2, 1, "");
+  conv_vs_torch<64, 64, 3>(200, 200, 2, 1, " (BFC)");
+  conv_vs_torch<64, 128, 3>(200, 200, 2, 1, " (BFC)");
+  conv_vs_torch<64, 128, 4>(200, 200, 2, 1, " (BFC)");
+  conv_vs_torch<128, 256, 3>(100, 100, 2, 1, " (BFC)");
+  conv_vs_torch<256, 256, 3>(50, 50, 2, 1, " (BFC)");
+  conv_vs_torch<512, 105, 1>(8, 22, 1, 0, " (DepthNet)");
 }
 
 }  // namespace
@@ -345,4 +342,5 @@ TEST_CASE("nn blocks vs LibTorch, one thread", "[peer][nn]") {
   cross_dit<128, 8>(64);
   cross_dit<256, 8>(256);
   other_blocks();
+  bev_convs();
 }
