@@ -94,7 +94,8 @@ double scaled_err(const std::vector<A>& got, const std::vector<B>& want) {
 //   Cin k k, the Linear's C, the pooling windows' 20-30 cells) whose order differs from torch's
 //   (oneDNN / MKL-free GEMM blocking, our depth blocks): a few ulp of the largest term each, with
 //   folded BatchNorm rounding w * gamma / sqrt(var + eps) once where torch rounds the conv output
-//   and the normalisation separately. Measured: ~1e-7..1e-6.
+//   and the normalisation separately. Measured: 1e-7..3e-6 (the largest: DepthNet's depth,
+//   a softmax of logits that are sums of 512 products).
 // - double 1e-12: torch in float64 is the reference; the same sums in double.
 template <class S>
 double tolerance() {
@@ -325,6 +326,5 @@ TEST_CASE("bad input is named: grid size, a non-finite cell, a negative running_
   x[512 * kFh * kFw + 3] = std::numeric_limits<float>::quiet_NaN();  // camera 1 -> NaN logits in camera 1
   s = net->forward(x, kCameras, kFh, kFw, depth, feat, nws);
   CHECK(s.code() == vdt::Errc::not_finite);
-  MESSAGE(s.message());
   CHECK(std::string(s.message()).rfind("DepthNet camera 1: ", 0) == 0);
 }
