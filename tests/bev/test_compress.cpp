@@ -90,7 +90,7 @@ double scaled_err(const std::vector<A>& got, const std::vector<B>& want) {
 }
 
 // Tolerances against torch, relative to the output's largest value:
-// - float 1e-5: each output is a few sums of <= 2304 float products (the convolutions' depth
+// - float 1e-5: each output is a few sums of <= 512 float products (the convolutions' depth
 //   Cin k k, the Linear's C, the pooling windows' 20-30 cells) whose order differs from torch's
 //   (oneDNN / MKL-free GEMM blocking, our depth blocks): a few ulp of the largest term each, with
 //   folded BatchNorm rounding w * gamma / sqrt(var + eps) once where torch rounds the conv output
