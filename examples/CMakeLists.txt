@@ -13,8 +13,12 @@ add_executable(vdt_attention attention.cpp)
 add_executable(vdt_lift_splat lift_splat.cpp)
 list(APPEND VDT_EXAMPLES vdt_lift_splat)
 # ---- end bev lift_splat
+# Extra flags for the programs only: the asan preset builds the tests at -O0 (compile time) and the
+# programs at -O1, because tests/examples/bad_inputs.py runs them about a thousand times.
+set(VDT_EXAMPLES_COMPILE_OPTIONS "" CACHE STRING "Extra compile options for the example programs")
 foreach(example IN LISTS VDT_EXAMPLES)
   target_link_libraries(${example} PRIVATE vdt)
+  target_compile_options(${example} PRIVATE ${VDT_EXAMPLES_COMPILE_OPTIONS})
   vdt_target_warnings(${example})
 endforeach()
 set(VDT_EXAMPLES ${VDT_EXAMPLES} PARENT_SCOPE)
