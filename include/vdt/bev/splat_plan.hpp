@@ -67,7 +67,13 @@ inline void gather_packets(const std::int32_t* rd, const std::int32_t* rf, std::
   for (std::size_t i = 0; i < len; ++i) {
     const P dv = Eigen::internal::pset1<P>(depth[rd[i]]);
     const S* f = feat + static_cast<std::size_t>(rf[i]) * C + c0;
-    for (int q = 0; q < NP; ++q) a[q] = Eigen::internal::pmadd(dv, Eigen::internal::ploadu<P>(f + q * L), a[q]);
+    for (int q = 0; q < NP; ++q) {
+      if constexpr (L == 1) {
+        a[q] = madd(depth[rd[i]], f[q], a[q]);  // no SIMD (EIGEN_DONT_VECTORIZE): the loop's own madd
+      } else {
+        a[q] = Eigen::internal::pmadd(dv, Eigen::internal::ploadu<P>(f + q * L), a[q]);
+      }
+    }
   }
   for (int q = 0; q < NP; ++q) Eigen::internal::pstoreu(acc + q * L, a[q]);
 }
