@@ -269,6 +269,27 @@ TEST_CASE("bev.splat: the caller-storage plan (static storage, no allocation in 
   CHECK(std::memcmp(ref.data(), bev, sizeof bev) == 0);
 }
 
+TEST_CASE("bev.splat: a failed rebuild of an owned plan leaves the previous plan working") {
+  // A larger shape forces new storage; the rebuild fails on a cell out of range, and the old plan
+  // must still splat what it did (under ASan a plan left pointing into freed storage fails here).
+  const SplatShape s{2, 3, 2, 4, 5, 3, 3, 1}, bigger{3, 3, 2, 4, 5, 3, 3, 1};
+  const auto cells = random_cells(s, 31);
+  const auto f = random_frame<float>(s, 32);
+  vdt::bev::OwnedSplatPlan owned;
+  REQUIRE(owned.build(s, BevLayout::lss, Span<const std::int32_t>(cells)).is_ok());
+  std::vector<float> before(s.bev_size()), after(s.bev_size());
+  REQUIRE(owned.plan().splat(Span<const float>(f.depth), Span<const float>(f.features_nhwc), Span<float>(before)).is_ok());
+  auto bad = random_cells(bigger, 33);
+  bad[5] = static_cast<std::int32_t>(bigger.cells());  // one past the grid
+  CHECK_FALSE(owned.build(bigger, BevLayout::lss, Span<const std::int32_t>(bad)).is_ok());
+  const std::int32_t ranks[] = {0, 1};
+  CHECK_FALSE(owned.build_from_ranks(bigger, BevLayout::lss, Span<const std::int32_t>(ranks), Span<const std::int32_t>(ranks),
+                                     Span<const std::int32_t>(ranks, 1))
+                  .is_ok());
+  REQUIRE(owned.plan().splat(Span<const float>(f.depth), Span<const float>(f.features_nhwc), Span<float>(after)).is_ok());
+  CHECK(bitwise_equal(before, after));
+}
+
 TEST_CASE("bev.splat: bad input is refused with a Status naming what and where") {
   const SplatShape s{2, 3, 2, 4, 5, 3, 3, 1};
   const auto cells = random_cells(s, 21);

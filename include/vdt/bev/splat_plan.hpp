@@ -371,21 +371,33 @@ class OwnedSplatPlan {
   OwnedSplatPlan(OwnedSplatPlan&&) noexcept = default;
   OwnedSplatPlan& operator=(OwnedSplatPlan&&) noexcept = default;
 
+  // A failed build leaves the previous plan as it was: the new plan is built in fresh storage and
+  // replaces the old one only on success (resizing storage_ first would free what plan_ points to).
   Status build(const SplatShape& shape, BevLayout layout, Span<const std::int32_t> cells) {
     VDT_TRY(shape.check());
-    storage_.assign(SplatPlan::storage_size(shape), 0);
-    return SplatPlan::build(shape, layout, cells, Span<std::int32_t>(storage_), plan_);
+    std::vector<std::int32_t> storage(SplatPlan::storage_size(shape), 0);
+    SplatPlan plan;
+    VDT_TRY(SplatPlan::build(shape, layout, cells, Span<std::int32_t>(storage), plan));
+    return adopt(std::move(storage), plan);
   }
   Status build_from_ranks(const SplatShape& shape, BevLayout layout, Span<const std::int32_t> ranks_bev,
                           Span<const std::int32_t> ranks_depth, Span<const std::int32_t> ranks_feat) {
     VDT_TRY(shape.check());
-    storage_.assign(SplatPlan::storage_size(shape), 0);
-    return SplatPlan::build_from_ranks(shape, layout, ranks_bev, ranks_depth, ranks_feat, Span<std::int32_t>(storage_),
-                                       plan_);
+    std::vector<std::int32_t> storage(SplatPlan::storage_size(shape), 0);
+    SplatPlan plan;
+    VDT_TRY(SplatPlan::build_from_ranks(shape, layout, ranks_bev, ranks_depth, ranks_feat, Span<std::int32_t>(storage),
+                                        plan));
+    return adopt(std::move(storage), plan);
   }
   const SplatPlan& plan() const noexcept { return plan_; }
 
  private:
+  Status adopt(std::vector<std::int32_t>&& storage, const SplatPlan& plan) noexcept {
+    storage_ = std::move(storage);  // a move keeps the buffer, so plan's pointers stay valid
+    plan_ = plan;
+    return {};
+  }
+
   std::vector<std::int32_t> storage_;
   SplatPlan plan_;
 };
