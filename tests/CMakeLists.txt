@@ -341,7 +341,7 @@ vdt_target_warnings(vdt_test_bev_roundtrip)
 add_test(NAME bev.roundtrip COMMAND vdt_test_bev_roundtrip)
 set_tests_properties(bev.roundtrip PROPERTIES LABELS bev)
 # vdt_lift_splat on every LSS reference case (trunc, the case's grid), its BEV within the parity
-# suite's 1e-5 of the channel mass of LSS's voxel_pooling bev; and on the synthetic scene.
+# suite's 1e-5 of the (z, c) plane's mass of LSS's voxel_pooling bev; and on the synthetic scene.
 foreach(case lss_default augmented multi_z small front_only)
   vdt_add_python_test(examples.lift_splat_${case} LABELS examples bev FIXTURES_REQUIRED bev_reference
     ARGS lift_splat_check.py case "$<TARGET_FILE:vdt_lift_splat>" "${VDT_GENERATED_DIR}/bev/${case}.safetensors"

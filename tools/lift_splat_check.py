@@ -7,9 +7,10 @@ usage: lift_splat_check.py case PROGRAM CASE.safetensors OUT_DIR
 case: runs PROGRAM on a case written by gen_bev_reference.py with the grid of the case's
 __metadata__ and --voxel trunc, and compares its BEV .npy with the case's `bev` (LSS's
 voxel_pooling, the QuickCumsum trick, torch 1.13 float32) within the parity suite's tolerance:
-|ours - bev| <= 1e-5 * the channel's mass, the sum of |depth * feature| over the channel's kept
-points (the magnitude of the prefix sums whose difference is a cumsum cell; the cell's own value
-can cancel to 0, so relative-to-the-cell would be vacuous). The SVG must parse as XML.
+|ours - bev| <= 1e-5 * the mass of the cell's (z, c) plane, the sum of |depth * feature_c| over the
+points kept in z slice z (a lower bound of the prefix sums whose difference is a cumsum cell; the
+cell's own value can cancel to 0, and torch's own bev misses 1e-5 relative to the cell in 31 % of
+lss_default's non-zero cells, docs/bev.md). The SVG must parse as XML.
 
 synthetic: runs PROGRAM without a file (the round-trip scene) and checks the .npy's shape
 (9 classes, 200, 200), that every box class (1..8) has mass and that the SVG parses.
@@ -55,7 +56,7 @@ def case(program, path, out_dir):
     bev = t["bev"].astype(np.float64)
     if ours.shape != bev.shape:
         raise SystemExit(f"FAIL: {name}: grid {ours.shape}, LSS's bev {bev.shape}")
-    # The channel mass: sum over kept points of |depth * feature|, per (z, c) channel.
+    # The mass per (z, c) plane: sum over the points kept in slice z of |depth * feature_c|.
     depth, features, cells = t["depth"].astype(np.float64), t["features"].astype(np.float64), t["cells"]
     N, D, fH, fW = depth.shape
     C = features.shape[1]
@@ -70,7 +71,7 @@ def case(program, path, out_dir):
     diff = np.abs(ours - bev)
     worst = float((diff / mass).max())
     over = int((diff > TOLERANCE * mass).sum())
-    print(f"{name}: max |ours - LSS| / channel mass = {worst:.3g} (tolerance {TOLERANCE:g}); "
+    print(f"{name}: max |ours - LSS| / (z, c) plane mass = {worst:.3g} (tolerance {TOLERANCE:g}); "
           f"cells over it: {over} of {diff.size}; non-zero cells: LSS {int((bev != 0).sum())}, ours {int((ours != 0).sum())}")
     if over:
         raise SystemExit(f"FAIL: {name}: {over} cells differ from LSS's bev by more than {TOLERANCE:g} of the mass")

@@ -465,7 +465,8 @@ void check_case(const char* name) {
 
   // Per-cell scales. run_abs = sum over the cell's points of |d f| (our recursive sum's error is at
   // most (k + 1) u run_abs for k points: k additions and the products' roundings); mass = the
-  // channel's sum of |d f| over the whole grid, the largest magnitude LSS's prefix sum reaches.
+  // sum of |d f| over the whole (z, c) plane, a lower bound of the magnitude LSS's prefix sum for
+  // channel c reaches (that prefix runs over all z slices; equal when nz = 1).
   const std::size_t C = static_cast<std::size_t>(s.channels), hw = s.pixels_per_camera(),
                     D = static_cast<std::size_t>(s.depth_bins);
   std::vector<double> run_abs(s.bev_size(), 0.0), mass(C * static_cast<std::size_t>(s.nz), 0.0);
@@ -494,11 +495,12 @@ void check_case(const char* name) {
     }();
     // Ours against the exact (float64) sum: recursive summation, (k + 1) u run_abs.
     over_own += e_ours <= (run_len[cell] + 1) * 0x1p-24 * run_abs[i] ? 0 : 1;
-    // The criterion, ours against torch's float32 cumsum bev, 1e-5 relative per cell: relative
-    // to the channel's |product| mass, the magnitude of the prefix sums whose difference is the
-    // cell (the cumsum error of a cell is u (|X_end| + |X_before|) <= 2 u mass; a cell's own value
-    // can be 0 after cancellation, so relative-to-the-cell would be vacuous or false). Tighter and
-    // case-specific: within torch's own bound (bev_bound, from its prefix sums) plus ours.
+    // The criterion, ours against torch's float32 cumsum bev, 1e-5: relative to the cell's
+    // (z, c) plane's |product| mass, a lower bound of the prefix sums whose difference is the cell
+    // (the cumsum error of a cell is u (|X_end| + |X_before|)). Not relative to the cell: its value
+    // can cancel to 0, and torch's own bev misses 1e-5 of |bev_direct| in 31 % of lss_default's
+    // non-zero cells (docs/bev.md). Tighter and case-specific: within torch's own bound
+    // (bev_bound, from its prefix sums) plus ours.
     const double diff = std::fabs(static_cast<double>(ours[i]) - static_cast<double>(bev[i]));
     worst_vs_torch = std::max(worst_vs_torch, diff / mass[i / plane]);
     over_1e5 += diff <= 1e-5 * mass[i / plane] ? 0 : 1;
@@ -512,10 +514,10 @@ void check_case(const char* name) {
   }
   MESSAGE(std::string(name) << ": max |ours - bev_direct| " << ours_err << ", max |torch cumsum - bev_direct| " << torch_err
                << "; summed " << ours_sum << " vs " << torch_sum << "; cells where ours is closer " << ours_better
-               << ", torch closer " << torch_better << "; max |ours - torch| / channel mass " << worst_vs_torch
+               << ", torch closer " << torch_better << "; max |ours - torch| / (z, c) plane mass " << worst_vs_torch
                << "; occupied cells " << owned.plan().intervals() << " of " << s.cells());
   CHECK(over_own == 0);   // cells where ours exceeds its own recursive-summation bound
-  CHECK(over_1e5 == 0);   // cells where ours and torch differ by more than 1e-5 of the channel's mass
+  CHECK(over_1e5 == 0);   // cells where ours and torch differ by more than 1e-5 of the (z, c) plane's mass
   CHECK(over_pair == 0);  // cells past torch's cumsum bound plus ours
   // The direct sum is the more accurate one: its largest and its total error are below the
   // cumsum's (whose error grows with the running prefix, not with the cell's own points).
