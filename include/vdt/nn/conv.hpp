@@ -122,13 +122,13 @@ constexpr std::size_t conv_band_stride(std::size_t band) noexcept {
   return lines * line;
 }
 
-// dst[i] = src[2 i] for i < n. With GCC or clang, 64 bytes of results at a time from two
+// dst[i] = src[2 i] for i < n. With clang or GCC 12+, 64 bytes of results at a time from two
 // unaligned 64-byte loads and one shuffle of their even lanes (vpermt2ps on AVX-512, four
 // shufps without it), while src[2 i + 2 L - 1] lies before the last element read, src[2 (n - 1)].
 template <class S>
 void copy_even(const S* src, S* dst, int n) noexcept {
   int i = 0;
-#if defined(__GNUC__)
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)  // __builtin_shufflevector: GCC 12+
   if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
     constexpr int L = static_cast<int>(64 / sizeof(S));
     typedef S V __attribute__((vector_size(64)));
