@@ -441,14 +441,30 @@ void check_case(const char* name) {
   const auto torch_bound = c->get<float>("bev_bound");
 
   // Our softmax against torch's: both within (|y|max + D + 4) u of the exact softmax (see the
-  // depth_softmax case), so within twice that of each other; |y| <= 12 for these randn logits.
+  // depth_softmax case), so within twice that of each other; |y|max = the largest max - x over
+  // each pixel's D logits.
+  double ymax = 0;
+  {
+    const std::size_t hw = s.pixels_per_camera(), D = static_cast<std::size_t>(s.depth_bins);
+    for (std::size_t n = 0; n < static_cast<std::size_t>(s.cameras); ++n) {
+      for (std::size_t p = 0; p < hw; ++p) {
+        double mx = -1e300, mn = 1e300;
+        for (std::size_t d = 0; d < D; ++d) {
+          const double x = static_cast<double>(logits[(n * D + d) * hw + p]);
+          mx = std::max(mx, x);
+          mn = std::min(mn, x);
+        }
+        ymax = std::max(ymax, mx - mn);
+      }
+    }
+  }
   std::vector<float> depth(s.points());
   REQUIRE(vdt::bev::depth_softmax(Span<const float>(logits), s, Span<float>(depth)).is_ok());
   double softmax_err = 0;
   for (std::size_t i = 0; i < depth.size(); ++i) {
     softmax_err = std::max(softmax_err, std::fabs(static_cast<double>(depth[i]) - torch_depth[i]) / torch_depth[i]);
   }
-  CHECK(softmax_err <= 2 * (12 + s.depth_bins + 4) * 0x1p-24);
+  CHECK(softmax_err <= 2 * (ymax + s.depth_bins + 4) * 0x1p-24);
 
   // Ours on torch's depth, so the comparison isolates the splat: the plan (lss layout, trunc
   // cells as LSS voxelises) and the reference loop, in float.
