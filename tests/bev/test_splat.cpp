@@ -172,7 +172,26 @@ TEST_CASE("bev.splat: the materialised outer product is LSS's (N, D, fH, fW, C) 
   REQUIRE(vdt::bev::splat_reference(g, Span<const std::int32_t>(cells), Span<const double>(f.depth),
                                     Span<const double>(f.features_nchw), BevLayout::lss, Span<double>(bev))
               .is_ok());
-  for (std::size_t c = 0; c < 4; ++c) CHECK(bev[c] == (frustum[3 * 4 + c] + frustum[17 * 4 + c]) + frustum[40 * 4 + c]);
+  // The loop accumulates the cell's points in frustum order with detail::madd (fused exactly when
+  // __FMA__ is defined), so the expected bits use the same operation: madd(d40, f40, madd(d17, f17,
+  // d3 f3)); the first term is the rounded product, frustum row 3. Against the materialised rows'
+  // unfused sum: equal without FMA; with it, u = 2^-53 and m = sum of the rows' |values|, each
+  // side's two additions err by <= 2 u m and the rows' rounded products 17, 40 by <= u m: 5 u m,
+  // and 6 u m covers the second-order terms.
+  auto madd_row = [&](std::size_t p, std::size_t c, double acc) {
+    const std::size_t hw = 10, n = p / 30;  // fH fW = 10 pixels, D fH fW = 30 points per camera
+    return vdt::bev::detail::madd(f.depth[p], f.features_nchw[(n * 4 + c) * hw + p % hw], acc);
+  };
+  for (std::size_t c = 0; c < 4; ++c) {
+    CHECK(bev[c] == madd_row(40, c, madd_row(17, c, frustum[3 * 4 + c])));
+    const double rows = (frustum[3 * 4 + c] + frustum[17 * 4 + c]) + frustum[40 * 4 + c];
+#ifdef __FMA__
+    const double mag = std::fabs(frustum[3 * 4 + c]) + std::fabs(frustum[17 * 4 + c]) + std::fabs(frustum[40 * 4 + c]);
+    CHECK(std::fabs(bev[c] - rows) <= 6 * 0x1p-53 * mag);
+#else
+    CHECK(bev[c] == rows);
+#endif
+  }
 }
 
 namespace {
