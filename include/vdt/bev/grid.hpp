@@ -69,7 +69,6 @@ struct GridSpec {
   constexpr int depth_bins() const noexcept { return detail::ceil_count(detail::axis_steps(d)); }
   constexpr int feature_h() const noexcept { return downsample > 0 ? final_h / downsample : 0; }
   constexpr int feature_w() const noexcept { return downsample > 0 ? final_w / downsample : 0; }
-  // D * fH * fW: the frustum points of one camera.
   // D * fH * fW: the frustum points of one camera (SIZE_MAX when it overflows; check() refuses
   // such a grid).
   constexpr std::size_t points_per_camera() const noexcept {
