@@ -108,6 +108,9 @@ struct GridSpec {
     if (final_h < 1 || final_w < 1) {
       return Status(Errc::invalid_argument, "final_dim ", final_h, " x ", final_w, " must be positive");
     }
+    // LSS floor-divides (ogfH // downsample); we refuse instead: a trunk's stride-2 convolutions
+    // (kernel 3, padding 1) give ceil(final / downsample) rows, so 900 x 1600 at stride 16 has a
+    // 57 x 100 feature map and LSS's 56 x 100 frustum would not match it.
     if (final_h % downsample != 0 || final_w % downsample != 0) {
       return Status(Errc::invalid_argument, "downsample ", downsample, " does not divide final_dim ", final_h, " x ",
                     final_w);
