@@ -5,8 +5,8 @@
 // full grid or only the occupied cells written) and the direct reference loop. The peer: LSS's
 // lift + voxel_pooling (cumsum trick) ported to LibTorch (bench/torch_bev.hpp), on our geometry,
 // when the build found LibTorch. The bound: the bytes a splat must move over the memory bandwidth
-// measured here (memset / memcpy of 64 MiB, as bench/machine_limits.cpp). Results are checked
-// against each other before anything is timed.
+// measured here (memset / memcpy of 64 MiB, bench/bandwidth.hpp, as in bench/machine_limits.cpp).
+// Results are checked against each other before anything is timed.
 //
 // The BEV grid (10 MB at the LSS configuration) fits this machine's last-level cache, so a
 // benchmark that rewrites one grid runs from cache; the "cold output" rows write a different grid
@@ -25,6 +25,8 @@
 #include <vdt/bev/splat.hpp>
 #include <vdt/bev/splat_plan.hpp>
 #include <vdt/core/random.hpp>
+
+#include "bandwidth.hpp"
 
 #if VDT_BENCH_HAVE_TORCH_BEV
 #include "torch_bev.hpp"
@@ -221,15 +223,5 @@ TEST_CASE("bev lift + splat at the LSS configuration", "[bev][lss]") { run(lss_c
 TEST_CASE("bev lift + splat at the BEVDet 256x704 configuration", "[bev][bevdet]") { run(bevdet_config()); }
 
 TEST_CASE("memory bandwidth for the bound, 64 MiB buffers", "[bev][bandwidth]") {
-  constexpr std::size_t bytes = std::size_t{64} << 20;
-  std::vector<unsigned char> src(bytes, 1), dst(bytes, 0);
-  BENCHMARK("memcpy 64MiB") {
-    std::memcpy(dst.data(), src.data(), bytes);
-    return dst[bytes - 1];
-  };
-  BENCHMARK("memset 64MiB") {
-    std::memset(dst.data(), 2, bytes);
-    return dst[bytes - 1];
-  };
-  CHECK(dst[bytes / 2] == 2);
+  vdt_bench::memory_bandwidth_64mib();
 }

@@ -1,10 +1,10 @@
 // Machine limits: Eigen float GEMM at 64..512 on one thread and memcpy/memset bandwidth. Every
 // other benchmark quotes its FLOP rate or bytes per second as a fraction of these.
-#include <cstring>
-#include <vector>
+#include <string>
 
 #include <catch2/catch.hpp>
 
+#include "bandwidth.hpp"
 #include "gemm_inputs.hpp"
 
 TEST_CASE("Eigen float GEMM, one thread", "[machine][gemm]") {
@@ -20,16 +20,4 @@ TEST_CASE("Eigen float GEMM, one thread", "[machine][gemm]") {
   }
 }
 
-TEST_CASE("memory bandwidth, 64 MiB buffers", "[machine][bandwidth]") {
-  constexpr std::size_t bytes = std::size_t{64} << 20;  // beyond any last-level cache here
-  std::vector<unsigned char> src(bytes, 1), dst(bytes, 0);
-  BENCHMARK("memcpy 64MiB") {
-    std::memcpy(dst.data(), src.data(), bytes);
-    return dst[bytes - 1];
-  };
-  BENCHMARK("memset 64MiB") {
-    std::memset(dst.data(), 2, bytes);
-    return dst[bytes - 1];
-  };
-  CHECK(dst[bytes / 2] == 2);
-}
+TEST_CASE("memory bandwidth, 64 MiB buffers", "[machine][bandwidth]") { vdt_bench::memory_bandwidth_64mib(); }
