@@ -68,20 +68,24 @@ vdt_add_test_suite(core core/test_status.cpp core/test_random.cpp core/test_allo
 set_tests_properties(core PROPERTIES FIXTURES_REQUIRED core_streams)
 
 # Suites built again for this machine's widest SIMD (AVX-512 here, where the default build is
-# SSE2): vdt_add_native_suite(<ctest name> <label> <sources>...). core's random streams must stay
-# bit-exact with FMA contraction forced on; nn's kernels change their register tiles and packet
-# widths with the target, and every width must match torch.
+# SSE2). core's random streams must stay bit-exact with FMA contraction forced on; nn's kernels
+# change their register tiles and packet widths with the target, and every width must match torch.
+#   vdt_add_native_variant(<ctest name> <label> <target> [FIXTURES_REQUIRED <fixture>]
+#                          [DEFINITIONS <d>...] SOURCES <src>...)
+# builds <target> from the sources with -march=native -ffp-contract=fast (VDT_GENERATED_DIR
+# defined) and adds the ctest; nothing when the compiler lacks the flags.
+#   vdt_add_native_suite(<ctest name> <label> <sources>...) is the variant vdt_test_<label>_native
+# with VDT_FIXTURE_DIR defined too.
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag("-march=native -ffp-contract=fast" VDT_HAVE_MARCH_NATIVE)
-function(vdt_add_native_suite name label)
+function(vdt_add_native_variant name label target)
   if(NOT VDT_HAVE_MARCH_NATIVE)
     return()
   endif()
-  set(target vdt_test_${label}_native)
-  add_executable(${target} ${ARGN})
+  cmake_parse_arguments(PARSE_ARGV 3 arg "" "FIXTURES_REQUIRED" "DEFINITIONS;SOURCES")
+  add_executable(${target} ${arg_SOURCES})
   target_link_libraries(${target} PRIVATE vdt_doctest_main vdt_alloc_counter)
-  target_compile_definitions(${target} PRIVATE
-    VDT_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures" VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
+  target_compile_definitions(${target} PRIVATE ${arg_DEFINITIONS} VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
   vdt_target_warnings(${target})
   target_compile_options(${target} PRIVATE -march=native -ffp-contract=fast)
   # GCC 12 gives false (maybe-)uninitialized warnings inside Eigen's AVX-512 GEMM (ptranspose).
@@ -90,6 +94,13 @@ function(vdt_add_native_suite name label)
   endif()
   add_test(NAME ${name} COMMAND ${target})
   set_tests_properties(${name} PROPERTIES LABELS ${label})
+  if(arg_FIXTURES_REQUIRED)
+    set_tests_properties(${name} PROPERTIES FIXTURES_REQUIRED ${arg_FIXTURES_REQUIRED})
+  endif()
+endfunction()
+function(vdt_add_native_suite name label)
+  vdt_add_native_variant(${name} ${label} vdt_test_${label}_native
+    DEFINITIONS VDT_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/fixtures" SOURCES ${ARGN})
 endfunction()
 vdt_add_native_suite(core.fma_contraction core core/test_random.cpp)
 if(TEST core.fma_contraction)
@@ -203,20 +214,8 @@ add_custom_command(OUTPUT "${VDT_PACKED_EMBED_DIR}/packed_block.hpp"
   COMMENT "Embedding a pre-packed CrossDiTBlock into a header")
 target_sources(vdt_test_nn_bind PRIVATE nn/test_bind_embedded.cpp "${VDT_PACKED_EMBED_DIR}/packed_block.hpp")
 target_include_directories(vdt_test_nn_bind PRIVATE "${VDT_PACKED_EMBED_DIR}")
-# Again at this machine's widest SIMD (panel width 32 for float on AVX-512): vdt_add_native_suite
-# names its target by label, so this one is spelled out.
-if(VDT_HAVE_MARCH_NATIVE)
-  add_executable(vdt_test_nn_bind_native nn/test_bind.cpp)
-  target_link_libraries(vdt_test_nn_bind_native PRIVATE vdt_doctest_main vdt_alloc_counter)
-  target_compile_definitions(vdt_test_nn_bind_native PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
-  vdt_target_warnings(vdt_test_nn_bind_native)
-  target_compile_options(vdt_test_nn_bind_native PRIVATE -march=native -ffp-contract=fast)
-  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-    target_compile_options(vdt_test_nn_bind_native PRIVATE -Wno-uninitialized -Wno-maybe-uninitialized)
-  endif()
-  add_test(NAME nn_bind.native COMMAND vdt_test_nn_bind_native)
-  set_tests_properties(nn_bind.native PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
-endif()
+# Again at this machine's widest SIMD (panel width 32 for float on AVX-512).
+vdt_add_native_variant(nn_bind.native nn vdt_test_nn_bind_native FIXTURES_REQUIRED nn_reference SOURCES nn/test_bind.cpp)
 vdt_add_native_suite(nn.native nn nn/test_nn.cpp nn/test_batch.cpp)
 if(TEST nn.native)
   set_tests_properties(nn.native PROPERTIES FIXTURES_REQUIRED nn_reference)
@@ -319,18 +318,8 @@ vdt_target_warnings(vdt_test_bev_splat)
 add_test(NAME bev.splat COMMAND vdt_test_bev_splat)
 set_tests_properties(bev.splat PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
 # Again with FMA (AVX-512 here): the plan's pmadd and the loop's madd fuse alike, still bit for bit.
-if(VDT_HAVE_MARCH_NATIVE)
-  add_executable(vdt_test_bev_splat_native bev/test_splat.cpp)
-  target_link_libraries(vdt_test_bev_splat_native PRIVATE vdt_doctest_main vdt_alloc_counter)
-  target_compile_definitions(vdt_test_bev_splat_native PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
-  vdt_target_warnings(vdt_test_bev_splat_native)
-  target_compile_options(vdt_test_bev_splat_native PRIVATE -march=native -ffp-contract=fast)
-  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-    target_compile_options(vdt_test_bev_splat_native PRIVATE -Wno-uninitialized -Wno-maybe-uninitialized)
-  endif()
-  add_test(NAME bev.splat_native COMMAND vdt_test_bev_splat_native)
-  set_tests_properties(bev.splat_native PROPERTIES LABELS bev FIXTURES_REQUIRED bev_reference)
-endif()
+vdt_add_native_variant(bev.splat_native bev vdt_test_bev_splat_native FIXTURES_REQUIRED bev_reference
+  SOURCES bev/test_splat.cpp)
 # ---- end bev.splat ------------------------------------------------------------------------------
 # ---- bev.roundtrip: the geometric round trip (scene) ----------------------------------------------
 # A synthetic scene ray-cast into the nuScenes rig, lifted back at its true depth bins: each box's
