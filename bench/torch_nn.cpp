@@ -274,7 +274,11 @@ void conv_vs_torch(int h, int w, int stride, int padding, const std::string& wha
 
 void bev_convs() {
   conv_vs_torch<64, 64, 3>(64, 64, 2, 1, "");
-  conv_vs_torch<64, 64, 3>(200, 200, 2, 1, " (BFC)");
+  // BfcConvConfig's three default stages (64 -> 64 at 200^2, 64 -> 128 at 100^2, 128 -> 256 at
+  // 50^2), then wider variants of the same stages.
+  conv_vs_torch<64, 64, 3>(200, 200, 2, 1, " (BFC default stage 1)");
+  conv_vs_torch<64, 128, 3>(100, 100, 2, 1, " (BFC default stage 2)");
+  conv_vs_torch<128, 256, 3>(50, 50, 2, 1, " (BFC default stage 3)");
   conv_vs_torch<64, 128, 3>(200, 200, 2, 1, " (BFC)");
   conv_vs_torch<64, 128, 4>(200, 200, 2, 1, " (BFC)");
   conv_vs_torch<128, 256, 3>(100, 100, 2, 1, " (BFC)");
