@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "../nn/nn_reference.hpp"
 #include "alloc_counter.hpp"
 #include "vdt/bev/compress.hpp"
 #include "vdt/bev/depth_net.hpp"
@@ -77,19 +78,8 @@ struct Case {
   }
 };
 
-// max |got - want| / max |want|.
-template <class A, class B>
-double scaled_err(const std::vector<A>& got, const std::vector<B>& want) {
-  REQUIRE(got.size() == want.size());
-  double err = 0, scale = 0;
-  for (std::size_t i = 0; i < want.size(); ++i) {
-    err = std::max(err, std::fabs(static_cast<double>(got[i]) - static_cast<double>(want[i])));
-    scale = std::max(scale, std::fabs(static_cast<double>(want[i])));
-  }
-  return err / scale;
-}
-
-// Tolerances against torch, relative to the output's largest value:
+// Tolerances against torch (nn_reference::tolerance<S>(), the nn suites' values), relative to the
+// output's largest value:
 // - float 1e-5: each output is a few sums of <= 512 float products (the convolutions' depth
 //   Cin k k, the Linear's C, the pooling windows' 20-30 cells) whose order differs from torch's
 //   (oneDNN / MKL-free GEMM blocking, our depth blocks): a few ulp of the largest term each, with
@@ -97,10 +87,8 @@ double scaled_err(const std::vector<A>& got, const std::vector<B>& want) {
 //   and the normalisation separately. Measured: 1e-7..3e-6 (the largest: DepthNet's depth,
 //   a softmax of logits that are sums of 512 products).
 // - double 1e-12: torch in float64 is the reference; the same sums in double.
-template <class S>
-double tolerance() {
-  return sizeof(S) == 4 ? 1e-5 : 1e-12;
-}
+using nn_reference::scaled_err;
+using nn_reference::tolerance;
 
 // A workspace of exactly `size` scalars starting on a 64-byte boundary.
 template <class S>

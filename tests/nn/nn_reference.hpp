@@ -57,9 +57,9 @@ struct Case {
   }
 };
 
-// max |got - want| / max |want|.
-template <class S>
-double scaled_err(const std::vector<S>& got, const std::vector<S>& want) {
+// max |got - want| / max |want| (got and want may differ in scalar type: float against double).
+template <class A, class B = A>
+double scaled_err(const std::vector<A>& got, const std::vector<B>& want) {
   REQUIRE(got.size() == want.size());
   double err = 0, scale = 0;
   for (std::size_t i = 0; i < want.size(); ++i) {
