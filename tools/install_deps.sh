@@ -10,6 +10,7 @@ packages=(
   libtorch-dev libopenblas0-pthread          # the LibTorch peer; OpenBLAS instead of reference BLAS
   clang-14 libclang-rt-14-dev                # libFuzzer targets and clang checks
   nlohmann-json3-dev                         # test-only: the JSON oracle for the vlm parser
+  python3-skimage python3-opencv python3-shapely  # test-only: the planning metrics' rasterisers, polygon oracle
 )
 
 if [ "$(id -u)" -eq 0 ]; then sudo=(); else sudo=(sudo); fi
