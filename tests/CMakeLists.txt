@@ -156,7 +156,10 @@ vdt_add_python_test(io.generate_fixtures LABELS io FIXTURES_SETUP io_fixtures
   ARGS vdt_io.py fixtures "${VDT_GENERATED_DIR}/io")
 vdt_add_python_test(io.generate_bad_files LABELS io FIXTURES_SETUP io_fixtures
   ARGS vdt_io.py bad "${VDT_GENERATED_DIR}/io/bad")
-vdt_add_test_suite(io io/test_io.cpp io/test_files.cpp io/test_sizes.cpp)
+# (npz) np.savez archives for io/test_npz.cpp.
+vdt_add_python_test(io.generate_npz LABELS io FIXTURES_SETUP io_fixtures
+  ARGS gen_npz_fixtures.py fixtures "${VDT_GENERATED_DIR}/io/npz")
+vdt_add_test_suite(io io/test_io.cpp io/test_files.cpp io/test_sizes.cpp io/test_npz.cpp)
 set_tests_properties(io PROPERTIES FIXTURES_REQUIRED "io_fixtures;core_streams" FIXTURES_SETUP io_cpp_written)
 vdt_add_python_test(io.cpp_to_python LABELS io FIXTURES_REQUIRED io_cpp_written
   ARGS vdt_io.py check-cpp "${VDT_GENERATED_DIR}/io")
