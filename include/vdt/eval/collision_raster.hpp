@@ -151,15 +151,12 @@ inline std::size_t raster_steps(Span<const S> path, const OccupancyView& occ, Sp
 // skimage.draw.polygon(rows = lon, cols = lat). BEV-Planner writes `-H/2 + 0.5 + 0.985793`, which
 // rounds the lower vertex 1 ulp (1e-16 cells) apart from `-H/2 + (0.5 + 0.985793)`; no cell changes
 // (tests/eval/test_raster.cpp checks every preset against skimage on the upstream expression).
-// invalid_argument for a non-finite or non-positive size, a bad grid or a footprint covering no
-// cell; capacity_exceeded when more than EgoFootprint::capacity cells are covered.
+// check(grid)'s error for a bad grid; invalid_argument for a non-finite or non-positive size or a
+// footprint covering no cell; capacity_exceeded when more than EgoFootprint::capacity cells are covered.
 inline Status make_footprint(const MetricConvention& conv, EgoFootprint& fp) noexcept {
   fp.count = 0;
   const GridSpec& g = conv.grid;
-  if (!(std::isfinite(g.min) && std::isfinite(g.resolution) && g.resolution > 0.0) || g.size < 1) {
-    return Status(Errc::invalid_argument, "ego footprint: grid min ", g.min, ", resolution ", g.resolution,
-                  ", size ", g.size, " (need finite, resolution > 0, size >= 1)");
-  }
+  VDT_TRY(check(g));
   if (!(std::isfinite(conv.ego_length) && conv.ego_length > 0.0 && std::isfinite(conv.ego_width) &&
         conv.ego_width > 0.0 && std::isfinite(conv.ego_offset))) {
     return Status(Errc::invalid_argument, "ego footprint: ego_length ", conv.ego_length, ", ego_width ",
@@ -208,73 +205,81 @@ inline Status make_footprint(const MetricConvention& conv, EgoFootprint& fp) noe
 // with FMA: the products differ by at most an ulp, which moves a cell only if a' - k lay within an
 // ulp of a half-integer (not reachable from float angles and half-integer k). axis_aligned
 // conventions on the bev_planner indexing use the unrotated footprint (th = 0 gives it exactly).
-// Callers check shapes and finiteness (MetricAccumulator does); on an occupancy whose size is not
-// the grid's, or a null one, every step is 0 and nothing is read.
+// box_cells() visits the canonical cells (i, j) the footprint covers at step t (each footprint
+// cell once, so clipped cells may repeat) and stops early when visit(i, j) returns true;
+// box_collisions() reads them in the occupancy. Callers check shapes and finiteness
+// (MetricAccumulator does); on an occupancy whose size is not the grid's, or a null one, every
+// step is 0 and nothing is read; box_cells() visits nothing for t >= path.size() / 2.
+template <class S, class Visit>
+void box_cells(const MetricConvention& conv, const EgoFootprint& fp, Span<const S> path, std::size_t t,
+               Visit&& visit) noexcept {
+  if (t >= path.size() / 2 || conv.grid.size < 1) return;
+  const detail::RasterGrid g = detail::raster_grid(conv.grid);
+  const std::int32_t n = g.n;
+  const std::size_t cells = fp.count < EgoFootprint::capacity ? fp.count : EgoFootprint::capacity;
+  const RasterIndexing ix = conv.indexing;
+  const float x = detail::raster_f32(path[2 * t]);
+  const float y = detail::raster_f32(path[2 * t + 1]);
+  const double qx = static_cast<double>(x / g.dx);
+  const double qy = static_cast<double>(y / g.dx);
+  const double qmy = static_cast<double>(-y / g.dx);
+  // BEV-Planner's rotation of the footprint (the identity when axis_aligned or th = 0).
+  const float k = g.bx / g.dx;
+  const double kd = static_cast<double>(k);
+  double sn = 0.0, cs = 1.0;
+  if (ix == RasterIndexing::bev_planner && conv.heading == EgoHeading::waypoint_heading) {
+    const float px = t == 0 ? 0.0f : detail::raster_f32(path[2 * t - 2]);  // the ego at the origin before step 0
+    const float py = t == 0 ? 0.0f : detail::raster_f32(path[2 * t - 1]);
+    const float ddx = x - px, ddy = y - py;
+    float th = 0.0f;
+    if (!(std::sqrt(ddx * ddx + ddy * ddy) < detail::raster_f32(conv.heading_min_step))) th = std::atan2(ddy, ddx);
+    sn = static_cast<double>(std::sin(-th));
+    cs = static_cast<double>(std::cos(-th));
+  }
+  for (std::size_t q = 0; q < cells; ++q) {
+    const double rr = static_cast<double>(fp.rr[q]), cc = static_cast<double>(fp.cc[q]);
+    std::int32_t r = 0, c = 0, i = 0, j = 0;
+    switch (ix) {
+      case RasterIndexing::stp3:
+        r = detail::trunc_clip(qx + rr, n);
+        c = detail::trunc_clip(qy + cc, n);
+        break;
+      case RasterIndexing::uniad:
+        r = detail::trunc_clip(qx + rr, n);
+        c = detail::trunc_clip(qmy + cc, n);
+        break;
+      case RasterIndexing::vad:
+        r = detail::trunc_clip(static_cast<double>(n) - (qx + rr), n);
+        c = detail::trunc_clip(qmy + cc, n);
+        break;
+      case RasterIndexing::bev_planner: {
+        const double a = rr + kd, b = cc + kd;
+        const double ar = a * cs + b * sn;
+        const double br = -(a * sn) + b * cs;
+        const double ra = detail::round_half_even(ar - kd), rb = detail::round_half_even(br - kd);
+        r = detail::trunc_clip(qy + rb, n);  // the reference reads raster[lateral][forward]
+        c = detail::trunc_clip(qx + ra, n);
+        break;
+      }
+    }
+    reference_to_canonical(ix, n, r, c, i, j);
+    if (visit(i, j)) return;
+  }
+}
+
 template <class S>
 void box_collisions(const MetricConvention& conv, const EgoFootprint& fp, Span<const S> path, OccupancyView occupancy,
                     Span<std::uint8_t> out) noexcept {
   for (std::size_t t = 0; t < out.size(); ++t) out[t] = 0;
   if (!detail::raster_view_ok(conv, occupancy)) return;
   const std::size_t steps = detail::raster_steps(path, occupancy, out);
-  const detail::RasterGrid g = detail::raster_grid(conv.grid);
-  const std::int32_t n = g.n;
-  const std::size_t cells = fp.count < EgoFootprint::capacity ? fp.count : EgoFootprint::capacity;
-  const RasterIndexing ix = conv.indexing;
-  const bool rotate = ix == RasterIndexing::bev_planner && conv.heading == EgoHeading::waypoint_heading;
-  const float min_step = detail::raster_f32(conv.heading_min_step);
-  const float k = g.bx / g.dx;
-  const double kd = static_cast<double>(k);
-  float px = 0.0f, py = 0.0f;  // the previous waypoint (the ego at the origin before step 0)
   for (std::size_t t = 0; t < steps; ++t) {
-    const float x = detail::raster_f32(path[2 * t]);
-    const float y = detail::raster_f32(path[2 * t + 1]);
-    const double qx = static_cast<double>(x / g.dx);
-    const double qy = static_cast<double>(y / g.dx);
-    const double qmy = static_cast<double>(-y / g.dx);
     const int ti = static_cast<int>(t);
-    double sn = 0.0, cs = 1.0;
-    if (rotate) {
-      const float ddx = x - px, ddy = y - py;
-      float th = 0.0f;
-      if (!(std::sqrt(ddx * ddx + ddy * ddy) < min_step)) th = std::atan2(ddy, ddx);
-      sn = static_cast<double>(std::sin(-th));
-      cs = static_cast<double>(std::cos(-th));
-    }
-    px = x;
-    py = y;
     std::uint8_t hit = 0;
-    for (std::size_t q = 0; q < cells && hit == 0; ++q) {
-      const double rr = static_cast<double>(fp.rr[q]), cc = static_cast<double>(fp.cc[q]);
-      std::int32_t r = 0, c = 0, i = 0, j = 0;
-      switch (ix) {
-        case RasterIndexing::stp3:
-          r = detail::trunc_clip(qx + rr, n);
-          c = detail::trunc_clip(qy + cc, n);
-          break;
-        case RasterIndexing::uniad:
-          r = detail::trunc_clip(qx + rr, n);
-          c = detail::trunc_clip(qmy + cc, n);
-          break;
-        case RasterIndexing::vad:
-          r = detail::trunc_clip(static_cast<double>(n) - (qx + rr), n);
-          c = detail::trunc_clip(qmy + cc, n);
-          break;
-        case RasterIndexing::bev_planner: {
-          const double a = rr + kd, b = cc + kd;
-          const double ar = a * cs + b * sn;
-          const double br = -(a * sn) + b * cs;
-          const double ra = detail::round_half_even(ar - kd), rb = detail::round_half_even(br - kd);
-          // forward index r, lateral c; the reference reads raster[c][r]
-          const std::int32_t fwd = detail::trunc_clip(qx + ra, n);
-          const std::int32_t lat = detail::trunc_clip(qy + rb, n);
-          r = lat;
-          c = fwd;
-          break;
-        }
-      }
-      reference_to_canonical(ix, n, r, c, i, j);
+    box_cells(conv, fp, path, t, [&](std::int32_t i, std::int32_t j) {
       hit = occupancy.at(ti, i, j) != 0 ? 1 : 0;
-    }
+      return hit != 0;
+    });
     out[t] = hit;
   }
 }
