@@ -21,6 +21,10 @@ list(APPEND VDT_EXAMPLES vdt_vlm_parse)
 add_executable(vdt_sft_dataset sft_dataset.cpp)
 list(APPEND VDT_EXAMPLES vdt_sft_dataset)
 # ---- end vlm sft_dataset
+# eval (report, H6): open-loop planning metrics of a safetensors/.npz file under the four conventions.
+add_executable(vdt_evaluate evaluate.cpp)
+list(APPEND VDT_EXAMPLES vdt_evaluate)
+# ---- end eval evaluate
 # Extra flags for the programs only: the asan preset builds the tests at -O0 (compile time) and the
 # programs at -O1, because tests/examples/bad_inputs.py runs them about a thousand times.
 set(VDT_EXAMPLES_COMPILE_OPTIONS "" CACHE STRING "Extra compile options for the example programs")
