@@ -21,6 +21,7 @@ The float32 inputs are torch.tensor(path, dtype=float32) of the doubles, as a fl
 would see them; the C++ test feeds both the doubles and their float rounding.
 """
 import sys
+import warnings
 
 import numpy as np
 import torch
@@ -147,6 +148,8 @@ PATHS = {
 
 
 def main():
+    # astype(np.int32) of a value beyond int32 (the "far" path) is the quirk reproduced, not a bug here
+    warnings.filterwarnings("ignore", "invalid value encountered in cast", RuntimeWarning)
     if len(sys.argv) != 2:
         sys.exit(__doc__)
     lines = []
