@@ -415,7 +415,16 @@ Status write_svg(Span<const ReportRow> rows, Put&& put, const SvgOptions& opt = 
   if (l2_max > 1e12) l2_max = 1e12;  // beyond, the ticks would be meaningless; the lines clip
 
   // Plot area in pixels; y grows downwards in SVG.
-  const double W = opt.width, H = opt.height, left = 64, right = 180, top = 40, bottom = 52;
+  // The legend's width from its longest entry, "label (convention)", at ~6.5 px a byte of 12 px
+  // sans-serif, up to half the plot.
+  std::size_t longest = 0;
+  for (std::size_t r = 0; r < rows.size(); ++r) {
+    const std::size_t n = rows[r].label.size() + rows[r].table.convention.name.size() + 3;
+    longest = n > longest ? n : longest;
+  }
+  const double W = opt.width, H = opt.height, left = 64, top = 40, bottom = 52;
+  const double legend = 48.0 + 6.5 * static_cast<double>(longest);
+  const double right = legend < W / 2 ? legend : W / 2;
   const double pw = W - left - right, ph = H - top - bottom;
   const double t_step = detail::nice_step(t_max, 8), y_step = detail::nice_step(l2_max, 6);
   const double t_top = std::ceil(t_max / t_step - 1e-9) * t_step, y_top = std::ceil(l2_max / y_step - 1e-9) * y_step;
