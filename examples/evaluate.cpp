@@ -64,7 +64,7 @@ constexpr const char* kHelp =
     "                     and box (obj_box_col); exact: oriented ego box against the GT boxes (SAT)\n"
     "  --frame F          ego (default): x forward, y left, metres; lidar: the nuScenes LiDAR frame\n"
     "                     (x right, y forward), converted exactly: x_ego = y_lidar,\n"
-    "                     y_ego = -x_lidar, yaw_ego = yaw_lidar + pi/2 (pred, gt and boxes)\n"
+    "                     y_ego = -x_lidar, yaw_ego = yaw_lidar - pi/2 (pred, gt and boxes)\n"
     "  --raster-rule R    how boxes become occupancy: rounded_corners (default; corners rounded\n"
     "                     to cells then filled as cv2.fillPoly, the references' dataset builders)\n"
     "                     or cell_centre (cells whose centre the box covers)\n"

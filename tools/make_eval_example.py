@@ -56,9 +56,11 @@ def scene(samples=32, seed=15):
         pred[s] = gt[s] + rng.normal(0.0, 1.0, (STEPS, 2)) * sigma
         for k in range(rng.randint(2, 5)):  # parked vehicles on both sides, the same every step
             side = 1 if rng.rand() < 0.5 else -1
-            px, py = rng.uniform(-10, 40), side * rng.uniform(4.5, 9.0)
+            # Parked at an angle of up to 0.6 rad: a quarter-turn error in a yaw conversion would
+            # swap the box's length and width and change the tables.
+            px, py, yaw = rng.uniform(-10, 40), side * rng.uniform(4.5, 9.0), rng.uniform(-0.6, 0.6)
             for t in range(STEPS):
-                boxes.append((s, t, 0, px, py, rng.normal(0, 0.05), 4.5, 1.9))
+                boxes.append((s, t, 0, px, py, yaw, 4.5, 1.9))
         for k in range(rng.randint(0, 3)):  # pedestrians crossing far ahead
             px, py, vy = rng.uniform(15, 45), rng.uniform(-12, 12), rng.uniform(-1.5, 1.5)
             for t in range(STEPS):
@@ -80,7 +82,7 @@ def scene(samples=32, seed=15):
 
 
 def to_lidar(pred, gt, boxes):
-    """The exact inverse of vdt::eval::lidar_to_ego: x_right = -y, y_forward = x, yaw - pi/2."""
+    """The inverse of vdt::eval::lidar_to_ego: x_right = -y, y_forward = x, yaw_lidar = yaw + pi/2."""
     def path(a):
         out = np.empty_like(a)
         out[..., 0], out[..., 1] = -a[..., 1], a[..., 0]
@@ -89,7 +91,7 @@ def to_lidar(pred, gt, boxes):
     b[:, 3], b[:, 4] = -boxes[:, 4], boxes[:, 3]
     # The positions convert exactly; the float32 yaw does not (yaw - pi/2 + pi/2 may differ by an
     # ulp, ~1e-7 rad, moving a 4.5 m box's corner by ~5e-7 m): far from any cell edge here.
-    b[:, 5] = boxes[:, 5] - np.float32(math.pi / 2)
+    b[:, 5] = boxes[:, 5] + np.float32(math.pi / 2)
     return path(pred), path(gt), b
 
 
