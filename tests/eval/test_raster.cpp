@@ -542,3 +542,26 @@ TEST_CASE("raster: refusals and defensive behaviour, no allocation") {
   }
   CHECK(scope.counts().total() == 0);
 }
+
+TEST_CASE("raster: numpy's round (half to even) and astype(int32) + clip, as BEV-Planner's footprint uses them") {
+  // np.round([0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 2.4999999999999996, 1e17]) =
+  // [0, 2, 2, -0, -2, -2, 2, 1e17]
+  using ev::detail::round_half_even;
+  CHECK(round_half_even(0.5) == 0.0);
+  CHECK(round_half_even(1.5) == 2.0);
+  CHECK(round_half_even(2.5) == 2.0);
+  CHECK(round_half_even(-0.5) == 0.0);
+  CHECK(round_half_even(-1.5) == -2.0);
+  CHECK(round_half_even(-2.5) == -2.0);
+  CHECK(round_half_even(2.4999999999999996) == 2.0);
+  CHECK(round_half_even(1e17) == 1e17);
+  CHECK(std::isnan(round_half_even(std::nan(""))));
+  // np.clip(np.array([...]).astype(np.int32), 0, 199) on x86-64: out of int32 -> INT32_MIN -> 0
+  using ev::detail::trunc_clip;
+  CHECK(trunc_clip(-0.9, 200) == 0);
+  CHECK(trunc_clip(198.99, 200) == 198);
+  CHECK(trunc_clip(2147483647.5, 200) == 199);
+  CHECK(trunc_clip(2147483648.0, 200) == 0);
+  CHECK(trunc_clip(-2147483648.9, 200) == 0);
+  CHECK(trunc_clip(std::numeric_limits<double>::infinity(), 200) == 0);
+}
