@@ -5,6 +5,7 @@
 #include "vdt/config.hpp"
 #include "vdt/core.hpp"
 #include "vdt/diffusion.hpp"
+#include "vdt/eval.hpp"
 #include "vdt/io.hpp"
 #include "vdt/nn.hpp"
 #include "vdt/stats.hpp"

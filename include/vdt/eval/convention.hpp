@@ -368,8 +368,8 @@ constexpr std::string_view meaning(EgoHeading m) noexcept {
   switch (m) {
     case EgoHeading::axis_aligned: return "the ego box keeps yaw 0 (aligned with ego x) at every step";
     case EgoHeading::waypoint_heading:
-      return "the ego box at step t is rotated to atan2 of the displacement from waypoint t-1 (the origin for "
-             "t = 1) to waypoint t; the box offset is applied before the rotation";
+      return "the ego box at step t, offset included, is rotated about waypoint t to atan2 of the displacement "
+             "from waypoint t-1 (the origin for t = 1) to waypoint t";
   }
   return "invalid";
 }
