@@ -46,3 +46,19 @@ foreach(target vlm_parse vlm_json_diff)
   set_tests_properties(fuzz.${target} PROPERTIES LABELS "fuzz;vlm" TIMEOUT 600)
 endforeach()
 # ---- end fuzz (vlm)
+# ---- fuzz (npz): the .npz reader (vdt/io/npz.hpp), for VDT_FUZZ_NPZ_SECONDS (20 by default: CI
+# time is scarce, and its ZIP layer is small next to the npy parser fuzz.npy covers). Seeds:
+# `tools/gen_npz_fixtures.py seeds tests/fuzz/corpus/npz` (committed, not run here).
+set(VDT_FUZZ_NPZ_SECONDS 20 CACHE STRING "Seconds the npz fuzz target runs in ctest")
+add_executable(vdt_fuzz_npz fuzz_npz.cpp)
+target_link_libraries(vdt_fuzz_npz PRIVATE vdt)
+target_compile_options(vdt_fuzz_npz PRIVATE -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
+target_link_options(vdt_fuzz_npz PRIVATE -fsanitize=fuzzer,address,undefined)
+vdt_target_warnings(vdt_fuzz_npz)
+add_test(NAME fuzz.npz
+  COMMAND "${CMAKE_COMMAND}" -E env UBSAN_OPTIONS=halt_on_error=1
+          "${CMAKE_COMMAND}" -DFUZZER=$<TARGET_FILE:vdt_fuzz_npz>
+          -DSEEDS=${CMAKE_CURRENT_SOURCE_DIR}/corpus/npz -DSCRATCH=${CMAKE_CURRENT_BINARY_DIR}/corpus_npz
+          -DSECONDS=${VDT_FUZZ_NPZ_SECONDS} -P "${CMAKE_CURRENT_SOURCE_DIR}/run_fuzzer.cmake")
+set_tests_properties(fuzz.npz PROPERTIES LABELS "fuzz" TIMEOUT 600)
+# ---- end fuzz (npz)

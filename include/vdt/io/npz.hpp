@@ -41,7 +41,8 @@
 namespace vdt::io {
 
 struct NpzOptions {
-  // Checks each member's CRC-32 (about 2 GB/s here); false skips it, for data checked otherwise.
+  // Checks each member's CRC-32 (slicing-by-8, as fast as zlib.crc32 to within 2x; about a second a
+  // gigabyte on a busy core); false skips it, for data checked otherwise.
   bool verify_crc = true;
 };
 
