@@ -347,28 +347,43 @@ vdt::Status write_markdown(std::FILE* f, const std::string& file, const Inputs& 
   return {};
 }
 
-int run(int argc, char** argv) {
+struct Options {
   std::string file, convention = "all", method = "raster", frame = "ego", rule_name = "rounded_corners", label;
   std::string markdown_out, svg_out;
   bool json = false;
+};
+
+// kGoOn, or the status to exit with (0 after --help, which has closed standard output; 2).
+int parse(int argc, char** argv, Options& o) {
+  std::string& file = o.file;
+  std::string& label = o.label;
   vdt_examples::Cli cli("vdt_evaluate", kHelp);
   cli.positional("FILE", file);
-  cli.choice("--convention", convention, "uniad|stp3|vad|bev_planner|all");
-  cli.choice("--method", method, "raster|exact");
-  cli.choice("--frame", frame, "ego|lidar");
-  cli.choice("--raster-rule", rule_name, "rounded_corners|cell_centre");
+  cli.choice("--convention", o.convention, "uniad|stp3|vad|bev_planner|all");
+  cli.choice("--method", o.method, "raster|exact");
+  cli.choice("--frame", o.frame, "ego|lidar");
+  cli.choice("--raster-rule", o.rule_name, "rounded_corners|cell_centre");
   cli.text("--label", label);
-  cli.flag("--json", json);
-  cli.text("--markdown", markdown_out);
-  cli.text("--svg", svg_out);
+  cli.flag("--json", o.json);
+  cli.text("--markdown", o.markdown_out);
+  cli.text("--svg", o.svg_out);
   if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
-  if (const int rc = cli.only_with("--raster-rule", method == "raster", "with --method raster");
+  if (const int rc = cli.only_with("--raster-rule", o.method == "raster", "with --method raster");
       rc != vdt_examples::Cli::kGoOn) {
     return rc;
   }
-  if (cli.given("--markdown") && markdown_out.empty()) return cli.fail("--markdown needs a path, not", "");
-  if (cli.given("--svg") && svg_out.empty()) return cli.fail("--svg needs a path, not", "");
+  if (cli.given("--markdown") && o.markdown_out.empty()) return cli.fail("--markdown needs a path, not", "");
+  if (cli.given("--svg") && o.svg_out.empty()) return cli.fail("--svg needs a path, not", "");
   if (!cli.given("--label")) label = base_name(file);
+  return vdt_examples::Cli::kGoOn;
+}
+
+int run(const Options& o) {
+  const std::string& file = o.file;
+  const std::string& label = o.label;
+  const std::string &convention = o.convention, &method = o.method, &frame = o.frame, &rule_name = o.rule_name;
+  const std::string &markdown_out = o.markdown_out, &svg_out = o.svg_out;
+  const bool json = o.json;
   const ev::RasterRule rule = rule_name == "cell_centre" ? ev::RasterRule::cell_centre : ev::RasterRule::rounded_corners;
 
   auto fail = [](const vdt::Status& st) {
@@ -448,4 +463,8 @@ int run(int argc, char** argv) {
 
 }  // namespace
 
-int main(int argc, char** argv) { return vdt_examples::finish("vdt_evaluate", run(argc, argv)); }
+int main(int argc, char** argv) {
+  Options o;
+  if (const int rc = parse(argc, argv, o); rc != vdt_examples::Cli::kGoOn) return rc;
+  return vdt_examples::finish("vdt_evaluate", run(o));
+}

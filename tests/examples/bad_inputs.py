@@ -180,6 +180,7 @@ def make_files(work):
     lift_splat_files(put)
     sft_files(put)  # vlm (sft)
     vlm_parse_files(put)  # vlm (fuzz)
+    eval_files(put)  # eval (report, H6)
     return f
 
 
@@ -293,6 +294,7 @@ PROGRAMS = ["vdt_random", "vdt_demo", "vdt_tensor_info", "vdt_embed_weights", "v
             "vdt_schedule", "vdt_attention", "vdt_lift_splat"]
 PROGRAMS += ["vdt_sft_dataset"]  # vlm (sft)
 PROGRAMS += ["vdt_vlm_parse"]  # vlm (fuzz)
+PROGRAMS += ["vdt_evaluate"]  # eval (report, H6)
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -717,6 +719,7 @@ def cases(f, embed_compile):
     lift_splat_cases(add, numeric, twice, f)
     sft_dataset_cases(add, numeric, twice, f)  # vlm (sft)
     vlm_parse_cases(add, numeric, twice, f)  # vlm (fuzz)
+    eval_cases(add, numeric, twice, f)  # eval (report, H6)
     return c
 
 
@@ -958,6 +961,186 @@ def vlm_parse_cases(add, numeric, twice, f):
     add(f"{vp}.tagged_output_twice", vp, ["--tagged-output", "--tagged-output"], 2, err="given twice", stdin=VLM_GOOD)
     add(f"{vp}.resample_without_waypoints", vp, ["--resample", "time"], 2, err="only used", stdin=VLM_GOOD)
     add(f"{vp}.two_files", vp, [f["vlm_good.txt"], f["vlm_good.txt"]], 2, err="second")
+
+
+# ---- vdt_evaluate (eval, report H6): planning-metric inputs in safetensors and .npz ------------------
+
+def eval_files(put):
+    """pred/gt/valid/boxes/occupancy tensors for vdt_evaluate: a good pair of samples and one
+    defect per file."""
+    import zipfile
+    s, t = 2, 6
+    gt = [[(4.0 * (k + 1), 0.1 * k) for k in range(t)] for _ in range(s)]
+    pred = [[(x + 0.3, y - 0.2) for x, y in row] for row in gt]
+
+    def flat(rows):
+        return [v for row in rows for xy in row for v in xy]
+    boxes = [[0, 2, 0, 15.0, 3.5, 0.2, 4.5, 1.9], [1, 5, 1, 26.0, -0.1, 0.0, 0.7, 0.7], [1, 0, 2, 9.0, 6.0, 0.0, 1.0, 0.5]]
+
+    def tensors(**change):
+        d = {"pred": ("F32", [s, t, 2], f32(flat(pred))), "gt": ("F32", [s, t, 2], f32(flat(gt))),
+             "valid": ("U8", [s, t], bytes([1] * (s * t - 1) + [0])),
+             "boxes": ("F32", [len(boxes), 8], f32(sum(boxes, [])))}
+        d.update(change)
+        return safetensors_bytes([(k, v[0], v[1], v[2]) for k, v in d.items() if v is not None])
+    nan, inf = float("nan"), float("inf")
+    put("ev_good.safetensors", tensors())
+    put("ev_f64_bool.safetensors", tensors(pred=("F64", [s, t, 2], f64(flat(pred))), gt=("F64", [s, t, 2], f64(flat(gt))),
+                                           valid=("BOOL", [s, t], bytes([1] * (s * t))),
+                                           boxes=("F64", [len(boxes), 8], f64(sum(boxes, [])))))
+    put("ev_no_valid.safetensors", tensors(valid=None))
+    put("ev_no_boxes_sources.safetensors", tensors(boxes=None))
+    put("ev_zero_boxes.safetensors", tensors(boxes=("F32", [0, 8], b"")))
+    put("ev_no_pred.safetensors", tensors(pred=None))
+    put("ev_no_gt.safetensors", tensors(gt=None))
+    put("ev_gt_samples.safetensors", tensors(gt=("F32", [3, t, 2], f32(flat(gt) + flat(gt[:1])))))
+    put("ev_gt_steps.safetensors", tensors(gt=("F32", [s, 5, 2], f32(flat([r[:5] for r in gt])))))
+    put("ev_pred_rank.safetensors", tensors(pred=("F32", [s, t * 2], f32(flat(pred)))))
+    put("ev_pred_int.safetensors", tensors(pred=("I32", [s, t, 2], struct.pack(f"<{s * t * 2}i", *([1] * (s * t * 2))))))
+    put("ev_valid_f32.safetensors", tensors(valid=("F32", [s, t], f32([1.0] * (s * t)))))
+    put("ev_valid_shape.safetensors", tensors(valid=("U8", [s, t - 1], bytes([1] * (s * (t - 1))))))
+    p = flat(pred)
+    p[(1 * t + 3) * 2 + 1] = nan
+    put("ev_nan_pred.safetensors", tensors(pred=("F32", [s, t, 2], f32(p))))
+    g = flat(gt)
+    g[(0 * t + 5) * 2] = inf
+    put("ev_inf_gt.safetensors", tensors(gt=("F32", [s, t, 2], f32(g))))
+    b = sum(boxes, [])
+    b[8 + 4] = nan
+    put("ev_nan_boxes.safetensors", tensors(boxes=("F32", [3, 8], f32(b))))
+    for name, row, col, v in [("sample", 1, 0, 2.0), ("step", 0, 1, 6.0), ("class", 2, 2, 3.0), ("width", 1, 7, -0.7),
+                              ("frac_step", 0, 1, 1.5)]:
+        b = [list(r) for r in boxes]
+        b[row][col] = v
+        put(f"ev_box_{name}.safetensors", tensors(boxes=("F32", [3, 8], f32(sum(b, [])))))
+    put("ev_boxes_cols.safetensors", tensors(boxes=("F32", [3, 7], f32([0.0] * 21))))
+    put("ev_short_t.safetensors", tensors(pred=("F32", [s, 4, 2], f32(flat([r[:4] for r in pred]))),
+                                          gt=("F32", [s, 4, 2], f32(flat([r[:4] for r in gt]))),
+                                          valid=("U8", [s, 4], bytes([1] * (s * 4))), boxes=None))
+    put("ev_t17.safetensors", tensors(pred=("F32", [1, 17, 2], f32([0.0] * 34)), gt=("F32", [1, 17, 2], f32([0.0] * 34)),
+                                      valid=None, boxes=None))
+    put("ev_empty_s.safetensors", tensors(pred=("F32", [0, t, 2], b""), gt=("F32", [0, t, 2], b""),
+                                          valid=None, boxes=None))
+    n = 200
+    occ = bytearray(s * t * n * n)
+    occ[((1 * t + 5) * n + 148) * n + 100] = 1  # one occupied cell ahead (x = 24.25 m) at the last step
+    put("ev_occ.safetensors", tensors(occupancy=("U8", [s, t, n, n], bytes(occ)), boxes=None))
+    put("ev_occ_and_boxes.safetensors", tensors(occupancy=("U8", [s, t, n, n], bytes(occ))))
+    put("ev_occ_hw.safetensors", tensors(occupancy=("U8", [s, t, n, n // 2], bytes(occ[:len(occ) // 2])), boxes=None))
+    put("ev_occ_f32.safetensors", tensors(occupancy=("F32", [s, t, 2, 2], f32([0.0] * (s * t * 4))), boxes=None))
+    put("ev_occ_samples.safetensors", tensors(occupancy=("U8", [1, t, n, n], bytes(occ[:len(occ) // 2])), boxes=None))
+    # np.savez's layout, written with the standard library's zipfile: stored .npy members.
+    import io as _io
+
+    def npz(members):
+        buf = _io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
+            for k, v in members.items():
+                z.writestr(k + ".npy", v)
+        return buf.getvalue()
+    good_npz = npz({"pred": npy_bytes("<f4", (s, t, 2), f32(flat(pred))), "gt": npy_bytes("<f8", (s, t, 2), f64(flat(gt))),
+                    "valid": npy_bytes("|u1", (s, t), bytes([1] * (s * t))),
+                    "boxes": npy_bytes("<f4", (3, 8), f32(sum(boxes, [])))})
+    put("ev_good.npz", good_npz)
+    put("ev_npz_no_gt.npz", npz({"pred": npy_bytes("<f4", (s, t, 2), f32(flat(pred)))}))
+    put("ev_npz_truncated.npz", good_npz[:len(good_npz) - 30])  # the end of central directory record cut
+
+
+def eval_cases(add, numeric, twice, f):
+    ev = "vdt_evaluate"
+    good = f["ev_good.safetensors"]
+    conventions = ["uniad", "stp3", "vad", "bev_planner"]
+
+    def tables(n, names=None, contains=()):
+        def check(out):
+            text = out.decode()
+            got = text.count("| Method | L2 (m) 1s | 2s | 3s | Avg | Col. (%) 1s | 2s | 3s | Avg |")
+            assert got == n, f"{got} tables, expected {n}"
+            for name in names or []:
+                assert f"**Convention {name}**" in text and f"name: {name} -- " in text, f"no {name} table"
+            for c in contains:
+                assert c in text, f"no '{c}' in the output"
+        return check
+
+    def json_tables(names):
+        def check(out):
+            obj = json.loads(out)
+            got = [t["convention"]["name"] for t in obj["tables"]]
+            assert got == names, got
+        return check
+
+    add(f"{ev}.no_file", ev, [], 2, err="missing FILE")
+    add(f"{ev}.second_file", ev, [good, good], 2, err="second")
+    numeric(ev, "--convention", ["", "UniAD", "st-p3", "all "], base=[good])
+    numeric(ev, "--method", ["", "box", "Exact"], base=[good])
+    numeric(ev, "--frame", ["", "imu", "LIDAR"], base=[good])
+    numeric(ev, "--raster-rule", ["", "centre", "fillPoly"], base=[good])
+    for flag, value in [("--convention", "vad"), ("--method", "raster"), ("--frame", "ego"), ("--label", "x"),
+                        ("--markdown", os.path.join(f["out_dir"], "ev.md")), ("--svg", os.path.join(f["out_dir"], "ev.svg"))]:
+        twice(ev, flag, value, base=[good])
+    add(f"{ev}.json_twice", ev, [good, "--json", "--json"], 2, err="given twice")
+    add(f"{ev}.raster_rule_with_exact", ev, [good, "--method", "exact", "--raster-rule", "cell_centre"], 2,
+        err="--raster-rule is only used with --method raster")
+    add(f"{ev}.markdown_empty_path", ev, [good, "--markdown", ""], 2, err="--markdown needs a path")
+    add(f"{ev}.svg_empty_path", ev, [good, "--svg", ""], 2, err="--svg needs a path")
+    # Good runs.
+    add(f"{ev}.good_all", ev, [good], 0, check=tables(4, conventions))
+    add(f"{ev}.good_one", ev, [good, "--convention", "bev_planner"], 0, check=tables(1, ["bev_planner"]))
+    add(f"{ev}.good_json", ev, [good, "--json"], 0, check=json_tables(conventions))
+    add(f"{ev}.good_json_one", ev, [good, "--json", "--convention", "stp3"], 0, check=json_tables(["stp3"]))
+    add(f"{ev}.good_f64_bool", ev, [f["ev_f64_bool.safetensors"]], 0, check=tables(4, conventions))
+    add(f"{ev}.good_no_valid", ev, [f["ev_no_valid.safetensors"], "--convention", "stp3"], 0,
+        check=tables(1, ["stp3"], ["2 of 2 samples counted"]))
+    add(f"{ev}.good_invalid_step_filtered", ev, [good, "--convention", "vad"], 0,
+        check=tables(1, ["vad"], ["1 of 2 samples counted"]))
+    add(f"{ev}.good_zero_boxes", ev, [f["ev_zero_boxes.safetensors"]], 0, check=tables(4, conventions))
+    add(f"{ev}.good_exact", ev, [good, "--method", "exact"], 0, check=tables(4, conventions, ["method: exact"]))
+    add(f"{ev}.good_lidar", ev, [good, "--frame", "lidar", "--convention", "uniad"], 0, check=tables(1, ["uniad"]))
+    add(f"{ev}.good_cell_centre", ev, [good, "--raster-rule", "cell_centre"], 0,
+        check=tables(4, conventions, ["(cell_centre)"]))
+    add(f"{ev}.good_occupancy", ev, [f["ev_occ.safetensors"], "--convention", "uniad"], 0,
+        check=tables(1, ["uniad"], ["occupancy from 'occupancy'"]))
+    add(f"{ev}.good_occupancy_boxes_for_bev_planner", ev, [f["ev_occ_and_boxes.safetensors"]], 0,
+        check=tables(4, conventions, ["occupancy from 'occupancy'", "rasterised from 'boxes'"]))
+    add(f"{ev}.good_npz", ev, [f["ev_good.npz"], "--json"], 0, check=json_tables(conventions))
+    add(f"{ev}.good_outputs", ev, [good, "--markdown", os.path.join(f["out_dir"], "ev.md"), "--svg",
+                                   os.path.join(f["out_dir"], "ev.svg"), "--label", 'a <"label"> & |pipe|'], 0,
+        check=tables(4, conventions, ["| a <\"label\"> & \\|pipe\\| |"]))
+    add(f"{ev}.good_empty", ev, [f["ev_empty_s.safetensors"], "--convention", "stp3", "--json"], 1, err="pred")
+    # Bad inputs, each named.
+    for name, err in [("ev_no_pred.safetensors", "no tensor 'pred'"), ("ev_no_gt.safetensors", "no tensor 'gt'"),
+                      ("ev_gt_samples.safetensors", "tensor 'gt': expected shape (S, T, 2) = (2, 6, 2)"),
+                      ("ev_gt_steps.safetensors", "tensor 'gt': expected shape (S, T, 2) = (2, 6, 2)"),
+                      ("ev_pred_rank.safetensors", "tensor 'pred': expected shape (S, T, 2)"),
+                      ("ev_pred_int.safetensors", "tensor 'pred': dtype I32, expected float32 or float64"),
+                      ("ev_valid_f32.safetensors", "tensor 'valid': dtype F32, expected uint8 or bool"),
+                      ("ev_valid_shape.safetensors", "tensor 'valid': expected shape (S, T) = (2, 6)"),
+                      ("ev_nan_pred.safetensors", "tensor 'pred' (S, T, 2): element [1, 3, 1] is nan"),
+                      ("ev_inf_gt.safetensors", "tensor 'gt' (S, T, 2): element [0, 5, 0] is inf"),
+                      ("ev_nan_boxes.safetensors", "tensor 'boxes' (K, 8): element [1, 4] is nan"),
+                      ("ev_box_sample.safetensors", "tensor 'boxes' row 1: sample 2 is not an index 0 .. S-1 = 1"),
+                      ("ev_box_step.safetensors", "tensor 'boxes' row 0: step 6 is not a 0-based step index"),
+                      ("ev_box_frac_step.safetensors", "tensor 'boxes' row 0: step 1.5 is not"),
+                      ("ev_box_class.safetensors", "tensor 'boxes' row 2: class 3 is not 0 (vehicle)"),
+                      ("ev_box_width.safetensors", "tensor 'boxes' row 1: length 0.7 and width -0.7 must be > 0"),
+                      ("ev_boxes_cols.safetensors", "tensor 'boxes': expected shape (K, 8)"),
+                      ("ev_short_t.safetensors", "T = 4 steps, convention 'uniad' needs 6"),
+                      ("ev_t17.safetensors", "T = 17 steps, at most 16"),
+                      ("ev_no_boxes_sources.safetensors", "needs the tensor 'occupancy' (S, T, H, W) or 'boxes'"),
+                      ("ev_occ.safetensors", "convention 'bev_planner' uses a grid of 1000 x 1000 cells of 0.1 m"),
+                      ("ev_occ_hw.safetensors", "tensor 'occupancy': expected shape (S, T, H, W) = (2, 6, H, H)"),
+                      ("ev_occ_f32.safetensors", "tensor 'occupancy': dtype F32"),
+                      ("ev_occ_samples.safetensors", "tensor 'occupancy': expected shape"),
+                      ("ev_npz_no_gt.npz", "no tensor 'gt'"), ("ev_npz_truncated.npz", "(.npz)")]:
+        add(f"{ev}.bad_{name.split('.')[0][3:]}_{name.split('.')[1]}", ev, [f[name]], 1, err=err)
+    add(f"{ev}.exact_without_boxes", ev, [f["ev_occ.safetensors"], "--method", "exact", "--convention", "vad"], 1,
+        err="--method exact needs the tensor 'boxes'")
+    file_cases(add, ev, [], f)
+    add(f"{ev}.to_dev_full", ev, [good], 1, err="write error", stdout="/dev/full")
+    add(f"{ev}.json_to_dev_full", ev, [good, "--json"], 1, err="write error", stdout="/dev/full")
+    add(f"{ev}.markdown_no_dir", ev, [good, "--markdown", f["no_dir_out"]], 1, err="cannot create")
+    add(f"{ev}.svg_no_dir", ev, [good, "--svg", f["no_dir_out"]], 1, err="cannot create")
+    add(f"{ev}.svg_dev_full", ev, [good, "--svg", "/dev/full"], 1, err="cannot write")
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
