@@ -27,6 +27,7 @@ C++ test runs the same cases as float and as double. Line formats (one case per 
       intersects with any selected box of step t; NEAR[t] as above for any selected pair.
 """
 import math
+import os
 import sys
 
 import cv2
@@ -252,6 +253,7 @@ def main(out_path):
     raster_cases(rng, lines)
     scene_cases(rng, lines)
     exact_cases(rng, lines, exact_stats)
+    os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
     with open(out_path, "w") as f:
         f.write("\n".join(lines) + "\n")
     print(f"{out_path}: {len(lines)} cases; overlap pairs: {overlap_stats[0]} clear, {overlap_stats[1]} within "
