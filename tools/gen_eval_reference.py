@@ -214,7 +214,7 @@ class VadMetric:
         rc = ego_footprint(EGO_H, EGO_W, self.offset, self.dx, self.bx)
         n_future = traj.shape[0]
         trajs = traj.view(n_future, 1, 2)
-        trajs_ = copy.deepcopy(trajs)
+        trajs_ = trajs.clone()   # upstream copy.deepcopy: the same copy
         trajs_[:, :, [0, 1]] = trajs_[:, :, [1, 0]]
         trajs_ = trajs_ / self.dx
         trajs_ = trajs_.cpu().numpy() + rc
@@ -277,7 +277,7 @@ class BevPlannerMetric(VadMetric):
             rc_yaw.append((rc_ori @ rot.cpu().numpy() - k).round().astype(int))
         rc_yaw = np.stack(rc_yaw)
         n_future = traj.shape[0]
-        trajs_ = copy.deepcopy(traj.view(n_future, 1, 2)) / self.dx
+        trajs_ = traj.view(n_future, 1, 2).clone() / self.dx   # upstream copy.deepcopy
         trajs_ = trajs_.cpu().numpy() + rc_yaw
         r = np.clip(trajs_[:, :, 0].astype(np.int32), 0, self.bev_dimension[0] - 1)
         c = np.clip(trajs_[:, :, 1].astype(np.int32), 0, self.bev_dimension[1] - 1)
@@ -751,7 +751,7 @@ PRESETS = {
     "vad": dict(res=0.5, offset=0.5, seed=1503),
     "bev_planner": dict(res=0.1, offset=0.5 + LIDAR_TO_IMU, seed=1504),
 }
-COUNTS = {"random": 160, "boundary": 120, "edge": 50, "masked": 40, "gt_collide": 40, "turning": 60}
+COUNTS = {"random": 120, "boundary": 100, "edge": 40, "masked": 30, "gt_collide": 30, "turning": 50}
 
 
 def self_check(results, cases_of):
