@@ -231,6 +231,28 @@ TEST_CASE("npz: truncated files and broken end records") {
                     std::to_string(eocd(two)) + ")");
 }
 
+TEST_CASE("npz: bytes the structure does not account for: before the directory, inside it, a ZIP64 locator") {
+  const Bytes two = slurp_npz("two.npz");
+  const std::size_t cd = get(two, eocd(two) + 16, 4);
+  const std::size_t cd_size = get(two, eocd(two) + 12, 4);
+  Bytes before = two;  // 3 bytes between the last member and the directory, which moves up
+  before.insert(before.begin() + static_cast<std::ptrdiff_t>(cd), 3, 0);
+  put(before, eocd(before) + 16, 4, static_cast<std::uint32_t>(cd + 3));
+  check_refused(before, Errc::out_of_range,
+                "npz: 3 bytes between the last member (ending at byte " + std::to_string(cd) +
+                    ") and the central directory");
+  Bytes inside = two;  // 4 bytes after the last entry, counted in the directory's size
+  inside.insert(inside.begin() + static_cast<std::ptrdiff_t>(eocd(two)), 4, 0);
+  put(inside, eocd(inside) + 12, 4, static_cast<std::uint32_t>(cd_size + 4));
+  check_refused(inside, Errc::parse_error, "npz: 4 bytes after the last of the 2 central directory entries");
+  Bytes locator = two;  // a ZIP64 end of central directory locator before the record
+  const unsigned char sig[4] = {0x50, 0x4b, 0x06, 0x07};
+  locator.insert(locator.begin() + static_cast<std::ptrdiff_t>(eocd(two)), 20, 0);
+  std::memcpy(locator.data() + eocd(two), sig, 4);
+  check_refused(locator, Errc::unsupported,
+                "npz: the archive has a ZIP64 end of central directory locator; ZIP64 is not supported");
+}
+
 TEST_CASE("npz: ZIP64 records, several disks and encryption are refused by name") {
   const Bytes two = slurp_npz("two.npz");
   Bytes zip64 = two;
