@@ -265,7 +265,9 @@ inline Status zip_read_local(const unsigned char* u, std::uint64_t limit, const 
   }
   end = data + e.compressed;
   if (descriptor) {
-    // [signature] crc-32, compressed and uncompressed sizes: 8 bytes each with a ZIP64 field.
+    // [signature] crc-32, compressed and uncompressed sizes: 8 bytes each with a ZIP64 field. The
+    // signature is optional (APPNOTE 4.3.9.3); zipfile writes it. A descriptor without one whose
+    // CRC happens to spell it is misread, and then refused by the checks below, never accepted.
     const std::size_t w = z64.found ? 8 : 4;
     const bool sig = limit - end >= 4 && zip_u32(u + end) == kZipDescriptorSig;
     const std::uint64_t len = (sig ? 4 : 0) + 4 + 2 * w;
