@@ -208,7 +208,9 @@ TEST_CASE("raster: box and point indices are the references', for every preset a
     const ev::MetricConvention conv = preset(name);
     const ev::EgoFootprint fp = footprint_of(conv);
     const std::int32_t n = conv.grid.size;
-    for (const auto& [pcase, xy] : o.paths) {
+    for (const auto& entry : o.paths) {  // no structured binding: clang 14 cannot capture one
+      const std::string& pcase = entry.first;
+      const std::vector<double>& xy = entry.second;
       CAPTURE(name);
       CAPTURE(pcase);
       std::vector<float> xyf(xy.size());
@@ -445,7 +447,9 @@ TEST_CASE("raster: the reference layouts are permutations; checks agree through 
     const ev::MetricConvention conv = preset(name);
     const ev::EgoFootprint fp = footprint_of(conv);
     const std::int32_t N = conv.grid.size;
-    for (const auto& [pcase, xy] : o.paths) {
+    for (const auto& entry : o.paths) {  // no structured binding: clang 14 cannot capture one
+      const std::string& pcase = entry.first;
+      const std::vector<double>& xy = entry.second;
       CAPTURE(name);
       CAPTURE(pcase);
       const auto steps_n = static_cast<std::int32_t>(xy.size() / 2);
