@@ -92,11 +92,12 @@ def overlap_cases(rng, lines, stats):
         a, b = random_box(rng, 0.0), random_box(rng, 0.0)
         d = rng.uniform(-math.pi, math.pi)
         ux, uy = math.cos(d), math.sin(d)
+        pa = Polygon(corners(*a))
         lo, hi = 0.0, 30.0
-        for _ in range(80):
+        for _ in range(60):  # 30 m / 2^60: below a double's resolution at these distances
             mid = 0.5 * (lo + hi)
             bm = [b[0] + mid * ux, b[1] + mid * uy] + b[2:]
-            if Polygon(corners(*a)).intersects(Polygon(corners(*bm))):
+            if pa.intersects(Polygon(corners(*bm))):
                 lo = mid
             else:
                 hi = mid
@@ -150,15 +151,23 @@ def cell_list(img):
 
 
 def raster_cases(rng, lines):
-    grids = [(-50.0, 0.5, 200, 2000), (-50.0, 0.1, 1000, 300), (f32(-7.3), f32(0.37), 41, 700)]
+    grids = [(-50.0, 0.5, 200, 2000), (-50.0, 0.1, 1000, 200), (f32(-7.3), f32(0.37), 41, 700)]
     for gmin, res, n, count in grids:
         extent = -gmin * 1.1
+
+        def emit(box):
+            raster_lines(lines, gmin, res, n, box)
+
         for k in range(count):
             kind = k % 10
             if kind < 7:  # random, some across the grid's edges
                 box = random_box(rng, extent)
-            elif kind == 7:  # tiny: rounding collapses them to lines, points or crossed quadrilaterals
-                box = random_box(rng, extent, tiny=True)
+            elif kind == 7:  # tiny or flat: rounding collapses them to lines, points or crossed quadrilaterals
+                box = random_box(rng, extent, tiny=k % 20 == 7)
+                if k % 40 == 17:
+                    box[4] = 0.0  # a segment
+                elif k % 40 == 37:
+                    box[3] = box[4] = 0.0  # a point
             elif kind == 8:  # near the grid's edges and corners
                 box = random_box(rng, 0.0)
                 box[0] = f32(gmin + rng.uniform(-3, 3) if rng.random() < 0.5 else gmin + n * res + rng.uniform(-3, 3))
@@ -167,9 +176,19 @@ def raster_cases(rng, lines):
                 q = rng.integers(-5, 2 * n + 5, 2) / 2.0
                 le, wi = rng.integers(1, 20, 2) / 2.0
                 box = [f32(gmin + q[0] * res), f32(gmin + q[1] * res), 0.0, f32(le * res), f32(wi * res)]
-            for rule, fill in RULES.items():
-                lines.append(f"raster {rule} {h(gmin)} {h(res)} {n} " + " ".join(h(v) for v in box) + " "
-                             + cell_list(fill(box, gmin, res, n)))
+            emit(box)
+        # Long boxes from far outside across the grid: cv2's line clipping and the fill's
+        # fixed-point edges at coordinates of thousands of cells.
+        for _ in range(count // 20):
+            box = [f32(rng.uniform(-4, 4) * extent), f32(rng.uniform(-4, 4) * extent), f32(rng.uniform(-math.pi, math.pi)),
+                   f32(rng.uniform(2, 12) * extent), f32(rng.uniform(0.01, 0.5) * extent)]
+            emit(box)
+
+
+def raster_lines(lines, gmin, res, n, box):
+    for rule, fill in RULES.items():
+        lines.append(f"raster {rule} {h(gmin)} {h(res)} {n} " + " ".join(h(v) for v in box) + " "
+                     + cell_list(fill(box, gmin, res, n)))
 
 
 def scene_cases(rng, lines):
