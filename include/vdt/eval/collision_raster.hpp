@@ -202,9 +202,10 @@ inline Status make_footprint(const MetricConvention& conv, EgoFootprint& fp) noe
 // float(heading_min_step); k = float(bx) / float(dx) in float; a = rr + k, b = cc + k in double;
 // with sn = sinf(-th), cs = cosf(-th) its `[a, b] @ [[cs, -sn], [sn, cs]]` in double, then
 // ra = round_half_even(a' - k), rb = round_half_even(b' - k). numpy may do that 2x2 product in BLAS
-// with FMA: the products differ by at most an ulp, which moves a cell only if a' - k lay within an
-// ulp of a half-integer (not reachable from float angles and half-integer k). axis_aligned
-// conventions on the bev_planner indexing use the unrotated footprint (th = 0 gives it exactly).
+// with FMA: the sums differ by at most an ulp, which moves a cell only if a' - k lies within an ulp
+// of a half-integer (tools/check_footprint.py's turned paths, through numpy's own product, agree cell
+// for cell). axis_aligned conventions on the bev_planner indexing use the unrotated footprint
+// (th = 0 gives it exactly: a' - k = rr).
 // box_cells() visits the canonical cells (i, j) the footprint covers at step t (each footprint
 // cell once, so clipped cells may repeat) and stops early when visit(i, j) returns true;
 // box_collisions() reads them in the occupancy. Callers check shapes and finiteness
