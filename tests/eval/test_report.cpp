@@ -398,3 +398,33 @@ TEST_CASE("eval report: no allocation") {
   CHECK(scope.counts().total() == 0);
   CHECK(n > 1000);
 }
+
+// End to end with the accumulator: two hand-made samples, the cells derived by hand.
+// Sample A: l2[t] = t + 1, box collision at step 6 (index 5); sample B: l2[t] = 2 (t + 1), none.
+// Per-step mean L2 = 1.5 (t + 1); per-step box rate = 0.5 at step 6, else 0.
+TEST_CASE("eval report: accumulator tables through the markdown writer") {
+  ev::SampleResult a, b;
+  a.steps = b.steps = 6;
+  for (std::size_t t = 0; t < 6; ++t) {
+    a.l2[t] = static_cast<double>(t + 1);
+    b.l2[t] = 2.0 * static_cast<double>(t + 1);
+    a.valid[t] = b.valid[t] = 1;
+  }
+  a.box_col[5] = 1;
+  auto row_of = [&](const ev::MetricConvention& c) {
+    vdt::Expected<ev::MetricAccumulator> acc = ev::MetricAccumulator::create(c);
+    REQUIRE(acc.has_value());
+    REQUIRE(acc->add(a).is_ok());
+    REQUIRE(acc->add(b).is_ok());
+    std::string out;
+    REQUIRE(ev::write_markdown(ev::ReportRow{"m", acc->table()}, StringSink{&out}).is_ok());
+    return lines(out).at(4);
+  };
+  // uniad (at_t): L2 at steps 2, 4, 6 = 3, 6, 9, avg 6; box rate at step 6 = 50 %, avg 16.67 %.
+  CHECK(row_of(ev::uniad()) == "| m | 3.00 | 6.00 | 9.00 | 6.00 | 0.00 | 0.00 | 50.00 | 16.67 |");
+  // stp3 (mean_to_t): L2 = 1.5 x mean(1..T) = 2.25, 3.75, 5.25, avg 3.75; box rate to step 6 =
+  // 0.5 / 6 = 8.33 %, to steps 2 and 4 = 0, avg 2.78 %.
+  CHECK(row_of(ev::stp3()) == "| m | 2.25 | 3.75 | 5.25 | 3.75 | 0.00 | 0.00 | 8.33 | 2.78 |");
+  // bev_planner (any_to_t): one of two samples collides by step 6 = 50 %, avg 16.67 %.
+  CHECK(row_of(ev::bev_planner()) == "| m | 2.25 | 3.75 | 5.25 | 3.75 | 0.00 | 0.00 | 50.00 | 16.67 |");
+}
