@@ -203,6 +203,10 @@ vdt::Status read_inputs(const io::Archive& archive, bool lidar, Inputs& in) {
   const io::TensorInfo* gt = archive.find("gt");
   if (pred == nullptr) return vdt::Status(vdt::Errc::invalid_argument, "the file has no tensor 'pred' (S, T, 2)");
   if (gt == nullptr) return vdt::Status(vdt::Errc::invalid_argument, "the file has no tensor 'gt' (S, T, 2)");
+  if (pred->rank == 3 && pred->shape[2] == 2 && (pred->shape[0] == 0 || pred->shape[1] == 0)) {
+    return vdt::Status(vdt::Errc::invalid_argument, "tensor 'pred' ", shape_text(*pred), " holds no ",
+                       pred->shape[0] == 0 ? "samples (S = 0)" : "steps (T = 0)");
+  }
   const std::uint64_t any_t2[] = {0, 0, 2};
   VDT_TRY(need_shape(*pred, "pred", "(S, T, 2)", 3, any_t2, "(any, any, 2)"));
   in.samples = static_cast<std::size_t>(pred->shape[0]);

@@ -14,7 +14,8 @@ usage:
       L2 cells equal L2 computed here with numpy from the file (UniAD at_t over all samples,
       invalid steps adding 0; ST-P3/VAD/BEV-Planner mean_to_t over fully valid samples); the
       .npz and the LiDAR-frame file give the same JSON as the ego-frame safetensors (the frame
-      conversion is exact); the SVG is well formed with four polylines of six points.
+      conversion is exact); the SVG is well formed with four polylines of six points; a
+      2000-sample file reports its progress on standard error.
 
 The scene: the ego drives at 2-10 m/s with a small yaw rate; the prediction is the ground truth
 plus noise growing with the horizon; parked vehicles line the road, pedestrians walk, and a few
@@ -116,11 +117,11 @@ def expected_l2(pred, gt, valid):
     return {"uniad": at_t, "stp3": mean_to_t, "vad": mean_to_t, "bev_planner": mean_to_t}
 
 
-def run(program, args):
+def run(program, args, stderr=False):
     r = subprocess.run([program] + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=300)
     if r.returncode != 0:
         raise SystemExit(f"FAIL: {program} {' '.join(args)} exited {r.returncode}: {r.stderr.decode()}")
-    return r.stdout.decode()
+    return (r.stdout.decode(), r.stderr.decode()) if stderr else r.stdout.decode()
 
 
 def fail(message):
@@ -209,7 +210,17 @@ def check(program, out_dir):
     text = run(program, [ego, "--method", "exact", "--convention", "stp3"])
     if "method: exact" not in text or text.count(header) != 1:
         fail("--method exact: no single table with 'method: exact'")
-    print(f"ok: 4 conventions, L2 as numpy, .npz and LiDAR frame identical, SVG 4 x {STEPS} points")
+    # A large file reports its progress on standard error, every tenth of the samples.
+    big = os.path.join(out_dir, "eval_example_2000.safetensors")
+    write(big, samples=2000)
+    out, err = run(program, [big, "--convention", "uniad", "--json"], stderr=True)
+    want = [f"vdt_evaluate: uniad: {k * 200} / 2000 samples" for k in range(1, 10)]
+    want.append("vdt_evaluate: done, 2000 samples x 1 conventions")
+    if err.splitlines() != want:
+        fail(f"progress on stderr: {err.splitlines()}, expected {want}")
+    if json.loads(out)["tables"][0]["samples_seen"] != 2000:
+        fail("the 2000-sample file: samples_seen")
+    print(f"ok: 4 conventions, L2 as numpy, .npz and LiDAR frame identical, SVG 4 x {STEPS} points, progress")
 
 
 def main(argv):

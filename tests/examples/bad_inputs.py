@@ -1106,7 +1106,8 @@ def eval_cases(add, numeric, twice, f):
     add(f"{ev}.good_outputs", ev, [good, "--markdown", os.path.join(f["out_dir"], "ev.md"), "--svg",
                                    os.path.join(f["out_dir"], "ev.svg"), "--label", 'a <"label"> & |pipe|'], 0,
         check=tables(4, conventions, ["| a <\"label\"> & \\|pipe\\| |"]))
-    add(f"{ev}.good_empty", ev, [f["ev_empty_s.safetensors"], "--convention", "stp3", "--json"], 1, err="pred")
+    add(f"{ev}.no_samples", ev, [f["ev_empty_s.safetensors"], "--convention", "stp3", "--json"], 1,
+        err="tensor 'pred' (0, 6, 2) holds no samples (S = 0)")
     # Bad inputs, each named.
     for name, err in [("ev_no_pred.safetensors", "no tensor 'pred'"), ("ev_no_gt.safetensors", "no tensor 'gt'"),
                       ("ev_gt_samples.safetensors", "tensor 'gt': expected shape (S, T, 2) = (2, 6, 2)"),
