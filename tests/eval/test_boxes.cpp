@@ -272,6 +272,12 @@ OrientedBox<S> box(double x, double y, double yaw, double length, double width) 
 
 }  // namespace
 
+TEST_CASE("eval.boxes: RasterRule spellings") {
+  CHECK(vdt::eval::to_string(RasterRule::cell_centre) == "cell_centre");
+  CHECK(vdt::eval::to_string(RasterRule::rounded_corners) == "rounded_corners");
+  CHECK(vdt::eval::to_string(static_cast<RasterRule>(9)) == "invalid");
+}
+
 TEST_CASE("eval.boxes: corners are counter-clockwise from front-left") {
   double c[8];
   vdt::eval::corners(box<double>(1, 2, 0, 4, 2), c);

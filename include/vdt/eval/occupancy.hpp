@@ -22,6 +22,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <string_view>
 
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
@@ -34,8 +35,13 @@ namespace vdt::eval {
 
 enum class RasterRule : std::uint8_t { cell_centre, rounded_corners };
 
-constexpr const char* to_string(RasterRule rule) noexcept {
-  return rule == RasterRule::cell_centre ? "cell_centre" : rule == RasterRule::rounded_corners ? "rounded_corners" : "?";
+// The spelling above ("invalid" for a value outside the enum, as convention.hpp's to_string).
+constexpr std::string_view to_string(RasterRule rule) noexcept {
+  switch (rule) {
+    case RasterRule::cell_centre: return "cell_centre";
+    case RasterRule::rounded_corners: return "rounded_corners";
+  }
+  return "invalid";
 }
 
 namespace detail {
