@@ -4,6 +4,7 @@
 // sample filter on tiny cases whose expected values are derived by hand from the definitions (in
 // the comments); GT-collision masking; refused inputs name the sample, the tensor and the step;
 // float and double agree; nothing allocates.
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdint>
@@ -19,6 +20,7 @@
 #include <nlohmann/json.hpp>
 
 #include "alloc_counter.hpp"
+#include "vdt/core/random.hpp"
 #include "vdt/eval/convention.hpp"
 #include "vdt/eval/frames.hpp"
 #include "vdt/eval/grid.hpp"
@@ -764,4 +766,76 @@ TEST_CASE("metrics: create, add and table never allocate") {
     CHECK(ev::describe_json(acc->convention(), buf, sizeof buf) < sizeof buf);
   });
   CHECK(counts.total() == 0);
+}
+
+TEST_CASE("metrics: random results against a per-sample re-computation of every mode") {
+  // The accumulator sums per step and divides at the end; here each sample's horizon value is
+  // computed first (its value at T, its mean over steps < T, its max over steps < T, all after
+  // masking) and then averaged over the counted samples, the order the references' drivers use.
+  // Tolerance 1e-12 relative: the two orders round differently, by at most ~200 additions of
+  // values <= 10 in double (~1e-14 relative).
+  vdt::PhiloxStream rng(15, 1);
+  std::vector<ev::SampleResult> samples(200);
+  for (ev::SampleResult& r : samples) {
+    r.steps = 6;
+    for (std::size_t t = 0; t < 6; ++t) {
+      r.valid[t] = rng.uniform<double>() < 0.9 ? 1 : 0;
+      r.l2[t] = r.valid[t] ? 10 * rng.uniform<double>() : 0.0;
+      r.box_col[t] = rng.uniform<double>() < 0.2 ? 1 : 0;
+      r.point_col[t] = rng.uniform<double>() < 0.1 ? 1 : 0;
+      r.gt_col[t] = rng.uniform<double>() < 0.1 ? 1 : 0;
+    }
+  }
+  using CM = ev::CollisionMode;
+  for (ev::SampleFilter filter : {ev::SampleFilter::all_samples, ev::SampleFilter::fully_valid}) {
+    for (bool mask : {true, false}) {
+      for (ev::L2Mode l2m : {ev::L2Mode::at_t, ev::L2Mode::mean_to_t}) {
+        for (CM cm : {CM::at_t, CM::mean_to_t, CM::any_to_t}) {
+          ev::MetricAccumulator acc = make(conv(l2m, cm, filter, mask));
+          for (const ev::SampleResult& r : samples) REQUIRE(acc.add(r).is_ok());
+          const ev::MetricTable tab = acc.table();
+          std::array<double, 3> l2{}, box{}, point{};
+          std::int64_t n = 0, masked = 0;
+          for (const ev::SampleResult& r : samples) {
+            bool all_valid = true;
+            for (std::size_t t = 0; t < 6; ++t) all_valid = all_valid && r.valid[t] != 0;
+            if (filter == ev::SampleFilter::fully_valid && !all_valid) continue;
+            ++n;
+            double l2s[6], bs[6], ps[6];
+            for (std::size_t t = 0; t < 6; ++t) {
+              const bool v = r.valid[t] != 0, g = mask && r.gt_col[t] != 0;
+              masked += v && g ? 1 : 0;
+              l2s[t] = v ? r.l2[t] : 0.0;
+              bs[t] = v && !g && r.box_col[t] ? 1.0 : 0.0;
+              ps[t] = v && !g && r.point_col[t] ? 1.0 : 0.0;
+            }
+            for (std::size_t h = 0; h < 3; ++h) {
+              const auto T = static_cast<std::size_t>(2 * (h + 1));
+              double sl = 0, sb = 0, sp = 0, mb = 0, mp = 0;
+              for (std::size_t t = 0; t < T; ++t) {
+                sl += l2s[t];
+                sb += bs[t];
+                sp += ps[t];
+                mb = std::max(mb, bs[t]);
+                mp = std::max(mp, ps[t]);
+              }
+              l2[h] += l2m == ev::L2Mode::at_t ? l2s[T - 1] : sl / static_cast<double>(T);
+              box[h] += cm == CM::at_t ? bs[T - 1] : cm == CM::mean_to_t ? sb / static_cast<double>(T) : mb;
+              point[h] += cm == CM::at_t ? ps[T - 1] : cm == CM::mean_to_t ? sp / static_cast<double>(T) : mp;
+            }
+          }
+          REQUIRE(n > 20);  // ~0.9^6 of 200 samples are fully valid
+          CHECK(tab.samples_counted == n);
+          CHECK(tab.samples_seen == 200);
+          CHECK(tab.gt_collisions_masked == masked);
+          for (std::size_t h = 0; h < 3; ++h) {
+            const double dn = static_cast<double>(n);
+            CHECK(tab.l2[h] == doctest::Approx(l2[h] / dn).epsilon(1e-12));
+            CHECK(tab.box_col[h] == doctest::Approx(box[h] / dn).epsilon(1e-12));
+            CHECK(tab.point_col[h] == doctest::Approx(point[h] / dn).epsilon(1e-12));
+          }
+        }
+      }
+    }
+  }
 }
