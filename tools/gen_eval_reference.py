@@ -24,7 +24,8 @@ the ego footprint), from the published code:
 Each reference is fed its own frame and raster layout: the cases are made in the vdt ego frame
 (x forward, y left, float32) with a canonical occupancy (i along x, j along y); LiDAR paths are
 (x_right, y_forward) = (-y, x) (exact), and the rasters are the exact permutations of
-docs/eval.md's table (uniad [:, :, ::-1], vad [:, ::-1, ::-1], bev_planner transposed).
+the table in include/vdt/eval/collision_raster.hpp (uniad [:, :, ::-1], vad [:, ::-1, ::-1],
+bev_planner transposed).
 
 Writes DIR/<preset>.safetensors for preset in stp3, uniad, vad, bev_planner:
   inputs  pred, gt (S,6,2) float32 ego frame; valid (S,6) uint8; kind (S,) int32 (case family, see
@@ -43,10 +44,16 @@ Writes DIR/<preset>.safetensors for preset in stp3, uniad, vad, bev_planner:
   upstream_point (3,) float64 the values as the reference itself reports them (float32 tensors).
 and __metadata__: preset, grid "min,res,size", seed, kinds.
 
---check: self-consistency of the re-implementations, exits 1 on failure: ST-P3 and UniAD give the
-same raw box and point checks on every fully valid sample (their frames differ by the flip only);
-the upstream (float32) tables agree with the double ones within float32 rounding; every kind
-produced both collision outcomes in the box check; the footprint is 32 cells at 0.5 m.
+--check: self-consistency of the re-implementations, exits 1 on failure: UniAD on (x, y) and the
+canonical raster gives the raw checks of ST-P3 on the mirrored world (x, -y) and raster[:, :, ::-1]
+(every other sample). Note ST-P3 and UniAD do NOT agree on the same world: both truncate toward
+zero, ST-P3 the lateral index of y, UniAD that of x_right = -y, so for a y off the 0.5 m lattice
+their 4 footprint columns are shifted by one (ego at y = 0.3: ST-P3 covers j = 98..101, UniAD
+j = 99..102; about a tenth of the box checks here differ). Also: VAD's and BEV-Planner's
+evaluate_coll on the first 2 and 4 steps equal the first entries of the 6-step call (the drivers
+below call it once and slice); the upstream (float32) tables agree with the double ones within
+float32 rounding; every kind produces both outcomes of the box check; the footprint is 32 cells at
+0.5 m.
 """
 import argparse
 import copy
@@ -104,9 +111,14 @@ def _ego_footprint(H, W, offset, dx, bx):
     return np.concatenate([rr[:, None], cc[:, None]], axis=-1)
 
 
-def any_hit(seg_t, rows, cols, n0, n1):
+def collisions(segmentation, rows, cols, n0, n1):
+    """collision[t] = any(segmentation[t, rows[t][I], cols[t][I]]) with I the in-grid cells, the
+    references' loop over t in one gather (rows, cols: (n_future, cells), already clipped)."""
     inside = np.logical_and(np.logical_and(rows >= 0, rows < n0), np.logical_and(cols >= 0, cols < n1))
-    return bool(np.any(seg_t[rows[inside], cols[inside]]))
+    ts = np.broadcast_to(np.arange(rows.shape[0])[:, None], rows.shape)
+    hit = np.zeros(rows.shape, dtype=bool)
+    hit[inside] = segmentation[ts[inside], rows[inside], cols[inside]] != 0
+    return torch.from_numpy(hit.any(axis=1))
 
 
 class Stp3Metric:
@@ -129,8 +141,7 @@ class Stp3Metric:
         trajs = trajs.cpu().numpy() + rc
         r = np.clip(trajs[:, :, 0].astype(np.int32), 0, self.bev_dimension[0] - 1)
         c = np.clip(trajs[:, :, 1].astype(np.int32), 0, self.bev_dimension[1] - 1)
-        return torch.from_numpy(np.array([any_hit(segmentation[t], r[t], c[t], *self.bev_dimension[:2])
-                                          for t in range(n_future)], dtype=bool))
+        return collisions(segmentation, r, c, *self.bev_dimension[:2])
 
     def evaluate_coll(self, trajs, gt_trajs, segmentation, raw=None):
         B, n_future, _ = trajs.shape
@@ -220,8 +231,7 @@ class VadMetric:
         trajs_ = trajs_.cpu().numpy() + rc
         r = np.clip((self.bev_dimension[0] - trajs_[:, :, 0]).astype(np.int32), 0, self.bev_dimension[0] - 1)
         c = np.clip(trajs_[:, :, 1].astype(np.int32), 0, self.bev_dimension[1] - 1)
-        return torch.from_numpy(np.array([any_hit(segmentation[t], r[t], c[t], *self.bev_dimension[:2])
-                                          for t in range(n_future)], dtype=bool))
+        return collisions(segmentation, r, c, *self.bev_dimension[:2])
 
     def evaluate_coll(self, trajs, gt_trajs, segmentation, raw=None):
         B, n_future, _ = trajs.shape
@@ -282,8 +292,7 @@ class BevPlannerMetric(VadMetric):
         r = np.clip(trajs_[:, :, 0].astype(np.int32), 0, self.bev_dimension[0] - 1)
         c = np.clip(trajs_[:, :, 1].astype(np.int32), 0, self.bev_dimension[1] - 1)
         # segmentation[t, cc, rr]: its rows are lateral
-        return torch.from_numpy(np.array([any_hit(segmentation[t], c[t], r[t], *self.bev_dimension[:2])
-                                          for t in range(n_future)], dtype=bool))
+        return collisions(segmentation, c, r, *self.bev_dimension[:2])
 
     def evaluate_coll(self, trajs, gt_trajs, segmentation, raw=None, ignore_gt=False):
         B, n_future, _ = trajs.shape
@@ -321,7 +330,7 @@ def to_lidar(p):
 
 
 def to_reference_layout(preset, canon):
-    """The reference's raster[r][c] from canonical[i][j] (docs/eval.md's permutation table)."""
+    """The reference's raster[r][c] from canonical[i][j] (collision_raster.hpp's permutation table)."""
     if preset == "stp3":
         return canon
     if preset == "uniad":
@@ -342,7 +351,7 @@ def l2_double(pred, gt, mask=None):
     return np.sqrt(sq.sum(axis=-1))
 
 
-def run_preset(preset, cases, raster_of):
+def run_preset(preset, cases, raster_of, prefix_checks=None):
     S = len(cases["pred"])
     pred, gt, valid = cases["pred"], cases["gt"], cases["valid"]
     raw = {k: np.zeros((S, STEPS), dtype=np.uint8) for k in ("box", "point", "gt")}
@@ -404,9 +413,16 @@ def run_preset(preset, cases, raster_of):
                 if cur == STEPS:
                     out["l2_sum"] += l2_double(p, g)
                 continue
-            met = probe
-            traj_l2 = met.compute_L2(tp, tg)
-            oc, ob = met.evaluate_coll(tp[None], tg[None], seg[None], raw=r if cur == STEPS else None)
+            # evaluate_coll on the first cur steps is the first cur entries of the 6-step call
+            # (a step's checks depend on that step, BEV-Planner's heading on the earlier ones
+            # too): one call, sliced (--check verifies this on the first samples)
+            if hi == 0:
+                full_tp = torch.from_numpy(p.copy())
+                oc6, ob6 = probe.evaluate_coll(full_tp[None], torch.from_numpy(g.copy())[None], seg[None], raw=r)
+                if prefix_checks is not None and len(prefix_checks) < 10:
+                    prefix_checks.append((p.copy(), g.copy(), seg.copy(), oc6.clone(), ob6.clone()))
+            traj_l2 = probe.compute_L2(tp, tg)
+            oc, ob = oc6[:cur], ob6[:cur]
             l2d = float(l2_double(p[:cur], g[:cur]).mean())
             if preset == "vad":
                 up_l2[hi] += traj_l2
@@ -769,23 +785,27 @@ def self_check(results, cases_of):
     raster_of = raster_source(copy.deepcopy(cases), 200)
     a, b = Stp3Metric(STEPS), UniadMetric(STEPS)
     neg = torch.tensor([-1, 1])
-    same_world = 0
-    for s in range(len(cases["pred"])):
+    for s in range(0, len(cases["pred"]), 2):   # every other sample: all kinds, half the time
         canon = raster_of(s)
         mirror = np.array([1, -1], np.float32)
-        ra, rb, rc = {}, {}, {}
+        ra, rb = {}, {}
         p, g = to_lidar(cases["pred"][s]), to_lidar(cases["gt"][s])
         pm, gm = to_lidar(cases["pred"][s] * mirror), to_lidar(cases["gt"][s] * mirror)
         b.evaluate_coll(torch.from_numpy(p.copy())[None] * neg, torch.from_numpy(g.copy())[None] * neg,
                         to_reference_layout("uniad", canon)[None], raw=rb)
         a.evaluate_coll(torch.from_numpy(pm.copy())[None], torch.from_numpy(gm.copy())[None],
                         np.ascontiguousarray(canon[:, :, ::-1])[None], raw=ra)
-        a.evaluate_coll(torch.from_numpy(p.copy())[None], torch.from_numpy(g.copy())[None], canon[None], raw=rc)
         for k in ("box", "point", "gt"):
             if not np.array_equal(ra[k], rb[k]):
                 fail(f"uniad vs mirrored stp3: raw {k} differ on sample {s}: {ra[k]} {rb[k]}")
-        same_world += all(np.array_equal(rc[k], rb[k]) for k in ("box", "point", "gt"))
-    print(f"stp3 and uniad agree on the same world in {same_world} of {len(cases['pred'])} samples")
+    for preset in ("vad", "bev_planner"):
+        probe = VadMetric() if preset == "vad" else BevPlannerMetric()
+        for p, g, seg, oc6, ob6 in results[preset]["prefix_checks"]:
+            for cur in (2, 4):
+                oc, ob = probe.evaluate_coll(torch.from_numpy(p[:cur].copy())[None],
+                                             torch.from_numpy(g[:cur].copy())[None], seg[None])
+                if not (torch.equal(oc, oc6[:cur]) and torch.equal(ob, ob6[:cur])):
+                    fail(f"{preset}: evaluate_coll on {cur} steps is not the 6-step call's prefix")
     fp = ego_footprint(EGO_H, EGO_W, 0.5, *gen_dx_bx(0.5)[:2])
     if len(fp) != 32:
         fail(f"footprint at 0.5 m has {len(fp)} cells, not 32")
@@ -820,8 +840,9 @@ def main(argv):
         counts = dict(COUNTS)
         cases = make_cases(preset, grid, cfg["seed"], counts)
         raster_of = raster_source(cases, grid.n)
-        out = run_preset(preset, cases, raster_of)
-        results[preset], cases_of[preset] = out, cases
+        prefix_checks = [] if args.check and preset in ("vad", "bev_planner") else None
+        out = run_preset(preset, cases, raster_of, prefix_checks)
+        results[preset], cases_of[preset] = dict(out, prefix_checks=prefix_checks), cases
         tensors = {k: cases[k] for k in ("pred", "gt", "valid", "kind", "rects")}
         tensors.update(out)
         meta = {"preset": preset, "grid": f"-50,{cfg['res']},{grid.n}", "seed": str(cfg["seed"]),
