@@ -454,7 +454,23 @@ TEST_CASE("eval.boxes: bad input is a Status naming the box and the field") {
   CHECK(std::string(s.message()).find("convention.ego_width is -1") != std::string::npos);
   conv = vdt::eval::bev_planner();
   conv.heading_min_step = nan;
-  CHECK_FALSE(exact(Span<const double>(path), good, Span<std::uint8_t>(hit)).is_ok());
+  s = exact(Span<const double>(path), good, Span<std::uint8_t>(hit));
+  CHECK(std::string(s.message()).find("convention.heading_min_step is nan") != std::string::npos);
+  conv = vdt::eval::uniad();
+  conv.heading = static_cast<vdt::eval::EgoHeading>(5);
+  CHECK(std::string(exact(Span<const double>(path), good, Span<std::uint8_t>(hit)).message()).find("convention.heading 5") !=
+        std::string::npos);
+  conv = vdt::eval::uniad();
+  conv.classes = static_cast<OccupancyClasses>(6);
+  CHECK(std::string(exact(Span<const double>(path), good, Span<std::uint8_t>(hit)).message()).find("convention.classes 6") !=
+        std::string::npos);
+  const AgentBox<double> one{0, BoxClass::vehicle, box<double>(0, 0, 0, 1, 1)};
+  s = vdt::eval::rasterize(Span<const AgentBox<double>>(&one, 1), OccupancyClasses::vehicles, grid,
+                           static_cast<RasterRule>(9), out);
+  CHECK(std::string(s.message()).find("raster rule 9") != std::string::npos);
+  s = vdt::eval::rasterize(Span<const AgentBox<double>>(&one, 1), static_cast<OccupancyClasses>(4), grid,
+                           RasterRule::cell_centre, out);
+  CHECK(std::string(s.message()).find("occupancy classes 4") != std::string::npos);
 }
 
 TEST_CASE("eval.boxes: no allocation") {
