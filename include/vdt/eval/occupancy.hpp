@@ -12,8 +12,10 @@
 //   OpenCV 4.x drawing.cpp CollectPolyEdges / FillEdgeCollection). This is how ST-P3's
 //   NuscenesData.get_birds_eye_view_label and VAD's / UniAD's occupancy builders draw boxes
 //   (`_get_poly_region_in_image`), so their occupancy is reproduced cell for cell from the boxes.
-//   ST-P3 writes the same index as (p - bx + dx / 2) / dx with bx = min + dx / 2; we use
-//   (p - min) / resolution directly, which can differ from it only at an exact .5 tie.
+//   ST-P3 writes the index as (p - bx + dx / 2) / dx with bx = min + dx / 2 and bx, dx float32;
+//   we use (p - min) / resolution in double. On ST-P3's 0.5 m grid (bx, dx exact in float32) the
+//   two gave identical rasters on 3000 random boxes; on a 0.1 m grid float32(0.1) != 0.1 moves
+//   corners lying within about 1e-5 cells of a .5 tie (6 of 500 random boxes rasterised differently).
 // Only boxes whose class the OccupancyClasses selects are drawn (class_selected); the map is
 // cleared first, and a cell is 1 when any selected box of its step covers it.
 #pragma once
