@@ -21,9 +21,9 @@
 
 namespace vdt::eval {
 
-// nuScenes' detection classes folded to what the occupancy conventions tell apart: vehicles
-// (car, truck, bus, trailer, construction vehicle, motorcycle, bicycle: ST-P3's 'vehicle' category
-// prefix) and pedestrians ('human'); anything else is never drawn.
+// nuScenes' categories folded to what the occupancy conventions tell apart: vehicle ('vehicle.*':
+// ST-P3 draws an annotation when 'vehicle' is in its category name), pedestrian ('human.*') and
+// other (animals, movable objects, ...), which no convention draws.
 enum class BoxClass : std::uint8_t { vehicle, pedestrian, other };
 
 template <class S>
