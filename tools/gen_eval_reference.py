@@ -38,7 +38,8 @@ Writes DIR/<preset>.safetensors for preset in stp3, uniad, vad, bev_planner:
   aggregates, from the reference drivers: box_sum, point_sum (6,) int64 per-step collision counts
   after GT masking (the horizon-3 s pass); l2_sum (6,) float64; any_box, any_point (3,) int64 per
   horizon the samples whose masked collision is set at some step < T (bev_planner's max); counts
-  (2,) int64 = (samples seen, samples counted); table_l2, table_box, table_point (3,) float64 the
+  (2,) int64 = (samples seen, samples counted); gt_masked (1,) int64 the valid steps of counted
+  samples whose GT path collides (what the masking removes; from raw_gt, upstream reports none); table_l2, table_box, table_point (3,) float64 the
   reported values at 1, 2, 3 s recomputed in double from the reference's counts and its L2
   formula evaluated in double over the same float32 inputs; upstream_l2, upstream_box,
   upstream_point (3,) float64 the values as the reference itself reports them (float32 tensors).
@@ -475,6 +476,9 @@ def run_preset(preset, cases, raster_of, prefix_checks=None):
     else:
         up_l2, up_box, up_point = up_l2 / n, up_box / n, up_point / n
         table = (sums_l2 / n, sums_box / n, sums_point / n)
+    # (sample, step) pairs the GT masking removes: valid steps of counted samples whose GT collides
+    counted_rows = np.ones(S, bool) if preset == "uniad" else valid.all(axis=1)
+    out["gt_masked"] = np.array([int((raw["gt"][counted_rows] & valid[counted_rows]).sum())], np.int64)
     out["counts"] = np.array([S, n], dtype=np.int64)
     out["table_l2"], out["table_box"], out["table_point"] = [np.asarray(v, np.float64) for v in table]
     out["upstream_l2"], out["upstream_box"], out["upstream_point"] = [

@@ -178,7 +178,7 @@ void check_preset(const std::string& name) {
   const Cases c = load_cases(*f);
   const auto box_sum = f->get<std::int64_t>("box_sum"), point_sum = f->get<std::int64_t>("point_sum");
   const auto any_box = f->get<std::int64_t>("any_box"), any_point = f->get<std::int64_t>("any_point");
-  const auto counts = f->get<std::int64_t>("counts");
+  const auto counts = f->get<std::int64_t>("counts"), gt_masked = f->get<std::int64_t>("gt_masked");
   const auto l2_sum = f->get<double>("l2_sum");
   const auto t_l2 = f->get<double>("table_l2"), t_box = f->get<double>("table_box"), t_point = f->get<double>("table_point");
   const auto u_l2 = f->get<double>("upstream_l2"), u_box = f->get<double>("upstream_box"),
@@ -197,6 +197,8 @@ void check_preset(const std::string& name) {
   const ev::MetricTable& t = rf.table;
   CHECK(t.samples_seen == counts[0]);
   CHECK(t.samples_counted == counts[1]);
+  CHECK(t.gt_collisions_masked == gt_masked[0]);
+  CHECK(gt_masked[0] > 0);  // the masking is exercised
   const double n = static_cast<double>(counts[1]);
   for (std::size_t s = 0; s < 6; ++s) {
     INFO(name << " step " << s + 1);
