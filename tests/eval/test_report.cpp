@@ -428,3 +428,49 @@ TEST_CASE("eval report: accumulator tables through the markdown writer") {
   // bev_planner (any_to_t): one of two samples collides by step 6 = 50 %, avg 16.67 %.
   CHECK(row_of(ev::bev_planner()) == "| m | 2.25 | 3.75 | 5.25 | 3.75 | 0.00 | 0.00 | 50.00 | 16.67 |");
 }
+
+TEST_CASE("eval report: one markdown table for several methods under one convention") {
+  ev::ReportRow rows[2] = {{"ours", hand_table(ev::vad())}, {"base", hand_table(ev::vad())}};
+  rows[1].table.samples_counted = 118;
+  rows[1].table.gt_collisions_masked = 0;
+  rows[1].table.l2 = {1.0, 2.0, 3.0};
+  rows[1].table.l2_avg = 2.0;
+  rows[1].table.box_col = {0.01, 0.02, 0.03};
+  rows[1].table.box_col_avg = 0.02;
+  rows[1].table.point_col = {0.0, 0.0, 0.125};
+  rows[1].table.point_col_avg = 0.125 / 3;
+  std::string out;
+  REQUIRE(ev::write_markdown(vdt::Span<const ev::ReportRow>(rows, 2), StringSink{&out}).is_ok());
+  const std::vector<std::string> ls = lines(out);
+  REQUIRE(ls.size() >= 10);
+  CHECK(ls[0] == "**Convention vad**: ours: 117 of 120 samples counted, 4 ground-truth collision steps masked; "
+                 "base: 118 of 120 samples counted, 0 ground-truth collision steps masked.");
+  CHECK(ls[2] == "| Method | L2 (m) 1s | 2s | 3s | Avg | Col. (%) 1s | 2s | 3s | Avg |");
+  CHECK(ls[4] == "| ours | 0.41 | 0.71 | 1.33 | 0.82 | 0.00 | 0.12 | 0.31 | 0.14 |");
+  // 1, 2, 3 m, avg 2; 1, 2, 3 %, avg 2 %.
+  CHECK(ls[5] == "| base | 1.00 | 2.00 | 3.00 | 2.00 | 1.00 | 2.00 | 3.00 | 2.00 |");
+  CHECK(ls[6].empty());
+  CHECK(ls[7] == "Col. is the box check (obj_box_col). The point check (obj_col), %:");
+  CHECK(ls[8] == "- ours: 1s 0.01, 2s 0.00, 3s 0.29, Avg 0.10.");
+  // 12.5 % at 3 s, avg 4.1666 -> 4.17.
+  CHECK(ls[9] == "- base: 1s 0.00, 2s 0.00, 3s 12.50, Avg 4.17.");
+  CHECK(out.find("\n```text\n" + describe_text(ev::vad())) != std::string::npos);
+  std::size_t fences = 0;  // one fenced block: an opening and a closing "```" line
+  for (const std::string& l : ls) fences += l.rfind("```", 0) == 0 ? 1 : 0;
+  CHECK(fences == 2);
+
+  // Rows under different conventions, or one field changed, are refused before a byte is written.
+  std::size_t written = 0;
+  auto count = [&written](std::string_view s) { written += s.size(); };
+  rows[1].table.convention = ev::stp3();
+  vdt::Status st = ev::write_markdown(vdt::Span<const ev::ReportRow>(rows, 2), count);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(std::string(st.message()).find("row 1 was evaluated under convention 'stp3', row 0 under 'vad'") !=
+        std::string::npos);
+  rows[1].table.convention = ev::vad();
+  rows[1].table.convention.ego_offset = 0.6;
+  st = ev::write_markdown(vdt::Span<const ev::ReportRow>(rows, 2), count);
+  CHECK(st.code() == vdt::Errc::invalid_argument);
+  CHECK(ev::write_markdown(vdt::Span<const ev::ReportRow>(), count).code() == vdt::Errc::invalid_argument);
+  CHECK(written == 0);
+}

@@ -5,7 +5,8 @@
 // buffer, a FILE*, a counter. They check everything first and write nothing on an error, so a
 // sink never sees half a report. Nothing here allocates, throws or uses iostreams.
 //
-// Markdown (write_markdown): the table the nuScenes open-loop papers print,
+// Markdown (write_markdown): the table the nuScenes open-loop papers print, one line per row (rows
+// of one convention: a table compares methods under one convention, never across them),
 //
 //   | Method | L2 (m) 1s | 2s | 3s | Avg | Col. (%) 1s | 2s | 3s | Avg |
 //   |:--|--:|--:|--:|--:|--:|--:|--:|--:|
@@ -31,7 +32,8 @@
 //
 // Errors (Status, nothing written): invalid_argument for a table whose steps is outside
 // [1, kMaxSteps], a horizon outside [1, steps], a dt that is not finite and positive, decimals
-// outside [0, kMaxReportDecimals], or no rows; capacity_exceeded when a convention's description
+// outside [0, kMaxReportDecimals], no rows, or markdown rows under different conventions (their
+// describe() texts differ); capacity_exceeded when a convention's description
 // is longer than kMaxDescription bytes or more than kMaxSvgRows rows are plotted.
 #pragma once
 
@@ -228,27 +230,57 @@ inline double nice_step(double top, int max_ticks) noexcept {
 
 }  // namespace detail
 
-// One standard table for one row (see the top of the file), ending with a newline.
+namespace detail {
+
+// Row r's convention is row 0's: their describe() texts are equal (every field, as printed).
+inline Status check_same_convention(const MetricConvention& first, std::string_view first_text,
+                                    const MetricConvention& c, std::size_t row) noexcept {
+  char buf[kMaxDescription];
+  std::string_view text;
+  VDT_TRY(description<false>(c, buf, row, text));
+  if (text == first_text) return {};
+  return Status(Errc::invalid_argument, "eval report: row ", row, " was evaluated under convention '",
+                c.name.substr(0, 40), "', row 0 under '", first.name.substr(0, 40),
+                "' (or the two differ in a field): one markdown table holds one convention");
+}
+
+}  // namespace detail
+
+// One standard table, one line per row, for rows evaluated under the same convention (see the
+// top of the file), ending with a newline. With one row the heading gives its sample counts;
+// with several, each row's counts by label.
 template <class Put>
-Status write_markdown(const ReportRow& row, Put&& put, const MarkdownOptions& opt = {}) noexcept {
-  const MetricTable& t = row.table;
-  VDT_TRY(detail::check_table(t, 0));
+Status write_markdown(Span<const ReportRow> rows, Put&& put, const MarkdownOptions& opt = {}) noexcept {
+  if (rows.size() == 0) return Status(Errc::invalid_argument, "eval report: no rows to write");
   VDT_TRY(detail::check_decimals(opt.l2_decimals, "l2_decimals"));
   VDT_TRY(detail::check_decimals(opt.collision_decimals, "collision_decimals"));
   char buf[kMaxDescription];
   std::string_view text;
-  if (opt.convention_block) VDT_TRY(detail::description<false>(t.convention, buf, 0, text));
-
-  const MetricConvention& c = t.convention;
+  for (std::size_t r = 0; r < rows.size(); ++r) VDT_TRY(detail::check_table(rows[r].table, r));
+  VDT_TRY(detail::description<false>(rows[0].table.convention, buf, 0, text));
+  for (std::size_t r = 1; r < rows.size(); ++r) {
+    VDT_TRY(detail::check_same_convention(rows[0].table.convention, text, rows[r].table.convention, r));
+  }
+  const bool one = rows.size() == 1;
+  const MetricConvention& c = rows[0].table.convention;
   put(std::string_view("**Convention "));
   detail::put_cell_text(put, c.name);
   put(std::string_view("**: "));
-  detail::put_integer(put, t.samples_counted);
-  put(std::string_view(" of "));
-  detail::put_integer(put, t.samples_seen);
-  put(std::string_view(" samples counted, "));
-  detail::put_integer(put, t.gt_collisions_masked);
-  put(std::string_view(" ground-truth collision steps masked.\n\n| Method | L2 (m) "));
+  for (std::size_t r = 0; r < rows.size(); ++r) {
+    const MetricTable& t = rows[r].table;
+    if (r > 0) put(std::string_view("; "));
+    if (!one) {
+      detail::put_cell_text(put, rows[r].label);
+      put(std::string_view(": "));
+    }
+    detail::put_integer(put, t.samples_counted);
+    put(std::string_view(" of "));
+    detail::put_integer(put, t.samples_seen);
+    put(std::string_view(" samples counted, "));
+    detail::put_integer(put, t.gt_collisions_masked);
+    put(std::string_view(" ground-truth collision steps masked"));
+  }
+  put(std::string_view(".\n\n| Method | L2 (m) "));
   for (std::size_t h = 0; h < 3; ++h) {
     if (h > 0) put(std::string_view(" | "));
     detail::put_seconds(put, c.horizons[h], c.dt);
@@ -258,33 +290,46 @@ Status write_markdown(const ReportRow& row, Put&& put, const MarkdownOptions& op
     if (h > 0) put(std::string_view(" | "));
     detail::put_seconds(put, c.horizons[h], c.dt);
   }
-  put(std::string_view(" | Avg |\n|:--|--:|--:|--:|--:|--:|--:|--:|--:|\n| "));
-  detail::put_cell_text(put, row.label);
-  for (std::size_t h = 0; h < 3; ++h) {
+  put(std::string_view(" | Avg |\n|:--|--:|--:|--:|--:|--:|--:|--:|--:|\n"));
+  for (std::size_t r = 0; r < rows.size(); ++r) {
+    const MetricTable& t = rows[r].table;
+    put(std::string_view("| "));
+    detail::put_cell_text(put, rows[r].label);
+    for (std::size_t h = 0; h < 3; ++h) {
+      put(std::string_view(" | "));
+      detail::put_cell_number(put, t.l2[h], 1.0, opt.l2_decimals);
+    }
     put(std::string_view(" | "));
-    detail::put_cell_number(put, t.l2[h], 1.0, opt.l2_decimals);
-  }
-  put(std::string_view(" | "));
-  detail::put_cell_number(put, t.l2_avg, 1.0, opt.l2_decimals);
-  for (std::size_t h = 0; h < 3; ++h) {
+    detail::put_cell_number(put, t.l2_avg, 1.0, opt.l2_decimals);
+    for (std::size_t h = 0; h < 3; ++h) {
+      put(std::string_view(" | "));
+      detail::put_cell_number(put, t.box_col[h], 100.0, opt.collision_decimals);
+    }
     put(std::string_view(" | "));
-    detail::put_cell_number(put, t.box_col[h], 100.0, opt.collision_decimals);
+    detail::put_cell_number(put, t.box_col_avg, 100.0, opt.collision_decimals);
+    put(std::string_view(" |\n"));
   }
-  put(std::string_view(" | "));
-  detail::put_cell_number(put, t.box_col_avg, 100.0, opt.collision_decimals);
-  put(std::string_view(" |\n"));
   if (opt.point_check_line) {
     put(std::string_view("\nCol. is the box check (obj_box_col). The point check (obj_col), %:"));
-    for (std::size_t h = 0; h < 3; ++h) {
-      put(std::string_view(" "));
-      detail::put_seconds(put, c.horizons[h], c.dt);
-      put(std::string_view(" "));
-      detail::put_cell_number(put, t.point_col[h], 100.0, opt.collision_decimals);
-      put(std::string_view(","));
+    for (std::size_t r = 0; r < rows.size(); ++r) {
+      const MetricTable& t = rows[r].table;
+      if (!one) {
+        put(std::string_view("\n- "));
+        detail::put_cell_text(put, rows[r].label);
+        put(std::string_view(":"));
+      }
+      for (std::size_t h = 0; h < 3; ++h) {
+        put(std::string_view(" "));
+        detail::put_seconds(put, c.horizons[h], c.dt);
+        put(std::string_view(" "));
+        detail::put_cell_number(put, t.point_col[h], 100.0, opt.collision_decimals);
+        put(std::string_view(","));
+      }
+      put(std::string_view(" Avg "));
+      detail::put_cell_number(put, t.point_col_avg, 100.0, opt.collision_decimals);
+      put(std::string_view("."));
     }
-    put(std::string_view(" Avg "));
-    detail::put_cell_number(put, t.point_col_avg, 100.0, opt.collision_decimals);
-    put(std::string_view(".\n"));
+    put(std::string_view("\n"));
   }
   if (opt.convention_block) {
     put(std::string_view("\n```text\n"));
@@ -293,6 +338,11 @@ Status write_markdown(const ReportRow& row, Put&& put, const MarkdownOptions& op
     put(std::string_view("```\n"));
   }
   return {};
+}
+
+template <class Put>
+Status write_markdown(const ReportRow& row, Put&& put, const MarkdownOptions& opt = {}) noexcept {
+  return write_markdown(Span<const ReportRow>(&row, 1), put, opt);
 }
 
 // {"tables": [one object per row]} on one line, ending with a newline.
