@@ -17,7 +17,6 @@
 #include <vector>
 
 #include <doctest/doctest.h>
-#include <nlohmann/json.hpp>
 
 #include "alloc_counter.hpp"
 #include "vdt/core/random.hpp"
@@ -359,6 +358,106 @@ TEST_CASE("convention: describe() holds every field and reads back to the same c
   }
 }
 
+namespace {
+// A strict reader for the JSON describe_json() writes (RFC 8259 objects, arrays, strings, numbers,
+// true/false/null; no extension accepted): flattens it to path -> scalar, e.g. "grid.size" -> "200",
+// "horizons[1]" -> "4", strings unescaped. Here rather than nlohmann::json, which would double this
+// TU's compile time; tests/eval/test_report.cpp reads the same object with nlohmann.
+struct JsonReader {
+  std::string_view s;
+  std::size_t i = 0;
+  std::map<std::string, std::string> out;
+  bool ok = true;
+
+  void ws() {
+    while (i < s.size() && (s[i] == ' ' || s[i] == '\n' || s[i] == '\r' || s[i] == '\t')) ++i;
+  }
+  bool eat(char c) {
+    ws();
+    if (i < s.size() && s[i] == c) return ++i, true;
+    return false;
+  }
+  std::string string() {
+    std::string r;
+    if (!eat('"')) return ok = false, r;
+    while (i < s.size() && s[i] != '"') {
+      const auto u = static_cast<unsigned char>(s[i]);
+      if (u < 0x20) return ok = false, r;
+      if (s[i] != '\\') {
+        r += s[i++];
+        continue;
+      }
+      if (++i >= s.size()) return ok = false, r;
+      const char e = s[i++];
+      if (e == '"' || e == '\\' || e == '/') {
+        r += e;
+      } else if (e == 'n') {
+        r += '\n';
+      } else if (e == 't') {
+        r += '\t';
+      } else if (e == 'u' && i + 4 <= s.size()) {
+        const unsigned long v = std::strtoul(std::string(s.substr(i, 4)).c_str(), nullptr, 16);
+        if (v >= 0x80) return ok = false, r;  // describe_json only escapes ASCII controls
+        r += static_cast<char>(v);
+        i += 4;
+      } else {
+        return ok = false, r;
+      }
+    }
+    if (!eat('"')) ok = false;
+    return r;
+  }
+  void value(const std::string& path) {
+    ws();
+    if (i >= s.size()) return void(ok = false);
+    if (s[i] == '{') {
+      ++i;
+      if (eat('}')) return;
+      do {
+        ws();
+        const std::string k = string();
+        if (!eat(':')) return void(ok = false);
+        value(path.empty() ? k : path + "." + k);
+      } while (ok && eat(','));
+      if (!eat('}')) ok = false;
+    } else if (s[i] == '[') {
+      ++i;
+      if (eat(']')) return;
+      std::size_t k = 0;
+      do value(path + "[" + std::to_string(k++) + "]");
+      while (ok && eat(','));
+      if (!eat(']')) ok = false;
+    } else if (s[i] == '"') {
+      put(path, string());
+    } else {
+      const std::size_t b = i;
+      while (i < s.size() && std::strchr("+-.0123456789eEtruefalsn", s[i]) != nullptr) ++i;
+      const std::string tok(s.substr(b, i - b));
+      if (tok != "true" && tok != "false" && tok != "null") {
+        char* end = nullptr;
+        std::strtod(tok.c_str(), &end);
+        if (tok.empty() || *end != '\0' || tok[0] == '+' || tok[0] == '.') return void(ok = false);
+      }
+      put(path, tok);
+    }
+  }
+  void put(const std::string& path, const std::string& v) {
+    if (out.count(path) != 0) ok = false;  // duplicate key
+    out[path] = v;
+  }
+  static std::map<std::string, std::string> parse(std::string_view text, bool& good) {
+    JsonReader r;
+    r.s = text;
+    r.ws();
+    const bool object = r.i < text.size() && text[r.i] == '{';
+    r.value("");
+    r.ws();
+    good = r.ok && object && r.i == text.size();
+    return r.out;
+  }
+};
+}  // namespace
+
 TEST_CASE("convention: describe_json() is one JSON object with every field") {
   ev::MetricConvention mine = ev::bev_planner();
   mine.name = "quote\" backslash\\ tab\t";  // escaped, not breaking the object
@@ -368,29 +467,37 @@ TEST_CASE("convention: describe_json() is one JSON object with every field") {
     CHECK(ev::describe_json(c, buf.data(), buf.size()) == need);
     const std::string text(buf.data());
     CHECK(text.find('\n') == std::string::npos);
-    const auto j = nlohmann::json::parse(text, nullptr, false);
-    REQUIRE_MESSAGE(j.is_object(), text);
-    CHECK(j.size() == 18);  // the 20 describe() keys, grid.min/resolution/size nested as one "grid"
-    CHECK(j["name"] == std::string(c.name));
-    CHECK(j["source"] == std::string(c.source));
-    CHECK(j["l2"] == std::string(ev::to_string(c.l2)));
-    CHECK(j["collision"] == std::string(ev::to_string(c.collision)));
-    CHECK(j["method"] == std::string(ev::to_string(c.method)));
-    CHECK(j["indexing"] == std::string(ev::to_string(c.indexing)));
-    CHECK(j["grid"]["min"].get<double>() == c.grid.min);
-    CHECK(j["grid"]["resolution"].get<double>() == c.grid.resolution);
-    CHECK(j["grid"]["size"].get<int>() == c.grid.size);
-    CHECK(j["ego_length"].get<double>() == c.ego_length);
-    CHECK(j["ego_width"].get<double>() == c.ego_width);
-    CHECK(j["ego_offset"].get<double>() == c.ego_offset);
-    CHECK(j["heading"] == std::string(ev::to_string(c.heading)));
-    CHECK(j["heading_min_step"].get<double>() == c.heading_min_step);
-    CHECK(j["classes"] == std::string(ev::to_string(c.classes)));
-    CHECK(j["samples"] == std::string(ev::to_string(c.samples)));
-    CHECK(j["mask_gt_collisions"].get<bool>() == c.mask_gt_collisions);
-    CHECK(j["steps"].get<int>() == c.steps);
-    CHECK(j["dt"].get<double>() == c.dt);
-    CHECK(j["horizons"] == nlohmann::json::array({c.horizons[0], c.horizons[1], c.horizons[2]}));
+    bool good = false;
+    const auto j = JsonReader::parse(text, good);
+    REQUIRE_MESSAGE(good, text);
+    // The 20 describe() keys, flattened: 19 scalars (grid.* as three) and horizons[0..2].
+    CHECK(j.size() == 22);
+    CHECK(j.at("name") == c.name);
+    CHECK(j.at("source") == c.source);
+    CHECK(j.at("l2") == ev::to_string(c.l2));
+    CHECK(j.at("collision") == ev::to_string(c.collision));
+    CHECK(j.at("method") == ev::to_string(c.method));
+    CHECK(j.at("indexing") == ev::to_string(c.indexing));
+    CHECK(number(j.at("grid.min")) == c.grid.min);  // shortest round-trip text: exact
+    CHECK(number(j.at("grid.resolution")) == c.grid.resolution);
+    CHECK(j.at("grid.size") == std::to_string(c.grid.size));
+    CHECK(number(j.at("ego_length")) == c.ego_length);
+    CHECK(number(j.at("ego_width")) == c.ego_width);
+    CHECK(number(j.at("ego_offset")) == c.ego_offset);
+    CHECK(j.at("heading") == ev::to_string(c.heading));
+    CHECK(number(j.at("heading_min_step")) == c.heading_min_step);
+    CHECK(j.at("classes") == ev::to_string(c.classes));
+    CHECK(j.at("samples") == ev::to_string(c.samples));
+    CHECK(j.at("mask_gt_collisions") == (c.mask_gt_collisions ? "true" : "false"));
+    CHECK(j.at("steps") == std::to_string(c.steps));
+    CHECK(number(j.at("dt")) == c.dt);
+    for (std::size_t h = 0; h < 3; ++h) CHECK(j.at("horizons[" + std::to_string(h) + "]") == std::to_string(c.horizons[h]));
+  }
+  // The reader is strict: it refuses what is not JSON.
+  for (const char* bad : {"{\"a\":1,}", "{\"a\":1}x", "{\"a\":\"\t\"}", "{\"a\":+1}", "{\"a\":1,\"a\":2}", "[1]"}) {
+    bool good = true;
+    JsonReader::parse(bad, good);
+    CHECK_MESSAGE(!good, bad);
   }
 }
 
