@@ -27,6 +27,12 @@ Each reference is fed its own frame and raster layout: the cases are made in the
 the table in include/vdt/eval/collision_raster.hpp (uniad [:, :, ::-1], vad [:, ::-1, ::-1],
 bev_planner transposed).
 
+Cases (COUNTS, 370 per preset, seeded): random drives with blobs near the path (and where VAD's
+point check looks, see ghost()); waypoints on the lattices where some reference's index math is
+integral, exactly and 1-2 float32 ulps either side, with single cells just outside the footprint;
+the grid edge (|x| or |y| 49.5..51, some to 60, border strips); masked steps (scene ends, holes;
+garbage GT there); GT paths that collide; turning paths, backwards, steps < 1 m and about 1 m.
+
 Writes DIR/<preset>.safetensors for preset in stp3, uniad, vad, bev_planner:
   inputs  pred, gt (S,6,2) float32 ego frame; valid (S,6) uint8; kind (S,) int32 (case family, see
           KINDS); rects (R,6) int32 rows (sample, t, i0, i1, j0, j1): the canonical occupancy of
@@ -39,9 +45,10 @@ Writes DIR/<preset>.safetensors for preset in stp3, uniad, vad, bev_planner:
   after GT masking (the horizon-3 s pass); l2_sum (6,) float64; any_box, any_point (3,) int64 per
   horizon the samples whose masked collision is set at some step < T (bev_planner's max); counts
   (2,) int64 = (samples seen, samples counted); gt_masked (1,) int64 the valid steps of counted
-  samples whose GT path collides (what the masking removes; from raw_gt, upstream reports none); table_l2, table_box, table_point (3,) float64 the
-  reported values at 1, 2, 3 s recomputed in double from the reference's counts and its L2
-  formula evaluated in double over the same float32 inputs; upstream_l2, upstream_box,
+  samples whose GT path collides (what the masking removes; from raw_gt, upstream reports none);
+  table_l2, table_box, table_point (3,) float64 the reported values at 1, 2, 3 s recomputed in
+  double from the reference's counts and its L2 formula evaluated in double over the same
+  float32 inputs; upstream_l2, upstream_box,
   upstream_point (3,) float64 the values as the reference itself reports them (float32 tensors).
 and __metadata__: preset, grid "min,res,size", seed, kinds.
 
