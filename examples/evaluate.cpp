@@ -320,7 +320,7 @@ vdt::Status evaluate(const Inputs& in, ev::MetricConvention c, bool exact, ev::R
       view.occupancy = map.view();
     }
     if (const vdt::Status st = acc.add(view); !st.is_ok()) {
-      return vdt::Status(st.code(), "convention '", c.name, "', sample ", s, ": ", st.message());
+      return vdt::Status(st.code(), "convention '", c.name, "': ", st.message());  // the message names the sample
     }
   }
   table = acc.table();
