@@ -15,6 +15,12 @@
 // SampleFilter::all_samples counts every sample, an invalid step adding 0 to every sum;
 // fully_valid leaves out a sample with any invalid step among the convention's steps. Collision
 // rates are fractions. With no sample counted every rate and L2 is NaN (0 / 0).
+//
+// The checks per step: CollisionMethod::raster runs collision_raster.hpp's box_collisions (box
+// check, obj_box_col) and point_collisions (point check, obj_col) on the canonical occupancy, and
+// box_collisions on the GT path for the mask; CollisionMethod::exact runs collision_exact.hpp's
+// exact_collisions on the predicted and the GT path, and its point check is the predicted waypoint
+// inside or on the edge of a selected box of that step.
 #pragma once
 
 #include <array>
