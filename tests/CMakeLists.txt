@@ -428,7 +428,7 @@ vdt_add_python_test(vlm.sft_jsonl_python LABELS vlm examples FIXTURES_REQUIRED v
 # ---- end vlm.sft --------------------------------------------------------------------------------
 # ---- eval: open-loop planning metrics (issue 15) ------------------------------------------------
 # One suite for the eval module; each eval helper adds its test file here, one per line (H1 metrics
-# created the block). nlohmann::json (test-only) reads back describe_json() and the JSON reports.
+# created the block). nlohmann::json (test-only) reads back the JSON reports (test_report.cpp).
 find_package(nlohmann_json 3 REQUIRED)
 vdt_add_test_suite(eval
   eval/test_metrics.cpp
