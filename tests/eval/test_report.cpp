@@ -231,7 +231,7 @@ TEST_CASE("eval report: JSON read back field by field") {
     const ev::MetricTable& t = rows[r].table;
     const nlohmann::json& o = j["tables"][r];
     CAPTURE(r);
-    const std::vector<std::string> keys = {"label", "convention", "samples_seen", "samples_counted",
+    const std::vector<std::string> keys = {"label", "convention", "provenance", "samples_seen", "samples_counted",
                                            "gt_collisions_masked", "steps", "dt", "horizon_steps",
                                            "horizon_seconds", "l2", "l2_avg", "box_collision", "box_collision_avg",
                                            "point_collision", "point_collision_avg", "per_step"};
@@ -239,6 +239,9 @@ TEST_CASE("eval report: JSON read back field by field") {
     for (const std::string& k : keys) CHECK_MESSAGE(o.contains(k), k);
     CHECK(o["label"] == std::string(rows[r].label));
     CHECK(o["convention"] == nlohmann::json::parse(describe_json_text(t.convention)));
+    // No provenance given: the method (from the convention) and nulls.
+    CHECK(o["provenance"] == nlohmann::json::parse(R"({"method": "raster", "collisions": null, "raster_rule": null,
+                                                      "frame": null})"));
     CHECK(o["samples_seen"] == t.samples_seen);
     CHECK(o["samples_counted"] == t.samples_counted);
     CHECK(o["gt_collisions_masked"] == t.gt_collisions_masked);
@@ -473,4 +476,62 @@ TEST_CASE("eval report: one markdown table for several methods under one convent
   CHECK(st.code() == vdt::Errc::invalid_argument);
   CHECK(ev::write_markdown(vdt::Span<const ev::ReportRow>(), count).code() == vdt::Errc::invalid_argument);
   CHECK(written == 0);
+}
+
+TEST_CASE("eval report: provenance in JSON and markdown (what the collisions read, the raster rule, the frame)") {
+  ev::ReportRow rows[2] = {{"ours", hand_table(ev::vad())}, {"base", hand_table(ev::vad())}};
+  rows[0].provenance = {"rasterised from 'boxes'", "vad", "lidar"};
+  rows[1].provenance = {"tensor 'occupancy'", "", "ego"};
+  rows[1].table.convention.method = ev::CollisionMethod::exact;
+  std::string out;
+  REQUIRE(ev::write_json(vdt::Span<const ev::ReportRow>(rows, 2), StringSink{&out}).is_ok());
+  const nlohmann::json j = nlohmann::json::parse(out);
+  CHECK(j["tables"][0]["provenance"] == nlohmann::json::parse(R"({"method": "raster",
+      "collisions": "rasterised from 'boxes'", "raster_rule": "vad", "frame": "lidar"})"));
+  CHECK(j["tables"][1]["provenance"] == nlohmann::json::parse(R"({"method": "exact",
+      "collisions": "tensor 'occupancy'", "raster_rule": null, "frame": "ego"})"));
+  // The key order is fixed: provenance right after convention.
+  CHECK(out.find("\"provenance\": {\"method\": \"raster\", \"collisions\": \"rasterised from 'boxes'\", "
+                 "\"raster_rule\": \"vad\", \"frame\": \"lidar\"}, \"samples_seen\": 120") != std::string::npos);
+
+  // Markdown: one row, then two rows (labelled); the rows share a convention, so the second
+  // row keeps the raster method here.
+  rows[1].table.convention.method = ev::CollisionMethod::raster;
+  std::string md;
+  REQUIRE(ev::write_markdown(rows[0], StringSink{&md}).is_ok());
+  const std::vector<std::string> l = lines(md);
+  REQUIRE(l.size() > 4);
+  CHECK(l[1] == "");
+  CHECK(l[2] == "Provenance: method raster; collisions from rasterised from 'boxes'; raster rule vad; input frame lidar.");
+  CHECK(l[3] == "");
+  CHECK(l[4] == "| Method | L2 (m) 1s | 2s | 3s | Avg | Col. (%) 1s | 2s | 3s | Avg |");
+  std::string md2;
+  REQUIRE(ev::write_markdown(vdt::Span<const ev::ReportRow>(rows, 2), StringSink{&md2}).is_ok());
+  CHECK(md2.find("\nProvenance of ours: method raster; collisions from rasterised from 'boxes'; raster rule vad; "
+                 "input frame lidar.\n\nProvenance of base: method raster; collisions from tensor 'occupancy'; "
+                 "input frame ego.\n\n| Method |") != std::string::npos);
+  // Without provenance the heading is followed by the table directly (as before).
+  std::string md3;
+  REQUIRE(ev::write_markdown(ev::ReportRow{"x", hand_table(ev::vad())}, StringSink{&md3}).is_ok());
+  CHECK(md3.find("Provenance") == std::string::npos);
+}
+
+TEST_CASE("eval report: bytes that are not UTF-8 become U+FFFD in JSON and SVG, valid UTF-8 passes") {
+  // "\xff" (never UTF-8), a Latin-1 "\xe9" before ASCII, a cut-off 3-byte start at the end, an
+  // overlong "\xc0\xaf", a surrogate "\xed\xa0\x80"; and well-formed "é" (2 bytes), "€" (3), "😀" (4).
+  const std::string label = "a\xff" "b\xe9" "c \xc3\xa9\xe2\x82\xac\xf0\x9f\x98\x80 \xc0\xaf \xed\xa0\x80 \xe2\x82";
+  const std::string file = "rv_\xff.npz";
+  ev::ReportRow row{label, hand_table(ev::stp3())};
+  row.provenance.collisions = file;
+  std::string out;
+  REQUIRE(ev::write_json(row, StringSink{&out}).is_ok());
+  const nlohmann::json j = nlohmann::json::parse(out);  // throws (fails the test) on invalid UTF-8
+  const std::string r = "\xef\xbf\xbd";
+  CHECK(j["tables"][0]["label"].get<std::string>() ==
+        "a" + r + "b" + r + "c \xc3\xa9\xe2\x82\xac\xf0\x9f\x98\x80 " + r + r + " " + r + r + r + " " + r + r);
+  CHECK(j["tables"][0]["provenance"]["collisions"].get<std::string>() == "rv_" + r + ".npz");
+  std::string svg;
+  REQUIRE(ev::write_svg(vdt::Span<const ev::ReportRow>(&row, 1), StringSink{&svg}).is_ok());
+  CHECK(svg.find("\xff") == std::string::npos);
+  CHECK(svg.find(">a" + r + "b" + r + "c \xc3\xa9\xe2\x82\xac\xf0\x9f\x98\x80 ") != std::string::npos);
 }

@@ -18,13 +18,20 @@
 // (obj_box_col), the column UniAD, VAD and BEV-Planner report, in percent. A value that is not
 // finite (no sample was counted) is written "n/a".
 //
+// with, per row whose ReportProvenance is not empty, a line "Provenance: method M; collisions
+// from ...; raster rule R; input frame F." under the heading.
+//
 // JSON (write_json): one object per row inside {"tables": [...]}, keys in a fixed order:
-//   label, convention (describe_json's object), samples_seen, samples_counted,
+//   label, convention (describe_json's object),
+//   provenance {method, collisions, raster_rule, frame} (method from the convention, the others
+//   from ReportProvenance, null when empty), samples_seen, samples_counted,
 //   gt_collisions_masked, steps, dt, horizon_steps [3], horizon_seconds [3],
 //   l2 [3], l2_avg, box_collision [3], box_collision_avg, point_collision [3], point_collision_avg,
 //   per_step {time [steps], l2 [steps], box_collision [steps], point_collision [steps]}
 // L2 in metres, collisions as fractions (not percent), times in seconds; numbers in the shortest
-// form that reads back to the same double; a non-finite value is null.
+// form that reads back to the same double; a non-finite value is null. Strings are escaped as
+// JSON needs, and a byte that does not start a well-formed UTF-8 sequence (a Latin-1 file name)
+// is written as U+FFFD, so the output is always valid UTF-8 JSON (the SVG's text likewise).
 //
 // SVG (write_svg): per-step L2 (l2_step[t], metres) against time (t + 1) * dt, one polyline of
 // `steps` points per row, with axes, ticks, axis labels, a title and a legend naming each row's
@@ -48,15 +55,27 @@
 
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/detail/utf8.hpp"
 #include "vdt/eval/convention.hpp"
 #include "vdt/eval/metrics.hpp"
 
 namespace vdt::eval {
 
-// One line of a report: what was evaluated (a method's name, a file) and its table.
+// Where a row's numbers came from, beyond its convention: what the collision checks read and
+// the frame the input paths were given in. With the convention (which names the method), this
+// is what a reader needs to recompute the row from the same file. Empty fields are "not
+// stated": JSON null, left out of the markdown line.
+struct ReportProvenance {
+  std::string_view collisions;   // e.g. "tensor 'occupancy'", "rasterised from 'boxes'", "oriented boxes 'boxes'"
+  std::string_view raster_rule;  // the RasterRule that built the occupancy (to_string), when rasterised
+  std::string_view frame;        // the input paths' frame before conversion: "ego" or "lidar"
+};
+
+// One line of a report: what was evaluated (a method's name, a file), its table and provenance.
 struct ReportRow {
   std::string_view label;
   MetricTable table;
+  ReportProvenance provenance{};
 };
 
 inline constexpr int kMaxReportDecimals = 12;
@@ -108,13 +127,35 @@ void put_json_number(Put& put, double v) noexcept {
   put_number(put, v, -1);
 }
 
-// The inside of a JSON string: '"' and '\' backslashed, control characters as \u00XX.
+// U+FFFD REPLACEMENT CHARACTER, written for each byte that is not well-formed UTF-8.
+inline constexpr std::string_view kReplacementCharacter = "\xEF\xBF\xBD";
+
+// The length of the well-formed UTF-8 sequence at s[i] (1..4), or 0 when s[i] starts none
+// (vdt's one validator, detail/utf8.hpp: no overlong form, surrogate or code point past U+10FFFF).
+inline std::size_t utf8_length_at(std::string_view s, std::size_t i) noexcept {
+  const int len = ::vdt::detail::utf8_sequence(s.data() + i, s.size() - i);
+  return len > 0 ? static_cast<std::size_t>(len) : 0;
+}
+
+// The inside of a JSON string: '"' and '\' backslashed, control characters as \u00XX, and each
+// byte that does not start well-formed UTF-8 as U+FFFD (JSON text is UTF-8, RFC 8259 §8.1).
 template <class Put>
 void put_json_escaped(Put& put, std::string_view s) noexcept {
   constexpr char hex[] = "0123456789abcdef";
   std::size_t run = 0;
   for (std::size_t i = 0; i < s.size(); ++i) {
     const auto c = static_cast<unsigned char>(s[i]);
+    if (c >= 0x80) {
+      const std::size_t len = utf8_length_at(s, i);
+      if (len > 0) {
+        i += len - 1;
+        continue;
+      }
+      put(s.substr(run, i - run));
+      put(kReplacementCharacter);
+      run = i + 1;
+      continue;
+    }
     if (c >= 0x20 && c != '"' && c != '\\') continue;
     put(s.substr(run, i - run));
     if (c == '"' || c == '\\') {
@@ -130,14 +171,22 @@ void put_json_escaped(Put& put, std::string_view s) noexcept {
 }
 
 // XML character data and attribute values: & < > " ' as entities, control characters other
-// than tab/newline as spaces (XML 1.0 cannot hold them at all).
+// than tab/newline as spaces (XML 1.0 cannot hold them at all), bytes that are not well-formed
+// UTF-8 as U+FFFD (the document declares UTF-8).
 template <class Put>
 void put_xml_escaped(Put& put, std::string_view s) noexcept {
   std::size_t run = 0;
   for (std::size_t i = 0; i < s.size(); ++i) {
     const auto c = static_cast<unsigned char>(s[i]);
     std::string_view rep;
-    if (c == '&') rep = "&amp;";
+    if (c >= 0x80) {
+      const std::size_t len = utf8_length_at(s, i);
+      if (len > 0) {
+        i += len - 1;
+        continue;
+      }
+      rep = kReplacementCharacter;
+    } else if (c == '&') rep = "&amp;";
     else if (c == '<') rep = "&lt;";
     else if (c == '>') rep = "&gt;";
     else if (c == '"') rep = "&quot;";
@@ -244,6 +293,47 @@ inline Status check_same_convention(const MetricConvention& first, std::string_v
                 "' (or the two differ in a field): one markdown table holds one convention");
 }
 
+inline bool has_provenance(const ReportProvenance& p) noexcept {
+  return !p.collisions.empty() || !p.raster_rule.empty() || !p.frame.empty();
+}
+
+// "\nProvenance: method M; collisions from ...; raster rule R; input frame F.\n" (the label
+// after "Provenance" when the table has several rows); nothing when the row states none.
+template <class Put>
+void put_markdown_provenance(Put& put, const ReportRow& row, bool one) noexcept {
+  const ReportProvenance& p = row.provenance;
+  if (!has_provenance(p)) return;
+  put(std::string_view("\nProvenance"));
+  if (!one) {
+    put(std::string_view(" of "));
+    put_cell_text(put, row.label);
+  }
+  put(std::string_view(": method "));
+  put(to_string(row.table.convention.method));
+  if (!p.collisions.empty()) {
+    put(std::string_view("; collisions from "));
+    put_cell_text(put, p.collisions);
+  }
+  if (!p.raster_rule.empty()) {
+    put(std::string_view("; raster rule "));
+    put_cell_text(put, p.raster_rule);
+  }
+  if (!p.frame.empty()) {
+    put(std::string_view("; input frame "));
+    put_cell_text(put, p.frame);
+  }
+  put(std::string_view(".\n"));
+}
+
+// A JSON string, or null when s is empty.
+template <class Put>
+void put_json_string_or_null(Put& put, std::string_view s) noexcept {
+  if (s.empty()) return put(std::string_view("null"));
+  put(std::string_view("\""));
+  put_json_escaped(put, s);
+  put(std::string_view("\""));
+}
+
 }  // namespace detail
 
 // One standard table, one line per row, for rows evaluated under the same convention (see the
@@ -280,7 +370,9 @@ Status write_markdown(Span<const ReportRow> rows, Put&& put, const MarkdownOptio
     detail::put_integer(put, t.gt_collisions_masked);
     put(std::string_view(" ground-truth collision steps masked"));
   }
-  put(std::string_view(".\n\n| Method | L2 (m) "));
+  put(std::string_view(".\n"));
+  for (std::size_t r = 0; r < rows.size(); ++r) detail::put_markdown_provenance(put, rows[r], one);
+  put(std::string_view("\n| Method | L2 (m) "));
   for (std::size_t h = 0; h < 3; ++h) {
     if (h > 0) put(std::string_view(" | "));
     detail::put_seconds(put, c.horizons[h], c.dt);
@@ -383,7 +475,15 @@ Status write_json(Span<const ReportRow> rows, Put&& put) noexcept {
     detail::put_json_escaped(put, rows[r].label);
     put(std::string_view("\", \"convention\": "));
     put(conv);
-    put(std::string_view(", \"samples_seen\": "));
+    put(std::string_view(", \"provenance\": {\"method\": \""));
+    put(to_string(c.method));
+    put(std::string_view("\", \"collisions\": "));
+    detail::put_json_string_or_null(put, rows[r].provenance.collisions);
+    put(std::string_view(", \"raster_rule\": "));
+    detail::put_json_string_or_null(put, rows[r].provenance.raster_rule);
+    put(std::string_view(", \"frame\": "));
+    detail::put_json_string_or_null(put, rows[r].provenance.frame);
+    put(std::string_view("}, \"samples_seen\": "));
     detail::put_integer(put, t.samples_seen);
     put(std::string_view(", \"samples_counted\": "));
     detail::put_integer(put, t.samples_counted);
