@@ -1,9 +1,13 @@
 #!/usr/bin/python3
 """Parity data for vdt/eval's boxes (box.hpp, collision_exact.hpp, occupancy.hpp) from
 independent oracles: shapely (Polygon.intersects) for box overlap and the exact collision check,
-skimage.draw.polygon for RasterRule::cell_centre, cv2.fillPoly for RasterRule::rounded_corners
-(ST-P3 NuscenesData.get_birds_eye_view_label / VAD's _get_poly_region_in_image: the corners to
-np.round((p - min) / res) as int32, then cv2.fillPoly with (column, row) points).
+skimage.draw.polygon for RasterRule::cell_centre, and for RasterRule::stp3 / uniad / vad /
+bev_planner each reference's own occupancy builder run in its own raster layout, dtypes and
+rounding (ST-P3 NuscenesData.get_birds_eye_view_label, UniAD occflow_label.py
+GenerateOccFlowLabels, VAD metric_stp3.py _get_poly_region_in_image, BEV-Planner loading.py
+LoadFutBoxInfo.world2bev_vis) with cv2.fillPoly, then permuted to the canonical layout with numpy.
+The boxes are in our ego frame; each builder gets them in its frame (LiDAR: x_right = -y,
+y_forward = x), its float32 box tensors modelled as the float32 rounding of the exact corners.
 
 usage: gen_eval_boxes_reference.py OUT.txt
 
@@ -32,6 +36,7 @@ import sys
 
 import cv2
 import numpy as np
+import torch
 from shapely.geometry import Polygon
 from skimage.draw import polygon as sk_polygon
 
@@ -127,16 +132,69 @@ def cells_cell_centre(box, gmin, res, n):
     return img
 
 
-def cells_rounded(box, gmin, res, n):
+def builder_constants(gmin, res):
+    """The builders' torch.tensor constants: float32 bev_start_position (= bx) and resolution (= dx)."""
+    bsp = np.array([gmin + res / 2.0] * 2, dtype=np.float32)
+    bres = np.array([res] * 2, dtype=np.float32)
+    return bsp, bres
+
+
+def cells_stp3(box, gmin, res, n):
+    """ST-P3 get_birds_eye_view_label: float64 ego-frame corners, np.round, swap to (col, row)."""
+    bsp, bres = builder_constants(gmin, res)
     pts = np.array(corners(*box))
-    idx = np.round((pts - gmin) / res).astype(np.int32)
-    idx[:, [1, 0]] = idx[:, [0, 1]]  # cv2 points are (column, row): (ego y index, ego x index)
-    img = np.zeros((n, n), np.uint8)
-    cv2.fillPoly(img, [idx], 1)
-    return img
+    pts = np.round((pts - bsp[:2] + bres[:2] / 2.0) / bres[:2]).astype(np.int32)
+    pts[:, [1, 0]] = pts[:, [0, 1]]
+    img = np.zeros((n, n))
+    cv2.fillPoly(img, [pts], 1.0)
+    return img.astype(np.uint8)  # stp3 layout is the canonical one
 
 
-RULES = {"cell_centre": cells_cell_centre, "rounded_corners": cells_rounded}
+def lidar_corners_f32(box):
+    """The box's corners in the LiDAR frame (x_right = -y, y_forward = x), as a float32 tensor holds them."""
+    return np.array([(-y, x) for x, y in corners(*box)], dtype=np.float32)
+
+
+def cells_uniad(box, gmin, res, n):
+    """UniAD GenerateOccFlowLabels: float32 LiDAR corners, float32 arithmetic, np.round, (col, row) = (x_r, y_f)."""
+    bsp, bres = builder_constants(gmin, res)
+    bbox_corners = lidar_corners_f32(box)
+    bbox_corners = np.round((bbox_corners - bsp[:2] + bres[:2] / 2.0) / bres[:2]).astype(np.int32)
+    img = np.zeros((n, n))
+    cv2.fillPoly(img, [bbox_corners], 1.0)
+    return img[:, ::-1].astype(np.uint8)  # uniad raster[r][c] = canonical[r][N-1-c]
+
+
+def cells_vad(box, gmin, res, n):
+    """VAD _get_poly_region_in_image: float32 LiDAR corners, lidar2cv_rot diag(1, -1) (float64 from here)."""
+    bsp, bres = builder_constants(gmin, res)
+    agent_corner_lidar = lidar_corners_f32(box).T  # (2, 4)
+    lidar2cv_rot = np.array([[1, 0], [0, -1]])
+    agent_corner_cv2 = (np.matmul(lidar2cv_rot, agent_corner_lidar) - bsp[:2, None]
+                        + bres[:2, None] / 2.0).T / bres[:2]
+    agent_corner_cv2 = np.round(agent_corner_cv2).astype(np.int32)
+    img = np.zeros((n, n))
+    cv2.fillPoly(img, [agent_corner_cv2], 1.0)
+    return img[::-1, ::-1].astype(np.uint8)  # vad raster[r][c] = canonical[N-1-r][N-1-c]
+
+
+def cells_bev_planner(box, gmin, res, n):
+    """BEV-Planner LoadFutBoxInfo: float32 ego corners (torch), int((x - bx) / dx) on 0-d float32 tensors."""
+    dx = torch.Tensor([res, res, 20.0])
+    bx = torch.Tensor([gmin + res / 2.0, gmin + res / 2.0, 0.0])
+    box_corners = torch.tensor(np.array(corners(*box)), dtype=torch.float32)
+
+    def world2bev_vis(x, y):
+        return int((x - bx[0].item()) / dx[0].item()), int((y - bx[1].item()) / dx[1].item())
+
+    pts = np.array([world2bev_vis(*c) for c in box_corners], dtype=np.int32)
+    img = np.zeros((n, n))
+    cv2.fillPoly(img, [pts], 1.0)
+    return img.T.astype(np.uint8)  # bev_planner raster[r][c] = canonical[c][r]
+
+
+RULES = {"cell_centre": cells_cell_centre, "stp3": cells_stp3, "uniad": cells_uniad, "vad": cells_vad,
+         "bev_planner": cells_bev_planner}
 
 
 def cell_list(img):
@@ -186,7 +244,11 @@ def raster_cases(rng, lines):
 
 
 def raster_lines(lines, gmin, res, n, box):
-    for rule, fill in RULES.items():
+    names = list(RULES)
+    if n >= 1000:  # keep the test light on the big grid: cell_centre, bev_planner and one other builder
+        names = ["cell_centre", "bev_planner", names[1 + (len(lines) // 3) % 3]]
+    for rule in names:
+        fill = RULES[rule]
         lines.append(f"raster {rule} {h(gmin)} {h(res)} {n} " + " ".join(h(v) for v in box) + " "
                      + cell_list(fill(box, gmin, res, n)))
 
@@ -194,8 +256,8 @@ def raster_lines(lines, gmin, res, n, box):
 def scene_cases(rng, lines):
     gmin, res, n, steps = -50.0, 0.5, 200, 6
     for k in range(40):
-        rule = ("cell_centre", "rounded_corners")[k % 2]
-        classes = (k // 2) % 2
+        rule = list(RULES)[k % 5]
+        classes = (k // 5) % 2
         boxes = []
         for _ in range(int(rng.integers(5, 30))):
             cls = int(rng.choice([0, 0, 1, 1, 2]))

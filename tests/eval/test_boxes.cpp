@@ -4,6 +4,7 @@
 // selection, the heading rule, bad input and no allocation.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -93,9 +94,15 @@ std::vector<std::uint8_t> read_cells(Tokens& in, std::size_t cells) {
   return out;
 }
 
+constexpr RasterRule kRules[5] = {RasterRule::cell_centre, RasterRule::stp3, RasterRule::uniad, RasterRule::vad,
+                                   RasterRule::bev_planner};
+
 RasterRule rule_named(const std::string& name) {
-  REQUIRE((name == "cell_centre" || name == "rounded_corners"));
-  return name == "cell_centre" ? RasterRule::cell_centre : RasterRule::rounded_corners;
+  for (RasterRule r : kRules) {
+    if (vdt::eval::to_string(r) == name) return r;
+  }
+  FAIL("unknown raster rule ", name);
+  return RasterRule::cell_centre;
 }
 
 template <class S>
@@ -142,7 +149,7 @@ template <class S>
 void check_raster_parity() {
   const auto cases = read_cases("raster");
   REQUIRE(cases.size() >= 6000);
-  std::size_t boxes[2] = {0, 0}, exact[2] = {0, 0};
+  std::size_t boxes[5] = {0, 0, 0, 0, 0}, exact[5] = {0, 0, 0, 0, 0};
   std::vector<std::uint8_t> map;
   for (const auto& c : cases) {
     Tokens in{c};
@@ -160,7 +167,7 @@ void check_raster_parity() {
         vdt::eval::rasterize(Span<const AgentBox<S>>(&box, 1), OccupancyClasses::vehicles, grid, rule,
                              OccupancyMap{map.data(), 1, grid.size});
     REQUIRE_MESSAGE(status.is_ok(), status.message());
-    const int r = rule == RasterRule::cell_centre ? 0 : 1;
+    const auto r = static_cast<std::size_t>(rule);
     ++boxes[r];
     if (map == expect) {
       ++exact[r];
@@ -173,10 +180,15 @@ void check_raster_parity() {
     }
   }
   MESSAGE(std::string(type_name<S>()), ": cell_centre matches skimage.draw.polygon on ", exact[0], " of ",
-          boxes[0], " boxes; rounded_corners matches cv2.fillPoly on ", exact[1], " of ", boxes[1], " boxes");
-  // Cell for cell: both rules are integer decisions on the same double corners as the oracles.
-  CHECK(exact[0] == boxes[0]);
-  CHECK(exact[1] == boxes[1]);
+          boxes[0], " boxes; the builders match their upstream builder (own layout, cv2.fillPoly, permuted) on: stp3 ",
+          exact[1], " of ", boxes[1], ", uniad ", exact[2], " of ", boxes[2], ", vad ", exact[3], " of ", boxes[3],
+          ", bev_planner ", exact[4], " of ", boxes[4]);
+  // Cell for cell: every rule is integer decisions on the same corners, in the same dtypes, as the
+  // oracles (which share our float32 modelling of upstream's float32 box tensors).
+  for (std::size_t r = 0; r < 5; ++r) {
+    CHECK(boxes[r] > 0);
+    CHECK(exact[r] == boxes[r]);
+  }
 }
 
 template <class S>
@@ -274,7 +286,18 @@ OrientedBox<S> box(double x, double y, double yaw, double length, double width) 
 
 TEST_CASE("eval.boxes: RasterRule spellings") {
   CHECK(vdt::eval::to_string(RasterRule::cell_centre) == "cell_centre");
-  CHECK(vdt::eval::to_string(RasterRule::rounded_corners) == "rounded_corners");
+  CHECK(vdt::eval::to_string(RasterRule::stp3) == "stp3");
+  CHECK(vdt::eval::to_string(RasterRule::uniad) == "uniad");
+  CHECK(vdt::eval::to_string(RasterRule::vad) == "vad");
+  CHECK(vdt::eval::to_string(RasterRule::bev_planner) == "bev_planner");
+  CHECK(vdt::eval::reference_raster_rule(vdt::eval::stp3()) == RasterRule::stp3);
+  CHECK(vdt::eval::reference_raster_rule(vdt::eval::uniad()) == RasterRule::uniad);
+  CHECK(vdt::eval::reference_raster_rule(vdt::eval::vad()) == RasterRule::vad);
+  CHECK(vdt::eval::reference_raster_rule(vdt::eval::bev_planner()) == RasterRule::bev_planner);
+  static_assert(vdt::eval::reference_raster_rule(vdt::eval::vad()) == RasterRule::vad, "constexpr");
+  vdt::eval::MetricConvention bad = vdt::eval::stp3();
+  bad.indexing = static_cast<vdt::eval::RasterIndexing>(7);
+  CHECK(vdt::eval::to_string(vdt::eval::reference_raster_rule(bad)) == "invalid");
   CHECK(vdt::eval::to_string(static_cast<RasterRule>(9)) == "invalid");
 }
 
@@ -389,6 +412,38 @@ TEST_CASE("eval.boxes: ego heading rule of exact_collisions") {
   CHECK(hits[1] == 1);
 }
 
+// The rounding happens in each reference's own (flipped) raster, so the builders land on different
+// canonical cells. Bounds worked by hand from the upstream expressions for a 4 x 1.8 m box at
+// (10.3, 2.0), yaw 0, on the 0.5 m grid (corners x 8.3 / 12.3, y 1.1 / 2.9):
+//   stp3  i = round((x + 50) / 0.5) = 117..125,      j = round((y + 50) / 0.5) = 102..106
+//   uniad i = round((x + 50) / 0.5) = 117..125,      j = 199 - round((50 - y) / 0.5) = 101..105
+//   vad   i = 199 - round((50 - x) / 0.5) = 116..124, j = 101..105
+TEST_CASE("eval.boxes: the builders round in their own layout") {
+  const AgentBox<double> one{0, BoxClass::vehicle, box<double>(10.3, 2.0, 0, 4.0, 1.8)};
+  std::vector<std::uint8_t> map(200 * 200);
+  struct Expect { RasterRule rule; int i0, i1, j0, j1; };
+  const Expect expects[3] = {{RasterRule::stp3, 117, 125, 102, 106}, {RasterRule::uniad, 117, 125, 101, 105},
+                             {RasterRule::vad, 116, 124, 101, 105}};
+  for (const Expect& e : expects) {
+    REQUIRE(vdt::eval::rasterize(Span<const AgentBox<double>>(&one, 1), OccupancyClasses::vehicles, GridSpec{},
+                                 e.rule, OccupancyMap{map.data(), 1, 200}).is_ok());
+    int i0 = 999, i1 = -1, j0 = 999, j1 = -1, count = 0;
+    for (int i = 0; i < 200; ++i) {
+      for (int j = 0; j < 200; ++j) {
+        if (map[static_cast<std::size_t>(i * 200 + j)] == 0) continue;
+        ++count;
+        i0 = std::min(i0, i); i1 = std::max(i1, i); j0 = std::min(j0, j); j1 = std::max(j1, j);
+      }
+    }
+    INFO(vdt::eval::to_string(e.rule));
+    CHECK(i0 == e.i0);
+    CHECK(i1 == e.i1);
+    CHECK(j0 == e.j0);
+    CHECK(j1 == e.j1);
+    CHECK(count == (e.i1 - e.i0 + 1) * (e.j1 - e.j0 + 1));  // an axis-aligned box fills its rectangle
+  }
+}
+
 TEST_CASE("eval.boxes: bad input is a Status naming the box and the field") {
   using vdt::Errc;
   const double nan = std::nan("");
@@ -397,7 +452,7 @@ TEST_CASE("eval.boxes: bad input is a Status naming the box and the field") {
   auto raster = [&](const AgentBox<double>& a, OccupancyMap out, const GridSpec& g) {
     const AgentBox<double> boxes[2] = {{0, BoxClass::vehicle, box<double>(0, 0, 0, 1, 1)}, a};
     return vdt::eval::rasterize(Span<const AgentBox<double>>(boxes), OccupancyClasses::vehicles, g,
-                                RasterRule::rounded_corners, out);
+                                RasterRule::vad, out);
   };
   const OccupancyMap out{map.data(), 4, 10};
   vdt::Status s = raster({1, BoxClass::vehicle, box<double>(0, nan, 0, 1, 1)}, out, grid);
@@ -481,7 +536,7 @@ TEST_CASE("eval.boxes: no allocation") {
   std::uint8_t hit[2] = {9, 9};
   const vdt::testing::AllocationScope scope;
   CHECK(vdt::eval::rasterize(Span<const AgentBox<float>>(boxes), OccupancyClasses::vehicles_and_pedestrians,
-                             GridSpec{}, RasterRule::rounded_corners, OccupancyMap{map.data(), 2, 200}).is_ok());
+                             GridSpec{}, RasterRule::uniad, OccupancyMap{map.data(), 2, 200}).is_ok());
   CHECK(vdt::eval::rasterize(Span<const AgentBox<float>>(boxes), OccupancyClasses::vehicles, GridSpec{},
                              RasterRule::cell_centre, OccupancyMap{map.data(), 2, 200}).is_ok());
   CHECK(vdt::eval::exact_collisions(vdt::eval::bev_planner(), Span<const float>(path),
@@ -495,7 +550,7 @@ TEST_CASE("eval.boxes: boxes_overlap agrees with shapely (float and double)") {
   check_overlap_parity<float>();
 }
 
-TEST_CASE("eval.boxes: rasterize agrees with skimage (cell_centre) and cv2.fillPoly (rounded_corners)") {
+TEST_CASE("eval.boxes: rasterize agrees with skimage (cell_centre) and each reference's builder") {
   check_raster_parity<double>();
   check_raster_parity<float>();
 }

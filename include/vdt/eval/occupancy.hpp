@@ -1,21 +1,32 @@
 // vdt/eval/occupancy.hpp - the occupancy raster of ground-truth boxes, per future step, in the
 // canonical layout (grid.hpp: data[(t * size + i) * size + j], i along ego x, j along ego y).
 //
-// Two rules, because the field uses both:
+// Boxes are in our ego frame (x forward, y left). The rules:
 // - RasterRule::cell_centre: cell (i, j) is occupied when scikit-image's polygon fill
 //   (skimage.draw.polygon, polygon.hpp) of the box corners in continuous index coordinates
 //   q = (p - min) / resolution - 0.5 covers the integer point (i, j), i.e. the cell centre lies in
 //   the box or on its boundary. The voxel convention, as a planner would draw its own occupancy.
-// - RasterRule::rounded_corners: the corners are first rounded to the nearest cell,
-//   round((p - min) / resolution) with ties to even (numpy's np.round), then filled as OpenCV's
-//   cv2.fillPoly fills an integer polygon (8-connected edge lines plus the scanline interior;
-//   OpenCV 4.x drawing.cpp CollectPolyEdges / FillEdgeCollection). This is how ST-P3's
-//   NuscenesData.get_birds_eye_view_label and VAD's / UniAD's occupancy builders draw boxes
-//   (`_get_poly_region_in_image`), so their occupancy is reproduced cell for cell from the boxes.
-//   ST-P3 writes the index as (p - bx + dx / 2) / dx with bx = min + dx / 2 and bx, dx float32;
-//   we use (p - min) / resolution in double. On ST-P3's 0.5 m grid (bx, dx exact in float32) the
-//   two gave identical rasters on 3000 random boxes; on a 0.1 m grid float32(0.1) != 0.1 moves
-//   corners lying within about 1e-5 cells of a .5 tie (6 of 500 random boxes rasterised differently).
+// - RasterRule::stp3 / uniad / vad / bev_planner: that reference's own dataset builder, run in ITS
+//   raster layout with its float types, then permuted into the canonical layout
+//   (collision_raster.hpp's reference_to_canonical). Each maps the four corners to integer cv2
+//   points (column, row) and fills them as OpenCV's cv2.fillPoly fills an integer polygon
+//   (8-connected edge lines plus the scanline interior; OpenCV 4.x drawing.cpp CollectPolyEdges /
+//   FillEdgeCollection). With bx = float32(min + res/2), dx = float32(res) (torch tensors there):
+//   * stp3 (ST-P3 datas/NuscenesData.py get_birds_eye_view_label): ego-frame corners (float64),
+//     round((p - bx + dx/2) / dx) in float64, ties to even; point (column = y index, row = x index).
+//   * uniad (UniAD pipelines/occflow_label.py GenerateOccFlowLabels): LiDAR-frame corners
+//     (x_right = -y, y_forward = x) of a float32 box tensor; the same expression in float32;
+//     point (column = x_right index, row = y_forward index).
+//   * vad (VAD metric_stp3.py _get_poly_region_in_image): LiDAR-frame float32 corners, flipped by
+//     lidar2cv_rot = diag(1, -1) to (x_right, -y_forward) in float64, then the same rounding.
+//   * bev_planner (BEV-Planner pipelines/loading.py LoadFutBoxInfo.world2bev_vis): ego-frame float32
+//     corners, int((p - bx) / dx) in float32: truncation toward zero, no rounding;
+//     point (column = x index, row = y index).
+//   Upstream computes those float32 corners from its own box tensors (mmdet3d's `corners`, VAD's
+//   float32 rotation of its float32 box parameters, with float32 sin/cos); we use the float32
+//   rounding of the exact (double) corner. The two differ by about an ulp, which changes a cell only
+//   when a corner lies within ~1e-6 cells of a rounding tie (or, for bev_planner, of a cell edge).
+// reference_raster_rule(convention) is the convention's own builder.
 // Only boxes whose class the OccupancyClasses selects are drawn (class_selected); the map is
 // cleared first, and a cell is 1 when any selected box of its step covers it.
 #pragma once
@@ -29,21 +40,37 @@
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
 #include "vdt/eval/box.hpp"
+#include "vdt/eval/collision_raster.hpp"
 #include "vdt/eval/convention.hpp"
 #include "vdt/eval/grid.hpp"
 #include "vdt/eval/polygon.hpp"
 
 namespace vdt::eval {
 
-enum class RasterRule : std::uint8_t { cell_centre, rounded_corners };
+enum class RasterRule : std::uint8_t { cell_centre, stp3, uniad, vad, bev_planner };
 
 // The spelling above ("invalid" for a value outside the enum, as convention.hpp's to_string).
 constexpr std::string_view to_string(RasterRule rule) noexcept {
   switch (rule) {
     case RasterRule::cell_centre: return "cell_centre";
-    case RasterRule::rounded_corners: return "rounded_corners";
+    case RasterRule::stp3: return "stp3";
+    case RasterRule::uniad: return "uniad";
+    case RasterRule::vad: return "vad";
+    case RasterRule::bev_planner: return "bev_planner";
   }
   return "invalid";
+}
+
+// The occupancy builder of the convention's reference, by its indexing. An indexing outside the
+// enum gives a value outside RasterRule, which rasterize() refuses.
+constexpr RasterRule reference_raster_rule(const MetricConvention& c) noexcept {
+  switch (c.indexing) {
+    case RasterIndexing::stp3: return RasterRule::stp3;
+    case RasterIndexing::uniad: return RasterRule::uniad;
+    case RasterIndexing::vad: return RasterRule::vad;
+    case RasterIndexing::bev_planner: return RasterRule::bev_planner;
+  }
+  return static_cast<RasterRule>(255);
 }
 
 namespace detail {
@@ -52,12 +79,63 @@ namespace detail {
 // point and the line clipper's products then stay far inside int64.
 inline constexpr double kRasterIndexLimit = 268435456.0;  // 2^28
 
-// One step's square raster of the map.
+// One step's square raster of the map, addressed in a reference's layout (row, col in [0, n)) and
+// stored canonically.
 struct StepRaster {
   std::uint8_t* data;
   std::int64_t n;
-  void set(std::int64_t row, std::int64_t col) const noexcept { data[row * n + col] = 1; }
+  RasterIndexing layout = RasterIndexing::stp3;
+  void set(std::int64_t row, std::int64_t col) const noexcept {
+    std::int32_t i = 0, j = 0;
+    reference_to_canonical(layout, static_cast<std::int32_t>(n), static_cast<std::int32_t>(row),
+                           static_cast<std::int32_t>(col), i, j);
+    data[static_cast<std::int64_t>(i) * n + j] = 1;
+  }
 };
+
+// The raster layout each builder draws in.
+constexpr RasterIndexing rule_layout(RasterRule rule) noexcept {
+  switch (rule) {
+    case RasterRule::uniad: return RasterIndexing::uniad;
+    case RasterRule::vad: return RasterIndexing::vad;
+    case RasterRule::bev_planner: return RasterIndexing::bev_planner;
+    default: return RasterIndexing::stp3;
+  }
+}
+
+// A corner (x, y) of our ego frame -> the builder's integer cv2 point (px = column, py = row) in its
+// own layout, with its arithmetic (see the header comment). bx, dx are the float32 constants.
+inline void builder_point(RasterRule rule, double x, double y, float bx, float dx, std::int64_t& px,
+                          std::int64_t& py) noexcept {
+  const double bxd = bx, dxd = dx, half = static_cast<double>(dx / 2.0f);
+  switch (rule) {
+    case RasterRule::stp3: {  // float64 corners and arithmetic; swap to (column = y, row = x)
+      py = static_cast<std::int64_t>(round_half_even((x - bxd + half) / dxd));
+      px = static_cast<std::int64_t>(round_half_even((y - bxd + half) / dxd));
+      return;
+    }
+    case RasterRule::uniad: {  // float32 LiDAR corners, float32 arithmetic; (column = x_right, row = y_forward)
+      const float xr = raster_f32(-y), yf = raster_f32(x), hf = dx / 2.0f;
+      const float qc = (xr - bx + hf) / dx, qr = (yf - bx + hf) / dx;
+      px = static_cast<std::int64_t>(round_half_even(static_cast<double>(qc)));
+      py = static_cast<std::int64_t>(round_half_even(static_cast<double>(qr)));
+      return;
+    }
+    case RasterRule::vad: {  // float32 LiDAR corners, lidar2cv (x_right, -y_forward), float64 arithmetic
+      const double xr = static_cast<double>(raster_f32(-y)), yb = -static_cast<double>(raster_f32(x));
+      px = static_cast<std::int64_t>(round_half_even((xr - bxd + half) / dxd));
+      py = static_cast<std::int64_t>(round_half_even((yb - bxd + half) / dxd));
+      return;
+    }
+    case RasterRule::bev_planner: {  // float32 ego corners, int((p - bx) / dx) in float32
+      const float xf = raster_f32(x), yf = raster_f32(y);
+      px = static_cast<std::int64_t>((xf - bx) / dx);
+      py = static_cast<std::int64_t>((yf - bx) / dx);
+      return;
+    }
+    default: px = py = 0; return;
+  }
+}
 
 // floor(v / 2^16) for any sign (a right shift of a negative value is implementation-defined
 // before C++20).
@@ -218,7 +296,8 @@ Status rasterize(Span<const AgentBox<S>> boxes, OccupancyClasses classes, const 
   if (out.data == nullptr && out.elements() != 0) {
     return Status(Errc::invalid_argument, "occupancy map has ", out.steps, " steps but no storage");
   }
-  if (rule != RasterRule::cell_centre && rule != RasterRule::rounded_corners) {
+  if (rule != RasterRule::cell_centre && rule != RasterRule::stp3 && rule != RasterRule::uniad &&
+      rule != RasterRule::vad && rule != RasterRule::bev_planner) {
     return Status(Errc::invalid_argument, "raster rule ", static_cast<unsigned>(rule), " is not a RasterRule");
   }
   if (classes != OccupancyClasses::vehicles && classes != OccupancyClasses::vehicles_and_pedestrians) {
@@ -244,7 +323,8 @@ Status rasterize(Span<const AgentBox<S>> boxes, OccupancyClasses classes, const 
   for (std::size_t k = 0; k < boxes.size(); ++k) {
     const AgentBox<S>& a = boxes[k];
     if (!class_selected(a.cls, classes)) continue;
-    const detail::StepRaster img{out.data + static_cast<std::size_t>(a.step) * grid.cells(), n};
+    const detail::StepRaster img{out.data + static_cast<std::size_t>(a.step) * grid.cells(), n,
+                                 detail::rule_layout(rule)};
     double c[8];
     detail::box_corners(a.box, c);
     if (rule == RasterRule::cell_centre) {
@@ -255,12 +335,10 @@ Status rasterize(Span<const AgentBox<S>> boxes, OccupancyClasses classes, const 
       }
       polygon_cells(rows, cols, 4, [&](std::int64_t r, std::int64_t col) { img.set(r, col); }, n - 1, n - 1);
     } else {
-      // cv2 points are (column, row) = (j from ego y, i from ego x).
+      // cv2 points (column, row) in the builder's own layout; img.set() permutes to canonical.
+      const detail::RasterGrid rg = detail::raster_grid(grid);
       std::int64_t px[4], py[4];
-      for (int v = 0; v < 4; ++v) {
-        py[v] = static_cast<std::int64_t>(std::nearbyint((c[2 * v] - grid.min) / grid.resolution));
-        px[v] = static_cast<std::int64_t>(std::nearbyint((c[2 * v + 1] - grid.min) / grid.resolution));
-      }
+      for (int v = 0; v < 4; ++v) detail::builder_point(rule, c[2 * v], c[2 * v + 1], rg.bx, rg.dx, px[v], py[v]);
       detail::cv_fill_poly(img, px, py, 4);
     }
   }
