@@ -31,7 +31,7 @@ namespace io = vdt::io;
 
 constexpr const char* kHelp =
     "usage: vdt_evaluate FILE [--convention uniad|stp3|vad|bev_planner|all] [--method raster|exact]\n"
-    "                    [--frame ego|lidar] [--raster-rule rounded_corners|cell_centre] [--label TEXT]\n"
+    "                    [--frame ego|lidar] [--raster-rule reference|cell_centre] [--label TEXT]\n"
     "                    [--json] [--markdown OUT.md] [--svg OUT.svg]\n"
     "\n"
     "Open-loop planning metrics of S predicted paths: L2 (m) and the collision rate (%) at 1, 2 and\n"
@@ -53,6 +53,13 @@ constexpr const char* kHelp =
     "  boxes      (K, 8) float32/float64     optional; ground-truth agents, one row each:\n"
     "                                        sample, step (0-based), class (0 vehicle, 1 pedestrian,\n"
     "                                        2 other), x, y, yaw (rad), length, width (m)\n"
+    "Waypoints are positions of the point each reference's trajectories track: for uniad, stp3\n"
+    "and vad the LIDAR_TOP sensor (their ego box is centred 0.5 m ahead of it); for bev_planner\n"
+    "the rear axle (IMU), its box 0.5 + 0.985793 m ahead (the LiDAR-to-IMU lever arm). A file\n"
+    "of LiDAR positions evaluated under bev_planner (or of rear-axle positions under the others)\n"
+    "puts the ego box about 0.99 m from where that reference puts it.\n"
+    "ST-P3 also evaluates only samples with 2 past keyframes (about 4,800 of nuScenes val's\n"
+    "6,019): for its number, set valid = 0 on the samples it drops (docs/eval.md).\n"
     "T is at least the convention's steps (6); further steps are ignored. The raster method needs\n"
     "occupancy of the convention's grid, or boxes, which are rasterised per convention (its grid\n"
     "and its classes) when occupancy is absent or of another grid. The exact method needs boxes.\n"
@@ -65,13 +72,20 @@ constexpr const char* kHelp =
     "  --frame F          ego (default): x forward, y left, metres; lidar: the nuScenes LiDAR frame\n"
     "                     (x right, y forward), converted exactly: x_ego = y_lidar,\n"
     "                     y_ego = -x_lidar, yaw_ego = yaw_lidar - pi/2 (pred, gt and boxes)\n"
-    "  --raster-rule R    how boxes become occupancy: rounded_corners (default; corners rounded\n"
-    "                     to cells then filled as cv2.fillPoly, the references' dataset builders)\n"
-    "                     or cell_centre (cells whose centre the box covers)\n"
+    "  --raster-rule R    how boxes become occupancy: reference (default): each convention's own\n"
+    "                     reference dataset builder (ST-P3, UniAD, VAD or BEV-Planner: corners to\n"
+    "                     cells in that reference's raster layout and float types, cv2.fillPoly,\n"
+    "                     then permuted to the canonical layout), or cell_centre (cells whose\n"
+    "                     centre the box covers). The report's provenance names the rule used.\n"
     "  --label TEXT       the row's name in the tables (default: the file's name)\n"
     "  --json             JSON on standard output instead of markdown ({\"tables\": [...]})\n"
     "  --markdown OUT.md  also write the markdown tables to OUT.md\n"
     "  --svg OUT.svg      also write the plot of per-step L2 versus horizon, one line per convention\n"
+    "With --convention all, a convention whose grid the file cannot serve (an occupancy of\n"
+    "another grid and no boxes) is skipped and named on standard error; the run fails only when\n"
+    "none can be computed. Each table (markdown and JSON) carries its provenance: the method,\n"
+    "what the collision checks read ('occupancy' or the rasterised 'boxes' and the raster rule)\n"
+    "and the input frame, so the JSON alone reproduces a number.\n"
     "Progress goes to standard error for large files. A bad input (a missing tensor, a wrong dtype\n"
     "or shape, mismatched S or T, a NaN, an occupancy grid that fits no convention) is named with\n"
     "the tensor and the index.\n";
@@ -88,7 +102,8 @@ struct Inputs {
   std::size_t samples = 0, steps = 0;          // S, T
   std::vector<double> pred, gt;                // S * T * 2, ego frame after --frame
   std::vector<std::uint8_t> valid;             // S * T, or empty (all valid)
-  const io::TensorInfo* occupancy = nullptr;   // a view into the file buffer (uint8/bool)
+  const std::uint8_t* occupancy = nullptr;     // S * T * H * W, C order: the file's bytes, or occupancy_c
+  std::vector<std::uint8_t> occupancy_c;       // a C-order copy when the file's array is Fortran-ordered
   std::size_t occupancy_size = 0;              // H = W
   std::vector<ev::AgentBox<double>> boxes;     // sorted by sample
   std::vector<std::size_t> box_begin;          // S + 1 offsets into boxes
@@ -224,7 +239,12 @@ vdt::Status read_inputs(const io::Archive& archive, bool lidar, Inputs& in) {
     std::snprintf(st_text, sizeof st_text, "(%zu, %zu) (S and T of 'pred')", in.samples, in.steps);
     VDT_TRY(need_shape(*v, "valid", "(S, T)", 2, st2, st_text));
     VDT_TRY(check_dtype(*v, "valid", false));
-    in.valid.assign(v->bytes(), v->bytes() + in.samples * in.steps);
+    // copy_to honours the array's memory order (np.asfortranarray saves fortran_order: True)
+    // and reads any nonzero BOOL byte as 1.
+    in.valid.resize(in.samples * in.steps);
+    if (const vdt::Status st = v->copy_to(in.valid.data(), in.valid.size()); !st.is_ok()) {
+      return vdt::Status(st.code(), "tensor 'valid': ", st.message());
+    }
   }
   if (const io::TensorInfo* o = archive.find("occupancy"); o != nullptr) {
     std::snprintf(st_text, sizeof st_text, "(%zu, %zu, H, H) (S and T of 'pred', H = W)", in.samples, in.steps);
@@ -235,8 +255,19 @@ vdt::Status read_inputs(const io::Archive& archive, bool lidar, Inputs& in) {
       return vdt::Status(vdt::Errc::capacity_exceeded, "tensor 'occupancy': H = W = ", o->shape[2],
                          ", a grid has at most 4096 cells a side");
     }
-    in.occupancy = o;
     in.occupancy_size = static_cast<std::size_t>(o->shape[2]);
+    if (o->memory_order == io::MemoryOrder::fortran) {
+      // Read in place only in C order; a Fortran-ordered array is copied (copy_to reorders).
+      const std::uint64_t n = o->numel();
+      VDT_TRY(vdt_examples::check_buffer(n, "the C-order copy of tensor 'occupancy'"));
+      in.occupancy_c.resize(static_cast<std::size_t>(n));
+      if (const vdt::Status st = o->copy_to(in.occupancy_c.data(), n); !st.is_ok()) {
+        return vdt::Status(st.code(), "tensor 'occupancy': ", st.message());
+      }
+      in.occupancy = in.occupancy_c.data();
+    } else {
+      in.occupancy = o->bytes();
+    }
   }
   if (const io::TensorInfo* b = archive.find("boxes"); b != nullptr) VDT_TRY(read_boxes(*b, in));
   if (lidar) {
@@ -261,20 +292,27 @@ std::string describe_grid(const ev::GridSpec& g) {
   return buf;
 }
 
-vdt::Status evaluate(const Inputs& in, ev::MetricConvention c, bool exact, ev::RasterRule rule, bool progress,
-                     ev::MetricTable& table, std::string& source) {
-  c.method = exact ? ev::CollisionMethod::exact : ev::CollisionMethod::raster;
+// What a convention's collision checks read from this file. shape_mismatch when the file cannot
+// serve its grid (occupancy of another grid and no boxes): `--convention all` skips such a
+// convention, a named one fails with it.
+struct Plan {
+  bool exact = false, use_occupancy = false;
+  ev::RasterRule rule = ev::RasterRule::cell_centre;  // when rasterising boxes
+};
+
+vdt::Status plan(const Inputs& in, const ev::MetricConvention& c, bool exact, bool reference_rule, Plan& p) {
   const auto steps = static_cast<std::size_t>(c.steps);
   if (in.steps < steps) {
-    return vdt::Status(vdt::Errc::shape_mismatch, "tensor 'pred': T = ", in.steps, " steps, convention '", c.name,
+    return vdt::Status(vdt::Errc::out_of_range, "tensor 'pred': T = ", in.steps, " steps, convention '", c.name,
                        "' needs ", steps);
   }
-  const bool use_occupancy =
-      !exact && in.occupancy != nullptr && in.occupancy_size == static_cast<std::size_t>(c.grid.size);
+  p.exact = exact;
+  p.use_occupancy = !exact && in.occupancy != nullptr && in.occupancy_size == static_cast<std::size_t>(c.grid.size);
+  p.rule = reference_rule ? ev::reference_raster_rule(c) : ev::RasterRule::cell_centre;
   if (exact && !in.have_boxes) {
     return vdt::Status(vdt::Errc::invalid_argument, "--method exact needs the tensor 'boxes' (K, 8); the file has none");
   }
-  if (!exact && !use_occupancy && !in.have_boxes) {
+  if (!exact && !p.use_occupancy && !in.have_boxes) {
     if (in.occupancy == nullptr) {
       return vdt::Status(vdt::Errc::invalid_argument, "the raster method needs the tensor 'occupancy' (S, T, H, W) or "
                          "'boxes' (K, 8); the file has neither");
@@ -283,12 +321,27 @@ vdt::Status evaluate(const Inputs& in, ev::MetricConvention c, bool exact, ev::R
                        ", but convention '", c.name, "' uses a grid of ", describe_grid(c.grid),
                        "; give 'boxes' (K, 8) to rasterise it, or choose another --convention");
   }
-  source = exact ? "exact oriented boxes from 'boxes'"
-                 : use_occupancy ? "occupancy from 'occupancy'"
-                                 : "occupancy rasterised from 'boxes' (" + std::string(ev::to_string(rule)) + ")";
+  return {};
+}
+
+// The row's provenance texts (ReportRow keeps views of them).
+struct Source {
+  std::string collisions, raster_rule;
+};
+
+vdt::Status evaluate(const Inputs& in, ev::MetricConvention c, const Plan& p, bool progress, ev::MetricTable& table,
+                     Source& source) {
+  const bool exact = p.exact, use_occupancy = p.use_occupancy;
+  const ev::RasterRule rule = p.rule;
+  c.method = exact ? ev::CollisionMethod::exact : ev::CollisionMethod::raster;
+  const auto steps = static_cast<std::size_t>(c.steps);
+  source.collisions = exact ? "oriented boxes of tensor 'boxes'"
+                            : use_occupancy ? "tensor 'occupancy'" : "tensor 'boxes', rasterised";
+  source.raster_rule = exact || use_occupancy ? "" : std::string(ev::to_string(rule));
   VDT_ASSIGN_OR_RETURN(ev::MetricAccumulator acc, ev::MetricAccumulator::create(c));
   const std::size_t n = static_cast<std::size_t>(c.grid.size);
   std::vector<std::uint8_t> raster;
+  std::vector<ev::AgentBox<double>> exact_boxes;
   if (!exact && !use_occupancy) {
     VDT_TRY(vdt_examples::check_buffer(static_cast<std::uint64_t>(in.steps) * n * n, "the occupancy raster"));
     raster.resize(in.steps * n * n);
@@ -308,9 +361,15 @@ vdt::Status evaluate(const Inputs& in, ev::MetricConvention c, bool exact, ev::R
       boxes = vdt::Span<const ev::AgentBox<double>>(in.boxes.data() + in.box_begin[s], in.box_begin[s + 1] - in.box_begin[s]);
     }
     if (exact) {
-      view.boxes = boxes;
+      // Only the convention's steps: the exact check, like the raster path, ignores boxes of
+      // further steps of a T > steps file (check_agent_boxes refuses them otherwise).
+      exact_boxes.clear();
+      for (const ev::AgentBox<double>& b : boxes) {
+        if (b.step < c.steps) exact_boxes.push_back(b);
+      }
+      view.boxes = vdt::Span<const ev::AgentBox<double>>(exact_boxes.data(), exact_boxes.size());
     } else if (use_occupancy) {
-      view.occupancy = ev::OccupancyView{in.occupancy->bytes() + s * in.steps * n * n, static_cast<std::int32_t>(in.steps),
+      view.occupancy = ev::OccupancyView{in.occupancy + s * in.steps * n * n, static_cast<std::int32_t>(in.steps),
                                          static_cast<std::int32_t>(n)};
     } else {
       const ev::OccupancyMap map{raster.data(), static_cast<std::int32_t>(in.steps), static_cast<std::int32_t>(n)};
@@ -340,19 +399,19 @@ std::string base_name(const std::string& path) {
 }
 
 vdt::Status write_markdown(std::FILE* f, const std::string& file, const Inputs& in, const std::vector<ev::ReportRow>& rows,
-                           const std::vector<std::string>& sources, const std::string& frame) {
+                           const std::string& frame) {
   std::fprintf(f, "# Open-loop planning metrics of '%s'\n\n%zu samples of %zu steps, frame %s.\n",
                vdt_examples::printable(file, 200).c_str(), in.samples, in.steps, frame.c_str());
   for (std::size_t r = 0; r < rows.size(); ++r) {
-    std::fprintf(f, "\n## %.*s\n\nCollisions: %s.\n\n", static_cast<int>(rows[r].table.convention.name.size()),
-                 rows[r].table.convention.name.data(), sources[r].c_str());
+    std::fprintf(f, "\n## %.*s\n\n", static_cast<int>(rows[r].table.convention.name.size()),
+                 rows[r].table.convention.name.data());
     VDT_TRY(ev::write_markdown(rows[r], FileSink{f}));
   }
   return {};
 }
 
 struct Options {
-  std::string file, convention = "all", method = "raster", frame = "ego", rule_name = "rounded_corners", label;
+  std::string file, convention = "all", method = "raster", frame = "ego", rule_name = "reference", label;
   std::string markdown_out, svg_out;
   bool json = false;
 };
@@ -366,7 +425,7 @@ int parse(int argc, char** argv, Options& o) {
   cli.choice("--convention", o.convention, "uniad|stp3|vad|bev_planner|all");
   cli.choice("--method", o.method, "raster|exact");
   cli.choice("--frame", o.frame, "ego|lidar");
-  cli.choice("--raster-rule", o.rule_name, "rounded_corners|cell_centre");
+  cli.choice("--raster-rule", o.rule_name, "reference|cell_centre");
   cli.text("--label", label);
   cli.flag("--json", o.json);
   cli.text("--markdown", o.markdown_out);
@@ -388,7 +447,7 @@ int run(const Options& o) {
   const std::string &convention = o.convention, &method = o.method, &frame = o.frame, &rule_name = o.rule_name;
   const std::string &markdown_out = o.markdown_out, &svg_out = o.svg_out;
   const bool json = o.json;
-  const ev::RasterRule rule = rule_name == "cell_centre" ? ev::RasterRule::cell_centre : ev::RasterRule::rounded_corners;
+  const bool reference_rule = rule_name == "reference";
 
   auto fail = [](const vdt::Status& st) {
     std::fprintf(stderr, "vdt_evaluate: %s\n", st.message());
@@ -423,30 +482,50 @@ int run(const Options& o) {
     if (!c.has_value()) return fail(c.status());
     conventions.push_back(*c);
   }
-  const bool progress = in.samples * conventions.size() >= 2000;
-  std::vector<ev::ReportRow> rows;
-  std::vector<std::string> sources;
+  // --convention all skips a convention whose grid the file cannot serve (named on standard
+  // error) and fails only when none is left; a named convention fails.
+  std::vector<ev::MetricConvention> served;
+  std::vector<Plan> plans;
   for (const ev::MetricConvention& c : conventions) {
-    ev::ReportRow row{label, {}};
-    std::string source;
-    if (const vdt::Status st = evaluate(in, c, method == "exact", rule, progress, row.table, source); !st.is_ok()) {
+    Plan p;
+    const vdt::Status st = plan(in, c, method == "exact", reference_rule, p);
+    if (st.is_ok()) {
+      served.push_back(c);
+      plans.push_back(p);
+    } else if (convention == "all" && st.code() == vdt::Errc::shape_mismatch) {
+      std::fprintf(stderr, "vdt_evaluate: skipping convention '%.*s': %s\n", static_cast<int>(c.name.size()),
+                   c.name.data(), st.message());
+    } else {
       return fail(st);
     }
+  }
+  if (served.empty()) {
+    return fail(vdt::Status(vdt::Errc::shape_mismatch, "no convention can be computed from '", file,
+                            "' (each skipped above)"));
+  }
+  const bool progress = in.samples * served.size() >= 2000;
+  std::vector<ev::ReportRow> rows;
+  std::vector<Source> sources(served.size());  // sized once: the rows' views into it stay valid
+  for (std::size_t k = 0; k < served.size(); ++k) {
+    ev::ReportRow row{label, {}};
+    if (const vdt::Status st = evaluate(in, served[k], plans[k], progress, row.table, sources[k]); !st.is_ok()) {
+      return fail(st);
+    }
+    row.provenance = {sources[k].collisions, sources[k].raster_rule, frame};
     rows.push_back(row);
-    sources.push_back(source);
   }
   if (progress) std::fprintf(stderr, "vdt_evaluate: done, %zu samples x %zu conventions\n", in.samples, rows.size());
 
   const vdt::Span<const ev::ReportRow> all(rows.data(), rows.size());
   if (json) {
     if (const vdt::Status st = ev::write_json(all, FileSink{stdout}); !st.is_ok()) return fail(st);
-  } else if (const vdt::Status st = write_markdown(stdout, file, in, rows, sources, frame); !st.is_ok()) {
+  } else if (const vdt::Status st = write_markdown(stdout, file, in, rows, frame); !st.is_ok()) {
     return fail(st);
   }
   if (!markdown_out.empty()) {
     vdt_examples::Output out;
     vdt::Status st = out.open(markdown_out);
-    if (st.is_ok()) st = write_markdown(out.get(), file, in, rows, sources, frame);
+    if (st.is_ok()) st = write_markdown(out.get(), file, in, rows, frame);
     if (const vdt::Status closed = out.close(); st.is_ok()) st = closed;
     if (!st.is_ok()) return fail(st);
   }

@@ -2,19 +2,22 @@
 """A small demo input for examples/evaluate (vdt_evaluate), and the check of its output.
 
 usage:
-  make_eval_example.py write OUT.safetensors [--samples S] [--seed N] [--lidar] [--npz]
+  make_eval_example.py write OUT.safetensors [--samples S] [--seed N] [--lidar] [--npz] [--fortran]
       a seeded synthetic scene: S samples (default 32) of 6 future waypoints at 0.5 s, the
       tensors pred (S,6,2) f32, gt (S,6,2) f32, valid (S,6) u8 and boxes (K,8) f32
       [sample, step, class, x, y, yaw, length, width] in the ego frame (x forward, y left, m),
-      or in the nuScenes LiDAR frame (x right, y forward) with --lidar; an .npz with --npz.
+      or in the nuScenes LiDAR frame (x right, y forward) with --lidar; an .npz with --npz, its
+      arrays Fortran-ordered (np.asfortranarray, fortran_order: True) with --fortran.
   make_eval_example.py check PROGRAM DIR
       writes the scene into DIR as safetensors, .npz and LiDAR-frame files, runs PROGRAM on
       them and checks: four markdown tables, one per convention, each with its convention's
       heading and its describe() block; the JSON has the four conventions and every field; the
       L2 cells equal L2 computed here with numpy from the file (UniAD at_t over all samples,
       invalid steps adding 0; ST-P3/VAD/BEV-Planner mean_to_t over fully valid samples); the
-      .npz and the LiDAR-frame file give the same JSON as the ego-frame safetensors (the frame
-      conversion is exact); the SVG is well formed with four polylines of six points; a
+      .npz, the Fortran-ordered .npz and the LiDAR-frame file give the same JSON as the ego-frame
+      safetensors (the frame conversion is exact; only the provenance's frame differs); each
+      JSON table's provenance names the method, the collision source, the raster rule (the
+      convention's own builder by default, cell_centre with --raster-rule) and the frame; the SVG is well formed with four polylines of six points; a
       2000-sample file reports its progress on standard error.
 
 The scene: the ego drives at 2-10 m/s with a small yaw rate; the prediction is the ground truth
@@ -96,11 +99,14 @@ def to_lidar(pred, gt, boxes):
     return path(pred), path(gt), b
 
 
-def write(path, samples=32, seed=15, lidar=False, npz=False):
+def write(path, samples=32, seed=15, lidar=False, npz=False, fortran=False):
     pred, gt, valid, boxes = scene(samples, seed)
     if lidar:
         pred, gt, boxes = to_lidar(pred, gt, boxes)
     tensors = {"pred": pred, "gt": gt, "valid": valid, "boxes": boxes}
+    if fortran:  # the same numbers, stored column-major: a reader ignoring fortran_order misreads them
+        tensors = {k: np.asfortranarray(v) for k, v in tensors.items()}
+        assert all(v.flags.f_contiguous and not v.flags.c_contiguous for v in tensors.values())
     if npz:
         np.savez(path, **tensors)
     else:
@@ -133,11 +139,13 @@ def check(program, out_dir):
     ego = os.path.join(out_dir, "eval_example.safetensors")
     npz = os.path.join(out_dir, "eval_example.npz")
     lid = os.path.join(out_dir, "eval_example_lidar.safetensors")
+    npz_f = os.path.join(out_dir, "eval_example_fortran.npz")
     svg = os.path.join(out_dir, "eval_example.svg")
     md = os.path.join(out_dir, "eval_example.md")
     write(ego)
     write(npz, npz=True)
     write(lid, lidar=True)
+    write(npz_f, npz=True, fortran=True)
     pred, gt, valid, _ = scene()
 
     # Markdown: four tables, each convention's heading and its describe() block.
@@ -169,7 +177,7 @@ def check(program, out_dir):
     tables = j["tables"]
     if [t["convention"]["name"] for t in tables] != CONVENTIONS:
         fail(f"JSON conventions {[t['convention']['name'] for t in tables]}")
-    keys = {"label", "convention", "samples_seen", "samples_counted", "gt_collisions_masked", "steps", "dt",
+    keys = {"label", "convention", "provenance", "samples_seen", "samples_counted", "gt_collisions_masked", "steps", "dt",
             "horizon_steps", "horizon_seconds", "l2", "l2_avg", "box_collision", "box_collision_avg",
             "point_collision", "point_collision_avg", "per_step"}
     for t in tables:
@@ -186,6 +194,14 @@ def check(program, out_dir):
             fail(f"{name}: L2 {t['l2']}, numpy {want[name]}")
         if not 0 <= t["box_collision_avg"] <= 1:
             fail(f"{name}: box collision {t['box_collision_avg']}")
+        # Enough to recompute the row: the scene has boxes and no occupancy, so every convention
+        # rasterises them with its own reference's builder (the default --raster-rule reference).
+        prov = {"method": "raster", "collisions": "tensor 'boxes', rasterised", "raster_rule": name, "frame": "ego"}
+        if t["provenance"] != prov:
+            fail(f"{name}: provenance {t['provenance']}, expected {prov}")
+    j_cc = json.loads(run(program, [ego, "--json", "--raster-rule", "cell_centre", "--convention", "stp3"]))
+    if j_cc["tables"][0]["provenance"]["raster_rule"] != "cell_centre":
+        fail(f"--raster-rule cell_centre: provenance {j_cc['tables'][0]['provenance']}")
     # The scene puts a vehicle in the predicted path of every 5th sample: some collision must show.
     if max(t["box_collision"][2] for t in tables) <= 0:
         fail("no convention saw a collision at 3 s, though the scene has predictions driving into a vehicle")
@@ -196,9 +212,43 @@ def check(program, out_dir):
     j_npz = json.loads(run(program, [npz, "--json", "--label", "eval_example.safetensors"]))
     if j_npz != j:
         fail("the .npz gives other tables than the safetensors file")
+    # Fortran order: valid is misread without it (samples 1 and 6's invalid steps move), and
+    # pred, gt and boxes too.
+    j_f = json.loads(run(program, [npz_f, "--json", "--label", "eval_example.safetensors"]))
+    if j_f != j:
+        fail("the Fortran-ordered .npz gives other tables than the C-order file")
     j_lid = json.loads(run(program, [lid, "--json", "--frame", "lidar", "--label", "eval_example.safetensors"]))
+    for t in j_lid["tables"]:
+        if t["provenance"]["frame"] != "lidar":
+            fail(f"--frame lidar: provenance {t['provenance']}")
+        t["provenance"]["frame"] = "ego"
     if j_lid != j:
         fail("the LiDAR-frame file with --frame lidar gives other tables than the ego-frame file")
+
+    # An occupancy tensor (200 x 200 at 0.5 m, no boxes), C and Fortran order: the same tables
+    # (a reader ignoring fortran_order reads another raster: other collision rates). Under the
+    # default --convention all, bev_planner's 1000-cell grid cannot be served: it is skipped,
+    # named on standard error, and the three others are computed.
+    rng = np.random.RandomState(7)
+    occ = (rng.rand(len(pred), STEPS, 200, 200) < 0.05).astype(np.uint8)
+    base = {"pred": pred, "gt": gt, "valid": valid}
+    occ_c, occ_f = os.path.join(out_dir, "eval_occ_c.npz"), os.path.join(out_dir, "eval_occ_fortran.npz")
+    np.savez(occ_c, occupancy=occ, **base)
+    np.savez(occ_f, occupancy=np.asfortranarray(occ), **{k: np.asfortranarray(v) for k, v in base.items()})
+    out_c, err_c = run(program, [occ_c, "--json", "--label", "occ"], stderr=True)
+    out_f, err_f = run(program, [occ_f, "--json", "--label", "occ"], stderr=True)
+    t_c = json.loads(out_c)["tables"]
+    if [t["convention"]["name"] for t in t_c] != CONVENTIONS[:3]:
+        fail(f"occupancy file: conventions {[t['convention']['name'] for t in t_c]}, expected {CONVENTIONS[:3]}")
+    if "skipping convention 'bev_planner'" not in err_c or "1000 x 1000" not in err_c:
+        fail(f"occupancy file: bev_planner not named as skipped on stderr: {err_c!r}")
+    if any(t["provenance"]["collisions"] != "tensor 'occupancy'" or t["provenance"]["raster_rule"] is not None
+           for t in t_c):
+        fail(f"occupancy file: provenance {[t['provenance'] for t in t_c]}")
+    if min(t["box_collision"][2] for t in t_c) <= 0:
+        fail("occupancy file: 5 % of the cells occupied but no collision at 3 s")
+    if json.loads(out_f) != json.loads(out_c):
+        fail("the Fortran-ordered occupancy .npz gives other tables than the C-order one")
 
     # The SVG: well formed, four polylines of six points.
     root = ET.parse(svg).getroot()
@@ -220,7 +270,7 @@ def check(program, out_dir):
         fail(f"progress on stderr: {err.splitlines()}, expected {want}")
     if json.loads(out)["tables"][0]["samples_seen"] != 2000:
         fail("the 2000-sample file: samples_seen")
-    print(f"ok: 4 conventions, L2 as numpy, .npz and LiDAR frame identical, SVG 4 x {STEPS} points, progress")
+    print(f"ok: 4 conventions, L2 as numpy, provenance, .npz (C and Fortran order) and LiDAR frame identical, SVG 4 x {STEPS} points, progress")
 
 
 def main(argv):
@@ -233,7 +283,7 @@ def main(argv):
             samples = int(args[args.index("--samples") + 1])
         if "--seed" in args:
             seed = int(args[args.index("--seed") + 1])
-        write(path, samples, seed, lidar="--lidar" in args, npz="--npz" in args)
+        write(path, samples, seed, lidar="--lidar" in args, npz="--npz" in args, fortran="--fortran" in args)
         return 0
     if len(argv) == 4 and argv[1] == "check":
         check(argv[2], argv[3])

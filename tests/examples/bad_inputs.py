@@ -1044,6 +1044,40 @@ def eval_files(put):
     put("ev_good.npz", good_npz)
     put("ev_npz_no_gt.npz", npz({"pred": npy_bytes("<f4", (s, t, 2), f32(flat(pred)))}))
     put("ev_npz_truncated.npz", good_npz[:len(good_npz) - 30])  # the end of central directory record cut
+    put("ev_occ_100.safetensors", tensors(occupancy=("U8", [s, t, 100, 100], bytes(s * t * 100 * 100)), boxes=None))
+
+    def fortran(rows_):  # the C-order nested list's values in Fortran (column-major) order
+        import itertools
+        shape = []
+        r = rows_
+        while isinstance(r, (list, tuple)):
+            shape.append(len(r))
+            r = r[0]
+
+        def at(idx):
+            v = rows_
+            for i in idx:
+                v = v[i]
+            return v
+        return [at(tuple(reversed(idx))) for idx in itertools.product(*[range(n) for n in reversed(shape)])]
+    # Sample 1's step 2 invalid (Fortran offset 1 + 2 * 2 = 5, which read as C order is sample 0's
+    # step 5) and sample 1 off by (0.6, -0.2) instead of (0.3, -0.2): a reader ignoring
+    # fortran_order counts sample 1 instead of sample 0 and reports another L2.
+    valid_rows = [[1] * t for _ in range(s)]
+    valid_rows[1][2] = 0
+    pred_f = [pred[0], [(x + 0.6, y - 0.2) for x, y in gt[1]]]
+    put("ev_fortran.npz", npz({"pred": npy_bytes("<f4", (s, t, 2), f32(fortran(pred_f)), fortran=True),
+                               "gt": npy_bytes("<f8", (s, t, 2), f64(fortran(gt)), fortran=True),
+                               "valid": npy_bytes("|u1", (s, t), bytes(fortran(valid_rows)), fortran=True),
+                               "boxes": npy_bytes("<f4", (3, 8), f32(fortran(boxes)), fortran=True)}))
+    t8 = 8
+    gt8 = [[(4.0 * (k + 1), 0.1 * k) for k in range(t8)] for _ in range(s)]
+    pred8 = [[(x + 0.3, y - 0.2) for x, y in row] for row in gt8]
+    boxes8 = boxes + [[0, 7, 0, 30.0, 0.0, 0.0, 4.5, 1.9]]
+    put("ev_t8.safetensors", safetensors_bytes([("pred", "F32", [s, t8, 2], f32(flat(pred8))),
+                                                ("gt", "F32", [s, t8, 2], f32(flat(gt8))),
+                                                ("boxes", "F32", [len(boxes8), 8], f32(sum(boxes8, [])))]))
+    put(os.fsdecode(b"ev_\xff.safetensors"), tensors())
 
 
 def eval_cases(add, numeric, twice, f):
@@ -1069,12 +1103,28 @@ def eval_cases(add, numeric, twice, f):
             assert got == names, got
         return check
 
+    def json_fields(names, samples_counted):
+        def check(out):
+            json_tables(names)(out)
+            t = json.loads(out)["tables"][0]
+            assert t["samples_counted"] == samples_counted, t["samples_counted"]
+            # Sample 0 (sample 1's last step is invalid): |pred - gt| = |(0.3, -0.2)| at every step.
+            want = (0.3 ** 2 + 0.2 ** 2) ** 0.5
+            assert all(abs(v - want) < 1e-6 for v in t["l2"]), (t["l2"], want)  # float32 inputs: ~1e-7 m
+        return check
+
+    def json_label(want):
+        def check(out):
+            obj = json.loads(out.decode("utf-8"))  # strict: invalid UTF-8 raises
+            assert obj["tables"][0]["label"] == want, obj["tables"][0]["label"]
+        return check
+
     add(f"{ev}.no_file", ev, [], 2, err="missing FILE")
     add(f"{ev}.second_file", ev, [good, good], 2, err="second")
     numeric(ev, "--convention", ["", "UniAD", "st-p3", "all "], base=[good])
     numeric(ev, "--method", ["", "box", "Exact"], base=[good])
     numeric(ev, "--frame", ["", "imu", "LIDAR"], base=[good])
-    numeric(ev, "--raster-rule", ["", "centre", "fillPoly"], base=[good])
+    numeric(ev, "--raster-rule", ["", "centre", "fillPoly", "rounded_corners", "stp3"], base=[good])
     for flag, value in [("--convention", "vad"), ("--method", "raster"), ("--frame", "ego"), ("--label", "x"),
                         ("--markdown", os.path.join(f["out_dir"], "ev.md")), ("--svg", os.path.join(f["out_dir"], "ev.svg"))]:
         twice(ev, flag, value, base=[good])
@@ -1097,11 +1147,30 @@ def eval_cases(add, numeric, twice, f):
     add(f"{ev}.good_exact", ev, [good, "--method", "exact"], 0, check=tables(4, conventions, ["method: exact"]))
     add(f"{ev}.good_lidar", ev, [good, "--frame", "lidar", "--convention", "uniad"], 0, check=tables(1, ["uniad"]))
     add(f"{ev}.good_cell_centre", ev, [good, "--raster-rule", "cell_centre"], 0,
-        check=tables(4, conventions, ["(cell_centre)"]))
+        check=tables(4, conventions, ["; raster rule cell_centre; input frame ego."]))
+    add(f"{ev}.good_reference_rule", ev, [good, "--raster-rule", "reference"], 0,
+        check=tables(4, conventions, [f"; raster rule {c}; input frame ego." for c in conventions]))
     add(f"{ev}.good_occupancy", ev, [f["ev_occ.safetensors"], "--convention", "uniad"], 0,
-        check=tables(1, ["uniad"], ["occupancy from 'occupancy'"]))
+        check=tables(1, ["uniad"], ["collisions from tensor 'occupancy'; input frame ego."]))
     add(f"{ev}.good_occupancy_boxes_for_bev_planner", ev, [f["ev_occ_and_boxes.safetensors"]], 0,
-        check=tables(4, conventions, ["occupancy from 'occupancy'", "rasterised from 'boxes'"]))
+        check=tables(4, conventions, ["collisions from tensor 'occupancy'; input frame ego.",
+                                      "collisions from tensor 'boxes', rasterised; raster rule bev_planner;"]))
+    # --convention all on a 200-cell occupancy without boxes: bev_planner (1000 cells) skipped.
+    add(f"{ev}.good_all_skips_bev_planner", ev, [f["ev_occ.safetensors"], "--json"], 0,
+        check=json_tables(conventions[:3]))
+    add(f"{ev}.bad_occ_fits_none", ev, [f["ev_occ_100.safetensors"]], 1,
+        err="no convention can be computed from")
+    add(f"{ev}.bad_occ_named_bev_planner", ev, [f["ev_occ.safetensors"], "--convention", "bev_planner"], 1,
+        err="convention 'bev_planner' uses a grid of 1000 x 1000 cells of 0.1 m")
+    # Fortran-ordered .npz arrays (np.asfortranarray): the same numbers as the C-order file.
+    add(f"{ev}.good_fortran_npz", ev, [f["ev_fortran.npz"], "--json", "--convention", "vad", "--method", "exact"], 0,
+        check=json_fields(["vad"], samples_counted=1))
+    # T = 8 with a box at step 7: the exact method ignores steps past the convention's 6.
+    add(f"{ev}.good_exact_t8_box_step7", ev, [f["ev_t8.safetensors"], "--method", "exact", "--convention", "stp3",
+                                              "--json"], 0, check=json_tables(["stp3"]))
+    # A file name that is not UTF-8 (the default label): the JSON stays valid UTF-8.
+    add(f"{ev}.good_latin1_name_json", ev, [f["ev_\udcff.safetensors"], "--json", "--convention", "stp3"], 0,
+        check=json_label("ev_\ufffd.safetensors"))
     add(f"{ev}.good_npz", ev, [f["ev_good.npz"], "--json"], 0, check=json_tables(conventions))
     add(f"{ev}.good_outputs", ev, [good, "--markdown", os.path.join(f["out_dir"], "ev.md"), "--svg",
                                    os.path.join(f["out_dir"], "ev.svg"), "--label", 'a <"label"> & |pipe|'], 0,
@@ -1128,7 +1197,6 @@ def eval_cases(add, numeric, twice, f):
                       ("ev_short_t.safetensors", "T = 4 steps, convention 'uniad' needs 6"),
                       ("ev_t17.safetensors", "T = 17 steps, at most 16"),
                       ("ev_no_boxes_sources.safetensors", "needs the tensor 'occupancy' (S, T, H, W) or 'boxes'"),
-                      ("ev_occ.safetensors", "convention 'bev_planner' uses a grid of 1000 x 1000 cells of 0.1 m"),
                       ("ev_occ_hw.safetensors", "tensor 'occupancy': expected shape (S, T, H, W) = (2, 6, H, H)"),
                       ("ev_occ_f32.safetensors", "tensor 'occupancy': dtype F32"),
                       ("ev_occ_samples.safetensors", "tensor 'occupancy': expected shape"),
