@@ -427,38 +427,38 @@ vdt_add_python_test(vlm.sft_jsonl_python LABELS vlm examples FIXTURES_REQUIRED v
        --expect "${CMAKE_CURRENT_SOURCE_DIR}/vlm/data/sample_expected.json")
 # ---- end vlm.sft --------------------------------------------------------------------------------
 # ---- eval: open-loop planning metrics (issue 15) ------------------------------------------------
-# One suite for the eval module; each eval helper adds its test file here, one per line (H1 metrics
-# created the block). nlohmann::json (test-only) reads back the JSON reports (test_report.cpp).
+# One suite for the eval module, one test file per line. nlohmann::json (test-only) reads back the JSON reports (test_report.cpp).
 find_package(nlohmann_json 3 REQUIRED)
 vdt_add_test_suite(eval
   eval/test_metrics.cpp
-  eval/test_raster.cpp  # H2 raster
-  eval/test_report.cpp  # H6 report
-  eval/test_parity.cpp  # H4 parity
-  eval/test_boxes.cpp  # H3 boxes
+  eval/test_raster.cpp
+  eval/test_report.cpp
+  eval/test_parity.cpp
+  eval/test_boxes.cpp
 )
 target_link_libraries(vdt_test_eval PRIVATE nlohmann_json::nlohmann_json)
-# H2 raster: tools/check_footprint.py writes skimage's footprints and the references' box/point
+# tools/check_footprint.py writes skimage's footprints and the references' box/point
 # indices (numpy/torch arithmetic) that tests/eval/test_raster.cpp compares with.
 vdt_add_python_test(eval.raster_oracle LABELS eval FIXTURES_SETUP eval_raster_oracle
   ARGS check_footprint.py "${VDT_GENERATED_DIR}/eval_raster_oracle.txt")
 set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_raster_oracle)
-# H4 parity: tools/gen_eval_reference.py re-implements the four references' PlanningMetric and
+# tools/gen_eval_reference.py re-implements the four references' PlanningMetric and
 # drivers (torch 1.13, skimage) and writes their inputs and results that tests/eval/test_parity.cpp
 # feeds to MetricAccumulator; --check runs the script's self-consistency checks.
 file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}/eval_parity")
 vdt_add_python_test(eval.generate_parity LABELS eval FIXTURES_SETUP eval_parity
   ARGS gen_eval_reference.py --out "${VDT_GENERATED_DIR}/eval_parity" --check)
 set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_parity)
-# H3 boxes: tools/gen_eval_boxes_reference.py's shapely overlaps, skimage.draw.polygon and
+# tools/gen_eval_boxes_reference.py's shapely overlaps, skimage.draw.polygon and
 # cv2.fillPoly rasters and exact collisions that tests/eval/test_boxes.cpp compares with.
 vdt_add_python_test(eval.generate_boxes_reference LABELS eval FIXTURES_SETUP eval_boxes_reference
   ARGS gen_eval_boxes_reference.py "${VDT_GENERATED_DIR}/eval_boxes/reference.txt")
 set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_boxes_reference)
 # ---- end eval ------------------------------------------------------------------------------------
-# ---- eval.evaluate_example (H6 report): vdt_evaluate on tools/make_eval_example.py's seeded scene --
-# Four tables, one per convention with its describe() block; L2 as numpy computes it from the file;
-# the .npz and the LiDAR-frame copies give the same JSON; the SVG has 4 polylines of 6 points.
+# ---- eval.evaluate_example: vdt_evaluate on tools/make_eval_example.py's seeded scene -----------
+# Four tables, one per convention with its describe() block and provenance; L2 as numpy computes it
+# from the file; the .npz (C and Fortran order) and the LiDAR-frame copies give the same JSON; an
+# occupancy-only file skips bev_planner; the SVG has 4 polylines of 6 points.
 vdt_add_python_test(examples.evaluate_example LABELS examples eval
   ARGS make_eval_example.py check "$<TARGET_FILE:vdt_evaluate>" "${VDT_GENERATED_DIR}/eval_example")
 # ---- end eval.evaluate_example ------------------------------------------------------------------

@@ -180,7 +180,7 @@ def make_files(work):
     lift_splat_files(put)
     sft_files(put)  # vlm (sft)
     vlm_parse_files(put)  # vlm (fuzz)
-    eval_files(put)  # eval (report, H6)
+    eval_files(put)  # eval (vdt_evaluate)
     return f
 
 
@@ -294,7 +294,7 @@ PROGRAMS = ["vdt_random", "vdt_demo", "vdt_tensor_info", "vdt_embed_weights", "v
             "vdt_schedule", "vdt_attention", "vdt_lift_splat"]
 PROGRAMS += ["vdt_sft_dataset"]  # vlm (sft)
 PROGRAMS += ["vdt_vlm_parse"]  # vlm (fuzz)
-PROGRAMS += ["vdt_evaluate"]  # eval (report, H6)
+PROGRAMS += ["vdt_evaluate"]  # eval (vdt_evaluate)
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -719,7 +719,7 @@ def cases(f, embed_compile):
     lift_splat_cases(add, numeric, twice, f)
     sft_dataset_cases(add, numeric, twice, f)  # vlm (sft)
     vlm_parse_cases(add, numeric, twice, f)  # vlm (fuzz)
-    eval_cases(add, numeric, twice, f)  # eval (report, H6)
+    eval_cases(add, numeric, twice, f)  # eval (vdt_evaluate)
     return c
 
 
@@ -963,7 +963,7 @@ def vlm_parse_cases(add, numeric, twice, f):
     add(f"{vp}.two_files", vp, [f["vlm_good.txt"], f["vlm_good.txt"]], 2, err="second")
 
 
-# ---- vdt_evaluate (eval, report H6): planning-metric inputs in safetensors and .npz ------------------
+# ---- vdt_evaluate (eval): planning-metric inputs in safetensors and .npz ------------------------------
 
 def eval_files(put):
     """pred/gt/valid/boxes/occupancy tensors for vdt_evaluate: a good pair of samples and one

@@ -37,6 +37,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     require(t.offset >= previous_end);
     previous_end = t.offset + t.nbytes;
     require(t.name == lax->archive.tensors[k].name && t.offset == lax->archive.tensors[k].offset);
+    require(archive.find(t.name) == &t);  // the parser refuses duplicate names, so find() gives this entry
     if (k < 64) vdt_fuzz::use_tensor(t, archive);
   }
   vdt_fuzz::bind_everything(archive);
