@@ -20,6 +20,7 @@ and writes, as text (one record per line, whitespace separated):
 The float32 inputs are torch.tensor(path, dtype=float32) of the doubles, as a float32 pipeline
 would see them; the C++ test feeds both the doubles and their float rounding.
 """
+import math
 import sys
 import warnings
 
@@ -145,6 +146,33 @@ PATHS = {
     "boundary": [(0.25, -0.25), (-0.25, 0.25), (0.2500001, 0.7499999), (-0.3, -0.2), (49.75, -49.75),
                  (-49.75, 49.7)],
 }
+
+
+def unit_steps(seed):
+    """Waypoints alternating with the origin, so each step displacement is a float32 vector within
+    3 ulp of length 1 (BEV-Planner's `delta.norm() < 1` decides on those ulps): (0.28, 0.96),
+    (0.6, 0.8) and rotations of them, nudged by -3..3 ulp per component."""
+    rng = np.random.default_rng(seed)
+    out = []
+    base = [(0.28, 0.96), (0.6, 0.8)]
+    for s in range(6):
+        if s % 2:
+            out.append((0.0, 0.0))
+            continue
+        x, y = base[s // 2 % 2]
+        th = 0.0 if s < 2 else rng.uniform(-math.pi, math.pi)
+        v = np.array([x * math.cos(th) - y * math.sin(th), x * math.sin(th) + y * math.cos(th)], np.float32)
+        if s >= 2:
+            for k in range(2):
+                for _ in range(int(rng.integers(-3, 4)) % 7):
+                    v[k] = np.nextafter(v[k], np.float32(2.0 if rng.random() < 0.5 else -2.0))
+        out.append((float(v[0]), float(v[1])))
+    return out
+
+
+for _seed in range(6):
+    PATHS[f"unit_steps{_seed}"] = unit_steps(_seed)
+PATHS["unit_exact"] = [(0.28, 0.96), (0.0, 0.0), (0.6, 0.8), (0.0, 0.0), (-0.96, 0.28), (0.0, 0.0)]
 
 
 def main():

@@ -111,8 +111,17 @@ def ego_footprint(H, W, offset, dx, bx):
 
 
 def _ego_footprint(H, W, offset, dx, bx):
-    pts = np.array([[-H / 2. + offset, W / 2.], [H / 2. + offset, W / 2.],
-                    [H / 2. + offset, -W / 2.], [-H / 2. + offset, -W / 2.]])
+    # offset: one term (ST-P3/UniAD/VAD's `+ 0.5`) or the terms upstream adds left to right
+    # (BEV-Planner's `-H/2 + 0.5 + 0.985793`, i.e. (-H/2 + 0.5) + 0.985793).
+    terms = offset if isinstance(offset, tuple) else (offset,)
+
+    def lon(end):
+        for term in terms:
+            end = end + term
+        return end
+
+    pts = np.array([[lon(-H / 2.), W / 2.], [lon(H / 2.), W / 2.],
+                    [lon(H / 2.), -W / 2.], [lon(-H / 2.), -W / 2.]])
     pts = (pts - bx.cpu().numpy()) / dx.cpu().numpy()
     pts[:, [0, 1]] = pts[:, [1, 0]]
     rr, cc = polygon(pts[:, 1], pts[:, 0])
@@ -276,7 +285,7 @@ class BevPlannerMetric(VadMetric):
     """BEV-Planner metric_stp3.py PlanningMetric: ego frame, 0.1 m, footprint rotated per step."""
 
     def __init__(self):
-        super().__init__(0.1, 0.5 + LIDAR_TO_IMU)
+        super().__init__(0.1, (0.5, LIDAR_TO_IMU))  # upstream: -H/2 + 0.5 + 0.985793
 
     def evaluate_single_coll(self, traj, segmentation):
         rc = ego_footprint(EGO_H, EGO_W, self.offset, self.dx, self.bx)
@@ -725,12 +734,27 @@ def make_cases(preset, grid, seed, counts):
             gt = unicycle(rng, rng.uniform(0, 4), rng.uniform(-1.2, 1.2), yaw0=rng.uniform(-math.pi, math.pi))
         elif choice < 0.7:
             gt = unicycle(rng, rng.uniform(4, 12), rng.uniform(-1.0, 1.0))
+        elif choice < 0.85:   # waypoints alternating with the origin: every step is a float32 vector
+            # within 3 ulp of 1 m ((0.28, 0.96), (0.6, 0.8) rotated and nudged), where torch's FMA norm
+            # decides BEV-Planner's `delta.norm() < 1`
+            gt = np.zeros((STEPS, 2))
+            for t in range(0, STEPS, 2):
+                bx_, by_ = ((0.28, 0.96), (0.6, 0.8))[int(rng.integers(0, 2))]
+                th = float(rng.choice([0.0, rng.uniform(-math.pi, math.pi)]))
+                v = f32(np.array([bx_ * math.cos(th) - by_ * math.sin(th), bx_ * math.sin(th) + by_ * math.cos(th)]))
+                for k in range(2):
+                    for _ in range(int(rng.integers(0, 4))):
+                        v[k] = np.nextafter(v[k], np.float32(2.0 if rng.random() < 0.5 else -2.0))
+                gt[t] = v.astype(np.float64)
+            pick = None
         else:   # steps of about 1 m (0.6, 0.8), (1, 0), (0, -1) ... and backwards
             steps = np.array([[0.6, 0.8], [1.0, 0.0], [0.0, -1.0], [-0.6, 0.8], [-1.0, 0.0], [0.8, -0.6]])
             pick = steps[rng.integers(0, len(steps), STEPS)] * rng.choice([1.0, 0.999, 1.001], (STEPS, 1))
             gt = np.cumsum(pick, axis=0)
         pred = gt + rng.normal(0, 0.5, gt.shape)
-        if choice >= 0.7 and rng.random() < 0.5:
+        if 0.7 <= choice < 0.85:
+            pred = gt.copy()  # the near-1 m steps themselves
+        elif choice >= 0.85 and rng.random() < 0.5:
             pred = np.cumsum(f32(pick), axis=0, dtype=np.float32)
         s = cb.add("turning", pred, gt)
         # blocks at the heading-rotated footprint's corners

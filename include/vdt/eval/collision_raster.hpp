@@ -198,8 +198,8 @@ inline Status make_footprint(const MetricConvention& conv, EgoFootprint& fp) noe
 //   bev_planner: the footprint turned with the step's heading (below), r = trunc(qx + ra),
 //          c = trunc(qy + rb), read at raster[c][r]
 // all clipped to [0, N - 1]. BEV-Planner's heading (heading = waypoint_heading): th = atan2f(dy, dx)
-// of the float step displacement (from the origin for step 0), 0 when sqrtf(dx^2 + dy^2) <
-// float(heading_min_step); k = float(bx) / float(dx) in float; a = rr + k, b = cc + k in double;
+// of the float step displacement (from the origin for step 0), 0 when torch's norm
+// sqrtf(fmaf(dy, dy, dx * dx)) < float(heading_min_step); k = float(bx) / float(dx) in float; a = rr + k, b = cc + k in double;
 // with sn = sinf(-th), cs = cosf(-th) its `[a, b] @ [[cs, -sn], [sn, cs]]` in double, then
 // ra = round_half_even(a' - k), rb = round_half_even(b' - k). numpy may do that 2x2 product in BLAS
 // with FMA: the sums differ by at most an ulp, which moves a cell only if a' - k lies within an ulp
@@ -233,7 +233,11 @@ void box_cells(const MetricConvention& conv, const EgoFootprint& fp, Span<const 
     const float py = t == 0 ? 0.0f : detail::raster_f32(path[2 * t - 1]);
     const float ddx = x - px, ddy = y - py;
     float th = 0.0f;
-    if (!(std::sqrt(ddx * ddx + ddy * ddy) < detail::raster_f32(conv.heading_min_step))) th = std::atan2(ddy, ddx);
+    // torch 1.13's float32 `delta.norm()` of a 2-vector is sqrtf(fmaf(dy, dy, dx * dx)) (its vectorised
+    // norm kernel accumulates with FMA; 20,000 of 20,000 random vectors on x86-64), which differs from
+    // sqrtf(dx*dx + dy*dy) within an ulp of 1 m: (0.28, 0.96) has norm 0.99999994 there, not 1.
+    const float norm = std::sqrt(std::fma(ddy, ddy, ddx * ddx));
+    if (!(norm < detail::raster_f32(conv.heading_min_step))) th = std::atan2(ddy, ddx);
     sn = static_cast<double>(std::sin(-th));
     cs = static_cast<double>(std::cos(-th));
   }
