@@ -211,7 +211,14 @@ TEST_CASE("convention: the presets are the contract's table") {
   }
   CHECK(contains(std::string(u.source).c_str(), "planning_metrics.py"));
   CHECK(contains(std::string(s.source).c_str(), "stp3/metrics.py"));
-  CHECK(contains(std::string(v.source).c_str(), "VAD"));
+  CHECK(contains(std::string(v.source).c_str(), "projects/mmdet3d_plugin/VAD/VAD.py compute_planner_metric_stp3"));
+  CHECK(contains(std::string(v.source).c_str(), "nuscenes_vad_dataset.py"));
+  CHECK(!contains(std::string(v.source).c_str(), "VAD_head"));  // not where the function is
+  // Which positions the waypoints are: LiDAR for ST-P3/UniAD/VAD, ego (IMU) for BEV-Planner.
+  CHECK(u.path_origin == ev::PathOrigin::lidar_top);
+  CHECK(s.path_origin == ev::PathOrigin::lidar_top);
+  CHECK(v.path_origin == ev::PathOrigin::lidar_top);
+  CHECK(b.path_origin == ev::PathOrigin::rear_axle);
   CHECK(contains(std::string(b.source).c_str(), "BEV-Planner"));
 }
 
@@ -244,6 +251,10 @@ TEST_CASE("convention: check() names the bad field") {
       {"heading", [](ev::MetricConvention& c) { c.heading = static_cast<ev::EgoHeading>(2); }},
       {"classes", [](ev::MetricConvention& c) { c.classes = static_cast<ev::OccupancyClasses>(2); }},
       {"samples", [](ev::MetricConvention& c) { c.samples = static_cast<ev::SampleFilter>(2); }},
+      {"path_origin", [](ev::MetricConvention& c) { c.path_origin = static_cast<ev::PathOrigin>(2); }},
+      // the raster method turns the box only on BEV-Planner's indexing: refused, not silently ignored
+      {"heading is waypoint_heading with method raster and indexing vad",
+       [](ev::MetricConvention& c) { c.heading = ev::EgoHeading::waypoint_heading; }},
       {"grid.resolution", [](ev::MetricConvention& c) { c.grid.resolution = 0; }},
       {"grid.size", [](ev::MetricConvention& c) { c.grid.size = -1; }},
       {"ego_length", [](ev::MetricConvention& c) { c.ego_length = 0; }},
@@ -273,6 +284,14 @@ TEST_CASE("convention: check() names the bad field") {
   c.name = "mine";
   c.steps = 8;
   c.horizons = {1, 5, 8};
+  CHECK(ev::check(c).is_ok());
+  // waypoint_heading is fine with the exact method (it turns the box) and on bev_planner's raster.
+  c.heading = ev::EgoHeading::waypoint_heading;
+  CHECK(!ev::check(c).is_ok());
+  c.method = ev::CollisionMethod::exact;
+  CHECK(ev::check(c).is_ok());
+  c = ev::bev_planner();
+  c.collision = ev::CollisionMode::mean_to_t;
   CHECK(ev::check(c).is_ok());
 }
 
@@ -320,7 +339,7 @@ TEST_CASE("convention: describe() holds every field and reads back to the same c
     const auto kv = parse_describe(text);
     const char* keys[] = {"name",       "source",     "l2",        "collision",        "method",
                           "indexing",   "grid.min",   "grid.resolution", "grid.size",  "ego_length",
-                          "ego_width",  "ego_offset", "heading",   "heading_min_step", "classes",
+                          "ego_width",  "ego_offset", "path_origin", "heading", "heading_min_step", "classes",
                           "samples",    "mask_gt_collisions", "steps", "dt",           "horizons"};
     CHECK(kv.size() == std::size(keys));
     for (const char* k : keys) CHECK_MESSAGE(kv.count(k) == 1, "missing ", k);
@@ -336,6 +355,9 @@ TEST_CASE("convention: describe() holds every field and reads back to the same c
     CHECK(number(kv.at("ego_length")) == c.ego_length);
     CHECK(number(kv.at("ego_width")) == c.ego_width);
     CHECK(number(kv.at("ego_offset")) == c.ego_offset);
+    CHECK(kv.at("path_origin") == ev::to_string(c.path_origin));
+    CHECK(contains(text.c_str(), c.path_origin == ev::PathOrigin::lidar_top ? "must be LIDAR_TOP positions"
+                                                                            : "must be ego-pose (rear-axle / IMU) positions"));
     CHECK(kv.at("heading") == ev::to_string(c.heading));
     CHECK(number(kv.at("heading_min_step")) == c.heading_min_step);
     CHECK(kv.at("classes") == ev::to_string(c.classes));
@@ -349,6 +371,22 @@ TEST_CASE("convention: describe() holds every field and reads back to the same c
     CHECK(contains(text.c_str(), c.l2 == ev::L2Mode::at_t ? "at step T (UniAD)" : "over steps 1..T"));
     if (c.collision == ev::CollisionMode::any_to_t) CHECK(contains(text.c_str(), "at one step or more"));
     CHECK(contains(text.c_str(), "1 s, 2 s, 3 s"));
+    // ST-P3's history requirement is spelled out for its sample set only.
+    CHECK(contains(text.c_str(), "2 past keyframes") == (c.name == "stp3"));
+    // The index arithmetic of the method and of the indexing, one line each.
+    if (c.method == ev::CollisionMethod::raster) {
+      CHECK(contains(text.c_str(), "bx = min + res/2"));
+      CHECK(contains(text.c_str(), "trunc toward zero"));
+      CHECK(contains(text.c_str(), "clipped to [0, N-1]"));
+      CHECK(contains(text.c_str(), "is skipped"));
+      CHECK(contains(text.c_str(), "GT mask = the box check of the GT path"));
+    }
+    const std::size_t ix = text.find("\nindexing: ");
+    REQUIRE(ix != std::string::npos);
+    const std::string ix_line = text.substr(ix + 1, text.find('\n', ix + 1) - ix - 1);
+    CHECK_MESSAGE(contains(ix_line.c_str(), "box ") , ix_line);
+    CHECK_MESSAGE(contains(ix_line.c_str(), "point "), ix_line);
+    CHECK_MESSAGE(contains(ix_line.c_str(), "trunc(f32("), ix_line);
     // snprintf-style truncation: the same length, cap - 1 characters and a NUL written.
     char small[16];
     std::memset(small, 'x', sizeof small);
@@ -470,8 +508,9 @@ TEST_CASE("convention: describe_json() is one JSON object with every field") {
     bool good = false;
     const auto j = JsonReader::parse(text, good);
     REQUIRE_MESSAGE(good, text);
-    // The 20 describe() keys, flattened: 19 scalars (grid.* as three) and horizons[0..2].
-    CHECK(j.size() == 22);
+    // The 21 describe() keys, flattened: 20 scalars (grid.* as three) and horizons[0..2].
+    CHECK(j.size() == 23);
+    CHECK(j.at("path_origin") == ev::to_string(c.path_origin));
     CHECK(j.at("name") == c.name);
     CHECK(j.at("source") == c.source);
     CHECK(j.at("l2") == ev::to_string(c.l2));
@@ -509,6 +548,9 @@ TEST_CASE("convention: to_string spellings") {
   CHECK(ev::to_string(ev::EgoHeading::waypoint_heading) == "waypoint_heading");
   CHECK(ev::to_string(ev::OccupancyClasses::vehicles_and_pedestrians) == "vehicles_and_pedestrians");
   CHECK(ev::to_string(ev::SampleFilter::all_samples) == "all_samples");
+  CHECK(ev::to_string(ev::PathOrigin::lidar_top) == "lidar_top");
+  CHECK(ev::to_string(ev::PathOrigin::rear_axle) == "rear_axle");
+  CHECK(ev::to_string(static_cast<ev::PathOrigin>(2)) == "invalid");
 }
 
 TEST_CASE("metrics: L2 at_t and mean_to_t, derived by hand") {
@@ -945,4 +987,23 @@ TEST_CASE("metrics: random results against a per-sample re-computation of every 
       }
     }
   }
+}
+
+TEST_CASE("metrics: L2 of far but finite coordinates is finite (hypot), an overflowing difference is refused") {
+  ev::MetricConvention c = ev::stp3();
+  c.method = ev::CollisionMethod::exact;  // no occupancy needed; no boxes
+  double pred[12] = {}, gt[12] = {};
+  pred[0] = 3e200;  // dx * dx overflows double; hypot does not: l2 = hypot(3e200, 4e200) = 5e200
+  pred[1] = 4e200;
+  ev::MetricAccumulator acc = make(c);
+  const vdt::Status s = acc.add(ev::SampleView<double>{Span<const double>(pred), Span<const double>(gt), {}, {}, {}});
+  REQUIRE_MESSAGE(s.is_ok(), s.message());
+  // hypot is correctly rounded to within an ulp; 5e200 is the exact value's double.
+  CHECK(std::fabs(acc.table().l2_step[0] - 5e200) <= 5e200 * 0x1p-52);
+  pred[0] = 1.5e308;  // pred - gt = 3e308: beyond DBL_MAX, no finite L2 exists
+  gt[0] = -1.5e308;
+  const vdt::Status o = acc.add(ev::SampleView<double>{Span<const double>(pred), Span<const double>(gt), {}, {}, {}});
+  CHECK(o.code() == Errc::out_of_range);
+  CHECK_MESSAGE(contains(o.message(), "sample 1: pred and gt at step 0"), o.message());
+  CHECK_MESSAGE(contains(o.message(), "overflows double"), o.message());
 }

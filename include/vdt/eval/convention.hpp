@@ -47,6 +47,12 @@ enum class SampleFilter : std::uint8_t {
   all_samples,  // every sample counts; invalid steps add 0 (UniAD)
   fully_valid,  // samples with any invalid future step are left out (ST-P3, VAD, BEV-Planner)
 };
+// Which point of the ego vehicle the waypoints are. Informational: the metrics never shift a path;
+// ego_offset is measured from this point, so a file must hold the positions its preset expects.
+enum class PathOrigin : std::uint8_t {
+  lidar_top,  // LIDAR_TOP positions (ST-P3, UniAD, VAD: their trajectories are LiDAR positions)
+  rear_axle,  // ego-pose (rear-axle / IMU) positions (BEV-Planner; its offset adds the 0.985793 m lever arm)
+};
 
 inline constexpr std::size_t kMaxSteps = 16;
 
@@ -95,6 +101,13 @@ constexpr std::string_view to_string(OccupancyClasses m) noexcept {
   }
   return "invalid";
 }
+constexpr std::string_view to_string(PathOrigin m) noexcept {
+  switch (m) {
+    case PathOrigin::lidar_top: return "lidar_top";
+    case PathOrigin::rear_axle: return "rear_axle";
+  }
+  return "invalid";
+}
 constexpr std::string_view to_string(SampleFilter m) noexcept {
   switch (m) {
     case SampleFilter::all_samples: return "all_samples";
@@ -112,6 +125,7 @@ struct MetricConvention {
   RasterIndexing indexing = RasterIndexing::stp3;
   GridSpec grid{};
   double ego_length = 4.084, ego_width = 1.85, ego_offset = 0.5;  // m; box centre ahead of the waypoint
+  PathOrigin path_origin = PathOrigin::lidar_top;                  // which positions the waypoints are
   EgoHeading heading = EgoHeading::axis_aligned;
   double heading_min_step = 1.0;  // m; a shorter step displacement keeps heading 0
   OccupancyClasses classes = OccupancyClasses::vehicles_and_pedestrians;
@@ -157,8 +171,8 @@ constexpr MetricConvention vad() noexcept {
   MetricConvention c;
   c.name = "vad";
   c.source =
-      "hustvl/VAD projects/mmdet3d_plugin/VAD/planner/metric_stp3.py PlanningMetric (evaluate_coll), "
-      "VAD_head.py compute_planner_metric_stp3";
+      "hustvl/VAD projects/mmdet3d_plugin/VAD/VAD.py compute_planner_metric_stp3 (+ metric_stp3.py "
+      "PlanningMetric), mean over fut_valid samples in datasets/nuscenes_vad_dataset.py";
   c.l2 = L2Mode::mean_to_t;
   c.collision = CollisionMode::mean_to_t;
   c.indexing = RasterIndexing::vad;
@@ -180,6 +194,7 @@ constexpr MetricConvention bev_planner() noexcept {
   c.indexing = RasterIndexing::bev_planner;
   c.grid = GridSpec{-50.0, 0.1, 1000};
   c.ego_offset = 0.5 + 0.985793;  // the same double sum as the reference's
+  c.path_origin = PathOrigin::rear_axle;  // its paths are ego (IMU) positions
   c.heading = EgoHeading::waypoint_heading;
   c.classes = OccupancyClasses::vehicles;
   c.samples = SampleFilter::fully_valid;
@@ -221,6 +236,18 @@ inline Status check(const MetricConvention& c) noexcept {
   }
   if (to_string(c.samples) == "invalid") {
     return bad(Errc::invalid_argument, "samples", " is not a SampleFilter: ", unsigned{static_cast<std::uint8_t>(c.samples)});
+  }
+  if (to_string(c.path_origin) == "invalid") {
+    return bad(Errc::invalid_argument, "path_origin", " is not a PathOrigin: ",
+               unsigned{static_cast<std::uint8_t>(c.path_origin)});
+  }
+  // Only BEV-Planner's raster check turns the footprint; elsewhere the heading would be ignored.
+  if (c.method == CollisionMethod::raster && c.heading == EgoHeading::waypoint_heading &&
+      c.indexing != RasterIndexing::bev_planner) {
+    return bad(Errc::invalid_argument, "heading",
+               " is waypoint_heading with method raster and indexing ", to_string(c.indexing),
+               ": the raster method turns the ego box only for indexing bev_planner (use method exact, "
+               "or heading axis_aligned)");
   }
   if (Status s = check(c.grid); !s.is_ok()) return Status(s.code(), "convention '", c.name, "': ", s.message());
   const auto positive = [&bad](const char* field, double v) noexcept -> Status {
@@ -341,8 +368,11 @@ constexpr std::string_view meaning(CollisionMode m) noexcept {
 constexpr std::string_view meaning(CollisionMethod m) noexcept {
   switch (m) {
     case CollisionMethod::raster:
-      return "the ego box is rasterised with skimage.draw.polygon semantics onto the ground-truth occupancy of "
-             "each step (box check, obj_box_col); the point check (obj_col) tests the waypoint's cell";
+      return "float32 dx = res, bx = min + res/2, x = float32(waypoint); footprint cells (rr, cc) = "
+             "skimage.draw.polygon of the ego box corners (p - bx) / dx at the origin; box check (obj_box_col): "
+             "index = trunc toward zero of double(float32(x / dx)) + rr, clipped to [0, N-1], collides if any "
+             "cell is occupied; point check (obj_col): trunc(float32(float32(x - bx) / dx)), a step outside "
+             "[0, N) is skipped; GT mask = the box check of the GT path; L2 in double (formulas per indexing)";
     case CollisionMethod::exact:
       return "the oriented ego box is intersected (separating axes, touching counts) with the ground-truth "
              "boxes of each step (box check); the point check tests the waypoint inside a box";
@@ -352,15 +382,19 @@ constexpr std::string_view meaning(CollisionMethod m) noexcept {
 constexpr std::string_view meaning(RasterIndexing m) noexcept {
   switch (m) {
     case RasterIndexing::stp3:
-      return "ST-P3's raster: raster[r][c] = canonical[i = r][j = c], rows forward, columns left; the LiDAR x "
-             "is flipped to ego y";
+      return "ST-P3's raster[r][c] = canonical[i = r][j = c] (rows forward, columns left); box r = trunc(f32(x/dx) "
+             "+ rr), c = trunc(f32(y/dx) + cc); point r = trunc(f32(f32(x - bx)/dx)), c = trunc(f32(f32(y - bx)/dx))";
     case RasterIndexing::uniad:
-      return "UniAD's raster: raster[r][c] = canonical[i = r][j = N-1-c], columns increase to the right";
+      return "UniAD's raster[r][c] = canonical[i = r][j = N-1-c] (columns to the right); box r = trunc(f32(x/dx) + "
+             "rr), c = trunc(f32(-y/dx) + cc); point r = trunc(f32(f32(x - bx)/dx)), c = trunc(f32(f32(-y - bx)/dx))";
     case RasterIndexing::vad:
-      return "VAD's raster: raster[r][c] = canonical[i = N-1-r][j = N-1-c], rows backwards, columns to the right; "
-             "its point check keeps VAD's -bx/2 offset";
+      return "VAD's raster[r][c] = canonical[i = N-1-r][j = N-1-c] (rows backwards, columns to the right); box "
+             "r = trunc(N - (f32(x/dx) + rr)), c = trunc(f32(-y/dx) + cc); point (VAD's -bx/2) h = f32(-bx)/2, "
+             "r = trunc(f32(f32(h - x)/dx)), c = trunc(f32(f32(h - y)/dx))";
     case RasterIndexing::bev_planner:
-      return "BEV-Planner's raster: raster[r][c] = canonical[i = c][j = r], rows lateral (left), columns forward";
+      return "BEV-Planner's raster[r][c] = canonical[i = c][j = r] (rows left, columns forward); box (rr, cc) "
+             "turned by the step heading about -bx/dx and rounded half-even to (ra, rb), read raster[trunc(f32(y/dx) "
+             "+ rb)][trunc(f32(x/dx) + ra)]; point raster[trunc(f32(f32(y - bx)/dx))][trunc(f32(f32(x - bx)/dx))]";
   }
   return "invalid";
 }
@@ -377,6 +411,17 @@ constexpr std::string_view meaning(OccupancyClasses m) noexcept {
   switch (m) {
     case OccupancyClasses::vehicles: return "the occupancy holds vehicles only";
     case OccupancyClasses::vehicles_and_pedestrians: return "the occupancy holds vehicles and pedestrians";
+  }
+  return "invalid";
+}
+constexpr std::string_view meaning(PathOrigin m) noexcept {
+  switch (m) {
+    case PathOrigin::lidar_top:
+      return "the waypoints (predicted and GT) must be LIDAR_TOP positions, in the ego frame's axes; the box "
+             "centre is ego_offset ahead of them (ST-P3, UniAD, VAD); not shifted here";
+    case PathOrigin::rear_axle:
+      return "the waypoints (predicted and GT) must be ego-pose (rear-axle / IMU) positions; ego_offset includes "
+             "the 0.985793 m LiDAR-to-IMU lever arm (BEV-Planner); not shifted here";
   }
   return "invalid";
 }
@@ -450,6 +495,9 @@ inline std::size_t describe(const MetricConvention& c, char* buf, std::size_t ca
   line("ego_offset");
   w.put_number(c.ego_offset);
   end("m, the box centre ahead of the waypoint along the heading");
+  line("path_origin");
+  w.put(to_string(c.path_origin));
+  end(detail::meaning(c.path_origin));
   line("heading");
   w.put(to_string(c.heading));
   end(detail::meaning(c.heading));
@@ -461,7 +509,14 @@ inline std::size_t describe(const MetricConvention& c, char* buf, std::size_t ca
   end(detail::meaning(c.classes));
   line("samples");
   w.put(to_string(c.samples));
-  end(detail::meaning(c.samples));
+  if (c.indexing == RasterIndexing::stp3 && c.samples == SampleFilter::fully_valid) {
+    w.put(" -- ");
+    w.put(detail::meaning(c.samples));
+    w.put("; ST-P3 also drops samples without 2 past keyframes (its 3-frame history): the caller marks them "
+          "invalid\n");
+  } else {
+    end(detail::meaning(c.samples));
+  }
   line("mask_gt_collisions");
   w.put(c.mask_gt_collisions ? "true" : "false");
   end(c.mask_gt_collisions ? "a step where the ground-truth path's own ego box collides adds 0 to both the point "
@@ -533,6 +588,8 @@ inline std::size_t describe_json(const MetricConvention& c, char* buf, std::size
   number(c.ego_width);
   key("ego_offset");
   number(c.ego_offset);
+  key("path_origin");
+  w.put_json_string(to_string(c.path_origin));
   key("heading");
   w.put_json_string(to_string(c.heading));
   key("heading_min_step");

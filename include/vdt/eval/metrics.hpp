@@ -6,7 +6,7 @@
 //   const eval::MetricTable table = acc.table();   // table.l2[h], table.box_col[h], ...
 //
 // Definitions (n = samples counted, T = a horizon in steps, sums over the counted samples):
-//   l2[t]        = sqrt((px - gx)^2 + (py - gy)^2) at step t, in double;
+//   l2[t]        = hypot(px - gx, py - gy) at step t, in double;
 //   col[t]       = the step's collision (box or point check) and not (mask_gt_collisions and the
 //                  ground-truth path's own box collides at t);
 //   at_t(T)      = sum[T-1] / n;
@@ -44,7 +44,7 @@ namespace vdt::eval {
 // One sample's per-step values, before masking and aggregation.
 struct SampleResult {
   std::int32_t steps = 0;
-  std::array<double, kMaxSteps> l2{};  // sqrt(dx^2 + dy^2) in double; 0 where invalid
+  std::array<double, kMaxSteps> l2{};  // hypot(dx, dy) in double; 0 where invalid
   // Flags, nonzero = true: the step is valid; the predicted waypoint's cell is occupied (point
   // check, obj_col); the predicted ego box collides (box check, obj_box_col); the ground-truth
   // path's ego box collides (what mask_gt_collisions masks).
@@ -157,7 +157,12 @@ class MetricAccumulator {
       out.valid[t] = sample.valid.empty() || sample.valid[t] != 0 ? 1 : 0;
       const double dx = static_cast<double>(sample.pred[2 * t]) - static_cast<double>(sample.gt[2 * t]);
       const double dy = static_cast<double>(sample.pred[2 * t + 1]) - static_cast<double>(sample.gt[2 * t + 1]);
-      out.l2[t] = out.valid[t] ? std::sqrt(dx * dx + dy * dy) : 0.0;
+      // hypot: no overflow of dx^2 + dy^2 (finite coordinates up to ~1e308); within an ulp of the sqrt form.
+      out.l2[t] = out.valid[t] ? std::hypot(dx, dy) : 0.0;
+      if (!std::isfinite(out.l2[t])) {  // only when pred - gt itself overflows double
+        return Status(Errc::out_of_range, "sample ", calls_, ": pred and gt at step ", t, " are ", dx, ", ", dy,
+                      " m apart: the L2 distance overflows double");
+      }
     }
     const Span<std::uint8_t> box(out.box_col.data(), steps), point(out.point_col.data(), steps),
         gt(out.gt_col.data(), steps);
