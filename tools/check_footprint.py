@@ -175,6 +175,40 @@ for _seed in range(6):
 PATHS["unit_exact"] = [(0.28, 0.96), (0.0, 0.0), (0.6, 0.8), (0.0, 0.0), (-0.96, 0.28), (0.0, 0.0)]
 
 
+def sincos_footprint_differences(count=4000, seed=7):
+    """How often torch 1.13's float32 sin/cos (the oracle, BEV-Planner's own) and glibc's sinf/cosf
+    (what collision_raster.hpp calls) turn BEV-Planner's 738-cell footprint differently, over `count`
+    random headings: both through the same numpy product, so only the 1-ulp sin/cos differences
+    count. Returns (headings where sin or cos differ, headings with a different footprint, cells)."""
+    import ctypes
+    libm = ctypes.CDLL("libm.so.6")
+    for name in ("sinf", "cosf"):
+        getattr(libm, name).restype = ctypes.c_float
+        getattr(libm, name).argtypes = [ctypes.c_float]
+    dx, bx, _ = grid(0.1)
+    rr, cc = footprint("bev_planner")
+    ratio = bx.numpy() / dx.numpy()
+    base = np.stack([rr, cc], axis=-1) + ratio
+    rng = np.random.default_rng(seed)
+    ang = torch.tensor(rng.uniform(-math.pi, math.pi, count), dtype=torch.float32)
+    ts, tc = torch.sin(ang).numpy(), torch.cos(ang).numpy()
+    ulp = fp = cells = 0
+    for k in range(count):
+        a = float(ang[k])
+        gs, gc = np.float32(libm.sinf(a)), np.float32(libm.cosf(a))
+        if gs == ts[k] and gc == tc[k]:
+            continue
+        ulp += 1
+        turned = []
+        for sn, cs in ((ts[k], tc[k]), (gs, gc)):
+            rot = np.array([[cs, -sn], [sn, cs]], dtype=np.float32)
+            turned.append((base @ rot - ratio).round().astype(np.int64))
+        differ = int(np.any(turned[0] != turned[1], axis=1).sum())
+        fp += 1 if differ else 0
+        cells += differ
+    return ulp, fp, cells
+
+
 def main():
     # astype(np.int32) of a value beyond int32 (the "far" path) is the quirk reproduced, not a bug here
     warnings.filterwarnings("ignore", "invalid value encountered in cast", RuntimeWarning)
@@ -201,6 +235,10 @@ def main():
                 lines.append(f"point {preset} {name} {s} {a} {b} {m}")
     with open(sys.argv[1], "w") as f:
         f.write("\n".join(lines) + "\n")
+    count = 4000
+    ulp, fp, cells = sincos_footprint_differences(count)
+    print(f"check_footprint.py: torch vs glibc float32 sin/cos differ on {ulp} of {count} random headings; "
+          f"BEV-Planner's turned footprint differs on {fp} of {count} headings ({cells} cells of {738 * count})")
 
 
 if __name__ == "__main__":

@@ -201,11 +201,15 @@ inline Status make_footprint(const MetricConvention& conv, EgoFootprint& fp) noe
 // of the float step displacement (from the origin for step 0), 0 when torch's norm
 // sqrtf(fmaf(dy, dy, dx * dx)) < float(heading_min_step); k = float(bx) / float(dx) in float; a = rr + k, b = cc + k in double;
 // with sn = sinf(-th), cs = cosf(-th) its `[a, b] @ [[cs, -sn], [sn, cs]]` in double, then
-// ra = round_half_even(a' - k), rb = round_half_even(b' - k). numpy may do that 2x2 product in BLAS
-// with FMA: the sums differ by at most an ulp, which moves a cell only if a' - k lies within an ulp
-// of a half-integer (tools/check_footprint.py's turned paths, through numpy's own product, agree cell
-// for cell). axis_aligned conventions on the bev_planner indexing use the unrotated footprint
-// (th = 0 gives it exactly: a' - k = rr).
+// ra = round_half_even(a' - k), rb = round_half_even(b' - k). Not bit-exact with torch, by two
+// bounded effects: (1) sinf/cosf here are glibc's, and torch 1.13's float32 sin/cos differ from them
+// by 1 ulp on about 10 % of angles (9,928 of 100,000 random headings); with |a| up to ~500 cells a
+// 1-ulp change moves a' by ~3e-5 cells, which flips a footprint cell only when a' - k lies that
+// close to a half-integer: tools/check_footprint.py counts it, 11 of 100,000 random headings gave a
+// different footprint (12 cells of 73.8 million), 0 of its 4,000 per run; (2) numpy may do the 2x2
+// product in BLAS with FMA, an ulp of a' (a smaller effect of the same kind). check_footprint.py's
+// paths agree cell for cell. axis_aligned conventions on the bev_planner indexing use the unrotated
+// footprint (th = 0 gives it exactly: a' - k = rr).
 // box_cells() visits the canonical cells (i, j) the footprint covers at step t (each footprint
 // cell once, so clipped cells may repeat) and stops early when visit(i, j) returns true;
 // box_collisions() reads them in the occupancy. Callers check shapes and finiteness
