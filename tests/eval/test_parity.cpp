@@ -9,6 +9,7 @@
 // per step (also the samples a driver skips), the per-step collision counts after GT masking, the
 // per-horizon counts of samples with a collision up to T (any_to_t), the sample counts, the L2
 // sums and the reported table at 1, 2 and 3 s; float and double inputs give the same table.
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdint>
@@ -208,15 +209,20 @@ void check_preset(const std::string& name) {
     CHECK(std::llround(t.point_col_step[s] * n) == point_sum[s]);
     CHECK(t.box_col_step[s] == static_cast<double>(box_sum[s]) / n);
     CHECK(t.point_col_step[s] == static_cast<double>(point_sum[s]) / n);
-    // L2: both sides take sqrt(dx^2 + dy^2) in double over the same float32 coordinates (the
-    // differences and squares of floats are exact or correctly rounded in double) and sum the
-    // same n terms in double, ours in sample order, the script in numpy's; the sums differ only
-    // by reassociation, at most n * 2^-53 relative (< 1e-12 for n < 4500).
+    // L2: both sides take the per-step distance in double over the same float32 coordinates (ours
+    // hypot(dx, dy), the script sqrt(dx^2 + dy^2): the differences and squares of floats are exact
+    // in double, so the two agree within an ulp) and sum the same n terms in double, ours in sample
+    // order, the script in numpy's; the sums differ by reassociation and that ulp, at most
+    // (n + 1) * 2^-53 relative (< 1e-12 for n < 4500).
     CHECK(std::fabs(t.l2_step[s] * n - l2_sum[s]) <= 1e-12 * l2_sum[s]);
   }
+  double max_upstream_l2 = 0;  // |ours - upstream's own float32 L2|, reported
   for (std::size_t h = 0; h < 3; ++h) {
     INFO(name << " horizon " << h + 1 << " s");
-    // The bound for L2 (the double computations above agree to ~1e-13).
+    // The 1e-6 bound for L2, against an exact (double) evaluation of the upstream formula
+    // (t_l2: the script's float64 re-evaluation of upstream's L2, not upstream's own float32
+    // numbers; the double computations above agree to ~1e-13). What upstream itself prints, in
+    // float32, is u_l2 below, checked at its float32 error bound, not at 1e-6.
     CHECK(std::fabs(t.l2[h] - t_l2[h]) <= 1e-6);
     // Collision rates from identical integer counts, evaluated in double in a different order
     // (ST-P3: mean over t of count_t / n; VAD: mean over samples of count / T; ours
@@ -232,13 +238,15 @@ void check_preset(const std::string& name) {
     // then average in double): within the float32 error bound of a sum of n + 6 terms,
     // (n + 6) u |value|, plus one rounding of the rate.
     const double bound = (n + 6) * u32;
+    max_upstream_l2 = std::max(max_upstream_l2, std::fabs(t.l2[h] - u_l2[h]));
     CHECK(std::fabs(t.l2[h] - u_l2[h]) <= bound * t.l2[h] + 1e-12);
     CHECK(std::fabs(t.box_col[h] - u_box[h]) <= bound * t.box_col[h] + 1e-12);
     CHECK(std::fabs(t.point_col[h] - u_point[h]) <= bound * t.point_col[h] + 1e-12);
   }
   MESSAGE(name << ": L2 " << t.l2[0] << " " << t.l2[1] << " " << t.l2[2] << ", box collision " << t.box_col[0]
                << " " << t.box_col[1] << " " << t.box_col[2] << " (reference " << t_box[0] << " " << t_box[1]
-               << " " << t_box[2] << "), " << rf.compared << " raw checks compared");
+               << " " << t_box[2] << "), " << rf.compared << " raw checks compared; max |L2 - upstream's float32 L2| "
+               << max_upstream_l2 << " m (float32 accumulation upstream; bound (n + 6) 2^-24 |L2|)");
 
   // Double inputs are rounded to float first (the references' trajectories are float32): the
   // same float32 values widened give the same table, bit for bit.
