@@ -5,6 +5,7 @@
 #include <doctest/doctest.h>
 
 #include <algorithm>
+#include <cfenv>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -442,6 +443,32 @@ TEST_CASE("eval.boxes: the builders round in their own layout") {
     CHECK(j1 == e.j1);
     CHECK(count == (e.i1 - e.i0 + 1) * (e.j1 - e.j0 + 1));  // an axis-aligned box fills its rectangle
   }
+}
+
+// np.round's ties to even do not depend on the floating-point environment: corners at x = 10.25 and
+// 14.25 m give ST-P3's (x - bx + dx/2) / dx = 120.5 and 128.5 exactly, rounded to 120 and 128 (even)
+// under FE_UPWARD as under FE_TONEAREST (std::nearbyint would give 121 and 129 there).
+TEST_CASE("eval.boxes: the builders' rounding ignores the rounding mode") {
+  volatile double x = 12.25, y = 0.0;  // volatile: no constant folding under the default mode
+  const AgentBox<double> one{0, BoxClass::vehicle, box<double>(x, y, 0, 4.0, 1.0)};
+  std::vector<std::uint8_t> nearest(200 * 200), upward(200 * 200);
+  REQUIRE(vdt::eval::rasterize(Span<const AgentBox<double>>(&one, 1), OccupancyClasses::vehicles, GridSpec{},
+                               RasterRule::stp3, OccupancyMap{nearest.data(), 1, 200}).is_ok());
+  const int saved = std::fegetround();
+  REQUIRE(std::fesetround(FE_UPWARD) == 0);
+  const bool ok = vdt::eval::rasterize(Span<const AgentBox<double>>(&one, 1), OccupancyClasses::vehicles,
+                                       GridSpec{}, RasterRule::stp3, OccupancyMap{upward.data(), 1, 200}).is_ok();
+  std::fesetround(saved);
+  REQUIRE(ok);
+  CHECK(nearest == upward);
+  int i0 = 999, i1 = -1;
+  for (int i = 0; i < 200; ++i) {
+    for (int j = 0; j < 200; ++j) {
+      if (nearest[static_cast<std::size_t>(i * 200 + j)] != 0) { i0 = std::min(i0, i); i1 = std::max(i1, i); }
+    }
+  }
+  CHECK(i0 == 120);
+  CHECK(i1 == 128);
 }
 
 TEST_CASE("eval.boxes: bad input is a Status naming the box and the field") {
