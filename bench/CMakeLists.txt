@@ -73,8 +73,9 @@ if(nlohmann_json_FOUND)
 endif()
 # ---- end vlm
 
-# Smoke runs in ctest (label bench): a few samples each, so the benchmarks and their result
-# checks run in every test pass. Real numbers come from tools/run_benchmarks.sh.
+# Smoke runs in ctest (label bench): one sample each, no warm-up and no bootstrap analysis, so the
+# benchmarks and their result checks run in every test pass for a quarter of the time three
+# analysed samples took (36 s instead of 127 s here). Real numbers come from tools/run_benchmarks.sh.
 if(VDT_BUILD_TESTS)
   set(checkpoint "${CMAKE_CURRENT_BINARY_DIR}/planner")
   add_test(NAME bench.checkpoint COMMAND "${VDT_PYTHON}" "${PROJECT_SOURCE_DIR}/tools/vdt_io.py" checkpoint "${checkpoint}")
@@ -83,7 +84,8 @@ if(VDT_BUILD_TESTS)
   add_test(NAME bench.report_data COMMAND "${VDT_PYTHON}" "${PROJECT_SOURCE_DIR}/tools/stats_check.py" paths "${report_data}" 20000)
   set_tests_properties(bench.report_data PROPERTIES LABELS bench FIXTURES_SETUP bench_checkpoint)
   foreach(bench IN LISTS VDT_BENCHMARKS)
-    add_test(NAME bench.${bench} COMMAND ${bench} --benchmark-samples 3 --benchmark-resamples 10)
+    add_test(NAME bench.${bench} COMMAND ${bench} --benchmark-samples 1 --benchmark-resamples 1
+      --benchmark-warmup-time 0 --benchmark-no-analysis)
     set_tests_properties(bench.${bench} PROPERTIES LABELS bench FIXTURES_REQUIRED bench_checkpoint
       ENVIRONMENT "OPENBLAS_NUM_THREADS=1;OMP_NUM_THREADS=1;VDT_CHECKPOINT=${checkpoint}.safetensors;VDT_REPORT_DATA=${report_data}")
   endforeach()

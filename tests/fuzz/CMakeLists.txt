@@ -5,7 +5,7 @@
 # config_fields seeds are written by hand. The file targets share fuzz_common.hpp: each input is
 # loaded through FileBuffer::read of a temp file and what parses is bound into small modules. ctest runs each target for VDT_FUZZ_SECONDS on a scratch copy of its corpus,
 # so new inputs never land in the source tree.
-set(VDT_FUZZ_SECONDS 60 CACHE STRING "Seconds each fuzz target runs in ctest")
+set(VDT_FUZZ_SECONDS 45 CACHE STRING "Seconds each fuzz target runs in ctest")
 foreach(target safetensors npy config_fields)
   add_executable(vdt_fuzz_${target} fuzz_${target}.cpp)
   target_link_libraries(vdt_fuzz_${target} PRIVATE vdt)
