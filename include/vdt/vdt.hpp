@@ -8,5 +8,6 @@
 #include "vdt/eval.hpp"
 #include "vdt/io.hpp"
 #include "vdt/nn.hpp"
+#include "vdt/planner.hpp"
 #include "vdt/stats.hpp"
 #include "vdt/vlm.hpp"
