@@ -221,13 +221,14 @@ class DiT(nn.Module):
     """
 
     def __init__(self, in_channels, tokens, hidden, heads, depth, mlp_hidden, out_channels,
-                 frequency_embedding_size=256, cross_attention=True):
+                 frequency_embedding_size=256, cross_attention=True, timestep_embedder=True):
         super().__init__()
-        self.tokens, self.cross_attention = tokens, cross_attention
+        self.tokens, self.hidden, self.cross_attention = tokens, hidden, cross_attention
         self.x_embedder = nn.Linear(in_channels, hidden)
         pos = torch.from_numpy(sincos_1d(hidden, np.arange(tokens, dtype=np.float64))).float()[None]
         self.pos_embed = nn.Parameter(pos, requires_grad=False)
-        self.t_embedder = TimestepEmbedder(hidden, frequency_embedding_size)
+        # timestep_embedder False (the planner's TSE off): no t_embedder weights, c = c_extra or 0.
+        self.t_embedder = TimestepEmbedder(hidden, frequency_embedding_size) if timestep_embedder else None
         block = CrossDiTBlock if cross_attention else DiTBlock
         self.blocks = nn.ModuleList(block(hidden, heads, mlp_hidden) for _ in range(depth))
         self.final_layer = FinalLayer(hidden, out_channels)
@@ -243,25 +244,33 @@ class DiT(nn.Module):
             elif isinstance(m, nn.MultiheadAttention):
                 nn.init.xavier_uniform_(m.in_proj_weight)
                 nn.init.zeros_(m.in_proj_bias)
-        nn.init.normal_(self.t_embedder.mlp[0].weight, std=0.02)
-        nn.init.normal_(self.t_embedder.mlp[2].weight, std=0.02)
+        if self.t_embedder is not None:
+            nn.init.normal_(self.t_embedder.mlp[0].weight, std=0.02)
+            nn.init.normal_(self.t_embedder.mlp[2].weight, std=0.02)
         for blk in list(self.blocks) + [self.final_layer]:
             nn.init.zeros_(blk.adaLN_modulation[-1].weight)
             nn.init.zeros_(blk.adaLN_modulation[-1].bias)
         nn.init.zeros_(self.final_layer.linear.weight)
         nn.init.zeros_(self.final_layer.linear.bias)
 
-    def forward(self, x, t, cond=None, self_mask=None, cond_padding_mask=None, trace=None):
+    def forward(self, x, t, cond=None, self_mask=None, cond_padding_mask=None, trace=None, c_extra=None):
         """self_mask [T, T] (bool: true = hidden, or additive) for every block's self-attention,
         cond_padding_mask [B or 1, Nc] (true = ignore that condition token) for its cross-attention.
         trace, when a dict, receives the intermediate outputs under the parity files' names
-        ("y.x_embedder", "y.t_embedder", "y.blocks.<i>")."""
+        ("y.x_embedder", "y.t_embedder", "y.blocks.<i>"). c_extra [B or 1, hidden], when given, is
+        added to the adaLN condition: c = t_embedder(t) + c_extra (the planner's CAF-off condition);
+        without a t_embedder c = c_extra, or zeros when c_extra is None too (t is then ignored)."""
         if x.shape[-2] > self.tokens:
             raise ValueError(f"DiT: {x.shape[-2]} tokens > the {self.tokens} of pos_embed")
         if self.cross_attention and cond is None:
             raise ValueError("DiT: cross-attention blocks need cond [B or 1, Nc, hidden]")
         h = self.x_embedder(x) + self.pos_embed[:, :x.shape[-2]]
-        c = self.t_embedder(t)
+        if self.t_embedder is not None:
+            c = self.t_embedder(t)
+            if c_extra is not None:
+                c = c + c_extra
+        else:
+            c = c_extra if c_extra is not None else h.new_zeros(*x.shape[:-2], self.hidden)
         if trace is not None:
             trace["y.x_embedder"], trace["y.t_embedder"] = h, c
         for i, blk in enumerate(self.blocks):
