@@ -2,6 +2,11 @@
 // Lilliefors test side by side, and the fitted residual distribution sigma_VLM.
 //
 //   vdt_ks_report --vlm vlm.npy --gt gt.npy --sizes 20235,37812,67113,111384 --sigma-out s.safetensors
+//                 [--residuals-out r.safetensors]
+//
+// It also prints the planner's noise-model decision (vdt/planner/noise_choice.hpp): the rule
+// that vdt::planner::choose_noise applies to the sigma_VLM file this run writes.
+#include <charconv>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -12,6 +17,7 @@
 #include <vector>
 
 #include <vdt/io.hpp>
+#include <vdt/planner/noise_choice.hpp>
 #include <vdt/stats.hpp>
 
 #include "cli.hpp"
@@ -20,13 +26,15 @@ namespace {
 
 constexpr const char* kHelp =
     "usage: vdt_ks_report --vlm FILE --gt FILE [--sizes N1,N2,...] [--alpha A]\n"
-    "                     [--sigma-out FILE.safetensors]\n"
+    "                     [--sigma-out FILE.safetensors] [--residuals-out FILE.safetensors]\n"
     "\n"
     "Tests the residual (VLM proposal - ground truth) of every path for normality, x and y\n"
     "separately, with the VDT-Auto paper's test (KS against a normal fitted to the same values,\n"
     "ddof 0) and with Lilliefors (ddof 1). A path passes when x and y both pass (p >= alpha).\n"
     "Prints one row per size in --sizes (the first N paths; default: all paths) and fits sigma_VLM,\n"
-    "the mean and covariance of the stacked residual (x0, y0, x1, y1, ...).\n"
+    "the mean and covariance of the stacked residual (x0, y0, x1, y1, ...). Prints the planner's\n"
+    "noise-model decision: the fitted Gaussian when Lilliefors passes >= 85 % of the paths, else\n"
+    "the bootstrap (docs/planner.md).\n"
     "\n"
     "Inputs, the same shape for --vlm and --gt:\n"
     "  .npy  float64 or float32 array of shape (paths, waypoints, 2), C or Fortran order\n"
@@ -35,7 +43,12 @@ constexpr const char* kHelp =
     "Every value must be finite; there must be at least one path.\n"
     "  --sizes      increasing path counts, e.g. 1000,3000 (at most 64 rows, all paths included)\n"
     "  --alpha      the test level, in (0, 1)\n"
-    "  --sigma-out  writes residual_mean [2n] and residual_cov [2n, 2n] (F64) as safetensors\n";
+    "  --sigma-out  writes residual_mean [2n] and residual_cov [2n, 2n] (F64) as safetensors, with\n"
+    "               metadata paths, waypoints, layout and the test counts the noise rule reads\n"
+    "               (alpha, lilliefors_pass_{both,x,y}, paper_pass_both, untestable_{x,y},\n"
+    "               noise_rule_version); docs/stats.md\n"
+    "  --residuals-out  writes residuals [paths, 2n] (F64, x0,y0,x1,y1,... per row) as safetensors,\n"
+    "               the vectors the planner's bootstrap noise resamples\n";
 
 // The rows the report holds: --sizes gives at most this many, the total included.
 constexpr std::size_t kMaxRows = 64;
@@ -121,8 +134,37 @@ void print_row(const vdt::stats::ReportRow& r) {
               r.lilliefors.pass_y, r.lilliefors.pass_both, 100.0 * static_cast<double>(r.lilliefors.pass_both) / n);
 }
 
+// Where the outputs go (nullptr: not written).
+struct Outputs {
+  const char* sigma = nullptr;
+  const char* residuals = nullptr;
+};
+
+// A file of F64 tensors with metadata, through the library's writer.
+vdt::Status write_tensors(const char* path, vdt::io::TensorInfo* ts, std::size_t n, const vdt::io::MetadataEntry* meta,
+                          std::size_t nmeta) {
+  return vdt::io::write_file(path, [&](vdt::io::FileSink sink) { return vdt::io::write_safetensors(sink, ts, n, meta, nmeta); });
+}
+
+// residuals [paths, 2n] = vlm - gt, the rows the planner's bootstrap resamples.
+vdt::Status write_residuals(const char* path, const Paths& vlm, const Paths& gt) {
+  std::vector<double> r(vlm.xy.size());
+  for (std::size_t i = 0; i < r.size(); ++i) r[i] = vlm.xy[i] - gt.xy[i];  // the report's residual, in double
+  vdt::io::TensorInfo t;
+  t.name = "residuals";
+  t.dtype = vdt::io::DType::f64;
+  t.rank = 2;
+  t.shape[0] = vlm.count;
+  t.shape[1] = 2 * vlm.waypoints;
+  t.data = r.data();
+  t.nbytes = r.size() * 8;
+  const std::string paths = std::to_string(vlm.count), wps = std::to_string(vlm.waypoints);
+  const vdt::io::MetadataEntry meta[] = {{"paths", paths}, {"waypoints", wps}, {"layout", "x0,y0,x1,y1,..."}};
+  return write_tensors(path, &t, 1, meta, 3);
+}
+
 template <int N>
-int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes, double alpha, const char* sigma_out) {
+int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes, double alpha, const Outputs& out) {
   vdt::stats::ReportConfig cfg;
   cfg.alpha = alpha;
   vdt::stats::ResidualReport<N, kMaxRows> report(cfg);
@@ -157,7 +199,16 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
   }
   std::printf("%zu paths in %.1f ms (%.0f ns per path, both tests, both coordinates)\n", vlm.count, secs * 1e3,
               secs * 1e9 / static_cast<double>(vlm.count));
-  if (sigma_out != nullptr) {
+  // The planner's noise rule on this report (the same decision choose_noise makes on the file).
+  if (const auto choice = vdt::planner::choose_noise(report, vdt::planner::kDefaultNoiseThreshold, alpha);
+      choice.has_value()) {
+    char line[512];
+    choice->describe(line, sizeof line);
+    std::printf("%s\n", line);
+  } else {
+    std::printf("noise model: not decided (%s)\n", choice.status().message());
+  }
+  if (const char* sigma_out = out.sigma; sigma_out != nullptr) {
     typename vdt::stats::ResidualReport<N, kMaxRows>::Vector mean;
     typename vdt::stats::ResidualReport<N, kMaxRows>::Matrix cov;
     if (const vdt::Status fit = report.sigma_vlm(mean, cov); !fit.is_ok()) {  // refuses fewer than 2 paths
@@ -177,22 +228,39 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
     ts[1].shape[1] = 2 * N;
     ts[1].data = cov.data();  // symmetric, so column-major storage is also C order
     ts[1].nbytes = 4 * N * N * 8;
-    const std::string paths = std::to_string(t.paths), wps = std::to_string(N);
-    const vdt::io::MetadataEntry meta[] = {{"paths", paths}, {"waypoints", wps}, {"layout", "x0,y0,x1,y1,..."}};
-    const vdt::Status st = vdt::io::write_file(sigma_out, [&](vdt::io::FileSink sink) {
-      return vdt::io::write_safetensors(sink, ts, 2, meta, 3);
-    });
+    // The counts the planner's noise rule reads (vdt/planner/noise_choice.hpp, docs/stats.md);
+    // alpha in the shortest form that reads back exactly (std::to_chars).
+    char alpha_text[32];
+    *std::to_chars(alpha_text, alpha_text + sizeof alpha_text - 1, alpha).ptr = '\0';
+    const auto str = [](std::size_t v) { return std::to_string(v); };
+    const std::string paths = str(t.paths), wps = std::to_string(N), lb = str(t.lilliefors.pass_both),
+                      lx = str(t.lilliefors.pass_x), ly = str(t.lilliefors.pass_y), pb = str(t.paper.pass_both),
+                      ux = str(t.untestable_x), uy = str(t.untestable_y),
+                      version = std::to_string(vdt::planner::kNoiseRuleVersion);
+    const vdt::io::MetadataEntry meta[] = {
+        {"paths", paths},       {"waypoints", wps},        {"layout", "x0,y0,x1,y1,..."},
+        {"alpha", alpha_text},  {"lilliefors_pass_both", lb}, {"lilliefors_pass_x", lx},
+        {"lilliefors_pass_y", ly}, {"paper_pass_both", pb},  {"untestable_x", ux},
+        {"untestable_y", uy},   {"noise_rule_version", version}};
+    const vdt::Status st = write_tensors(sigma_out, ts, 2, meta, sizeof meta / sizeof meta[0]);
     if (!st.is_ok()) {
       std::fprintf(stderr, "vdt_ks_report: %s\n", st.message());
       return 1;
     }
     std::printf("sigma_VLM (mean and covariance of %d residual components) -> %s\n", 2 * N, sigma_out);
   }
+  if (out.residuals != nullptr) {
+    if (const vdt::Status st = write_residuals(out.residuals, vlm, gt); !st.is_ok()) {
+      std::fprintf(stderr, "vdt_ks_report: %s\n", st.message());
+      return 1;
+    }
+    std::printf("residuals (%zu paths x %d components) -> %s\n", vlm.count, 2 * N, out.residuals);
+  }
   return 0;
 }
 
 template <int N>
-int dispatch(int n, const Paths& v, const Paths& g, const std::vector<std::size_t>& s, double a, const char* o) {
+int dispatch(int n, const Paths& v, const Paths& g, const std::vector<std::size_t>& s, double a, const Outputs& o) {
   if constexpr (N > 16) {
     (void)v, (void)g, (void)s, (void)a, (void)o;
     std::fprintf(stderr, "vdt_ks_report: %d waypoints; 4 to 16 are supported\n", n);
@@ -205,17 +273,21 @@ int dispatch(int n, const Paths& v, const Paths& g, const std::vector<std::size_
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string vlm_path, gt_path, sigma_out, sizes_text;
+  std::string vlm_path, gt_path, sigma_out, residuals_out, sizes_text;
   double alpha = 0.05;
   vdt_examples::Cli cli("vdt_ks_report", kHelp);
   cli.text("--vlm", vlm_path);
   cli.text("--gt", gt_path);
   cli.text("--sigma-out", sigma_out);
+  cli.text("--residuals-out", residuals_out);
   cli.text("--sizes", sizes_text);
   cli.real("--alpha", alpha, 0, 1, true, true);
   if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
   if (!cli.given("--vlm") || !cli.given("--gt")) return cli.fail("needs --vlm and --gt:", cli.given("--vlm") ? "--gt" : "--vlm");
   if (cli.given("--sigma-out") && sigma_out.empty()) return cli.fail("--sigma-out takes a path, not", sigma_out);
+  if (cli.given("--residuals-out") && residuals_out.empty()) {
+    return cli.fail("--residuals-out takes a path, not", residuals_out);
+  }
   std::vector<std::size_t> sizes;
   for (std::string_view rest = sizes_text; cli.given("--sizes");) {
     const std::size_t comma = rest.find(',');
@@ -247,7 +319,9 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  const int rc = dispatch<4>(static_cast<int>(vlm.waypoints), vlm, gt, sizes, alpha,
-                             sigma_out.empty() ? nullptr : sigma_out.c_str());
+  Outputs outputs;
+  outputs.sigma = sigma_out.empty() ? nullptr : sigma_out.c_str();
+  outputs.residuals = residuals_out.empty() ? nullptr : residuals_out.c_str();
+  const int rc = dispatch<4>(static_cast<int>(vlm.waypoints), vlm, gt, sizes, alpha, outputs);
   return vdt_examples::finish("vdt_ks_report", rc);
 }
