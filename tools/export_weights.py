@@ -4,6 +4,10 @@
   export_weights.py export CKPT OUT [--panel-width NR]     a checkpoint (.pt, .safetensors, .npz)
   export_weights.py random-dit OUT --in-channels ... [--panel-width NR] [--example PATH]
   export_weights.py names --in-channels ...                 a DiT config's state_dict names
+  export_weights.py random-policy --out OUT [--config JSON]  a seeded random planner Policy
+                                                            (metadata vdt.planner.config)
+  export_weights.py torchscript --out OUT.pt [--weights W]   the frozen TorchScript plan of a
+                                                            Policy (the benchmark's peer)
 
 `export_weights.py <command> --help` for the options; tools/README.md for the layouts.
 """

@@ -20,6 +20,7 @@ Command line: `python3 tools/export_weights.py --help` (or `python3 -m vdt_torch
 """
 import argparse
 import fnmatch
+import json
 import os
 import sys
 
@@ -149,10 +150,11 @@ def to_numpy(state_dict, dtype=None):
     return out
 
 
-def save_state_dict(path, state_dict, panel_width=None, module=None, keep=(), prefix="", dtype=None):
+def save_state_dict(path, state_dict, panel_width=None, module=None, keep=(), prefix="", dtype=None, metadata=None):
     """Writes state_dict to path as safetensors: torch's layout, or packed with panel_width (the
-    packed names from `module` when given, else from packed_weights_by_name). Returns the names
-    written in the panel layout."""
+    packed names from `module` when given, else from packed_weights_by_name), with the layout
+    metadata and `metadata` ({str: str}, e.g. vdt.planner.config). Returns the names written in
+    the panel layout."""
     tensors = to_numpy(state_dict, dtype)
     packed = {}
     if panel_width is not None:
@@ -160,7 +162,7 @@ def save_state_dict(path, state_dict, panel_width=None, module=None, keep=(), pr
             packed_weights_by_name({k: v.shape for k, v in tensors.items()}, keep)
         tensors = pack_state_dict(tensors, panel_width, packed)
     tensors = {prefix + k: v for k, v in tensors.items()}
-    vdt_io.save_file(path, tensors, layout_metadata(panel_width))
+    vdt_io.save_file(path, tensors, dict(metadata or {}, **layout_metadata(panel_width)))
     return sorted(prefix + k for k in packed)
 
 
@@ -256,6 +258,47 @@ def _add_output(p):
     p.add_argument("--prefix", default="", help="prepended to every name (the C++ bind prefix)")
 
 
+# ---- the planner policy (vdt_torch.planner) -----------------------------------------------------
+
+PLANNER_CONFIG_KEY = "vdt.planner.config"
+
+
+def planner_config(text):
+    """A PlannerConfig from --config: a JSON object (inline, or the path of a file holding one)
+    whose fields override vdt::planner::DefaultConfig's defaults."""
+    from . import planner
+    if text is None:
+        return planner.PlannerConfig()
+    if not text.lstrip().startswith("{"):
+        with open(text) as f:
+            text = f.read()
+    try:
+        fields = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--config is not JSON: {e}") from None
+    return planner.PlannerConfig.from_json(fields)
+
+
+def save_policy(path, policy, panel_width=None, prefix=""):
+    """A Policy's state_dict as safetensors with metadata vdt.planner.config = its config's JSON."""
+    return save_state_dict(path, policy.state_dict(), panel_width, policy, prefix=prefix,
+                           metadata={PLANNER_CONFIG_KEY: policy.config.to_json()})
+
+
+def load_policy(path, prefix="", config=None):
+    """The Policy of a file save_policy wrote (its config from the metadata unless given)."""
+    from . import planner
+    _, meta = vdt_io.load_file(path)
+    if config is None:
+        if PLANNER_CONFIG_KEY not in (meta or {}):
+            raise ValueError(f"{path}: no {PLANNER_CONFIG_KEY} metadata; give --config")
+        config = planner.PlannerConfig.from_json(meta[PLANNER_CONFIG_KEY])
+    policy = planner.Policy(config)
+    policy.load_state_dict({k: v.to(policy.dtype) if v.is_floating_point() else v
+                            for k, v in load_state_dict(path, policy, prefix).items()}, strict=True)
+    return policy.eval()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="export_weights.py", description=__doc__.split("\n\n")[0],
                                  epilog="See tools/README.md and docs/nn.md.")
@@ -285,7 +328,54 @@ def main(argv=None):
     n = sub.add_parser("names", help="print a DiT config's state_dict names and shapes, one a line")
     _add_dit_config(n)
 
+    rp = sub.add_parser("random-policy", help="a seeded random vdt_torch.planner.Policy (metadata vdt.planner.config)")
+    rp.add_argument("--out", required=True, help="the .safetensors to write")
+    rp.add_argument("--config", help="JSON (inline or a file) overriding planner::DefaultConfig's fields")
+    rp.add_argument("--seed", type=int, default=0)
+    rp.add_argument("--std", type=float, default=0.1, help="weights ~ N(0, std^2) (default 0.1)")
+    _add_output(rp)
+
+    ts = sub.add_parser("torchscript", help="the frozen TorchScript plan of a Policy (the benchmark peer)")
+    ts.add_argument("--out", required=True, help="the .pt to write (torch.jit.save of the frozen module)")
+    ts.add_argument("--weights", help="a random-policy / save_policy .safetensors (default: a random policy)")
+    ts.add_argument("--config", help="JSON (inline or a file); default the weights' metadata or DefaultConfig")
+    ts.add_argument("--seed", type=int, default=0, help="the random policy's seed (without --weights)")
+    ts.add_argument("--std", type=float, default=0.1)
+    ts.add_argument("--prefix", default="", help="the weights' name prefix")
+    ts.add_argument("--sigma-start", type=float, default=0.5)
+    ts.add_argument("--order", type=int, choices=(1, 2), default=2)
+    ts.add_argument("--example", metavar="PATH",
+                    help="also write the inputs bev_tokens, ctx_tokens, proposal and the output waypoints here")
+    ts.add_argument("--time", type=int, default=0, metavar="N",
+                    help="also time N eager and N frozen plans on one thread (median ms per plan)")
+
     a = ap.parse_args(argv)
+    if a.cmd == "random-policy":
+        from . import planner
+        policy = planner.random_policy(planner_config(a.config), a.seed, a.std)
+        packed = save_policy(a.out, policy, a.panel_width, a.prefix)
+        layout = f"packed, panel width {a.panel_width}, {len(packed)} tensors packed" if a.panel_width else "torch layout"
+        print(f"{a.out}: {layout}")
+        return 0
+    if a.cmd == "torchscript":
+        from . import planner
+        if a.weights:
+            policy = load_policy(a.weights, a.prefix, planner_config(a.config) if a.config else None)
+        else:
+            policy = planner.random_policy(planner_config(a.config), a.seed, a.std)
+        options = planner.PolicyOptions(sigma_start=a.sigma_start, order=a.order)
+        inputs = planner.example_inputs(policy, a.seed + 1)
+        frozen, err = planner.export_torchscript(policy, a.out, inputs, options)
+        if a.example:
+            with torch.no_grad():
+                y = frozen(*inputs)
+            vdt_io.save_file(a.example, to_numpy(dict(zip(("bev_tokens", "ctx_tokens", "proposal"), inputs),
+                                                      waypoints=y)))
+        print(f"{a.out}: frozen TorchScript plan, {policy.config.steps} steps, max |frozen - eager| = {err:.3g}")
+        if a.time > 0:
+            eager, frozen_ms = planner.time_plans(policy, frozen, inputs, options, a.time)
+            print(f"one thread, median of {a.time}: eager Policy plan {eager:.2f} ms, frozen TorchScript {frozen_ms:.2f} ms")
+        return 0
     if a.cmd == "names":
         for k, v in modules.DiT(**_dit_config(a)).state_dict().items():
             print(k, "x".join(map(str, v.shape)))

@@ -298,3 +298,128 @@ def random_policy(config=None, seed=0, std=0.1, path_mean=(1.25, 0.125), path_st
         policy.path_mean.copy_(torch.tensor(path_mean, dtype=torch.float64))
         policy.path_std.copy_(torch.tensor(path_std, dtype=torch.float64))
     return policy.to(dtype).eval()
+
+
+# ---- TorchScript: the fixed-schedule plan as one module (the benchmark peer) ------------------------
+
+class PlanModule(nn.Module):
+    """forward(bev_tokens [T_b, d], ctx_tokens [n_ctx, d], proposal [n, 2]) -> waypoints [n, 2]:
+    Policy.plan's deterministic plan (bev tokens given, so BFC is skipped; ctx_tokens are the
+    context encoder's output, before CAP) on the fixed "single" schedule of `options`, whose
+    timesteps and sigmas are buffers. Written for torch.jit.trace: the schedule's length and
+    branches are fixed, so the loop unrolls into the graph (torch.jit.script cannot compile the
+    mirror's modules: timm-style star unpacking of shapes)."""
+
+    def __init__(self, policy, options=None):
+        super().__init__()
+        self.policy = policy
+        sched = policy.schedule(options or PolicyOptions(), renoised=False)
+        self.kind, self.steps = sched.kind, sched.steps
+        self.order = getattr(sched, "order", 1)
+        self.register_buffer("timesteps", torch.tensor([float(t) for t in sched.timesteps], dtype=policy.dtype))
+        self.register_buffer("sigmas", sched.sigmas.clone())
+        if sched.kind == "ddim":
+            alphas = [sched.alpha(t, policy.dtype) for t in sched.timesteps]
+            prevs = [sched.alpha(sched.prev(t), policy.dtype) for t in sched.timesteps]
+            self.register_buffer("alphas", torch.stack(alphas))
+            self.register_buffer("alphas_prev", torch.stack(prevs))
+        self.final_sigma_zero = [float(sched.sigmas[i + 1]) == 0 for i in range(sched.steps)]
+
+    def forward(self, bev_tokens, ctx_tokens, proposal):
+        p = self.policy
+        cond, c_cond = p.condition(bev_tokens, ctx_tokens)
+        x = p.normalise(to_repr(proposal, p.config.path))[None]
+        if self.kind == "ddim":
+            x = torch.sqrt(self.alphas[0]) * x
+            for i in range(self.steps):
+                x0 = p.denoise(x, self.timesteps[i], cond, c_cond)
+                x = schedulers.ddim_step_sample(x, x0, self.alphas[i], self.alphas_prev[i])
+            return p.to_path(x)[0]
+        previous = None
+        for i in range(self.steps):
+            x_in = x * schedulers.ei_input_scale(self.sigmas[i])
+            x0 = p.denoise(x_in, self.timesteps[i], cond, c_cond)
+            x = self._ei_step(x, x0, i, previous)
+            previous = x0
+        return p.to_path(x)[0]
+
+    def _ei_step(self, x, x0, i, previous):
+        # schedulers.ei_step with the branch decided from the fixed schedule (no tensor -> bool).
+        sig = self.sigmas
+        t, t_next = -torch.log(sig[i]), -torch.log(sig[i + 1])
+        h = t_next - t
+        ratio = torch.exp(-t_next) / torch.exp(-t)
+        em = torch.expm1(-h)
+        if self.order == 2 and previous is not None and i > 0 and not self.final_sigma_zero[i]:
+            r = (t - -torch.log(sig[i - 1])) / h
+            d = (1 + 1 / (2 * r)) * x0 - (1 / (2 * r)) * previous
+            return ratio * x - em * d
+        return ratio * x - em * x0
+
+
+def example_inputs(policy, seed=0, context_count=None):
+    """(bev_tokens, ctx_tokens, proposal) for PlanModule: N(0, 1) tokens and a straight-ish path."""
+    cfg = policy.config
+    g = torch.Generator().manual_seed(seed)
+    n_ctx = context_count or (1 + min(cfg.max_detections, 15) if cfg.context == "structured" else 8)
+    bev = torch.randn(cfg.bev_tokens, cfg.hidden, generator=g, dtype=torch.float64)
+    ctx = torch.randn(n_ctx, cfg.hidden, generator=g, dtype=torch.float64)
+    j = torch.arange(1, cfg.waypoints + 1, dtype=torch.float64)
+    prop = torch.stack([2.0 * j, 0.05 * j * j], dim=-1) + 0.1 * torch.randn(cfg.waypoints, 2, generator=g,
+                                                                             dtype=torch.float64)
+    return tuple(v.to(policy.dtype) for v in (bev, ctx, prop))
+
+
+def eager_plan(policy, bev_tokens, ctx_tokens, proposal, options=None):
+    """Policy.plan's deterministic plan from BEV and context tokens (what PlanModule computes)."""
+    with torch.no_grad():
+        cond, c_cond = policy.condition(bev_tokens, ctx_tokens)
+        z = policy.normalise(to_repr(proposal, policy.config.path))[None]
+        final = policy.run(z, policy.schedule(options or PolicyOptions()), cond, c_cond)
+        return policy.to_path(final)[0]
+
+
+def export_torchscript(policy, path, inputs=None, options=None, atol=1e-6):
+    """Traces PlanModule(policy), freezes it (torch.jit.freeze) and saves it to path, after
+    checking that the frozen module's output equals eager_plan to atol. Returns (frozen, max error)."""
+    import warnings
+    policy = policy.eval()
+    inputs = inputs if inputs is not None else example_inputs(policy)
+    module = PlanModule(policy, options).eval()
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        traced = torch.jit.trace(module, inputs, check_trace=False)
+    frozen = torch.jit.freeze(traced.eval())
+    with torch.no_grad():
+        got = frozen(*inputs)
+        want = eager_plan(policy, *inputs, options=options)
+    err = float((got - want).abs().max())
+    if not err <= atol:
+        raise RuntimeError(f"frozen TorchScript plan differs from the eager plan by {err} > {atol}")
+    torch.jit.save(frozen, path)
+    return frozen, err
+
+
+def time_plans(policy, frozen, inputs, options=None, repeats=50):
+    """(eager ms, frozen ms): the median time per plan of the eager PlanModule (the schedule built
+    once, as the C++ prepare() does) and of the frozen module, under inference_mode on one thread."""
+    import statistics
+    import time
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        eager = PlanModule(policy, options).eval()
+
+        def median(f):
+            for _ in range(3):
+                f()
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                f()
+                times.append(time.perf_counter() - start)
+            return statistics.median(times) * 1e3
+        with torch.inference_mode():
+            return median(lambda: eager(*inputs)), median(lambda: frozen(*inputs))
+    finally:
+        torch.set_num_threads(threads)

@@ -359,6 +359,289 @@ class Export(unittest.TestCase):
         self.assertIsNone(export.dit_config_of({"weight": (4, 4)}))
 
 
+# ---- the planner policy (vdt_torch.planner; issue 16) ---------------------------------------------
+
+TINY = dict(waypoints=6, hidden=16, heads=2, depth=2, mlp_hidden=32, frequency_embedding_size=16, bev_channels=4,
+            bev_nx=6, bev_ny=6, bev_token_h=3, bev_token_w=3, max_detections=4, context_tokens=2, steps=4)
+ANSWER = {"detections": [{"class": "car", "x": 12.5, "y": -3.25, "heading": 0.125, "size": [4.5, 1.875]},
+                         {"class": "bus", "x": 30.0, "y": 1.5}],
+          "advice": {"speed": "keep", "direction": "straight"}}
+PROPOSAL = [[2.0, 0.0], [4.1, 0.1], [6.3, 0.25], [8.4, 0.5], [10.5, 0.8], [12.5, 1.2]]
+
+
+def planner_names(tse, caf, cap, bfc, context="structured", depth=2):
+    """The C++ visit list of contract section 1, written out (not read from the module)."""
+    names = ["bev.proj.weight", "bev.proj.bias", "bev_pos_embed", "path_mean", "path_std",
+             "denoiser.x_embedder.weight", "denoiser.x_embedder.bias", "denoiser.pos_embed",
+             "denoiser.final_layer.linear.weight", "denoiser.final_layer.linear.bias",
+             "denoiser.final_layer.adaLN_modulation.1.weight", "denoiser.final_layer.adaLN_modulation.1.bias"]
+    if context == "structured":
+        names += ["context.speed_embedding.weight", "context.direction_embedding.weight",
+                  "context.class_embedding.weight", "context.detection_proj.weight", "context.detection_proj.bias"]
+    else:
+        names += ["context.proj.weight", "context.proj.bias"]
+    if tse:
+        names += [f"denoiser.t_embedder.mlp.{i}.{w}" for i in (0, 2) for w in ("weight", "bias")]
+    if not caf:
+        names += ["cond_proj.weight", "cond_proj.bias"]
+    for i in range(depth):
+        names += [f"denoiser.blocks.{i}.{n}" for n in BLOCK_NAMES if caf or ".cross_attn." not in "." + n]
+    return sorted(names)
+
+
+def tiny_policy(seed=3, dtype=torch.float64, **switches):
+    from vdt_torch import planner
+    cfg = planner.PlannerConfig(**dict(TINY, **switches), scalar=str(dtype).split(".")[1])
+    return planner.random_policy(cfg, seed=seed, std=0.2)
+
+
+class PlannerNames(unittest.TestCase):
+    def test_every_switch_combination(self):
+        for tse in (0, 1):
+            for caf in (0, 1):
+                for cap in (0, 1):
+                    for bfc in (0, 1):
+                        p = tiny_policy(tse=bool(tse), caf=bool(caf), cap=bool(cap), bfc=bool(bfc))
+                        sd = p.state_dict()
+                        self.assertEqual(sorted(sd), planner_names(tse, caf, cap, bfc), (tse, caf, cap, bfc))
+                        tokens = 9 if bfc else 36
+                        self.assertEqual(tuple(sd["bev_pos_embed"].shape), (1, tokens, 16))
+                        self.assertEqual(tuple(sd["bev.proj.weight"].shape), (16, 4))
+                        self.assertEqual(tuple(sd["denoiser.pos_embed"].shape), (1, 6, 16))
+                        ada = sd["denoiser.blocks.0.adaLN_modulation.1.weight"]
+                        self.assertEqual(tuple(ada.shape), ((9 if caf else 6) * 16, 16))
+                        if not caf:
+                            self.assertEqual(tuple(sd["cond_proj.weight"].shape), (16, 32))
+        ext = tiny_policy(context="external", context_in_dim=8)
+        self.assertEqual(sorted(ext.state_dict()), planner_names(1, 1, 1, 1, "external"))
+        self.assertEqual(tuple(ext.state_dict()["context.proj.weight"].shape), (16, 8))
+
+    def test_fixed_buffers(self):
+        from vdt_torch import planner
+        p = planner.Policy(planner.PlannerConfig(**TINY))
+        self.assertFalse(p.bev_pos_embed.requires_grad)
+        self.assertFalse(p.denoiser.pos_embed.requires_grad)
+        np.testing.assert_array_equal(p.bev_pos_embed[0].numpy(),
+                                      vdt_torch.sincos_2d(16, 3).astype(np.float32))  # square grid: DiT's table
+        self.assertEqual(sorted(n for n, _ in p.named_buffers()), ["path_mean", "path_std"])
+
+    def test_config_is_the_cpp_default(self):
+        """PlannerConfig's defaults are include/vdt/planner/config.hpp's DefaultConfig."""
+        from vdt_torch import planner
+        header = os.path.join(os.path.dirname(__file__), "..", "..", "include", "vdt", "planner", "config.hpp")
+        if not os.path.exists(header):
+            self.skipTest("no include/vdt/planner/config.hpp")
+        import re
+        with open(header) as f:
+            text = f.read()
+        body = text[text.index("struct DefaultConfig"):]
+        body = body[:body.index("};")]
+        found = {}
+        for decl in re.findall(r"static constexpr [\w:]+ ([^;]+);", body):
+            for part in decl.split(","):
+                name, value = (x.strip() for x in part.split("="))
+                found[name] = value.split("::")[-1]
+        default = planner.PlannerConfig()
+        self.assertGreater(len(found), 20)
+        for name, value in found.items():
+            got = getattr(default, name)
+            want = {"true": True, "false": False}.get(value, value)
+            if isinstance(got, bool) or isinstance(want, bool):
+                self.assertEqual(got, want, name)
+            elif isinstance(got, int):
+                self.assertEqual(got, int(want), name)
+            else:
+                self.assertEqual(got, want, name)
+        self.assertIn("using scalar = float;", body)
+        self.assertEqual(default.scalar, "float32")
+
+
+class PlannerPlans(unittest.TestCase):
+    def setUp(self):
+        g = torch.Generator().manual_seed(7)
+        self.grid = torch.randn(4, 6, 6, generator=g, dtype=torch.float64)
+        self.noise = torch.randn(4, 6, 2, generator=g, dtype=torch.float64)
+        self.prop = torch.tensor(PROPOSAL, dtype=torch.float64)
+
+    def plan(self, p, **kw):
+        return p.plan(self.prop, bev_grid=self.grid, context=ANSWER, **kw)
+
+    def test_batched_plan_is_single_plans(self):
+        for switches in (dict(), dict(caf=False), dict(tse=False, cap=False), dict(scheduler="ddim", steps=20),
+                         dict(path="absolute", bfc=False)):
+            p = tiny_policy(**switches)
+            batch = self.plan(p, noise=self.noise, trajectory=True)
+            self.assertEqual(tuple(batch["waypoints"].shape), (4, 6, 2))
+            self.assertGreater(float((batch["waypoints"][1] - batch["waypoints"][0]).abs().max()), 1e-3)
+            for k in range(4):
+                one = self.plan(p, noise=self.noise[k:k + 1], trajectory=True)
+                # Rows of one GEMM against a GEMM of other rows: equal to float64 rounding.
+                torch.testing.assert_close(one["waypoints"][0], batch["waypoints"][k], rtol=0, atol=1e-12,
+                                           msg=str(switches))
+                torch.testing.assert_close(one["trajectory"][:, 0], batch["trajectory"][:, k], rtol=0, atol=1e-12)
+
+    def test_float32_follows_float64(self):
+        for switches in (dict(), dict(caf=False, tse=False), dict(scheduler="ddim", steps=20)):
+            p64 = tiny_policy(**switches)
+            p32 = tiny_policy(dtype=torch.float32, **switches)
+            for k, v in p64.state_dict().items():
+                np.testing.assert_array_equal(p32.state_dict()[k].numpy(), v.float().numpy(), err_msg=k)
+            a, b = self.plan(p64)["waypoints"], self.plan(p32)["waypoints"]
+            self.assertEqual(b.dtype, torch.float32)
+            # The issue's float tolerance on waypoints (a few metres, 4 steps of 2 blocks).
+            np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=0, atol=1e-4, err_msg=str(switches))
+
+    def test_trajectory_and_schedule(self):
+        p = tiny_policy()
+        out = self.plan(p, trajectory=True)
+        s = out["schedule"]
+        self.assertEqual(s.timesteps, [144, 108, 72, 36])  # t_start 144: ve_sigma 0.4994 <= 0.5 < 0.5032
+        self.assertEqual(out["trajectory"].shape, (5, 6, 2))
+        np.testing.assert_allclose(out["trajectory"][0].numpy(), self.prop.numpy(), rtol=0, atol=1e-12)
+        torch.testing.assert_close(out["trajectory"][-1], out["waypoints"], rtol=0, atol=0)  # sigma 0: x = x0
+        d = tiny_policy(scheduler="ddim", steps=20).schedule()
+        self.assertEqual((d.timesteps, d.first_step), ([100, 50, 0], 17))
+        from vdt_torch import planner
+        r = p.schedule(planner.PolicyOptions(sigma_start=0.5, renoise_sigma=0.5), renoised=True)
+        self.assertEqual(r.timesteps, [196, 147, 98, 49])
+
+    def test_bev_tokens_input_and_switches_matter(self):
+        p = tiny_policy()
+        out = self.plan(p)
+        again = p.plan(self.prop, bev_tokens=out["bev_tokens"], context=ANSWER)
+        torch.testing.assert_close(again["waypoints"], out["waypoints"], rtol=0, atol=0)
+        other = dict(ANSWER, advice={"speed": "stop", "direction": "left"})
+        moved = p.plan(self.prop, bev_grid=self.grid, context=other)["waypoints"]
+        self.assertGreater(float((moved - out["waypoints"]).abs().max()), 1e-3)  # the context is used
+        moved = p.plan(self.prop, bev_grid=self.grid * 2, context=ANSWER)["waypoints"]
+        self.assertGreater(float((moved - out["waypoints"]).abs().max()), 1e-3)  # so is the BEV grid
+        with self.assertRaisesRegex(ValueError, "exactly one"):
+            p.plan(self.prop, context=ANSWER)
+
+    def test_schedulers_are_the_references(self):
+        """ei_step is gen_diffusion_reference's sample_dpmpp_2m and ddim_step_sample its Ddim.step
+        (sample prediction, no clipping), bit for bit."""
+        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        import gen_diffusion_reference as ref
+        from vdt_torch import schedulers
+        acp = schedulers.train_alphas_cumprod()
+        torch.testing.assert_close(acp, torch.cumprod(1.0 - ref.make_betas(dict(ref.BETA_DEFAULTS)), dim=0),
+                                   rtol=0, atol=0)
+        model = lambda x, s: x / (1 + s * s) + 0.25 * s / (1 + s)  # noqa: E731
+        for dtype in (torch.float32, torch.float64):
+            sched = schedulers.ei_schedule(acp, 0.8, 6, dtype)
+            x0 = self.noise.to(dtype)
+            for order in (1, 2):
+                want = ref.sample_dpmpp_2m(model, x0.clone(), sched.sigmas, order)
+                x, prev = x0.clone(), None
+                for i in range(sched.steps):
+                    d = model(x, sched.sigmas[i])
+                    x, prev = schedulers.ei_step(x, d, sched.sigmas, i, prev, order), d
+                torch.testing.assert_close(x, want, rtol=0, atol=0)
+            cfg = dict(ref.DDIM_DEFAULTS, prediction_type="sample", clip_sample=False)
+            ddim = ref.Ddim(cfg, dtype)
+            ddim.set_timesteps(20)
+            s = schedulers.ddim_schedule(acp, 1.0, 20, dtype)
+            x = x0.clone()
+            for t in s.timesteps:
+                out = x * 0.5 + 0.1
+                want, _ = ddim.step(out, t, x)
+                x = schedulers.ddim_step_sample(x, out, s.alpha(t, dtype), s.alpha(s.prev(t), dtype))
+                torch.testing.assert_close(x, want, rtol=0, atol=0)
+
+    def test_eq2_loss_trains_the_denoiser(self):
+        """A training step's loss (helper E's losses.eq2_loss, Eq. 2) reaches every denoiser weight."""
+        try:
+            from vdt_torch import losses
+        except ImportError:
+            self.skipTest("no vdt_torch.losses")
+        p = tiny_policy().train()
+        for prm in p.parameters():
+            prm.requires_grad_(True)
+        p.bev_pos_embed.requires_grad_(False)
+        p.denoiser.pos_embed.requires_grad_(False)
+        cond, c_cond = p.condition(p.encode_bev(self.grid), p.encode_context(ANSWER))
+        from vdt_torch import planner
+        gt = p.normalise(planner.to_repr(self.prop + 0.5, "deltas"))[None]  # a target in the state's units
+        z = p.normalise(planner.to_repr(self.prop, "deltas"))[None] + 0.5 * self.noise[:1]
+        x0 = p.denoise(z / (1 + 0.25) ** 0.5, torch.tensor(144.0, dtype=torch.float64), cond, c_cond)
+        loss = losses.eq2_loss(x0, gt)
+        loss.backward()
+        self.assertGreater(float(loss), 0)
+        for name, prm in p.named_parameters():
+            if prm.requires_grad and name.startswith(("denoiser.", "bev.proj", "context.detection_proj")):
+                self.assertIsNotNone(prm.grad, name)
+                self.assertGreater(float(prm.grad.abs().max()), 0, name)
+
+
+class PlannerExport(unittest.TestCase):
+    def setUp(self):
+        self.dir = tempfile.TemporaryDirectory()
+
+    def tearDown(self):
+        self.dir.cleanup()
+
+    def path(self, name):
+        return os.path.join(self.dir.name, name)
+
+    def test_random_policy_cli(self):
+        import json
+        from vdt_torch import planner
+        cfg = dict(TINY, caf=False)
+        self.assertEqual(export.main(["random-policy", "--out", self.path("p.safetensors"), "--config", json.dumps(cfg),
+                                      "--seed", "5"]), 0)
+        tensors, meta = vdt_io.load_file(self.path("p.safetensors"))
+        self.assertEqual(meta["vdt.layout"], "torch")
+        self.assertEqual(json.loads(meta["vdt.planner.config"]), json.loads(planner.PlannerConfig(**cfg).to_json()))
+        self.assertEqual(sorted(tensors), planner_names(1, 0, 1, 1))
+        ref = planner.random_policy(planner.PlannerConfig(**cfg), seed=5, std=0.1)
+        for k, v in ref.state_dict().items():
+            np.testing.assert_array_equal(tensors[k], v.numpy(), err_msg=k)
+        back = export.load_policy(self.path("p.safetensors"))
+        self.assertEqual(back.config, ref.config)
+        # Packed, then read back through the module's packed names: the same policy.
+        self.assertEqual(export.main(["random-policy", "--out", self.path("q.safetensors"), "--config", json.dumps(cfg),
+                                      "--seed", "5", "--panel-width", "8", "--prefix", "m."]), 0)
+        packed = export.load_policy(self.path("q.safetensors"), prefix="m.")
+        for k, v in ref.state_dict().items():
+            torch.testing.assert_close(packed.state_dict()[k], v, rtol=0, atol=0, msg=k)
+        self.assertEqual(export.cli(["random-policy", "--out", self.path("r.safetensors"), "--config",
+                                     '{"hiden": 16}']), 1)
+        self.assertFalse(os.path.exists(self.path("r.safetensors")))
+
+    def test_torchscript(self):
+        from vdt_torch import planner
+        for switches in (dict(), dict(caf=False, tse=False), dict(scheduler="ddim", steps=20)):
+            p = tiny_policy(dtype=torch.float32, **switches)
+            ins = planner.example_inputs(p, seed=2)
+            frozen, err = planner.export_torchscript(p, self.path("p.pt"), ins)
+            self.assertLessEqual(err, 1e-6)
+            loaded = torch.jit.load(self.path("p.pt"))
+            with torch.no_grad():
+                want = planner.eager_plan(p, *ins)
+                torch.testing.assert_close(loaded(*ins), want, rtol=0, atol=1e-6)
+                # Other inputs than the traced ones: the graph is not specialised to its example.
+                other = planner.example_inputs(p, seed=9)
+                torch.testing.assert_close(loaded(*other), planner.eager_plan(p, *other), rtol=0, atol=1e-6)
+            # eager_plan is Policy.plan from tokens.
+            ctx = p.encode_context(ANSWER).detach()
+            prop = torch.tensor(PROPOSAL)
+            grid = torch.randn(4, 6, 6)
+            with torch.no_grad():
+                tokens = p.encode_bev(grid)
+            torch.testing.assert_close(planner.eager_plan(p, tokens, ctx, prop),
+                                       p.plan(prop, bev_grid=grid, context=ANSWER)["waypoints"], rtol=0, atol=0)
+        self.assertEqual(export.main(["torchscript", "--out", self.path("cli.pt"), "--config", '{"hidden": 16, "heads": 2, '
+                                      '"depth": 1, "mlp_hidden": 32, "bev_nx": 6, "bev_ny": 6, "bev_token_h": 3, '
+                                      '"bev_token_w": 3, "steps": 3}', "--example", self.path("ex.safetensors")]), 0)
+        ex, _ = vdt_io.load_file(self.path("ex.safetensors"))
+        self.assertEqual(sorted(ex), ["bev_tokens", "ctx_tokens", "proposal", "waypoints"])
+        with torch.no_grad():
+            y = torch.jit.load(self.path("cli.pt"))(*(torch.from_numpy(ex[k].copy())
+                                                       for k in ("bev_tokens", "ctx_tokens", "proposal")))
+        np.testing.assert_array_equal(y.numpy(), ex["waypoints"])
+
+
 class ReferenceFiles(unittest.TestCase):
     """gen_nn_reference's packed copies hold the plain files' weights in the panel layout
     (run with --reference DIR, the generator's output directory)."""
