@@ -28,41 +28,9 @@ from torch import nn
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import vdt_io  # noqa: E402
+from vdt_torch.bev import ConvBfc, PoolBfc  # noqa: E402,F401  (the BFC modules of the mirror)
 
 torch.set_num_threads(1)
-
-
-class PoolBfc(nn.Module):
-    def __init__(self, channels, tokens_hw, d_model):
-        super().__init__()
-        self.pool = nn.AdaptiveAvgPool2d(tokens_hw)
-        self.proj = nn.Linear(channels, d_model)
-
-    def forward(self, grid):  # grid (C, X, Y)
-        return self.proj(self.pool(grid[None]).flatten(2).transpose(1, 2))[0]
-
-
-class Stage(nn.Module):
-    def __init__(self, cin, cout):
-        super().__init__()
-        self.conv = nn.Conv2d(cin, cout, 3, stride=2, padding=1, bias=False)
-        self.bn = nn.BatchNorm2d(cout)
-
-
-class ConvBfc(nn.Module):
-    def __init__(self, channels, widths, d_model):
-        super().__init__()
-        cins = (channels,) + tuple(widths[:-1])
-        self.layers = nn.ModuleList(Stage(a, b) for a, b in zip(cins, widths))
-        self.proj = nn.Linear(widths[-1], d_model)
-
-    def forward(self, grid):
-        x, out = grid[None], {}
-        for i, s in enumerate(self.layers):
-            x = torch.relu(s.bn(s.conv(x)))
-            out[f"stage{i}"] = x[0]
-        out["tokens"] = self.proj(x.flatten(2).transpose(1, 2))[0]
-        return out
 
 
 class DepthNet(nn.Module):

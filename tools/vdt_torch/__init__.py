@@ -14,11 +14,17 @@ pre-packed in the panel layout of include/vdt/nn/gemm.hpp. Run with Debian's /us
     vdt_torch.export.save_state_dict("dit.packed16.safetensors", model.state_dict(),
                                      panel_width=16, module=model)                       # pre-packed
 
+The planner policy of include/vdt/planner (issue 16) is vdt_torch.planner (Policy, PlannerConfig,
+PolicyOptions, PlanModule for TorchScript), with vdt_torch.bev (BFC) and vdt_torch.schedulers (the
+EI and DDIM arithmetic of vdt/diffusion) under it.
+
 The command line is tools/export_weights.py (the same as `python3 -m vdt_torch` from tools/).
 """
 from .modules import (Attention, CrossDiTBlock, DiT, DiTBlock, FinalLayer, Mlp, RMSNorm, TimestepEmbedder,
                       modulate, randomise, sincos_1d, sincos_2d, timestep_embedding)
 from . import export, vlm  # vlm: the context encoder of vdt/vlm (docs/vlm.md)
+from . import bev, planner, schedulers  # the planner policy of vdt/planner (docs/planner.md)
 
 __all__ = ["Attention", "CrossDiTBlock", "DiT", "DiTBlock", "FinalLayer", "Mlp", "RMSNorm", "TimestepEmbedder",
-           "modulate", "randomise", "sincos_1d", "sincos_2d", "timestep_embedding", "export", "vlm"]
+           "modulate", "randomise", "sincos_1d", "sincos_2d", "timestep_embedding", "export", "vlm", "bev", "planner",
+           "schedulers"]
