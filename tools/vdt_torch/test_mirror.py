@@ -621,8 +621,9 @@ class PlannerExport(unittest.TestCase):
                 want = planner.eager_plan(p, *ins)
                 torch.testing.assert_close(loaded(*ins), want, rtol=0, atol=1e-6)
                 # Other inputs than the traced ones: the graph is not specialised to its example.
-                other = planner.example_inputs(p, seed=9)
-                torch.testing.assert_close(loaded(*other), planner.eager_plan(p, *other), rtol=0, atol=1e-6)
+                for count in (1, 5):  # and other context counts (CAP's windows, the cond length)
+                    other = planner.example_inputs(p, seed=9, context_count=count)
+                    torch.testing.assert_close(loaded(*other), planner.eager_plan(p, *other), rtol=0, atol=1e-6)
             # eager_plan is Policy.plan from tokens.
             ctx = p.encode_context(ANSWER).detach()
             prop = torch.tensor(PROPOSAL)
