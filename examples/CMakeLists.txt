@@ -25,6 +25,10 @@ list(APPEND VDT_EXAMPLES vdt_sft_dataset)
 add_executable(vdt_evaluate evaluate.cpp)
 list(APPEND VDT_EXAMPLES vdt_evaluate)
 # ---- end eval evaluate
+# planner (loss, pipeline, example): one plan of planner::Policy<DefaultConfig> from weights and a case file.
+add_executable(vdt_plan plan.cpp)
+list(APPEND VDT_EXAMPLES vdt_plan)
+# ---- end planner plan
 # Extra flags for the programs only: the asan preset builds the tests at -O0 (compile time) and the
 # programs at -O1, because tests/examples/bad_inputs.py runs them about a thousand times.
 set(VDT_EXAMPLES_COMPILE_OPTIONS "" CACHE STRING "Extra compile options for the example programs")
