@@ -6,6 +6,7 @@
   export_weights.py names --in-channels ...                 a DiT config's state_dict names
   export_weights.py random-policy --out OUT [--config JSON]  a seeded random planner Policy
                                                             (metadata vdt.planner.config)
+  export_weights.py policy-names [--config JSON]            a planner config's state_dict names
   export_weights.py torchscript --out OUT.pt [--weights W]   the frozen TorchScript plan of a
                                                             Policy (the benchmark's peer)
 

@@ -335,6 +335,9 @@ def main(argv=None):
     rp.add_argument("--std", type=float, default=0.1, help="weights ~ N(0, std^2) (default 0.1)")
     _add_output(rp)
 
+    pn = sub.add_parser("policy-names", help="print a planner config's state_dict names and shapes, one a line")
+    pn.add_argument("--config", help="JSON (inline or a file) overriding planner::DefaultConfig's fields")
+
     ts = sub.add_parser("torchscript", help="the frozen TorchScript plan of a Policy (the benchmark peer)")
     ts.add_argument("--out", required=True, help="the .pt to write (torch.jit.save of the frozen module)")
     ts.add_argument("--weights", help="a random-policy / save_policy .safetensors (default: a random policy)")
@@ -356,6 +359,11 @@ def main(argv=None):
         packed = save_policy(a.out, policy, a.panel_width, a.prefix)
         layout = f"packed, panel width {a.panel_width}, {len(packed)} tensors packed" if a.panel_width else "torch layout"
         print(f"{a.out}: {layout}")
+        return 0
+    if a.cmd == "policy-names":
+        from . import planner
+        for k, v in planner.Policy(planner_config(a.config)).state_dict().items():
+            print(k, "x".join(map(str, v.shape)))
         return 0
     if a.cmd == "torchscript":
         from . import planner

@@ -605,6 +605,14 @@ class PlannerExport(unittest.TestCase):
         packed = export.load_policy(self.path("q.safetensors"), prefix="m.")
         for k, v in ref.state_dict().items():
             torch.testing.assert_close(packed.state_dict()[k], v, rtol=0, atol=0, msg=k)
+        import contextlib
+        import io
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            self.assertEqual(export.main(["policy-names", "--config", json.dumps(cfg)]), 0)
+        lines = printed.getvalue().split("\n")[:-1]
+        self.assertEqual(sorted(line.split()[0] for line in lines), planner_names(1, 0, 1, 1))
+        self.assertIn("cond_proj.weight 16x32", lines)
         self.assertEqual(export.cli(["random-policy", "--out", self.path("r.safetensors"), "--config",
                                      '{"hiden": 16}']), 1)
         self.assertFalse(os.path.exists(self.path("r.safetensors")))
