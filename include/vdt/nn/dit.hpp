@@ -19,6 +19,12 @@
 // The adaLN products, norms, projections and MLP run on every item's rows at once; each item's
 // attention stays within the item, and the cross-attention reads one KvCache per item or one
 // shared by every item (K samples of one scene).
+//
+// Precomputed modulation: modulate(c, items, chunks, ws) is the adaLN product alone, and
+// forward(x, b, Modulation{chunks, stride}, ...) runs the block on chunks computed earlier (a
+// planner whose c depends only on the timestep computes them once per step, not once per call).
+// stride 0: every item reads the one row of chunks; stride K*D: item i reads row i. forward(c)
+// is exactly the product followed by that forward, bit for bit.
 #pragma once
 
 #include <cstddef>
@@ -36,7 +42,37 @@
 
 namespace vdt::nn {
 
+// A block's adaLN chunks, computed by its modulate(): one row [K*D] shared by every item of the
+// batch (stride 0), or one row per item [items x K*D] (stride K*D).
+template <class S>
+struct Modulation {
+  Span<const S> chunks;
+  std::size_t stride = 0;
+};
+
 namespace detail {
+
+// What forward(Modulation) checks about the chunks, after x's extents: the stride, then the
+// chunks' extents (1 or items rows of K*D), then NaN or infinity in them.
+template <class S, int D, int K>
+Status check_modulation(Modulation<S> m, std::size_t items, const char* what) noexcept {
+  constexpr std::size_t row = static_cast<std::size_t>(K) * D;
+  if (m.stride != 0 && m.stride != row) {
+    return Status(Errc::invalid_argument, what, ": the stride is ", m.stride,
+                  ", expected 0 (one row shared by every item) or ", row, " (one row per item)");
+  }
+  VDT_TRY(check_extents(m.chunks.size(), m.stride == 0 ? 1 : items, row, what));
+  return check_finite(m.chunks, what, row);
+}
+
+// What modulate() checks: c [items x D] (items > 0, finite) and chunks [items x K*D].
+template <class S, int D, int K>
+Status check_modulate(Span<const S> c, std::size_t items, Span<S> chunks, const char* what) noexcept {
+  if (items == 0) return Status(Errc::invalid_argument, "conditioning vector has zero items");
+  VDT_TRY(check_extents(c.size(), items, D, "conditioning vector"));
+  VDT_TRY(check_extents(chunks.size(), items, static_cast<std::size_t>(K) * D, what));
+  return check_finite(c, "conditioning vector", items > 1 ? static_cast<std::size_t>(D) : 0);
+}
 
 // chunks [items x K*D] = Linear(SiLU(c)) for the conditioning vectors c [items x D]: one product
 // for the whole batch.
@@ -168,13 +204,35 @@ struct DiTBlock {
     adaLN_modulation.pack();
   }
 
-  // What forward(x, b, ...) takes, exactly (with the slack): the chunks, h and y, then the largest
+  // The adaLN chunks of `items` conditioning vectors: modulation_size(items) scalars, which
+  // modulate() writes, taking modulate_workspace_size(items) (exact, with the slack).
+  static constexpr std::size_t modulation_size(std::size_t items) noexcept {
+    return mul_sat(items, 6 * static_cast<std::size_t>(D));
+  }
+  static constexpr std::size_t modulate_workspace_size(std::size_t items) noexcept {
+    return detail::modulation_workspace_size<S, D, 6>(items);
+  }
+  // What forward(x, b, Modulation, ...) takes, exactly (with the slack): h and y, then the larger
+  // of the attention and the MLP.
+  static constexpr std::size_t modulated_workspace_size(Batch b) noexcept {
+    return workspace_sum(mul_sat<std::size_t>(2, aligned_count<S>(b.tokens(), static_cast<std::size_t>(D))),
+                         workspace_max(decltype(attn)::workspace_size(b, b),
+                                       detail::mlp_workspace_size<S, D, MlpHidden, D>(b.tokens())));
+  }
+  // What forward(x, b, c, ...) takes, exactly (with the slack): the chunks, h and y, then the largest
   // of the adaLN product, the attention and the MLP.
   static constexpr std::size_t workspace_size(Batch b) noexcept {
     return workspace_sum(detail::block_scratch_size<S, D, 6>(b),
                          workspace_max(detail::modulation_workspace_size<S, D, 6>(b.items),
                                        decltype(attn)::workspace_size(b, b),
                                        detail::mlp_workspace_size<S, D, MlpHidden, D>(b.tokens())));
+  }
+
+  // chunks [items x 6D] = adaLN_modulation(SiLU(c)) for c [items x D], the product forward(c)
+  // starts with.
+  Status modulate(Span<const S> c, std::size_t items, Span<S> chunks, Workspace<S>& ws) const noexcept {
+    VDT_TRY((detail::check_modulate<S, D, 6>(c, items, chunks, "DiTBlock modulation chunks")));
+    return detail::modulation<S, D, 6>(adaLN_modulation, c, items, chunks, ws);
   }
 
   // x [items x rows x D] in place, item i conditioned on c[i] (c [items x D]); each item's
@@ -185,16 +243,32 @@ struct DiTBlock {
     ScopedMark<S> scope(ws);
     detail::BlockScratch<S> t;
     VDT_TRY((detail::block_prologue<S, D, 6>(adaLN_modulation, b, c, ws, t)));
-    const S* m = t.mod.data();
-    const std::size_t stride = 6 * static_cast<std::size_t>(D);
-    const Span<S> h = t.h, y = t.y;
+    return branches(x, b, t.mod.data(), 6 * static_cast<std::size_t>(D), t.h, t.y, ws, masks);
+  }
+  // The same with the chunks computed by modulate(): m.stride 0 (one row for every item) or 6D
+  // (row i for item i).
+  Status forward(Span<S> x, Batch b, Modulation<S> m, Workspace<S>& ws, const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "DiTBlock input"));
+    VDT_TRY((detail::check_modulation<S, D, 6>(m, b.items, "DiTBlock modulation chunks")));
+    VDT_TRY(check_finite(Span<const S>(x), "DiTBlock input", D));
+    VDT_TRY(attn.check_masks(masks, b, b.rows));
+    ScopedMark<S> scope(ws);
+    Span<S> h, y;
+    VDT_TRY(ws.take(b.tokens(), D, h, "modulated tokens"));
+    VDT_TRY(ws.take(b.tokens(), D, y, "branch output"));
+    return branches(x, b, m.chunks.data(), m.stride, h, y, ws, masks);
+  }
+
+ private:
+  // The two residual branches on checked input, item i's chunks at m + i * stride.
+  Status branches(Span<S> x, Batch b, const S* m, std::size_t stride, Span<S> h, Span<S> y, Workspace<S>& ws,
+                  const AttentionMasks<S>& masks) const noexcept {
     VDT_TRY(detail::modulated_branch(norm1, x, b, m, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return attn.forward(in, b, out, ws, masks);
     }));
-    VDT_TRY(detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
+    return detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return mlp.forward(in, b.tokens(), out, ws);
-    }));
-    return {};
+    });
   }
 };
 
@@ -237,6 +311,21 @@ struct CrossDiTBlock {
                                        decltype(cross_attn)::cached_workspace_size(b, cond_tokens),
                                        detail::mlp_workspace_size<S, D, MlpHidden, D>(b.tokens())));
   }
+  // The adaLN chunks of `items` conditioning vectors (modulate()) and what modulate() takes.
+  static constexpr std::size_t modulation_size(std::size_t items) noexcept {
+    return mul_sat(items, 9 * static_cast<std::size_t>(D));
+  }
+  static constexpr std::size_t modulate_workspace_size(std::size_t items) noexcept {
+    return detail::modulation_workspace_size<S, D, 9>(items);
+  }
+  // What forward(x, b, Modulation, cache) takes, exactly (with the slack): h and y, then the largest
+  // of the self-attention, the cross-attention to `cond_tokens` cached keys and the MLP.
+  static constexpr std::size_t modulated_workspace_size(Batch b, std::size_t cond_tokens) noexcept {
+    return workspace_sum(mul_sat<std::size_t>(2, aligned_count<S>(b.tokens(), static_cast<std::size_t>(D))),
+                         workspace_max(decltype(attn)::workspace_size(b, b),
+                                       decltype(cross_attn)::cached_workspace_size(b, cond_tokens),
+                                       detail::mlp_workspace_size<S, D, MlpHidden, D>(b.tokens())));
+  }
   // What precompute(cond, cond_extents) takes, exactly.
   static constexpr std::size_t precompute_workspace_size(Batch cond) noexcept {
     return decltype(cross_attn)::precompute_workspace_size(cond);
@@ -264,19 +353,45 @@ struct CrossDiTBlock {
     ScopedMark<S> scope(ws);
     detail::BlockScratch<S> t;
     VDT_TRY((detail::block_prologue<S, D, 9>(adaLN_modulation, b, c, ws, t)));
-    const S* m = t.mod.data();
-    const std::size_t stride = 9 * static_cast<std::size_t>(D);
-    const Span<S> h = t.h, y = t.y;
+    return branches(x, b, t.mod.data(), 9 * static_cast<std::size_t>(D), cond, t.h, t.y, ws, self_masks, cross_masks);
+  }
+
+  // chunks [items x 9D] = adaLN_modulation(SiLU(c)) for c [items x D], the product forward(c)
+  // starts with.
+  Status modulate(Span<const S> c, std::size_t items, Span<S> chunks, Workspace<S>& ws) const noexcept {
+    VDT_TRY((detail::check_modulate<S, D, 9>(c, items, chunks, "CrossDiTBlock modulation chunks")));
+    return detail::modulation<S, D, 9>(adaLN_modulation, c, items, chunks, ws);
+  }
+  // forward(c) with the chunks computed by modulate(): m.stride 0 (one row for every item) or 9D
+  // (row i for item i).
+  Status forward(Span<S> x, Batch b, Modulation<S> m, const KvCache<S>& cond, Workspace<S>& ws,
+                 const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "CrossDiTBlock input"));
+    VDT_TRY((detail::check_modulation<S, D, 9>(m, b.items, "CrossDiTBlock modulation chunks")));
+    VDT_TRY(check_finite(Span<const S>(x), "CrossDiTBlock input", D));
+    VDT_TRY(attn.check_masks(self_masks, b, b.rows));
+    VDT_TRY(cross_attn.check_cache(cond, b.items));
+    VDT_TRY(cross_attn.check_masks(cross_masks, b, cond.keys));
+    ScopedMark<S> scope(ws);
+    Span<S> h, y;
+    VDT_TRY(ws.take(b.tokens(), D, h, "modulated tokens"));
+    VDT_TRY(ws.take(b.tokens(), D, y, "branch output"));
+    return branches(x, b, m.chunks.data(), m.stride, cond, h, y, ws, self_masks, cross_masks);
+  }
+
+ private:
+  // The three residual branches on checked input, item i's chunks at m + i * stride.
+  Status branches(Span<S> x, Batch b, const S* m, std::size_t stride, const KvCache<S>& cond, Span<S> h, Span<S> y,
+                  Workspace<S>& ws, const AttentionMasks<S>& self_masks, const AttentionMasks<S>& cross_masks) const noexcept {
     VDT_TRY(detail::modulated_branch(norm1, x, b, m, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return attn.forward(in, b, out, ws, self_masks);
     }));
     VDT_TRY(detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return cross_attn.forward_cached(in, b, cond, out, ws, cross_masks);
     }));
-    VDT_TRY(detail::modulated_branch(norm3, x, b, m + 6 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
+    return detail::modulated_branch(norm3, x, b, m + 6 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return mlp.forward(in, b.tokens(), out, ws);
-    }));
-    return {};
+    });
   }
 };
 
@@ -296,7 +411,21 @@ struct FinalLayer {
     linear.pack();
     adaLN_modulation.pack();
   }
-  // What forward(x, b, ...) takes, exactly (with the slack): the chunks and the modulated tokens,
+  // The adaLN chunks [shift | scale] of `items` conditioning vectors (modulate()) and what
+  // modulate() takes.
+  static constexpr std::size_t modulation_size(std::size_t items) noexcept {
+    return mul_sat(items, 2 * static_cast<std::size_t>(D));
+  }
+  static constexpr std::size_t modulate_workspace_size(std::size_t items) noexcept {
+    return detail::modulation_workspace_size<S, D, 2>(items);
+  }
+  // What forward(x, b, Modulation, y) takes, exactly (with the slack): the modulated tokens, then
+  // the linear.
+  static constexpr std::size_t modulated_workspace_size(Batch b) noexcept {
+    return workspace_sum(aligned_count<S>(b.tokens(), static_cast<std::size_t>(D)),
+                         linear_workspace_size<S, D, Out>(b.tokens()));
+  }
+  // What forward(x, b, c, y) takes, exactly (with the slack): the chunks and the modulated tokens,
   // then the adaLN product or the linear.
   static constexpr std::size_t workspace_size(Batch b) noexcept {
     return workspace_sum(aligned_count<S>(b.items, 2 * static_cast<std::size_t>(D)),
@@ -313,7 +442,33 @@ struct FinalLayer {
     VDT_TRY(ws.take(b.items, 2 * static_cast<std::size_t>(D), mod, "adaLN chunks"));
     VDT_TRY(ws.take(b.tokens(), D, h, "FinalLayer modulated tokens"));
     VDT_TRY((detail::modulation<S, D, 2>(adaLN_modulation, c, b.items, mod, ws)));
-    VDT_TRY(detail::norm_modulate(norm_final, x, b, mod.data(), mod.data() + D, 2 * static_cast<std::size_t>(D), h));
+    return project(x, b, mod.data(), 2 * static_cast<std::size_t>(D), h, y, ws);
+  }
+
+  // chunks [items x 2D] = adaLN_modulation(SiLU(c)) for c [items x D], the product forward(c)
+  // starts with.
+  Status modulate(Span<const S> c, std::size_t items, Span<S> chunks, Workspace<S>& ws) const noexcept {
+    VDT_TRY((detail::check_modulate<S, D, 2>(c, items, chunks, "FinalLayer modulation chunks")));
+    return detail::modulation<S, D, 2>(adaLN_modulation, c, items, chunks, ws);
+  }
+  // forward(c) with the chunks computed by modulate(): m.stride 0 (one row for every item) or 2D
+  // (row i for item i).
+  Status forward(Span<const S> x, Batch b, Modulation<S> m, Span<S> y, Workspace<S>& ws) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "FinalLayer input"));
+    VDT_TRY((detail::check_modulation<S, D, 2>(m, b.items, "FinalLayer modulation chunks")));
+    VDT_TRY(check_finite(x, "FinalLayer input", D));
+    VDT_TRY(check_batch(y.size(), b, Out, "FinalLayer output"));
+    ScopedMark<S> scope(ws);
+    Span<S> h;
+    VDT_TRY(ws.take(b.tokens(), D, h, "FinalLayer modulated tokens"));
+    return project(x, b, m.chunks.data(), m.stride, h, y, ws);
+  }
+
+ private:
+  // y = linear(modulate(norm_final(x))) on checked input, item i's [shift | scale] at m + i * stride.
+  Status project(Span<const S> x, Batch b, const S* m, std::size_t stride, Span<S> h, Span<S> y,
+                 Workspace<S>& ws) const noexcept {
+    VDT_TRY(detail::norm_modulate(norm_final, x, b, m, m + D, stride, h));
     return linear.forward(Span<const S>(h), b.tokens(), y, ws);
   }
 };
