@@ -16,6 +16,7 @@
 #include <string_view>
 #include <vector>
 
+#include <Eigen/Core>
 #include <vdt/io.hpp>
 #include <vdt/planner/noise_choice.hpp>
 #include <vdt/stats.hpp>
@@ -226,7 +227,9 @@ int run(const Paths& vlm, const Paths& gt, const std::vector<std::size_t>& sizes
     ts[1].name = "residual_cov";
     ts[1].rank = 2;
     ts[1].shape[1] = 2 * N;
-    ts[1].data = cov.data();  // symmetric, so column-major storage is also C order
+    // C order: Eigen stores column-major, and Welford's m2 is symmetric only up to rounding.
+    const Eigen::Matrix<double, 2 * N, 2 * N, Eigen::RowMajor> cov_c = cov;
+    ts[1].data = cov_c.data();
     ts[1].nbytes = 4 * N * N * 8;
     // The counts the planner's noise rule reads (vdt/planner/noise_choice.hpp, docs/stats.md);
     // alpha in the shortest form that reads back exactly (std::to_chars).

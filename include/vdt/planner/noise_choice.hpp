@@ -424,11 +424,9 @@ inline Expected<NoiseChoice> choose_noise(const SigmaVlm& file, double threshold
   const NoiseChoice c = detail::decide(file.paths, file.lilliefors_pass_both, file.untestable_x, file.untestable_y,
                                        file.alpha, threshold);
   if (c.kind == NoiseKind::bootstrap && file.residuals.empty()) {
-    char line[400];
-    c.describe(line, sizeof line);
-    return Status(Errc::invalid_argument, line,
-                  "; the bootstrap needs the residual vectors: run vdt_ks_report with --residuals-out FILE and "
-                  "read both files");
+    return Status(Errc::invalid_argument, "noise rule: Lilliefors passes ", c.pass_fraction, " of ", c.paths,
+                  " paths (< ", threshold, "): the bootstrap, which needs the residual vectors; write them with "
+                  "vdt_ks_report --residuals-out and read both files");
   }
   return c;
 }
