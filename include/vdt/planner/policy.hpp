@@ -275,106 +275,549 @@ class Policy {
  private:
   static constexpr std::size_t d = static_cast<std::size_t>(hidden);
   static constexpr std::size_t n = static_cast<std::size_t>(waypoints);
+  static constexpr std::size_t ksteps = static_cast<std::size_t>(steps);
   static constexpr std::size_t kChunks = Config::caf ? 9 : 6;  // adaLN chunks of a block
-  // The modulation table of one schedule: [depth x steps x kChunks d] then the final layer's [steps x 2d].
-  static constexpr std::size_t block_table = static_cast<std::size_t>(steps) * kChunks * d;
-  static constexpr std::size_t table_size = static_cast<std::size_t>(depth) * block_table + static_cast<std::size_t>(steps) * 2 * d;
+  using Final = nn::FinalLayer<S, hidden, 2, storage>;
+  using TimeEmbedder = typename DenoiserModel::TimeEmbedder;
+  // A modulation table (one schedule's, or one plan's without CAF): every block's chunks for every
+  // step, [depth x steps x kChunks d], then the final layer's [steps x 2d]. Step s of block b is at
+  // b * block_table + s * kChunks d.
+  static constexpr std::size_t block_table = ksteps * kChunks * d;
+  static constexpr std::size_t table_size = static_cast<std::size_t>(depth) * block_table + ksteps * 2 * d;
+  static constexpr std::size_t slack = workspace_slack<S>();
+  // Helper sizes without their slack (what a call adds to the high-water mark).
+  static constexpr std::size_t inner(std::size_t size) noexcept { return size - slack; }
+
+  // prepare()'s own scratch: the timesteps, the c rows, then the timestep embedding or a product.
+  static constexpr std::size_t time_embed_ws() noexcept {
+    if constexpr (Config::tse) {
+      return TimeEmbedder::workspace_size(ksteps);
+    } else {
+      return slack;
+    }
+  }
+  static constexpr std::size_t prepare_scratch_size =
+      workspace_sum(slack, aligned_count<S>(ksteps), aligned_count<S>(ksteps, d),
+                    workspace_max(inner(time_embed_ws()), inner(Block::modulate_workspace_size(ksteps)),
+                                  inner(Final::modulate_workspace_size(ksteps))));
 
   struct Schedule {
     Scheduler scheduler{};
-    int first_step = 0;
+    int first_step = 0;  // the scheduler's first evaluated step
     int evaluated = 0;
-    S sigma_start = 0;
-    S start_scale = 1;  // DDIM: sqrt(acp[t_first]); EI: 1
-    std::array<int, static_cast<std::size_t>(steps)> timesteps{};
-    std::array<S, static_cast<std::size_t>(steps) + 1> sigmas{};
-    std::array<S, Config::tse ? static_cast<std::size_t>(steps) * d : 1> temb{};  // t_embedder per step
-    std::array<S, Config::caf ? table_size : 1> modulation{};                     // CAF on
+    S sigma_start = 0;   // the VE sigma the start state is read at
+    S start_scale = 1;   // DDIM: sqrt(acp[t_first]) (the VP state of x_VE); EI: 1
+    std::array<int, ksteps> timesteps{};                               // evaluated
+    std::array<S, ksteps + 1> sigmas{};                                // evaluated, then the final one
+    std::array<S, Config::tse ? ksteps * d : 1> temb{};               // t_embedder(timesteps[s])
+    std::array<S, Config::caf ? table_size : 1> modulation{};         // CAF on: the whole table
   };
   const Schedule& schedule(bool renoised) const noexcept { return schedules_[renoised ? 1 : 0]; }
 
-  // prepare()'s own scratch: c rows and the larger of the timestep embedding and a modulation product.
-  static constexpr std::size_t prepare_scratch_size() noexcept;
-  Status prepare_schedule(Schedule& s, S sigma, const PolicyOptions& o, Workspace<S>& ws) noexcept;
-  Status modulation_rows(Span<const S> c, std::size_t rows, Span<S> table, Workspace<S>& ws) const noexcept;
-
+  Status prepare_schedule(Schedule& s, S sigma, const PolicyOptions& o) noexcept;
+  Status modulation_table(Span<const S> c, std::size_t rows, S* table, Workspace<S>& ws) const noexcept;
   Status check_plan(const Plan& out, std::size_t k) const noexcept;
   Status check_bev(const Inputs& in) const noexcept;
-  Status check_context(const Inputs& in) const noexcept;
-  Expected<std::size_t> encode_conditions(const Inputs& in, Span<S> cond, Workspace<S>& ws) const noexcept;
+  Status check_context(const Inputs& in, bool values = true) const noexcept;
+  Status check_prepared() const noexcept {
+    if (prepared_) return {};
+    return Status(Errc::invalid_argument, "planner::Policy: prepare() has not run since the weights were bound");
+  }
   template <class Noise, class Cost>
   Status run(const Inputs& in, std::size_t k, bool renoised, Noise& noise, Span<S> out_k, const Plan& best_out,
              Workspace<S>& ws, Cost&& cost, std::size_t* best) const noexcept;
 
   std::array<Schedule, 2> schedules_{};
+  std::array<S, prepare_scratch_size> prepare_scratch_{};
   S renoise_sigma_ = 0;
   bool prepared_ = false;
-  std::array<S, 1> prepare_scratch_placeholder_{};
 };
 
 // ------------------------------------------------------------------------------------------------
 // Definitions
 
 template <class Config>
-constexpr std::size_t Policy<Config>::prepare_scratch_size() noexcept {
-  return 0;
-}
-
-template <class Config>
-Status Policy<Config>::prepare(const PolicyOptions& options) noexcept {
-  (void)options;
-  return Status(Errc::unsupported, "planner::Policy::prepare: not implemented yet");
-}
-
-template <class Config>
 constexpr std::size_t Policy<Config>::workspace_size(std::size_t batch) noexcept {
-  (void)batch;
-  return 0;
+  const std::size_t k = batch;
+  const std::size_t kn = mul_sat(k, n), kx = mul_sat(k, sample_size);
+  // Held for the whole plan: the sample, the trajectory, and the K/V (CAF) or c_cond and the
+  // plan's modulation table (no CAF).
+  std::size_t held = workspace_sum(aligned_count<S>(kx), aligned_count<S>(mul_sat(ksteps + 1, kx)));
+  // Encoding: the condition rows [B ; S'], then BFC, the context encoder (with CAP's input) and the
+  // K/V precompute or the pooled projection, one after another.
+  const std::size_t context_encoder = Config::context == ContextSource::structured
+                                          ? ContextEncoder::workspace_size(Config::max_detections)
+                                          : ContextEncoder::workspace_size(max_input_context_tokens);
+  const std::size_t context_stage =
+      workspace_sum(Config::cap ? aligned_count<S>(max_input_context_tokens, d) : 0, inner(context_encoder));
+  std::size_t tail = 0, plan_table = 0;
+  if constexpr (Config::caf) {
+    held = workspace_sum(held, aligned_count<S>(mul_sat(Block::kv_cache_size(max_cond_tokens), static_cast<std::size_t>(depth))));
+    tail = inner(Block::precompute_workspace_size(nn::Batch{1, max_cond_tokens}));
+  } else {
+    held = workspace_sum(held, aligned_count<S>(d), aligned_count<S>(table_size));
+    tail = workspace_sum(aligned_count<S>(2 * d), inner(nn::linear_workspace_size<S, 2 * hidden, hidden>(1)));
+    plan_table = workspace_sum(aligned_count<S>(ksteps, d), workspace_max(inner(Block::modulate_workspace_size(ksteps)),
+                                                                         inner(Final::modulate_workspace_size(ksteps))));
+  }
+  const std::size_t encode = workspace_sum(aligned_count<S>(max_cond_tokens, d),
+                                           workspace_max(inner(BevEncoder::workspace_size()), context_stage, tail));
+  // The reverse loop: the model output, then the model (its input, the tokens, then the embedder,
+  // a block or the final layer) or the scheduler's step.
+  std::size_t block = 0;
+  if constexpr (Config::caf) {
+    block = Block::modulated_workspace_size(nn::Batch{k, n}, max_cond_tokens);
+  } else {
+    block = Block::modulated_workspace_size(nn::Batch{k, n});
+  }
+  const std::size_t model = workspace_sum(aligned_count<S>(kx), aligned_count<S>(kn, d),
+                                          workspace_max(inner(nn::linear_workspace_size<S, 2, hidden>(kn)), inner(block),
+                                                        inner(Final::modulated_workspace_size(nn::Batch{k, n}))));
+  const std::size_t step = exponential_integrator ? 0 : aligned_count<S>(kx);  // DDIM's x0 (eta 0)
+  const std::size_t loop = workspace_sum(aligned_count<S>(kx), workspace_max(model, step));
+  return workspace_sum(slack, held, workspace_max(encode, plan_table, loop));
+}
+
+template <class Config>
+Status Policy<Config>::prepare_schedule(Schedule& s, S sigma, const PolicyOptions& o) noexcept {
+  s.sigma_start = sigma;
+  s.evaluated = 0;
+  s.first_step = 0;
+  s.start_scale = S(1);
+  const auto ve_sigma = [](float acp) {
+    const auto a = static_cast<S>(acp);
+    return std::sqrt((S(1) - a) / a);
+  };
+  if constexpr (exponential_integrator) {
+    diffusion::TrainSchedule<1000> train;
+    VDT_TRY(train.configure(o.betas));
+    // t_start: the largest t whose VE sigma is at most sigma (the sigmas rise with t).
+    int t_start = -1;
+    for (int t = 0; t < train.num_train_timesteps; ++t) {
+      if (ve_sigma(train.alphas_cumprod[static_cast<std::size_t>(t)]) <= sigma) t_start = t;
+    }
+    if (t_start < steps) {
+      return Status(Errc::invalid_argument, "planner: sigma_start ", static_cast<double>(sigma), " reaches timestep ", t_start,
+                    " of the training schedule, fewer than the ", steps, " steps (Config::steps) need");
+    }
+    for (int i = 0; i < steps; ++i) s.timesteps[static_cast<std::size_t>(i)] = t_start * (steps - i) / steps;
+    VDT_TRY(s.scheduler.set_order(o.order));
+    VDT_TRY(s.scheduler.set_vp(train, Span<const int>(s.timesteps.data(), ksteps), diffusion::FinalSigmas::zero));
+    s.evaluated = steps;
+    const Span<const S> sig = s.scheduler.sigmas();
+    for (std::size_t i = 0; i < sig.size(); ++i) s.sigmas[i] = sig[i];
+  } else {
+    diffusion::DdimConfig cfg;
+    static_cast<diffusion::BetaConfig&>(cfg) = o.betas;
+    cfg.prediction_type = diffusion::PredictionType::sample;
+    cfg.clip_sample = false;
+    cfg.set_alpha_to_one = true;
+    cfg.timestep_spacing = diffusion::TimestepSpacing::leading;
+    cfg.steps_offset = 0;
+    VDT_TRY(s.scheduler.configure(cfg));
+    VDT_TRY(s.scheduler.set_timesteps(steps));
+    const int total = s.scheduler.num_steps();
+    int first = 0;
+    while (first < total && !(s.scheduler.step_descriptor(first).sigma <= sigma)) ++first;
+    if (first == total) {
+      return Status(Errc::invalid_argument, "planner: no DDIM step of ", total, " has a VE sigma at most sigma_start ",
+                    static_cast<double>(sigma), " (the smallest is ",
+                    static_cast<double>(s.scheduler.step_descriptor(total - 1).sigma), ")");
+    }
+    s.first_step = first;
+    s.evaluated = total - first;
+    const Span<const int> ts = s.scheduler.timesteps();
+    for (int i = 0; i < s.evaluated; ++i) {
+      s.timesteps[static_cast<std::size_t>(i)] = ts[static_cast<std::size_t>(first + i)];
+      s.sigmas[static_cast<std::size_t>(i)] = s.scheduler.step_descriptor(first + i).sigma;
+    }
+    s.sigmas[static_cast<std::size_t>(s.evaluated)] = S(0);  // set_alpha_to_one: the last step lands on x0
+    s.start_scale = std::sqrt(static_cast<S>(s.scheduler.alphas_cumprod()[static_cast<std::size_t>(ts[static_cast<std::size_t>(first)])]));
+  }
+  // The per-step tables: t_emb of every evaluated step, and with CAF (c = t_emb or 0, the scene
+  // does not enter c) every block's and the final layer's modulation.
+  Workspace<S> ws(Span<S>(prepare_scratch_.data(), prepare_scratch_.size()));
+  const std::size_t rows = static_cast<std::size_t>(s.evaluated);
+  if constexpr (Config::tse) {
+    Span<S> t;
+    VDT_TRY(ws.take(rows, t, "planner timesteps"));
+    for (std::size_t i = 0; i < rows; ++i) t[i] = static_cast<S>(s.timesteps[i]);
+    VDT_TRY(denoiser.t_embedder.forward(Span<const S>(t), Span<S>(s.temb.data(), rows * d), ws));
+  }
+  if constexpr (Config::caf) {
+    Span<S> c;
+    VDT_TRY(ws.take(rows, d, c, "planner conditioning rows"));
+    for (std::size_t i = 0; i < rows * d; ++i) c[i] = Config::tse ? s.temb[i] : S(0);
+    VDT_TRY(modulation_table(Span<const S>(c), rows, s.modulation.data(), ws));
+  }
+  return {};
+}
+
+// Every block's and the final layer's chunks of the c rows [rows x d] into a table (layout above).
+template <class Config>
+Status Policy<Config>::modulation_table(Span<const S> c, std::size_t rows, S* table, Workspace<S>& ws) const noexcept {
+  for (std::size_t b = 0; b < denoiser.blocks.size(); ++b) {
+    VDT_TRY(denoiser.blocks[b].modulate(c, rows, Span<S>(table + b * block_table, rows * kChunks * d), ws));
+  }
+  return denoiser.final_layer.modulate(c, rows, Span<S>(table + static_cast<std::size_t>(depth) * block_table, rows * 2 * d),
+                                       ws);
+}
+
+template <class Config>
+Status Policy<Config>::prepare(const PolicyOptions& o) noexcept {
+  prepared_ = false;
+  if (!std::isfinite(o.sigma_start) || !(o.sigma_start > 0)) {
+    return Status(Errc::invalid_argument, "planner: sigma_start = ", o.sigma_start, " must be finite and > 0");
+  }
+  if (!std::isfinite(o.renoise_sigma)) {
+    return Status(Errc::invalid_argument, "planner: renoise_sigma = ", o.renoise_sigma, " must be finite (< 0: sigma_start)");
+  }
+  for (std::size_t i = 0; i < 2; ++i) {
+    if (!std::isfinite(path_mean[i])) {
+      return Status(Errc::not_finite, "planner: path_mean[", i, "] = ", static_cast<double>(path_mean[i]), " is not finite");
+    }
+    if (!std::isfinite(path_std[i]) || !(path_std[i] > S(0))) {
+      return Status(Errc::invalid_argument, "planner: path_std[", i, "] = ", static_cast<double>(path_std[i]),
+                    " must be finite and > 0");
+    }
+  }
+  const double renoise = o.renoise_sigma < 0 ? o.sigma_start : o.renoise_sigma;
+  const S sigma = static_cast<S>(o.sigma_start);
+  const S sigma_b = static_cast<S>(std::sqrt(o.sigma_start * o.sigma_start + renoise * renoise));
+  VDT_TRY(prepare_schedule(schedules_[0], sigma, o).append(" (the single schedule, sigma_start ", o.sigma_start, ")"));
+  VDT_TRY(prepare_schedule(schedules_[1], sigma_b, o)
+              .append(" (the renoised schedule, sqrt(sigma_start^2 + renoise_sigma^2) = ", static_cast<double>(sigma_b), ")"));
+  renoise_sigma_ = static_cast<S>(renoise);
+  prepared_ = true;
+  return {};
+}
+
+template <class Config>
+Status Policy<Config>::check_bev(const Inputs& in) const noexcept {
+  const bool grid = !in.bev_grid.empty(), tokens = !in.bev_tokens.empty();
+  if (grid == tokens) {
+    return Status(Errc::invalid_argument, grid ? "planner inputs: both bev_grid and bev_tokens are given; give one"
+                                               : "planner inputs: neither bev_grid nor bev_tokens is given");
+  }
+  if (grid) {
+    VDT_TRY(bev::detail::check_grid_size(in.bev_grid.size(), Config::bev_channels, Config::bev_nx, Config::bev_ny,
+                                         "planner inputs"));
+    return bev::detail::find_non_finite(in.bev_grid.data(), 0, Config::bev_channels, Config::bev_nx, Config::bev_ny, 0,
+                                        Config::bev_nx, 0, Config::bev_ny, "planner inputs");
+  }
+  VDT_TRY(check_extents(in.bev_tokens.size(), static_cast<std::size_t>(bev_tokens), d, "planner inputs: bev_tokens"));
+  return check_finite(in.bev_tokens, "planner inputs: bev_tokens", d);
+}
+
+template <class Config>
+Status Policy<Config>::check_context(const Inputs& in, bool values) const noexcept {
+  if constexpr (Config::context == ContextSource::structured) {
+    if (in.response == nullptr) {
+      return Status(Errc::invalid_argument, "planner inputs: no response (the policy's context is structured: a vlm::Response)");
+    }
+    if (!in.context_embeddings.empty() || in.context_count != 0) {
+      return Status(Errc::invalid_argument,
+                    "planner inputs: context_embeddings are given, the policy's context is structured (a vlm::Response)");
+    }
+    const Response& r = *in.response;
+    if (r.num_detections > Config::max_detections) {
+      return Status(Errc::out_of_range, "planner inputs: response num_detections is ", r.num_detections, ", its capacity is ",
+                    Config::max_detections);
+    }
+    if (static_cast<std::size_t>(r.advice.speed) >= vlm::num_speeds) {
+      return Status(Errc::out_of_range, "planner inputs: response advice.speed is ", static_cast<unsigned>(r.advice.speed),
+                    ", not one of the ", vlm::num_speeds);
+    }
+    if (static_cast<std::size_t>(r.advice.direction) >= vlm::num_directions) {
+      return Status(Errc::out_of_range, "planner inputs: response advice.direction is ",
+                    static_cast<unsigned>(r.advice.direction), ", not one of the ", vlm::num_directions);
+    }
+    // Every detection's feature row once (class, size dims, NaN or infinity by field), as the encoder reads it.
+    for (std::size_t i = 0; values && i < r.num_detections; ++i) {
+      S row[vlm::num_detection_features];
+      VDT_TRY(vlm::detection_features(r.detections[i], i, row).append(" (planner inputs: response)"));
+    }
+    return {};
+  } else {
+    if (in.response != nullptr) {
+      return Status(Errc::invalid_argument,
+                    "planner inputs: a response is given, the policy's context is external (context_embeddings)");
+    }
+    if (in.context_count == 0) {
+      return Status(Errc::invalid_argument, "planner inputs: context_count is 0 (the external context needs >= 1 embedding)");
+    }
+    if (in.context_count > max_input_context_tokens) {
+      return Status(Errc::capacity_exceeded, "planner inputs: context_count ", in.context_count, " exceeds the ",
+                    max_input_context_tokens, " context tokens the policy holds (1 + Config::max_detections)");
+    }
+    VDT_TRY(check_extents(in.context_embeddings.size(), in.context_count, static_cast<std::size_t>(Config::context_in_dim),
+                          "planner inputs: context_embeddings"));
+    if (!values) return {};
+    return check_finite(in.context_embeddings, "planner inputs: context_embeddings",
+                        static_cast<std::size_t>(Config::context_in_dim));
+  }
 }
 
 template <class Config>
 Status Policy<Config>::check_inputs(const Inputs& in) const noexcept {
-  (void)in;
-  return Status(Errc::unsupported, "planner::Policy::check_inputs: not implemented yet");
+  if (in.proposal.size() != sample_size) {
+    if (in.proposal.size() % 2 != 0) {
+      return Status(Errc::shape_mismatch, "proposal has ", in.proposal.size(), " values, not whole (x, y) waypoints; the policy plans ",
+                    waypoints);
+    }
+    return Status(Errc::shape_mismatch, "proposal has ", in.proposal.size() / 2, " waypoints, the policy plans ", waypoints);
+  }
+  // Extents and presence first (root causes), then the values.
+  const bool grid = !in.bev_grid.empty(), tokens = !in.bev_tokens.empty();
+  if (grid == tokens) VDT_TRY(check_bev(in));
+  if (grid) {
+    VDT_TRY(bev::detail::check_grid_size(in.bev_grid.size(), Config::bev_channels, Config::bev_nx, Config::bev_ny,
+                                         "planner inputs"));
+  } else {
+    VDT_TRY(check_extents(in.bev_tokens.size(), static_cast<std::size_t>(bev_tokens), d, "planner inputs: bev_tokens"));
+  }
+  VDT_TRY(check_context(in, false));
+  // Then the values: NaN or infinity in the proposal, the BEV input, the context.
+  VDT_TRY(check_finite(in.proposal, "proposal", 2));
+  VDT_TRY(check_bev(in));
+  return check_context(in, true);
 }
 
 template <class Config>
 Status Policy<Config>::check_plan(const Plan& out, std::size_t k) const noexcept {
-  (void)out;
+  VDT_TRY(check_prepared());
+  if (out.waypoints.size() != sample_size) {
+    return Status(Errc::shape_mismatch, "planner output: waypoints has ", out.waypoints.size(), " values, ", waypoints,
+                  " waypoints need ", sample_size);
+  }
+  if (!out.trajectory.empty() && out.trajectory.size() < trajectory_size()) {
+    return Status(Errc::shape_mismatch, "planner output: trajectory has ", out.trajectory.size(), " values, it needs ",
+                  trajectory_size(), " (trajectory_size())");
+  }
   (void)k;
   return {};
 }
 
 template <class Config>
 Status Policy<Config>::encode_bev(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept {
-  (void)in;
-  (void)tokens;
-  (void)ws;
-  return Status(Errc::unsupported, "planner::Policy::encode_bev: not implemented yet");
+  VDT_TRY(check_extents(tokens.size(), static_cast<std::size_t>(bev_tokens), d, "planner BEV tokens output"));
+  VDT_TRY(check_bev(in));
+  if (!in.bev_grid.empty()) {
+    VDT_TRY(bev.forward(in.bev_grid, tokens, ws));
+  } else {
+    for (std::size_t i = 0; i < tokens.size(); ++i) tokens[i] = in.bev_tokens[i];
+  }
+  for (std::size_t i = 0; i < tokens.size(); ++i) tokens[i] += bev_pos_embed[i];
+  return {};
 }
 
 template <class Config>
 Expected<std::size_t> Policy<Config>::encode_context(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept {
-  (void)in;
-  (void)tokens;
-  (void)ws;
-  return Status(Errc::unsupported, "planner::Policy::encode_context: not implemented yet");
+  VDT_TRY(check_context(in));
+  if (tokens.size() < max_context_tokens * d) {
+    return Status(Errc::shape_mismatch, "planner context tokens output has ", tokens.size(), " values, it needs ",
+                  max_context_tokens, " x ", hidden);
+  }
+  ScopedMark<S> scope(ws);
+  Span<S> raw = tokens;
+  if constexpr (Config::cap) VDT_TRY(ws.take(max_input_context_tokens, d, raw, "planner context tokens before CAP"));
+  std::size_t count = 0;
+  if constexpr (Config::context == ContextSource::structured) {
+    VDT_ASSIGN_OR_RETURN(count, context.forward(*in.response, raw, ws));
+  } else {
+    count = in.context_count;
+    VDT_TRY(context.forward(in.context_embeddings, count, raw.subspan(0, count * d), ws));
+  }
+  if constexpr (Config::cap) {
+    const std::size_t p = static_cast<std::size_t>(Config::context_tokens);
+    VDT_TRY(vlm::contextual_average_pool(Span<const S>(raw.data(), count * d), count, d, p, tokens.subspan(0, p * d)));
+    return p;
+  } else {
+    return count;
+  }
 }
 
 template <class Config>
 template <class Noise, class Cost>
 Status Policy<Config>::run(const Inputs& in, std::size_t k, bool renoised, Noise& noise, Span<S> out_k,
                            const Plan& best_out, Workspace<S>& ws, Cost&& cost, std::size_t* best) const noexcept {
-  (void)in;
-  (void)k;
-  (void)renoised;
-  (void)noise;
-  (void)out_k;
-  (void)best_out;
-  (void)ws;
-  (void)cost;
-  (void)best;
-  return Status(Errc::unsupported, "planner::Policy: planning is not implemented yet");
+  const Schedule& sch = schedule(renoised);
+  const std::size_t kx = k * sample_size, rows = static_cast<std::size_t>(sch.evaluated);
+  const bool want_trajectory = !best_out.trajectory.empty();
+  ScopedMark<S> scope(ws);
+  Span<S> x, traj, kv, c_cond, table;
+  VDT_TRY(ws.take(kx, x, "planner sample"));
+  if (want_trajectory) VDT_TRY(ws.take(rows + 1, kx, traj, "planner trajectory"));
+  std::array<nn::KvCache<S>, static_cast<std::size_t>(depth)> caches{};
+  if constexpr (Config::caf) {
+    VDT_TRY(ws.take(static_cast<std::size_t>(depth), Block::kv_cache_size(max_cond_tokens), kv, "planner condition K/V"));
+  } else {
+    VDT_TRY(ws.take(d, c_cond, "planner pooled condition"));
+    VDT_TRY(ws.take(table_size, table, "planner modulation table"));
+  }
+
+  // 1-3. The condition tokens [B ; S'] and, with CAF, every block's K/V of them once per plan;
+  // without CAF, c_cond = cond_proj([mean(B) ; mean(S')]).
+  {
+    ScopedMark<S> encode(ws);
+    Span<S> cond;
+    VDT_TRY(ws.take(max_cond_tokens, d, cond, "planner condition tokens"));
+    const std::size_t tb = static_cast<std::size_t>(bev_tokens);
+    VDT_TRY(encode_bev(in, cond.subspan(0, tb * d), ws));
+    std::size_t nctx = 0;
+    VDT_ASSIGN_OR_RETURN(nctx, encode_context(in, cond.subspan(tb * d, max_context_tokens * d), ws));
+    const std::size_t nc = tb + nctx;
+    if constexpr (Config::caf) {
+      const std::size_t per = Block::kv_cache_size(nc);
+      for (std::size_t b = 0; b < caches.size(); ++b) {
+        caches[b] = nn::KvCache<S>{kv.subspan(b * per, per), 0, 1};
+        VDT_TRY(denoiser.blocks[b].precompute(Span<const S>(cond.data(), nc * d), nn::Batch{1, nc}, caches[b], ws));
+      }
+    } else {
+      Span<S> pooled;
+      VDT_TRY(ws.take(2 * d, pooled, "planner pooled BEV and context"));
+      for (std::size_t c = 0; c < d; ++c) {
+        S sb = 0, sc = 0;
+        for (std::size_t r = 0; r < tb; ++r) sb += cond[r * d + c];
+        for (std::size_t r = tb; r < nc; ++r) sc += cond[r * d + c];
+        pooled[c] = sb / static_cast<S>(tb);
+        pooled[d + c] = sc / static_cast<S>(nctx);
+      }
+      VDT_TRY(cond_proj.forward(Span<const S>(pooled), 1, c_cond, ws));
+    }
+  }
+  // Without CAF, c = t_emb + c_cond depends on the scene: the whole plan's modulation as one
+  // product per block (each adaLN weight read once per plan).
+  if constexpr (!Config::caf) {
+    ScopedMark<S> mods(ws);
+    Span<S> c;
+    VDT_TRY(ws.take(rows, d, c, "planner conditioning rows"));
+    for (std::size_t s = 0; s < rows; ++s) {
+      for (std::size_t i = 0; i < d; ++i) c[s * d + i] = (Config::tse ? sch.temb[s * d + i] : S(0)) + c_cond[i];
+    }
+    VDT_TRY(modulation_table(Span<const S>(c), rows, table.data(), ws));
+  }
+  const S* mod = nullptr;
+  if constexpr (Config::caf) {
+    mod = sch.modulation.data();
+  } else {
+    mod = table.data();
+  }
+
+  // 4. The start: z_prop (repr, normalised) read as the VE state; re-noised items add
+  // renoise_sigma * eps_k (fill call k); the VP schedulers scale by sqrt(acp).
+  const S* mean = path_mean.data();
+  const S* sd = path_std.data();
+  Span<S> z = x.subspan(0, sample_size);
+  to_repr(Config::path, in.proposal, z);
+  normalise(z, mean, sd);
+  for (std::size_t item = 1; item < k; ++item) {
+    for (std::size_t i = 0; i < sample_size; ++i) x[item * sample_size + i] = z[i];
+  }
+  if (renoised) {
+    Span<S> eps;
+    ScopedMark<S> draw(ws);
+    VDT_TRY(ws.take(sample_size, eps, "planner start noise"));
+    for (std::size_t item = 0; item < k; ++item) {
+      VDT_TRY(noise.fill(eps));
+      VDT_TRY(check_finite(Span<const S>(eps), "planner start noise", 2));
+      for (std::size_t i = 0; i < sample_size; ++i) x[item * sample_size + i] += renoise_sigma_ * eps[i];
+    }
+  }
+  if (want_trajectory) {
+    for (std::size_t i = 0; i < kx; ++i) traj[i] = x[i];
+  }
+  if constexpr (!exponential_integrator) {
+    for (std::size_t i = 0; i < kx; ++i) x[i] = sch.start_scale * x[i];
+    if (want_trajectory) {
+      for (std::size_t i = 0; i < kx; ++i) traj[i] = x[i] / sch.start_scale;
+    }
+  }
+
+  // 5. The reverse process; the scheduler is copied so that plan() stays const and re-entrant.
+  Scheduler scheduler = sch.scheduler;
+  const nn::Batch batch{k, n};
+  const auto model = [&](Span<const S> xs, const diffusion::Step<S>& st, Span<S> out, Workspace<S>& w) -> Status {
+    const std::size_t s = static_cast<std::size_t>(st.index - sch.first_step);
+    Span<S> xin, h;
+    VDT_TRY(w.take(kx, xin, "planner model input"));
+    if constexpr (exponential_integrator) {
+      const S scale = S(1) / std::sqrt(S(1) + st.sigma * st.sigma);  // the VP input of the VE state
+      for (std::size_t i = 0; i < kx; ++i) xin[i] = xs[i] * scale;
+    } else {
+      for (std::size_t i = 0; i < kx; ++i) xin[i] = xs[i];
+    }
+    VDT_TRY(w.take(k * n, d, h, "planner waypoint tokens"));
+    VDT_TRY(denoiser.x_embedder.forward(Span<const S>(xin), k * n, h, w));
+    for (std::size_t r = 0; r < k * n; ++r) {
+      const S* pos = denoiser.pos_embed.data() + (r % n) * d;
+      for (std::size_t i = 0; i < d; ++i) h[r * d + i] += pos[i];
+    }
+    for (std::size_t b = 0; b < denoiser.blocks.size(); ++b) {
+      const nn::Modulation<S> m{Span<const S>(mod + b * block_table + s * kChunks * d, kChunks * d), 0};
+      if constexpr (Config::caf) {
+        VDT_TRY(denoiser.blocks[b].forward(h, batch, m, caches[b], w));
+      } else {
+        VDT_TRY(denoiser.blocks[b].forward(h, batch, m, w));
+      }
+    }
+    const nn::Modulation<S> m{Span<const S>(mod + static_cast<std::size_t>(depth) * block_table + s * 2 * d, 2 * d), 0};
+    VDT_TRY(denoiser.final_layer.forward(Span<const S>(h), batch, m, out, w));
+    if (want_trajectory) {
+      for (std::size_t i = 0; i < kx; ++i) traj[(s + 1) * kx + i] = out[i];
+    }
+    return {};
+  };
+  detail::NoNoise<S> no_noise;  // eta 0: the loop draws nothing
+  diffusion::DenoiseOptions options;
+  options.first_step = sch.first_step;
+  options.eta = 0;
+  options.batch_size = k;
+  VDT_TRY(diffusion::denoise(scheduler, model, no_noise, x, ws, options));
+
+  // 6. Back to absolute metres, the cost, the chosen sample.
+  for (std::size_t item = 0; item < k; ++item) {
+    Span<S> xi = x.subspan(item * sample_size, sample_size);
+    unnormalise(xi, mean, sd);
+    from_repr(Config::path, Span<const S>(xi), out_k.subspan(item * sample_size, sample_size));
+  }
+  std::size_t chosen = 0;
+  using C = std::remove_cv_t<std::remove_reference_t<Cost>>;
+  if constexpr (!std::is_same_v<C, NoCost>) {
+    S least = 0;
+    for (std::size_t item = 0; item < k; ++item) {
+      const Span<const S> path(out_k.data() + item * sample_size, sample_size);
+      S value = 0;
+      using R = std::invoke_result_t<Cost&, Span<const S>>;
+      if constexpr (detail::is_expected<R>::value) {
+        R r = cost(path);
+        if (!r.has_value()) return Status(r.status()).append(" (the cost of sample ", item, ")");
+        value = static_cast<S>(*r);
+      } else {
+        static_assert(std::is_convertible_v<R, S>, "plan_batch: the cost returns S or Expected<S> of a path [n x 2]");
+        value = static_cast<S>(cost(path));
+      }
+      if (!std::isfinite(value)) {
+        return Status(Errc::not_finite, "plan_batch: the cost of sample ", item, " is ", static_cast<double>(value));
+      }
+      if (item == 0 || value < least) {
+        least = value;
+        chosen = item;
+      }
+    }
+  }
+  if (best != nullptr) *best = chosen;
+  if (best_out.waypoints.data() != out_k.data() + chosen * sample_size) {
+    for (std::size_t i = 0; i < sample_size; ++i) best_out.waypoints[i] = out_k[chosen * sample_size + i];
+  }
+  if (want_trajectory) {
+    for (std::size_t r = 0; r <= rows; ++r) {
+      Span<S> row = traj.subspan(r * kx + chosen * sample_size, sample_size);
+      unnormalise(row, mean, sd);
+      from_repr(Config::path, Span<const S>(row), best_out.trajectory.subspan(r * sample_size, sample_size));
+    }
+  }
+  return {};
 }
 
 }  // namespace vdt::planner
