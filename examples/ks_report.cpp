@@ -35,7 +35,7 @@ constexpr const char* kHelp =
     "Prints one row per size in --sizes (the first N paths; default: all paths) and fits sigma_VLM,\n"
     "the mean and covariance of the stacked residual (x0, y0, x1, y1, ...). Prints the planner's\n"
     "noise-model decision: the fitted Gaussian when Lilliefors passes >= 85 % of the paths, else\n"
-    "the bootstrap (docs/planner.md).\n"
+    "the bootstrap (docs/stats.md).\n"
     "\n"
     "Inputs, the same shape for --vlm and --gt:\n"
     "  .npy  float64 or float32 array of shape (paths, waypoints, 2), C or Fortran order\n"

@@ -1,6 +1,6 @@
 // vdt/planner/noise_choice.hpp - the KS statistics composed into the planner: a documented rule
 // chooses the policy's noise source from the normality report, and the source is fitted in the
-// planner's state (docs/planner.md "Noise model", docs/stats.md "The sigma_VLM file").
+// planner's state (docs/stats.md "The sigma_VLM file and the planner's noise rule").
 //
 // The rule (version 1):
 //   p = Lilliefors pass_both / paths   (a path passes when neither coordinate's normality is rejected
