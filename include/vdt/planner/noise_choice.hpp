@@ -49,6 +49,7 @@
 #include "vdt/io/safetensors.hpp"
 #include "vdt/planner/config.hpp"
 #include "vdt/stats/report.hpp"
+#include "vdt/vlm/response.hpp"
 
 namespace vdt::planner {
 
