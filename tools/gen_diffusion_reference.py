@@ -42,6 +42,7 @@ import torch
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 import vdt_random  # noqa: E402
+from vdt_torch.schedulers import karras_sigmas, log_uniform_sigmas, sample_dpmpp_2m  # noqa: E402
 
 torch.set_num_threads(1)
 F32, F64 = torch.float32, torch.float64
@@ -295,32 +296,7 @@ class Dpm:
 
 # ---- k-diffusion -------------------------------------------------------------------------------------
 
-def karras_sigmas(n, sigma_min, sigma_max, rho, dtype):
-    ramp = torch.linspace(0, 1, n, dtype=dtype)
-    lo, hi = sigma_min ** (1 / rho), sigma_max ** (1 / rho)
-    return torch.cat([(hi + ramp * (lo - hi)) ** rho, torch.zeros(1, dtype=dtype)])
-
-
-def log_uniform_sigmas(n, sigma_min, sigma_max, dtype):
-    s = torch.linspace(math.log(sigma_max), math.log(sigma_min), n, dtype=dtype).exp()
-    return torch.cat([s, torch.zeros(1, dtype=dtype)])
-
-
-def sample_dpmpp_2m(model, x, sigmas, order):
-    old = None
-    for i in range(len(sigmas) - 1):
-        denoised = model(x, sigmas[i])
-        t, t_next = -sigmas[i].log(), -sigmas[i + 1].log()
-        hh = t_next - t
-        if old is None or sigmas[i + 1] == 0 or order == 1:
-            x = ((-t_next).exp() / (-t).exp()) * x - (-hh).expm1() * denoised
-        else:
-            h_last = t - -sigmas[i - 1].log()
-            r = h_last / hh
-            d = (1 + 1 / (2 * r)) * denoised - (1 / (2 * r)) * old
-            x = ((-t_next).exp() / (-t).exp()) * x - (-hh).expm1() * d
-        old = denoised
-    return x
+# karras_sigmas, log_uniform_sigmas and sample_dpmpp_2m live in vdt_torch.schedulers (imported above).
 
 
 # ---- diffusers' test dummies ------------------------------------------------------------------------

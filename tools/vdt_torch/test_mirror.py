@@ -519,7 +519,7 @@ class PlannerPlans(unittest.TestCase):
             p.plan(self.prop, context=ANSWER)
 
     def test_schedulers_are_the_references(self):
-        """ei_step is gen_diffusion_reference's sample_dpmpp_2m and ddim_step_sample its Ddim.step
+        """ei_step (the C++ order) is k-diffusion's sample_dpmpp_2m loop and ddim_step_sample gen_diffusion_reference's Ddim.step
         (sample prediction, no clipping), bit for bit."""
         sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         import gen_diffusion_reference as ref
