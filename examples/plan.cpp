@@ -448,6 +448,9 @@ int run(const Options& o) {
   vdt::io::FileBuffer weights_file;
   if (vdt::Status s = load_weights(o, *policy, weights_file); !s.is_ok()) return fail(s);
 
+  Case c;
+  if (vdt::Status s = read_case(o.input, c); !s.is_ok()) return fail(s);
+
   planner::PolicyOptions options;
   options.sigma_start = o.sigma_start;
   const char* sigma_source = "default";
@@ -458,9 +461,9 @@ int run(const Options& o) {
   const vdt::Span<const S> path_std(policy->path_std.data(), 2);
   if (!o.sigma_vlm.empty()) {
     if (vdt::Status s = read_sigma(o, sigma); !s.is_ok()) return fail(s);
-    auto c = planner::choose_noise(sigma.vlm);
-    if (!c.has_value()) return fail(c.status());
-    choice = *c;
+    auto chosen = planner::choose_noise(sigma.vlm);
+    if (!chosen.has_value()) return fail(chosen.status());
+    choice = *chosen;
     if (sigma.vlm.waypoints != kN) {
       return fail(vdt::Status(vdt::Errc::shape_mismatch, "sigma_VLM file: ", sigma.vlm.waypoints,
                               " waypoints, the policy plans ", kN));
@@ -485,8 +488,6 @@ int run(const Options& o) {
   }
   if (vdt::Status s = policy->prepare(options); !s.is_ok()) return fail(s);
 
-  Case c;
-  if (vdt::Status s = read_case(o.input, c); !s.is_ok()) return fail(s);
   Policy::Inputs in;
   in.bev_grid = c.bev_grid;
   in.bev_tokens = c.bev_tokens;
@@ -511,7 +512,7 @@ int run(const Options& o) {
 
   std::printf("weights: %s\n", o.weights.empty() ? ("random (seed " + std::to_string(o.random_seed) + ", not a trained policy)").c_str()
                                                   : vdt_examples::printable(o.weights, 200).c_str());
-  std::printf("case: %s: %s, %zu detections, proposal %s\n", vdt_examples::printable(o.input, 200).c_str(),
+  std::printf("case: %s: %s, detections %zu, proposal %s\n", vdt_examples::printable(o.input, 200).c_str(),
               c.bev_grid.empty() ? "bev_tokens (100, 128)" : "bev_grid (64, 200, 200)", c.response.num_detections,
               c.proposal_from_answer ? "from the answer's path" : "from the tensor");
   if (!o.sigma_vlm.empty()) {
@@ -519,8 +520,12 @@ int run(const Options& o) {
     choice.describe(line, sizeof line);
     std::printf("%s\n", line);
   }
-  std::printf("sigma_start %.4g (normalised units, %s); %d evaluated steps, timesteps", static_cast<double>(policy->sigma_start(o.samples > 0)),
-              sigma_source, policy->evaluated_steps(o.samples > 0));
+  std::printf("sigma_start %.4g (normalised units, %s)", options.sigma_start, sigma_source);
+  if (o.samples > 0) {
+    std::printf(", re-noised by %.4g to %.4g", static_cast<double>(policy->renoise_sigma()),
+                static_cast<double>(policy->sigma_start(true)));
+  }
+  std::printf("; %d evaluated steps, timesteps", policy->evaluated_steps(o.samples > 0));
   for (int t : policy->timesteps(o.samples > 0)) std::printf(" %d", t);
   std::printf("\n");
   print_path("proposal (m):", c.proposal.data());
