@@ -357,7 +357,8 @@ def main(argv=None):
         from . import planner
         policy = planner.random_policy(planner_config(a.config), a.seed, a.std)
         packed = save_policy(a.out, policy, a.panel_width, a.prefix)
-        layout = f"packed, panel width {a.panel_width}, {len(packed)} tensors packed" if a.panel_width else "torch layout"
+        layout = (f"packed, panel width {a.panel_width}, {len(packed)} tensors packed" if a.panel_width
+                  else "torch layout")
         print(f"{a.out}: {layout}")
         return 0
     if a.cmd == "policy-names":
@@ -382,7 +383,8 @@ def main(argv=None):
         print(f"{a.out}: frozen TorchScript plan, {policy.config.steps} steps, max |frozen - eager| = {err:.3g}")
         if a.time > 0:
             eager, frozen_ms = planner.time_plans(policy, frozen, inputs, options, a.time)
-            print(f"one thread, median of {a.time}: eager Policy plan {eager:.2f} ms, frozen TorchScript {frozen_ms:.2f} ms")
+            print(f"one thread, median of {a.time}: eager Policy plan {eager:.2f} ms, "
+                  f"frozen TorchScript {frozen_ms:.2f} ms")
         return 0
     if a.cmd == "names":
         for k, v in modules.DiT(**_dit_config(a)).state_dict().items():

@@ -519,8 +519,8 @@ class PlannerPlans(unittest.TestCase):
             p.plan(self.prop, context=ANSWER)
 
     def test_schedulers_are_the_references(self):
-        """ei_step (the C++ order) is k-diffusion's sample_dpmpp_2m loop and ddim_step_sample gen_diffusion_reference's Ddim.step
-        (sample prediction, no clipping), bit for bit."""
+        """ei_step (the C++ order) is k-diffusion's sample_dpmpp_2m loop, and ddim_step_sample is
+        gen_diffusion_reference's Ddim.step (sample prediction, no clipping), bit for bit."""
         sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         import gen_diffusion_reference as ref
         from vdt_torch import schedulers
@@ -640,9 +640,10 @@ class PlannerExport(unittest.TestCase):
                 tokens = p.encode_bev(grid)
             torch.testing.assert_close(planner.eager_plan(p, tokens, ctx, prop),
                                        p.plan(prop, bev_grid=grid, context=ANSWER)["waypoints"], rtol=0, atol=0)
-        self.assertEqual(export.main(["torchscript", "--out", self.path("cli.pt"), "--config", '{"hidden": 16, "heads": 2, '
-                                      '"depth": 1, "mlp_hidden": 32, "bev_nx": 6, "bev_ny": 6, "bev_token_h": 3, '
-                                      '"bev_token_w": 3, "steps": 3}', "--example", self.path("ex.safetensors")]), 0)
+        small = ('{"hidden": 16, "heads": 2, "depth": 1, "mlp_hidden": 32, "bev_nx": 6, "bev_ny": 6, '
+                 '"bev_token_h": 3, "bev_token_w": 3, "steps": 3}')
+        self.assertEqual(export.main(["torchscript", "--out", self.path("cli.pt"), "--config", small,
+                                      "--example", self.path("ex.safetensors")]), 0)
         ex, _ = vdt_io.load_file(self.path("ex.safetensors"))
         self.assertEqual(sorted(ex), ["bev_tokens", "ctx_tokens", "proposal", "waypoints"])
         with torch.no_grad():
