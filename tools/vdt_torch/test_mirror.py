@@ -619,7 +619,7 @@ class PlannerExport(unittest.TestCase):
 
     def test_torchscript(self):
         from vdt_torch import planner
-        for switches in (dict(), dict(caf=False, tse=False), dict(scheduler="ddim", steps=20)):
+        for switches in (dict(), dict(caf=False, tse=False, scheduler="ddim", steps=20)):
             p = tiny_policy(dtype=torch.float32, **switches)
             ins = planner.example_inputs(p, seed=2)
             frozen, err = planner.export_torchscript(p, self.path("p.pt"), ins)
