@@ -542,6 +542,44 @@ def cases(f, embed_compile):
     add(f"{kr}.sigma_out_dev_full", kr, good + ["--sigma-out", "/dev/full"], 1, err="/dev/full")
     add(f"{kr}.sigma_out_no_dir", kr, good + ["--sigma-out", f["no_dir_out"]], 1, err="cannot create")
     add(f"{kr}.sigma_out_empty", kr, good + ["--sigma-out", ""], 2, err="--sigma-out")
+    # --sigma-out's test counts and --residuals-out (planner noise rule, D)
+    def st_header(path):
+        blob = open(path, "rb").read()
+        n = struct.unpack("<Q", blob[:8])[0]
+        return json.loads(blob[8:8 + n])
+
+    def sigma_counts_check(path):
+        def check(out):
+            meta = st_header(path)["__metadata__"]
+            keys = ["alpha", "lilliefors_pass_both", "lilliefors_pass_x", "lilliefors_pass_y", "paper_pass_both",
+                    "untestable_x", "untestable_y", "noise_rule_version"]
+            missing = [k for k in keys if k not in meta]
+            assert not missing, f"sigma_VLM file lacks {missing}"
+            assert meta["alpha"] == "0.1" and meta["noise_rule_version"] == "1", meta
+            assert int(meta["lilliefors_pass_both"]) <= min(int(meta["lilliefors_pass_x"]), int(meta["lilliefors_pass_y"]))
+            assert b"noise model: " in out, "no noise-model line"
+        return check
+
+    def residuals_check(path, paths):
+        def check(out):
+            h = st_header(path)
+            assert h["residuals"]["dtype"] == "F64" and h["residuals"]["shape"] == [paths, 12], h
+            assert h["__metadata__"]["paths"] == str(paths), h
+            assert b"residuals (" in out
+        return check
+
+    sig = os.path.join(f["out_dir"], "sigma_counts.safetensors")
+    add(f"{kr}.good_sigma_out_counts", kr, good + ["--alpha", "0.1", "--sigma-out", sig], 0, check=sigma_counts_check(sig))
+    res = os.path.join(f["out_dir"], "residuals.safetensors")
+    add(f"{kr}.good_residuals_out", kr, good + ["--residuals-out", res], 0, check=residuals_check(res, 40))
+    res1 = os.path.join(f["out_dir"], "residuals_one.safetensors")
+    add(f"{kr}.good_residuals_out_one_path", kr, ["--vlm", f["csv_one_path.csv"], "--gt", f["csv_one_path.csv"],
+                                                  "--residuals-out", res1], 0, check=residuals_check(res1, 1))
+    twice(kr, "--residuals-out", "r.safetensors", base=good)
+    add(f"{kr}.residuals-out_missing_value", kr, good + ["--residuals-out"], 2, err="needs a value")
+    add(f"{kr}.residuals_out_empty", kr, good + ["--residuals-out", ""], 2, err="--residuals-out")
+    add(f"{kr}.residuals_out_dev_full", kr, good + ["--residuals-out", "/dev/full"], 1, err="/dev/full")
+    add(f"{kr}.residuals_out_no_dir", kr, good + ["--residuals-out", f["no_dir_out"]], 1, err="cannot create")
     add(f"{kr}.to_dev_full", kr, good, 1, err="write error", stdout="/dev/full")
     add(f"{kr}.count_mismatch", kr, ["--vlm", f["paths.npy"], "--gt", f["paths_30.npy"]], 1, err="--gt")
     for name, err in [("paths_nan.npy", "nan"), ("paths_none.npy", "no paths"), ("paths_huge61.npy", "limit"),
