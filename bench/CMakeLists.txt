@@ -38,6 +38,13 @@ if(Torch_FOUND)
   target_link_libraries(vdt_bench_nn_batch PRIVATE vdt_bench_main ${TORCH_LIBRARIES})
   target_include_directories(vdt_bench_nn_batch SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
   list(APPEND VDT_BENCHMARKS vdt_bench_torch_mm vdt_bench_torch_nn vdt_bench_nn_batch)
+  # ---- planner (bench): Policy<DefaultConfig> against its LibTorch peer (torch_planner.hpp) and the
+  # frozen TorchScript module (VDT_PLANNER_TORCHSCRIPT); `bash tools/run_benchmarks.sh planner` runs it.
+  add_executable(vdt_bench_planner planner.cpp)
+  target_link_libraries(vdt_bench_planner PRIVATE vdt_bench_main ${TORCH_LIBRARIES})
+  target_include_directories(vdt_bench_planner SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+  list(APPEND VDT_BENCHMARKS vdt_bench_planner)
+  # ---- end planner (bench)
   # bev (peer): LSS's lift + voxel pooling (cumsum trick) ported to LibTorch, behind a header
   # without torch types (torch_bev.hpp). Link it into a benchmark executable to get the peer and
   # LibTorch: target_link_libraries(<exe> PRIVATE vdt_bench_torch_bev).

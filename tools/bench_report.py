@@ -18,6 +18,11 @@ def load(paths):
     """{executable: {benchmark: (median of per-run means in ns, number of runs)}}"""
     times = {}
     for path in paths:
+        if path.endswith("_facts.json"):  # arithmetic a benchmark wrote (planner_facts.json)
+            import json
+            times.setdefault("facts_" + os.path.basename(path)[:-len("_facts.json")], {}).update(
+                {k: [v] for k, v in json.load(open(path)).items()})
+            continue
         if path.endswith(".json"):  # Python peers: {name: median seconds}
             import json
             # io_peer.json -> "python", <module>_peer.json -> "python_<module>"
@@ -31,7 +36,8 @@ def load(paths):
         for res in root.iter("BenchmarkResults"):
             mean = float(res.find("mean").get("value"))  # nanoseconds
             exe.setdefault(res.get("name"), []).append(mean)
-    return {exe: {name: (statistics.median(v), len(v)) for name, v in bench.items()}
+    return {exe: {name: (statistics.median(v) if not isinstance(v[0], str) else v[0], len(v))
+                  for name, v in bench.items()}
             for exe, bench in times.items()}
 
 
@@ -56,12 +62,13 @@ def gemm_table(t):
 
 def bandwidth_table(t):
     rows = []
-    for name in ("memcpy 64MiB", "memset 64MiB"):
+    for name, size in (("memcpy 64MiB", 64 << 20), ("memset 64MiB", 64 << 20), ("memcpy 4MiB (L3)", 4 << 20),
+                       ("read 4MiB (L3)", 4 << 20)):
         if name in t:
-            gbps = (64 << 20) / t[name][0]
+            gbps = size / t[name][0]
             rows.append(f"| {name} | {fmt_time(t[name][0])} | {gbps:.1f} GB/s |")
     if rows:
-        rows = ["| operation | time | bytes written per second |", "|---|---:|---:|"] + rows
+        rows = ["| operation | time | bytes written (read: bytes read) per second |", "|---|---:|---:|"] + rows
     return rows
 
 
@@ -161,6 +168,80 @@ def plain_table(t):
     return rows
 
 
+def planner_tables(t, peers, facts):
+    """The planner (bench/planner.cpp): times, FLOP rates against the Linear and GEMM peaks of the same
+    run, the ratios the issue targets, the compute and cache-bandwidth floors, and the footprint."""
+    base = t.get("vdt plan from BEV tokens")
+    if not base or not facts:
+        return []
+    f = {k: v[0] for k, v in facts.items()}
+    steps, k = f["steps"], f["batch"]
+    plan_flops = steps * f["step_flops"] + f["kv_flops"]
+    flops = {"vdt plan from BEV tokens": plan_flops, "vdt plan from BEV grid (BFC inside)": plan_flops + f["bfc_flops"],
+             "vdt BFC alone (grid to tokens)": f["bfc_flops"],
+             "vdt plan_batch K=16": k * steps * f["step_flops"] + f["kv_flops"],
+             "vdt 16 single plans (renoised)": k * plan_flops}
+    linear = t.get("vdt linear 256x256, 64 tokens")
+    gemm = t.get("eigen gemm 256")
+    linear_gflops = 2 * 64 * 256 * 256 / linear[0] if linear else None
+    gemm_gflops = 2 * 256 ** 3 / gemm[0] if gemm else None
+    rows = [f"| operation | time | time / vdt plan from tokens | GFLOP/s | of our Linear peak ({linear_gflops or 0:.0f} GFLOP/s) "
+            f"| of Eigen's GEMM ({gemm_gflops or 0:.0f} GFLOP/s) |", "|---|---:|---:|---:|---:|---:|"]
+    entries = [(name, ns) for name, (ns, _) in t.items() if name.startswith(("vdt plan", "vdt BFC", "vdt 16", "torch"))]
+    entries += [(name, ns) for name, (ns, _) in peers.items()]
+    for name, ns in entries:
+        fl = flops.get(name)
+        rate = fl / ns if fl else None
+        cells = [name, fmt_time(ns), f"{ns / base[0]:.2f}", f"{rate:.1f}" if rate else "-",
+                 f"{rate / linear_gflops:.0%}" if rate and linear_gflops else "-",
+                 f"{rate / gemm_gflops:.0%}" if rate and gemm_gflops else "-"]
+        rows.append("| " + " | ".join(cells) + " |")
+    out = [("Planner, " + f["config"] + ", float, one thread", rows)]
+
+    ratios = ["| ratio | value | target |", "|---|---:|---:|"]
+    def ratio(label, num, den, target):
+        a, b = t.get(num) or peers.get(num), t.get(den) or peers.get(den)
+        if a and b:
+            ratios.append(f"| {label} | {a[0] / b[0]:.2f} | {target} |")
+    ratio("frozen TorchScript (C++) / vdt plan from tokens", "torchscript frozen plan from BEV tokens",
+          "vdt plan from BEV tokens", ">= 15")
+    ratio("frozen TorchScript (Python) / vdt plan from tokens", "python torchscript frozen plan", "vdt plan from BEV tokens", "")
+    ratio("eager PyTorch (Python) / vdt plan from tokens", "python eager plan", "vdt plan from BEV tokens", "")
+    ratio("LibTorch (ATen ops) / vdt plan from tokens", "torch plan from BEV tokens", "vdt plan from BEV tokens", "")
+    ratio("16 single plans / plan_batch K=16", "vdt 16 single plans (renoised)", "vdt plan_batch K=16", ">= 2")
+    ratio("LibTorch K=16 / vdt plan_batch K=16", "torch plan K=16 (one batched call)", "vdt plan_batch K=16", "")
+    if base:
+        ratios.append(f"| vdt plan from tokens | {fmt_time(base[0])} | <= 1 ms |")
+    out.append(("Planner targets (same run)", ratios))
+
+    read = t.get("read 4MiB (L3)")
+    l3 = (4 << 20) / read[0] if read else None  # bytes per ns = GB/s
+    step_bytes = f["step_weight_bytes"] + f["step_cache_bytes"]
+    bounds = ["| quantity | value |", "|---|---:|"]
+    bounds.append(f"| FLOPs per plan from tokens (10 steps + K/V once; adaLN and TSE precomputed) | {plan_flops / 1e6:.1f} M |")
+    bounds.append(f"| of which one step / the K/V precompute | {f['step_flops'] / 1e6:.2f} M / {f['kv_flops'] / 1e6:.1f} M |")
+    bounds.append(f"| adaLN + TSE per step, removed by the precompute | {f['adaln_flops'] / 1e6:.2f} M FLOPs, "
+                  f"{f['adaln_weight_bytes'] / 1e6:.2f} MB of weights |")
+    bounds.append(f"| weights + K/V caches read per step | {f['step_weight_bytes'] / 1e6:.2f} MB + "
+                  f"{f['step_cache_bytes'] / 1e6:.2f} MB = {step_bytes / 1e6:.2f} MB |")
+    if linear_gflops:
+        bounds.append(f"| compute floor at our Linear peak | {fmt_time(plan_flops / linear_gflops)} |")
+    if gemm_gflops:
+        bounds.append(f"| compute floor at Eigen's GEMM | {fmt_time(plan_flops / gemm_gflops)} |")
+    if l3:
+        bounds.append(f"| cache-resident read rate (read 4MiB) | {l3:.1f} GB/s |")
+        bounds.append(f"| weight-stream floor, {steps} steps at that rate | {fmt_time(steps * step_bytes / l3)} |")
+    out.append(("Planner arithmetic and floors", bounds))
+
+    foot = ["| memory | bytes |", "|---|---:|",
+            f"| weights (every tensor once, float) | {f['weights_bytes']:,.0f} |",
+            f"| sizeof(Policy) (Owned: torch layout + packed copies, schedules, modulation tables) | {f['policy_bytes']:,.0f} |",
+            f"| workspace_size(1) | {f['workspace_1_bytes']:,.0f} |",
+            f"| workspace_size(16) | {f['workspace_16_bytes']:,.0f} |"]
+    out.append(("Planner footprint", foot))
+    return out
+
+
 def fmt_time(ns):
     for unit, scale in (("s", 1e9), ("ms", 1e6), ("µs", 1e3)):
         if ns >= scale:
@@ -188,9 +269,14 @@ def main(paths):
                             diffusion_table(results.get("vdt_bench_diffusion", {}), results.get("python_diffusion", {})))):
         if rows:
             print_table(title, t, rows)
+    planner = results.get("vdt_bench_planner", {})
+    for title, rows in planner_tables(planner, results.get("python_planner", {}), results.get("facts_planner", {})):
+        print_table(title, planner, rows)
     # Executables without a table of their own (a new benchmark shows up before it gets one).
     tabled = {"vdt_bench_torch_mm", "vdt_bench_machine", "vdt_bench_io", "vdt_bench_stats", "vdt_bench_torch_nn",
-              "vdt_bench_diffusion", "python", "python_stats", "python_diffusion"}
+              "vdt_bench_diffusion", "python", "python_stats", "python_diffusion", "python_planner", "facts_planner"}
+    if planner and results.get("facts_planner"):
+        tabled.add("vdt_bench_planner")
     for exe, t in results.items():
         if exe not in tabled and t:
             print_table(exe, t, plain_table(t))
