@@ -181,6 +181,7 @@ def make_files(work):
     sft_files(put)  # vlm (sft)
     vlm_parse_files(put)  # vlm (fuzz)
     eval_files(put)  # eval (vdt_evaluate)
+    plan_files(put)  # planner (plan)
     return f
 
 
@@ -295,6 +296,7 @@ PROGRAMS = ["vdt_random", "vdt_demo", "vdt_tensor_info", "vdt_embed_weights", "v
 PROGRAMS += ["vdt_sft_dataset"]  # vlm (sft)
 PROGRAMS += ["vdt_vlm_parse"]  # vlm (fuzz)
 PROGRAMS += ["vdt_evaluate"]  # eval (vdt_evaluate)
+PROGRAMS += ["vdt_plan"]  # planner (plan)
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -758,6 +760,7 @@ def cases(f, embed_compile):
     sft_dataset_cases(add, numeric, twice, f)  # vlm (sft)
     vlm_parse_cases(add, numeric, twice, f)  # vlm (fuzz)
     eval_cases(add, numeric, twice, f)  # eval (vdt_evaluate)
+    plan_cases(add, numeric, twice, f)  # planner (plan)
     return c
 
 
@@ -1248,6 +1251,123 @@ def eval_cases(add, numeric, twice, f):
     add(f"{ev}.markdown_no_dir", ev, [good, "--markdown", f["no_dir_out"]], 1, err="cannot create")
     add(f"{ev}.svg_no_dir", ev, [good, "--svg", f["no_dir_out"]], 1, err="cannot create")
     add(f"{ev}.svg_dev_full", ev, [good, "--svg", "/dev/full"], 1, err="cannot write")
+
+
+# ---- vdt_plan (planner, plan): weights and case files of planner::Policy<DefaultConfig> -------------
+
+PLAN_ANSWER = ('{"detections": [{"class": "car", "x": 12.5, "y": -3.2}], "advice": {"speed": "keep", '
+               '"direction": "straight"}, "path": [[2.1, 0.0], [4.3, 0.1], [6.4, 0.2], [8.6, 0.3], [10.7, 0.4], '
+               '[12.9, 0.6]]}')
+
+
+def plan_files(put):
+    """Case files for vdt_plan: bev_tokens (100, 128) (DefaultConfig's 10 x 10 BFC tokens, d 128), a
+    proposal (6, 2) and the answer text; and weights files whose metadata disagrees or is not there."""
+    import random
+    rng = random.Random(16)
+    tokens = [rng.gauss(0, 0.5) for _ in range(100 * 128)]
+    proposal = [v for j in range(6) for v in (2.0 * (j + 1), 0.1 * j)]
+    nan = float("nan")
+
+    def case(answer=PLAN_ANSWER, **change):
+        t = {"bev_tokens": ("F32", [100, 128], f32(tokens)), "proposal": ("F32", [6, 2], f32(proposal))}
+        t.update(change)
+        meta = {"vlm_answer": answer} if answer is not None else None
+        return safetensors_bytes([(k, v[0], v[1], v[2]) for k, v in t.items() if v is not None], metadata=meta)
+    put("plan_good.safetensors", case())
+    put("plan_no_proposal.safetensors", case(proposal=None))
+    put("plan_truncated.safetensors", case()[:-9])
+    put("plan_proposal5.safetensors", case(proposal=("F32", [5, 2], f32(proposal[:10]))))
+    put("plan_proposal_rank.safetensors", case(proposal=("F32", [12], f32(proposal))))
+    put("plan_nan_proposal.safetensors", case(proposal=("F32", [6, 2], f32(proposal[:5] + [nan] + proposal[6:]))))
+    put("plan_inf_tokens.safetensors", case(bev_tokens=("F32", [100, 128], f32(tokens[:300] + [float("inf")] + tokens[301:]))))
+    put("plan_tokens_shape.safetensors", case(bev_tokens=("F32", [100, 64], f32(tokens[:6400]))))
+    put("plan_i64_proposal.safetensors", case(proposal=("I64", [6, 2], struct.pack("<12q", *range(12)))))
+    put("plan_f64_past_float.safetensors", case(proposal=("F64", [6, 2], f64(proposal[:3] + [1e300] + proposal[4:]))))
+    put("plan_bad_answer.safetensors", case(answer=PLAN_ANSWER.replace("[6.4, 0.2]", "[6.4 0.2]")))
+    put("plan_answer_5.safetensors", case(answer=PLAN_ANSWER.replace(", [12.9, 0.6]", "")))
+    put("plan_no_answer.safetensors", case(answer=None))
+    put("plan_both.safetensors", case(bev_grid=("F32", [64, 2, 2], f32([0.0] * 256))))
+    put("plan_grid_shape.safetensors", case(bev_tokens=None, bev_grid=("F32", [64, 20, 20], f32([0.0] * 25600))))
+    put("plan_no_bev.safetensors", case(bev_tokens=None))
+    put("plan_unknown.safetensors", case(extra=("F32", [1], f32([0.0]))))
+    put("plan_context.safetensors", case(context_embeddings=("F32", [2, 8], f32([0.0] * 16))))
+    config = json.dumps({"hidden": 64, "waypoints": 6})
+    put("plan_w_hidden.safetensors", safetensors_bytes([("x", "F32", [1], f32([0.0]))],
+                                                        metadata={"vdt.planner.config": config}))
+    put("plan_w_caf.safetensors", safetensors_bytes([("x", "F32", [1], f32([0.0]))],
+                                                     metadata={"vdt.planner.config": '{"caf": false}'}))
+    put("plan_w_unknown.safetensors", safetensors_bytes([("x", "F32", [1], f32([0.0]))],
+                                                         metadata={"vdt.planner.config": '{"lora": 4}'}))
+    put("plan_w_not_json.safetensors", safetensors_bytes([("x", "F32", [1], f32([0.0]))],
+                                                          metadata={"vdt.planner.config": "hidden=128"}))
+    put("plan_w_empty.safetensors", safetensors_bytes([("x", "F32", [1], f32([0.0]))],
+                                                       metadata={"vdt.planner.config": '{"hidden": 128}'}))
+
+
+def plan_cases(add, numeric, twice, f):
+    """vdt_plan (planner, plan): bad weights and case files named, flags, outputs."""
+    pl = "vdt_plan"
+    rw = ["--random-weights", "3", "--repeat", "1"]
+    good = f["plan_good.safetensors"]
+
+    def ok(*want):
+        def check(out):
+            for w in want:
+                assert w.encode() in out, f"no {w!r} in the output"
+        return check
+    add(f"{pl}.good_random_weights", pl, [good] + rw, 0, check=ok("waypoints (m):", "time: median", "proposal (m):"))
+    add(f"{pl}.good_proposal_from_answer", pl, [f["plan_no_proposal.safetensors"]] + rw, 0,
+        check=ok("from the answer's path", "waypoints (m):"))
+    def svg_check(path, polylines):
+        def check(out):
+            import xml.etree.ElementTree as ET
+            ok("waypoints (m", "svg: ")(out)
+            lines = ET.parse(path).getroot().findall("{http://www.w3.org/2000/svg}polyline")
+            assert len(lines) == polylines, f"{len(lines)} polylines in the SVG, expected {polylines}"
+        return check
+    svg = os.path.join(f["out_dir"], "plan_steps.svg")
+    # The proposal, the start state, 10 steps' x0 predictions and the plan.
+    add(f"{pl}.good_svg", pl, [good, "--svg", svg] + rw, 0, check=svg_check(svg, 13))
+    add(f"{pl}.good_samples_svg", pl, [good, "--samples", "3", "--seed", "5", "--svg",
+                                       os.path.join(f["out_dir"], "plan.svg")] + rw, 0,
+        check=ok("3 samples (standard normal noise)", "sample 2:", "svg: "))
+    for name, err in [("plan_truncated", ""), ("plan_proposal5", "proposal has 5 waypoints, the policy plans 6"),
+                      ("plan_proposal_rank", "'proposal' has shape (12), the policy reads (any, 2)"),
+                      ("plan_nan_proposal", "nan"), ("plan_inf_tokens", "inf"),
+                      ("plan_tokens_shape", "'bev_tokens' has shape (100, 64), the policy reads (100, 128)"),
+                      ("plan_i64_proposal", "is I64, not F32 or F64"), ("plan_f64_past_float", "proposal"),
+                      ("plan_bad_answer", "metadata vlm_answer: vlm answer: syntax error at line 1, column 1"),
+                      ("plan_answer_5", "too few waypoints"), ("plan_no_answer", "no metadata vlm_answer"),
+                      ("plan_both", "both bev_grid and bev_tokens"),
+                      ("plan_grid_shape", "'bev_grid' has shape (64, 20, 20), the policy reads (64, 200, 200)"),
+                      ("plan_no_bev", "no bev_grid"), ("plan_unknown", "unknown tensor 'extra'"),
+                      ("plan_context", "external context")]:
+        add(f"{pl}.{name}", pl, [f[name + ".safetensors"]] + rw, 1, err=err)
+    for name, err in [("plan_w_hidden", "has hidden 64, the compiled planner::DefaultConfig has 128"),
+                      ("plan_w_caf", "has caf false, the compiled planner::DefaultConfig has true"),
+                      ("plan_w_unknown", "the field 'lora'"), ("plan_w_not_json", "is not a JSON object"),
+                      ("plan_w_empty", "bev.proj"), ("plan_truncated", "")]:
+        add(f"{pl}.weights_{name}", pl, ["--weights", f[name + ".safetensors"], good, "--repeat", "1"], 1, err=err)
+    add(f"{pl}.weights_missing", pl, ["--weights", f["missing"], good], 1, err="cannot open")
+    add(f"{pl}.sigma_vlm_missing", pl, [good, "--sigma-vlm", f["missing"]] + rw, 1, err="cannot open")
+    add(f"{pl}.sigma_vlm_not_one", pl, [good, "--sigma-vlm", f["plan_good.safetensors"]] + rw, 1, err="residual_mean")
+    file_cases(add, pl, rw, f, label="case")
+    add(f"{pl}.no_weights", pl, [good], 2, err="one of --weights")
+    add(f"{pl}.both_weights", pl, [good, "--weights", good, "--random-weights", "1"], 2, err="one of --weights")
+    add(f"{pl}.no_case", pl, rw, 2, err="missing CASE")
+    add(f"{pl}.second_case", pl, [good, good] + rw, 2, err="second")
+    add(f"{pl}.residuals_alone", pl, [good, "--residuals", good] + rw, 2, err="only used with --sigma-vlm")
+    add(f"{pl}.seed_alone", pl, [good, "--seed", "1"] + rw, 2, err="only used with --samples")
+    add(f"{pl}.prefix_random", pl, [good, "--prefix", "m."] + rw, 2, err="only used with --weights")
+    add(f"{pl}.svg_empty_path", pl, [good, "--svg", ""] + rw, 2, err="needs a path")
+    numeric(pl, "--samples", ["", "0", "17", "-1", "x"], base=[good] + rw)
+    numeric(pl, "--sigma-start", ["0", "-1", "nan", "inf", "x"], base=[good] + rw)
+    numeric(pl, "--repeat", ["0", "x"], base=[good, "--random-weights", "3"])
+    twice(pl, "--svg", "a.svg", base=[good] + rw)
+    add(f"{pl}.svg_no_dir", pl, [good, "--svg", f["no_dir_out"]] + rw, 1, err="cannot create")
+    add(f"{pl}.svg_dev_full", pl, [good, "--svg", "/dev/full"] + rw, 1, err="cannot write")
+    add(f"{pl}.to_dev_full", pl, [good] + rw, 1, err="write error", stdout="/dev/full")
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
