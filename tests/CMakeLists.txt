@@ -44,9 +44,20 @@ function(vdt_add_test_suite module)
 endfunction()
 
 # A test that runs a tools/ script: vdt_add_python_test(<name> LABELS <l>... [FIXTURES_SETUP f]
-#   [FIXTURES_REQUIRED f] ARGS <args>...).
+#   [FIXTURES_REQUIRED f] [OUTPUT <path>] ARGS <args>...).
+# OUTPUT names the file or directory under VDT_GENERATED_DIR that a generator alone writes, from
+# nothing but its arguments and tools/. With VDT_GENERATOR_CACHE set (a directory; .ci/run sets it
+# so that asan and noexcept reuse what dev generated), the generator runs through
+# tools/cached_generator.py, which reuses the output of an identical earlier run: same arguments,
+# same files under tools/, same Python and packages. Unset (the default), every run regenerates.
+set(VDT_GENERATOR_CACHE "$ENV{VDT_GENERATOR_CACHE}" CACHE PATH
+    "Directory shared by build trees to reuse reference generator outputs (empty: always regenerate)")
 function(vdt_add_python_test name)
-  cmake_parse_arguments(arg "" "FIXTURES_SETUP;FIXTURES_REQUIRED" "LABELS;ARGS" ${ARGN})
+  cmake_parse_arguments(arg "" "FIXTURES_SETUP;FIXTURES_REQUIRED;OUTPUT" "LABELS;ARGS" ${ARGN})
+  if(arg_OUTPUT AND VDT_GENERATOR_CACHE)
+    set(arg_ARGS "${VDT_TOOLS_DIR}/cached_generator.py" "${VDT_GENERATOR_CACHE}" "${VDT_GENERATED_DIR}"
+                 "${arg_OUTPUT}" -- ${arg_ARGS})
+  endif()
   add_test(NAME ${name} COMMAND "${VDT_PYTHON}" ${arg_ARGS} WORKING_DIRECTORY "${VDT_TOOLS_DIR}")
   set_tests_properties(${name} PROPERTIES LABELS "${arg_LABELS}")
   if(arg_FIXTURES_SETUP)
@@ -184,12 +195,13 @@ set_tests_properties(io_embedded PROPERTIES LABELS io)
 
 # ---- diffusion ------------------------------------------------------------------------------------
 vdt_add_python_test(diffusion.generate_reference LABELS diffusion FIXTURES_SETUP diffusion_reference
+  OUTPUT "${VDT_GENERATED_DIR}/diffusion_reference.txt"
   ARGS gen_diffusion_reference.py "${VDT_GENERATED_DIR}/diffusion_reference.txt")
 vdt_add_test_suite(diffusion diffusion/test_diffusion.cpp diffusion/test_contract.cpp)
 set_tests_properties(diffusion PROPERTIES FIXTURES_REQUIRED diffusion_reference)
 
 # ---- nn -------------------------------------------------------------------------------------------
-vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference
+vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference OUTPUT "${VDT_GENERATED_DIR}/nn"
   ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
 # tools/vdt_torch (the PyTorch mirror): packed layout, binding names, batching, the exporter,
 # and the generator's packed copies.
@@ -250,7 +262,7 @@ set_tests_properties(examples.attention_random PROPERTIES LABELS "examples;nn")
 # case in ${VDT_GENERATED_DIR}/bev; --check asserts the cumsum result is within its float32 bound
 # of the float64 direct sum. Suites reading the cases declare FIXTURES_REQUIRED bev_reference.
 vdt_add_python_test(bev.generate_reference LABELS bev FIXTURES_SETUP bev_reference
-  ARGS gen_bev_reference.py --out "${VDT_GENERATED_DIR}/bev" --check)
+  OUTPUT "${VDT_GENERATED_DIR}/bev" ARGS gen_bev_reference.py --out "${VDT_GENERATED_DIR}/bev" --check)
 # ---- end bev reference cases --------------------------------------------------------------------
 # ---- bev.geometry: camera model, grid, frustum, get_geometry, voxel cells (geom) -----------------
 # Parity with the reference cases (frustum bit for bit, geometry within a float32 bound, trunc
@@ -303,11 +315,11 @@ set_tests_properties(vlm.json_diff PROPERTIES LABELS vlm)
 
 # ---- stats --------------------------------------------------------------------------------------
 vdt_add_python_test(stats.generate_reference LABELS stats FIXTURES_SETUP stats_reference
-  ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")
+  OUTPUT "${VDT_GENERATED_DIR}/stats_reference.txt" ARGS gen_stats_reference.py "${VDT_GENERATED_DIR}/stats_reference.txt")
 vdt_add_test_suite(stats stats/test_stats.cpp stats/test_stats_span.cpp)
 set_tests_properties(stats PROPERTIES FIXTURES_REQUIRED stats_reference)
 vdt_add_python_test(stats.lilliefors_table_fresh LABELS stats
-  ARGS gen_lilliefors_table.py "${VDT_GENERATED_DIR}/lilliefors_table.hpp")
+  OUTPUT "${VDT_GENERATED_DIR}/lilliefors_table.hpp" ARGS gen_lilliefors_table.py "${VDT_GENERATED_DIR}/lilliefors_table.hpp")
 add_test(NAME stats.lilliefors_table_matches COMMAND "${CMAKE_COMMAND}" -E compare_files
   "${VDT_GENERATED_DIR}/lilliefors_table.hpp" "${PROJECT_SOURCE_DIR}/include/vdt/detail/lilliefors_table.hpp")
 set_tests_properties(stats.lilliefors_table_fresh PROPERTIES FIXTURES_SETUP lilliefors_fresh)
@@ -363,7 +375,7 @@ vdt_add_python_test(examples.lift_splat_scene LABELS examples bev
 # torch 1.13's AdaptiveAvgPool2d + Linear, Conv2d + BatchNorm2d (eval) + ReLU stages and LSS
 # CamEncode's depthnet, with random weights (tools/gen_bev_compress_reference.py), in f32 and f64.
 vdt_add_python_test(bev.generate_compress_reference LABELS bev FIXTURES_SETUP bev_compress_reference
-  ARGS gen_bev_compress_reference.py "${VDT_GENERATED_DIR}/bev_compress")
+  OUTPUT "${VDT_GENERATED_DIR}/bev_compress" ARGS gen_bev_compress_reference.py "${VDT_GENERATED_DIR}/bev_compress")
 add_executable(vdt_test_bev_compress bev/test_compress.cpp)
 target_link_libraries(vdt_test_bev_compress PRIVATE vdt_doctest_main vdt_alloc_counter)
 target_compile_definitions(vdt_test_bev_compress PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
@@ -375,7 +387,7 @@ set_tests_properties(bev.compress PROPERTIES LABELS bev FIXTURES_REQUIRED bev_co
 # tools/vdt_torch/vlm.py with seeded random weights on 36 random responses and 3 external inputs,
 # in float32 and float64 (tools/gen_vlm_reference.py), against vlm/context_encoder.hpp.
 vdt_add_python_test(vlm.generate_reference LABELS vlm FIXTURES_SETUP vlm_reference
-  ARGS gen_vlm_reference.py "${VDT_GENERATED_DIR}/vlm")
+  OUTPUT "${VDT_GENERATED_DIR}/vlm" ARGS gen_vlm_reference.py "${VDT_GENERATED_DIR}/vlm")
 add_executable(vdt_test_vlm_context_encoder vlm/test_context_encoder.cpp)
 target_link_libraries(vdt_test_vlm_context_encoder PRIVATE vdt_doctest_main vdt_alloc_counter)
 target_compile_definitions(vdt_test_vlm_context_encoder PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}")
@@ -440,19 +452,19 @@ target_link_libraries(vdt_test_eval PRIVATE nlohmann_json::nlohmann_json)
 # tools/check_footprint.py writes skimage's footprints and the references' box/point
 # indices (numpy/torch arithmetic) that tests/eval/test_raster.cpp compares with.
 vdt_add_python_test(eval.raster_oracle LABELS eval FIXTURES_SETUP eval_raster_oracle
-  ARGS check_footprint.py "${VDT_GENERATED_DIR}/eval_raster_oracle.txt")
+  OUTPUT "${VDT_GENERATED_DIR}/eval_raster_oracle.txt" ARGS check_footprint.py "${VDT_GENERATED_DIR}/eval_raster_oracle.txt")
 set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_raster_oracle)
 # tools/gen_eval_reference.py re-implements the four references' PlanningMetric and
 # drivers (torch 1.13, skimage) and writes their inputs and results that tests/eval/test_parity.cpp
 # feeds to MetricAccumulator; --check runs the script's self-consistency checks.
 file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}/eval_parity")
 vdt_add_python_test(eval.generate_parity LABELS eval FIXTURES_SETUP eval_parity
-  ARGS gen_eval_reference.py --out "${VDT_GENERATED_DIR}/eval_parity" --check)
+  OUTPUT "${VDT_GENERATED_DIR}/eval_parity" ARGS gen_eval_reference.py --out "${VDT_GENERATED_DIR}/eval_parity" --check)
 set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_parity)
 # tools/gen_eval_boxes_reference.py's shapely overlaps, skimage.draw.polygon and
 # cv2.fillPoly rasters and exact collisions that tests/eval/test_boxes.cpp compares with.
 vdt_add_python_test(eval.generate_boxes_reference LABELS eval FIXTURES_SETUP eval_boxes_reference
-  ARGS gen_eval_boxes_reference.py "${VDT_GENERATED_DIR}/eval_boxes/reference.txt")
+  OUTPUT "${VDT_GENERATED_DIR}/eval_boxes/reference.txt" ARGS gen_eval_boxes_reference.py "${VDT_GENERATED_DIR}/eval_boxes/reference.txt")
 set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_boxes_reference)
 # ---- end eval ------------------------------------------------------------------------------------
 # ---- eval.evaluate_example: vdt_evaluate on tools/make_eval_example.py's seeded scene -----------
