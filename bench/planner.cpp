@@ -22,12 +22,22 @@
 #include <string>
 #include <vector>
 
-#include <catch2/catch.hpp>
+// torch/script.h brings glog's CHECK; Catch2's, included after it, is the one used here.
 #include <torch/script.h>
 #include <torch/torch.h>
+#undef CHECK
+#include <catch2/catch.hpp>
 #include <vdt/io.hpp>
 #include <vdt/nn.hpp>
 #include <vdt/planner.hpp>
+#include <vdt/vlm/render.hpp>
+#if __has_include(<vdt/planner/pipeline.hpp>)
+#include <vdt/bev/camera.hpp>
+#include <vdt/planner/pipeline.hpp>
+#define VDT_BENCH_HAS_PIPELINE 1
+#else
+#define VDT_BENCH_HAS_PIPELINE 0
+#endif
 
 #include "gemm_inputs.hpp"
 #include "torch_planner.hpp"
@@ -35,6 +45,14 @@
 
 namespace nn = vdt::nn;
 namespace planner = vdt::planner;
+
+// A Status that must be ok, its message shown when it is not.
+#define REQUIRE_OK(expr)               \
+  do {                                 \
+    const vdt::Status st_ = (expr);    \
+    INFO(st_.message());               \
+    REQUIRE(st_.is_ok());              \
+  } while (0)
 
 namespace {
 
@@ -194,6 +212,57 @@ void write_facts(const Facts& x, std::size_t weights_numel) {
     << "  \"workspace_16_bytes\": " << Policy::workspace_size(K) * sizeof(S) << "\n}\n";
 }
 
+#if VDT_BENCH_HAS_PIPELINE
+// The whole frame, stage by stage, at LSS's default configuration (6 nuScenes cameras with LSS's
+// test-time augmentation, D = 41, 8 x 22 features, C = 64, the 200 x 200 grid the policy reads):
+// lift-splat, the answer parsed, the context encoded, BFC, the policy's plan from the grid, and
+// run() composing them. Seeded logits and features; the answer is `response` rendered.
+void pipeline_stages(const Policy& policy, const Policy::Response& response) {
+  std::vector<vdt::bev::Camera<S>> cams;
+  const vdt::bev::GridSpec grid_spec{};
+  for (vdt::bev::Camera<S> cam : vdt::bev::nuscenes_rig<S>()) {
+    vdt::bev::lss_test_augmentation(cam, 900, 1600, grid_spec.final_h, grid_spec.final_w);
+    cams.push_back(cam);
+  }
+  auto created = planner::Pipeline<Config>::create(policy, grid_spec, vdt::Span<const vdt::bev::Camera<S>>(cams),
+                                                   vdt::bev::Voxelize::trunc);
+  INFO(created.status().message());
+  REQUIRE(created.has_value());
+  auto& pipe = *created;
+  const vdt::bev::SplatShape shape = pipe.shape();
+  std::vector<S> features(shape.feature_size()), logits(shape.points());
+  fill(features.data(), features.size(), 21, 1.0f);
+  fill(logits.data(), logits.size(), 22, 1.0f);
+  std::vector<char> text(vdt::vlm::max_rendered_size<Policy::Response>(vdt::vlm::RenderOptions{}));
+  const auto rendered = vdt::vlm::render(response, vdt::Span<char>(text));
+  INFO(rendered.status().message());
+  REQUIRE(rendered.has_value());
+  const std::string_view answer(text.data(), *rendered);
+  std::vector<S> memory(pipe.workspace_size()), grid(planner::Pipeline<Config>::grid_size), wp(kSample), wp_run(kSample),
+      ctx(Policy::max_context_tokens * D), bev(static_cast<std::size_t>(Policy::bev_tokens) * D);
+  vdt::Workspace<S> ws{vdt::Span<S>(memory)};
+  Policy::Response parsed;
+  REQUIRE_OK(pipe.lift_splat(features, logits, grid, ws));
+  REQUIRE_OK(pipe.parse(answer, parsed));
+  REQUIRE_OK(pipe.plan(grid, parsed, Policy::Plan{vdt::Span<S>(wp)}, ws));
+  const planner::Pipeline<Config>::Inputs frame{features, logits, answer};
+  REQUIRE_OK(pipe.run(frame, Policy::Plan{vdt::Span<S>(wp_run)}, ws));
+  CHECK(max_abs(wp.data(), wp_run.data(), kSample) == 0.0);  // run() is exactly the stages' composition
+  Policy::Inputs in;
+  in.bev_grid = grid;
+  in.response = &parsed;
+  in.proposal = vdt::Span<const S>(wp);  // any finite proposal: the stages below do not read it
+  BENCHMARK("pipeline lift-splat (LSS config)") { return pipe.lift_splat(features, logits, grid, ws).is_ok(); };
+  BENCHMARK("pipeline parse (the answer text)") { return pipe.parse(answer, parsed).is_ok(); };
+  BENCHMARK("pipeline context encoder + CAP") { return policy.encode_context(in, ctx, ws).has_value(); };
+  BENCHMARK("pipeline BFC (grid to tokens)") { return policy.encode_bev(in, bev, ws).is_ok(); };
+  BENCHMARK("pipeline plan (policy from the grid)") {
+    return pipe.plan(grid, parsed, Policy::Plan{vdt::Span<S>(wp)}, ws).is_ok();
+  };
+  BENCHMARK("pipeline run (whole frame)") { return pipe.run(frame, Policy::Plan{vdt::Span<S>(wp_run)}, ws).is_ok(); };
+}
+#endif
+
 }  // namespace
 
 TEST_CASE("planner: one plan, vdt against LibTorch and TorchScript, one thread", "[peer][planner]") {
@@ -205,13 +274,10 @@ TEST_CASE("planner: one plan, vdt against LibTorch and TorchScript, one thread",
   auto policy = std::make_unique<Policy>();
   const std::string source = load_weights(*policy);
   WARN("planner weights: " << source);
-  {
-    const vdt::Status st = policy->prepare();
-    INFO(st.message());
-    REQUIRE(st.is_ok());
-  }
+  // The peer's views first: visiting the weights marks the modulation tables stale, so prepare() follows.
   std::size_t numel = 0;
   const vdt_bench::TorchPlanner peer(torch_weights(*policy, numel), vdt_bench::TorchPlannerShape{});
+  REQUIRE_OK(policy->prepare());
   write_facts(arithmetic(), numel);
 
   // Inputs: a seeded grid (C, X, Y), the answer, its path as the proposal; the BEV tokens are
@@ -231,15 +297,16 @@ TEST_CASE("planner: one plan, vdt against LibTorch and TorchScript, one thread",
   from_grid.bev_grid = grid;
   from_grid.response = &response;
   from_grid.proposal = proposal;
-  REQUIRE(policy->encode_bev(from_grid, tokens, ws).is_ok());
+  REQUIRE_OK(policy->bev.forward(grid, tokens, ws));  // BfcPool alone: encode_bev also adds bev_pos_embed
   Policy::Inputs from_tokens = from_grid;
   from_tokens.bev_grid = {};
   from_tokens.bev_tokens = tokens;
 
   std::vector<S> wp(kSample), wp_grid(kSample);
-  REQUIRE(policy->plan(from_tokens, Policy::Plan{vdt::Span<S>(wp)}, ws).is_ok());
-  REQUIRE(policy->plan(from_grid, Policy::Plan{vdt::Span<S>(wp_grid)}, ws).is_ok());
+  REQUIRE_OK(policy->plan(from_tokens, Policy::Plan{vdt::Span<S>(wp)}, ws));
+  REQUIRE_OK(policy->plan(from_grid, Policy::Plan{vdt::Span<S>(wp_grid)}, ws));
   // Given tokens equal to BfcPool's own output, the two input forms are the same plan.
+  INFO("plan from the grid vs from BfcPool's tokens: max |diff| " << max_abs(wp.data(), wp_grid.data(), kSample));
   CHECK(max_abs(wp.data(), wp_grid.data(), kSample) == 0.0);
 
   // The peer's inputs: our grid and tokens, the answer's feature rows and classes.
@@ -283,7 +350,7 @@ TEST_CASE("planner: one plan, vdt against LibTorch and TorchScript, one thread",
     INFO("vdt vs LibTorch, plan from tokens: max |diff| " << err << " m, tolerance " << tol);
     CHECK(err <= tol);
     const auto got_grid = torch_plan_grid().contiguous();
-    const double err_grid = max_abs(got_grid.data_ptr<float>(), wp.data(), kSample);
+    const double err_grid = max_abs(got_grid.data_ptr<float>(), wp_grid.data(), kSample);
     INFO("vdt vs LibTorch, plan from the grid: max |diff| " << err_grid << " m, tolerance " << tol);
     CHECK(err_grid <= tol);
     WARN("vdt vs LibTorch on the waypoints: max |diff| " << err << " m (tokens), " << err_grid << " m (grid)");
@@ -295,19 +362,18 @@ TEST_CASE("planner: one plan, vdt against LibTorch and TorchScript, one thread",
   vdt::diffusion::FixedNoise<S> noise{vdt::Span<const S>(eps)};
   const auto plan_batch = [&] {
     noise.rewind();
-    return policy->plan_batch(from_tokens, K, noise, vdt::Span<S>(batch), Policy::Plan{vdt::Span<S>(best)}, ws).is_ok();
+    return policy->plan_batch(from_tokens, K, noise, vdt::Span<S>(batch), Policy::Plan{vdt::Span<S>(best)}, ws);
   };
   const auto plan_singles = [&] {
     noise.rewind();
-    bool ok = true;
-    for (std::size_t k = 0; k < K; ++k) {
-      ok = policy->plan(from_tokens, noise, Policy::Plan{vdt::Span<S>(singles.data() + k * kSample, kSample)}, ws).is_ok() &&
-           ok;
+    vdt::Status st;
+    for (std::size_t k = 0; k < K && st.is_ok(); ++k) {
+      st = policy->plan(from_tokens, noise, Policy::Plan{vdt::Span<S>(singles.data() + k * kSample, kSample)}, ws);
     }
-    return ok;
+    return st;
   };
-  REQUIRE(plan_batch());
-  REQUIRE(plan_singles());
+  REQUIRE_OK(plan_batch());
+  REQUIRE_OK(plan_singles());
   // The batch is K single plans through the batch dimension: the same products row by row, so the
   // contract asks equality up to the kernels' row-blocking (1e-5 relative, the nn batch tests').
   CHECK(max_abs(batch.data(), singles.data(), batch.size()) <= 1e-5 * scale(singles));
@@ -375,13 +441,17 @@ TEST_CASE("planner: one plan, vdt against LibTorch and TorchScript, one thread",
   BENCHMARK("vdt plan from BEV grid (BFC inside)") {
     return policy->plan(from_grid, Policy::Plan{vdt::Span<S>(wp_grid)}, ws).is_ok();
   };
-  BENCHMARK("vdt BFC alone (grid to tokens)") { return policy->encode_bev(from_grid, tokens, ws).is_ok(); };
-  BENCHMARK("vdt plan_batch K=16") { return plan_batch(); };
-  BENCHMARK("vdt 16 single plans (renoised)") { return plan_singles(); };
+  std::vector<S> encoded(tokens.size());
+  BENCHMARK("vdt BFC alone (grid to tokens)") { return policy->encode_bev(from_grid, encoded, ws).is_ok(); };
+  BENCHMARK("vdt plan_batch K=16") { return plan_batch().is_ok(); };
+  BENCHMARK("vdt 16 single plans (renoised)") { return plan_singles().is_ok(); };
   BENCHMARK("torch plan from BEV tokens") { return torch_plan_tokens(); };
   BENCHMARK("torch plan from BEV grid") { return torch_plan_grid(); };
   BENCHMARK("torch plan K=16 (one batched call)") { return torch_batch(); };
   if (have_script) {
     BENCHMARK("torchscript frozen plan from BEV tokens") { return script_plan(); };
   }
+#if VDT_BENCH_HAS_PIPELINE
+  pipeline_stages(*policy, response);
+#endif
 }
