@@ -239,6 +239,13 @@ def planner_tables(t, peers, facts):
             f"| workspace_size(1) | {f['workspace_1_bytes']:,.0f} |",
             f"| workspace_size(16) | {f['workspace_16_bytes']:,.0f} |"]
     out.append(("Planner footprint", foot))
+
+    stages = [(name, ns) for name, (ns, _) in t.items() if name.startswith("pipeline ")]
+    run = t.get("pipeline run (whole frame)")
+    if stages and run:
+        rows = ["| stage | time | share of the whole frame |", "|---|---:|---:|"]
+        rows += [f"| {name[len('pipeline '):]} | {fmt_time(ns)} | {ns / run[0]:.0%} |" for name, ns in stages]
+        out.append(("Pipeline per frame, LSS config, stage by stage", rows))
     return out
 
 
