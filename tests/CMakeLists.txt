@@ -474,3 +474,47 @@ set_property(TEST eval APPEND PROPERTY FIXTURES_REQUIRED eval_boxes_reference)
 vdt_add_python_test(examples.evaluate_example LABELS examples eval
   ARGS make_eval_example.py check "$<TARGET_FILE:vdt_evaluate>" "${VDT_GENERATED_DIR}/eval_example")
 # ---- end eval.evaluate_example ------------------------------------------------------------------
+# ---- planner: the VDT-Auto policy (issue 16) ---------------------------------------------------
+# tools/gen_planner_reference.py: the torch mirror (tools/vdt_torch/planner.py) on the tiny config,
+# every switch combination + ddim_all, abs_all, ext_all, in float32 and float64 (planner core B).
+vdt_add_python_test(planner.generate_reference LABELS planner FIXTURES_SETUP planner_reference
+  OUTPUT "${VDT_GENERATED_DIR}/planner" ARGS gen_planner_reference.py "${VDT_GENERATED_DIR}")
+# Parity per switch combination in float and in double (separate TUs: they compile in parallel),
+# and the default config: no allocation, exact workspace, batch vs singles, bad input (planner core B).
+vdt_add_test_suite(planner planner/test_policy_f32.cpp planner/test_policy_f64.cpp planner/test_policy_misc.cpp)
+set_tests_properties(planner PROPERTIES FIXTURES_REQUIRED planner_reference)
+# Eq. 2 against tools/vdt_torch/losses.py, and Pipeline::run = lift-splat then Policy::plan (loss, pipeline E).
+vdt_add_python_test(planner.generate_loss_reference LABELS planner FIXTURES_SETUP planner_loss_reference
+  OUTPUT "${VDT_GENERATED_DIR}/planner_loss" ARGS gen_planner_loss_reference.py "${VDT_GENERATED_DIR}/planner_loss")
+vdt_add_test_suite(planner_loss_pipeline planner/test_loss_pipeline.cpp)
+set_tests_properties(planner_loss_pipeline PROPERTIES LABELS planner FIXTURES_REQUIRED planner_loss_reference)
+# vdt_plan binds the mirror's random-policy weights (vdt.planner.config checked) and plans a case
+# file from tools/make_plan_case.py; with the noise rule's sigma_VLM files it prints the chosen
+# noise model and plans re-noised samples from it (loss, pipeline E).
+set(VDT_PLAN_DIR "${VDT_GENERATED_DIR}/planner_example")
+vdt_add_python_test(planner.example_case LABELS "planner;examples" FIXTURES_SETUP planner_example_files
+  OUTPUT "${VDT_PLAN_DIR}/case.safetensors" ARGS make_plan_case.py "${VDT_PLAN_DIR}/case.safetensors")
+vdt_add_python_test(planner.example_weights LABELS "planner;examples" FIXTURES_SETUP planner_example_files
+  OUTPUT "${VDT_PLAN_DIR}/policy.safetensors" ARGS export_weights.py random-policy --out "${VDT_PLAN_DIR}/policy.safetensors" --seed 16)
+file(MAKE_DIRECTORY "${VDT_PLAN_DIR}")
+add_test(NAME examples.plan_mirror_weights COMMAND vdt_plan --weights "${VDT_PLAN_DIR}/policy.safetensors"
+  "${VDT_PLAN_DIR}/case.safetensors" --repeat 2 --svg "${VDT_PLAN_DIR}/steps.svg")
+set_tests_properties(examples.plan_mirror_weights PROPERTIES LABELS "planner;examples"
+  FIXTURES_REQUIRED planner_example_files PASS_REGULAR_EXPRESSION "waypoints \\(m\\):.*svg: ")
+add_test(NAME examples.plan_sigma_vlm COMMAND vdt_plan --random-weights 1 "${VDT_PLAN_DIR}/case.safetensors"
+  --sigma-vlm "${VDT_GENERATED_DIR}/planner_noise/sigma.safetensors"
+  --residuals "${VDT_GENERATED_DIR}/planner_noise/residuals.safetensors" --samples 4 --repeat 1)
+set_tests_properties(examples.plan_sigma_vlm PROPERTIES LABELS "planner;examples"
+  FIXTURES_REQUIRED "planner_example_files;planner_noise_files" PASS_REGULAR_EXPRESSION "noise model: .*4 samples")
+# The noise rule on the sigma_VLM and residuals files the real vdt_ks_report writes from 600 of
+# tools/stats_check.py's synthetic paths (noise rule D).
+vdt_add_python_test(planner.noise_paths LABELS planner FIXTURES_SETUP planner_noise_paths
+  ARGS stats_check.py paths "${VDT_GENERATED_DIR}/planner_noise" 600)
+add_test(NAME planner.noise_ks_report COMMAND vdt_ks_report --vlm "${VDT_GENERATED_DIR}/planner_noise/vlm.npy"
+  --gt "${VDT_GENERATED_DIR}/planner_noise/gt.npy" --sigma-out "${VDT_GENERATED_DIR}/planner_noise/sigma.safetensors"
+  --residuals-out "${VDT_GENERATED_DIR}/planner_noise/residuals.safetensors")
+set_tests_properties(planner.noise_ks_report PROPERTIES LABELS planner FIXTURES_REQUIRED planner_noise_paths
+  FIXTURES_SETUP planner_noise_files)
+vdt_add_test_suite(planner_noise planner/test_noise_choice.cpp)
+set_tests_properties(planner_noise PROPERTIES LABELS planner FIXTURES_REQUIRED planner_noise_files)
+# ---- end planner --------------------------------------------------------------------------------
