@@ -11,7 +11,7 @@
 //             h = x_embedder(x_in) + pos_embed; h = block_i(h, c); x0 = final_layer(h, c)
 // The scheduler steps with x0 as the "sample" prediction. The state is the path in the
 // configured representation, normalised by path_mean / path_std; the proposal is read as the VE
-// state at sigma_start (DESIGN.md, "Starting from the VLM").
+// state at sigma_start (docs/planner.md, "Schedule and start policy").
 //
 // Where c depends on the timestep alone (CAF on), every block's adaLN modulation for every step of
 // both schedules is computed once by prepare(); without CAF, c also depends on the scene, so the
