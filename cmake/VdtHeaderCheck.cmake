@@ -7,6 +7,12 @@
 #    includes differ between them) and both exception modes. The two other combinations (C++20
 #    with exceptions, C++17 without) compile one TU that includes every public header. That is
 #    2N + 2 TUs instead of 4N; every header still compiles in all four modes.
+#    Parsing Eigen is most of such a TU, so the headers that include Eigen anyway, and whose own
+#    #include lines all come before their code, start from a precompiled <Eigen/Core> (one per
+#    mode): a TU then takes about a third of the time, and proves the same thing, since their
+#    code can only run after Eigen/Core was included (tests/headers/eigen_headers.py says why,
+#    picks them at configure time, and its test `headers.eigen_set` fails when an edit changed
+#    the set since: reconfigure). Every other header compiles alone without it.
 # 2. Linking: the C++17 objects are linked into one program together with tests/headers/
 #    instantiate_*.cpp (one per module), which explicitly instantiate each module's typical
 #    templates. A header that compiles but defines a non-inline function (a multiple definition
@@ -23,14 +29,24 @@ function(vdt_add_header_check)
   list(FILTER headers EXCLUDE REGEX "/detail/")
   list(FILTER details INCLUDE REGEX "/detail/")
   set(dir "${CMAKE_CURRENT_BINARY_DIR}/header_check")
+  execute_process(COMMAND "${VDT_PYTHON}" "${PROJECT_SOURCE_DIR}/tests/headers/eigen_headers.py" "${include_root}"
+    OUTPUT_VARIABLE eigen_headers RESULT_VARIABLE eigen_rc)
+  if(NOT eigen_rc EQUAL 0)
+    message(FATAL_ERROR "tests/headers/eigen_headers.py failed (${eigen_rc})")
+  endif()
   set(sources "")
+  set(eigen_sources "")
   set(all_includes "")
   foreach(header IN LISTS headers)
     string(MAKE_C_IDENTIFIER "${header}" id)
     set(src "${dir}/${id}.cpp")
     file(CONFIGURE OUTPUT "${src}" CONTENT
       "// generated: ${header} must compile on its own and survive a second inclusion\n#include <${header}>\n#include <${header}>\n")
-    list(APPEND sources "${src}")
+    if(header IN_LIST eigen_headers)
+      list(APPEND eigen_sources "${src}")
+    else()
+      list(APPEND sources "${src}")
+    endif()
     string(APPEND all_includes "#include <${header}>\n")
   endforeach()
   set(all_src "${dir}/all_public_headers.cpp")
@@ -39,9 +55,11 @@ function(vdt_add_header_check)
   # -O0 -g0: these check that headers compile cleanly, not code generation.
   set(flags ${VDT_WARNING_FLAGS} -Werror -O0 -g0)
   set(targets "")
-  foreach(variant cxx17 cxx20_noexcept cxx20 cxx17_noexcept)
+  foreach(variant cxx17 cxx20_noexcept cxx20 cxx17_noexcept cxx17_eigen cxx20_noexcept_eigen)
     set(target vdt_header_check_${variant})
-    if(variant STREQUAL "cxx17" OR variant STREQUAL "cxx20_noexcept")
+    if(variant MATCHES "_eigen$")
+      set(variant_sources ${eigen_sources})
+    elseif(variant STREQUAL "cxx17" OR variant STREQUAL "cxx20_noexcept")
       set(variant_sources ${sources})
     else()
       set(variant_sources ${all_src})
@@ -54,13 +72,16 @@ function(vdt_add_header_check)
     if(variant MATCHES "noexcept")
       target_compile_options(${target} PRIVATE -fno-exceptions -fno-rtti)
     endif()
+    if(variant MATCHES "_eigen$")
+      target_precompile_headers(${target} PRIVATE <Eigen/Core>)
+    endif()
     list(APPEND targets ${target})
   endforeach()
 
   # 2. One program: every header's C++17 object plus the per-module instantiations.
   file(GLOB instantiations CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/tests/headers/instantiate_*.cpp")
   add_executable(vdt_header_link EXCLUDE_FROM_ALL "${PROJECT_SOURCE_DIR}/tests/headers/link_main.cpp"
-    ${instantiations} $<TARGET_OBJECTS:vdt_header_check_cxx17>)
+    ${instantiations} $<TARGET_OBJECTS:vdt_header_check_cxx17> $<TARGET_OBJECTS:vdt_header_check_cxx17_eigen>)
   target_link_libraries(vdt_header_link PRIVATE vdt)
   set_target_properties(vdt_header_link PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUIRED ON CXX_EXTENSIONS OFF)
   target_compile_options(vdt_header_link PRIVATE ${flags})
@@ -69,9 +90,11 @@ function(vdt_add_header_check)
   add_custom_target(vdt_header_check)
   add_dependencies(vdt_header_check ${targets})
   list(LENGTH headers n)
+  list(LENGTH eigen_headers n_eigen)
   list(LENGTH instantiations n_inst)
-  message(STATUS "vdt: header check: ${n} public headers alone (C++17; C++20 -fno-exceptions), "
-                 "all together (C++20; C++17 -fno-exceptions), linked with ${n_inst} instantiation TUs")
+  message(STATUS "vdt: header check: ${n} public headers alone (C++17; C++20 -fno-exceptions; ${n_eigen} of them "
+                 "after a precompiled <Eigen/Core>), all together (C++20; C++17 -fno-exceptions), linked with "
+                 "${n_inst} instantiation TUs")
 
   add_test(NAME headers
     COMMAND "${CMAKE_COMMAND}" --build "${PROJECT_BINARY_DIR}" --target vdt_header_check)
@@ -80,6 +103,10 @@ function(vdt_add_header_check)
   # clone), so the other tests fill the second core instead of waiting for it at the end.
   set_tests_properties(headers PROPERTIES LABELS headers FIXTURES_SETUP vdt_header_link COST 10000)
   set_tests_properties(headers.link PROPERTIES LABELS headers FIXTURES_REQUIRED vdt_header_link)
+  string(REPLACE ";" "," eigen_list "${eigen_headers}")
+  add_test(NAME headers.eigen_set
+    COMMAND "${VDT_PYTHON}" "${PROJECT_SOURCE_DIR}/tests/headers/eigen_headers.py" "${include_root}" --expect "${eigen_list}")
+  set_tests_properties(headers.eigen_set PROPERTIES LABELS headers)
 
   # 3. detail/ headers refuse direct inclusion.
   get_target_property(eigen_includes Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
