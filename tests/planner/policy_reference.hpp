@@ -84,13 +84,49 @@ struct Case {
     REQUIRE_MESSAGE(st.file().metadata_value(key, buf.data(), buf.size()), "no metadata " << key);
     return std::string(buf.data());
   }
-  // Strict binding: every weight found, no tensor under "m." unused (the names are the mirror's).
+  // Strict binding through the one binder: every weight found, no tensor under "m." unused (the
+  // names are the mirror's).
   template <class M>
-  void load(M& m) const {
+  void bind(M& m) const {
     vdt::io::BindReport<> r;
     const vdt::Status s = vdt::io::bind(m, st.archive(), "m.", r);
     REQUIRE_MESSAGE(s.is_ok(), s.message());
   }
+  // The same strictness through a visitor whose type does not depend on the module, so that the
+  // blocks' visit_weights instantiations are shared by every switch combination (io::bind's
+  // visitors are local to each bind<Module>, which costs seconds of compile time per combination).
+  template <class M>
+  void load(M& m) const {
+    Loader loader{&st.archive()};
+    const vdt::Status s = m.visit_weights(loader);
+    REQUIRE_MESSAGE(s.is_ok(), s.message());
+    std::size_t under_m = 0;
+    for (const vdt::io::TensorInfo& t : st.archive()) under_m += t.name.substr(0, 2) == "m." ? 1 : 0;
+    CHECK(loader.found == under_m);  // no tensor of the file left unused
+  }
+  struct Loader {
+    const vdt::io::Archive* archive;
+    std::size_t found = 0;
+    template <class T>
+    static T* pointer(T* p) {
+      return p;
+    }
+    template <class T>
+    static T* pointer(vdt::nn::PackedSlot<T> p) {
+      return p.data;
+    }
+    template <class Slot>
+    vdt::Status operator()(std::string_view name, Slot slot, vdt::nn::WeightShape shape) {
+      const std::string full = "m." + std::string(name);
+      const vdt::io::TensorInfo* t = archive->find(full);
+      if (t == nullptr) return vdt::Status(vdt::Errc::invalid_argument, "no tensor ", full);
+      bool same = t->rank == shape.rank;
+      for (std::size_t i = 0; same && i < shape.rank; ++i) same = t->shape[i] == shape.dims[i];
+      if (!same) return vdt::Status(vdt::Errc::shape_mismatch, full, ": the file's shape differs");
+      ++found;
+      return t->copy_to(pointer(slot), shape.numel());
+    }
+  };
 };
 
 // max |got - want| over the first want.size() values.
@@ -139,7 +175,13 @@ void check_case(const std::string& name) {
   const std::string where = name + (f32 ? ".f32" : ".f64");
   const auto c = Case::open(name, f32);
   auto policy = std::make_unique<P>();
-  c->load(*policy);
+  if constexpr (Config::tse && Config::caf && Config::cap && Config::bfc &&
+                Config::scheduler == planner::SchedulerKind::exponential_integrator &&
+                Config::path == planner::PathRepr::deltas && Config::context == planner::ContextSource::structured) {
+    c->bind(*policy);  // the all-on case through io::bind (the binder a user calls)
+  } else {
+    c->load(*policy);
+  }
   const vdt::Status prepared = policy->prepare(options());
   REQUIRE_MESSAGE(prepared.is_ok(), prepared.message());
 

@@ -217,9 +217,8 @@ class Policy {
   // Deterministic: the ODE from the proposal at sigma_start.
   Status plan(const Inputs& in, const Plan& out, Workspace<S>& ws) const noexcept {
     VDT_TRY(check_inputs(in));
-    VDT_TRY(check_plan(out, 1));
-    detail::NoNoise<S> none;
-    return run(in, 1, false, none, out.waypoints, out, ws, NoCost{}, nullptr);
+    VDT_TRY(check_plan(out));
+    return run(in, 1, false, NoiseRef{}, out.waypoints, out, ws, CostRef{}, nullptr);
   }
   // Re-noised: x = z_prop + renoise_sigma * eps (one fill of 2n values), from sqrt(sigma_start^2 +
   // renoise_sigma^2); equal to item 0 of plan_batch(k = 1).
@@ -227,8 +226,8 @@ class Policy {
   Status plan(const Inputs& in, Noise& noise, const Plan& out, Workspace<S>& ws) const noexcept {
     VDT_CHECK_NOISE_SOURCE(Noise);
     VDT_TRY(check_inputs(in));
-    VDT_TRY(check_plan(out, 1));
-    return run(in, 1, true, noise, out.waypoints, out, ws, NoCost{}, nullptr);
+    VDT_TRY(check_plan(out));
+    return run(in, 1, true, NoiseRef::of(noise), out.waypoints, out, ws, CostRef{}, nullptr);
   }
   // K re-noised samples of one scene at once (item k = fill() call k), sharing the condition K/V
   // and the modulation rows; out_k [k x n x 2]. best_out gets the sample of least cost (the first
@@ -247,8 +246,8 @@ class Policy {
       return Status(Errc::shape_mismatch, "plan_batch: out_k has ", out_k.size(), " values, ", k, " samples of ", waypoints,
                     " waypoints need ", k * sample_size);
     }
-    VDT_TRY(check_plan(best_out, k));
-    return run(in, k, true, noise, out_k, best_out, ws, static_cast<Cost&&>(cost), best);
+    VDT_TRY(check_plan(best_out));
+    return run(in, k, true, NoiseRef::of(noise), out_k, best_out, ws, CostRef::of(cost), best);
   }
 
   // ---- stages (bench, Pipeline) ----
@@ -316,16 +315,54 @@ class Policy {
 
   Status prepare_schedule(Schedule& s, S sigma, const PolicyOptions& o) noexcept;
   Status modulation_table(Span<const S> c, std::size_t rows, S* table, Workspace<S>& ws) const noexcept;
-  Status check_plan(const Plan& out, std::size_t k) const noexcept;
+  Status check_plan(const Plan& out) const noexcept;
+  // The stages on checked inputs (run() checks once, in check_inputs).
+  Status bev_stage(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept;
+  Expected<std::size_t> context_stage(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept;
   Status check_bev(const Inputs& in) const noexcept;
   Status check_context(const Inputs& in, bool values = true) const noexcept;
   Status check_prepared() const noexcept {
     if (prepared_) return {};
     return Status(Errc::invalid_argument, "planner::Policy: prepare() has not run since the weights were bound");
   }
-  template <class Noise, class Cost>
-  Status run(const Inputs& in, std::size_t k, bool renoised, Noise& noise, Span<S> out_k, const Plan& best_out,
-             Workspace<S>& ws, Cost&& cost, std::size_t* best) const noexcept;
+  // The caller's noise source and cost behind one function pointer each, so that the plan itself
+  // is one function per Config (not one per noise and cost type).
+  struct NoiseRef {
+    void* self = nullptr;
+    Status (*fill)(void*, Span<S>) noexcept = nullptr;
+    template <class Noise>
+    static NoiseRef of(Noise& noise) noexcept {
+      return {&noise, [](void* p, Span<S> out) noexcept { return static_cast<Noise*>(p)->fill(out); }};
+    }
+  };
+  struct CostRef {
+    void* self = nullptr;
+    Status (*eval)(void*, Span<const S>, S&) noexcept = nullptr;  // null: NoCost
+    template <class Cost>
+    static CostRef of(Cost& cost) noexcept {
+      using C = std::remove_cv_t<std::remove_reference_t<Cost>>;
+      if constexpr (std::is_same_v<C, NoCost>) {
+        return {};
+      } else {
+        using R = std::invoke_result_t<C&, Span<const S>>;
+        static_assert(detail::is_expected<R>::value || std::is_convertible_v<R, S>,
+                      "plan_batch: the cost is S(Span<const S> path) or Expected<S>(Span<const S> path), path [n x 2]");
+        return {const_cast<void*>(static_cast<const void*>(&cost)), [](void* p, Span<const S> path, S& value) noexcept -> Status {
+                  C& c = *static_cast<C*>(p);
+                  if constexpr (detail::is_expected<R>::value) {
+                    R r = c(path);
+                    if (!r.has_value()) return r.status();
+                    value = static_cast<S>(*r);
+                  } else {
+                    value = static_cast<S>(c(path));
+                  }
+                  return {};
+                }};
+      }
+    }
+  };
+  Status run(const Inputs& in, std::size_t k, bool renoised, NoiseRef noise, Span<S> out_k, const Plan& best_out,
+             Workspace<S>& ws, CostRef cost, std::size_t* best) const noexcept;
 
   std::array<Schedule, 2> schedules_{};
   std::array<S, prepare_scratch_size> prepare_scratch_{};
@@ -348,7 +385,7 @@ constexpr std::size_t Policy<Config>::workspace_size(std::size_t batch) noexcept
   const std::size_t context_encoder = Config::context == ContextSource::structured
                                           ? ContextEncoder::workspace_size(Config::max_detections)
                                           : ContextEncoder::workspace_size(max_input_context_tokens);
-  const std::size_t context_stage =
+  const std::size_t context_ws =
       workspace_sum(Config::cap ? aligned_count<S>(max_input_context_tokens, d) : 0, inner(context_encoder));
   std::size_t tail = 0, plan_table = 0;
   if constexpr (Config::caf) {
@@ -361,7 +398,7 @@ constexpr std::size_t Policy<Config>::workspace_size(std::size_t batch) noexcept
                                                                          inner(Final::modulate_workspace_size(ksteps))));
   }
   const std::size_t encode = workspace_sum(aligned_count<S>(max_cond_tokens, d),
-                                           workspace_max(inner(BevEncoder::workspace_size()), context_stage, tail));
+                                           workspace_max(inner(BevEncoder::workspace_size()), context_ws, tail));
   // The reverse loop: the model output, then the model (its input, the tokens, then the embedder,
   // a block or the final layer) or the scheduler's step.
   std::size_t block = 0;
@@ -584,7 +621,7 @@ Status Policy<Config>::check_inputs(const Inputs& in) const noexcept {
 }
 
 template <class Config>
-Status Policy<Config>::check_plan(const Plan& out, std::size_t k) const noexcept {
+Status Policy<Config>::check_plan(const Plan& out) const noexcept {
   VDT_TRY(check_prepared());
   if (out.waypoints.size() != sample_size) {
     return Status(Errc::shape_mismatch, "planner output: waypoints has ", out.waypoints.size(), " values, ", waypoints,
@@ -594,7 +631,6 @@ Status Policy<Config>::check_plan(const Plan& out, std::size_t k) const noexcept
     return Status(Errc::shape_mismatch, "planner output: trajectory has ", out.trajectory.size(), " values, it needs ",
                   trajectory_size(), " (trajectory_size())");
   }
-  (void)k;
   return {};
 }
 
@@ -602,6 +638,11 @@ template <class Config>
 Status Policy<Config>::encode_bev(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept {
   VDT_TRY(check_extents(tokens.size(), static_cast<std::size_t>(bev_tokens), d, "planner BEV tokens output"));
   VDT_TRY(check_bev(in));
+  return bev_stage(in, tokens, ws);
+}
+
+template <class Config>
+Status Policy<Config>::bev_stage(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept {
   if (!in.bev_grid.empty()) {
     VDT_TRY(bev.forward(in.bev_grid, tokens, ws));
   } else {
@@ -618,6 +659,11 @@ Expected<std::size_t> Policy<Config>::encode_context(const Inputs& in, Span<S> t
     return Status(Errc::shape_mismatch, "planner context tokens output has ", tokens.size(), " values, it needs ",
                   max_context_tokens, " x ", hidden);
   }
+  return context_stage(in, tokens, ws);
+}
+
+template <class Config>
+Expected<std::size_t> Policy<Config>::context_stage(const Inputs& in, Span<S> tokens, Workspace<S>& ws) const noexcept {
   ScopedMark<S> scope(ws);
   Span<S> raw = tokens;
   if constexpr (Config::cap) VDT_TRY(ws.take(max_input_context_tokens, d, raw, "planner context tokens before CAP"));
@@ -638,9 +684,8 @@ Expected<std::size_t> Policy<Config>::encode_context(const Inputs& in, Span<S> t
 }
 
 template <class Config>
-template <class Noise, class Cost>
-Status Policy<Config>::run(const Inputs& in, std::size_t k, bool renoised, Noise& noise, Span<S> out_k,
-                           const Plan& best_out, Workspace<S>& ws, Cost&& cost, std::size_t* best) const noexcept {
+Status Policy<Config>::run(const Inputs& in, std::size_t k, bool renoised, NoiseRef noise, Span<S> out_k,
+                           const Plan& best_out, Workspace<S>& ws, CostRef cost, std::size_t* best) const noexcept {
   const Schedule& sch = schedule(renoised);
   const std::size_t kx = k * sample_size, rows = static_cast<std::size_t>(sch.evaluated);
   const bool want_trajectory = !best_out.trajectory.empty();
@@ -663,9 +708,9 @@ Status Policy<Config>::run(const Inputs& in, std::size_t k, bool renoised, Noise
     Span<S> cond;
     VDT_TRY(ws.take(max_cond_tokens, d, cond, "planner condition tokens"));
     const std::size_t tb = static_cast<std::size_t>(bev_tokens);
-    VDT_TRY(encode_bev(in, cond.subspan(0, tb * d), ws));
+    VDT_TRY(bev_stage(in, cond.subspan(0, tb * d), ws));
     std::size_t nctx = 0;
-    VDT_ASSIGN_OR_RETURN(nctx, encode_context(in, cond.subspan(tb * d, max_context_tokens * d), ws));
+    VDT_ASSIGN_OR_RETURN(nctx, context_stage(in, cond.subspan(tb * d, max_context_tokens * d), ws));
     const std::size_t nc = tb + nctx;
     if constexpr (Config::caf) {
       const std::size_t per = Block::kv_cache_size(nc);
@@ -719,7 +764,7 @@ Status Policy<Config>::run(const Inputs& in, std::size_t k, bool renoised, Noise
     ScopedMark<S> draw(ws);
     VDT_TRY(ws.take(sample_size, eps, "planner start noise"));
     for (std::size_t item = 0; item < k; ++item) {
-      VDT_TRY(noise.fill(eps));
+      VDT_TRY(noise.fill(noise.self, eps));
       VDT_TRY(check_finite(Span<const S>(eps), "planner start noise", 2));
       for (std::size_t i = 0; i < sample_size; ++i) x[item * sample_size + i] += renoise_sigma_ * eps[i];
     }
@@ -782,21 +827,12 @@ Status Policy<Config>::run(const Inputs& in, std::size_t k, bool renoised, Noise
     from_repr(Config::path, Span<const S>(xi), out_k.subspan(item * sample_size, sample_size));
   }
   std::size_t chosen = 0;
-  using C = std::remove_cv_t<std::remove_reference_t<Cost>>;
-  if constexpr (!std::is_same_v<C, NoCost>) {
+  if (cost.eval != nullptr) {
     S least = 0;
     for (std::size_t item = 0; item < k; ++item) {
-      const Span<const S> path(out_k.data() + item * sample_size, sample_size);
       S value = 0;
-      using R = std::invoke_result_t<Cost&, Span<const S>>;
-      if constexpr (detail::is_expected<R>::value) {
-        R r = cost(path);
-        if (!r.has_value()) return Status(r.status()).append(" (the cost of sample ", item, ")");
-        value = static_cast<S>(*r);
-      } else {
-        static_assert(std::is_convertible_v<R, S>, "plan_batch: the cost returns S or Expected<S> of a path [n x 2]");
-        value = static_cast<S>(cost(path));
-      }
+      VDT_TRY(cost.eval(cost.self, Span<const S>(out_k.data() + item * sample_size, sample_size), value)
+                  .append(" (the cost of sample ", item, ")"));
       if (!std::isfinite(value)) {
         return Status(Errc::not_finite, "plan_batch: the cost of sample ", item, " is ", static_cast<double>(value));
       }
