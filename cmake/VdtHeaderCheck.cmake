@@ -85,6 +85,8 @@ function(vdt_add_header_check)
   target_link_libraries(vdt_header_link PRIVATE vdt)
   set_target_properties(vdt_header_link PROPERTIES CXX_STANDARD 17 CXX_STANDARD_REQUIRED ON CXX_EXTENSIONS OFF)
   target_compile_options(vdt_header_link PRIVATE ${flags})
+  # The instantiation TUs (not self-containment checks) start from the same precompiled Eigen.
+  target_precompile_headers(vdt_header_link REUSE_FROM vdt_header_check_cxx17_eigen)
   list(APPEND targets vdt_header_link)
 
   add_custom_target(vdt_header_check)
