@@ -10,7 +10,8 @@ endforeach()
 file(MAKE_DIRECTORY "${WORK}")
 
 file(WRITE "${WORK}/direct.cpp" "#include <${HEADER}>\n")
-execute_process(COMMAND "${CXX}" ${flags} "${WORK}/direct.cpp"
+# -Wfatal-errors: stop at the guard's #error instead of parsing the rest (all of Eigen, for gemm_kernels).
+execute_process(COMMAND "${CXX}" ${flags} -Wfatal-errors "${WORK}/direct.cpp"
                 RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE out)
 if(rc EQUAL 0)
   message(FATAL_ERROR "including <${HEADER}> directly compiled; it must fail (include vdt/detail/internal_header.hpp first)")
