@@ -72,8 +72,8 @@ std::string env(const char* name) {
   return v != nullptr ? v : "";
 }
 
-// Seeded weights of the scale the mirror's randomise uses (std 0.05), adaLN included (so the gates
-// are not zero), and the normalisation statistics of the parity fixtures' kind (std > 0).
+// Seeded weights, std 0.05 as tools/run_benchmarks.sh asks of `random-policy`, adaLN included (so
+// the gates are not zero), and normalisation statistics of the parity fixtures' kind (std > 0).
 vdt::Status randomise(Policy& p) {
   std::uint64_t seed = 1600;
   return p.visit_weights([&](std::string_view name, auto slot, nn::WeightShape shape) {
