@@ -75,7 +75,8 @@ int main(int argc, char** argv) {
       a.data()[i] = rng.normal<float>();
       b.data()[i] = rng.normal<float>();
     }
-    const int inner = std::max(1, (1 << 24) / (n * n * n / 64));
+    // --quick (the test suite's run, also under the sanitizers) times 1/16 of the work per repetition.
+    const int inner = std::max(1, (quick ? 1 << 20 : 1 << 24) / (n * n * n / 64));
     const double t = best_seconds(reps, [&] {
       for (int k = 0; k < inner; ++k) c.noalias() = a * b;
     }) / inner;
