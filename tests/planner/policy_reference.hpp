@@ -300,7 +300,7 @@ void check_case(const std::string& name) {
     CHECK(best == 0);
     CHECK(std::equal(chosen.begin(), chosen.end(), batch.begin()));
     // Batch item 0 against the single plan with the same eps: the same graph on 3 items instead
-    // of 1, so only the GEMM tiling of the rows differs (plan §4.2): within the parity bound.
+    // of 1, so only the GEMM tiling of the rows differs: within the parity bound.
     const std::vector<S> single(one);
     check_close(where, "batch item 0 vs plan(noise)", batch.data(), single, path_tol<S>());
   }

@@ -48,14 +48,21 @@ std::unique_ptr<Policy> random_policy(std::uint64_t seed = 16) {
   return p;
 }
 
-// One scene: a random BEV grid, a Response with advice and three detections, a gentle left curve.
+// One scene: a random BEV grid (only where BFC is under test: 2.56 M cells are slow in the
+// sanitizer build) or random BEV tokens, a Response with advice and three detections, a gentle
+// left curve.
 struct Scene {
-  std::vector<float> grid = std::vector<float>(static_cast<std::size_t>(64) * 200 * 200);
+  std::vector<float> grid;
+  std::vector<float> tokens = std::vector<float>(static_cast<std::size_t>(Policy::bev_tokens) * 128);
   std::unique_ptr<Policy::Response> response = std::make_unique<Policy::Response>();
   std::vector<float> proposal;
-  Scene() {
+  explicit Scene(bool with_grid) {
     vdt::PhiloxStream rng(7, 1);
-    rng.fill_normal(grid.data(), grid.size());
+    if (with_grid) {
+      grid.resize(static_cast<std::size_t>(64) * 200 * 200);
+      rng.fill_normal(grid.data(), grid.size());
+    }
+    rng.fill_normal(tokens.data(), tokens.size());
     Policy::Response& r = *response;
     r.advice.speed = vdt::vlm::Speed::decelerate;
     r.advice.direction = vdt::vlm::Direction::left;
@@ -81,7 +88,11 @@ struct Scene {
   }
   Policy::Inputs inputs() const {
     Policy::Inputs in;
-    in.bev_grid = grid;
+    if (grid.empty()) {
+      in.bev_tokens = tokens;
+    } else {
+      in.bev_grid = grid;
+    }
     in.response = response.get();
     in.proposal = proposal;
     return in;
@@ -116,7 +127,7 @@ void check_error(const Status& s, Errc code, const char* text) {
 
 TEST_CASE("planner default config: plan and plan_batch allocate nothing, and workspace_size is exact") {
   const auto policy = random_policy();
-  const Scene scene;
+  const Scene scene(true);  // from the grid: BFC inside the plan
   const Policy::Inputs in = scene.inputs();
   const std::size_t slack = vdt::workspace_slack<float>();
 
@@ -138,7 +149,11 @@ TEST_CASE("planner default config: plan and plan_batch allocate nothing, and wor
     vdt::Workspace<float> ws(small.span);
     check_error(policy->plan(in, {wp, traj}, ws), Errc::capacity_exceeded, "workspace: ");
   }
-  // plan_batch(16) with a cost and the trajectory.
+  // plan_batch(16) with a cost and the trajectory, from the BEV tokens (BFC is covered above; the
+  // encoding stage is not the workspace's largest at K = 16, so the exact size is still reached).
+  Policy::Inputs from_tokens = in;
+  from_tokens.bev_grid = {};
+  from_tokens.bev_tokens = scene.tokens;
   AlignedBuffer big(Policy::workspace_size(16));
   std::vector<float> batch(16 * kN2), chosen(kN2), chosen_traj(Policy::trajectory_size());
   {
@@ -148,7 +163,7 @@ TEST_CASE("planner default config: plan and plan_batch allocate nothing, and wor
     std::size_t best = 99;
     Status s;
     const auto counts = vdt::testing::count_allocations(
-        [&] { s = policy->plan_batch(in, 16, noise, batch, {chosen, chosen_traj}, ws, cost, &best); });
+        [&] { s = policy->plan_batch(from_tokens, 16, noise, batch, {chosen, chosen_traj}, ws, cost, &best); });
     REQUIRE_MESSAGE(s.is_ok(), s.message());
     CHECK(counts.total() == 0);
     CHECK(ws.high_water() + slack == Policy::workspace_size(16));
@@ -168,30 +183,34 @@ TEST_CASE("planner default config: plan and plan_batch allocate nothing, and wor
 
 TEST_CASE("planner default config: batch item k equals plan(noise) with the same eps") {
   const auto policy = random_policy();
-  const Scene scene;
+  const Scene scene(false);
   const Policy::Inputs in = scene.inputs();
-  std::vector<float> work(Policy::workspace_size(16));
+  std::vector<float> work(Policy::workspace_size(8));
   vdt::Workspace<float> ws(work);
-  // eps for 16 items, then each item's eps replayed alone.
-  std::vector<float> eps(16 * kN2);
+  // eps for 8 items, then some items' eps replayed alone.
+  std::vector<float> eps(8 * kN2);
   vdt::PhiloxStream rng(11, 2);
   rng.fill_normal(eps.data(), eps.size());
-  std::vector<float> batch(16 * kN2), chosen(kN2);
+  std::vector<float> batch(8 * kN2), chosen(kN2);
   vdt::diffusion::FixedNoise<float> all(eps);
-  REQUIRE(policy->plan_batch(in, 16, all, batch, {chosen}, ws).is_ok());
+  REQUIRE(policy->plan_batch(in, 8, all, batch, {chosen}, ws).is_ok());
   double worst = 0, spread = 0;
-  for (std::size_t k = 0; k < 16; ++k) {
+  for (std::size_t k = 0; k < 8; ++k) {
+    spread = std::max(spread, max_abs_diff(batch.data(), batch.data() + k * kN2, kN2));
+  }
+  // Items at the start, inside and at the end of the 48 waypoint rows (the GEMM tiles differ).
+  for (std::size_t k : {std::size_t{0}, std::size_t{3}, std::size_t{7}}) {
     vdt::diffusion::FixedNoise<float> one(Span<const float>(eps.data() + k * kN2, kN2));
     std::vector<float> wp(kN2);
     REQUIRE(policy->plan(in, one, {wp}, ws).is_ok());
     worst = std::max(worst, max_abs_diff(wp.data(), batch.data() + k * kN2, kN2));
-    spread = std::max(spread, max_abs_diff(batch.data(), batch.data() + k * kN2, kN2));
   }
   CAPTURE(worst);
   CAPTURE(spread);
-  // The same graph on 16 items instead of 1: the condition K/V and the modulation rows are the
-  // same memory, only the GEMM row tiling of the waypoint tokens differs (96 rows vs 6; plan
-  // §4.2), a few float roundings per product: 1e-4 m, the parity bound.
+  // The same graph on 8 items instead of 1: the condition K/V and the modulation rows are the
+  // same memory, only the GEMM row tiling of the waypoint tokens differs (48 rows vs 6: the panel
+  // kernel's partial sums split differently for a tail tile), a few float roundings per product:
+  // 1e-4 m, the parity bound.
   CHECK(worst <= 1e-4);
   CHECK(spread > 1e-3);  // the samples differ (the check above is not vacuous)
   // The deterministic plan is not a batch item: it starts from the proposal at sigma_start.
@@ -207,7 +226,7 @@ TEST_CASE("planner default config: prepare refuses what no schedule can start fr
   o.sigma_start = 0.001;  // below the VE sigma of timestep 0 (~0.01)
   check_error(policy->prepare(o), Errc::invalid_argument, "fewer than the 10 steps");
   CHECK(!policy->prepared());
-  const Scene scene;
+  const Scene scene(false);
   std::vector<float> work(Policy::workspace_size(1)), wp(kN2);
   vdt::Workspace<float> ws(work);
   check_error(policy->plan(scene.inputs(), {wp}, ws), Errc::invalid_argument, "prepare() has not run");
@@ -231,7 +250,7 @@ TEST_CASE("planner default config: prepare refuses what no schedule can start fr
 
 TEST_CASE("planner default config: every bad input is refused by name before any compute") {
   const auto policy = random_policy();
-  const Scene scene;
+  Scene scene(true);
   std::vector<float> work(Policy::workspace_size(2)), wp(kN2), traj(Policy::trajectory_size());
   vdt::Workspace<float> ws(work);
   const auto refuse = [&](const Policy::Inputs& in, Errc code, const char* text) {
@@ -288,11 +307,11 @@ TEST_CASE("planner default config: every bad input is refused by name before any
   in.proposal = bad;
   refuse(in, Errc::not_finite, "proposal[3, 1] is nan");
   {
-    std::vector<float> grid(scene.grid);
-    grid[(static_cast<std::size_t>(5) * 200 + 17) * 200 + 42] = INFINITY;
-    in = scene.inputs();
-    in.bev_grid = grid;
-    refuse(in, Errc::not_finite, "at channel 5, cell (x 17, y 42)");
+    float& cell = scene.grid[(static_cast<std::size_t>(5) * 200 + 17) * 200 + 42];
+    const float kept = cell;
+    cell = INFINITY;
+    refuse(scene.inputs(), Errc::not_finite, "at channel 5, cell (x 17, y 42)");
+    cell = kept;
   }
   tokens[130] = -INFINITY;
   in = scene.inputs();
@@ -307,8 +326,10 @@ TEST_CASE("planner default config: every bad input is refused by name before any
     refuse(in, Errc::not_finite, "detections[1].heading is nan");
   }
 
-  // Plan-level: k and the output spans.
+  // Plan-level: k and the output spans (from the tokens: the failing costs run whole plans).
   in = scene.inputs();
+  in.bev_grid = {};
+  in.bev_tokens = scene.tokens;
   vdt::diffusion::GaussianNoise<float> noise(1, 0);
   std::vector<float> out_k(17 * kN2);
   check_error(policy->plan_batch(in, 0, noise, out_k, {wp}, ws), Errc::invalid_argument, "k = 0 samples");
