@@ -387,6 +387,45 @@ TEST_CASE("Pipeline: each stage's error names its stage") {
     CHECK_FALSE(s4.is_ok());
     CHECK(message(s4).rfind("pipeline: policy: ", 0) == 0);
   }
+  SUBCASE("bad output and an unprepared policy are refused before any compute") {
+    // A sentinel-filled workspace and NaN features: a refusal after lift-splat would have written
+    // the grid into the workspace, and a camera check before it would name lift-splat instead.
+    std::vector<float> f = frame.features;
+    f[0] = std::numeric_limits<float>::quiet_NaN();
+    const float sentinel = 12345.0f;
+    std::vector<float> fresh(pipe.workspace_size(), sentinel);
+    auto untouched = [&] {
+      for (float v : fresh) {
+        if (std::memcmp(&v, &sentinel, sizeof v) != 0) return false;
+      }
+      return true;
+    };
+    float short_out[10], short_traj[4];
+    const TinyPipeline::Plan bad_outputs[2] = {TinyPipeline::Plan{vdt::Span<float>(short_out)},
+                                               TinyPipeline::Plan{vdt::Span<float>(got), vdt::Span<float>(short_traj)}};
+    const char* messages[2] = {"pipeline: policy: planner output: waypoints has 10 values, 6 waypoints need 12",
+                               "pipeline: policy: planner output: trajectory has 4 values, it needs 60 (trajectory_size())"};
+    static_assert(TinyPolicy::trajectory_size() == 60, "(steps 4 + 1) x 12 in the message above");
+    for (int i = 0; i < 2; ++i) {
+      vdt::Workspace<float> fws{vdt::Span<float>(fresh)};
+      const vdt::Status s = pipe.run(TinyPipeline::Inputs{f, frame.logits, kAnswer}, bad_outputs[i], fws);
+      CHECK(s.code() == vdt::Errc::shape_mismatch);
+      CHECK(message(s) == messages[i]);
+      CHECK(fws.high_water() == 0);
+      CHECK(untouched());
+    }
+    // A policy whose prepare() has not run (default weights, never prepared).
+    const auto unprepared = std::make_unique<TinyPolicy>();
+    REQUIRE_FALSE(unprepared->prepared());
+    auto created2 = TinyPipeline::create(*unprepared, grid, vdt::Span<const bev::Camera<float>>(cams));
+    REQUIRE_MESSAGE(created2.has_value(), std::string(created2.status().message()));
+    vdt::Workspace<float> fws{vdt::Span<float>(fresh)};
+    const vdt::Status s = created2->run(TinyPipeline::Inputs{f, frame.logits, kAnswer}, out, fws);
+    CHECK(s.code() == vdt::Errc::invalid_argument);
+    CHECK(message(s) == "pipeline: policy: planner::Policy: prepare() has not run since the weights were bound");
+    CHECK(fws.high_water() == 0);
+    CHECK(untouched());
+  }
   SUBCASE("create refuses a rig that does not fit the policy") {
     bev::GridSpec g = tiny_grid();
     g.x = {0, 12, 1.5};  // 8 cells along x, the policy reads 6

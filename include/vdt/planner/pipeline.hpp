@@ -142,6 +142,8 @@ class Pipeline {
   // The whole frame: the camera inputs checked, the answer parsed, lift-splat into a grid from
   // `ws`, then the policy's deterministic plan from the parsed proposal. Allocation-free.
   Status run(const Inputs& in, const Plan& out, Workspace<S>& ws) noexcept {
+    // Refusals the policy would give only after lift-splat come first: nothing runs on bad output.
+    VDT_TRY(detail::stage_error("policy", check_outputs(out)));
     VDT_TRY(detail::stage_error("lift-splat", check_cameras(in.features_nchw, in.depth_logits)));
     VDT_TRY(parse(in.vlm_answer, response_));
     ScopedMark<S> mark(ws);
@@ -191,6 +193,24 @@ class Pipeline {
     in.response = &r;
     in.proposal = Span<const S>(proposal, 2 * waypoints);
     return detail::stage_error("policy", policy_->plan(in, out, ws));
+  }
+
+  // What Policy::plan refuses about `out` and the policy's state, checked by run() before any
+  // compute: prepare() has run, out.waypoints holds waypoints x 2 values, and a given trajectory
+  // holds trajectory_size() (the messages are the policy's).
+  Status check_outputs(const Plan& out) const noexcept {
+    if (!policy_->prepared()) {
+      return Status(Errc::invalid_argument, "planner::Policy: prepare() has not run since the weights were bound");
+    }
+    if (out.waypoints.size() != 2 * waypoints) {
+      return Status(Errc::shape_mismatch, "planner output: waypoints has ", out.waypoints.size(), " values, ", waypoints,
+                    " waypoints need ", 2 * waypoints);
+    }
+    if (!out.trajectory.empty() && out.trajectory.size() < PolicyType::trajectory_size()) {
+      return Status(Errc::shape_mismatch, "planner output: trajectory has ", out.trajectory.size(), " values, it needs ",
+                    PolicyType::trajectory_size(), " (trajectory_size())");
+    }
+    return {};
   }
 
   // ---- what it was built from ----
