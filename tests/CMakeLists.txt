@@ -49,9 +49,12 @@ endfunction()
 # nothing but its arguments and tools/. With VDT_GENERATOR_CACHE set (a directory; .ci/run sets it
 # so that asan and noexcept reuse what dev generated), the generator runs through
 # tools/cached_generator.py, which reuses the output of an identical earlier run: same arguments,
-# same files under tools/, same Python and packages. Unset (the default), every run regenerates.
-set(VDT_GENERATOR_CACHE "$ENV{VDT_GENERATOR_CACHE}" CACHE PATH
-    "Directory shared by build trees to reuse reference generator outputs (empty: always regenerate)")
+# same files under tools/, same Python and installed distributions. Unset (the default), every run
+# regenerates. Read from the environment at each configure and not cached, so a tree that .ci/run
+# configured regenerates once reconfigured without it; -DVDT_GENERATOR_CACHE=<dir> keeps it on purpose.
+if(NOT DEFINED CACHE{VDT_GENERATOR_CACHE})
+  set(VDT_GENERATOR_CACHE "$ENV{VDT_GENERATOR_CACHE}")
+endif()
 function(vdt_add_python_test name)
   cmake_parse_arguments(arg "" "FIXTURES_SETUP;FIXTURES_REQUIRED;OUTPUT" "LABELS;ARGS" ${ARGN})
   if(arg_OUTPUT AND VDT_GENERATOR_CACHE)

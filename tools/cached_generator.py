@@ -1,4 +1,4 @@
-#!/usr/bin/env python3
+#!/usr/bin/python3
 """Run a reference generator, or reuse its output from an identical earlier run (CI only).
 
     cached_generator.py CACHE_DIR GENERATED_DIR OUTPUT -- SCRIPT ARGS...
@@ -10,10 +10,12 @@ runs a generator through this script. The key is a SHA-256 of everything the out
 on: the script's arguments (GENERATED_DIR, which differs between build trees, replaced by a
 placeholder), every file under tools/ (the scripts and the vdt_torch package they import), every
 argument that names an existing file outside GENERATED_DIR, the interpreter's version and the
-versions of numpy, scipy and torch. A hit copies CACHE_DIR/<key> to OUTPUT; a miss runs the
+name and version of every installed Python distribution (the generators import numpy, scipy,
+torch, skimage, shapely and cv2; all of them are covered, and so is anything they import). A hit copies CACHE_DIR/<key> to OUTPUT; a miss runs the
 generator (so its own --check runs) and stores OUTPUT under the key once it succeeded. Without
-VDT_GENERATOR_CACHE nothing goes through here: a plain `cmake --workflow --preset dev`
-regenerates everything.
+VDT_GENERATOR_CACHE in the environment when CMake configures nothing goes through here: a plain
+`cmake --workflow --preset dev` regenerates everything (the variable is read from the environment
+at each configure and not stored in CMakeCache.txt, unless given as -DVDT_GENERATOR_CACHE=...).
 """
 import hashlib
 import os
@@ -34,17 +36,13 @@ def tree_files(root):
 
 
 def package_versions():
+    """Every installed distribution as "name version", sorted (not only the ones named in imports)."""
     try:
         from importlib import metadata
     except ImportError:  # Python < 3.8
         return "no importlib.metadata"
-    versions = []
-    for name in ("numpy", "scipy", "torch"):
-        try:
-            versions.append(f"{name} {metadata.version(name)}")
-        except metadata.PackageNotFoundError:
-            versions.append(f"{name} absent")
-    return ", ".join(versions)
+    found = sorted({(str(d.metadata["Name"]), str(d.version)) for d in metadata.distributions()})
+    return "\n".join(f"{name} {version}" for name, version in found)
 
 
 def cache_key(generated, command):
