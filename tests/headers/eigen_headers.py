@@ -1,11 +1,14 @@
-#!/usr/bin/env python3
+#!/usr/bin/python3
 """The public headers whose self-containment check may start from a precompiled <Eigen/Core>.
 
     eigen_headers.py INCLUDE_ROOT                 prints them, ';'-separated (for CMake)
     eigen_headers.py INCLUDE_ROOT --expect LIST   fails unless they are still exactly LIST (','-separated)
 
-A header qualifies when it includes Eigen (directly or through other vdt headers) and every
-#include line of its own comes before its first line of code. Then compiling it after
+A header qualifies when it includes Eigen unconditionally (directly or through other vdt
+headers, counting only #include lines outside every #if/#ifdef/#ifndef block: the headers use
+#pragma once, not include guards) and every #include line of its own comes before its first line
+of code. A header whose Eigen include sits under a conditional may be compiled without Eigen, so
+it keeps the plain check alone. Then compiling it after
 <Eigen/Core> proves what compiling it alone proves: its code, and the code of every qualifying
 header it includes, only runs after Eigen/Core was included anyway, and a use that precedes
 Eigen/Core lies in a header that is checked alone without the precompiled header (a header that
@@ -19,11 +22,35 @@ import re
 import sys
 
 INCLUDE = re.compile(r'^\s*#\s*include\s*[<"]([^>"]+)[>"]')
+OPEN = re.compile(r'^\s*#\s*if')         # #if, #ifdef, #ifndef
+CLOSE = re.compile(r'^\s*#\s*endif\b')
 
 
 def read(root, rel):
     with open(os.path.join(root, rel), encoding="utf-8") as f:
         return f.read().split("\n")
+
+
+def unconditional_includes(lines):
+    """The targets of the #include lines outside every preprocessor conditional."""
+    out, depth, in_comment = [], 0, False
+    for line in lines:
+        t = line.strip()
+        if in_comment:
+            in_comment = "*/" not in t
+            continue
+        if t.startswith("/*"):
+            in_comment = "*/" not in t
+            continue
+        if OPEN.match(t):
+            depth += 1
+        elif CLOSE.match(t):
+            depth -= 1
+        elif depth == 0:
+            m = INCLUDE.match(t)
+            if m:
+                out.append(m.group(1))
+    return out
 
 
 def includes_first(lines):
@@ -50,7 +77,7 @@ def includes_first(lines):
 
 def eigen_headers(root):
     headers = sorted(os.path.relpath(p, root) for p in glob.glob(os.path.join(root, "vdt", "**", "*.hpp"), recursive=True))
-    includes = {h: [m.group(1) for m in map(INCLUDE.match, read(root, h)) if m] for h in headers}
+    includes = {h: unconditional_includes(read(root, h)) for h in headers}
     memo = {}
 
     def has_eigen(h):
