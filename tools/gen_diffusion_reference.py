@@ -42,7 +42,7 @@ import torch
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 import vdt_random  # noqa: E402
-from vdt_torch.schedulers import karras_sigmas, log_uniform_sigmas, sample_dpmpp_2m  # noqa: E402
+from kdiffusion_ref import karras_sigmas, log_uniform_sigmas, sample_dpmpp_2m  # noqa: E402
 
 torch.set_num_threads(1)
 F32, F64 = torch.float32, torch.float64
@@ -296,7 +296,8 @@ class Dpm:
 
 # ---- k-diffusion -------------------------------------------------------------------------------------
 
-# karras_sigmas, log_uniform_sigmas and sample_dpmpp_2m live in vdt_torch.schedulers (imported above).
+# karras_sigmas, log_uniform_sigmas and sample_dpmpp_2m live in kdiffusion_ref.py (imported above),
+# apart from the planner mirror (vdt_torch) that is checked against them.
 
 
 # ---- diffusers' test dummies ------------------------------------------------------------------------

@@ -12,11 +12,10 @@ schedulers compute theirs in Scalar from the float table.
   ei_step()                       one step of k-diffusion's sample_dpmpp_2m (ExponentialIntegrator::step)
   DdimSchedule / ddim_schedule()  diffusers' DDIM (leading spacing, offset 0), truncated at sigma_start
   ddim_step_sample()              DDIMScheduler.step with prediction_type "sample", eta 0, no clipping
-  karras_sigmas(), log_uniform_sigmas(), sample_dpmpp_2m()   k-diffusion's get_sigmas_karras,
-                                  get_sigmas_exponential and sample_dpmpp_2m (sampling.py), as
-                                  tools/gen_diffusion_reference.py uses them
+
+k-diffusion's own loop (sample_dpmpp_2m, the reference ei_step is checked against) is not here but
+in tools/kdiffusion_ref.py, so that an edit to the mirror cannot change its reference too.
 """
-import math
 from dataclasses import dataclass
 from typing import List
 
@@ -133,33 +132,3 @@ def ddim_step_sample(x, x0, a_t, a_prev):
     dir_coef = torch.sqrt(1 - a_prev - std_dev * std_dev)
     sqrt_a_prev = torch.sqrt(a_prev)
     return sqrt_a_prev * x0 + dir_coef * ((x - sqrt_a * x0) / sqrt_b)
-
-
-# ---- k-diffusion (sampling.py), in its order ------------------------------------------------------
-
-def karras_sigmas(n, sigma_min, sigma_max, rho, dtype):
-    ramp = torch.linspace(0, 1, n, dtype=dtype)
-    lo, hi = sigma_min ** (1 / rho), sigma_max ** (1 / rho)
-    return torch.cat([(hi + ramp * (lo - hi)) ** rho, torch.zeros(1, dtype=dtype)])
-
-
-def log_uniform_sigmas(n, sigma_min, sigma_max, dtype):
-    s = torch.linspace(math.log(sigma_max), math.log(sigma_min), n, dtype=dtype).exp()
-    return torch.cat([s, torch.zeros(1, dtype=dtype)])
-
-
-def sample_dpmpp_2m(model, x, sigmas, order):
-    old = None
-    for i in range(len(sigmas) - 1):
-        denoised = model(x, sigmas[i])
-        t, t_next = -sigmas[i].log(), -sigmas[i + 1].log()
-        hh = t_next - t
-        if old is None or sigmas[i + 1] == 0 or order == 1:
-            x = ((-t_next).exp() / (-t).exp()) * x - (-hh).expm1() * denoised
-        else:
-            h_last = t - -sigmas[i - 1].log()
-            r = h_last / hh
-            d = (1 + 1 / (2 * r)) * denoised - (1 / (2 * r)) * old
-            x = ((-t_next).exp() / (-t).exp()) * x - (-hh).expm1() * d
-        old = denoised
-    return x

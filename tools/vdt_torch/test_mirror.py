@@ -523,6 +523,7 @@ class PlannerPlans(unittest.TestCase):
         gen_diffusion_reference's Ddim.step (sample prediction, no clipping), bit for bit."""
         sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         import gen_diffusion_reference as ref
+        import kdiffusion_ref  # k-diffusion's loop, outside the mirror
         from vdt_torch import schedulers
         acp = schedulers.train_alphas_cumprod()
         torch.testing.assert_close(acp, torch.cumprod(1.0 - ref.make_betas(dict(ref.BETA_DEFAULTS)), dim=0),
@@ -532,7 +533,7 @@ class PlannerPlans(unittest.TestCase):
             sched = schedulers.ei_schedule(acp, 0.8, 6, dtype)
             x0 = self.noise.to(dtype)
             for order in (1, 2):
-                want = ref.sample_dpmpp_2m(model, x0.clone(), sched.sigmas, order)
+                want = kdiffusion_ref.sample_dpmpp_2m(model, x0.clone(), sched.sigmas, order)
                 x, prev = x0.clone(), None
                 for i in range(sched.steps):
                     d = model(x, sched.sigmas[i])
