@@ -145,6 +145,8 @@ def run_case(name, switches, index, ins, text):
         # The other input form gives the same plan.
         again = policy.plan(prop, bev_tokens=single["bev_tokens"], context=ctx, options=OPTIONS)
         assert torch.equal(again["waypoints"], single["waypoints"]), name
+        if dtype == torch.float64:
+            inputs_matter(name, policy, cfg, grid, ctx, prop, single)
         with torch.no_grad():
             context_tokens = policy.encode_context(ctx)
         np_dtype = np.float64 if dtype == torch.float64 else np.float32
@@ -177,6 +179,45 @@ def run_case(name, switches, index, ins, text):
     return files
 
 
+# A plan "moves" when some waypoint changes by more than this (metres). The two float64 plans
+# differ only by the changed input, so an ignored input leaves them within rounding (~1e-15 m);
+# the smallest real movement over all cases is 1.65e-3 m (the advice; MOVED_MIN prints each kind),
+# 16x above this threshold.
+MOVED = 1e-4
+MOVED_MIN = {}
+
+
+def inputs_matter(name, policy, cfg, grid, ctx, prop, single):
+    """Each input the case's switches route into the model changes its plan (float64, the same
+    weights, one input changed at a time): the grid through BFC or one token per cell, the BEV
+    tokens themselves, the context (the advice, or the external embeddings) and, with TSE on, the
+    timestep embedding (t_embedder's output zeroed). An input that both sides ignored would pass
+    parity; here it fails the generator."""
+    base = single["waypoints"]
+
+    def moved(kind, out):
+        d = float((out["waypoints"] - base).abs().max())
+        MOVED_MIN[kind] = min(MOVED_MIN.get(kind, float("inf")), d)
+        assert d > MOVED, f"{name}: the plan ignores {kind} (moved {d:.3g} m)"
+
+    moved("the BEV grid", policy.plan(prop, bev_grid=grid * 2, context=ctx, options=OPTIONS))
+    moved("the BEV tokens", policy.plan(prop, bev_tokens=single["bev_tokens"] * 2, context=ctx, options=OPTIONS))
+    if cfg.context == "structured":
+        other = dict(ctx, advice={"speed": "accelerate", "direction": "right"})
+        assert other["advice"] != ctx["advice"]
+        moved("the advice", policy.plan(prop, bev_grid=grid, context=other, options=OPTIONS))
+    else:
+        moved("the context embeddings", policy.plan(prop, bev_grid=grid, context=ctx * 2, options=OPTIONS))
+    if cfg.tse:
+        hook = policy.denoiser.t_embedder.register_forward_hook(lambda module, args, out: torch.zeros_like(out))
+        try:
+            moved("the timestep embedding", policy.plan(prop, bev_grid=grid, context=ctx, options=OPTIONS))
+        finally:
+            hook.remove()
+        again = policy.plan(prop, bev_grid=grid, context=ctx, options=OPTIONS)
+        assert torch.equal(again["waypoints"], base), name  # the hook is gone
+
+
 def dataclass_replace(cfg, scalar):
     d = json.loads(cfg.to_json())
     d["scalar"] = scalar
@@ -184,8 +225,9 @@ def dataclass_replace(cfg, scalar):
 
 
 def self_check(results):
-    """The parity data is not vacuous: each switch changes the plan, the trajectory moves, and the
-    batch items differ from each other."""
+    """The parity data is not vacuous: the trajectory moves, the batch items differ from each other,
+    and the cases' plans differ (each case draws its own weights, so that last check says little
+    about the switches; inputs_matter, run for every case, is the check that each input is used)."""
     def plan(name):
         return results[name]["f64"][0]["y.plan"]
     base = plan("tse1_caf1_cap1_bfc1")
@@ -214,6 +256,8 @@ def main(argv):
     ins, text = inputs(), answer_text()
     results = {name: run_case(name, sw, i, ins, text) for name, sw, i in cases()}
     self_check(results)
+    print("smallest plan movement per changed input (float64, every case): " +
+          ", ".join(f"{k} {v:.3g} m" for k, v in sorted(MOVED_MIN.items())))
     for name, files in results.items():
         for tag, (tensors, meta) in files.items():
             vdt_io.save_file(os.path.join(out, f"{name}.{tag}.safetensors"), tensors, meta)
