@@ -525,6 +525,10 @@ int run(const Options& o) {
     std::printf(", re-noised by %.4g to %.4g", static_cast<double>(policy->renoise_sigma()),
                 static_cast<double>(policy->sigma_start(true)));
   }
+  // The first evaluated step's sigma: EI starts at sigma_start, DDIM at its first leading timestep
+  // at or below it, which can be well below sigma_start (docs/planner.md).
+  const auto sigmas = policy->sigmas(o.samples > 0);
+  if (!sigmas.empty()) std::printf("; first step at sigma %.4g", static_cast<double>(sigmas[0]));
   std::printf("; %d evaluated steps, timesteps", policy->evaluated_steps(o.samples > 0));
   for (int t : policy->timesteps(o.samples > 0)) std::printf(" %d", t);
   std::printf("\n");
