@@ -210,7 +210,7 @@ vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference 
 # and the generator's packed copies.
 vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
   ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
-vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp nn/test_batch.cpp nn/test_modulated.cpp)
+vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp nn/test_batch.cpp nn/test_modulated.cpp nn/test_pool_chunks.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 # One binder for every module: each nn header bound from a TU that includes only it (bind_*.cpp),
 # and io::bind's reports, conversions, borrowed and pre-packed weights (test_bind.cpp).
