@@ -62,6 +62,8 @@ struct DefaultConfig {
 // not sizes (diffusers' field names stay in BetaConfig).
 struct PolicyOptions {
   double sigma_start = 0.5;     // the proposal's noise level, normalised units (the fitted sigma_VLM)
+  int start_timestep = -1;      // >= 0: start at this training timestep instead: sigma_start := ve_sigma(t)
+                                // (from the float32 alphas_cumprod, in the scalar type); -1: use sigma_start
   double renoise_sigma = -1;    // < 0: = sigma_start. plan(noise) / plan_batch add renoise_sigma * eps
   diffusion::IntegratorOrder order = diffusion::IntegratorOrder::second;
   diffusion::BetaConfig betas{};  // the training schedule (diffusers' default linear 1e-4 .. 0.02, T = 1000)

@@ -18,13 +18,15 @@
 // modulation of all steps of a plan is one batched product per block at the plan's start.
 //
 // Policy is large (Owned weights): heap-allocate it. Bind with io::bind(policy, archive, "m.",
-// report), then prepare(). plan / plan_batch never allocate (workspace_size() is exact), never
-// throw, and check every input before any compute (check_inputs).
+// report), then prepare(). plan / plan_batch never allocate (workspace_size() is enough: exact
+// for the exponential integrator at full context, an upper bound for DDIM's truncated start),
+// never throw, and check every input before any compute (check_inputs).
 #pragma once
 
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <string_view>
 #include <type_traits>
 #include <utility>
 
@@ -209,7 +211,10 @@ class Policy {
   static constexpr std::size_t trajectory_size() noexcept {
     return static_cast<std::size_t>(max_evaluated_steps + 1) * sample_size;
   }
-  // Scalars of workspace plan / plan_batch(batch) take, exactly (with the slack, trajectory included).
+  // Scalars of workspace plan / plan_batch(batch) take, with the slack and the trajectory: enough
+  // for any input; exactly the high water plus the slack for the exponential integrator with the
+  // context at capacity (fewer context tokens without CAP take less); an upper bound for DDIM,
+  // whose truncated start evaluates fewer rows than steps.
   static constexpr std::size_t workspace_size(std::size_t batch = 1) noexcept;
 
   // ---- planning ----
@@ -340,24 +345,33 @@ class Policy {
     Status (*eval)(void*, Span<const S>, S&) noexcept = nullptr;  // null: NoCost
     template <class Cost>
     static CostRef of(Cost& cost) noexcept {
-      using C = std::remove_cv_t<std::remove_reference_t<Cost>>;
-      if constexpr (std::is_same_v<C, NoCost>) {
+      // C keeps its const: a const cost is called through its const operator(). The void* round
+      // trip below restores C exactly, so nothing is modified through a cast-away const.
+      using C = std::remove_reference_t<Cost>;
+      if constexpr (std::is_same_v<std::remove_cv_t<C>, NoCost>) {
         return {};
       } else {
-        using R = std::invoke_result_t<C&, Span<const S>>;
-        static_assert(detail::is_expected<R>::value || std::is_convertible_v<R, S>,
-                      "plan_batch: the cost is S(Span<const S> path) or Expected<S>(Span<const S> path), path [n x 2]");
-        return {const_cast<void*>(static_cast<const void*>(&cost)), [](void* p, Span<const S> path, S& value) noexcept -> Status {
-                  C& c = *static_cast<C*>(p);
-                  if constexpr (detail::is_expected<R>::value) {
-                    R r = c(path);
-                    if (!r.has_value()) return r.status();
-                    value = static_cast<S>(*r);
-                  } else {
-                    value = static_cast<S>(c(path));
-                  }
-                  return {};
-                }};
+        static_assert(std::is_invocable_v<C&, Span<const S>>,
+                      "plan_batch: the cost must be callable as cost(Span<const S> path), path [n x 2] absolute");
+        if constexpr (std::is_invocable_v<C&, Span<const S>>) {
+          using R = std::invoke_result_t<C&, Span<const S>>;
+          static_assert(detail::is_expected<R>::value || std::is_convertible_v<R, S>,
+                        "plan_batch: the cost returns S or Expected<S> (cost(Span<const S> path), path [n x 2])");
+          return {const_cast<void*>(static_cast<const void*>(&cost)),
+                  [](void* p, Span<const S> path, S& value) noexcept -> Status {
+                    C& c = *static_cast<C*>(p);
+                    if constexpr (detail::is_expected<R>::value) {
+                      R r = c(path);
+                      if (!r.has_value()) return r.status();
+                      value = static_cast<S>(*r);
+                    } else {
+                      value = static_cast<S>(c(path));
+                    }
+                    return {};
+                  }};
+        } else {
+          return {};
+        }
       }
     }
   };
@@ -501,8 +515,21 @@ Status Policy<Config>::modulation_table(Span<const S> c, std::size_t rows, S* ta
 }
 
 template <class Config>
-Status Policy<Config>::prepare(const PolicyOptions& o) noexcept {
+Status Policy<Config>::prepare(const PolicyOptions& options) noexcept {
   prepared_ = false;
+  PolicyOptions o = options;
+  if (o.start_timestep != -1) {
+    // The start timestep policy: sigma_start := ve_sigma(t) of the same float32 table the
+    // schedules read, so t_start below is t itself.
+    diffusion::TrainSchedule<1000> train;
+    VDT_TRY(train.configure(o.betas).append(" (PolicyOptions::betas)"));
+    if (o.start_timestep < 0 || o.start_timestep >= train.num_train_timesteps) {
+      return Status(Errc::out_of_range, "planner: start_timestep = ", o.start_timestep, " is outside 0..",
+                    train.num_train_timesteps - 1, " (the training timesteps; -1 uses sigma_start)");
+    }
+    const auto a = static_cast<S>(train.alphas_cumprod[static_cast<std::size_t>(o.start_timestep)]);
+    o.sigma_start = static_cast<double>(std::sqrt((S(1) - a) / a));
+  }
   if (!std::isfinite(o.sigma_start) || !(o.sigma_start > 0)) {
     return Status(Errc::invalid_argument, "planner: sigma_start = ", o.sigma_start, " must be finite and > 0");
   }
