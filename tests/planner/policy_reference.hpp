@@ -8,8 +8,11 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstring>
+#include <limits>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include <doctest/doctest.h>
@@ -129,6 +132,39 @@ struct Case {
   };
 };
 
+// n scalars starting on a 64-byte boundary, so that a Workspace's high water is the exact sum of
+// its aligned pieces (workspace_size() counts the slack for an unaligned start separately).
+template <class S>
+struct AlignedBuffer {
+  std::vector<S> raw;
+  vdt::Span<S> span;
+  explicit AlignedBuffer(std::size_t n) : raw(n + 64 / sizeof(S)) {
+    const auto address = reinterpret_cast<std::uintptr_t>(raw.data());
+    const std::size_t skip = (64 - address % 64) % 64 / sizeof(S);
+    span = vdt::Span<S>(raw.data() + skip, n);
+  }
+};
+
+// workspace_size(k) against the high water of a call on an aligned buffer with the context at
+// capacity (max_detections detections, or 1 + max_detections embeddings): exact for the
+// exponential integrator (every step evaluated: the size's largest branch is reached); an upper
+// bound for DDIM (a truncated start evaluates fewer rows than steps).
+template <class Config>
+void check_high_water(const std::string& where, const char* what, std::size_t high_water, std::size_t k) {
+  using P = planner::Policy<Config>;
+  const std::size_t size = P::workspace_size(k), slack = vdt::workspace_slack<typename Config::scalar>();
+  const std::string call = what;
+  CAPTURE(where);
+  CAPTURE(call);
+  CAPTURE(high_water);
+  CAPTURE(size);
+  if constexpr (Config::scheduler == planner::SchedulerKind::exponential_integrator) {
+    CHECK(high_water + slack == size);
+  } else {
+    CHECK(high_water + slack <= size);
+  }
+}
+
 // max |got - want| over the first want.size() values.
 template <class A, class B>
 double max_abs_err(const A* got, const std::vector<B>& want) {
@@ -238,6 +274,22 @@ void check_case(const std::string& name) {
     const auto count = policy->encode_context(in, ctx, ws);
     REQUIRE(count.has_value());
     const std::size_t d = Config::hidden, tb = static_cast<std::size_t>(P::bev_tokens);
+    // The context encoder's tokens before CAP (y.context): same bound as the condition tokens.
+    {
+      const auto want = c->get<S>("y.context");
+      std::vector<S> raw(P::max_input_context_tokens * d);
+      std::size_t n_ctx = 0;
+      if constexpr (Config::context == planner::ContextSource::structured) {
+        const auto got = policy->context.forward(*response, raw, ws);
+        REQUIRE(got.has_value());
+        n_ctx = *got;
+      } else {
+        n_ctx = in.context_count;
+        REQUIRE(policy->context.forward(in.context_embeddings, n_ctx, vdt::Span<S>(raw.data(), n_ctx * d), ws).is_ok());
+      }
+      REQUIRE(want.size() == n_ctx * d);
+      check_close(where, "y.context", raw.data(), want, token_tol<S>());
+    }
     std::vector<S> cond(bev);
     cond.insert(cond.end(), ctx.begin(), ctx.begin() + static_cast<std::ptrdiff_t>(*count * d));
     if constexpr (Config::caf) {
@@ -261,6 +313,33 @@ void check_case(const std::string& name) {
   // plan(): deterministic from the proposal, with the trajectory.
   const std::size_t n2 = P::sample_size;
   std::vector<S> wp(n2), traj(P::trajectory_size());
+  // The context at capacity, for the workspace checks: without CAP the condition holds every
+  // context token, so fewer tokens than the capacity take less than workspace_size().
+  auto full_response = std::make_unique<R>(*response);
+  std::vector<S> full_embeddings;
+  typename P::Inputs full = in;
+  if constexpr (Config::context == planner::ContextSource::structured) {
+    for (std::size_t i = full_response->num_detections; i < Config::max_detections; ++i) {
+      full_response->detections[i] = full_response->detections[0];
+    }
+    full_response->num_detections = Config::max_detections;
+    full.response = full_response.get();
+  } else {
+    for (std::size_t i = 0; i < P::max_input_context_tokens; ++i) {
+      full_embeddings.insert(full_embeddings.end(), embeddings.begin(),
+                             embeddings.begin() + static_cast<std::ptrdiff_t>(Config::context_in_dim));
+    }
+    full.context_embeddings = full_embeddings;
+    full.context_count = P::max_input_context_tokens;
+  }
+  {
+    AlignedBuffer<S> exact(P::workspace_size(1));
+    vdt::Workspace<S> fresh(exact.span);
+    std::vector<S> wf(n2), tf(P::trajectory_size());
+    const vdt::Status s = policy->plan(full, {wf, tf}, fresh);
+    REQUIRE_MESSAGE(s.is_ok(), s.message());
+    check_high_water<Config>(where, "plan with the trajectory", fresh.high_water(), 1);
+  }
   {
     const vdt::Status s = policy->plan(in, {wp, traj}, ws);
     REQUIRE_MESSAGE(s.is_ok(), s.message());
@@ -292,10 +371,19 @@ void check_case(const std::string& name) {
   // plan_batch(K = 3) with x.noise, item k from fill k; NoCost picks item 0.
   {
     vdt::diffusion::FixedNoise<S> fixed(noise);
-    std::vector<S> batch(3 * n2), chosen(n2);
+    std::vector<S> batch(3 * n2), chosen(n2), chosen_traj(P::trajectory_size());
     std::size_t best = 99;
-    const vdt::Status s = policy->plan_batch(in, 3, fixed, batch, {chosen}, ws, planner::NoCost{}, &best);
+    const vdt::Status s = policy->plan_batch(in, 3, fixed, batch, {chosen, chosen_traj}, ws, planner::NoCost{}, &best);
     REQUIRE_MESSAGE(s.is_ok(), s.message());
+    {
+      AlignedBuffer<S> exact(P::workspace_size(3));
+      vdt::Workspace<S> fresh(exact.span);
+      vdt::diffusion::FixedNoise<S> again(noise);
+      std::vector<S> batch_full(3 * n2), chosen_full(n2);
+      const vdt::Status sf = policy->plan_batch(full, 3, again, batch_full, {chosen_full, chosen_traj}, fresh);
+      REQUIRE_MESSAGE(sf.is_ok(), sf.message());
+      check_high_water<Config>(where, "plan_batch(3) with the trajectory", fresh.high_water(), 3);
+    }
     check_close(where, "y.batch", batch.data(), c->get<S>("y.batch"), path_tol<S>());
     CHECK(best == 0);
     CHECK(std::equal(chosen.begin(), chosen.end(), batch.begin()));
@@ -304,6 +392,113 @@ void check_case(const std::string& name) {
     const std::vector<S> single(one);
     check_close(where, "batch item 0 vs plan(noise)", batch.data(), single, path_tol<S>());
   }
+}
+
+// Borrowed storage: the same case bound through io::bind as views into the file. Without packed
+// weights (VDT_NN_PACKED_WEIGHTS=0) both run the same kernels on the same values: the plan, the
+// trajectory and the re-noised plan are equal bit for bit. With them, the Owned policy multiplies
+// by its packed panel copies while the Borrowed one views this unpacked file (Eigen's own
+// packing): the same products summed in another order, so they agree within the parity bound.
+template <class OwnedConfig, class BorrowedConfig>
+void check_borrowed(const std::string& name) {
+  using S = typename OwnedConfig::scalar;
+  static_assert(std::is_same_v<typename BorrowedConfig::storage, vdt::nn::Borrowed>);
+  const auto c = Case::open(name, sizeof(S) == 4);
+  auto owned = std::make_unique<planner::Policy<OwnedConfig>>();
+  auto borrowed = std::make_unique<planner::Policy<BorrowedConfig>>();
+  c->bind(*owned);
+  c->bind(*borrowed);  // io::bind: views into c->file, which outlives the policy here
+  REQUIRE(owned->prepare(options()).is_ok());
+  REQUIRE(borrowed->prepare(options()).is_ok());
+  using R = typename planner::Policy<OwnedConfig>::Response;
+  static_assert(std::is_same_v<R, typename planner::Policy<BorrowedConfig>::Response>);
+  auto response = std::make_unique<R>();
+  REQUIRE(vdt::vlm::parse(c->metadata("vlm_answer"), *response).is_ok());
+  const auto grid = c->get<S>("x.bev_grid");
+  const auto proposal = c->get<S>("x.proposal");
+  const auto noise = c->get<S>("x.noise");
+  typename planner::Policy<OwnedConfig>::Inputs a;
+  a.bev_grid = grid;
+  a.response = response.get();
+  a.proposal = proposal;
+  typename planner::Policy<BorrowedConfig>::Inputs b;
+  b.bev_grid = grid;
+  b.response = response.get();
+  b.proposal = proposal;
+  constexpr std::size_t n2 = planner::Policy<OwnedConfig>::sample_size;
+  const std::size_t tn = planner::Policy<OwnedConfig>::trajectory_size();
+  std::vector<S> work(planner::Policy<OwnedConfig>::workspace_size(1));
+  vdt::Workspace<S> ws(work);
+  std::vector<S> wa(n2), wb(n2), ta(tn), tb(tn);
+  const auto same = [&](const char* what, const std::vector<S>& got, const std::vector<S>& want) {
+#if VDT_NN_PACKED_WEIGHTS
+    check_close(name + ".borrowed", what, got.data(), want, path_tol<S>());
+#else
+    CAPTURE(what);
+    CHECK(std::memcmp(got.data(), want.data(), want.size() * sizeof(S)) == 0);
+#endif
+  };
+  REQUIRE(owned->plan(a, {wa, ta}, ws).is_ok());
+  REQUIRE(borrowed->plan(b, {wb, tb}, ws).is_ok());
+  same("plan", wb, wa);
+  same("trajectory", tb, ta);
+  check_close(name + ".borrowed", "y.plan", wb.data(), c->get<S>("y.plan"), path_tol<S>());
+  vdt::diffusion::FixedNoise<S> na(vdt::Span<const S>(noise.data(), n2)), nb(vdt::Span<const S>(noise.data(), n2));
+  REQUIRE(owned->plan(a, na, {wa}, ws).is_ok());
+  REQUIRE(borrowed->plan(b, nb, {wb}, ws).is_ok());
+  same("plan(noise)", wb, wa);
+}
+
+inline void check_error(const vdt::Status& s, vdt::Errc code, const char* text) {
+  CAPTURE(s.message());
+  CHECK(s.code() == code);
+  CHECK(std::string(s.message()).find(text) != std::string::npos);
+}
+
+// The external context's refusals, by check_inputs and by plan (before any compute: the policy is
+// not even prepared, and the input error comes first).
+template <class Config>
+void check_external_refusals() {
+  using S = typename Config::scalar;
+  using P = planner::Policy<Config>;
+  static_assert(Config::context == planner::ContextSource::external);
+  auto policy = std::make_unique<P>();
+  const std::size_t dim = static_cast<std::size_t>(Config::context_in_dim);
+  std::vector<S> tokens(static_cast<std::size_t>(P::bev_tokens) * Config::hidden, S(0.25));
+  std::vector<S> proposal(P::sample_size, S(1));
+  std::vector<S> emb((P::max_input_context_tokens + 1) * dim, S(0.5));
+  std::vector<S> wp(P::sample_size), work(P::workspace_size(1));
+  typename P::Inputs good;
+  good.bev_tokens = tokens;
+  good.proposal = proposal;
+  good.context_embeddings = vdt::Span<const S>(emb.data(), 3 * dim);
+  good.context_count = 3;
+  REQUIRE(policy->check_inputs(good).is_ok());
+  const auto refuse = [&](const typename P::Inputs& in, vdt::Errc code, const char* text) {
+    check_error(policy->check_inputs(in), code, text);
+    vdt::Workspace<S> ws(work);
+    check_error(policy->plan(in, {wp}, ws), code, text);
+    CHECK(ws.high_water() <= vdt::workspace_slack<S>());
+  };
+  typename P::Inputs in = good;
+  in.context_count = 0;
+  refuse(in, vdt::Errc::invalid_argument, "context_count is 0 (the external context needs >= 1 embedding)");
+  in = good;
+  in.context_count = P::max_input_context_tokens + 1;  // 6 > 1 + max_detections = 5
+  in.context_embeddings = emb;
+  refuse(in, vdt::Errc::capacity_exceeded, "context_count 6 exceeds the 5 context tokens");
+  in = good;
+  auto response = std::make_unique<typename P::Response>();
+  in.response = response.get();
+  refuse(in, vdt::Errc::invalid_argument, "a response is given, the policy's context is external");
+  in = good;
+  in.context_embeddings = vdt::Span<const S>(emb.data(), 3 * dim - 2);
+  refuse(in, vdt::Errc::shape_mismatch, "context_embeddings has 22 elements, expected 3 x 8");
+  std::vector<S> bad(emb.begin(), emb.begin() + static_cast<std::ptrdiff_t>(3 * dim));
+  bad[1 * dim + 2] = std::numeric_limits<S>::quiet_NaN();
+  in = good;
+  in.context_embeddings = bad;
+  refuse(in, vdt::Errc::not_finite, "context_embeddings[1, 2] is nan");
 }
 
 }  // namespace planner_reference

@@ -42,3 +42,15 @@ TEST_CASE("planner parity f32: ext_all (external context embeddings)") {
   pr::check_case<pr::Tiny<Scalar, true, true, true, true, SchedulerKind::exponential_integrator, PathRepr::deltas,
                           ContextSource::external>>("ext_all");
 }
+
+// Borrowed storage (views into the bound file) against Owned, bit for bit, on the all-on case.
+struct BorrowedTiny : pr::Tiny<Scalar, true, true, true, true> {
+  using storage = vdt::nn::Borrowed;
+};
+TEST_CASE("planner f32: a Borrowed policy bound through io::bind plans bit for bit as the Owned one") {
+  pr::check_borrowed<pr::Tiny<Scalar, true, true, true, true>, BorrowedTiny>("tse1_caf1_cap1_bfc1");
+}
+TEST_CASE("planner f32: the external context's refusals (code and message)") {
+  pr::check_external_refusals<pr::Tiny<Scalar, true, true, true, true, SchedulerKind::exponential_integrator,
+                                       PathRepr::deltas, ContextSource::external>>();
+}

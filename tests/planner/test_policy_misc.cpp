@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <cstring>
 #include <memory>
 #include <string>
@@ -349,4 +350,56 @@ TEST_CASE("planner default config: every bad input is refused by name before any
   // A noise source that fails stops the plan with its message.
   vdt::diffusion::FixedNoise<float> short_noise(Span<const float>(out_k.data(), 5));
   check_error(policy->plan(in, short_noise, {wp}, ws), Errc::out_of_range, "FixedNoise exhausted");
+}
+
+TEST_CASE("planner default config: the start_timestep policy equals sigma_start = ve_sigma(t)") {
+  // ve_sigma(t) = sqrt((1 - acp[t]) / acp[t]) from the float32 training table, in float, as
+  // PolicyOptions::start_timestep documents: the two options must give the same schedules and
+  // the same plans, bit for bit.
+  vdt::diffusion::TrainSchedule<1000> train;
+  REQUIRE(train.configure(vdt::diffusion::BetaConfig{}).is_ok());
+  const int t = 120;
+  const float a = train.alphas_cumprod[static_cast<std::size_t>(t)];
+  const float ve = std::sqrt((1.0f - a) / a);
+  auto by_t = random_policy();
+  auto by_sigma = random_policy();
+  planner::PolicyOptions ot;
+  ot.start_timestep = t;
+  planner::PolicyOptions os;
+  os.sigma_start = static_cast<double>(ve);
+  REQUIRE(by_t->prepare(ot).is_ok());
+  REQUIRE(by_sigma->prepare(os).is_ok());
+  CHECK(by_t->timesteps(false)[0] == t);  // t_start is t itself
+  CHECK(by_t->sigma_start(false) == by_sigma->sigma_start(false));
+  CHECK(by_t->renoise_sigma() == ve);  // the renoise default follows the start
+  for (bool renoised : {false, true}) {
+    REQUIRE(by_t->evaluated_steps(renoised) == by_sigma->evaluated_steps(renoised));
+    for (int i = 0; i < by_t->evaluated_steps(renoised); ++i) {
+      CHECK(by_t->timesteps(renoised)[static_cast<std::size_t>(i)] == by_sigma->timesteps(renoised)[static_cast<std::size_t>(i)]);
+    }
+  }
+  const Scene scene(false);
+  std::vector<float> work(Policy::workspace_size(1)), wa(kN2), wb(kN2);
+  vdt::Workspace<float> ws(work);
+  REQUIRE(by_t->plan(scene.inputs(), {wa}, ws).is_ok());
+  REQUIRE(by_sigma->plan(scene.inputs(), {wb}, ws).is_ok());
+  CHECK(std::memcmp(wa.data(), wb.data(), kN2 * sizeof(float)) == 0);
+  // Out of range: named, and the policy is left unprepared.
+  ot.start_timestep = 1000;
+  check_error(by_t->prepare(ot), Errc::out_of_range, "start_timestep = 1000 is outside 0..999");
+  CHECK(!by_t->prepared());
+  ot.start_timestep = -2;
+  check_error(by_t->prepare(ot), Errc::out_of_range, "start_timestep = -2 is outside 0..999");
+  ot.start_timestep = 5;  // in range, but fewer timesteps than the 10 steps
+  check_error(by_t->prepare(ot), Errc::invalid_argument, "fewer than the 10 steps");
+}
+
+TEST_CASE("planner default config: the footprint docs/planner.md quotes") {
+  // docs/planner.md, "Planning calls": workspace_size(1) and workspace_size(16) in floats.
+  CHECK(Policy::workspace_size(1) == 148656);
+  CHECK(Policy::workspace_size(16) == 207568);
+  char line[160];
+  std::snprintf(line, sizeof line, "workspace_size(1) = %zu, workspace_size(16) = %zu floats, sizeof(Policy) = %zu bytes",
+                Policy::workspace_size(1), Policy::workspace_size(16), sizeof(Policy));
+  MESSAGE(line);
 }
