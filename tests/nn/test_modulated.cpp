@@ -1,7 +1,8 @@
 // nn/dit.hpp's precomputed modulation: modulate(c) then forward(x, b, Modulation{chunks, stride})
 // against forward(x, b, c) for DiTBlock, CrossDiTBlock and FinalLayer, one row of chunks per item
 // (stride K*D) and one row shared by every item (stride 0); no allocation; the exact workspace
-// sizes; bad chunks and strides refused by name.
+// sizes; bad chunks and strides refused by name; forward(prechecked, ...) (the scans skipped) is
+// forward(Modulation) bit for bit and refuses the same extents.
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -308,4 +309,69 @@ TEST_CASE_TEMPLATE("bad chunks, strides and conditioning are refused by name", S
   s = f.block->modulate(c_nan, b.items, m6, f.ws);
   CHECK(s.code() == vdt::Errc::not_finite);
   CHECK(message(s) == "conditioning vector[1, 3] is inf");
+}
+
+TEST_CASE_TEMPLATE("forward(prechecked, Modulation) is forward(Modulation) bit for bit and checks the same extents", S,
+                   float, double) {
+  Fixture<S> f;
+  for (const nn::Batch b : {nn::Batch{3, 5}, nn::Batch{1, 6}}) {
+    CAPTURE(b.items);
+    const auto x = random_vector<S>(b.tokens() * D, 300 + b.items);
+    const auto c = random_vector<S>(b.items * D, 400 + b.items);
+    std::vector<S> m6, m9, m2;
+    f.modulate(c, b.items, m6, m9, m2);
+    for (const bool shared : {false, true}) {
+      CAPTURE(shared);
+      const std::size_t k6 = shared ? 0 : 6 * D, k9 = shared ? 0 : 9 * D, k2 = shared ? 0 : 2 * D;
+      const vdt::Span<const S> c6(m6.data(), shared ? 6 * D : m6.size());
+      const vdt::Span<const S> c9(m9.data(), shared ? 9 * D : m9.size());
+      const vdt::Span<const S> c2(m2.data(), shared ? 2 * D : m2.size());
+      std::vector<S> h1 = x, h2 = x, g1 = x, g2 = x, y(b.tokens() * Out), z(y.size());
+      REQUIRE(f.block->forward(vdt::Span<S>(h1), b, nn::Modulation<S>{c6, k6}, f.ws).is_ok());
+      REQUIRE(f.block->forward(nn::prechecked, vdt::Span<S>(g1), b, nn::Modulation<S>{c6, k6}, f.ws).is_ok());
+      REQUIRE(f.cross->forward(vdt::Span<S>(h2), b, nn::Modulation<S>{c9, k9}, f.cache, f.ws).is_ok());
+      REQUIRE(f.cross->forward(nn::prechecked, vdt::Span<S>(g2), b, nn::Modulation<S>{c9, k9}, f.cache, f.ws).is_ok());
+      REQUIRE(f.final_layer->forward(x, b, nn::Modulation<S>{c2, k2}, y, f.ws).is_ok());
+      REQUIRE(f.final_layer->forward(nn::prechecked, x, b, nn::Modulation<S>{c2, k2}, z, f.ws).is_ok());
+      CHECK(g1 == h1);  // the same operations: only the scans are skipped
+      CHECK(g2 == h2);
+      CHECK(z == y);
+      CHECK(g1 != x);  // the blocks did run
+    }
+  }
+  // The extents are refused as by forward(Modulation), by the same names.
+  const nn::Batch b{3, 4};
+  const auto x = random_vector<S>(b.tokens() * D, 1);
+  const auto c = random_vector<S>(b.items * D, 2);
+  std::vector<S> m6, m9, m2, h = x, y(b.tokens() * Out);
+  f.modulate(c, b.items, m6, m9, m2);
+  const auto message = [](const vdt::Status& s) { return std::string(s.message()); };
+  const vdt::Span<S> hs(h);
+  vdt::Status s = f.block->forward(nn::prechecked, hs, b, nn::Modulation<S>{vdt::Span<const S>(m6), D}, f.ws);
+  CHECK(message(s) ==
+        "DiTBlock modulation chunks: the stride is 32, expected 0 (one row shared by every item) or 192 (one row per item)");
+  s = f.cross->forward(nn::prechecked, hs, b, nn::Modulation<S>{vdt::Span<const S>(m9), 0}, f.cache, f.ws);
+  CHECK(s.code() == vdt::Errc::shape_mismatch);
+  CHECK(message(s) == "CrossDiTBlock modulation chunks has 864 elements, expected 1 x 288");
+  s = f.cross->forward(nn::prechecked, hs, b, nn::Modulation<S>{vdt::Span<const S>(m9), 9 * D}, nn::KvCache<S>{}, f.ws);
+  CHECK(message(s) == "attention: the KvCache holds no keys");
+  s = f.final_layer->forward(nn::prechecked, x, b, nn::Modulation<S>{}, y, f.ws);
+  CHECK(message(s) == "FinalLayer modulation chunks has 0 elements, expected 1 x 64");
+  s = f.final_layer->forward(nn::prechecked, x, b, nn::Modulation<S>{vdt::Span<const S>(m2), 2 * D},
+                             vdt::Span<S>(y.data(), y.size() - 1), f.ws);
+  CHECK(message(s) == "FinalLayer output has 35 elements, expected 12 x 3");
+  s = f.block->forward(nn::prechecked, hs.subspan(0, D), b, nn::Modulation<S>{vdt::Span<const S>(m6), 6 * D}, f.ws);
+  CHECK(message(s) == "DiTBlock input has 32 elements, expected 12 x 32");
+  CHECK(h == x);  // nothing refused wrote to x
+  // A NaN the caller failed to catch is not scanned for, yet it cannot pass the blocks' attention:
+  // item 1's keys then hold it, so each of its queries' scores is NaN.
+  h[(1 * b.rows + 2) * D + 3] = std::numeric_limits<S>::quiet_NaN();
+  s = f.block->forward(nn::prechecked, hs, b, nn::Modulation<S>{vdt::Span<const S>(m6), 6 * D}, f.ws);
+  CHECK(s.code() == vdt::Errc::not_finite);
+  CHECK(message(s).rfind("attention: the scores of query 0 of item 1 in head 0 are not finite", 0) == 0);
+  h = x;
+  h[(1 * b.rows + 2) * D + 3] = std::numeric_limits<S>::quiet_NaN();
+  s = f.cross->forward(nn::prechecked, hs, b, nn::Modulation<S>{vdt::Span<const S>(m9), 9 * D}, f.cache, f.ws);
+  CHECK(s.code() == vdt::Errc::not_finite);
+  CHECK(message(s).rfind("attention: the scores of query 0 of item 1 in head 0 are not finite", 0) == 0);
 }

@@ -54,6 +54,14 @@ struct AttentionMasks {
   bool causal = false;                  // query i sees keys j <= i
 };
 
+// The tag of the entry points for a caller that has already checked its tokens for NaN and
+// infinity (a planner checks its inputs once per plan, not once per block and step): they check
+// the extents, the cache and the masks as the others do, and skip only the scans of the values.
+// A non-finite value that arises anyway (overflowing weights) still stops the softmax, whose
+// scores are then not finite, by query and head.
+struct Prechecked {};
+inline constexpr Prechecked prechecked{};
+
 // The keys and values of `items` items of `keys` tokens: every item's K^T [D x keys] (so that one
 // query's scores are contiguous axpys), then every item's V [keys x D], all row-major. One item
 // serves a whole batch (a shared condition).
@@ -129,6 +137,12 @@ struct MultiheadAttention {
   // Self-attention of each item of x [items x rows x D] to its own tokens; y likewise.
   Status forward(Span<const S> x, Batch b, Span<S> y, Workspace<S>& ws, const AttentionMasks<S>& masks = {}) const noexcept {
     VDT_TRY(check_tokens(x, b, "attention input"));
+    return forward(prechecked, x, b, y, ws, masks);
+  }
+  // The same on x already checked for NaN and infinity (Prechecked).
+  Status forward(Prechecked, Span<const S> x, Batch b, Span<S> y, Workspace<S>& ws,
+                 const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "attention input"));
     VDT_TRY(check_batch(y.size(), b, D, "attention output"));
     VDT_TRY(check_masks(masks, b, b.rows));
     ScopedMark<S> scope(ws);
@@ -159,6 +173,12 @@ struct MultiheadAttention {
   Status forward_cached(Span<const S> x, Batch b, const KvCache<S>& cache, Span<S> y, Workspace<S>& ws,
                         const AttentionMasks<S>& masks = {}) const noexcept {
     VDT_TRY(check_tokens(x, b, "attention input"));
+    return forward_cached(prechecked, x, b, cache, y, ws, masks);
+  }
+  // The same on x already checked for NaN and infinity (Prechecked).
+  Status forward_cached(Prechecked, Span<const S> x, Batch b, const KvCache<S>& cache, Span<S> y, Workspace<S>& ws,
+                        const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "attention input"));
     VDT_TRY(check_batch(y.size(), b, D, "attention output"));
     VDT_TRY(check_cache(cache, b.items));
     VDT_TRY(check_masks(masks, b, cache.keys));

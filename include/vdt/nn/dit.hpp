@@ -25,6 +25,8 @@
 // planner whose c depends only on the timestep computes them once per step, not once per call).
 // stride 0: every item reads the one row of chunks; stride K*D: item i reads row i. forward(c)
 // is exactly the product followed by that forward, bit for bit.
+// forward(prechecked, x, b, Modulation, ...) is that forward for a caller that checked x and the
+// chunks for NaN and infinity itself (once per plan): the same result, without the scans.
 #pragma once
 
 #include <cstddef>
@@ -53,16 +55,20 @@ struct Modulation {
 namespace detail {
 
 // What forward(Modulation) checks about the chunks, after x's extents: the stride, then the
-// chunks' extents (1 or items rows of K*D), then NaN or infinity in them.
+// chunks' extents (1 or items rows of K*D), then (unless Prechecked) NaN or infinity in them.
 template <class S, int D, int K>
-Status check_modulation(Modulation<S> m, std::size_t items, const char* what) noexcept {
+Status check_modulation_extents(Modulation<S> m, std::size_t items, const char* what) noexcept {
   constexpr std::size_t row = static_cast<std::size_t>(K) * D;
   if (m.stride != 0 && m.stride != row) {
     return Status(Errc::invalid_argument, what, ": the stride is ", m.stride,
                   ", expected 0 (one row shared by every item) or ", row, " (one row per item)");
   }
-  VDT_TRY(check_extents(m.chunks.size(), m.stride == 0 ? 1 : items, row, what));
-  return check_finite(m.chunks, what, row);
+  return check_extents(m.chunks.size(), m.stride == 0 ? 1 : items, row, what);
+}
+template <class S, int D, int K>
+Status check_modulation(Modulation<S> m, std::size_t items, const char* what) noexcept {
+  VDT_TRY((check_modulation_extents<S, D, K>(m, items, what)));
+  return check_finite(m.chunks, what, static_cast<std::size_t>(K) * D);
 }
 
 // What modulate() checks: c [items x D] (items > 0, finite) and chunks [items x K*D].
@@ -251,20 +257,35 @@ struct DiTBlock {
     VDT_TRY(check_batch(x.size(), b, D, "DiTBlock input"));
     VDT_TRY((detail::check_modulation<S, D, 6>(m, b.items, "DiTBlock modulation chunks")));
     VDT_TRY(check_finite(Span<const S>(x), "DiTBlock input", D));
+    return modulated(x, b, m, ws, masks, true);
+  }
+  // The same for a caller that has checked x and the chunks for NaN and infinity itself
+  // (attention.hpp's Prechecked): the extents and masks are checked, the scans of x, the chunks
+  // and the attention's input skipped, and the result is the same bit for bit.
+  Status forward(Prechecked, Span<S> x, Batch b, Modulation<S> m, Workspace<S>& ws,
+                 const AttentionMasks<S>& masks = {}) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "DiTBlock input"));
+    VDT_TRY((detail::check_modulation_extents<S, D, 6>(m, b.items, "DiTBlock modulation chunks")));
+    return modulated(x, b, m, ws, masks, false);
+  }
+
+ private:
+  // forward(Modulation) after the checks of x and the chunks.
+  Status modulated(Span<S> x, Batch b, Modulation<S> m, Workspace<S>& ws, const AttentionMasks<S>& masks,
+                   bool scan) const noexcept {
     VDT_TRY(attn.check_masks(masks, b, b.rows));
     ScopedMark<S> scope(ws);
     Span<S> h, y;
     VDT_TRY(ws.take(b.tokens(), D, h, "modulated tokens"));
     VDT_TRY(ws.take(b.tokens(), D, y, "branch output"));
-    return branches(x, b, m.chunks.data(), m.stride, h, y, ws, masks);
+    return branches(x, b, m.chunks.data(), m.stride, h, y, ws, masks, scan);
   }
-
- private:
-  // The two residual branches on checked input, item i's chunks at m + i * stride.
+  // The two residual branches on checked input, item i's chunks at m + i * stride; scan: the
+  // attention checks its input for NaN and infinity.
   Status branches(Span<S> x, Batch b, const S* m, std::size_t stride, Span<S> h, Span<S> y, Workspace<S>& ws,
-                  const AttentionMasks<S>& masks) const noexcept {
+                  const AttentionMasks<S>& masks, bool scan = true) const noexcept {
     VDT_TRY(detail::modulated_branch(norm1, x, b, m, stride, h, y, [&](Span<const S> in, Span<S> out) {
-      return attn.forward(in, b, out, ws, masks);
+      return scan ? attn.forward(in, b, out, ws, masks) : attn.forward(prechecked, in, b, out, ws, masks);
     }));
     return detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return mlp.forward(in, b.tokens(), out, ws);
@@ -369,6 +390,22 @@ struct CrossDiTBlock {
     VDT_TRY(check_batch(x.size(), b, D, "CrossDiTBlock input"));
     VDT_TRY((detail::check_modulation<S, D, 9>(m, b.items, "CrossDiTBlock modulation chunks")));
     VDT_TRY(check_finite(Span<const S>(x), "CrossDiTBlock input", D));
+    return modulated(x, b, m, cond, ws, self_masks, cross_masks, true);
+  }
+  // The same for a caller that has checked x and the chunks for NaN and infinity itself
+  // (attention.hpp's Prechecked): the extents, cache and masks are checked, the scans of x, the
+  // chunks and the attentions' inputs skipped, and the result is the same bit for bit.
+  Status forward(Prechecked, Span<S> x, Batch b, Modulation<S> m, const KvCache<S>& cond, Workspace<S>& ws,
+                 const AttentionMasks<S>& self_masks = {}, const AttentionMasks<S>& cross_masks = {}) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "CrossDiTBlock input"));
+    VDT_TRY((detail::check_modulation_extents<S, D, 9>(m, b.items, "CrossDiTBlock modulation chunks")));
+    return modulated(x, b, m, cond, ws, self_masks, cross_masks, false);
+  }
+
+ private:
+  // forward(Modulation) after the checks of x and the chunks.
+  Status modulated(Span<S> x, Batch b, Modulation<S> m, const KvCache<S>& cond, Workspace<S>& ws,
+                   const AttentionMasks<S>& self_masks, const AttentionMasks<S>& cross_masks, bool scan) const noexcept {
     VDT_TRY(attn.check_masks(self_masks, b, b.rows));
     VDT_TRY(cross_attn.check_cache(cond, b.items));
     VDT_TRY(cross_attn.check_masks(cross_masks, b, cond.keys));
@@ -376,18 +413,19 @@ struct CrossDiTBlock {
     Span<S> h, y;
     VDT_TRY(ws.take(b.tokens(), D, h, "modulated tokens"));
     VDT_TRY(ws.take(b.tokens(), D, y, "branch output"));
-    return branches(x, b, m.chunks.data(), m.stride, cond, h, y, ws, self_masks, cross_masks);
+    return branches(x, b, m.chunks.data(), m.stride, cond, h, y, ws, self_masks, cross_masks, scan);
   }
-
- private:
-  // The three residual branches on checked input, item i's chunks at m + i * stride.
+  // The three residual branches on checked input, item i's chunks at m + i * stride; scan: the
+  // attentions check their inputs for NaN and infinity.
   Status branches(Span<S> x, Batch b, const S* m, std::size_t stride, const KvCache<S>& cond, Span<S> h, Span<S> y,
-                  Workspace<S>& ws, const AttentionMasks<S>& self_masks, const AttentionMasks<S>& cross_masks) const noexcept {
+                  Workspace<S>& ws, const AttentionMasks<S>& self_masks, const AttentionMasks<S>& cross_masks,
+                  bool scan = true) const noexcept {
     VDT_TRY(detail::modulated_branch(norm1, x, b, m, stride, h, y, [&](Span<const S> in, Span<S> out) {
-      return attn.forward(in, b, out, ws, self_masks);
+      return scan ? attn.forward(in, b, out, ws, self_masks) : attn.forward(prechecked, in, b, out, ws, self_masks);
     }));
     VDT_TRY(detail::modulated_branch(norm2, x, b, m + 3 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
-      return cross_attn.forward_cached(in, b, cond, out, ws, cross_masks);
+      return scan ? cross_attn.forward_cached(in, b, cond, out, ws, cross_masks)
+                  : cross_attn.forward_cached(prechecked, in, b, cond, out, ws, cross_masks);
     }));
     return detail::modulated_branch(norm3, x, b, m + 6 * D, stride, h, y, [&](Span<const S> in, Span<S> out) {
       return mlp.forward(in, b.tokens(), out, ws);
@@ -457,14 +495,26 @@ struct FinalLayer {
     VDT_TRY(check_batch(x.size(), b, D, "FinalLayer input"));
     VDT_TRY((detail::check_modulation<S, D, 2>(m, b.items, "FinalLayer modulation chunks")));
     VDT_TRY(check_finite(x, "FinalLayer input", D));
+    return modulated(x, b, m, y, ws);
+  }
+  // The same for a caller that has checked x and the chunks for NaN and infinity itself
+  // (attention.hpp's Prechecked): the extents are checked, the scans skipped, and the result is
+  // the same bit for bit.
+  Status forward(Prechecked, Span<const S> x, Batch b, Modulation<S> m, Span<S> y, Workspace<S>& ws) const noexcept {
+    VDT_TRY(check_batch(x.size(), b, D, "FinalLayer input"));
+    VDT_TRY((detail::check_modulation_extents<S, D, 2>(m, b.items, "FinalLayer modulation chunks")));
+    return modulated(x, b, m, y, ws);
+  }
+
+ private:
+  // forward(Modulation) after the checks of x and the chunks.
+  Status modulated(Span<const S> x, Batch b, Modulation<S> m, Span<S> y, Workspace<S>& ws) const noexcept {
     VDT_TRY(check_batch(y.size(), b, Out, "FinalLayer output"));
     ScopedMark<S> scope(ws);
     Span<S> h;
     VDT_TRY(ws.take(b.tokens(), D, h, "FinalLayer modulated tokens"));
     return project(x, b, m.chunks.data(), m.stride, h, y, ws);
   }
-
- private:
   // y = linear(modulate(norm_final(x))) on checked input, item i's [shift | scale] at m + i * stride.
   Status project(Span<const S> x, Batch b, const S* m, std::size_t stride, Span<S> h, Span<S> y,
                  Workspace<S>& ws) const noexcept {
