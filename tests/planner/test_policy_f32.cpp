@@ -47,7 +47,7 @@ TEST_CASE("planner parity f32: ext_all (external context embeddings)") {
 struct BorrowedTiny : pr::Tiny<Scalar, true, true, true, true> {
   using storage = vdt::nn::Borrowed;
 };
-TEST_CASE("planner f32: a Borrowed policy bound through io::bind plans bit for bit as the Owned one") {
+TEST_CASE("planner f32: a Borrowed policy bound through io::bind plans as the Owned one (bit for bit without packed weights)") {
   pr::check_borrowed<pr::Tiny<Scalar, true, true, true, true>, BorrowedTiny>("tse1_caf1_cap1_bfc1");
 }
 TEST_CASE("planner f32: the external context's refusals (code and message)") {
