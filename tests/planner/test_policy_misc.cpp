@@ -395,9 +395,16 @@ TEST_CASE("planner default config: the start_timestep policy equals sigma_start 
 }
 
 TEST_CASE("planner default config: the footprint docs/planner.md quotes") {
-  // docs/planner.md, "Planning calls": workspace_size(1) and workspace_size(16) in floats.
+  // docs/planner.md, "Planning calls": workspace_size(1) and workspace_size(16) in floats. Without
+  // packed weights (VDT_NN_PACKED_WEIGHTS=0) a Linear packs its weight per product in the workspace
+  // (nn/gemm.hpp linear_workspace_size), so the sizes are larger; the docs quote both.
+#if VDT_NN_PACKED_WEIGHTS
   CHECK(Policy::workspace_size(1) == 148656);
   CHECK(Policy::workspace_size(16) == 207568);
+#else
+  CHECK(Policy::workspace_size(1) == 179888);
+  CHECK(Policy::workspace_size(16) == 264848);
+#endif
   char line[160];
   std::snprintf(line, sizeof line, "workspace_size(1) = %zu, workspace_size(16) = %zu floats, sizeof(Policy) = %zu bytes",
                 Policy::workspace_size(1), Policy::workspace_size(16), sizeof(Policy));
