@@ -9,5 +9,6 @@
 #include "vdt/io.hpp"
 #include "vdt/nn.hpp"
 #include "vdt/planner.hpp"
+#include "vdt/sim.hpp"
 #include "vdt/stats.hpp"
 #include "vdt/vlm.hpp"
