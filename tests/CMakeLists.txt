@@ -521,3 +521,9 @@ set_tests_properties(planner.noise_ks_report PROPERTIES LABELS planner FIXTURES_
 vdt_add_test_suite(planner_noise planner/test_noise_choice.cpp)
 set_tests_properties(planner_noise PROPERTIES LABELS planner FIXTURES_REQUIRED planner_noise_files)
 # ---- end planner --------------------------------------------------------------------------------
+
+# ---- sim: the one sim test executable vdt_test_sim, ctest name and label "sim" (world creates
+# it; the other sim owners append with target_sources(vdt_test_sim PRIVATE sim/test_x.cpp) in
+# their own marked blocks below) ------------------------------------------------------------------
+vdt_add_test_suite(sim sim/test_world.cpp)
+# ---- end sim ------------------------------------------------------------------------------------
