@@ -296,7 +296,11 @@ def read_dataset(dataroot, version, channel, path_origin, scene_names):
         sensor = tab.get("sensor", tab.field("calibrated_sensor", cs, "sensor_token", "str"),
                          f"calibrated_sensor '{cs['token']}' sensor_token")
         ch = tab.field("sensor", sensor, "channel", "str")
-        keyframes.setdefault(tab.field("sample_data", sd, "sample_token", "str"), {})[ch] = (sd, cs)
+        per_channel = keyframes.setdefault(tab.field("sample_data", sd, "sample_token", "str"), {})
+        if ch in per_channel:
+            raise ConvertError(f"{tab.path('sample_data')}: sample '{sd['sample_token']}' has two {ch} keyframes, "
+                               f"'{per_channel[ch][0]['token']}' and '{sd['token']}'")
+        per_channel[ch] = (sd, cs)
 
     # Annotations per sample: (instance, class, x, y, yaw, length, width) in the world frame.
     class_of = {}
