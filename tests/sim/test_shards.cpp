@@ -68,6 +68,7 @@ void make_sample(Made& m, int k, const sim::ShardDims& d, bool ok) {
     s.gt_valid[t] = t < 5 || k == 0;
   }
   for (std::size_t j = 0; j < s.past_path.size(); ++j) s.past_path[j] = -static_cast<float>(j) - 0.5f * static_cast<float>(k);
+  for (std::size_t j = 0; j < s.past_valid.size(); ++j) s.past_valid[j] = j + static_cast<std::size_t>(k) >= 1;
   s.ego_status = {5.0f + static_cast<float>(k), -0.5f, 0.125f};
   m.answer = vlm::Response<float>{};
   m.answer.num_waypoints = 6;
@@ -84,8 +85,8 @@ void make_sample(Made& m, int k, const sim::ShardDims& d, bool ok) {
   }
   m.answer.advice.speed = vlm::Speed::decelerate;
   m.answer.advice.direction = vlm::Direction::left;
-  s.answer_text = m.text;
-  s.answer_ok = ok;
+  s.answer_text = d.answers ? std::string_view(m.text) : std::string_view();
+  s.answer_ok = ok && d.answers;
   s.answer = &m.answer;
   for (std::size_t a = 0; a < sim::kMaxAgents; ++a) s.gt_box_class[a] = a < 3 ? static_cast<std::uint8_t>(a) : 255;
   for (std::size_t j = 0; j < s.gt_boxes.size(); ++j) s.gt_boxes[j] = static_cast<float>(j % 11) - static_cast<float>(k);
@@ -137,11 +138,13 @@ void check_round_trip(const sim::ShardDims& d) {
   CHECK(v.dims.samples == 3);
   CHECK(v.dims.channels == d.channels);
   CHECK(v.has_bev() == d.has_bev());
+  CHECK(v.has_answers() == d.answers);
+  CHECK(v.dims.answers == d.answers);
   CHECK(v.dims.agents == sim::kMaxAgents);
   CHECK(v.dims.occupancy == 4);
   std::size_t longest = 0;
   for (const Made& m : made) longest = m.text.size() > longest ? m.text.size() : longest;
-  CHECK(v.dims.text == longest);  // L = the longest answer of the shard
+  CHECK(v.dims.text == (d.answers ? longest : 0));  // L = the longest answer of the shard
   char value[32];
   REQUIRE(ar.file().metadata_value("format", value, sizeof value));
   CHECK(std::string_view(value) == "vdt-sim-shard-1");
@@ -153,7 +156,37 @@ void check_round_trip(const sim::ShardDims& d) {
   const auto gt_path = read_all<float>(v[ShardTensor::gt_path]);
   const auto gt_valid = read_all<std::uint8_t>(v[ShardTensor::gt_valid]);
   const auto past = read_all<float>(v[ShardTensor::past_path]);
+  const auto past_valid = read_all<std::uint8_t>(v[ShardTensor::past_valid]);
   const auto ego = read_all<float>(v[ShardTensor::ego_status]);
+  const auto boxes = read_all<float>(v[ShardTensor::gt_boxes]);
+  const auto box_class = read_all<std::uint8_t>(v[ShardTensor::gt_box_class]);
+  const auto box_valid = read_all<std::uint8_t>(v[ShardTensor::gt_box_valid]);
+  const auto occ = read_all<std::uint8_t>(v[ShardTensor::occupancy]);
+  std::vector<float> bev;
+  if (v.has_bev()) bev = read_all<float>(v[ShardTensor::bev]);  // F16 -> float is exact
+  const std::size_t D = sim::kShardDetections, A = sim::kMaxAgents, L = v.dims.text;
+  for (std::size_t k = 0; k < static_cast<std::size_t>(n); ++k) {
+    CAPTURE(k);
+    const sim::ShardSample& s = made[k].s;
+    CHECK(seed[k] == static_cast<std::int64_t>(s.seed));
+    CHECK(scenario[k] == s.scenario);
+    for (std::size_t j = 0; j < made[k].bev.size() && d.has_bev(); ++j) CHECK(bev[k * made[k].bev.size() + j] == made[k].bev[j]);
+    for (std::size_t j = 0; j < 12; ++j) CHECK(gt_path[k * 12 + j] == s.gt_path[j]);
+    for (std::size_t j = 0; j < 6; ++j) CHECK(gt_valid[k * 6 + j] == s.gt_valid[j]);
+    for (std::size_t j = 0; j < 12; ++j) CHECK(past[k * 12 + j] == s.past_path[j]);
+    for (std::size_t j = 0; j < 4; ++j) CHECK(past_valid[k * 4 + j] == s.past_valid[j]);
+    for (std::size_t j = 0; j < 3; ++j) CHECK(ego[k * 3 + j] == s.ego_status[j]);
+    for (std::size_t j = 0; j < s.gt_boxes.size(); ++j) CHECK(boxes[k * s.gt_boxes.size() + j] == s.gt_boxes[j]);
+    for (std::size_t a = 0; a < A; ++a) CHECK(box_class[k * A + a] == s.gt_box_class[a]);
+    for (std::size_t j = 0; j < s.gt_box_valid.size(); ++j) CHECK(box_valid[k * s.gt_box_valid.size() + j] == s.gt_box_valid[j]);
+    for (std::size_t j = 0; j < made[k].occ.size(); ++j) CHECK(occ[k * made[k].occ.size() + j] == made[k].occ[j]);
+  }
+  if (!d.answers) {
+    for (ShardTensor t : {ShardTensor::proposal, ShardTensor::answer_text, ShardTensor::det_size, ShardTensor::advice_speed}) {
+      CHECK(v[t] == nullptr);
+    }
+    return;
+  }
   const auto proposal = read_all<float>(v[ShardTensor::proposal]);
   const auto ok = read_all<std::uint8_t>(v[ShardTensor::answer_ok]);
   const auto text = read_all<std::uint8_t>(v[ShardTensor::answer_text]);
@@ -166,25 +199,9 @@ void check_round_trip(const sim::ShardDims& d) {
   const auto det_size = read_all<float>(v[ShardTensor::det_size]);
   const auto speed = read_all<std::int32_t>(v[ShardTensor::advice_speed]);
   const auto direction = read_all<std::int32_t>(v[ShardTensor::advice_direction]);
-  const auto boxes = read_all<float>(v[ShardTensor::gt_boxes]);
-  const auto box_class = read_all<std::uint8_t>(v[ShardTensor::gt_box_class]);
-  const auto box_valid = read_all<std::uint8_t>(v[ShardTensor::gt_box_valid]);
-  const auto occ = read_all<std::uint8_t>(v[ShardTensor::occupancy]);
-  std::vector<float> bev;
-  if (v.has_bev()) bev = read_all<float>(v[ShardTensor::bev]);  // F16 -> float is exact
-
-  const std::size_t D = sim::kShardDetections, A = sim::kMaxAgents, L = v.dims.text;
   for (std::size_t k = 0; k < static_cast<std::size_t>(n); ++k) {
     CAPTURE(k);
-    const sim::ShardSample& s = made[k].s;
     const bool good = static_cast<int>(k) != broken;
-    CHECK(seed[k] == static_cast<std::int64_t>(s.seed));
-    CHECK(scenario[k] == s.scenario);
-    for (std::size_t j = 0; j < made[k].bev.size(); ++j) CHECK(bev[k * made[k].bev.size() + j] == made[k].bev[j]);
-    for (std::size_t j = 0; j < 12; ++j) CHECK(gt_path[k * 12 + j] == s.gt_path[j]);
-    for (std::size_t j = 0; j < 6; ++j) CHECK(gt_valid[k * 6 + j] == s.gt_valid[j]);
-    for (std::size_t j = 0; j < 12; ++j) CHECK(past[k * 12 + j] == s.past_path[j]);
-    for (std::size_t j = 0; j < 3; ++j) CHECK(ego[k * 3 + j] == s.ego_status[j]);
     CHECK(ok[k] == (good ? 1 : 0));
     CHECK(len[k] == static_cast<std::int32_t>(made[k].text.size()));
     CHECK(std::string(text.begin() + static_cast<std::ptrdiff_t>(k * L),
@@ -223,10 +240,6 @@ void check_round_trip(const sim::ShardDims& d) {
     }
     CHECK(speed[k] == (good ? static_cast<std::int32_t>(vlm::Speed::decelerate) : -1));
     CHECK(direction[k] == (good ? static_cast<std::int32_t>(vlm::Direction::left) : -1));
-    for (std::size_t j = 0; j < s.gt_boxes.size(); ++j) CHECK(boxes[k * s.gt_boxes.size() + j] == s.gt_boxes[j]);
-    for (std::size_t a = 0; a < A; ++a) CHECK(box_class[k * A + a] == s.gt_box_class[a]);
-    for (std::size_t j = 0; j < s.gt_box_valid.size(); ++j) CHECK(box_valid[k * s.gt_box_valid.size() + j] == s.gt_box_valid[j]);
-    for (std::size_t j = 0; j < made[k].occ.size(); ++j) CHECK(occ[k * made[k].occ.size() + j] == made[k].occ[j]);
   }
 }
 
@@ -271,7 +284,12 @@ TEST_CASE("sim shards: float_to_f16 rounds as Eigen::half") {
 TEST_CASE("sim shards: writer -> reader round trip of every tensor") {
   SUBCASE("F32 BEV") { check_round_trip(small_dims(io::DType::f32)); }
   SUBCASE("F16 BEV") { check_round_trip(small_dims(io::DType::f16)); }
-  SUBCASE("no BEV (the nuScenes converter's shards)") { check_round_trip(small_dims(io::DType::f16, 0)); }
+  SUBCASE("no BEV") { check_round_trip(small_dims(io::DType::f16, 0)); }
+  SUBCASE("ground truth only (the nuScenes converter's shards)") {
+    sim::ShardDims d = small_dims(io::DType::f16, 0);
+    d.answers = false;
+    check_round_trip(d);
+  }
 }
 
 TEST_CASE("sim shards: the same samples give the same bytes, and no allocation") {
@@ -445,4 +463,15 @@ TEST_CASE("sim shards: read_shard names the tensor that is wrong") {
   table = pristine;
   table.erase(table.begin() + (&find("bev") - table.data()));
   CHECK(read() == "");  // bev is optional
+  table = pristine;
+  table.erase(table.begin() + (&find("proposal") - table.data()));
+  CHECK(read().find("tensor 'answer_ok' without 'proposal'") != std::string::npos);
+  table = pristine;
+  for (std::string_view name : {"proposal", "answer_ok", "answer_text", "answer_len", "det_count", "det_class", "det_xy",
+                                "det_distance", "det_heading", "det_size", "advice_speed", "advice_direction"}) {
+    table.erase(table.begin() + (&find(name) - table.data()));
+  }
+  CHECK(read() == "");  // a ground-truth-only shard
+  table.erase(table.begin() + (&find("past_valid") - table.data()));
+  CHECK(read().find("tensor 'past_valid' is missing") != std::string::npos);
 }

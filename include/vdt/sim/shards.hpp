@@ -38,45 +38,51 @@ inline constexpr std::uint8_t kShardNoBoxClass = 255;
 
 // The tensors of a shard, in the order of the layout table.
 enum class ShardTensor : std::uint8_t {
-  seed, scenario, bev, gt_path, gt_valid, past_path, ego_status, proposal, answer_ok, answer_text,
-  answer_len, det_count, det_class, det_xy, det_distance, det_heading, det_size, advice_speed,
-  advice_direction, gt_boxes, gt_box_class, gt_box_valid, occupancy,
+  seed, scenario, bev, gt_path, gt_valid, past_path, past_valid, ego_status, proposal, answer_ok,
+  answer_text, answer_len, det_count, det_class, det_xy, det_distance, det_heading, det_size,
+  advice_speed, advice_direction, gt_boxes, gt_box_class, gt_box_valid, occupancy,
 };
-inline constexpr std::size_t kNumShardTensors = 23;
+inline constexpr std::size_t kNumShardTensors = 24;
 
 namespace detail {
 
 // A shape extent: a literal (>= 0) or one of the shard's free dimensions (< 0).
 enum ShardDim : std::int32_t { kDimN = -1, kDimC = -2, kDimX = -3, kDimY = -4, kDimL = -5, kDimA = -6, kDimG = -7 };
 
+// Tensors come in groups: always present, the BEV grid (absent without camera features, as in
+// the nuScenes converter's shards), the VLM answer (absent in a ground-truth-only set).
+enum class ShardGroup : std::uint8_t { always, bev, answer };
+
 struct ShardTensorSpec {
   std::string_view name;
   io::DType dtype;  // bev: F16 or F32 (ShardDims::bev_dtype); the table says F32
   std::size_t rank;
   std::int32_t dims[4];
+  ShardGroup group = ShardGroup::always;
 };
 
 constexpr std::int32_t kT = kFutureSteps, kP = kPastSteps, kD = static_cast<std::int32_t>(kShardDetections);
 inline constexpr ShardTensorSpec kShardSpecs[kNumShardTensors] = {
     {"seed", io::DType::i64, 1, {kDimN}},
     {"scenario", io::DType::i32, 1, {kDimN}},
-    {"bev", io::DType::f32, 4, {kDimN, kDimC, kDimX, kDimY}},
+    {"bev", io::DType::f32, 4, {kDimN, kDimC, kDimX, kDimY}, ShardGroup::bev},
     {"gt_path", io::DType::f32, 3, {kDimN, kT, 2}},
     {"gt_valid", io::DType::u8, 2, {kDimN, kT}},
     {"past_path", io::DType::f32, 3, {kDimN, kP, 3}},
+    {"past_valid", io::DType::u8, 2, {kDimN, kP}},
     {"ego_status", io::DType::f32, 2, {kDimN, 3}},
-    {"proposal", io::DType::f32, 3, {kDimN, kT, 2}},
-    {"answer_ok", io::DType::u8, 1, {kDimN}},
-    {"answer_text", io::DType::u8, 2, {kDimN, kDimL}},
-    {"answer_len", io::DType::i32, 1, {kDimN}},
-    {"det_count", io::DType::i32, 1, {kDimN}},
-    {"det_class", io::DType::i32, 2, {kDimN, kD}},
-    {"det_xy", io::DType::f32, 3, {kDimN, kD, 2}},
-    {"det_distance", io::DType::f32, 2, {kDimN, kD}},
-    {"det_heading", io::DType::f32, 2, {kDimN, kD}},
-    {"det_size", io::DType::f32, 3, {kDimN, kD, 3}},
-    {"advice_speed", io::DType::i32, 1, {kDimN}},
-    {"advice_direction", io::DType::i32, 1, {kDimN}},
+    {"proposal", io::DType::f32, 3, {kDimN, kT, 2}, ShardGroup::answer},
+    {"answer_ok", io::DType::u8, 1, {kDimN}, ShardGroup::answer},
+    {"answer_text", io::DType::u8, 2, {kDimN, kDimL}, ShardGroup::answer},
+    {"answer_len", io::DType::i32, 1, {kDimN}, ShardGroup::answer},
+    {"det_count", io::DType::i32, 1, {kDimN}, ShardGroup::answer},
+    {"det_class", io::DType::i32, 2, {kDimN, kD}, ShardGroup::answer},
+    {"det_xy", io::DType::f32, 3, {kDimN, kD, 2}, ShardGroup::answer},
+    {"det_distance", io::DType::f32, 2, {kDimN, kD}, ShardGroup::answer},
+    {"det_heading", io::DType::f32, 2, {kDimN, kD}, ShardGroup::answer},
+    {"det_size", io::DType::f32, 3, {kDimN, kD, 3}, ShardGroup::answer},
+    {"advice_speed", io::DType::i32, 1, {kDimN}, ShardGroup::answer},
+    {"advice_direction", io::DType::i32, 1, {kDimN}, ShardGroup::answer},
     {"gt_boxes", io::DType::f32, 4, {kDimN, kT, kDimA, static_cast<std::int32_t>(kShardBoxFields)}},
     {"gt_box_class", io::DType::u8, 2, {kDimN, kDimA}},
     {"gt_box_valid", io::DType::u8, 3, {kDimN, kT, kDimA}},
@@ -127,8 +133,18 @@ struct ShardDims {
   std::size_t text = 4096;                    // L: answer bytes per sample (the writer's capacity)
   std::size_t agents = kMaxAgents;            // A
   std::size_t occupancy = 200;                // G: eval's canonical raster (200 x 200 at 0.5 m)
+  bool answers = true;                        // the VLM answer tensors (proposal, answer_*, det_*, advice_*)
 
-  bool has_bev() const noexcept { return channels > 0; }
+  constexpr bool has_bev() const noexcept { return channels > 0; }
+  // Whether the shard holds tensor t (its group is there).
+  constexpr bool has(ShardTensor t) const noexcept {
+    switch (detail::kShardSpecs[static_cast<std::size_t>(t)].group) {
+      case detail::ShardGroup::bev: return has_bev();
+      case detail::ShardGroup::answer: return answers;
+      case detail::ShardGroup::always: break;
+    }
+    return true;
+  }
   constexpr std::size_t bev_cells() const noexcept { return mul_sat(mul_sat(channels, x), y); }
   constexpr std::size_t occupancy_cells() const noexcept {
     return mul_sat(mul_sat(static_cast<std::size_t>(kFutureSteps), occupancy), occupancy);
@@ -170,6 +186,7 @@ struct ShardSample {
   std::array<float, 2 * kFutureSteps> gt_path{};
   std::array<std::uint8_t, kFutureSteps> gt_valid{};
   std::array<float, 3 * kPastSteps> past_path{};  // x, y, yaw at -2.0 .. -0.5 s
+  std::array<std::uint8_t, kPastSteps> past_valid{};  // 1 where the history exists (always in sim)
   std::array<float, 3> ego_status{};              // speed, accel, yaw_rate
 
   std::string_view answer_text;                   // the rendered answer, as the parser read it
@@ -209,6 +226,7 @@ inline void fill_ground_truth(const Frame& f, ShardSample& s) noexcept {
     s.past_path[3 * t] = static_cast<float>(f.past[t].x);
     s.past_path[3 * t + 1] = static_cast<float>(f.past[t].y);
     s.past_path[3 * t + 2] = static_cast<float>(f.past[t].yaw);
+    s.past_valid[t] = 1;  // the world warms up kPastSteps keyframes before the first Frame
   }
   s.ego_status = {static_cast<float>(f.speed), static_cast<float>(f.accel), static_cast<float>(f.yaw_rate)};
   const std::size_t n = f.n_agents < kMaxAgents ? f.n_agents : kMaxAgents;
@@ -260,7 +278,7 @@ class ShardWriter {
     if (dims.agents != kMaxAgents) {
       return Status(Errc::invalid_argument, "shard writer: ", dims.agents, " agents, the samples hold ", kMaxAgents);
     }
-    if (dims.occupancy == 0 || dims.text == 0) {
+    if (dims.occupancy == 0 || (dims.answers && dims.text == 0)) {
       return Status(Errc::invalid_argument, "shard writer: occupancy ", dims.occupancy, " cells a side, text ",
                     dims.text, " bytes; both must be positive");
     }
@@ -297,6 +315,9 @@ class ShardWriter {
       return Status(Errc::shape_mismatch, "shard sample ", s.seed, ": occupancy has ", s.occupancy.size(),
                     " cells, expected ", dims_.occupancy_cells());
     }
+    if (!dims_.answers && (s.answer_ok || !s.answer_text.empty())) {
+      return Status(Errc::invalid_argument, "shard sample ", s.seed, ": an answer, but the shard holds none");
+    }
     if (s.answer_text.size() > dims_.text ||
         s.answer_text.size() > static_cast<std::size_t>(std::numeric_limits<std::int32_t>::max())) {
       return Status(Errc::capacity_exceeded, "shard sample ", s.seed, ": answer_text has ", s.answer_text.size(),
@@ -327,8 +348,9 @@ class ShardWriter {
     put(ShardTensor::gt_path, i, s.gt_path.data(), sizeof s.gt_path);
     put(ShardTensor::gt_valid, i, s.gt_valid.data(), sizeof s.gt_valid);
     put(ShardTensor::past_path, i, s.past_path.data(), sizeof s.past_path);
+    put(ShardTensor::past_valid, i, s.past_valid.data(), sizeof s.past_valid);
     put(ShardTensor::ego_status, i, s.ego_status.data(), sizeof s.ego_status);
-    put_answer(i, s);
+    if (dims_.answers) put_answer(i, s);
     put(ShardTensor::gt_boxes, i, s.gt_boxes.data(), sizeof s.gt_boxes);
     put(ShardTensor::gt_box_class, i, s.gt_box_class.data(), sizeof s.gt_box_class);
     put(ShardTensor::gt_box_valid, i, s.gt_box_valid.data(), sizeof s.gt_box_valid);
@@ -368,7 +390,7 @@ class ShardWriter {
     return k == static_cast<std::size_t>(ShardTensor::bev) ? d.bev_dtype : detail::kShardSpecs[k].dtype;
   }
   static std::size_t tensor_bytes(const ShardDims& d, std::size_t k) noexcept {
-    if (k == static_cast<std::size_t>(ShardTensor::bev) && !d.has_bev()) return 0;
+    if (!d.has(static_cast<ShardTensor>(k))) return 0;
     const detail::ShardTensorSpec& spec = detail::kShardSpecs[k];
     std::size_t b = io::dtype_size(dtype(d, k));
     for (std::size_t r = 0; r < spec.rank; ++r) b = ShardDims::mul_sat(b, d.extent(spec.dims[r]));
@@ -440,6 +462,7 @@ class ShardWriter {
   // L: the longest answer of the shard (at least 1, so the tensor is never empty).
   std::size_t text_extent() const noexcept {
     std::size_t l = 1;
+    if (!dims_.answers) return l;
     for (std::size_t i = 0; i < size_; ++i) {
       std::int32_t len = 0;
       std::memcpy(&len, storage_.data() + offset_[static_cast<std::size_t>(ShardTensor::answer_len)] + 4 * i, 4);
@@ -449,6 +472,7 @@ class ShardWriter {
   }
   // Rows of dims_.text bytes -> rows of l bytes, front to back (each row moves down or stays).
   void pack_text(std::size_t l) noexcept {
+    if (!dims_.answers) return;
     unsigned char* base = storage_.data() + offset_[static_cast<std::size_t>(ShardTensor::answer_text)];
     for (std::size_t i = 1; i < size_; ++i) std::memmove(base + i * l, base + i * dims_.text, l);
   }
@@ -461,7 +485,7 @@ class ShardWriter {
     d.text = l;
     std::size_t n = 0;
     for (std::size_t k = 0; k < kNumShardTensors; ++k) {
-      if (k == static_cast<std::size_t>(ShardTensor::bev) && !d.has_bev()) continue;
+      if (!d.has(static_cast<ShardTensor>(k))) continue;
       const detail::ShardTensorSpec& spec = detail::kShardSpecs[k];
       io::TensorInfo& e = t[n++];
       e = io::TensorInfo{};
@@ -496,10 +520,12 @@ struct ShardView {
 
   const io::TensorInfo* operator[](ShardTensor t) const noexcept { return tensors[static_cast<std::size_t>(t)]; }
   bool has_bev() const noexcept { return (*this)[ShardTensor::bev] != nullptr; }
+  bool has_answers() const noexcept { return (*this)[ShardTensor::proposal] != nullptr; }
 };
 
 // Binds a parsed safetensors file to the shard layout: __metadata__ "format" must be
-// "vdt-sim-shard-1"; every tensor but bev must be present; each has its dtype and rank, the free
+// "vdt-sim-shard-1"; every tensor must be present except the optional groups, bev and the answer
+// tensors, each of which is there whole or not at all; each has its dtype and rank, the free
 // extents (N, C, X, Y, L, A, G) agree between tensors, the literal ones (T = 6, D = 32, ...) are
 // the layout's. Extra tensors are refused (a newer layout). Errors name the tensor and both shapes.
 inline Status read_shard(const io::SafetensorsFile& file, ShardView& out) noexcept {
@@ -525,9 +551,17 @@ inline Status read_shard(const io::SafetensorsFile& file, ShardView& out) noexce
     const detail::ShardTensorSpec& spec = detail::kShardSpecs[k];
     const io::TensorInfo* t = file.archive.find(spec.name);
     const bool is_bev = k == static_cast<std::size_t>(ShardTensor::bev);
+    // An optional group is there when its first tensor is (bev alone; proposal for the answer).
+    const bool optional = spec.group == detail::ShardGroup::bev ||
+                          (spec.group == detail::ShardGroup::answer && file.archive.find("proposal") == nullptr);
     if (t == nullptr) {
-      if (is_bev) continue;
-      return Status(Errc::invalid_argument, "shard: tensor '", spec.name, "' is missing");
+      if (optional) continue;
+      return Status(Errc::invalid_argument, "shard: tensor '", spec.name, "' is missing",
+                    spec.group == detail::ShardGroup::answer ? " (the answer tensors come all or none)" : "");
+    }
+    if (spec.group == detail::ShardGroup::answer && optional) {
+      return Status(Errc::invalid_argument, "shard: tensor '", spec.name,
+                    "' without 'proposal' (the answer tensors come all or none)");
     }
     const bool dtype_ok = is_bev ? (t->dtype == io::DType::f16 || t->dtype == io::DType::f32) : t->dtype == spec.dtype;
     if (!dtype_ok) {
@@ -569,7 +603,8 @@ inline Status read_shard(const io::SafetensorsFile& file, ShardView& out) noexce
   d.x = static_cast<std::size_t>(found[3]);
   d.y = static_cast<std::size_t>(found[4]);
   d.bev_dtype = out.has_bev() ? out[ShardTensor::bev]->dtype : io::DType::f16;
-  d.text = static_cast<std::size_t>(found[5]);
+  d.answers = out.has_answers();
+  d.text = out.has_answers() ? static_cast<std::size_t>(found[5]) : 0;
   d.agents = static_cast<std::size_t>(found[6]);
   d.occupancy = static_cast<std::size_t>(found[7]);
   return Status{};
