@@ -426,8 +426,10 @@ class Sensors {
 
   // The map drawn in BEV, max'ed into the z slice holding the ground (z = 0; none when the grid's
   // zbound excludes it): a cell whose centre lies in a lane strip gets road = max(road, 1), every
-  // other cell off_road = max(off_road, 1), and a centre within kLaneLineHalfWidth of a lane edge
-  // lane_line = max(lane_line, 1). Per lane, only the cells near its segments are visited.
+  // other cell off_road = max(off_road, 1), and a cell the painted line touches (its centre within
+  // kLaneLineHalfWidth + half a cell of a lane edge: exact for a line along a grid axis) lane_line =
+  // max(lane_line, 1), so a 0.3 m line is not lost between 0.5 m cell centres. Per lane, only the
+  // cells near its segments are visited.
   Status rasterise_map(const RoadMap& road, Span<float> grid, Workspace<float>& ws) const noexcept {
     const bev::SplatShape& s = plan_.shape();
     VDT_TRY(check_size(grid.size(), s.bev_size(), "grid", "the (nz * C, nx, ny) BEV grid"));
@@ -449,7 +451,8 @@ class Sensors {
     for (std::size_t l = 0; l < road.n_lanes; ++l) {
       const Lane& lane = road.lanes[l];
       if (lane.n == 0) continue;
-      const double reach = lane.width / 2 + kLaneLineHalfWidth;
+      const double line_reach = kLaneLineHalfWidth + 0.5 * std::fmax(g.x.step, g.y.step);
+      const double reach = lane.width / 2 + line_reach;
       for (float& v : dist) v = std::numeric_limits<float>::infinity();
       int lane_lo[2] = {s.nx, s.ny}, lane_hi[2] = {-1, -1};
       const std::size_t segments = lane.n == 1 ? 1 : lane.n - 1;
@@ -479,7 +482,7 @@ class Sensors {
           const std::size_t c = static_cast<std::size_t>(ix) * ny + static_cast<std::size_t>(iy);
           const double d = static_cast<double>(dist[c]);
           if (d <= h) drivable[c] = 1.0f;
-          if (std::fabs(d - h) <= kLaneLineHalfWidth) line_ch[c] = line_ch[c] > 1.0f ? line_ch[c] : 1.0f;
+          if (std::fabs(d - h) <= line_reach) line_ch[c] = line_ch[c] > 1.0f ? line_ch[c] : 1.0f;
         }
       }
     }
