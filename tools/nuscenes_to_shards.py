@@ -62,8 +62,9 @@ Conventions
   answer_len, det_*, advice_*) are ABSENT: a converted set holds ground truth only; the answers
   come from running a VLM (or the simulated one) on the samples. dataset.json lists, per
   sample, its seed, scene name, sample token and timestamp.
-- Metadata of every shard: format "vdt-sim-shard-1", channels "[]", grid (the occupancy grid as
-  JSON), generator "nuscenes_to_shards", source "nuscenes <version>", path_origin.
+- Metadata of every shard: format "vdt-sim-shard-1"; channels "" and grid "" (they describe the
+  BEV tensor, absent); generator "nuscenes_to_shards (<version>, path origin <origin>)"; and two
+  extra keys: occupancy_grid "x -50 50 0.5; y -50 50 0.5" and path_origin (rear_axle, lidar_top).
 
 Errors (exit status 2, nothing written): a missing or unreadable table, a record without a field
 it needs, a broken prev/next chain, a non-unit quaternion, a sample without a keyframe pose, an
@@ -422,10 +423,12 @@ def convert(dataroot, version, out, shard_size=256, channel="LIDAR_TOP", path_or
             scene_names=None):
     scenes = read_dataset(dataroot, version, channel, path_origin, scene_names)
     os.makedirs(out, exist_ok=True)
-    metadata = {
-        "format": "vdt-sim-shard-1", "channels": "[]",
-        "grid": json.dumps({"min": GRID_MIN, "resolution": GRID_RES, "size": G}),
-        "generator": "nuscenes_to_shards", "source": f"nuscenes {version}", "path_origin": path_origin,
+    lim = GRID_MIN + G * GRID_RES
+    metadata = {  # channels and grid describe the BEV tensor (include/vdt/sim/shards.hpp): none here
+        "format": "vdt-sim-shard-1", "channels": "", "grid": "",
+        "generator": f"nuscenes_to_shards ({version}, path origin {path_origin})",
+        "occupancy_grid": f"x {GRID_MIN:g} {lim:g} {GRID_RES:g}; y {GRID_MIN:g} {lim:g} {GRID_RES:g}",
+        "path_origin": path_origin,
     }
     items = [(si, k) for si, sc in enumerate(scenes) for k in range(len(sc["tokens"]))]
     listing, shards, dropped = [], [], 0

@@ -82,8 +82,9 @@ def test_layout(t, metas, ds):
     check([s["sample_token"] for s in ds["samples"]] == [f"s{k}" for k in range(9)], "samples in time order")
     for m in metas:
         check(m.get("format") == "vdt-sim-shard-1", f"metadata format {m.get('format')}")
-        check(json.loads(m["grid"]) == {"min": -50.0, "resolution": 0.5, "size": 200}, "metadata grid")
-        check(json.loads(m["channels"]) == [], "metadata channels")
+        check(m.get("channels") == "" and m.get("grid") == "", "metadata channels, grid: empty without BEV")
+        check(m.get("occupancy_grid") == "x -50 50 0.5; y -50 50 0.5", f"metadata occupancy_grid {m.get('occupancy_grid')}")
+        check(m.get("generator") == "nuscenes_to_shards (v1.0-mini, path origin rear_axle)", "metadata generator")
     want = {  # the contract's table, N = 9, T = 6, A = 32, G = 200
         "seed": ("int64", (9,)), "scenario": ("int32", (9,)), "gt_path": ("float32", (9, 6, 2)),
         "gt_valid": ("uint8", (9, 6)), "past_path": ("float32", (9, 4, 3)), "past_valid": ("uint8", (9, 4)),
