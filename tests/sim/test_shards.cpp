@@ -11,6 +11,7 @@
 
 #include <doctest/doctest.h>
 #include "alloc_counter.hpp"
+#include "vdt/sim/sensors.hpp"
 #include "vdt/sim/shards.hpp"
 
 namespace {
@@ -317,6 +318,10 @@ TEST_CASE("sim shards: the same samples give the same bytes, and no allocation")
 }
 
 TEST_CASE("sim shards: fill_ground_truth copies a Frame") {
+  for (std::size_t c = 0; c < vlm::num_classes; ++c) {
+    const auto cls = static_cast<vlm::ObjectClass>(c);
+    CHECK(sim::detail::shard_box_class(cls) == sim::box_class(cls));  // the sensors' mapping
+  }
   static sim::Frame f;
   f = sim::Frame{};
   f.seed = 77;

@@ -200,9 +200,12 @@ struct ShardSample {
   Span<const std::uint8_t> occupancy;  // T * G * G
 };
 
-// The eval class of a vlm class: people are pedestrians, barriers and cones `other`, the rest
-// vehicles (as the planning benchmarks split nuScenes' human.* / movable_object.* / vehicle.*).
-constexpr eval::BoxClass box_class(vlm::ObjectClass c) noexcept {
+namespace detail {
+
+// The eval class of a vlm class, sensors.hpp's box_class (nuScenes' vehicle.* / human.* /
+// movable_object.* split) without that header's camera dependencies; tests/sim checks that the
+// two agree on every class.
+constexpr eval::BoxClass shard_box_class(vlm::ObjectClass c) noexcept {
   switch (c) {
     case vlm::ObjectClass::pedestrian: return eval::BoxClass::pedestrian;
     case vlm::ObjectClass::barrier:
@@ -210,6 +213,8 @@ constexpr eval::BoxClass box_class(vlm::ObjectClass c) noexcept {
     default: return eval::BoxClass::vehicle;
   }
 }
+
+}  // namespace detail
 
 // The ground-truth fields of `s` from a keyframe: seed, scenario, path and validity, history,
 // ego status, and every agent's box at each future step (valid where the ego's future is).
@@ -234,7 +239,7 @@ inline void fill_ground_truth(const Frame& f, ShardSample& s) noexcept {
   s.gt_box_valid.fill(0);
   s.gt_box_class.fill(kShardNoBoxClass);
   for (std::size_t a = 0; a < n; ++a) {
-    s.gt_box_class[a] = static_cast<std::uint8_t>(box_class(f.agents[a].cls));
+    s.gt_box_class[a] = static_cast<std::uint8_t>(detail::shard_box_class(f.agents[a].cls));
     for (std::size_t t = 0; t < T; ++t) {
       const Agent& g = f.agents_future[t][a];
       float* b = &s.gt_boxes[(t * kMaxAgents + a) * kShardBoxFields];
