@@ -30,6 +30,8 @@ Conventions
 - Those benchmarks store their files in the LiDAR frame (x right, y forward): with nuScenes'
   LIDAR_TOP mounted a quarter turn from the ego axes, x_lidar = -y, y_lidar = x,
   yaw_lidar = yaw + pi/2 (include/vdt/eval/frames.hpp ego_to_lidar). We write the ego axes.
+  (The real mount is about 0.1 degree off the quarter turn, so their files differ from
+  ego_to_lidar of ours by that rotation: about 5 cm at 30 m.)
 - gt_path[t] (t = 0..5: +0.5 .. +3.0 s) is the position of sample k+1+t in sample k's frame
   (the next 6 samples by `next`, whatever their timestamps, as the benchmarks take them);
   gt_valid[t] = 0 and gt_path[t] = (0, 0) where the scene ends first (UniAD's gt_trajs_mask;
@@ -59,9 +61,10 @@ Conventions
   eval::RasterRule::cell_centre. All 0 at invalid steps (UniAD fills 255 there; gt_valid says so).
 - seed = the sample's index in the output (0, 1, ...), scenario = -1. No `bev` tensor (there
   are no camera features here), and the VLM fields (proposal, answer_ok, answer_text,
-  answer_len, det_*, advice_*) are ABSENT: a converted set holds ground truth only; the answers
-  come from running a VLM (or the simulated one) on the samples. dataset.json lists, per
-  sample, its seed, scene name, sample token and timestamp.
+  answer_len, det_*, advice_*) are ABSENT (shards.hpp's read_shard takes both groups as
+  optional): a converted set holds ground truth only; the answers come from running a VLM (or
+  the simulated one) on the samples. dataset.json lists, per sample, its seed, scene name,
+  sample token, timestamp, the channel whose pose it took, its shard and index there.
 - Metadata of every shard: format "vdt-sim-shard-1"; channels "" and grid "" (they describe the
   BEV tensor, absent); generator "nuscenes_to_shards (<version>, path origin <origin>)"; and two
   extra keys: occupancy_grid "x -50 50 0.5; y -50 50 0.5" and path_origin (rear_axle, lidar_top).
@@ -186,7 +189,7 @@ def walk_scene(tab, scene):
     out, seen, prev = [], set(), ""
     cur = first
     while cur != "":
-        s = tab.get("sample", cur, f"scene '{tok}'" if prev == "" else f"sample '{prev}' next")
+        s = tab.get("sample", cur, f"scene '{tok}' first_sample_token" if prev == "" else f"sample '{prev}' next")
         if cur in seen:
             raise ConvertError(f"{sp}: sample '{cur}' is reached twice from scene '{tok}' (the next chain loops)")
         seen.add(cur)
@@ -327,7 +330,7 @@ def read_dataset(dataroot, version, channel, path_origin, scene_names):
     out = []
     for scene in scenes:
         samples = walk_scene(tab, scene)
-        poses, times = [], []
+        poses, times, channels = [], [], []
         for s in samples:
             kf = keyframes.get(s["token"], {})
             pick = kf.get(channel) or kf.get("CAM_FRONT")
@@ -335,6 +338,7 @@ def read_dataset(dataroot, version, channel, path_origin, scene_names):
                 raise ConvertError(f"{tab.path('sample_data')}: sample '{s['token']}' has no keyframe "
                                    f"sample_data of {channel} or CAM_FRONT")
             sd, _ = pick
+            channels.append(channel if kf.get(channel) else "CAM_FRONT")
             ep = tab.get("ego_pose", tab.field("sample_data", sd, "ego_pose_token", "str"),
                          f"sample_data '{sd['token']}' ego_pose_token")
             x, y, _ = tab.numbers("ego_pose", ep, "translation", 3)
@@ -359,6 +363,8 @@ def read_dataset(dataroot, version, channel, path_origin, scene_names):
             "name": tab.field("scene", scene, "name", "str"),
             "tokens": [s["token"] for s in samples],
             "times": times,
+            "sample_times": [s.get("timestamp", ts) for s, ts in zip(samples, times)],
+            "channels": channels,
             "poses": poses,
             "status": ego_status(poses, times),
             "annotations": [by_sample.get(s["token"], []) for s in samples],
@@ -439,7 +445,8 @@ def convert(dataroot, version, out, shard_size=256, channel="LIDAR_TOP", path_or
             dropped += max(0, n_agents - A)
             rows.append(r)
             listing.append({"seed": seed, "scene": scenes[si]["name"], "sample_token": scenes[si]["tokens"][k],
-                            "timestamp": scenes[si]["times"][k], "scenario": -1,
+                            "timestamp": scenes[si]["sample_times"][k], "pose_channel": scenes[si]["channels"][k],
+                            "scenario": -1,
                             "shard": len(shards), "index": seed - b})
         tensors = {name: np.stack([r[name] for r in rows]) for name in rows[0]}
         tensors["seed"] = np.arange(b, b + len(rows), dtype=np.int64)

@@ -275,6 +275,8 @@ def test_bad_inputs(tmp):
          ["sample_data.json", "sample 's1' has two LIDAR_TOP keyframes", "'sd-lidar-sweep'"]),
         ("unknown_instance", rewrite("sample_annotation", set_field("ann-bar-4", "instance_token", "inst-x")),
          ["instance.json", "'inst-x'", "sample_annotation 'ann-bar-4'"]),
+        ("no_keyframe", rewrite("sample_data", set_field("sd-lidar-3", "is_key_frame", False)),
+         ["sample_data.json", "sample 's3' has no keyframe sample_data of LIDAR_TOP or CAM_FRONT"]),
         ("bad_json", lambda d: open(os.path.join(d, "instance.json"), "a").write("}"),
          ["instance.json", "not JSON"]),
     ]
@@ -284,6 +286,17 @@ def test_bad_inputs(tmp):
         for s in needles:
             check(s in err, f"{name}: {s!r} not in the error: {err.strip()}")
         check(not os.path.exists(out) or not os.listdir(out), f"{name}: files written despite the error")
+
+    # CAM_FRONT fallback: s3's keyframe re-labelled a CAM_FRONT one (same ego pose): the same
+    # waypoints as before from s3, and dataset.json says which channel the pose came from.
+    status, err, out = broken("cam_front", rewrite("sample_data", set_field("sd-lidar-3", "calibrated_sensor_token",
+                                                                             "cs-cam-front")))
+    check(status == 0, f"cam_front fallback failed: {err.strip()}")
+    if status == 0:
+        t, _, ds = load(out)
+        near(t["gt_path"][3][:2], [[5, 0], [10, 0]], "cam_front fallback s3 gt_path")
+        check([x["pose_channel"] for x in ds["samples"]] == ["LIDAR_TOP"] * 3 + ["CAM_FRONT"] + ["LIDAR_TOP"] * 5,
+              "dataset.json pose_channel")
 
 
 def main():
