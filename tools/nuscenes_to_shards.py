@@ -38,7 +38,7 @@ Conventions
   ST-P3 keeps only fully valid samples at evaluation).
 - past_path[p] (p = 0..3: -2.0 .. -0.5 s) is x, y, yaw of sample k-4+p in sample k's frame,
   yaw wrapped to (-pi, pi]. Before the scene's first sample it holds the first sample's pose and
-  past_valid[p] = 0 (past_valid is an extra tensor, not in the contract's table).
+  past_valid[p] = 0 (past_valid is in shards.hpp's layout, not in the contract's first table).
 - ego_status = speed, accel, yaw_rate by backward differences over the sample interval (the
   ego_pose timestamps): speed_k = |p_k - p_(k-1)| / dt, signed by the displacement's direction
   along heading k; yaw_rate_k = wrap(yaw_k - yaw_(k-1)) / dt; accel_k = (speed_k -
@@ -58,7 +58,8 @@ Conventions
   forward, j along y left, data[(t*200 + i)*200 + j]) is 1 where the centre of cell (i, j),
   (-50 + 0.5 (i + 0.5), -50 + 0.5 (j + 0.5)), lies inside or on (within 1e-9 m) the box of any
   vehicle or pedestrian annotated at that future step (all of them, not only the 32 agents):
-  eval::RasterRule::cell_centre. All 0 at invalid steps (UniAD fills 255 there; gt_valid says so).
+  eval::RasterRule::cell_centre up to ties within 1e-9 m. All 0 at invalid steps (UniAD fills
+  255 there; gt_valid says which).
 - seed = the sample's index in the output (0, 1, ...), scenario = -1. No `bev` tensor (there
   are no camera features here), and the VLM fields (proposal, answer_ok, answer_text,
   answer_len, det_*, advice_*) are ABSENT (shards.hpp's read_shard takes both groups as
