@@ -527,6 +527,9 @@ set_tests_properties(planner_noise PROPERTIES LABELS planner FIXTURES_REQUIRED p
 # their own marked blocks below) ------------------------------------------------------------------
 vdt_add_test_suite(sim sim/test_world.cpp)
 # ---- end sim ------------------------------------------------------------------------------------
+# ---- sim (sensors) ------------------------------------------------------------------------------
+target_sources(vdt_test_sim PRIVATE sim/test_sensors.cpp)
+# ---- end sim (sensors) --------------------------------------------------------------------------
 # ---- sim (dataset): shards.hpp's writer/reader test, and vdt_synth's determinism and Python reader
 target_sources(vdt_test_sim PRIVATE sim/test_shards.cpp)
 # ---- end sim (dataset) ---------------------------------------------------------------------------
