@@ -24,6 +24,7 @@
 #include "vdt/eval/occupancy.hpp"
 #include "vdt/sim/scene.hpp"
 #include "vdt/sim/sensors.hpp"
+#include "vdt/sim/world.hpp"
 #include "alloc_counter.hpp"
 
 namespace sim = vdt::sim;
@@ -179,8 +180,9 @@ double channel_sum(const std::vector<float>& grid, std::size_t plane, sim::BevCh
 }
 
 // The round-trip assertions of one frame's grid (LSS layout, nz = 1). Returns how many agents
-// were seen.
-int check_round_trip(const sim::Sensors& s, const sim::Frame& f, const std::vector<float>& grid) {
+// were seen. `under`: also require a lit cell at each seen agent's footprint (one cell of
+// dilation), which the hand-made scene's placement guarantees; the bound below holds for any scene.
+int check_round_trip(const sim::Sensors& s, const sim::Frame& f, const std::vector<float>& grid, bool under_required) {
   const bev::GridSpec& g = s.options().grid;
   REQUIRE(g.nz() == 1);
   const auto nx = static_cast<std::size_t>(g.nx()), ny = static_cast<std::size_t>(g.ny()), plane = nx * ny;
@@ -215,7 +217,7 @@ int check_round_trip(const sim::Sensors& s, const sim::Frame& f, const std::vect
     // Every ray of the agent lands within the bound of its footprint: the class channel there
     // holds at least its ray count (each ray's one-hot mass is 1 in float; 1e-4 of summation slack).
     CHECK(near_mass >= seen.agent_rays[a] - 1e-4);
-    CHECK(under >= 0.5);  // at least one lit cell at the footprint
+    if (under_required) CHECK(under >= 0.5);  // at least one lit cell at the footprint
   }
   // Nothing lights the agent channels away from every agent of that channel's class.
   const sim::BevChannel agent_channels[] = {sim::BevChannel::vehicle, sim::BevChannel::pedestrian,
@@ -289,7 +291,7 @@ TEST_CASE("sim sensors: the round trip puts every seen agent where it is (nuScen
     const std::vector<float> grid = bev_of(s, *f);
     // Every agent of the scene is seen at 8 x 22 features (the placement guarantees it; the
     // traffic cone at 8.6 m is 0.4 m wide, about one column of CAM_BACK_LEFT).
-    const int visible = check_round_trip(s, *f, grid);
+    const int visible = check_round_trip(s, *f, grid, true);
     CHECK(visible == static_cast<int>(f->n_agents));
   }
 }
@@ -303,7 +305,7 @@ TEST_CASE("sim sensors: the single front camera sees the agents ahead and only t
   const Seen seen = seen_by(s, *f);
   CHECK(seen.agent_rays[0] > 0);  // the car 20 m ahead
   CHECK(seen.agent_rays[1] == 0);  // the truck behind
-  check_round_trip(s, *f, grid);
+  check_round_trip(s, *f, grid, true);
 }
 
 TEST_CASE("sim sensors: the ground channels land where the road is") {
@@ -568,4 +570,57 @@ TEST_CASE("sim sensors: future_occupancy is eval::rasterize of future_boxes and 
   bg.resolution = 0;
   CHECK(msg(sim::future_occupancy(*f, bg, eval::OccupancyClasses::vehicles, occ)).find("grid.resolution") !=
         std::string::npos);
+}
+
+TEST_CASE("sim sensors: World frames round-trip too (agents where they are, road where it is)") {
+  // Frames of the world helper's scenarios (sim/world.hpp) at keyframe 0 and after two expert
+  // steps: the bound-based assertions of the round trip, and every lifted road / off-road cell
+  // within the bound of the drivable area / of its outside (sim::distance_to_lane, road.hpp).
+  sim::SensorOptions o;
+  o.rasterise_map = false;  // the ground channels as the cameras lift them
+  const sim::Sensors s = make(rig6(o.grid), o);
+  const bev::GridSpec& g = o.grid;
+  const double bound = far_bound(s);
+  const auto nx = static_cast<std::size_t>(g.nx()), ny = static_cast<std::size_t>(g.ny()), plane = nx * ny;
+  auto world = std::make_unique<sim::World>();
+  int seen_total = 0;
+  for (sim::Scenario sc : {sim::Scenario::cruise, sim::Scenario::brake_for_obstacle, sim::Scenario::turn_left,
+                           sim::Scenario::lane_change_left}) {
+    CAPTURE(sim::scenario_names[static_cast<std::size_t>(sc)]);
+    sim::WorldOptions wo;
+    wo.scenario = sc;
+    wo.seed = 5;
+    REQUIRE(sim::World::create(wo, *world).is_ok());
+    for (int step = 0; step < 2; ++step) {
+      if (step == 1) {
+        REQUIRE(world->step_expert().is_ok());
+        REQUIRE(world->step_expert().is_ok());
+      }
+      const sim::Frame& f = world->frame();
+      CAPTURE(f.keyframe);
+      const std::vector<float> grid = bev_of(s, f);
+      seen_total += check_round_trip(s, f, grid, false);
+      std::size_t misplaced = 0, road_cells = 0;
+      for (std::size_t ix = 0; ix < nx; ++ix) {
+        for (std::size_t iy = 0; iy < ny; ++iy) {
+          const std::size_t c = ix * ny + iy;
+          const bool road = grid[c] > 1e-6f, off = grid[plane + c] > 1e-6f;
+          if (!road && !off) continue;
+          road_cells += road ? 1 : 0;
+          // The signed margin of the cell centre into the drivable area (> 0 inside a strip).
+          double margin = -std::numeric_limits<double>::infinity();
+          for (std::size_t l = 0; l < f.road.n_lanes; ++l) {
+            const sim::Lane& lane = f.road.lanes[l];
+            margin = std::max(margin, lane.width / 2 - sim::distance_to_lane(lane, cell_x(g, ix), cell_y(g, iy)));
+          }
+          misplaced += road && margin < -bound ? 1 : 0;
+          misplaced += off && margin > bound ? 1 : 0;
+        }
+      }
+      CHECK(road_cells > 0);
+      CHECK(misplaced == 0);
+    }
+  }
+  MESSAGE("agents seen over the World frames: " << seen_total);
+  CHECK(seen_total > 0);
 }

@@ -54,6 +54,7 @@
 #include "vdt/eval/convention.hpp"
 #include "vdt/eval/grid.hpp"
 #include "vdt/eval/occupancy.hpp"
+#include "vdt/sim/road.hpp"
 #include "vdt/sim/scene.hpp"
 #include "vdt/vlm/response.hpp"
 
@@ -165,20 +166,8 @@ inline double segment_distance(double ax, double ay, double bx, double by, doubl
   return std::sqrt(px * px + py * py);
 }
 
-// Metres from (x, y) to the lane's centreline polyline (+inf for a lane without points). The
-// strip of a lane is the set within width / 2 of it (round ends), as scene.hpp defines drivable
-// area (the union of the lanes' strips).
-inline double centreline_distance(const Lane& lane, double x, double y) noexcept {
-  double best = std::numeric_limits<double>::infinity();
-  if (lane.n == 1) return segment_distance(lane.x[0], lane.y[0], lane.x[0], lane.y[0], x, y);
-  for (std::size_t k = 1; k < lane.n; ++k) {
-    const double d = segment_distance(lane.x[k - 1], lane.y[k - 1], lane.x[k], lane.y[k], x, y);
-    best = d < best ? d : best;
-  }
-  return best;
-}
-
-// What the ground at (x, y) is: inside a lane strip (drivable), and near a lane edge (lane line).
+// What the ground at (x, y) is: inside a lane strip (drivable: road.hpp's on_drivable, centreline
+// distance <= width / 2, round ends), and near a lane edge (lane line).
 struct GroundKind {
   bool drivable = false, lane_line = false;
 };
@@ -186,7 +175,7 @@ inline GroundKind ground_kind(const RoadMap& road, double x, double y) noexcept 
   GroundKind g;
   for (std::size_t l = 0; l < road.n_lanes; ++l) {
     const Lane& lane = road.lanes[l];
-    const double d = centreline_distance(lane, x, y), h = lane.width / 2;
+    const double d = distance_to_lane(lane, x, y), h = lane.width / 2;
     g.drivable = g.drivable || d <= h;
     g.lane_line = g.lane_line || std::fabs(d - h) <= kLaneLineHalfWidth;
   }
