@@ -533,3 +533,6 @@ target_sources(vdt_test_sim PRIVATE sim/test_sensors.cpp)
 # ---- sim (dataset): shards.hpp's writer/reader test, and vdt_synth's determinism and Python reader
 target_sources(vdt_test_sim PRIVATE sim/test_shards.cpp)
 # ---- end sim (dataset) ---------------------------------------------------------------------------
+# ---- sim (vlmsim): simulated VLM answers, their text parsed back (sim/vlm_answer.hpp) ----------
+target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
+# ---- end sim (vlmsim) ----------------------------------------------------------------------------
