@@ -33,6 +33,11 @@ list(APPEND VDT_EXAMPLES vdt_plan)
 add_executable(vdt_synth synth.cpp)
 list(APPEND VDT_EXAMPLES vdt_synth)
 # ---- end sim (dataset) synth
+# sim (view): one scene drawn as an SVG, and the benchmark's measured properties (SIM.md's tables).
+add_executable(vdt_synth_view synth_view.cpp)
+add_executable(vdt_sim_report sim_report.cpp)
+list(APPEND VDT_EXAMPLES vdt_synth_view vdt_sim_report)
+# ---- end sim (view)
 # Extra flags for the programs only: the asan preset builds the tests at -O0 (compile time) and the
 # programs at -O1, because tests/examples/bad_inputs.py runs them about a thousand times.
 set(VDT_EXAMPLES_COMPILE_OPTIONS "" CACHE STRING "Extra compile options for the example programs")
