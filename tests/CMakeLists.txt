@@ -532,6 +532,11 @@ target_sources(vdt_test_sim PRIVATE sim/test_sensors.cpp)
 # ---- end sim (sensors) --------------------------------------------------------------------------
 # ---- sim (dataset): shards.hpp's writer/reader test, and vdt_synth's determinism and Python reader
 target_sources(vdt_test_sim PRIVATE sim/test_shards.cpp)
+# vdt_synth run six ways on the coarse grid: the same arguments give the same bytes (every file),
+# other seeds other bytes, a sample depends on its seed only, F16 = numpy float16 of F32, --mix and
+# --rig honoured, and tools/sim_shards.py --check (layout, dataset.json, the answers text == tensors).
+vdt_add_python_test(sim.synth LABELS "sim;examples"
+  ARGS sim_shards.py --check-synth "$<TARGET_FILE:vdt_synth>" "${VDT_GENERATED_DIR}/sim_synth")
 # ---- end sim (dataset) ---------------------------------------------------------------------------
 # ---- sim (vlmsim): simulated VLM answers, their text parsed back (sim/vlm_answer.hpp) ----------
 target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
