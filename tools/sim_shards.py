@@ -17,6 +17,12 @@ optional groups (bev; the answer tensors) whole or absent, metadata "format" "vd
 
 usage: sim_shards.py --summary DIR       scenario counts, broken answers, shapes
        sim_shards.py --check DIR         every check below; exit 1 naming the first failure
+       sim_shards.py --check-synth PROGRAM WORKDIR
+                                         runs vdt_synth (PROGRAM) into WORKDIR/*: the same arguments
+                                         give the same bytes, other seeds other bytes, a sample's
+                                         tensors depend on its seed only (not on the range or the
+                                         shard size), F16 BEV = numpy's float16 of the F32 BEV, --mix
+                                         and --rig are honoured, --check passes on every output
 --check: the layout; dataset.json agrees with the shards (counts, per-sample seed and scenario);
 unbroken answers have finite proposals, in-range classes and advice, and their text, read with
 json.loads, says exactly what the parsed tensors say (numbers compared as float32); broken answers
@@ -268,15 +274,95 @@ def summary(directory, out=sys.stdout):
         print(f"  broken answers {int(n - t['answer_ok'].sum())} of {n}", file=out)
 
 
+def _run_synth(program, out, *args):
+    import subprocess
+    cmd = [program, "--out", out, "--quiet", *args]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    if r.returncode != 0:
+        raise ShardError(f"{' '.join(cmd)} exited {r.returncode}: {r.stderr.strip()}")
+    return r.stdout
+
+
+def _files(directory):
+    return sorted(os.listdir(directory))
+
+
+def check_synth(program, work):
+    """vdt_synth's determinism and options (see the usage)."""
+    os.makedirs(work, exist_ok=True)
+    d = {k: os.path.join(work, k) for k in ("a", "b", "other", "sub", "f32", "junction")}
+    base = ["--grid", "coarse", "--shard-size", "4"]
+    out_a = _run_synth(program, d["a"], "--seed-begin", "0", "--count", "10", *base)
+    _run_synth(program, d["b"], "--seed-begin", "0", "--count", "10", *base)
+    _run_synth(program, d["other"], "--seed-begin", "10", "--count", "10", *base)
+    _run_synth(program, d["sub"], "--seed-begin", "5", "--count", "3", "--grid", "coarse", "--shard-size", "2")
+    _run_synth(program, d["f32"], "--seed-begin", "0", "--count", "4", "--grid", "coarse", "--bev-dtype", "f32")
+    _run_synth(program, d["junction"], "--seed-begin", "100", "--count", "6", "--grid", "coarse", "--mix", "junction",
+               "--rig", "front")
+    for k, v in d.items():
+        dataset, _, _ = check(v)
+        if dataset["counts"]["simulator_parser_disagreements"] != 0:
+            raise ShardError(f"{v}: the parser and the simulator disagree on "
+                             f"{dataset['counts']['simulator_parser_disagreements']} answers")
+    # 1. The same arguments give the same bytes: every file.
+    if _files(d["a"]) != ["dataset.json", "shard_00000.safetensors", "shard_00001.safetensors",
+                          "shard_00002.safetensors"]:
+        raise ShardError(f"{d['a']}: files {_files(d['a'])}, expected dataset.json and 3 shards (4 + 4 + 2)")
+    for f in _files(d["a"]):
+        if open(os.path.join(d["a"], f), "rb").read() != open(os.path.join(d["b"], f), "rb").read():
+            raise ShardError(f"{f}: two runs with the same arguments wrote different bytes")
+    # 2. Other seeds, other bytes (in every tensor that depends on the scene).
+    _, sa = load_dataset(d["a"])
+    _, so = load_dataset(d["other"])
+    for name in ("seed", "bev", "gt_path", "occupancy", "answer_text"):
+        if np.array_equal(sa[0][1][name], so[0][1][name]):
+            raise ShardError(f"'{name}' of seeds 0-3 and 10-13 are equal")
+    # 3. A sample depends on its seed only: seeds 5-7 alone, in shards of 2, equal samples 5-7 of a.
+    ta = concatenate(sa)
+    _, ss = load_dataset(d["sub"])
+    tsub = concatenate(ss)
+    for name in LAYOUT:
+        x, y = ta[name][5:8], tsub[name]
+        if name == "answer_text":
+            w = min(x.shape[1], y.shape[1])
+            if (x[:, w:] != 0).any() or (y[:, w:] != 0).any():
+                raise ShardError("answer_text: padding past the shorter width is not zero")
+            x, y = x[:, :w], y[:, :w]
+        if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+            raise ShardError(f"'{name}' of seeds 5-7 differs between --seed-begin 0 and --seed-begin 5")
+    # 4. The F16 grid is the F32 grid rounded to nearest even (numpy's astype), bit for bit.
+    _, sf = load_dataset(d["f32"])
+    b32, b16 = sf[0][1]["bev"], ta["bev"][:4]
+    if b32.dtype != np.float32 or b16.dtype != np.float16:
+        raise ShardError(f"bev dtypes {b32.dtype} and {b16.dtype}, expected float32 and float16")
+    if not np.array_equal(b32.astype(np.float16).view(np.uint16), b16.view(np.uint16)):
+        raise ShardError("the F16 BEV grid is not numpy's float16 of the F32 grid")
+    if not (b32 != 0).any():
+        raise ShardError("the BEV grid is all zeros")
+    # 5. --mix junction picks junction scenarios only; --rig front has the same channels.
+    dj, sj = load_dataset(d["junction"])
+    names = {SCENARIOS[s] for s in concatenate(sj)["scenario"]}
+    if not names <= {"junction_stop", "turn_left", "turn_right"}:
+        raise ShardError(f"--mix junction gave scenarios {sorted(names)}")
+    if dj["mix"] != "junction" or dj["rig"] != "front":
+        raise ShardError(f"dataset.json: mix {dj['mix']!r}, rig {dj['rig']!r}")
+    speed = [line for line in out_a.splitlines() if line.startswith("speed:")]
+    return speed[0] if speed else ""
+
+
 def main(argv):
     ap = argparse.ArgumentParser(prog="sim_shards.py", description=__doc__.split("\n")[0])
     mode = ap.add_mutually_exclusive_group(required=True)
     mode.add_argument("--summary", metavar="DIR")
     mode.add_argument("--check", metavar="DIR")
+    mode.add_argument("--check-synth", nargs=2, metavar=("PROGRAM", "WORKDIR"))
     args = ap.parse_args(argv)
     try:
         if args.summary:
             summary(args.summary)
+        elif args.check_synth:
+            speed = check_synth(*args.check_synth)
+            print(f"vdt_synth: same bytes, seed-only samples, F16 = float16(F32), mix and rig honoured; {speed}")
         else:
             dataset, shards, broken = check(args.check)
             n = sum(t["seed"].shape[0] for _, t, _ in shards)
