@@ -3,7 +3,7 @@
 // around them) the text of every unbroken answer parses back to `response` exactly and every
 // broken one fails with the error its kind documents, at the documented byte; the rates of
 // breakage, misses, false positives, wrong advice and heavy-tailed answers are near their
-// settings; the residual has the model's per-step std, lag-1 correlation and tails; same seed,
+// settings; over the World's frames the same holds and the detections are its agents; the residual has the model's per-step std, lag-1 correlation and tails; same seed,
 // same bytes; bad options are refused by name; nothing allocates.
 #include <array>
 #include <cmath>
@@ -17,6 +17,7 @@
 #include "vdt/bev/camera.hpp"
 #include "vdt/core/random.hpp"
 #include "vdt/sim/vlm_answer.hpp"
+#include "vdt/sim/world.hpp"
 #include "vdt/vlm/parse.hpp"
 
 using namespace vdt::sim;
@@ -503,4 +504,55 @@ TEST_CASE("sim.vlm_answer: bad options, frames and buffers are refused by name")
   AnswerResponse r;
   r.num_waypoints = 5;
   CHECK(residual_of(r, good).status().code() == Errc::out_of_range);
+}
+
+TEST_CASE("sim.vlm_answer: over World episodes of every scenario, answers parse back and detect its agents") {
+  static World w;
+  AnswerOptions o;
+  o.broken_rate = 0.1;
+  static SimulatedAnswer a;
+  static AnswerResponse r;
+  std::size_t frames = 0, broken = 0, detections = 0;
+  for (std::size_t sc = 0; sc < kNumScenarios; ++sc) {
+    for (std::uint64_t seed : {5u, 6u}) {
+      WorldOptions wo;
+      wo.scenario = static_cast<Scenario>(sc);
+      wo.seed = seed;
+      REQUIRE(World::create(wo, w).is_ok());
+      while (!w.done()) {  // done: the future runs past the episode (future_valid has zeros)
+        const Frame& f = w.frame();
+        CAPTURE(sc);
+        CAPTURE(f.keyframe);
+        const std::uint64_t answer_seed = (sc * 100 + seed) * 1000 + static_cast<std::uint64_t>(f.keyframe);  // distinct per frame
+        REQUIRE(simulate(f, o, answer_seed, a).is_ok());
+        ++frames;
+        vdt::vlm::ParseError err;
+        const Status s = vdt::vlm::parse(std::string_view(g_text, a.text_size), r, {}, &err);
+        if (a.broken) {
+          ++broken;
+          CHECK(err.code == expected_parse_error(a.breakage));
+          CHECK(err.offset == a.break_offset);
+        } else {
+          CHECK(s.is_ok());
+          CHECK(r == a.response);
+        }
+        // Every ground-truth detection is one of the frame's agents, as the world placed it.
+        for (std::size_t i = 0; i < a.truth_response.num_detections; ++i) {
+          const auto& d = a.truth_response.detections[i];
+          bool found = false;
+          for (std::size_t k = 0; k < f.n_agents && !found; ++k)
+            found = f.agents[k].cls == d.cls && float(f.agents[k].x) == d.x && float(f.agents[k].y) == d.y;
+          CHECK(found);
+        }
+        detections += a.truth_response.num_detections;
+        REQUIRE(w.step_expert().is_ok());
+      }
+      CHECK(has(simulate(w.frame(), o, 0, a), "frame.future_valid["));  // the last frames: no full future
+    }
+  }
+  MESSAGE("world frames ", frames, " broken ", broken, " detections ", detections);
+  CHECK(detections > 0);
+  // Binomial(frames, 0.1) within 5 sd.
+  const double sd = std::sqrt(double(frames) * 0.1 * 0.9);
+  CHECK(std::fabs(double(broken) - 0.1 * double(frames)) <= 5 * sd);
 }
