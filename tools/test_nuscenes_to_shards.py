@@ -14,8 +14,8 @@ import io
 import json
 import math
 import os
+import runpy
 import shutil
-import subprocess
 import sys
 import tempfile
 
@@ -46,10 +46,19 @@ def near(got, want, what):
 
 
 def run(out, *extra):
-    """The command line, in a subprocess (the other runs call main() in-process: numpy's import
-    alone takes ~1 s on a loaded machine)."""
-    cmd = [sys.executable, CONVERTER, "--dataroot", FIXTURE, "--out", out] + list(extra)
-    return subprocess.run(cmd, capture_output=True, text=True)
+    """The script as a program (its __main__ block, argv, exit status, stdout), run in this
+    process: a subprocess would import numpy again, ~1 s on a loaded machine."""
+    argv, sys.argv = sys.argv, [CONVERTER, "--dataroot", FIXTURE, "--out", out] + list(extra)
+    stdout, stderr = io.StringIO(), io.StringIO()
+    status = None
+    try:
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            runpy.run_path(CONVERTER, run_name="__main__")
+    except SystemExit as e:
+        status = e.code
+    finally:
+        sys.argv = argv
+    return status, stdout.getvalue(), stderr.getvalue()
 
 
 def load(out):
@@ -302,10 +311,10 @@ def test_bad_inputs(tmp):
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "out")
-        r = run(out, "--shard-size", "4")
-        check(r.returncode == 0, f"converter failed: {r.stderr}")
-        check(r.stdout.startswith("nuscenes_to_shards: 9 samples from 1 scenes in 3 shards"), f"summary line {r.stdout!r}")
-        if r.returncode == 0:
+        status, stdout, stderr = run(out, "--shard-size", "4")
+        check(status == 0, f"converter failed: exit status {status}: {stderr}")
+        check(stdout.startswith("nuscenes_to_shards: 9 samples from 1 scenes in 3 shards"), f"summary line {stdout!r}")
+        if status == 0:
             t, metas, ds = load(out)
             test_layout(t, metas, ds)
             test_paths(t)
