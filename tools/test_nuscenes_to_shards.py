@@ -94,7 +94,7 @@ def test_layout(t, metas, ds):
         check(m.get("channels") == "" and m.get("grid") == "", "metadata channels, grid: empty without BEV")
         check(m.get("occupancy_grid") == "x -50 50 0.5; y -50 50 0.5", f"metadata occupancy_grid {m.get('occupancy_grid')}")
         check(m.get("generator") == "nuscenes_to_shards (v1.0-mini, path origin rear_axle)", "metadata generator")
-    want = {  # the contract's table, N = 9, T = 6, A = 32, G = 200
+    want = {  # the contract's table (no bev, no answer group) plus shards.hpp's past_valid; N = 9, T = 6, A = 32, G = 200
         "seed": ("int64", (9,)), "scenario": ("int32", (9,)), "gt_path": ("float32", (9, 6, 2)),
         "gt_valid": ("uint8", (9, 6)), "past_path": ("float32", (9, 4, 3)), "past_valid": ("uint8", (9, 4)),
         "ego_status": ("float32", (9, 3)), "gt_boxes": ("float32", (9, 6, 32, 5)),
