@@ -297,6 +297,7 @@ PROGRAMS += ["vdt_sft_dataset"]  # vlm (sft)
 PROGRAMS += ["vdt_vlm_parse"]  # vlm (fuzz)
 PROGRAMS += ["vdt_evaluate"]  # eval (vdt_evaluate)
 PROGRAMS += ["vdt_plan"]  # planner (plan)
+PROGRAMS += ["vdt_synth"]  # sim (dataset)
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -761,6 +762,7 @@ def cases(f, embed_compile):
     vlm_parse_cases(add, numeric, twice, f)  # vlm (fuzz)
     eval_cases(add, numeric, twice, f)  # eval (vdt_evaluate)
     plan_cases(add, numeric, twice, f)  # planner (plan)
+    synth_cases(add, numeric, twice, f)  # sim (dataset)
     return c
 
 
@@ -1368,6 +1370,52 @@ def plan_cases(add, numeric, twice, f):
     add(f"{pl}.svg_no_dir", pl, [good, "--svg", f["no_dir_out"]] + rw, 1, err="cannot create")
     add(f"{pl}.svg_dev_full", pl, [good, "--svg", "/dev/full"] + rw, 1, err="cannot write")
     add(f"{pl}.to_dev_full", pl, [good] + rw, 1, err="write error", stdout="/dev/full")
+
+
+# ---- sim (dataset): vdt_synth ------------------------------------------------------------------------
+def synth_cases(add, numeric, twice, f):
+    """vdt_synth (sim, dataset): flags, a bad mix, an --out that cannot be a directory, a good run."""
+    sy = "vdt_synth"
+    work = os.path.dirname(f["missing"])
+    out = os.path.join(work, "synth_out")
+    base = ["--seed-begin", "0", "--count", "2", "--grid", "coarse", "--quiet"]
+    good = base + ["--out", out]
+    add(f"{sy}.no_seed_begin", sy, ["--count", "2", "--out", out], 2, err="missing '--seed-begin'")
+    add(f"{sy}.no_count", sy, ["--seed-begin", "0", "--out", out], 2, err="missing '--count'")
+    add(f"{sy}.no_out", sy, base, 2, err="missing '--out'")
+    add(f"{sy}.empty_out", sy, base + ["--out", ""], 2, err="--out needs a path")
+    add(f"{sy}.positional", sy, good + ["extra"], 2, err="unexpected argument")
+    numeric(sy, "--seed-begin", BAD_INTEGERS, base=["--count", "1", "--out", out],
+            extra_bad=["9223372036854775808", "18446744073709551615"])
+    numeric(sy, "--count", BAD_INTEGERS, base=["--seed-begin", "0", "--out", out], extra_bad=["0", "10000001"])
+    numeric(sy, "--shard-size", BAD_INTEGERS, base=good, extra_bad=["0", "65537"])
+    for flag, bad in (("--bev-dtype", ["f64", "F16", ""]), ("--grid", ["fine", ""]), ("--rig", ["left", "6"])):
+        numeric(sy, flag, bad, base=good)
+    twice(sy, "--count", "2", base=["--seed-begin", "0", "--out", out])
+    twice(sy, "--mix", "all", base=good)
+    add(f"{sy}.quiet_twice", sy, good + ["--quiet"], 2, err="given twice")
+    for i, mix in enumerate(["bogus", "cruise:-1", "", "cruise:x", ":1", "cruise:0"]):
+        add(f"{sy}.bad_mix_{i}", sy, good + ["--mix", mix], 1, err="--mix")
+    add(f"{sy}.out_is_a_file", sy, base + ["--out", f["x8.npy"]], 1, err="not a directory")
+    add(f"{sy}.out_no_parent", sy, base + ["--out", os.path.join(work, "no_such_dir", "synth")], 1,
+        err="cannot create")
+
+    def good_check(out_dir, samples, shards):
+        def check(stdout):
+            text = stdout.decode()
+            assert "scenes/s" in text and "broken answers:" in text, text
+            ds = json.load(open(os.path.join(out_dir, "dataset.json")))
+            assert ds["counts"]["samples"] == samples and len(ds["shards"]) == shards, ds["counts"]
+            for s in ds["shards"]:
+                assert os.path.getsize(os.path.join(out_dir, s["file"])) > 0
+        return check
+    add(f"{sy}.good", sy, good, 0, check=good_check(out, 2, 1))
+    out3 = os.path.join(work, "synth_out3")
+    add(f"{sy}.good_shards", sy, base + ["--out", out3, "--shard-size", "1", "--mix", "lane_change", "--rig", "front"],
+        0, check=good_check(out3, 2, 2))
+    add(f"{sy}.summary_to_dev_full", sy, base + ["--out", os.path.join(work, "synth_out4")], 1, err="write error",
+        stdout="/dev/full")
+# ---- end sim (dataset) ---------------------------------------------------------------------------------
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
