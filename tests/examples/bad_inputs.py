@@ -1389,8 +1389,9 @@ def synth_cases(add, numeric, twice, f):
             extra_bad=["9223372036854775808", "18446744073709551615"])
     numeric(sy, "--count", BAD_INTEGERS, base=["--seed-begin", "0", "--out", out], extra_bad=["0", "10000001"])
     numeric(sy, "--shard-size", BAD_INTEGERS, base=good, extra_bad=["0", "65537"])
-    for flag, bad in (("--bev-dtype", ["f64", "F16", ""]), ("--grid", ["fine", ""]), ("--rig", ["left", "6"])):
+    for flag, bad in (("--bev-dtype", ["f64", "F16", ""]), ("--rig", ["left", "6"])):
         numeric(sy, flag, bad, base=good)
+    numeric(sy, "--grid", ["fine", ""], base=["--seed-begin", "0", "--count", "2", "--out", out])
     twice(sy, "--count", "2", base=["--seed-begin", "0", "--out", out])
     twice(sy, "--mix", "all", base=good)
     add(f"{sy}.quiet_twice", sy, good + ["--quiet"], 2, err="given twice")
