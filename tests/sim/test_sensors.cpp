@@ -296,6 +296,59 @@ TEST_CASE("sim sensors: the round trip puts every seen agent where it is (nuScen
   }
 }
 
+TEST_CASE("sim sensors: render is bev::raycast's depth and class, pixel for pixel") {
+  // The library's ray caster over the same rig and boxes (class 1 + vlm class) gives each pixel's
+  // depth and class; render() must put its one-hot bin at round((d - 4) / 1) when that is in
+  // [0, 41) and the pixel's single class channel (or road / off_road for the ground), else nothing.
+  const std::unique_ptr<sim::Frame> f = scene_frame();
+  sim::SensorOptions o;
+  const std::vector<bev::Camera<double>> rig = rig6(o.grid);
+  const sim::Sensors s = make(rig, o);
+  std::vector<bev::Box<double>> boxes;
+  for (std::size_t i = 0; i < f->n_agents; ++i) {
+    bev::Box<double> b = footprint(f->agents[i]);
+    b.class_id = 1 + static_cast<std::int32_t>(f->agents[i].cls);
+    boxes.push_back(b);
+  }
+  const std::size_t hw = s.shape().pixels_per_camera(), N = rig.size(), D = 41;
+  std::vector<double> depth(N * hw);
+  std::vector<std::int32_t> cls(N * hw);
+  REQUIRE(bev::raycast<double>(o.grid, rig, boxes, depth, cls).is_ok());
+  std::vector<float> logits(s.depth_logits_size()), features(s.features_size());
+  REQUIRE(s.render(*f, logits, features).is_ok());
+  std::size_t mismatches = 0, lifted = 0, agent_pixels = 0;
+  for (std::size_t n = 0; n < N; ++n) {
+    for (std::size_t p = 0; p < hw; ++p) {
+      const double d = depth[n * hw + p], k = std::nearbyint(d - 4.0);
+      const bool lift = std::isfinite(d) && k >= 0 && k < 41;
+      lifted += lift ? 1 : 0;
+      for (std::size_t b = 0; b < D; ++b) {
+        const float want = !lift ? 0.0f : (static_cast<double>(b) == k ? 0.0f : sim::kOffBinLogit);
+        mismatches += logits[(n * D + b) * hw + p] == want ? 0 : 1;
+      }
+      float total = 0;
+      for (std::size_t c = 0; c < C; ++c) {
+        if (c != static_cast<std::size_t>(sim::channel(sim::BevChannel::height))) total += features[(n * C + c) * hw + p];
+      }
+      const std::int32_t id = cls[n * hw + p];
+      if (!lift) {
+        mismatches += total == 0.0f ? 0 : 1;
+      } else if (id == 0) {  // ground: road or off_road (+ lane_line)
+        const float r = features[(n * C + 0) * hw + p], off = features[(n * C + 1) * hw + p];
+        mismatches += r + off == 1.0f ? 0 : 1;
+      } else {
+        ++agent_pixels;
+        const auto vc = static_cast<ObjectClass>(id - 1);
+        mismatches += features[(n * C + static_cast<std::size_t>(sim::class_channel(vc))) * hw + p] == 1.0f ? 0 : 1;
+        mismatches += total == 2.0f ? 0 : 1;  // its class channel and occupied
+      }
+    }
+  }
+  CHECK(lifted > 500);
+  CHECK(agent_pixels > 20);
+  CHECK(mismatches == 0);
+}
+
 TEST_CASE("sim sensors: the single front camera sees the agents ahead and only those") {
   const std::unique_ptr<sim::Frame> f = scene_frame();
   sim::SensorOptions o;
