@@ -156,6 +156,8 @@ class Generator {
  public:
   explicit Generator(const Options& o) : o_(o) {}
 
+  bool bar_open() const { return bar_open_; }  // a progress line without its newline
+
   Status run() {
     VDT_TRY(setup());
     const Clock::time_point t0 = Clock::now();
@@ -169,6 +171,7 @@ class Generator {
       if (writer_.full() || k + 1 == o_.count) VDT_TRY(flush());
       if (!o_.quiet && (k + 1 == o_.count || seconds_since(last_bar) > 0.1)) {
         progress(k + 1, o_.count, seconds_since(t0));
+        bar_open_ = k + 1 < o_.count;
         last_bar = Clock::now();
       }
     }
@@ -180,10 +183,10 @@ class Generator {
 
  private:
   Status setup() {
-    VDT_TRY(make_directory(o_.out));
     vdt::Expected<sim::Mix> mix = sim::mix_by_name(o_.mix);
     if (!mix.has_value()) return Status(mix.status().code(), "--mix: ").append(mix.status().message());
     mix_ = *mix;
+    VDT_TRY(make_directory(o_.out));
     grid_ = grid_of(o_.grid);
     sim::SensorOptions so;
     so.grid = grid_;
@@ -416,6 +419,7 @@ class Generator {
   std::size_t unexpected_ = 0;
   Timing timing_{};
   double elapsed_ = 0;
+  bool bar_open_ = false;
 };
 
 }  // namespace
@@ -438,7 +442,7 @@ int main(int argc, char** argv) {
   if (o.out.empty()) return cli.fail(cli.given("--out") ? "--out needs a path, not" : "missing", cli.given("--out") ? "" : "--out");
   Generator g(o);
   if (const Status s = g.run(); !s.is_ok()) {
-    std::fprintf(stderr, "\nvdt_synth: %s\n", s.message());
+    std::fprintf(stderr, "%svdt_synth: %s\n", g.bar_open() ? "\n" : "", s.message());
     return vdt_examples::finish("vdt_synth", vdt_examples::kFailed);
   }
   return vdt_examples::finish("vdt_synth", 0);
