@@ -734,13 +734,14 @@ class World {
         VDT_TRY(straight_road(2, 1, w, s_start + needed_length(p.v0 + 1.0), road_));
         const std::size_t from = left ? 0 : 1, to = left ? 1 : 0;
         p.route = road_.paths[from];
-        p.lc_start = s_start + detail::uniform(L, 15.0, 30.0);
+        // After the warm-up's ~2 s of travel, so the episode starts in the original lane.
+        p.lc_start = s_start + 2.0 * e.v + detail::uniform(L, 5.0, 20.0);
         p.lc_length = detail::uniform(L, 30.0, 40.0);
         p.lc_offset = left ? w : -w;
         // The slower car ahead in the ego's lane (the reason to change), traffic in the target
         // lane far enough ahead and faster, oncoming traffic.
         AgentState slow = vehicle(A, from, 0, p.v0 * detail::uniform(A, 0.45, 0.65), AgentMotion::lane_constant);
-        slow.s = s_start + kEgoFront + detail::uniform(A, 40.0, 60.0) + 0.5 * slow.length;
+        slow.s = s_start + kEgoFront + detail::uniform(A, 50.0, 70.0) + 0.5 * slow.length;
         slow.in_ego_path = true;
         VDT_TRY(add_agent(slow));
         if (detail::coin(A, 0.7))
