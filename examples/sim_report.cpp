@@ -94,8 +94,11 @@ struct Evaluation {
   std::int64_t gt_collision_samples = 0;  // samples whose GT box collides at some counted step
 };
 
+inline constexpr std::size_t kEvaluations = 4;  // stp3 and uniad, each raster and exact
+
 struct ScenarioStats {
-  std::int64_t count = 0, broken = 0, in_path = 0, gt_col = 0;
+  std::int64_t count = 0, broken = 0, in_path = 0;
+  std::array<std::int64_t, kEvaluations> gt_col{};  // samples whose GT path collides, per evaluation
   double speed = 0, agents = 0;
 };
 
@@ -205,7 +208,8 @@ struct Report {
   std::uint64_t bev_scenes = 0;
 };
 
-vdt::Status evaluate_sample(const sim::Frame& f, const Generator& g, Report& r, std::uint8_t& gt_collides) {
+vdt::Status evaluate_sample(const sim::Frame& f, const Generator& g, Report& r,
+                             std::array<std::uint8_t, kEvaluations>& gt_collides) {
   std::array<ev::AgentBox<double>, sim::kMaxFutureBoxes> boxes;
   const std::size_t n_boxes = sim::future_boxes(f, vdt::Span<ev::AgentBox<double>>(boxes.data(), boxes.size()));
   const vdt::Span<const ev::AgentBox<double>> box_span(boxes.data(), n_boxes < boxes.size() ? n_boxes : boxes.size());
@@ -222,7 +226,7 @@ vdt::Status evaluate_sample(const sim::Frame& f, const Generator& g, Report& r, 
       paths[kProposal][2 * t] = paths[kConstantVelocity][2 * t], paths[kProposal][2 * t + 1] = 0;
     }
   }
-  gt_collides = 0;
+  gt_collides = {};
   for (std::size_t e = 0; e < r.evals.size(); ++e) {
     Evaluation& v = r.evals[e];
     ev::SampleView<double> view;
@@ -244,7 +248,7 @@ vdt::Status evaluate_sample(const sim::Frame& f, const Generator& g, Report& r, 
         bool any = false;
         for (int t = 0; t < kT; ++t) any = any || (res.valid[static_cast<std::size_t>(t)] && res.gt_col[static_cast<std::size_t>(t)]);
         v.gt_collision_samples += any ? 1 : 0;
-        if (e == 0) gt_collides = any ? 1 : 0;
+        gt_collides[e] = any ? 1 : 0;
       }
     }
   }
@@ -272,6 +276,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
       r.evals.push_back(std::move(v));
     }
   }
+  if (r.evals.size() != kEvaluations) return vdt::Status(vdt::Errc::invalid_argument, "internal: evaluations");
   VDT_TRY(r.normality.status());
 
   Generator g;
@@ -311,7 +316,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
       ++r.bev_scenes;
     }
     t0 = Clock::now();
-    std::uint8_t gt_collides = 0;
+    std::array<std::uint8_t, kEvaluations> gt_collides{};
     if (const vdt::Status st = evaluate_sample(f, g, r, gt_collides); !st.is_ok()) return named(st, "evaluation");
     // The residuals of the parsed proposals with a full ground-truth future (Table I).
     bool full = true;
@@ -339,7 +344,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
     bool in_path = false;
     for (std::size_t a = 0; a < f.n_agents && a < sim::kMaxAgents; ++a) in_path = in_path || f.agents[a].in_ego_path;
     s.in_path += in_path ? 1 : 0;
-    s.gt_col += gt_collides;
+    for (std::size_t e = 0; e < kEvaluations; ++e) s.gt_col[e] += gt_collides[e];
     if (!g.parsed_ok) {
       ++s.broken;
       ++r.broken;
@@ -362,6 +367,12 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
 // ---- outputs ----------------------------------------------------------------------------------
 
 std::string seconds_text(double s) { return fixed(s, 3); }
+
+// "a / b, c / d": the samples whose GT path collides under each evaluation (measure()'s order).
+std::string gt_text(const ScenarioStats& s) {
+  return std::to_string(s.gt_col[0]) + " / " + std::to_string(s.gt_col[1]) + ", " + std::to_string(s.gt_col[2]) + " / " +
+         std::to_string(s.gt_col[3]);
+}
 
 void write_markdown(std::string& md, const Options& o, const std::string& command, const Report& r) {
   auto line = [&md](const std::string& s) { md += s + "\n"; };
@@ -399,21 +410,22 @@ void write_markdown(std::string& md, const Options& o, const std::string& comman
   line("## Scenario counts");
   line("");
   line("| Scenario | Samples | Share (%) | Mean speed (m/s) | Mean agents | Agent in the ego's path (%) | "
-       "GT path collides (stp3 raster, %) | Broken answers |");
+       "GT path collides: stp3 raster / exact, uniad raster / exact (samples) | Broken answers |");
   line("|:--|--:|--:|--:|--:|--:|--:|--:|");
   ScenarioStats total;
   for (std::size_t k = 0; k < sim::kNumScenarios; ++k) {
     const ScenarioStats& s = r.scenarios[k];
-    total.count += s.count, total.broken += s.broken, total.in_path += s.in_path, total.gt_col += s.gt_col;
+    total.count += s.count, total.broken += s.broken, total.in_path += s.in_path;
+    for (std::size_t e = 0; e < kEvaluations; ++e) total.gt_col[e] += s.gt_col[e];
     total.speed += s.speed, total.agents += s.agents;
     const double c = static_cast<double>(s.count);
     line("| " + std::string(sim::scenario_names[k]) + " | " + std::to_string(s.count) + " | " + percent(s.count, N) +
          " | " + (s.count ? fixed(s.speed / c, 2) : "n/a") + " | " + (s.count ? fixed(s.agents / c, 1) : "n/a") + " | " +
-         percent(s.in_path, s.count) + " | " + percent(s.gt_col, s.count) + " | " + std::to_string(s.broken) + " |");
+         percent(s.in_path, s.count) + " | " + gt_text(s) + " | " + std::to_string(s.broken) + " |");
   }
   const double tc = static_cast<double>(total.count);
   line("| **all** | " + std::to_string(total.count) + " | 100.0 | " + fixed(total.speed / tc, 2) + " | " +
-       fixed(total.agents / tc, 1) + " | " + percent(total.in_path, total.count) + " | " + percent(total.gt_col, total.count) +
+       fixed(total.agents / tc, 1) + " | " + percent(total.in_path, total.count) + " | " + gt_text(total) +
        " | " + std::to_string(total.broken) + " |");
   line("");
   std::string kinds;
@@ -535,8 +547,9 @@ void write_json(std::string& js, const Options& o, const std::string& command, c
     if (k) js += ", ";
     str(sim::scenario_names[k]);
     js += ": {\"count\": " + std::to_string(s.count) + ", \"broken\": " + std::to_string(s.broken) +
-          ", \"agent_in_path\": " + std::to_string(s.in_path) + ", \"gt_collides_stp3_raster\": " + std::to_string(s.gt_col) +
-          ", \"mean_speed\": ";
+          ", \"agent_in_path\": " + std::to_string(s.in_path) + ", \"gt_collides\": [" + std::to_string(s.gt_col[0]) +
+          ", " + std::to_string(s.gt_col[1]) + ", " + std::to_string(s.gt_col[2]) + ", " + std::to_string(s.gt_col[3]) +
+          "], \"mean_speed\": ";
     num(s.count ? s.speed / static_cast<double>(s.count) : NAN);
     js += "}";
   }

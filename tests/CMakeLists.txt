@@ -545,3 +545,11 @@ target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
 vdt_add_python_test(sim.nuscenes_to_shards LABELS sim
   ARGS test_nuscenes_to_shards.py "${CMAKE_CURRENT_SOURCE_DIR}/fixtures/nuscenes_mini")
 # ---- end sim (nuscenes) --------------------------------------------------------------------------
+# ---- sim (view): vdt_synth_view's SVGs (well formed, every part drawn, deterministic) and
+# vdt_sim_report on 20 seeds (its JSON: GT L2 exactly 0, constant velocity's > 0 and growing, ...).
+add_test(NAME sim.synth_view COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/sim_view_check.py" svg
+  "$<TARGET_FILE:vdt_synth_view>" "${VDT_GENERATED_DIR}/sim_view")
+add_test(NAME sim.report COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/sim_view_check.py" report
+  "$<TARGET_FILE:vdt_sim_report>" "${VDT_GENERATED_DIR}/sim_report")
+set_tests_properties(sim.synth_view sim.report PROPERTIES LABELS "sim;examples" TIMEOUT 120)
+# ---- end sim (view) ------------------------------------------------------------------------------

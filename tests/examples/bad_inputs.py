@@ -298,6 +298,7 @@ PROGRAMS += ["vdt_vlm_parse"]  # vlm (fuzz)
 PROGRAMS += ["vdt_evaluate"]  # eval (vdt_evaluate)
 PROGRAMS += ["vdt_plan"]  # planner (plan)
 PROGRAMS += ["vdt_synth"]  # sim (dataset)
+PROGRAMS += ["vdt_synth_view", "vdt_sim_report"]  # sim (view)
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -763,6 +764,7 @@ def cases(f, embed_compile):
     eval_cases(add, numeric, twice, f)  # eval (vdt_evaluate)
     plan_cases(add, numeric, twice, f)  # planner (plan)
     synth_cases(add, numeric, twice, f)  # sim (dataset)
+    sim_view_cases(add, numeric, twice, f)  # sim (view)
     return c
 
 
@@ -1371,6 +1373,80 @@ def plan_cases(add, numeric, twice, f):
     add(f"{pl}.svg_dev_full", pl, [good, "--svg", "/dev/full"] + rw, 1, err="cannot write")
     add(f"{pl}.to_dev_full", pl, [good] + rw, 1, err="write error", stdout="/dev/full")
 
+
+# ---- sim (view): vdt_synth_view and vdt_sim_report -----------------------------------------------
+def sim_view_cases(add, numeric, twice, f):
+    """vdt_synth_view and vdt_sim_report (sim, view): flags, unknown mixes, keyframes past the
+    episode, unwritable outputs, each named on stderr."""
+    sv, sr = "vdt_synth_view", "vdt_sim_report"
+    svg = os.path.join(f["out_dir"], "view.svg")
+    view = ["--seed", "3", "--out", svg]
+
+    def says(*want):
+        def check(out):
+            for w in want:
+                assert w.encode() in out, f"no {w!r} in the output"
+        return check
+    numeric(sv, "--seed", BAD_INTEGERS, base=["--out", svg], extra_bad=["18446744073709551616"])
+    numeric(sv, "--keyframe", BAD_INTEGERS, base=view)
+    numeric(sv, "--bev-channel", BAD_INTEGERS + ["8"], base=view)  # 8 channels: 0 .. 7
+    numeric(sv, "--mix", [], base=view)
+    numeric(sv, "--scenario", [], base=view)
+    numeric(sv, "--out", [], base=["--seed", "3"])
+    for flag, value in [("--seed", "3"), ("--mix", "all"), ("--scenario", "curve"), ("--keyframe", "1"),
+                        ("--out", svg), ("--bev-channel", "1")]:
+        twice(sv, flag, value, base=view)
+    add(f"{sv}.no_seed", sv, ["--out", svg], 2, err="--seed is required")
+    add(f"{sv}.no_out", sv, ["--seed", "3"], 2, err="--out")
+    add(f"{sv}.empty_out", sv, ["--seed", "3", "--out", ""], 2, err="--out")
+    add(f"{sv}.positional", sv, view + ["scene.svg"], 2, err="unexpected argument")
+    add(f"{sv}.mix_and_scenario", sv, view + ["--mix", "all", "--scenario", "curve"], 2, err="exclude each other")
+    add(f"{sv}.unknown_mix", sv, view + ["--mix", "highway"], 1, err="unknown scenario or mix 'highway'")
+    add(f"{sv}.empty_mix", sv, view + ["--mix", ""], 1, err="empty mix")
+    add(f"{sv}.bad_mix_weight", sv, view + ["--mix", "cruise:x"], 1, err="weight 'x' is not a number")
+    add(f"{sv}.zero_mix", sv, view + ["--mix", "cruise:0"], 1, err="sum to 0")
+    add(f"{sv}.unknown_scenario", sv, view + ["--scenario", "highway"], 1, err="unknown scenario 'highway'")
+    add(f"{sv}.group_as_scenario", sv, view + ["--scenario", "junction"], 1, err="unknown scenario 'junction'")
+    # The default episode has 20 keyframes; the last with a whole 3 s future is 14.
+    add(f"{sv}.keyframe_past_episode", sv, view + ["--keyframe", "15"], 1, err="--keyframe 15 is past the episode")
+    add(f"{sv}.keyframe_far_past", sv, view + ["--keyframe", "100000"], 1, err="past the episode")
+    add(f"{sv}.unwritable_out", sv, ["--seed", "3", "--out", f["no_dir_out"]], 1, err="cannot create")
+    add(f"{sv}.out_is_dir", sv, ["--seed", "3", "--out", f["out_dir"]], 1, err="cannot create")
+    add(f"{sv}.out_dev_full", sv, ["--seed", "3", "--out", "/dev/full"], 1, err="cannot write")
+    add(f"{sv}.summary_to_dev_full", sv, view, 1, err="write error", stdout="/dev/full")
+    add(f"{sv}.good_last_keyframe", sv, view + ["--keyframe", "14"], 0, check=says("keyframe 14 ", "Wrote "))
+    add(f"{sv}.good_first_keyframe_bev", sv, view + ["--keyframe", "0", "--bev-channel", "7"], 0,
+        check=says("keyframe 0 ", "Wrote "))
+    add(f"{sv}.good_weighted_mix", sv, view + ["--mix", "turn_left:1, junction_stop:0"], 0,
+        check=says("scenario turn_left,"))
+
+    report = ["--seed-begin", "0", "--count", "3"]
+    numeric(sr, "--seed-begin", BAD_INTEGERS, base=["--count", "3"], extra_bad=["18446744073709551616"])
+    numeric(sr, "--count", BAD_INTEGERS + ["0", "10000001"], base=["--seed-begin", "0"])
+    numeric(sr, "--mix", [], base=report)
+    numeric(sr, "--out", [], base=report)
+    twice(sr, "--seed-begin", "0", base=["--count", "3"])
+    twice(sr, "--count", "3", base=["--seed-begin", "0"])
+    twice(sr, "--mix", "all", base=report)
+    add(f"{sr}.json_twice", sr, report + ["--json", "--json"], 2, err="given twice")
+    add(f"{sr}.no_bev_twice", sr, report + ["--no-bev", "--no-bev"], 2, err="given twice")
+    add(f"{sr}.no_count", sr, ["--seed-begin", "0"], 2, err="--count is required")
+    add(f"{sr}.no_seed_begin", sr, ["--count", "3"], 2, err="--seed-begin is required")
+    add(f"{sr}.empty_out", sr, report + ["--out", ""], 2, err="--out needs a path")
+    add(f"{sr}.seed_overflow", sr, ["--seed-begin", "18446744073709551615", "--count", "2"], 2, err="overflows")
+    add(f"{sr}.positional", sr, report + ["SIM.md"], 2, err="unexpected argument")
+    add(f"{sr}.unknown_mix", sr, report + ["--mix", "highway"], 1, err="unknown scenario or mix 'highway'")
+    add(f"{sr}.unwritable_out", sr, report + ["--out", f["no_dir_out"]], 1, err="cannot create")
+    add(f"{sr}.out_dev_full", sr, report + ["--no-bev", "--out", "/dev/full"], 1, err="cannot write")
+    add(f"{sr}.json_to_dev_full", sr, report + ["--no-bev", "--json"], 1, err="write error", stdout="/dev/full")
+    add(f"{sr}.markdown_to_dev_full", sr, report + ["--no-bev"], 1, err="write error", stdout="/dev/full")
+    add(f"{sr}.good_json", sr, report + ["--json"], 0,
+        check=json_check(["command", "scenarios", "metrics", "normality", "seconds"]))
+    add(f"{sr}.good_last_seed", sr, ["--seed-begin", "18446744073709551615", "--count", "1", "--no-bev", "--mix",
+                                     "lane_change"], 0, check=says("## Scenario counts", "lane_change_left"))
+    add(f"{sr}.good_markdown_file", sr, report + ["--no-bev", "--out", os.path.join(f["out_dir"], "SIM.md")], 0,
+        check=lambda out: None if out == b"" else 1 / 0)  # --out without --json: nothing on stdout
+# ---- end sim (view) ------------------------------------------------------------------------------
 
 # ---- sim (dataset): vdt_synth ------------------------------------------------------------------------
 def synth_cases(add, numeric, twice, f):
