@@ -200,7 +200,7 @@ std::string command_line(int argc, char** argv) {
 struct Report {
   std::vector<Evaluation> evals;
   std::array<ScenarioStats, sim::kNumScenarios> scenarios{};
-  std::int64_t broken = 0, parsed_but_marked_broken = 0, broken_but_parsed = 0, residual_paths = 0;
+  std::int64_t broken = 0, corrupted_but_parsed = 0, intact_but_failed = 0, residual_paths = 0;
   std::array<std::int64_t, sim::kNumBreakages + 1> breakages{};
   vdt::stats::ResidualReport<kT> normality;
   std::vector<std::uint64_t> snapshot_seeds;
@@ -350,8 +350,8 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
       ++r.broken;
     }
     ++r.breakages[static_cast<std::size_t>(g.answer->breakage)];
-    if (g.parsed_ok && g.answer->broken) ++r.parsed_but_marked_broken;
-    if (!g.parsed_ok && !g.answer->broken) ++r.broken_but_parsed;
+    if (g.parsed_ok && g.answer->broken) ++r.corrupted_but_parsed;
+    if (!g.parsed_ok && !g.answer->broken) ++r.intact_but_failed;
     if (i + 1 == o.count * next_snapshot / 4 || i + 1 == o.count) {
       if (r.snapshot_seeds.empty() || r.snapshot_seeds.back() != i + 1) {
         r.normality.snapshot();
@@ -435,8 +435,8 @@ void write_markdown(std::string& md, const Options& o, const std::string& comman
   }
   line("Broken answers: " + std::to_string(r.broken) + " of " + std::to_string(n) + " (" + percent(r.broken, N, 2) +
        " %) did not parse" + (kinds.empty() ? "" : " (the simulator's corruptions: " + kinds + ")") + "; " +
-       std::to_string(r.broken_but_parsed) + " answers the simulator left intact failed to parse and " +
-       std::to_string(r.parsed_but_marked_broken) + " corrupted ones parsed.");
+       std::to_string(r.intact_but_failed) + " answers the simulator left intact failed to parse and " +
+       std::to_string(r.corrupted_but_parsed) + " corrupted ones parsed.");
   line("");
   // Planners.
   line("## Trivial planners: open-loop L2 and collisions");
@@ -553,8 +553,8 @@ void write_json(std::string& js, const Options& o, const std::string& command, c
     num(s.count ? s.speed / static_cast<double>(s.count) : NAN);
     js += "}";
   }
-  js += "}, \"broken_answers\": " + std::to_string(r.broken) + ", \"broken_but_parsed\": " +
-        std::to_string(r.parsed_but_marked_broken) + ", \"intact_but_failed\": " + std::to_string(r.broken_but_parsed) +
+  js += "}, \"broken_answers\": " + std::to_string(r.broken) + ", \"corrupted_but_parsed\": " +
+        std::to_string(r.corrupted_but_parsed) + ", \"intact_but_failed\": " + std::to_string(r.intact_but_failed) +
         ", \"metrics\": [";
   for (std::size_t e = 0; e < r.evals.size(); ++e) {
     const Evaluation& v = r.evals[e];

@@ -13,7 +13,8 @@ svg:    vdt_synth_view draws a few seeds (the default occupancy layer, a BEV cha
         broken answer.
 report: vdt_sim_report on 20 seeds with --json: the JSON parses; the scenario counts sum to 20;
         in every table the ground truth's L2 is exactly 0 at every horizon and step, constant
-        velocity's L2 is > 0 and grows with the horizon, every rate is a fraction in [0, 1]; the
+        velocity's L2 is > 0 and grows with the horizon, every rate is a fraction in [0, 1]; every
+        intact answer parsed and no corrupted one did; the
         normality rows count at most 20 paths and end with all of them; the markdown written to
         --out holds the command line and the four tables.
 """
@@ -108,6 +109,9 @@ def report_mode(prog, work):
     assert d["count"] == n and d["seed_begin"] == 100
     counts = sum(s["count"] for s in d["scenarios"].values())
     assert counts == n, f"scenario counts sum to {counts}, expected {n}"
+    # The parser reads back every answer the simulator left intact and none it corrupted.
+    assert d["intact_but_failed"] == 0 and d["corrupted_but_parsed"] == 0, d
+    assert sum(s["broken"] for s in d["scenarios"].values()) == d["broken_answers"]
     assert len(d["metrics"]) == 4, f"{len(d['metrics'])} metric tables, expected 4"
     for m in d["metrics"]:
         rows = {t["label"]: t for t in m["report"]["tables"]}
