@@ -3,7 +3,7 @@
 // keyframes with history and the expert's 3 s future; steppable closed loop.
 //
 // Library rules: no allocation, no exceptions, errors as Status. Everything is fixed capacity;
-// a World is about 70 kB, so keep it in static or caller-owned storage, not on a small stack.
+// a World is about 50 kB, so keep it in static or caller-owned storage, not on a small stack.
 // Determinism: the same WorldOptions give the same bytes (Frames compare equal by memcmp: every
 // Frame is zeroed before it is filled, so padding is zero too).
 #pragma once
