@@ -171,9 +171,34 @@ inline double segment_distance(double ax, double ay, double bx, double by, doubl
 struct GroundKind {
   bool drivable = false, lane_line = false;
 };
-inline GroundKind ground_kind(const RoadMap& road, double x, double y) noexcept {
+// Each lane's bounding box grown by width / 2 + kLaneLineHalfWidth: a point outside it is neither
+// in the strip nor on its lines, so ground_kind skips the lane (empty for a lane without points).
+struct LaneBounds {
+  std::array<double, kMaxLanes> x0{}, x1{}, y0{}, y1{};
+};
+inline LaneBounds lane_bounds(const RoadMap& road) noexcept {
+  LaneBounds b;
+  for (std::size_t l = 0; l < road.n_lanes; ++l) {
+    const Lane& lane = road.lanes[l];
+    const double r = lane.width / 2 + kLaneLineHalfWidth;
+    double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0;
+    for (std::size_t k = 0; k < lane.n; ++k) {
+      x0 = std::fmin(x0, lane.x[k]);
+      x1 = std::fmax(x1, lane.x[k]);
+      y0 = std::fmin(y0, lane.y[k]);
+      y1 = std::fmax(y1, lane.y[k]);
+    }
+    b.x0[l] = x0 - r;
+    b.x1[l] = x1 + r;
+    b.y0[l] = y0 - r;
+    b.y1[l] = y1 + r;
+  }
+  return b;
+}
+inline GroundKind ground_kind(const RoadMap& road, const LaneBounds& bounds, double x, double y) noexcept {
   GroundKind g;
   for (std::size_t l = 0; l < road.n_lanes; ++l) {
+    if (!(x >= bounds.x0[l] && x <= bounds.x1[l] && y >= bounds.y0[l] && y <= bounds.y1[l])) continue;
     const Lane& lane = road.lanes[l];
     const double d = distance_to_lane(lane, x, y), h = lane.width / 2;
     g.drivable = g.drivable || d <= h;
@@ -347,6 +372,7 @@ class Sensors {
     std::array<bev::Box<double>, kMaxAgents> boxes;
     for (std::size_t i = 0; i < frame.n_agents; ++i) boxes[i] = detail::agent_box(frame.agents[i]);
     const Span<const bev::Box<double>> scene(boxes.data(), frame.n_agents);
+    const detail::LaneBounds lanes = detail::lane_bounds(frame.road);
 
     const bev::SplatShape& s = plan_.shape();
     const std::size_t hw = s.pixels_per_camera(), D = static_cast<std::size_t>(s.depth_bins);
@@ -382,7 +408,7 @@ class Sensors {
         if (!lifted) continue;
         const Eigen::Vector3d at = cam.trans + hit.depth * ray;  // the true hit point
         if (hit.class_id == 0) {
-          const detail::GroundKind g = detail::ground_kind(frame.road, at.x(), at.y());
+          const detail::GroundKind g = detail::ground_kind(frame.road, lanes, at.x(), at.y());
           feat[static_cast<std::size_t>(channel(g.drivable ? BevChannel::road : BevChannel::off_road)) * hw + p] = 1.0f;
           if (g.lane_line) feat[static_cast<std::size_t>(channel(BevChannel::lane_line)) * hw + p] = 1.0f;
         } else {
