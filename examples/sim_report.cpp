@@ -135,6 +135,12 @@ struct StringSink {
 class Progress {
  public:
   explicit Progress(std::uint64_t total) : total_(total) {}
+  Progress(const Progress&) = delete;
+  Progress& operator=(const Progress&) = delete;
+  // An error before the end: the message that follows starts on a line of its own.
+  ~Progress() {
+    if (last_ >= 0 && !ended_) std::fputc('\n', stderr);
+  }
   void update(std::uint64_t done) {
     const int pct = static_cast<int>(done * 100 / (total_ == 0 ? 1 : total_));
     if (pct == last_) return;
@@ -145,12 +151,16 @@ class Progress {
     bar[40] = '\0';
     std::fprintf(stderr, "\rvdt_sim_report: [%s] %3d%% %llu/%llu seeds", bar, pct, static_cast<unsigned long long>(done),
                  static_cast<unsigned long long>(total_));
-    if (done == total_) std::fputc('\n', stderr);
+    if (done == total_) {
+      std::fputc('\n', stderr);
+      ended_ = true;
+    }
   }
 
  private:
   std::uint64_t total_;
   int last_ = -1;
+  bool ended_ = false;
 };
 
 
