@@ -537,6 +537,13 @@ target_sources(vdt_test_sim PRIVATE sim/test_shards.cpp)
 # --rig honoured, and tools/sim_shards.py --check (layout, dataset.json, the answers text == tensors).
 vdt_add_python_test(sim.synth LABELS "sim;examples"
   ARGS sim_shards.py --check-synth "$<TARGET_FILE:vdt_synth>" "${VDT_GENERATED_DIR}/sim_synth")
+# The C++ reader (vdt_test_sim) reads a vdt_synth shard of sim.synth and a numpy-written one of
+# tools/nuscenes_to_shards.py on the hand-made nuScenes fixture.
+vdt_add_python_test(sim.nuscenes_shard_file LABELS sim FIXTURES_SETUP sim_shard_files
+  ARGS nuscenes_to_shards.py --dataroot "${CMAKE_CURRENT_SOURCE_DIR}/fixtures/nuscenes_mini"
+       --out "${VDT_GENERATED_DIR}/sim_nuscenes")
+set_tests_properties(sim.synth PROPERTIES FIXTURES_SETUP sim_shard_files)
+set_property(TEST sim APPEND PROPERTY FIXTURES_REQUIRED sim_shard_files)
 # ---- end sim (dataset) ---------------------------------------------------------------------------
 # ---- sim (vlmsim): simulated VLM answers, their text parsed back (sim/vlm_answer.hpp) ----------
 target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
