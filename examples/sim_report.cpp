@@ -102,14 +102,43 @@ struct ScenarioStats {
   double speed = 0, agents = 0;
 };
 
+// Each stage is timed twice: wall time (steady_clock) and this thread's CPU time
+// (CLOCK_THREAD_CPUTIME_ID), which a loaded machine inflates far less.
 using Clock = std::chrono::steady_clock;
-double seconds_since(Clock::time_point t0) {
-  return std::chrono::duration<double>(Clock::now() - t0).count();
+double thread_cpu_seconds() {
+  timespec ts{};
+  if (clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts) != 0) return NAN;
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
 }
+struct Stopwatch {
+  Clock::time_point wall = Clock::now();
+  double cpu = thread_cpu_seconds();
+};
+struct Seconds {
+  double wall = 0, cpu = 0;
+  void add(const Stopwatch& since) {
+    wall += std::chrono::duration<double>(Clock::now() - since.wall).count();
+    cpu += thread_cpu_seconds() - since.cpu;
+  }
+};
 
 struct Timing {
-  double world = 0, answer = 0, bev = 0, eval = 0;
+  Seconds world, answer, bev, eval;
 };
+Seconds generation(const Timing& t) {
+  return Seconds{t.world.wall + t.answer.wall + t.bev.wall, t.world.cpu + t.answer.cpu + t.bev.cpu};
+}
+
+// The 1-minute load average (Linux /proc/loadavg), or a negative number when unknown.
+double load_average() {
+  std::FILE* f = std::fopen("/proc/loadavg", "r");
+  double load = -1;
+  if (f != nullptr) {
+    if (std::fscanf(f, "%lf", &load) != 1) load = -1;
+    std::fclose(f);
+  }
+  return load;
+}
 
 struct Options {
   std::uint64_t seed_begin = 0, count = 0;
@@ -216,6 +245,7 @@ struct Report {
   std::vector<std::uint64_t> snapshot_seeds;
   Timing time;
   std::uint64_t bev_scenes = 0;
+  double load_before = -1, load_after = -1;
 };
 
 vdt::Status evaluate_sample(const sim::Frame& f, const Generator& g, Report& r,
@@ -303,29 +333,30 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
   }
   // Table I's rows are growing prefixes: a snapshot after each quarter of the seeds.
   std::uint64_t next_snapshot = 1;
+  r.load_before = load_average();
   Progress progress(o.count);
   for (std::uint64_t i = 0; i < o.count; ++i) {
     const std::uint64_t seed = o.seed_begin + i;
     auto named = [seed](const vdt::Status& st, const char* what) {
       return vdt::Status(st.code(), "seed ", seed, ": ", what, ": ", st.message());
     };
-    Clock::time_point t0 = Clock::now();
+    Stopwatch t0;
     if (const vdt::Status st = g.world_at_sample(mix, seed); !st.is_ok()) return named(st, "world");
-    r.time.world += seconds_since(t0);
-    t0 = Clock::now();
+    r.time.world.add(t0);
+    t0 = Stopwatch();
     if (const vdt::Status st = g.answer_and_parse(); !st.is_ok()) return named(st, "simulated answer");
-    r.time.answer += seconds_since(t0);
+    r.time.answer.add(t0);
     const sim::Frame& f = g.world->frame();
     if (sensors) {
-      t0 = Clock::now();
+      t0 = Stopwatch();
       vdt::Workspace<float> ws(vdt::Span<float>(scratch.data(), scratch.size()));
       if (const vdt::Status st = sensors->bev(f, vdt::Span<float>(bev.data(), bev.size()), ws); !st.is_ok()) {
         return named(st, "BEV grid");
       }
-      r.time.bev += seconds_since(t0);
+      r.time.bev.add(t0);
       ++r.bev_scenes;
     }
-    t0 = Clock::now();
+    t0 = Stopwatch();
     std::array<std::uint8_t, kEvaluations> gt_collides{};
     if (const vdt::Status st = evaluate_sample(f, g, r, gt_collides); !st.is_ok()) return named(st, "evaluation");
     // The residuals of the parsed proposals with a full ground-truth future (Table I).
@@ -345,7 +376,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
       }
       ++r.residual_paths;
     }
-    r.time.eval += seconds_since(t0);
+    r.time.eval.add(t0);
 
     ScenarioStats& s = r.scenarios[static_cast<std::size_t>(f.scenario)];
     ++s.count;
@@ -371,6 +402,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
     }
     progress.update(i + 1);
   }
+  r.load_after = load_average();
   return {};
 }
 
@@ -521,21 +553,25 @@ void write_markdown(std::string& md, const Options& o, const std::string& comman
   // Speed.
   line("## Generation speed");
   line("");
-  line("One thread, steady_clock around each stage of each seed; the evaluation (4 tables x 3 planners, the "
-       "rasters, the normality tests) is timed apart from the generation.");
+  line("One thread. Each stage of each seed is timed by the wall clock (steady_clock) and by the thread's CPU "
+       "time (CLOCK_THREAD_CPUTIME_ID); on a machine shared with other work the CPU time is the fairer measure. "
+       "The evaluation (4 tables x 3 planners, the rasters, the normality tests) is timed apart from the "
+       "generation. 1-minute load average: " + (r.load_before >= 0 ? fixed(r.load_before, 2) : std::string("unknown")) +
+       " at the start, " + (r.load_after >= 0 ? fixed(r.load_after, 2) : std::string("unknown")) + " at the end.");
   line("");
-  line("| Stage | Total (s) | Per scene (ms) | Scenes per second |");
-  line("|:--|--:|--:|--:|");
+  line("| Stage | CPU (s) | Per scene, CPU (ms) | Scenes per CPU second | Wall (s) | Scenes per wall second |");
+  line("|:--|--:|--:|--:|--:|--:|");
   const double dn = static_cast<double>(n);
-  auto row = [&](const char* name, double secs, double scenes) {
-    line(std::string("| ") + name + " | " + seconds_text(secs) + " | " + fixed(scenes > 0 ? 1e3 * secs / scenes : NAN, 3) +
-         " | " + fixed(secs > 0 ? scenes / secs : NAN, 0) + " |");
+  auto row = [&](const char* name, const Seconds& t, double scenes) {
+    line(std::string("| ") + name + " | " + seconds_text(t.cpu) + " | " + fixed(scenes > 0 ? 1e3 * t.cpu / scenes : NAN, 3) +
+         " | " + fixed(t.cpu > 0 ? scenes / t.cpu : NAN, 0) + " | " + seconds_text(t.wall) + " | " +
+         fixed(t.wall > 0 ? scenes / t.wall : NAN, 0) + " |");
   };
   row("world: create, expert to the sample keyframe", r.time.world, dn);
   row("VLM answer: simulate, render, parse", r.time.answer, dn);
   if (r.bev_scenes > 0) row("BEV grid: 6-camera ray cast, lift-splat, map", r.time.bev, static_cast<double>(r.bev_scenes));
   row(r.bev_scenes > 0 ? "**generation** (the three)" : "**generation** (world and answer; BEV skipped)",
-      r.time.world + r.time.answer + r.time.bev, dn);
+      generation(r.time), dn);
   row("evaluation (not generation)", r.time.eval, dn);
 }
 
@@ -590,16 +626,26 @@ void write_json(std::string& js, const Options& o, const std::string& command, c
           std::to_string(row.lilliefors.pass_x) + ", \"pass_y\": " + std::to_string(row.lilliefors.pass_y) +
           ", \"pass_both\": " + std::to_string(row.lilliefors.pass_both) + "}}";
   }
-  js += "]}, \"seconds\": {\"world\": ";
-  num(r.time.world);
-  js += ", \"answer\": ";
-  num(r.time.answer);
-  js += ", \"bev\": ";
-  if (r.bev_scenes > 0) num(r.time.bev); else js += "null";
-  js += ", \"evaluation\": ";
-  num(r.time.eval);
-  js += ", \"scenes_per_second\": ";
-  num(static_cast<double>(o.count) / (r.time.world + r.time.answer + r.time.bev));
+  auto seconds = [&](const char* key, const Seconds& t, bool present) {
+    js += std::string(", \"") + key + "\": ";
+    if (!present) {
+      js += "null";
+      return;
+    }
+    js += "{\"cpu\": ";
+    num(t.cpu);
+    js += ", \"wall\": ";
+    num(t.wall);
+    js += "}";
+  };
+  js += "]}, \"seconds\": {\"scenes\": " + std::to_string(o.count);
+  seconds("world", r.time.world, true);
+  seconds("answer", r.time.answer, true);
+  seconds("bev", r.time.bev, r.bev_scenes > 0);
+  seconds("generation", generation(r.time), true);
+  seconds("evaluation", r.time.eval, true);
+  js += ", \"scenes_per_cpu_second\": ";
+  num(static_cast<double>(o.count) / generation(r.time).cpu);
   js += "}}\n";
 }
 

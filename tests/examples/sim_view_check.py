@@ -136,7 +136,7 @@ def report_mode(prog, work):
     for row in norm["rows"]:
         for test in ("paper", "lilliefors"):
             assert row[test]["pass_both"] <= min(row[test]["pass_x"], row[test]["pass_y"]) <= row["paths"], row
-    assert d["seconds"]["scenes_per_second"] > 0
+    assert d["seconds"]["scenes_per_cpu_second"] > 0 and d["seconds"]["scenes"] == n
     with open(md_path) as f:
         md = f.read()
     assert "vdt_sim_report --seed-begin 100 --count 20 --json --out" in md, "the markdown lacks the command"
