@@ -180,8 +180,10 @@ double channel_sum(const std::vector<float>& grid, std::size_t plane, sim::BevCh
 }
 
 // The round-trip assertions of one frame's grid (LSS layout, nz = 1). Returns how many agents
-// were seen. `under`: also require a lit cell at each seen agent's footprint (one cell of
-// dilation), which the hand-made scene's placement guarantees; the bound below holds for any scene.
+// were seen. `under_required`: also require a lit cell at each seen agent's footprint (one cell
+// of dilation). The bound does not imply it (a ray's point may move up to the bound, 2.2 cells,
+// outward); it holds for the hand-made scene, whose agents are each seen by 2 to 57 rays, and is
+// what a wrong geometry breaks first. The other assertions follow from the bound for any scene.
 int check_round_trip(const sim::Sensors& s, const sim::Frame& f, const std::vector<float>& grid, bool under_required) {
   const bev::GridSpec& g = s.options().grid;
   REQUIRE(g.nz() == 1);
@@ -290,7 +292,8 @@ TEST_CASE("sim sensors: the round trip puts every seen agent where it is (nuScen
     CHECK(bound < 1.2);  // 0.5 m of camera z along CAM_BACK's longest ray (0.73 m) + 0.35 m
     const std::vector<float> grid = bev_of(s, *f);
     // Every agent of the scene is seen at 8 x 22 features (the placement guarantees it; the
-    // traffic cone at 8.6 m is 0.4 m wide, about one column of CAM_BACK_LEFT).
+    // traffic cone 8.6 m behind on the left, 0.4 m wide, is 2 rays of CAM_BACK; the car on the right
+    // 57 rays of CAM_FRONT_RIGHT and CAM_BACK_RIGHT).
     const int visible = check_round_trip(s, *f, grid, true);
     CHECK(visible == static_cast<int>(f->n_agents));
   }
