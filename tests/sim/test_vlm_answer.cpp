@@ -7,6 +7,7 @@
 // same bytes; bad options are refused by name; nothing allocates.
 #include <array>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <string_view>
 #include <vector>
@@ -210,8 +211,9 @@ TEST_CASE("sim.vlm_answer: the same seed gives the same bytes, another seed othe
 
 TEST_CASE("sim.vlm_answer: the residual has the model's per-step std, lag-1 correlation and tails") {
   const Frame f = make_frame(11);
-  constexpr int N = 4000;
-  constexpr int D = 2 * kFutureSteps;
+  constexpr std::size_t N = 4000;
+  constexpr double Nd = double(N);
+  constexpr std::size_t D = 2 * static_cast<std::size_t>(kFutureSteps);
   static SimulatedAnswer a;
   // Sample moments of the residual over N answers (the same frame; seeds 0..N-1).
   struct Moments {
@@ -221,37 +223,38 @@ TEST_CASE("sim.vlm_answer: the residual has the model's per-step std, lag-1 corr
     std::size_t tail0 = 0;             // step-0 values (x and y) beyond 3 sigma_0 of the model
     std::size_t heavy = 0;
   };
-  const auto sigma = [](const ResidualModel& r, int k) {
-    return residual_sigma(r, k / 2) * (k % 2 == 0 ? 1.0 : r.lateral_scale);
+  const auto sigma = [](const ResidualModel& r, std::size_t k) {
+    return residual_sigma(r, static_cast<int>(k / 2)) * (k % 2 == 0 ? 1.0 : r.lateral_scale);
   };
   const auto moments = [&](const AnswerOptions& o) {
     static std::vector<std::array<double, D>> e(N);
     Moments m;
-    for (int s = 0; s < N; ++s) {
-      REQUIRE(simulate(f, o, static_cast<std::uint64_t>(s), a).is_ok());
-      e[static_cast<std::size_t>(s)] = a.residual;
+    for (std::size_t s = 0; s < N; ++s) {
+      REQUIRE(simulate(f, o, s, a).is_ok());
+      e[s] = a.residual;
       m.heavy += a.heavy ? 1U : 0U;
     }
-    for (int k = 0; k < D; ++k) {
-      for (const auto& r : e) m.mean[k] += r[k] / N;
+    for (std::size_t k = 0; k < D; ++k) {
+      for (const auto& r : e) m.mean[k] += r[k] / Nd;
       double ss = 0;
       for (const auto& r : e) ss += (r[k] - m.mean[k]) * (r[k] - m.mean[k]);
-      m.sd[k] = std::sqrt(ss / (N - 1));
+      m.sd[k] = std::sqrt(ss / (Nd - 1));
     }
-    for (int k = 0; k + 2 < D; ++k) {
+    for (std::size_t k = 0; k + 2 < D; ++k) {
       double c = 0;
       for (const auto& r : e) c += (r[k] - m.mean[k]) * (r[k + 2] - m.mean[k + 2]);
-      m.lag1[k] = c / (N - 1) / (m.sd[k] * m.sd[k + 2]);
+      m.lag1[k] = c / (Nd - 1) / (m.sd[k] * m.sd[k + 2]);
     }
     double m2 = 0, m4 = 0;
     for (const auto& r : e)
-      for (int k = 0; k < D; ++k) {
+      for (std::size_t k = 0; k < D; ++k) {
         const double z = (r[k] - m.mean[k]) / m.sd[k];
         m2 += z * z, m4 += z * z * z * z;
       }
-    m.kurtosis = m4 / (N * D) / ((m2 / (N * D)) * (m2 / (N * D)));
+    const double count = Nd * double(D);
+    m.kurtosis = m4 / count / ((m2 / count) * (m2 / count));
     for (const auto& r : e)
-      for (int k = 0; k < 2; ++k) m.tail0 += std::fabs(r[k]) > 3 * sigma(o.residual, k) ? 1U : 0U;
+      for (std::size_t k = 0; k < 2; ++k) m.tail0 += std::fabs(r[k]) > 3 * sigma(o.residual, k) ? 1U : 0U;
     return m;
   };
 
@@ -262,15 +265,15 @@ TEST_CASE("sim.vlm_answer: the residual has the model's per-step std, lag-1 corr
     o.residual.heavy_fraction = 0;
     const Moments m = moments(o);
     CHECK(m.heavy == 0);
-    for (int k = 0; k < D; ++k) {
+    for (std::size_t k = 0; k < D; ++k) {
       CAPTURE(k);
       // The sample std of N normal values has a relative standard error 1/sqrt(2N) = 1.1%;
       // 5% is 4.5 standard errors (float rounding of the path, ~1e-6 m, is far below).
       CHECK(m.sd[k] == doctest::Approx(sigma(o.residual, k)).epsilon(0.05));
       // The mean's standard error is sigma / sqrt(N); allow 5 of them.
-      CHECK(std::fabs(m.mean[k]) < 5 * sigma(o.residual, k) / std::sqrt(double(N)));
+      CHECK(std::fabs(m.mean[k]) < 5 * sigma(o.residual, k) / std::sqrt(Nd));
     }
-    for (int k = 0; k + 2 < D; ++k) {
+    for (std::size_t k = 0; k + 2 < D; ++k) {
       CAPTURE(k);
       // A sample correlation's standard error is (1 - rho^2) / sqrt(N) = 0.008 at rho = 0.7; 0.04 is 5.
       CHECK(m.lag1[k] == doctest::Approx(o.residual.rho).epsilon(0.04 / 0.7));
@@ -317,7 +320,7 @@ TEST_CASE("sim.vlm_answer: the residual has the model's per-step std, lag-1 corr
     CHECK(m.heavy <= 400 + 95);
     // The t innovations are scaled to unit variance, so the std is still sigma_i; but the sample
     // variance of a heavy-tailed mixture converges slowly (t3 has no fourth moment), so 15%.
-    for (int k = 0; k < D; ++k) CHECK(m.sd[k] == doctest::Approx(sigma(o.residual, k)).epsilon(0.15));
+    for (std::size_t k = 0; k < D; ++k) CHECK(m.sd[k] == doctest::Approx(sigma(o.residual, k)).epsilon(0.15));
     MESSAGE("heavy kurtosis ", m.kurtosis, " heavy ", m.heavy);
   }
 }
