@@ -302,25 +302,39 @@ TEST_CASE("sim world: brake_for_obstacle stops before a stopped car, yields to a
   CHECK(pedestrians > 3);
 }
 
-TEST_CASE("sim world: junction_stop stops at the line, never crossing it before the stop") {
+TEST_CASE("sim world: junction_stop stops at the line, never crossing it first, waits, then goes") {
   for (std::uint64_t seed = 0; seed < 16; ++seed) {
     CAPTURE(seed);
     World& w = g_world_a;
     REQUIRE(World::create(options(Scenario::junction_stop, seed, 40), w));
     REQUIRE(w.frame().road.has_stop_line);
-    bool stopped = false;
+    int stop_keyframe = -1, stationary = 0, crossed_early = 0, collisions = 0;
     double gap_at_stop = -1;
-    while (!w.done() && !stopped) {
+    while (!w.done()) {
       const Frame& f = w.frame();
       const double gap = f.road.stop_x0 - kEgoFront;  // stop line ahead of the front bumper
-      CHECK(gap >= 0);
-      if (f.speed == 0.0) stopped = true, gap_at_stop = gap;
+      if (stop_keyframe < 0) {
+        crossed_early += gap < 0;
+        if (f.speed == 0.0) stop_keyframe = f.keyframe, gap_at_stop = gap;
+      }
+      stationary += f.speed == 0.0;
+      for (std::size_t j = 0; j < f.n_agents; ++j)
+        collisions += overlap(kEgoBox, {f.agents[j].x, f.agents[j].y, f.agents[j].yaw, f.agents[j].length,
+                                        f.agents[j].width});
       REQUIRE(w.step_expert());
     }
-    CHECK(stopped);
-    // It stops at the IDM jam distance of the line (0.5 m), within the integration step.
+    CHECK(crossed_early == 0);
+    // Stopped within the default 20-keyframe episode (keyframes 0..15), at the line's jam
+    // distance (0.5 m) within the integration step.
+    CHECK(stop_keyframe >= 0);
+    CHECK(stop_keyframe <= 15);
     CHECK(gap_at_stop >= 0.2);
     CHECK(gap_at_stop <= 1.0);
+    // It waited (1.5 s at least: 3 keyframes stopped), then went through the junction without
+    // touching the cross traffic.
+    CHECK(stationary >= 3);
+    CHECK(w.frame().road.stop_x0 < kEgoFront - 10.0);
+    CHECK(collisions == 0);
   }
 }
 

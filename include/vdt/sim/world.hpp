@@ -241,6 +241,9 @@ inline bool cross_traffic_clear(const EpisodeParams& p, const SimState& st) noex
 // (its approach is asymptotic); a driver brakes evenly and stops.
 inline double leader_accel(const IdmParams& p, double v, double v0, double gap, double v_leader, double s0) noexcept {
   const double a = idm_accel(p, v, v0, gap, v - v_leader, s0);
+  // Stopped within 1 m of the jam distance: stay stopped (the IDM's equilibrium at v = 0 is
+  // exactly s0, and slightly beyond it the IDM creeps forward at a few mm/s).
+  if (std::fabs(v_leader) < 0.5 && v == 0 && gap - s0 < 1.0) return a < 0 ? a : 0.0;
   if (std::fabs(v_leader) < 0.5 && a < 0 && v > 0) {
     const double room = gap - s0;
     if (room <= 0.05) return -p.b_max;
