@@ -11,6 +11,7 @@
 
 #include <doctest/doctest.h>
 #include "alloc_counter.hpp"
+#include "vdt/io/file.hpp"
 #include "vdt/sim/sensors.hpp"
 #include "vdt/sim/shards.hpp"
 
@@ -479,4 +480,57 @@ TEST_CASE("sim shards: read_shard names the tensor that is wrong") {
   CHECK(read() == "");  // a ground-truth-only shard
   table.erase(table.begin() + (&find("past_valid") - table.data()));
   CHECK(read().find("tensor 'past_valid' is missing") != std::string::npos);
+}
+
+// The files of two other writers: vdt_synth (this writer, through the program) and
+// tools/nuscenes_to_shards.py (numpy, tools/vdt_io.py's safetensors writer), made by the ctest
+// fixtures sim.synth and sim.nuscenes_shard_file (tests/CMakeLists.txt, block sim (dataset)).
+TEST_CASE("sim shards: read_shard reads what vdt_synth and nuscenes_to_shards.py wrote") {
+  struct Want {
+    const char* file;
+    std::size_t samples;
+    bool bev, answers;
+  };
+  const Want wants[] = {{"/sim_synth/a/shard_00000.safetensors", 4, true, true},
+                        {"/sim_nuscenes/shard_00000.safetensors", 9, false, false}};
+  for (const Want& w : wants) {
+    const std::string path = std::string(VDT_GENERATED_DIR) + w.file;
+    CAPTURE(path);
+    auto file = io::FileBuffer::read(path.c_str());
+    REQUIRE_MESSAGE(file.has_value(), "run through ctest: the sim.synth and sim.nuscenes_shard_file fixtures write " << path);
+    io::SafetensorsArchive<32> ar;
+    REQUIRE(ar.open(file->data(), file->size()).is_ok());
+    sim::ShardView v;
+    const Status st = sim::read_shard(ar.file(), v);
+    REQUIRE_MESSAGE(st.is_ok(), st.message());
+    CHECK(v.dims.samples == w.samples);
+    CHECK(v.has_bev() == w.bev);
+    CHECK(v.has_answers() == w.answers);
+    CHECK(v.dims.agents == sim::kMaxAgents);
+    CHECK(v.dims.occupancy == 200);
+    const auto seed = read_all<std::int64_t>(v[ShardTensor::seed]);
+    for (std::size_t i = 0; i < w.samples; ++i) CHECK(seed[i] == static_cast<std::int64_t>(i));  // both start at 0
+    const auto occ = read_all<std::uint8_t>(v[ShardTensor::occupancy]);
+    std::size_t ones = 0;
+    for (std::uint8_t c : occ) {
+      REQUIRE(c <= 1);
+      ones += c;
+    }
+    CHECK(ones > 0);  // some agent occupies some cell
+    if (w.bev) {
+      CHECK(v.dims.channels == static_cast<std::size_t>(sim::kBevChannels));
+      CHECK(v.dims.x == 50);  // --grid coarse: 100 m at 2 m
+      CHECK(v.dims.bev_dtype == io::DType::f16);
+    }
+    if (w.answers) {
+      const auto ok = read_all<std::uint8_t>(v[ShardTensor::answer_ok]);
+      const auto proposal = read_all<float>(v[ShardTensor::proposal]);
+      for (std::size_t i = 0; i < w.samples; ++i) {
+        for (std::size_t j = 0; j < 12; ++j) CHECK(std::isfinite(proposal[i * 12 + j]) == (ok[i] == 1));
+      }
+    } else {
+      const auto scenario = read_all<std::int32_t>(v[ShardTensor::scenario]);
+      for (std::int32_t s : scenario) CHECK(s == -1);  // nuScenes has no scenario
+    }
+  }
 }
