@@ -511,12 +511,10 @@ TEST_CASE("sim shards: read_shard reads what vdt_synth and nuscenes_to_shards.py
     const auto seed = read_all<std::int64_t>(v[ShardTensor::seed]);
     for (std::size_t i = 0; i < w.samples; ++i) CHECK(seed[i] == static_cast<std::int64_t>(i));  // both start at 0
     const auto occ = read_all<std::uint8_t>(v[ShardTensor::occupancy]);
-    std::size_t ones = 0;
-    for (std::uint8_t c : occ) {
-      REQUIRE(c <= 1);
-      ones += c;
-    }
-    CHECK(ones > 0);  // some agent occupies some cell
+    std::size_t ones = 0, other = 0;
+    for (std::uint8_t c : occ) (c == 1 ? ones : other) += c;
+    CHECK(other == 0);  // cells are 0 or 1
+    CHECK(ones > 0);    // some agent occupies some cell
     if (w.bev) {
       CHECK(v.dims.channels == static_cast<std::size_t>(sim::kBevChannels));
       CHECK(v.dims.x == 50);  // --grid coarse: 100 m at 2 m
