@@ -22,7 +22,8 @@ usage: sim_shards.py --summary DIR       scenario counts, broken answers, shapes
                                          give the same bytes, other seeds other bytes, a sample's
                                          tensors depend on its seed only (not on the range or the
                                          shard size), F16 BEV = numpy's float16 of the F32 BEV, --mix
-                                         and --rig are honoured, --check passes on every output
+                                         and --rig are honoured, --check passes on every output, and
+                                         answer() gives vdt_torch.vlm.answer_inputs what the text does
 --check: the layout; dataset.json agrees with the shards (counts, per-sample seed and scenario);
 unbroken answers have finite proposals, in-range classes and advice, and their text, read with
 json.loads, says exactly what the parsed tensors say (numbers compared as float32); broken answers
@@ -346,6 +347,21 @@ def check_synth(program, work):
         raise ShardError(f"--mix junction gave scenarios {sorted(names)}")
     if dj["mix"] != "junction" or dj["rig"] != "front":
         raise ShardError(f"dataset.json: mix {dj['mix']!r}, rig {dj['rig']!r}")
+    # 6. The answer dicts feed the training encoder's inputs exactly as the texts do.
+    import torch
+    from vdt_torch.vlm import answer_inputs
+    used = 0
+    for _, t, _ in sa:
+        for i in range(t["seed"].shape[0]):
+            a = answer(t, i)
+            if a is None:
+                continue
+            want, got = answer_inputs(json.loads(answer_text(t, i))), answer_inputs(a)
+            if not all(torch.equal(x, y) for x, y in zip(want, got)):
+                raise ShardError(f"seed {int(t['seed'][i])}: answer_inputs of answer() differs from its text's")
+            used += 1
+    if used == 0:
+        raise ShardError("no unbroken answer to feed vdt_torch.vlm.answer_inputs")
     speed = [line for line in out_a.splitlines() if line.startswith("speed:")]
     return speed[0] if speed else ""
 
