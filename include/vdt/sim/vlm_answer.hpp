@@ -60,6 +60,8 @@ inline constexpr int kMinHeavyDof = 3, kMaxHeavyDof = 64;
 
 // The parser's Response: what a simulated answer says, and what parse reads back.
 using AnswerResponse = vlm::Response<float>;
+static_assert(kMaxAgents <= AnswerResponse::max_detections,
+              "every visible agent fits the Response (build_response never has to drop one)");
 
 // How an answer is broken (docs/sim_vlm.md: the edit and the parse error it gets).
 enum class Breakage : std::uint8_t {
@@ -416,7 +418,7 @@ inline Status simulate_answer(const Frame& f, const bev::Camera<double>& front, 
   build.visibility = options.visibility;
   build.fields = options.fields;
   build.reason = options.reason;
-  build.keep_nearest = true;  // kMaxAgents == the Response's 32 detections: never more visible
+  build.keep_nearest = true;  // never needed: kMaxAgents <= max_detections (static_assert above)
   VDT_TRY(vlm::build_response(gt, front, options.rules, out.truth_response, build));
 
   PhiloxStream rng(seed, kAnswerStream);
