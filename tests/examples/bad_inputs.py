@@ -1387,9 +1387,11 @@ def sim_view_cases(add, numeric, twice, f):
             for w in want:
                 assert w.encode() in out, f"no {w!r} in the output"
         return check
-    numeric(sv, "--seed", BAD_INTEGERS, base=["--out", svg], extra_bad=["18446744073709551616"])
-    numeric(sv, "--keyframe", BAD_INTEGERS, base=view)
-    numeric(sv, "--bev-channel", BAD_INTEGERS + ["8"], base=view)  # 8 channels: 0 .. 7
+    # A few bad numbers per flag: the shared Cli parser meets the whole BAD_INTEGERS list elsewhere.
+    bad = ["", "-1", "1.5", "12abc", "99999999999999999999999"]
+    numeric(sv, "--seed", bad, base=["--out", svg], extra_bad=["18446744073709551616"])
+    numeric(sv, "--keyframe", bad, base=view)
+    numeric(sv, "--bev-channel", bad + ["8"], base=view)  # 8 channels: 0 .. 7
     numeric(sv, "--mix", [], base=view)
     numeric(sv, "--scenario", [], base=view)
     numeric(sv, "--out", [], base=["--seed", "3"])
@@ -1421,8 +1423,8 @@ def sim_view_cases(add, numeric, twice, f):
         check=says("scenario turn_left,"))
 
     report = ["--seed-begin", "0", "--count", "3"]
-    numeric(sr, "--seed-begin", BAD_INTEGERS, base=["--count", "3"], extra_bad=["18446744073709551616"])
-    numeric(sr, "--count", BAD_INTEGERS + ["0", "10000001"], base=["--seed-begin", "0"])
+    numeric(sr, "--seed-begin", bad, base=["--count", "3"], extra_bad=["18446744073709551616"])
+    numeric(sr, "--count", bad + ["0", "10000001"], base=["--seed-begin", "0"])  # -1 is the negative count
     numeric(sr, "--mix", [], base=report)
     numeric(sr, "--out", [], base=report)
     twice(sr, "--seed-begin", "0", base=["--count", "3"])
