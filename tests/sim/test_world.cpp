@@ -173,6 +173,8 @@ TEST_CASE("sim world: every scenario runs to done with consistent, plausible, co
       double min_speed = 1e9, max_accel = 0, max_yaw_rate = 0, max_chord_excess = -1e9;
       double step_error = 0, past_error = 0, agent_error = 0, speed_error = 0;
       int bad_valid = 0, off_road = 0, collisions = 0, bad_ids = 0, bad_z = 0, bad_time = 0, bad_scenario = 0;
+      int agent_overlaps = 0;
+      double agent_chord_excess = -1e9;
       Frame prev;  // copied by memcpy below
       int steps = 0;
       while (true) {
@@ -198,6 +200,14 @@ TEST_CASE("sim world: every scenario runs to done with consistent, plausible, co
           bad_ids += a.id != static_cast<std::int32_t>(j) + 1;
           bad_z += a.z != 0.5 * a.height;
           collisions += overlap(kEgoBox, {a.x, a.y, a.yaw, a.length, a.width});
+          for (std::size_t m = j + 1; m < f.n_agents; ++m) {
+            const Agent& o = f.agents[m];
+            agent_overlaps += overlap({a.x, a.y, a.yaw, a.length, a.width}, {o.x, o.y, o.yaw, o.length, o.width});
+          }
+          // Each agent moves as fast as its velocity says (as the ego's future above).
+          const Agent& a1 = f.agents_future[0][j];
+          agent_chord_excess = std::fmax(agent_chord_excess, std::hypot(a1.x - a.x, a1.y - a.y) -
+                                                                 0.5 * std::fmax(std::hypot(a.vx, a.vy), std::hypot(a1.vx, a1.vy)));
           for (std::size_t k = 0; k < kFutureSteps; ++k) {
             const Agent& b = f.agents_future[k][j];
             bad_ids += b.id != a.id;
@@ -242,6 +252,8 @@ TEST_CASE("sim world: every scenario runs to done with consistent, plausible, co
       CHECK(off_road == 0);     // the ego's box centre is on the drivable area of the frame's map
       CHECK(collisions == 0);   // the expert never touches an agent, now or in its future
       CHECK(bad_ids == 0);      // ids 1..n in order, the same at every future step
+      CHECK(agent_overlaps == 0);  // agents keep apart (IDM on lanes, yielding to pedestrians)
+      CHECK(agent_chord_excess <= 0.05);
       CHECK(bad_z == 0);
       // Each step landed where the previous frame's future said and the history shifted by one
       // keyframe (1e-9: a few roundings of coordinates of a few hundred metres); the agents' "now"

@@ -73,8 +73,7 @@ struct WorldOptions {
 
 // How an agent moves.
 enum class AgentMotion : std::uint8_t {
-  lane_idm,       // along its lane with the IDM behind the agent ahead on the same lane
-  lane_constant,  // along its lane at constant speed
+  lane_idm,       // along its lane with the IDM (behind the vehicle ahead, yielding to pedestrians)
   parked,         // still, beside or in a lane
   walk,           // a pedestrian in a straight line at constant velocity
 };
@@ -161,21 +160,55 @@ inline void place_lane_agent(const Road& road, AgentState& a) noexcept {
   a.vy = a.v * std::sin(b.yaw);
 }
 
-// One 0.1 s step of every agent (agents do not react to the ego: the closed loop may hit them).
+// The IDM behind one leader. Behind a (nearly) stopped one, once the IDM brakes, no harder than
+// the constant deceleration v^2 / (2 (gap - s0)) that stops exactly at the jam distance: the
+// plain IDM over-brakes at low speed and creeps up to a standing obstacle for many seconds
+// (its approach is asymptotic); a driver brakes evenly and stops.
+inline double leader_accel(const IdmParams& p, double v, double v0, double gap, double v_leader, double s0) noexcept {
+  const double a = idm_accel(p, v, v0, gap, v - v_leader, s0);
+  // Stopped within 1 m of the jam distance: stay stopped (the IDM's equilibrium at v = 0 is
+  // exactly s0, and slightly beyond it the IDM creeps forward at a few mm/s).
+  if (std::fabs(v_leader) < 0.5 && v == 0 && gap - s0 < 1.0) return a < 0 ? a : 0.0;
+  if (std::fabs(v_leader) < 0.5 && a < 0 && v > 0) {
+    const double room = gap - s0;
+    if (room <= 0.05) return -p.b_max;
+    const double kin = -v * v / (2.0 * room);
+    if (kin > a) return kin;
+  }
+  return a;
+}
+
+// One 0.1 s step of every agent. Lane vehicles follow the vehicle ahead on their lane (within
+// 1.5 m of their line: not the cars parked on its shoulder) and yield to pedestrians in or
+// walking into their corridor, with the IDM; they do not react to the ego (in closed loop a
+// planner can be hit from behind, which the collision metrics count against it).
 inline void step_agents(const Road& road, SimState& st) noexcept {
   const IdmParams idm{};
   std::array<double, kMaxAgents> acc{};
   for (std::size_t i = 0; i < st.n_agents; ++i) {
     const AgentState& a = st.agents[i];
     if (a.motion != AgentMotion::lane_idm) continue;
+    const Path& path = road.paths[a.lane];
     double best_gap = 1e300, leader_v = 0;
     for (std::size_t j = 0; j < st.n_agents; ++j) {
       const AgentState& b = st.agents[j];
-      if (j == i || b.motion == AgentMotion::walk || b.lane != a.lane || b.s <= a.s) continue;
+      if (j == i) continue;
+      if (b.motion == AgentMotion::walk) {
+        const Projection pr = project(path, b.x, b.y);
+        const double rel = pr.lateral - a.lateral, band = 0.5 * (a.width + b.width) + 0.3;
+        const Pose2 f = path_pose(path, pr.s);
+        const double lat_v = -std::sin(f.yaw) * b.vx + std::cos(f.yaw) * b.vy;
+        const bool in = std::fabs(rel) < band || (std::fabs(rel) < band + 3.5 && rel * lat_v < -0.2 * std::fabs(rel));
+        if (!in || pr.s <= a.s) continue;
+        const double gap = pr.s - a.s - 0.5 * (a.length + b.width);
+        if (gap < best_gap) best_gap = gap, leader_v = 0;
+        continue;
+      }
+      if (b.lane != a.lane || b.s <= a.s || std::fabs(b.lateral - a.lateral) > 1.5) continue;
       const double gap = b.s - a.s - 0.5 * (a.length + b.length);
       if (gap < best_gap) best_gap = gap, leader_v = b.v;
     }
-    acc[i] = best_gap < 1e299 ? idm_accel(idm, a.v, a.v0, best_gap, a.v - leader_v, idm.s0) : idm_free(idm, a.v, a.v0);
+    acc[i] = best_gap < 1e299 ? leader_accel(idm, a.v, a.v0, best_gap, leader_v, idm.s0) : idm_free(idm, a.v, a.v0);
     if (acc[i] < -idm.b_max) acc[i] = -idm.b_max;
   }
   for (std::size_t i = 0; i < st.n_agents; ++i) {
@@ -189,10 +222,6 @@ inline void step_agents(const Road& road, SimState& st) noexcept {
         place_lane_agent(road, a);
         break;
       }
-      case AgentMotion::lane_constant:
-        a.s += a.v * kSubstepDt;
-        place_lane_agent(road, a);
-        break;
       case AgentMotion::parked: break;
       case AgentMotion::walk:
         a.x += a.vx * kSubstepDt;
@@ -233,24 +262,6 @@ inline bool cross_traffic_clear(const EpisodeParams& p, const SimState& st) noex
     return false;
   }
   return true;
-}
-
-// The IDM behind one leader. Behind a (nearly) stopped one, once the IDM brakes, no harder than
-// the constant deceleration v^2 / (2 (gap - s0)) that stops exactly at the jam distance: the
-// plain IDM over-brakes at low speed and creeps up to a standing obstacle for many seconds
-// (its approach is asymptotic); a driver brakes evenly and stops.
-inline double leader_accel(const IdmParams& p, double v, double v0, double gap, double v_leader, double s0) noexcept {
-  const double a = idm_accel(p, v, v0, gap, v - v_leader, s0);
-  // Stopped within 1 m of the jam distance: stay stopped (the IDM's equilibrium at v = 0 is
-  // exactly s0, and slightly beyond it the IDM creeps forward at a few mm/s).
-  if (std::fabs(v_leader) < 0.5 && v == 0 && gap - s0 < 1.0) return a < 0 ? a : 0.0;
-  if (std::fabs(v_leader) < 0.5 && a < 0 && v > 0) {
-    const double room = gap - s0;
-    if (room <= 0.05) return -p.b_max;
-    const double kin = -v * v / (2.0 * room);
-    if (kin > a) return kin;
-  }
-  return a;
 }
 
 // The expert's acceleration: the IDM behind the most restrictive leader (agents on its route,
@@ -541,7 +552,8 @@ class World {
     for (int i = 0; i < count; ++i) {
       const double s = detail::uniform(r, s_lo, s_hi);
       const Pose2 b = path_pose(road_.paths[lane], s);
-      const double off = -(0.5 * road_.map.lanes[lane].width + detail::uniform(r, 1.5, 3.0));
+      // Each on its own line, 0.9 m apart (they never walk through each other).
+      const double off = -(0.5 * road_.map.lanes[lane].width + 1.2 + 0.9 * i + detail::uniform(r, -0.1, 0.1));
       const bool along = detail::coin(r, 0.5) && !away;
       VDT_TRY(add_agent(pedestrian(r, {b.x - off * std::sin(b.yaw), b.y + off * std::cos(b.yaw), 0},
                                    b.yaw + (along ? 0.0 : kPi), detail::uniform(r, 0.8, 1.6))));
@@ -594,7 +606,7 @@ class World {
                                detail::uniform_int(A, 1, 3), p.v0 * 0.9, p.v0 * 1.15, AgentMotion::lane_idm));
         for (int j = 0; j < onc; ++j)
           VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same + j), detail::uniform(A, 0.0, 60.0),
-                               detail::uniform_int(A, 2, 4), 9.0, 14.0, AgentMotion::lane_constant));
+                               detail::uniform_int(A, 2, 4), 9.0, 14.0, AgentMotion::lane_idm));
         VDT_TRY(sidewalk_pedestrians(A, 0, s_start, s_start + 120.0, detail::uniform_int(A, 0, 2)));
         break;
       }
@@ -625,7 +637,7 @@ class World {
           VDT_TRY(lane_traffic(A, 1, s_start + detail::uniform(A, -10.0, 30.0), detail::uniform_int(A, 1, 2),
                                e.v * 0.9, e.v * 1.1, AgentMotion::lane_idm));
         VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same), detail::uniform(A, 0.0, 60.0),
-                             detail::uniform_int(A, 2, 4), 7.0, 9.0, AgentMotion::lane_constant));
+                             detail::uniform_int(A, 2, 4), 7.0, 9.0, AgentMotion::lane_idm));
         break;
       }
       case Scenario::accelerate: {
@@ -652,7 +664,7 @@ class World {
           s += a.length + detail::uniform(A, 3.0, 30.0);
         }
         VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same), detail::uniform(A, 0.0, 60.0),
-                             detail::uniform_int(A, 1, 3), 9.0, 14.0, AgentMotion::lane_constant));
+                             detail::uniform_int(A, 1, 3), 9.0, 14.0, AgentMotion::lane_idm));
         break;
       }
       case Scenario::brake_for_obstacle: {
@@ -672,7 +684,7 @@ class World {
           VDT_TRY(crossing_pedestrian(A, 0, s_obs, detail::uniform(A, 1.5, 3.0), true));
         }
         VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same), detail::uniform(A, 0.0, 60.0),
-                             detail::uniform_int(A, 1, 3), 9.0, 14.0, AgentMotion::lane_constant));
+                             detail::uniform_int(A, 1, 3), 9.0, 14.0, AgentMotion::lane_idm));
         VDT_TRY(sidewalk_pedestrians(A, 0, s_start, s_start + 100.0, detail::uniform_int(A, 0, 2)));
         break;
       }
@@ -690,41 +702,43 @@ class World {
         VDT_TRY(intersection_route(w, cx, half, turn, arm, p.route));
         p.box_s0 = arm;
         p.box_s1 = arm + 2.0 * half;
-        const double exit_s = arm + 2.0 * half;  // on the N/S lanes: where the box ends
+        // Along every lane of the junction the box spans arc lengths [arm, arm + 2 half]. Only
+        // one road's traffic drives through the box (agents do not yield to each other across
+        // lanes); the other road's has already left it.
+        const double exit_s = arm + 2.0 * half;
         if (turn == 0) {
           p.has_stop = true;
           p.stop_s = cx - half;
           p.wait = detail::uniform(L, 1.5, 3.5);
-          // Cross traffic through the box, both ways, and oncoming traffic.
+          // Cross traffic through the box, both ways; oncoming traffic past it.
           VDT_TRY(lane_traffic(A, kLaneNorth, arm - detail::uniform(A, 20.0, 80.0), detail::uniform_int(A, 0, 2), 8.0,
-                               12.0, AgentMotion::lane_constant));
+                               12.0, AgentMotion::lane_idm));
           VDT_TRY(lane_traffic(A, kLaneSouth, arm - detail::uniform(A, 20.0, 80.0), detail::uniform_int(A, 0, 2), 8.0,
-                               12.0, AgentMotion::lane_constant));
-          VDT_TRY(lane_traffic(A, kLaneWest, detail::uniform(A, 0.0, 40.0), detail::uniform_int(A, 0, 2), 8.0, 12.0,
-                               AgentMotion::lane_constant));
+                               12.0, AgentMotion::lane_idm));
+          VDT_TRY(lane_traffic(A, kLaneWest, exit_s + detail::uniform(A, 10.0, 30.0), detail::uniform_int(A, 0, 2), 8.0,
+                               12.0, AgentMotion::lane_idm));
         } else {
           road_.map.has_stop_line = false;
           road_.map.stop_x0 = road_.map.stop_y0 = road_.map.stop_x1 = road_.map.stop_y1 = 0;
           const std::size_t exit_lane = turn > 0 ? kLaneNorth : kLaneSouth;
           if (detail::coin(A, 0.5)) {
             AgentState lead = vehicle(A, exit_lane, 0, detail::uniform(A, 6.0, 10.0), AgentMotion::lane_idm);
-            lead.s = exit_s + detail::uniform(A, 10.0, 40.0);
+            lead.s = exit_s + detail::uniform(A, 25.0, 45.0);  // beyond the crossing pedestrian
             lead.in_ego_path = true;
             VDT_TRY(add_agent(lead));
           }
           if (detail::coin(A, 0.5))
-            VDT_TRY(crossing_pedestrian(A, exit_lane, exit_s + detail::uniform(A, 8.0, 20.0),
+            VDT_TRY(crossing_pedestrian(A, exit_lane, exit_s + detail::uniform(A, 6.0, 16.0),
                                         detail::uniform(A, 2.0, 4.0), true));
-          // Traffic that does not conflict with the turn: already past the box and moving away
-          // on the lanes the turn crosses, anywhere on those it does not.
+          // Traffic that does not conflict with the turn: on the lanes the turn crosses (left:
+          // south- and westbound) already past the box and moving away; a right turn crosses
+          // none, and oncoming westbound traffic drives through the box (northbound has left it).
           const std::size_t other = turn > 0 ? kLaneSouth : kLaneNorth;
-          VDT_TRY(lane_traffic(A, other, turn > 0 ? exit_s + detail::uniform(A, 10.0, 30.0)
-                                                  : detail::uniform(A, 0.0, 60.0),
-                               detail::uniform_int(A, 0, 2), 8.0, 12.0, AgentMotion::lane_constant));
-          const double west_box_end = cx + half + arm - (cx - half);  // on lane 1: where it leaves the box
-          VDT_TRY(lane_traffic(A, kLaneWest, turn > 0 ? west_box_end + detail::uniform(A, 10.0, 30.0)
+          VDT_TRY(lane_traffic(A, other, exit_s + detail::uniform(A, 10.0, 30.0), detail::uniform_int(A, 0, 2), 8.0,
+                               12.0, AgentMotion::lane_idm));
+          VDT_TRY(lane_traffic(A, kLaneWest, turn > 0 ? exit_s + detail::uniform(A, 10.0, 30.0)
                                                       : detail::uniform(A, 0.0, 60.0),
-                               detail::uniform_int(A, 0, 2), 8.0, 12.0, AgentMotion::lane_constant));
+                               detail::uniform_int(A, 0, 2), 8.0, 12.0, AgentMotion::lane_idm));
         }
         VDT_TRY(sidewalk_pedestrians(A, kLaneEast, s_start, cx - half - 5.0, detail::uniform_int(A, 0, 2), true));
         break;
@@ -743,7 +757,7 @@ class World {
         p.lc_offset = left ? w : -w;
         // The slower car ahead in the ego's lane (the reason to change), traffic in the target
         // lane far enough ahead and faster, oncoming traffic.
-        AgentState slow = vehicle(A, from, 0, p.v0 * detail::uniform(A, 0.45, 0.65), AgentMotion::lane_constant);
+        AgentState slow = vehicle(A, from, 0, p.v0 * detail::uniform(A, 0.45, 0.65), AgentMotion::lane_idm);
         slow.s = s_start + kEgoFront + detail::uniform(A, 50.0, 70.0) + 0.5 * slow.length;
         slow.in_ego_path = true;
         VDT_TRY(add_agent(slow));
@@ -751,7 +765,7 @@ class World {
           VDT_TRY(lane_traffic(A, to, p.lc_start + p.lc_length + detail::uniform(A, 40.0, 70.0),
                                detail::uniform_int(A, 1, 2), p.v0 * 1.05, p.v0 * 1.2, AgentMotion::lane_idm));
         VDT_TRY(lane_traffic(A, 2, detail::uniform(A, 0.0, 60.0), detail::uniform_int(A, 1, 3), 9.0, 14.0,
-                             AgentMotion::lane_constant));
+                             AgentMotion::lane_idm));
         break;
       }
     }
