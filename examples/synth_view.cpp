@@ -293,6 +293,16 @@ std::string draw(const vdt::sim::Frame& fr, const Layer* layer, const Proposal& 
     const sim::Pose2& q = fr.past[static_cast<std::size_t>(k)];
     s.f("<circle class=\"past\" cx=\"%.2f\" cy=\"%.2f\" r=\"2.5\" fill=\"#666666\"/>\n", p.px(q.x, q.y), p.py(q.x, q.y));
   }
+  // Where the expert's box will be (faint): turned with the future yaw, unlike the metrics'
+  // axis-aligned box (eval's heading axis_aligned), so a curve shows the difference.
+  for (int t = 0; t < sim::kFutureSteps; ++t) {
+    const sim::Pose2& q = fr.future[static_cast<std::size_t>(t)];
+    if (!fr.future_valid[static_cast<std::size_t>(t)]) break;
+    s.raw("<polygon class=\"ego-future\" fill=\"none\" stroke=\"#1a661a\" stroke-opacity=\"0.3\" stroke-width=\"1\"");
+    box_path(s, p, q.x + sim::kEgoCenterX * std::cos(q.yaw), q.y + sim::kEgoCenterX * std::sin(q.yaw), q.yaw,
+             sim::kEgoLength, sim::kEgoWidth);
+    s.raw("/>\n");
+  }
   s.raw("<polygon class=\"ego-box\" fill=\"#2ca02c\" fill-opacity=\"0.35\" stroke=\"#1a661a\" stroke-width=\"2\"");
   box_path(s, p, sim::kEgoCenterX, 0.0, 0.0, sim::kEgoLength, sim::kEgoWidth);
   s.raw("/>\n");
@@ -348,7 +358,7 @@ std::string draw(const vdt::sim::Frame& fr, const Layer* layer, const Proposal& 
   };
   s.f("<rect x=\"10\" y=\"%.2f\" width=\"20\" height=\"10\" fill=\"#2ca02c\" fill-opacity=\"0.35\" "
       "stroke=\"#1a661a\"/>", ly - 9);
-  key("", "ego box (4.084 x 1.85 m, centre 1.486 m ahead of the rear axle); grey dots: its past 2 s");
+  key("", "ego box (4.084 x 1.85 m, centre 1.486 m ahead of the rear axle), faint: at the 6 future poses; grey dots: past 2 s");
   key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#1a661a\" stroke-width=\"3\"/>",
       "ground-truth future, 6 waypoints over 3 s");
   if (proposal.ok) {

@@ -52,6 +52,7 @@ def check_svg(path, summary):
     assert lanes, "no lane strips"
     assert len(edges) == 2 * len(lanes), f"{len(edges)} lane edges for {len(lanes)} lanes, expected two each"
     assert len(classed(root, "polygon", "ego-box")) == 1, "not one ego box"
+    assert len(classed(root, "polygon", "ego-future")) == 6, "not 6 future ego boxes"
     agents = classed(root, "polygon", "agent")
     futures = classed(root, "polygon", "agent-future")
     assert len(futures) == 6 * len(agents), f"{len(futures)} future boxes for {len(agents)} agents, expected 6 each"
