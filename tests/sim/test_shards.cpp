@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -381,6 +382,10 @@ TEST_CASE("sim shards: the writer refuses bad samples, naming the field") {
   };
   CHECK(contains(w.add(sim::ShardSample{}), "before reset"));
   CHECK(contains(w.reset(d, {storage.data(), storage.size() - 1}), "needs"));
+  sim::ShardDims huge = d;
+  huge.samples = std::numeric_limits<std::size_t>::max() / 2;
+  CHECK(sim::ShardWriter::storage_bytes(huge) == std::numeric_limits<std::size_t>::max());  // saturated, not wrapped
+  CHECK(contains(w.reset(huge, {storage.data(), storage.size()}), "overflows"));
   sim::ShardDims zero = d;
   zero.samples = 0;
   CHECK(contains(w.reset(zero, {storage.data(), storage.size()}), "0 samples"));

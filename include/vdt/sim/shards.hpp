@@ -6,7 +6,7 @@
 // store is a memcpy, so the storage needs no alignment) and writes them as one safetensors file
 // through io::write_safetensors. read_shard() binds a parsed file's tensors by name and checks
 // every dtype and shape against the layout, naming the tensor that is wrong. Nothing allocates
-// or throws. One table (kShardTensors) drives both, so the writer and the reader cannot disagree.
+// or throws. One table (detail::kShardSpecs) drives both, so the writer and the reader cannot disagree.
 //
 // Frames and units: the ego frame of the sample's keyframe (x forward, y left, rear axle origin),
 // metres, seconds, radians counter-clockwise from +x, as a sim::Frame.
@@ -171,9 +171,9 @@ struct ShardDims {
 
 // The string metadata every shard carries besides "format" (docs/sim_shards.md).
 struct ShardMeta {
-  std::string_view channels;   // the BEV channel names, comma separated ("" without BEV)
-  std::string_view grid;       // the BEV grid, e.g. "x -50 50 0.5; y -50 50 0.5; z -10 10 20; d 4 45 1"
-  std::string_view generator;  // e.g. "vdt_synth 1 (seed-begin 0, mix default)"
+  std::string_view channels;   // the BEV channel names as a JSON list, "[]" without BEV
+  std::string_view grid;       // JSON: {"min": -50, "resolution": 0.5, "size": 200, "bev": {...}}
+  std::string_view generator;  // e.g. "vdt_synth 1 (seed-begin 0, mix default, rig nuscenes)"
 };
 
 // One sample, as the writer takes it: ground truth in plain arrays (fill_ground_truth fills them
@@ -262,8 +262,10 @@ class ShardWriter {
     std::size_t total = 0;
     for (std::size_t k = 0; k < kNumShardTensors; ++k) {
       const std::size_t b = tensor_bytes(dims, k);
-      if (b == kOverflow || total > kOverflow - b - 8) return kOverflow;
-      total += (b + 7) / 8 * 8;
+      if (b > kOverflow - 7) return kOverflow;
+      const std::size_t rounded = (b + 7) / 8 * 8;
+      if (total > kOverflow - rounded) return kOverflow;
+      total += rounded;
     }
     return total;
   }
