@@ -537,7 +537,7 @@ struct ShardView {
 // the layout's. Extra tensors are refused (a newer layout). Errors name the tensor and both shapes.
 inline Status read_shard(const io::SafetensorsFile& file, ShardView& out) noexcept {
   out = ShardView{};
-  char format[32];
+  char format[64];
   if (!file.metadata_value("format", format, sizeof format)) {
     return Status(Errc::parse_error, "shard: no __metadata__ \"format\" (expected \"", kShardFormat, "\")");
   }
