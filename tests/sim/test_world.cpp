@@ -139,6 +139,8 @@ TEST_CASE("sim world: the same seed gives the same bytes, another seed other byt
   for (std::size_t i = 0; i < kAllScenarios; ++i) {
     CAPTURE(i);
     REQUIRE(World::create(options(scenario_at(i), 1234), g_world_a));
+    // Whatever the storage held before (padding included), the same options give the same bytes.
+    std::memset(static_cast<void*>(&g_world_b), 0xAB, sizeof(World));
     REQUIRE(World::create(options(scenario_at(i), 1234), g_world_b));
     while (!g_world_a.done()) {
       CHECK(std::memcmp(&g_world_a.frame(), &g_world_b.frame(), sizeof(Frame)) == 0);
