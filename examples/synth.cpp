@@ -42,6 +42,8 @@ using vdt::Status;
 
 // Bumped whenever the same arguments would give other bytes (dataset.json "generator_version").
 constexpr int kGeneratorVersion = 1;
+// The most memory one shard may take while it is gathered (ShardWriter::storage_bytes).
+constexpr std::size_t kMaxShardBytes = std::size_t{1} << 30;
 
 constexpr const char* kHelp =
     "usage: vdt_synth --seed-begin S --count N --out DIR [--mix NAME] [--shard-size 256]\n"
@@ -60,7 +62,8 @@ constexpr const char* kHelp =
     "  --out DIR          the output directory (created when missing)\n"
     "  --mix NAME         default (every scenario, weighted), all, straight, junction,\n"
     "                     lane_change, a scenario name, or NAME:W,NAME:W,... (docs/sim_world.md)\n"
-    "  --shard-size K     samples per shard, 1 .. 65536 (default 256)\n"
+    "  --shard-size K     samples per shard, 1 .. 65536 (default 256); a shard is gathered in\n"
+    "                     memory, at most 1 GiB: 0.9 MB a sample at lss with f16, 1.5 MB with f32\n"
     "  --bev-dtype T      f16 (default) or f32 for the cached BEV grid\n"
     "  --grid G           lss (default): 200 x 200 cells of 0.5 m, 41 depth bins, 8 x 22 features;\n"
     "                     coarse: 50 x 50 cells of 2 m, 21 bins, 4 x 11 features (tests, quick looks)\n"
@@ -206,7 +209,9 @@ class Generator {
     text_.resize(sim::answer_text_capacity(answer_options_));
     occupancy_.resize(static_cast<std::size_t>(sim::kFutureSteps) * occ_grid_.cells());
 
-    dims_.samples = static_cast<std::size_t>(o_.shard_size);
+    // Room for one shard; fewer samples than --shard-size need no more than themselves.
+    dims_.samples = static_cast<std::size_t>(o_.shard_size) < o_.count ? static_cast<std::size_t>(o_.shard_size)
+                                                                       : static_cast<std::size_t>(o_.count);
     dims_.channels = static_cast<std::size_t>(grid_.nz() * sim::kBevChannels);
     dims_.x = static_cast<std::size_t>(grid_.nx());
     dims_.y = static_cast<std::size_t>(grid_.ny());
@@ -217,8 +222,14 @@ class Generator {
     dims_.bev_dtype = o_.bev_dtype == "f32" ? vdt::io::DType::f32 : vdt::io::DType::f16;
     dims_.text = text_.size();
     dims_.occupancy = static_cast<std::size_t>(occ_grid_.size);
-    VDT_TRY(vdt_examples::check_buffer(sim::ShardWriter::storage_bytes(dims_), "shard storage"));
-    storage_.resize(sim::ShardWriter::storage_bytes(dims_));
+    // A shard is gathered in memory before it is written: refuse a --shard-size that would not fit.
+    const std::size_t bytes = sim::ShardWriter::storage_bytes(dims_);
+    if (bytes > kMaxShardBytes) {
+      return Status(Errc::capacity_exceeded, "--shard-size ", o_.shard_size, " needs ", bytes,
+                    " bytes of shard storage at this grid and dtype, more than the limit of ", kMaxShardBytes,
+                    " (1 GiB): use a smaller --shard-size");
+    }
+    storage_.resize(bytes);
     VDT_TRY(writer_.reset(dims_, Span<unsigned char>(storage_.data(), storage_.size())));
     world_ = std::make_unique<sim::World>();
     channels_ = channels_json(grid_.nz());
