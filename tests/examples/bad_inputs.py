@@ -1475,6 +1475,8 @@ def synth_cases(add, numeric, twice, f):
     add(f"{sy}.quiet_twice", sy, good + ["--quiet"], 2, err="given twice")
     for i, mix in enumerate(["bogus", "cruise:-1", "", "cruise:x", ":1", "cruise:0"]):
         add(f"{sy}.bad_mix_{i}", sy, good + ["--mix", mix], 1, err="--mix")
+    add(f"{sy}.shard_too_big", sy, ["--seed-begin", "0", "--count", "2000", "--shard-size", "2000", "--out", out],
+        1, err="1 GiB")
     add(f"{sy}.out_is_a_file", sy, base + ["--out", f["x8.npy"]], 1, err="not a directory")
     add(f"{sy}.out_no_parent", sy, base + ["--out", os.path.join(work, "no_such_dir", "synth")], 1,
         err="cannot create")
