@@ -497,7 +497,8 @@ class World {
 
   // ---- layout: the scenarios (parameter ranges in docs/sim_world.md) ----
   Status add_agent(const AgentState& a) noexcept {
-    if (state_.n_agents >= kMaxAgents) return Status{};  // full: the scenario simply has fewer
+    if (state_.n_agents >= kMaxAgents)  // the scenario ranges stay below it (17 at most)
+      return Status(Errc::capacity_exceeded, "sim::World::create: more than kMaxAgents = ", kMaxAgents, " agents");
     AgentState& d = state_.agents[state_.n_agents];
     d = a;
     d.id = static_cast<std::int32_t>(state_.n_agents) + 1;
