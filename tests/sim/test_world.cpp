@@ -197,6 +197,9 @@ TEST_CASE("sim world: every scenario runs to done with consistent, plausible, co
           last_v = f.future_speed[k];
         }
         off_road += !on_drivable(f.road, kEgoCenterX, 0.0);
+        for (std::size_t k = 0; k < kFutureSteps; ++k)
+          off_road += !on_drivable(f.road, f.future[k].x + kEgoCenterX * std::cos(f.future[k].yaw),
+                                   f.future[k].y + kEgoCenterX * std::sin(f.future[k].yaw));
         for (std::size_t j = 0; j < f.n_agents; ++j) {
           const Agent& a = f.agents[j];
           bad_ids += a.id != static_cast<std::int32_t>(j) + 1;
@@ -251,7 +254,7 @@ TEST_CASE("sim world: every scenario runs to done with consistent, plausible, co
       // distance at the larger of the two speeds over 0.5 s (speed is monotonic within a keyframe
       // up to the IDM's smooth changes: 0.05 m slack).
       CHECK(max_chord_excess <= 0.05);
-      CHECK(off_road == 0);     // the ego's box centre is on the drivable area of the frame's map
+      CHECK(off_road == 0);     // the ego's box centre, now and in the future, is on the frame's drivable area
       CHECK(collisions == 0);   // the expert never touches an agent, now or in its future
       CHECK(bad_ids == 0);      // ids 1..n in order, the same at every future step
       CHECK(agent_overlaps == 0);  // agents keep apart (IDM on lanes, yielding to pedestrians)
@@ -467,6 +470,30 @@ TEST_CASE("sim world: closed-loop step() follows the planner and the expert reco
     CHECK(std::isfinite(a.frame().future[k].x));
     CHECK(std::isfinite(a.frame().future[k].y));
   }
+}
+
+TEST_CASE("sim world: a constant-velocity planner in closed loop leaves a curve; the expert's future heads back") {
+  World& w = g_world_a;
+  int off_road = 0, heads_back = 0, steps = 0;
+  for (std::uint64_t seed = 0; seed < 4; ++seed) {
+    REQUIRE(World::create(options(Scenario::curve, seed), w));
+    while (!w.done()) {
+      const Frame& f = w.frame();
+      const Path& route = w.params().route;
+      if (!on_drivable(w.road_world(), f.ego_world.x, f.ego_world.y)) {
+        ++off_road;
+        // Off the road, the expert's 3 s waypoint is closer to its route than the ego is.
+        const Pose2 p5 = to_world(f.future[5], f.ego_world);
+        heads_back += project(route, p5.x, p5.y).distance < project(route, f.ego_world.x, f.ego_world.y).distance;
+      }
+      REQUIRE(w.step({0.5 * f.speed, 0.0, 0.0}, f.speed));
+      ++steps;
+    }
+  }
+  MESSAGE("constant velocity in closed loop on curves: " << off_road << " of " << steps << " keyframes off the road");
+  CHECK(steps == 4 * (20 - kFutureSteps + 1));
+  CHECK(off_road > 4);  // the curves (radius 40-120 m) take it off the road within the episode
+  CHECK(heads_back == off_road);
 }
 
 TEST_CASE("sim world: create() refuses bad options") {
