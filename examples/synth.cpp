@@ -370,9 +370,9 @@ class Generator {
 
   void print_summary() const {
     const std::size_t n = records_.size();
-    std::printf("vdt_synth: %zu scenes, seeds %" PRIu64 " .. %" PRIu64 ", mix %s, grid %s, rig %s -> %s (%zu shards)\n",
+    std::printf("vdt_synth: %zu scenes, seeds %" PRIu64 " .. %" PRIu64 ", mix %s, grid %s, rig %s -> %s (%zu shard%s)\n",
                 n, o_.seed_begin, o_.seed_begin + o_.count - 1, o_.mix.c_str(), o_.grid.c_str(), o_.rig.c_str(),
-                o_.out.c_str(), shards_.size());
+                o_.out.c_str(), shards_.size(), shards_.size() == 1 ? "" : "s");
     std::array<std::size_t, sim::kNumScenarios> per{};
     std::array<std::size_t, 32> errs{};
     std::size_t broken = 0;
