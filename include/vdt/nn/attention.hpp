@@ -347,7 +347,11 @@ struct MultiheadAttention {
   }
 
   void pack_in_proj() noexcept {
-    for (int r = 0; r < 3; ++r) packed[r].pack(in_proj_weight.data() + static_cast<std::size_t>(r) * D * D);
+    // A Borrowed module visited before it is bound has no weights yet (and Borrowed packs nothing):
+    // no offset may be applied to its null pointer.
+    const S* w = in_proj_weight.data();
+    if (w == nullptr) return;
+    for (int r = 0; r < 3; ++r) packed[r].pack(w + static_cast<std::size_t>(r) * D * D);
   }
 
   // out [rows x D] = in [rows x D] W_r^T + b_r for the projection r (0 q, 1 k, 2 v).
