@@ -44,6 +44,7 @@ using vdt::Status;
 constexpr int kGeneratorVersion = 1;
 // The most memory one shard may take while it is gathered (ShardWriter::storage_bytes).
 constexpr std::size_t kMaxShardBytes = std::size_t{1} << 30;
+constexpr std::uint64_t kMaxSeed = (std::uint64_t{1} << 63) - 1;
 
 constexpr const char* kHelp =
     "usage: vdt_synth --seed-begin S --count N --out DIR [--mix NAME] [--shard-size 256]\n"
@@ -57,7 +58,7 @@ constexpr const char* kHelp =
     "and DIR/dataset.json (layout: docs/sim_shards.md); the same arguments give the same bytes.\n"
     "Shards of an earlier run in DIR beyond the new ones are left alone: dataset.json lists the set.\n"
     "\n"
-    "  --seed-begin S     the first seed (0 .. 2^63-1)\n"
+    "  --seed-begin S     the first seed; S+N-1 at most 2^63-1 (seeds are stored as I64)\n"
     "  --count N          samples, 1 .. 10000000\n"
     "  --out DIR          the output directory (created when missing)\n"
     "  --mix NAME         default (every scenario, weighted), all, straight, junction,\n"
@@ -438,7 +439,7 @@ class Generator {
 int main(int argc, char** argv) {
   Options o;
   vdt_examples::Cli cli("vdt_synth", kHelp);
-  cli.integer("--seed-begin", o.seed_begin, 0, (std::uint64_t{1} << 63) - 1);
+  cli.integer("--seed-begin", o.seed_begin, 0, kMaxSeed);
   cli.integer("--count", o.count, 1, 10000000);
   cli.text("--mix", o.mix);
   cli.text("--out", o.out);
@@ -450,6 +451,10 @@ int main(int argc, char** argv) {
   if (const int rc = cli.parse(argc, argv); rc != vdt_examples::Cli::kGoOn) return rc;
   if (!cli.given("--seed-begin")) return cli.fail("missing", "--seed-begin");
   if (!cli.given("--count")) return cli.fail("missing", "--count");
+  if (o.seed_begin > kMaxSeed - (o.count - 1)) {  // the seeds are stored as I64
+    return cli.fail("--seed-begin + --count - 1 must be at most 2^63-1 (seeds are I64), not",
+                    std::to_string(o.seed_begin) + " + " + std::to_string(o.count) + " - 1");
+  }
   if (o.out.empty()) return cli.fail(cli.given("--out") ? "--out needs a path, not" : "missing", cli.given("--out") ? "" : "--out");
   Generator g(o);
   if (const Status s = g.run(); !s.is_ok()) {
