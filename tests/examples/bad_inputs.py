@@ -1475,6 +1475,11 @@ def synth_cases(add, numeric, twice, f):
     add(f"{sy}.quiet_twice", sy, good + ["--quiet"], 2, err="given twice")
     for i, mix in enumerate(["bogus", "cruise:-1", "", "cruise:x", ":1", "cruise:0"]):
         add(f"{sy}.bad_mix_{i}", sy, good + ["--mix", mix], 1, err="--mix")
+    add(f"{sy}.last_seed_past_i64", sy, ["--seed-begin", "9223372036854775807", "--count", "2", "--out", out], 2,
+        err="at most 2^63-1")
+    add(f"{sy}.good_last_seed", sy, ["--seed-begin", "9223372036854775806", "--count", "2", "--grid", "coarse",
+        "--quiet", "--out", os.path.join(work, "synth_out5")], 0, check=lambda out: None if b"9223372036854775807" in out
+        else (_ for _ in ()).throw(AssertionError("the last seed is not in the summary")))
     add(f"{sy}.shard_too_big", sy, ["--seed-begin", "0", "--count", "2000", "--shard-size", "2000", "--out", out],
         1, err="1 GiB")
     add(f"{sy}.out_is_a_file", sy, base + ["--out", f["x8.npy"]], 1, err="not a directory")
