@@ -148,6 +148,8 @@ void check_round_trip(const sim::ShardDims& d) {
   std::size_t longest = 0;
   for (const Made& m : made) longest = m.text.size() > longest ? m.text.size() : longest;
   CHECK(v.dims.text == (d.answers ? longest : 0));  // L = the longest answer of the shard
+  const Status values = sim::check_shard_values(v);
+  CHECK_MESSAGE(values.is_ok(), values.message());
   char value[32];
   REQUIRE(ar.file().metadata_value("format", value, sizeof value));
   CHECK(std::string_view(value) == "vdt-sim-shard-1");
@@ -513,6 +515,8 @@ TEST_CASE("sim shards: read_shard reads what vdt_synth and nuscenes_to_shards.py
     CHECK(v.has_answers() == w.answers);
     CHECK(v.dims.agents == sim::kMaxAgents);
     CHECK(v.dims.occupancy == 200);
+    const Status values = sim::check_shard_values(v);
+    CHECK_MESSAGE(values.is_ok(), values.message());
     const auto seed = read_all<std::int64_t>(v[ShardTensor::seed]);
     for (std::size_t i = 0; i < w.samples; ++i) CHECK(seed[i] == static_cast<std::int64_t>(i));  // both start at 0
     const auto occ = read_all<std::uint8_t>(v[ShardTensor::occupancy]);
@@ -536,4 +540,34 @@ TEST_CASE("sim shards: read_shard reads what vdt_synth and nuscenes_to_shards.py
       for (std::int32_t s : scenario) CHECK(s == -1);  // nuScenes has no scenario
     }
   }
+}
+
+TEST_CASE("sim shards: check_shard_values names the sample and the value") {
+  const sim::ShardDims d = small_dims();
+  std::vector<Made> made;
+  const std::vector<unsigned char> pristine = write_shard(d, made, 3, 1);  // sample 1 broken
+  std::vector<unsigned char> bytes;
+  io::SafetensorsArchive<32> ar;
+  sim::ShardView v;
+  // Reopens a fresh copy, lets `edit` change one tensor's bytes in it, and checks the values.
+  auto check = [&](std::string_view name, std::size_t byte, std::vector<unsigned char> value) {
+    bytes = pristine;
+    REQUIRE(ar.open(bytes.data(), bytes.size()).is_ok());
+    REQUIRE(sim::read_shard(ar.file(), v).is_ok());
+    const io::TensorInfo* t = ar.archive().find(name);
+    REQUIRE(t != nullptr);
+    REQUIRE(byte + value.size() <= t->nbytes);
+    std::memcpy(bytes.data() + (t->bytes() - bytes.data()) + byte, value.data(), value.size());
+    return std::string(sim::check_shard_values(v).message());
+  };
+  CHECK(check("seed", 0, {}) == "");
+  const std::size_t cells = 6 * 4 * 4;
+  CHECK(check("occupancy", cells + 5, {2}) == "shard: tensor 'occupancy' sample 1 holds 2, expected 0 .. 1");
+  CHECK(check("gt_box_class", 3, {7}) == "shard: tensor 'gt_box_class' sample 0 holds 7, expected 0 .. 2 or 255");
+  CHECK(check("gt_valid", 6 * 2, {1, 3}).find("'gt_valid' sample 2 holds 3") != std::string::npos);
+  CHECK(check("answer_len", 4, {0xE8, 0x03, 0, 0}).find("'answer_len' sample 1 holds 1000") != std::string::npos);
+  CHECK(check("det_count", 0, {33, 0, 0, 0}).find("'det_count' sample 0 holds 33, expected 0 .. 32") != std::string::npos);
+  CHECK(check("det_class", 4 * 5, {3, 0, 0, 0}).find("det_class[5] is 3 with det_count 1") != std::string::npos);
+  CHECK(check("advice_speed", 4, {2, 0, 0, 0}).find("sample 1 has answer_ok 0") != std::string::npos);
+  CHECK(check("advice_direction", 8, {0xFF, 0xFF, 0xFF, 0xFF}).find("sample 2 has answer_ok 1") != std::string::npos);
 }

@@ -617,4 +617,76 @@ inline Status read_shard(const io::SafetensorsFile& file, ShardView& out) noexce
   return Status{};
 }
 
+namespace detail {
+
+// Element i of an integer shard tensor (U8 or I32, little-endian, any alignment).
+inline std::int64_t shard_int(const io::TensorInfo& t, std::uint64_t i) noexcept {
+  if (t.dtype == io::DType::u8) return t.bytes()[i];
+  const unsigned char* p = t.bytes() + 4 * i;
+  const std::uint32_t u = static_cast<std::uint32_t>(p[0]) | static_cast<std::uint32_t>(p[1]) << 8 |
+                          static_cast<std::uint32_t>(p[2]) << 16 | static_cast<std::uint32_t>(p[3]) << 24;
+  return static_cast<std::int32_t>(u);
+}
+
+// Every element of t (samples x per) in [lo, hi] or equal to `extra`; out_of_range naming the
+// tensor, the sample and the value otherwise.
+inline Status check_shard_range(const io::TensorInfo& t, std::uint64_t per, std::int64_t lo, std::int64_t hi,
+                                std::int64_t extra = std::numeric_limits<std::int64_t>::min()) noexcept {
+  const std::uint64_t n = t.numel();
+  for (std::uint64_t i = 0; i < n; ++i) {
+    const std::int64_t v = shard_int(t, i);
+    if ((v < lo || v > hi) && v != extra) {
+      Status s(Errc::out_of_range, "shard: tensor '", t.name, "' sample ", i / per, " holds ", v, ", expected ", lo,
+               " .. ", hi);
+      if (extra != std::numeric_limits<std::int64_t>::min()) s.append(" or ", extra);
+      return s;
+    }
+  }
+  return Status{};
+}
+
+}  // namespace detail
+
+// The integer contents of a shard read_shard() accepted: masks and answer_ok 0 or 1, occupancy 0
+// or 1, gt_box_class a BoxClass or 255, answer_len within L, det_count within D with det_class a
+// vlm class below it and -1 from it on, advice indices or -1 exactly when the answer is broken.
+// O(size of the shard), no allocation. Floats are not checked (NaN is meaningful in them).
+inline Status check_shard_values(const ShardView& v) noexcept {
+  const std::uint64_t n = v.dims.samples, T = kFutureSteps, A = v.dims.agents, G = v.dims.occupancy;
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::gt_valid], T, 0, 1));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::past_valid], kPastSteps, 0, 1));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::gt_box_valid], T * A, 0, 1));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::gt_box_class], A, 0, 2, kShardNoBoxClass));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::occupancy], T * G * G, 0, 1));
+  if (!v.has_answers()) return Status{};
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::answer_ok], 1, 0, 1));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::answer_len], 1, 0, static_cast<std::int64_t>(v.dims.text)));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::det_count], 1, 0, static_cast<std::int64_t>(kShardDetections)));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::det_class], kShardDetections, 0,
+                                    static_cast<std::int64_t>(vlm::num_classes) - 1, -1));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::advice_speed], 1, 0, static_cast<std::int64_t>(vlm::num_speeds) - 1, -1));
+  VDT_TRY(detail::check_shard_range(*v[ShardTensor::advice_direction], 1, 0,
+                                    static_cast<std::int64_t>(vlm::num_directions) - 1, -1));
+  for (std::uint64_t i = 0; i < n; ++i) {
+    const bool ok = detail::shard_int(*v[ShardTensor::answer_ok], i) == 1;
+    const std::int64_t count = detail::shard_int(*v[ShardTensor::det_count], i);
+    const std::int64_t speed = detail::shard_int(*v[ShardTensor::advice_speed], i);
+    const std::int64_t direction = detail::shard_int(*v[ShardTensor::advice_direction], i);
+    if (ok ? speed < 0 || direction < 0 : speed != -1 || direction != -1 || count != 0) {
+      return Status(Errc::invalid_argument, "shard: sample ", i, " has answer_ok ", ok ? 1 : 0, ", det_count ", count,
+                    ", advice ", speed, " ", direction,
+                    " (a parsed answer has advice, a broken one neither detections nor advice)");
+    }
+    for (std::uint64_t d = 0; d < kShardDetections; ++d) {
+      const bool used = static_cast<std::int64_t>(d) < count;
+      if ((detail::shard_int(*v[ShardTensor::det_class], i * kShardDetections + d) >= 0) != used) {
+        return Status(Errc::invalid_argument, "shard: sample ", i, " det_class[", d, "] is ",
+                      detail::shard_int(*v[ShardTensor::det_class], i * kShardDetections + d), " with det_count ",
+                      count, " (classes below det_count, -1 from it on)");
+      }
+    }
+  }
+  return Status{};
+}
+
 }  // namespace vdt::sim
