@@ -142,6 +142,17 @@ struct Timing {
   double world = 0, sensors = 0, answer = 0, ground_truth = 0, write = 0;
 };
 
+// shards.hpp keeps its own copy of the sensors' vlm class -> eval::BoxClass mapping (to stay
+// free of the camera headers): the two must agree on every class.
+constexpr bool same_box_classes() {
+  for (std::size_t c = 0; c < vlm::num_classes; ++c) {
+    const auto cls = static_cast<vlm::ObjectClass>(c);
+    if (sim::detail::shard_box_class(cls) != sim::box_class(cls)) return false;
+  }
+  return true;
+}
+static_assert(same_box_classes(), "shards.hpp's shard_box_class differs from sensors.hpp's box_class");
+
 using Clock = std::chrono::steady_clock;
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 

@@ -13,7 +13,6 @@
 #include <doctest/doctest.h>
 #include "alloc_counter.hpp"
 #include "vdt/io/file.hpp"
-#include "vdt/sim/sensors.hpp"
 #include "vdt/sim/shards.hpp"
 
 namespace {
@@ -322,10 +321,6 @@ TEST_CASE("sim shards: the same samples give the same bytes, and no allocation")
 }
 
 TEST_CASE("sim shards: fill_ground_truth copies a Frame") {
-  for (std::size_t c = 0; c < vlm::num_classes; ++c) {
-    const auto cls = static_cast<vlm::ObjectClass>(c);
-    CHECK(sim::detail::shard_box_class(cls) == sim::box_class(cls));  // the sensors' mapping
-  }
   static sim::Frame f;
   f = sim::Frame{};
   f.seed = 77;
@@ -525,7 +520,7 @@ TEST_CASE("sim shards: read_shard reads what vdt_synth and nuscenes_to_shards.py
     CHECK(other == 0);  // cells are 0 or 1
     CHECK(ones > 0);    // some agent occupies some cell
     if (w.bev) {
-      CHECK(v.dims.channels == static_cast<std::size_t>(sim::kBevChannels));
+      CHECK(v.dims.channels == 8);  // sim::kBevChannels (sensors.hpp, not included: compile time)
       CHECK(v.dims.x == 50);  // --grid coarse: 100 m at 2 m
       CHECK(v.dims.bev_dtype == io::DType::f16);
     }

@@ -203,8 +203,8 @@ struct ShardSample {
 namespace detail {
 
 // The eval class of a vlm class, sensors.hpp's box_class (nuScenes' vehicle.* / human.* /
-// movable_object.* split) without that header's camera dependencies; tests/sim checks that the
-// two agree on every class.
+// movable_object.* split) without that header's camera dependencies; examples/synth.cpp
+// static_asserts that the two agree on every class.
 constexpr eval::BoxClass shard_box_class(vlm::ObjectClass c) noexcept {
   switch (c) {
     case vlm::ObjectClass::pedestrian: return eval::BoxClass::pedestrian;
