@@ -5,7 +5,8 @@
 // ShardWriter gathers samples into caller storage (ShardWriter::storage_bytes(dims) bytes; every
 // store is a memcpy, so the storage needs no alignment) and writes them as one safetensors file
 // through io::write_safetensors. read_shard() binds a parsed file's tensors by name and checks
-// every dtype and shape against the layout, naming the tensor that is wrong. Nothing allocates
+// every dtype and shape against the layout, naming the tensor that is wrong; check_shard_values()
+// checks the integer contents (masks, classes, counts) of a shard read back. Nothing allocates
 // or throws. One table (detail::kShardSpecs) drives both, so the writer and the reader cannot disagree.
 //
 // Frames and units: the ego frame of the sample's keyframe (x forward, y left, rear axle origin),
