@@ -560,3 +560,15 @@ add_test(NAME sim.report COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/ex
   "$<TARGET_FILE:vdt_sim_report>" "${VDT_GENERATED_DIR}/sim_report")
 set_tests_properties(sim.synth_view sim.report PROPERTIES LABELS "sim;examples" TIMEOUT 120)
 # ---- end sim (view) ------------------------------------------------------------------------------
+# ---- sim (lead): the same seed gives the same bytes with another compiler (dev's GCC vs clang 14)
+find_program(VDT_CLANGXX14 clang++-14)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND VDT_CLANGXX14 AND TARGET vdt_synth)
+  get_target_property(vdt_eigen_dirs Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
+  list(GET vdt_eigen_dirs 0 vdt_eigen_dir)
+  add_test(NAME sim.cross_compiler
+    COMMAND "${CMAKE_COMMAND}" "-DOTHER_CXX=${VDT_CLANGXX14}" "-DSOURCE=${PROJECT_SOURCE_DIR}" "-DEIGEN=${vdt_eigen_dir}"
+            "-DSYNTH=$<TARGET_FILE:vdt_synth>" "-DWORK=${VDT_GENERATED_DIR}/sim_cross_compiler"
+            -P "${CMAKE_CURRENT_SOURCE_DIR}/sim/cross_compiler.cmake")
+  set_tests_properties(sim.cross_compiler PROPERTIES LABELS sim TIMEOUT 300)
+endif()
+# ---- end sim (lead) ------------------------------------------------------------------------------

@@ -574,6 +574,17 @@ class World {
     return Status{};
   }
 
+  // lane_traffic with its count drawn from [count_lo, count_hi] and then its start from s_lo():
+  // every draw is sequenced, since the evaluation order of an argument list is unspecified (two
+  // draws from one stream in one call's arguments give other worlds on another compiler).
+  template <class StartFn>
+  Status traffic(PhiloxStream& r, std::size_t lane, StartFn&& s_lo, int count_lo, int count_hi, double v_lo,
+                 double v_hi, AgentMotion m) noexcept {
+    const int count = detail::uniform_int(r, count_lo, count_hi);
+    const double s = s_lo();
+    return lane_traffic(r, lane, s, count, v_lo, v_hi, m);
+  }
+
   // The length of road the episode needs from the ego's start: every keyframe at up to v_max.
   double needed_length(double v_max) const noexcept {
     const double seconds = (kPastSteps + options_.episode_keyframes + kFutureSteps) * kKeyframeDt;
@@ -603,11 +614,14 @@ class World {
           VDT_TRY(add_agent(lead));
         }
         for (int i = 1; i < same; ++i)
-          VDT_TRY(lane_traffic(A, static_cast<std::size_t>(i), s_start + detail::uniform(A, -20.0, 20.0),
-                               detail::uniform_int(A, 1, 3), p.v0 * 0.9, p.v0 * 1.15, AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, static_cast<std::size_t>(i),
+              [&] { return s_start + detail::uniform(A, -20.0, 20.0); }, 1, 3, p.v0 * 0.9,
+              p.v0 * 1.15, AgentMotion::lane_idm));
         for (int j = 0; j < onc; ++j)
-          VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same + j), detail::uniform(A, 0.0, 60.0),
-                               detail::uniform_int(A, 2, 4), 9.0, 14.0, AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, static_cast<std::size_t>(same + j), [&] { return detail::uniform(A, 0.0, 60.0); },
+              2, 4, 9.0, 14.0, AgentMotion::lane_idm));
         VDT_TRY(sidewalk_pedestrians(A, 0, s_start, s_start + 120.0, detail::uniform_int(A, 0, 2)));
         break;
       }
@@ -635,10 +649,12 @@ class World {
           VDT_TRY(add_agent(lead));
         }
         if (same == 2)
-          VDT_TRY(lane_traffic(A, 1, s_start + detail::uniform(A, -10.0, 30.0), detail::uniform_int(A, 1, 2),
-                               e.v * 0.9, e.v * 1.1, AgentMotion::lane_idm));
-        VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same), detail::uniform(A, 0.0, 60.0),
-                             detail::uniform_int(A, 2, 4), 7.0, 9.0, AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, 1, [&] { return s_start + detail::uniform(A, -10.0, 30.0); }, 1, 2, e.v * 0.9,
+              e.v * 1.1, AgentMotion::lane_idm));
+        VDT_TRY(traffic(
+            A, static_cast<std::size_t>(same), [&] { return detail::uniform(A, 0.0, 60.0); }, 2, 4,
+            7.0, 9.0, AgentMotion::lane_idm));
         break;
       }
       case Scenario::accelerate: {
@@ -664,8 +680,9 @@ class World {
           VDT_TRY(add_agent(a));
           s += a.length + detail::uniform(A, 3.0, 30.0);
         }
-        VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same), detail::uniform(A, 0.0, 60.0),
-                             detail::uniform_int(A, 1, 3), 9.0, 14.0, AgentMotion::lane_idm));
+        VDT_TRY(traffic(
+            A, static_cast<std::size_t>(same), [&] { return detail::uniform(A, 0.0, 60.0); }, 1, 3,
+            9.0, 14.0, AgentMotion::lane_idm));
         break;
       }
       case Scenario::brake_for_obstacle: {
@@ -684,8 +701,9 @@ class World {
         } else {
           VDT_TRY(crossing_pedestrian(A, 0, s_obs, detail::uniform(A, 1.5, 3.0), true));
         }
-        VDT_TRY(lane_traffic(A, static_cast<std::size_t>(same), detail::uniform(A, 0.0, 60.0),
-                             detail::uniform_int(A, 1, 3), 9.0, 14.0, AgentMotion::lane_idm));
+        VDT_TRY(traffic(
+            A, static_cast<std::size_t>(same), [&] { return detail::uniform(A, 0.0, 60.0); }, 1, 3,
+            9.0, 14.0, AgentMotion::lane_idm));
         VDT_TRY(sidewalk_pedestrians(A, 0, s_start, s_start + 100.0, detail::uniform_int(A, 0, 2)));
         break;
       }
@@ -712,12 +730,15 @@ class World {
           p.stop_s = cx - half;
           p.wait = detail::uniform(L, 1.5, 3.5);
           // Cross traffic through the box, both ways; oncoming traffic past it.
-          VDT_TRY(lane_traffic(A, kLaneNorth, arm - detail::uniform(A, 20.0, 80.0), detail::uniform_int(A, 0, 2), 8.0,
-                               12.0, AgentMotion::lane_idm));
-          VDT_TRY(lane_traffic(A, kLaneSouth, arm - detail::uniform(A, 20.0, 80.0), detail::uniform_int(A, 0, 2), 8.0,
-                               12.0, AgentMotion::lane_idm));
-          VDT_TRY(lane_traffic(A, kLaneWest, exit_s + detail::uniform(A, 10.0, 30.0), detail::uniform_int(A, 0, 2), 8.0,
-                               12.0, AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, kLaneNorth, [&] { return arm - detail::uniform(A, 20.0, 80.0); }, 0, 2, 8.0, 12.0,
+              AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, kLaneSouth, [&] { return arm - detail::uniform(A, 20.0, 80.0); }, 0, 2, 8.0, 12.0,
+              AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, kLaneWest, [&] { return exit_s + detail::uniform(A, 10.0, 30.0); }, 0, 2, 8.0,
+              12.0, AgentMotion::lane_idm));
         } else {
           road_.map.has_stop_line = false;
           road_.map.stop_x0 = road_.map.stop_y0 = road_.map.stop_x1 = road_.map.stop_y1 = 0;
@@ -728,18 +749,25 @@ class World {
             lead.in_ego_path = true;
             VDT_TRY(add_agent(lead));
           }
-          if (detail::coin(A, 0.5))
-            VDT_TRY(crossing_pedestrian(A, exit_lane, exit_s + detail::uniform(A, 6.0, 16.0),
-                                        detail::uniform(A, 2.0, 4.0), true));
+          if (detail::coin(A, 0.5)) {
+            const double side = detail::uniform(A, 2.0, 4.0);  // before the position: one draw order
+            const double s_ped = exit_s + detail::uniform(A, 6.0, 16.0);
+            VDT_TRY(crossing_pedestrian(A, exit_lane, s_ped, side, true));
+          }
           // Traffic that does not conflict with the turn: on the lanes the turn crosses (left:
           // south- and westbound) already past the box and moving away; a right turn crosses
           // none, and oncoming westbound traffic drives through the box (northbound has left it).
           const std::size_t other = turn > 0 ? kLaneSouth : kLaneNorth;
-          VDT_TRY(lane_traffic(A, other, exit_s + detail::uniform(A, 10.0, 30.0), detail::uniform_int(A, 0, 2), 8.0,
-                               12.0, AgentMotion::lane_idm));
-          VDT_TRY(lane_traffic(A, kLaneWest, turn > 0 ? exit_s + detail::uniform(A, 10.0, 30.0)
-                                                      : detail::uniform(A, 0.0, 60.0),
-                               detail::uniform_int(A, 0, 2), 8.0, 12.0, AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, other, [&] { return exit_s + detail::uniform(A, 10.0, 30.0); }, 0, 2, 8.0, 12.0,
+              AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, kLaneWest,
+              [&] {
+                return turn > 0 ? exit_s + detail::uniform(A, 10.0, 30.0)
+                                : detail::uniform(A, 0.0, 60.0);
+              },
+              0, 2, 8.0, 12.0, AgentMotion::lane_idm));
         }
         VDT_TRY(sidewalk_pedestrians(A, kLaneEast, s_start, cx - half - 5.0, detail::uniform_int(A, 0, 2), true));
         break;
@@ -763,10 +791,12 @@ class World {
         slow.in_ego_path = true;
         VDT_TRY(add_agent(slow));
         if (detail::coin(A, 0.7))
-          VDT_TRY(lane_traffic(A, to, p.lc_start + p.lc_length + detail::uniform(A, 40.0, 70.0),
-                               detail::uniform_int(A, 1, 2), p.v0 * 1.05, p.v0 * 1.2, AgentMotion::lane_idm));
-        VDT_TRY(lane_traffic(A, 2, detail::uniform(A, 0.0, 60.0), detail::uniform_int(A, 1, 3), 9.0, 14.0,
-                             AgentMotion::lane_idm));
+          VDT_TRY(traffic(
+              A, to, [&] { return p.lc_start + p.lc_length + detail::uniform(A, 40.0, 70.0); }, 1,
+              2, p.v0 * 1.05, p.v0 * 1.2, AgentMotion::lane_idm));
+        VDT_TRY(traffic(
+            A, 2, [&] { return detail::uniform(A, 0.0, 60.0); }, 1, 3, 9.0, 14.0,
+            AgentMotion::lane_idm));
         break;
       }
     }
