@@ -554,7 +554,7 @@ void write_markdown(std::string& md, const Options& o, const std::string& comman
   line("## Generation speed");
   line("");
   line("One thread. Each stage of each seed is timed by the wall clock (steady_clock) and by the thread's CPU "
-       "time (CLOCK_THREAD_CPUTIME_ID); on a machine shared with other work the CPU time is the fairer measure. "
+       "time (CLOCK_THREAD_CPUTIME_ID); on a busy machine the CPU time is the fairer measure. "
        "The evaluation (4 tables x 3 planners, the rasters, the normality tests) is timed apart from the "
        "generation. 1-minute load average: " + (r.load_before >= 0 ? fixed(r.load_before, 2) : std::string("unknown")) +
        " at the start, " + (r.load_after >= 0 ? fixed(r.load_after, 2) : std::string("unknown")) + " at the end.");
