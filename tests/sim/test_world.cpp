@@ -545,6 +545,14 @@ TEST_CASE("sim mix: names, weighted lists and their errors") {
   CHECK(e.status().code() == vdt::Errc::invalid_argument);
   CHECK(contains(e.status(), "-1"));
   CHECK(mix_by_name("cruise:0").status().code() == vdt::Errc::invalid_argument);
+  // Each weight finite, their sum not: refused at the token where the sum overflows (else every
+  // normalised weight would be 0 and pick() would always return the last scenario).
+  e = mix_by_name("cruise:1e308,curve:1e308");
+  CHECK(e.status().code() == vdt::Errc::invalid_argument);
+  CHECK(contains(e.status(), "token 2"));
+  CHECK(contains(e.status(), "'curve:1e308'"));
+  CHECK(contains(e.status(), "must be finite"));
+  CHECK(mix_by_name("cruise:inf").status().code() == vdt::Errc::invalid_argument);
   CHECK(mix_by_name("").status().code() == vdt::Errc::invalid_argument);
   CHECK(mix_by_name("cruise,").status().code() == vdt::Errc::invalid_argument);
   CHECK(scenario_by_name("lane_change_left").value() == Scenario::lane_change_left);

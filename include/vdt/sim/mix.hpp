@@ -124,6 +124,9 @@ inline Expected<Mix> mix_by_name(std::string_view text) noexcept {
     for (double x : w) sum += x;
     for (std::size_t i = 0; i < kNumScenarios; ++i) mix.weight[i] += weight * w[i] / sum;
     total += weight;
+    if (!std::isfinite(total))  // each weight finite, their sum not: every normalised weight would be 0
+      return Status(Errc::invalid_argument, "sim::mix_by_name: token ", token, " '", item, "' of '", text,
+                    "': the weights so far sum to ", total, " (must be finite)");
     if (comma == std::string_view::npos) break;
     rest = rest.substr(comma + 1);
   }
