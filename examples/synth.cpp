@@ -153,6 +153,13 @@ constexpr bool same_box_classes() {
 }
 static_assert(same_box_classes(), "shards.hpp's shard_box_class differs from sensors.hpp's box_class");
 
+// vlm::ParseErrc's codes are 0 .. capacity_exceeded: the static_assert fails when a code is added
+// after it (to_string names every code and returns "unknown" past the last), so the counts below
+// can index by code without a mask.
+constexpr std::size_t kNumParseErrcs = static_cast<std::size_t>(vlm::ParseErrc::capacity_exceeded) + 1;
+static_assert(vlm::to_string(static_cast<vlm::ParseErrc>(kNumParseErrcs)) == "unknown",
+              "vlm::ParseErrc has a code past capacity_exceeded: update kNumParseErrcs");
+
 using Clock = std::chrono::steady_clock;
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
@@ -169,7 +176,7 @@ void progress(std::uint64_t done, std::uint64_t total, double elapsed) {
 
 class Generator {
  public:
-  explicit Generator(const Options& o) : o_(o) {}
+  Generator(const Options& o, const sim::Mix& mix) : o_(o), mix_(mix) {}
 
   bool bar_open() const { return bar_open_; }  // a progress line without its newline
 
@@ -198,9 +205,6 @@ class Generator {
 
  private:
   Status setup() {
-    vdt::Expected<sim::Mix> mix = sim::mix_by_name(o_.mix);
-    if (!mix.has_value()) return Status(mix.status().code(), "--mix: ").append(mix.status().message());
-    mix_ = *mix;
     VDT_TRY(make_directory(o_.out));
     grid_ = grid_of(o_.grid);
     sim::SensorOptions so;
@@ -343,23 +347,17 @@ class Generator {
                  o_.rig.c_str(), o_.grid.c_str(), grid_text_.c_str(), channels_.c_str());
     std::fprintf(f, " \"bev_dtype\": \"%s\",\n \"shard_size\": %d,\n", o_.bev_dtype == "f32" ? "F32" : "F16",
                  o_.shard_size);
-    std::array<std::size_t, sim::kNumScenarios> per{};
-    std::array<std::size_t, 32> errs{};
-    std::size_t broken = 0;
-    for (const SampleRecord& r : records_) {
-      ++per[static_cast<std::size_t>(r.scenario)];
-      if (!r.answer_ok) ++broken, ++errs[static_cast<std::size_t>(r.parse_error) & 31];
-    }
+    const Counts cnt = tally();
     std::fprintf(f, " \"counts\": {\"samples\": %zu, \"shards\": %zu, \"broken_answers\": %zu, "
                  "\"simulator_parser_disagreements\": %zu,\n  \"scenarios\": {",
-                 records_.size(), shards_.size(), broken, unexpected_);
-    for (std::size_t i = 0; i < sim::kNumScenarios; ++i) std::fprintf(f, "%s\"%s\": %zu", i ? ", " : "", sim::scenario_names[i], per[i]);
+                 records_.size(), shards_.size(), cnt.broken, unexpected_);
+    for (std::size_t i = 0; i < sim::kNumScenarios; ++i) std::fprintf(f, "%s\"%s\": %zu", i ? ", " : "", sim::scenario_names[i], cnt.per[i]);
     std::fprintf(f, "},\n  \"parse_errors\": {");
     bool first = true;
-    for (std::size_t c = 1; c < errs.size(); ++c) {
-      if (errs[c] == 0) continue;
+    for (std::size_t c = 1; c < cnt.errs.size(); ++c) {
+      if (cnt.errs[c] == 0) continue;
       std::fprintf(f, "%s\"%s\": %zu", first ? "" : ", ",
-                   std::string(vlm::to_string(static_cast<vlm::ParseErrc>(c))).c_str(), errs[c]);
+                   std::string(vlm::to_string(static_cast<vlm::ParseErrc>(c))).c_str(), cnt.errs[c]);
       first = false;
     }
     std::fprintf(f, "}},\n \"shards\": [");
@@ -380,28 +378,37 @@ class Generator {
     return out.close();
   }
 
+  // The samples per scenario, the broken answers and their parse errors (dataset.json and the summary).
+  struct Counts {
+    std::array<std::size_t, sim::kNumScenarios> per{};
+    std::array<std::size_t, kNumParseErrcs> errs{};
+    std::size_t broken = 0;
+  };
+  Counts tally() const {
+    Counts c;
+    for (const SampleRecord& r : records_) {
+      ++c.per[static_cast<std::size_t>(r.scenario)];
+      if (!r.answer_ok) ++c.broken, ++c.errs[static_cast<std::size_t>(r.parse_error)];
+    }
+    return c;
+  }
+
   void print_summary() const {
     const std::size_t n = records_.size();
     std::printf("vdt_synth: %zu scenes, seeds %" PRIu64 " .. %" PRIu64 ", mix %s, grid %s, rig %s -> %s (%zu shard%s)\n",
                 n, o_.seed_begin, o_.seed_begin + o_.count - 1, o_.mix.c_str(), o_.grid.c_str(), o_.rig.c_str(),
                 o_.out.c_str(), shards_.size(), shards_.size() == 1 ? "" : "s");
-    std::array<std::size_t, sim::kNumScenarios> per{};
-    std::array<std::size_t, 32> errs{};
-    std::size_t broken = 0;
-    for (const SampleRecord& r : records_) {
-      ++per[static_cast<std::size_t>(r.scenario)];
-      if (!r.answer_ok) ++broken, ++errs[static_cast<std::size_t>(r.parse_error) & 31];
-    }
+    const Counts cnt = tally();
     std::printf("scenarios:\n");
     for (std::size_t i = 0; i < sim::kNumScenarios; ++i) {
-      if (per[i] == 0) continue;
-      std::printf("  %-20s %8zu  %5.1f%%\n", sim::scenario_names[i], per[i], 100.0 * static_cast<double>(per[i]) / static_cast<double>(n));
+      if (cnt.per[i] == 0) continue;
+      std::printf("  %-20s %8zu  %5.1f%%\n", sim::scenario_names[i], cnt.per[i], 100.0 * static_cast<double>(cnt.per[i]) / static_cast<double>(n));
     }
-    std::printf("broken answers: %zu of %zu (%.1f%%)", broken, n, 100.0 * static_cast<double>(broken) / static_cast<double>(n));
+    std::printf("broken answers: %zu of %zu (%.1f%%)", cnt.broken, n, 100.0 * static_cast<double>(cnt.broken) / static_cast<double>(n));
     const char* sep = ": ";
-    for (std::size_t c = 1; c < errs.size(); ++c) {
-      if (errs[c] == 0) continue;
-      std::printf("%s%s %zu", sep, std::string(vlm::to_string(static_cast<vlm::ParseErrc>(c))).c_str(), errs[c]);
+    for (std::size_t c = 1; c < cnt.errs.size(); ++c) {
+      if (cnt.errs[c] == 0) continue;
+      std::printf("%s%s %zu", sep, std::string(vlm::to_string(static_cast<vlm::ParseErrc>(c))).c_str(), cnt.errs[c]);
       sep = ", ";
     }
     std::printf("\nsimulator/parser disagreements: %zu\n", unexpected_);
@@ -418,7 +425,7 @@ class Generator {
   };
 
   const Options& o_;
-  sim::Mix mix_{};
+  const sim::Mix mix_;
   vdt::bev::GridSpec grid_{};
   vdt::eval::GridSpec occ_grid_{};  // eval's canonical raster: 200 x 200 cells of 0.5 m from -50 m
   std::vector<sim::Sensors::Camera> rig_;
@@ -467,7 +474,13 @@ int main(int argc, char** argv) {
                     std::to_string(o.seed_begin) + " + " + std::to_string(o.count) + " - 1");
   }
   if (o.out.empty()) return cli.fail(cli.given("--out") ? "--out needs a path, not" : "missing", cli.given("--out") ? "" : "--out");
-  Generator g(o);
+  // A bad --mix is a bad argument value: refused here (exit 2), before anything is written.
+  const vdt::Expected<sim::Mix> mix = sim::mix_by_name(o.mix);
+  if (!mix.has_value()) {
+    std::fprintf(stderr, "vdt_synth: --mix: %s (see --help)\n", mix.status().message());
+    return vdt_examples::kUsage;
+  }
+  Generator g(o, *mix);
   if (const Status s = g.run(); !s.is_ok()) {
     std::fprintf(stderr, "%svdt_synth: %s\n", g.bar_open() ? "\n" : "", s.message());
     return vdt_examples::finish("vdt_synth", vdt_examples::kFailed);

@@ -1473,8 +1473,13 @@ def synth_cases(add, numeric, twice, f):
     twice(sy, "--count", "2", base=["--seed-begin", "0", "--out", out])
     twice(sy, "--mix", "all", base=good)
     add(f"{sy}.quiet_twice", sy, good + ["--quiet"], 2, err="given twice")
-    for i, mix in enumerate(["bogus", "cruise:-1", "", "cruise:x", ":1", "cruise:0"]):
-        add(f"{sy}.bad_mix_{i}", sy, good + ["--mix", mix], 1, err="--mix")
+    # A bad mix is a usage error (exit 2), named with its token (sim::mix_by_name's message).
+    for i, (mix, err) in enumerate([("bogus", "--mix: sim::mix_by_name: token 1 'bogus' of 'bogus': unknown scenario or mix"),
+                                    ("cruise:-1", "weight -1 must be finite and >= 0"), ("", "empty mix name"),
+                                    ("cruise:x", "weight 'x' is not a number"), (":1", "unknown scenario or mix ''"),
+                                    ("cruise:0", "sum to 0"),
+                                    ("cruise:1e308,curve:1e308", "token 2 'curve:1e308'")]):
+        add(f"{sy}.bad_mix_{i}", sy, good + ["--mix", mix], 2, err=err)
     add(f"{sy}.last_seed_past_i64", sy, ["--seed-begin", "9223372036854775807", "--count", "2", "--out", out], 2,
         err="at most 2^63-1")
     add(f"{sy}.good_last_seed", sy, ["--seed-begin", "9223372036854775806", "--count", "2", "--grid", "coarse",
