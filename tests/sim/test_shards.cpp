@@ -412,6 +412,12 @@ TEST_CASE("sim shards: the writer refuses bad samples, naming the field") {
   m.answer.num_waypoints = 6;
   s.gt_box_class[4] = 7;
   CHECK(contains(w.add(s), "gt_box_class[4] is 7"));
+  s = m.s;
+  s.seed = std::uint64_t{1} << 63;  // one past INT64_MAX: would be stored as a negative I64
+  CHECK(contains(w.add(s), "shard sample 9223372036854775808: seed above 2^63-1"));
+  s.seed = (std::uint64_t{1} << 63) - 1;  // the largest seed the I64 holds is accepted
+  REQUIRE(w.add(s).is_ok());
+  REQUIRE(w.reset(d, {storage.data(), storage.size()}).is_ok());
   CHECK(w.size() == 0);  // nothing refused was stored
   for (int k = 0; k < 4; ++k) REQUIRE(w.add(m.s).is_ok());
   CHECK(contains(w.add(m.s), "holds 4 samples already"));

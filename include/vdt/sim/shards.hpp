@@ -309,12 +309,16 @@ class ShardWriter {
   std::size_t size() const noexcept { return size_; }
   bool full() const noexcept { return size_ == dims_.samples; }
 
-  // Stores sample s at row size(). Refuses (naming the field) a full shard, a BEV or occupancy of
-  // the wrong size, a text past the capacity, an ok answer without its parsed Response or with
-  // a path that is not kFutureSteps long, more detections than kShardDetections.
+  // Stores sample s at row size(). Refuses (naming the field) a full shard, a seed above 2^63-1
+  // (the tensor is I64), a BEV or occupancy of the wrong size, a text past the capacity, an ok
+  // answer without its parsed Response or with a path that is not kFutureSteps long, more
+  // detections than kShardDetections.
   Status add(const ShardSample& s) noexcept {
     if (storage_.data() == nullptr) return Status(Errc::invalid_argument, "shard writer: add() before reset()");
     if (full()) return Status(Errc::capacity_exceeded, "shard writer: the shard holds ", size_, " samples already");
+    if (s.seed > static_cast<std::uint64_t>(std::numeric_limits<std::int64_t>::max())) {
+      return Status(Errc::invalid_argument, "shard sample ", s.seed, ": seed above 2^63-1 (stored as I64)");
+    }
     if (s.bev.size() != (dims_.has_bev() ? dims_.bev_cells() : 0)) {
       return Status(Errc::shape_mismatch, "shard sample ", s.seed, ": bev has ", s.bev.size(), " values, expected ",
                     dims_.has_bev() ? dims_.bev_cells() : 0);
