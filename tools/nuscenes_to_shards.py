@@ -66,9 +66,11 @@ Conventions
   optional): a converted set holds ground truth only; the answers come from running a VLM (or
   the simulated one) on the samples. dataset.json lists, per sample, its seed, scene name,
   sample token, timestamp, the channel whose pose it took, its shard and index there.
-- Metadata of every shard: format "vdt-sim-shard-1"; channels "" and grid "" (they describe the
-  BEV tensor, absent); generator "nuscenes_to_shards (<version>, path origin <origin>)"; and two
-  extra keys: occupancy_grid "x -50 50 0.5; y -50 50 0.5" and path_origin (rear_axle, lidar_top).
+- Metadata of every shard (docs/sim_shards.md "Metadata"): format "vdt-sim-shard-1"; channels
+  "[]" (the JSON list of BEV channels: no bev tensor); grid the JSON of the occupancy grid,
+  {"min": -50, "resolution": 0.5, "size": 200}, as vdt_synth writes it but without its "bev"
+  object; generator "nuscenes_to_shards (<version>, path origin <origin>)"; and one extra key,
+  path_origin (rear_axle or lidar_top). dataset.json also names the source ("nuscenes <version>").
 
 Errors (exit status 2, nothing written): a missing or unreadable table, a record without a field
 it needs, a broken prev/next chain, a non-unit quaternion, a sample without a keyframe pose, an
@@ -430,11 +432,10 @@ def convert(dataroot, version, out, shard_size=256, channel="LIDAR_TOP", path_or
             scene_names=None):
     scenes = read_dataset(dataroot, version, channel, path_origin, scene_names)
     os.makedirs(out, exist_ok=True)
-    lim = GRID_MIN + G * GRID_RES
-    metadata = {  # channels and grid describe the BEV tensor (include/vdt/sim/shards.hpp): none here
-        "format": "vdt-sim-shard-1", "channels": "", "grid": "",
+    metadata = {  # docs/sim_shards.md "Metadata"; numbers as vdt_synth prints them (%.17g)
+        "format": "vdt-sim-shard-1", "channels": "[]",
+        "grid": f'{{"min": {GRID_MIN:.17g}, "resolution": {GRID_RES:.17g}, "size": {G}}}',
         "generator": f"nuscenes_to_shards ({version}, path origin {path_origin})",
-        "occupancy_grid": f"x {GRID_MIN:g} {lim:g} {GRID_RES:g}; y {GRID_MIN:g} {lim:g} {GRID_RES:g}",
         "path_origin": path_origin,
     }
     items = [(si, k) for si, sc in enumerate(scenes) for k in range(len(sc["tokens"]))]

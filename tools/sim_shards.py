@@ -5,7 +5,8 @@ A dataset directory holds dataset.json and shard_00000.safetensors, ... (example
 writes them, tools/nuscenes_to_shards.py writes the same layout from nuScenes). Every shard is
 checked against LAYOUT (the table of docs/sim_shards.md and include/vdt/sim/shards.hpp): names,
 dtypes, ranks, the fixed extents, the free ones (N, C, X, Y, L, A, G) equal across tensors, the
-optional groups (bev; the answer tensors) whole or absent, metadata "format" "vdt-sim-shard-1".
+optional groups (bev; the answer tensors) whole or absent, metadata "format" "vdt-sim-shard-1",
+"channels" a JSON list (one name per BEV channel) and "grid" JSON (its "size" = G, "bev" with a BEV).
 
   load_dataset(DIR)          -> (dataset.json as a dict, [(file name, tensors, metadata), ...])
   load_shard(PATH)           -> (tensors {name: np.ndarray}, metadata), checked
@@ -117,7 +118,40 @@ def validate(tensors, metadata, where="shard"):
                                  f"other tensors {free[want]}")
     if free.get("N", 0) == 0:
         raise ShardError(f"{where}: 0 samples")
+    _validate_metadata(metadata, free, "bev" in tensors, where)
     return free
+
+
+def _metadata_json(metadata, key, where):
+    try:
+        return json.loads(metadata.get(key, ""))
+    except ValueError:
+        raise ShardError(f"{where}: __metadata__ {key} {metadata.get(key)!r} is not JSON") from None
+
+
+def _validate_metadata(metadata, free, has_bev, where):
+    """docs/sim_shards.md "Metadata": channels a JSON list of strings, C of them with a BEV and
+    none without; grid a JSON object whose min, resolution, size are numbers, size = G, and whose
+    "bev" object is there with a BEV only."""
+    channels = _metadata_json(metadata, "channels", where)
+    if not isinstance(channels, list) or not all(isinstance(c, str) for c in channels):
+        raise ShardError(f"{where}: __metadata__ channels {metadata['channels']!r} is not a JSON list of names")
+    if len(channels) != (free["C"] if has_bev else 0):
+        raise ShardError(f"{where}: __metadata__ channels lists {len(channels)} names, the bev tensor has "
+                         f"{free['C'] if has_bev else 0} channels")
+    grid = _metadata_json(metadata, "grid", where)
+    if not isinstance(grid, dict):
+        raise ShardError(f"{where}: __metadata__ grid {metadata['grid']!r} is not a JSON object")
+    for key in ("min", "resolution", "size"):
+        v = grid.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ShardError(f"{where}: __metadata__ grid has {key} {v!r}, expected a number")
+    if grid["size"] != free["G"] or not grid["resolution"] > 0:
+        raise ShardError(f"{where}: __metadata__ grid size {grid['size']}, resolution {grid['resolution']}: "
+                         f"the occupancy tensor has G = {free['G']} (and the resolution must be > 0)")
+    if ("bev" in grid) != has_bev:
+        raise ShardError(f"{where}: __metadata__ grid {'has' if 'bev' in grid else 'lacks'} a \"bev\" object, "
+                         f"the shard {'has' if has_bev else 'has no'} bev tensor")
 
 
 def load_shard(path):

@@ -24,6 +24,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import nuscenes_to_shards  # noqa: E402
+import sim_shards  # noqa: E402
 import vdt_io  # noqa: E402
 
 CONVERTER = os.path.join(HERE, "nuscenes_to_shards.py")
@@ -91,9 +92,28 @@ def test_layout(t, metas, ds):
     check([s["sample_token"] for s in ds["samples"]] == [f"s{k}" for k in range(9)], "samples in time order")
     for m in metas:
         check(m.get("format") == "vdt-sim-shard-1", f"metadata format {m.get('format')}")
-        check(m.get("channels") == "" and m.get("grid") == "", "metadata channels, grid: empty without BEV")
-        check(m.get("occupancy_grid") == "x -50 50 0.5; y -50 50 0.5", f"metadata occupancy_grid {m.get('occupancy_grid')}")
+        # docs/sim_shards.md "Metadata": channels a JSON list ([] without BEV), grid the JSON of
+        # eval's canonical occupancy grid (200 x 200 cells of 0.5 m from -50 m, the occupancy
+        # tensor's G), no "bev" object without a BEV tensor; path_origin the one documented extra key.
+        check(set(m) == {"format", "channels", "grid", "generator", "path_origin"}, f"metadata keys {sorted(m)}")
+        check(json.loads(m.get("channels", "null")) == [], f"metadata channels {m.get('channels')!r}, want the JSON []")
+        check(json.loads(m.get("grid", "null")) == {"min": -50, "resolution": 0.5, "size": 200},
+              f"metadata grid {m.get('grid')!r}")
+        check(m.get("path_origin") == "rear_axle", f"metadata path_origin {m.get('path_origin')!r}")
         check(m.get("generator") == "nuscenes_to_shards (v1.0-mini, path origin rear_axle)", "metadata generator")
+    # The reader checks that metadata: the old empty strings, a grid of another size and a "bev"
+    # object without a bev tensor are refused, naming the key.
+    shard = {k: v[:4] for k, v in t.items()}
+    sim_shards.validate(shard, metas[0])
+    for key, value, err in [("channels", "", "channels '' is not JSON"), ("grid", "", "grid '' is not JSON"),
+                            ("grid", '{"min": -50, "resolution": 0.5, "size": 100}', "G = 200"),
+                            ("grid", '{"min": -50, "resolution": 0.5, "size": 200, "bev": {}}', '"bev" object'),
+                            ("channels", '["road"]', "lists 1 names")]:
+        try:
+            sim_shards.validate(shard, dict(metas[0], **{key: value}))
+            check(False, f"sim_shards.validate took metadata {key} {value!r}")
+        except sim_shards.ShardError as e:
+            check(err in str(e), f"sim_shards.validate on {key} {value!r}: {e}")
     want = {  # the contract's table (no bev, no answer group) plus shards.hpp's past_valid; N = 9, T = 6, A = 32, G = 200
         "seed": ("int64", (9,)), "scenario": ("int32", (9,)), "gt_path": ("float32", (9, 6, 2)),
         "gt_valid": ("uint8", (9, 6)), "past_path": ("float32", (9, 4, 3)), "past_valid": ("uint8", (9, 4)),
