@@ -1,5 +1,5 @@
 #!/usr/bin/python3
-"""Reader of the sim dataset shards (docs/sim_shards.md), numpy only; training reads them with it.
+"""Reader of the sim dataset shards (docs/sim_shards.md), numpy only: the input meant for the trainer.
 
 A dataset directory holds dataset.json and shard_00000.safetensors, ... (examples/synth.cpp
 writes them, tools/nuscenes_to_shards.py writes the same layout from nuScenes). Every shard is
@@ -11,6 +11,8 @@ optional groups (bev; the answer tensors) whole or absent, metadata "format" "vd
   load_dataset(DIR)          -> (dataset.json as a dict, [(file name, tensors, metadata), ...])
   load_shard(PATH)           -> (tensors {name: np.ndarray}, metadata), checked
   concatenate(shards)        -> {name: array over every shard's samples} (answer_text padded to the longest)
+  iterate(DIR, batch_size)   -> yields batches {name: array} of batch_size samples in order (the last
+                                smaller), one shard loaded at a time: what a training loop consumes
   answer(tensors, i)         -> sample i's parsed answer as the dict json.loads makes of its canonical
                                 text (what tools/vdt_torch/vlm.py StructuredContextEncoder.encode takes),
                                 or None for a broken answer
@@ -22,7 +24,8 @@ usage: sim_shards.py --summary DIR       scenario counts, broken answers, shapes
                                          runs vdt_synth (PROGRAM) into WORKDIR/*: the same arguments
                                          give the same bytes, other seeds other bytes, a sample's
                                          tensors depend on its seed only (not on the range or the
-                                         shard size), F16 BEV = numpy's float16 of the F32 BEV, --mix
+                                         shard size), iterate() batches across shards,
+                                         F16 BEV = numpy's float16 of the F32 BEV, --mix
                                          and --rig are honoured, --check passes on every output, and
                                          answer() gives vdt_torch.vlm.answer_inputs what the text does
 --check: the layout; dataset.json agrees with the shards (counts, per-sample seed and scenario);
@@ -181,6 +184,28 @@ def concatenate(shards):
             parts = [np.pad(p, ((0, 0), (0, width - p.shape[1]))) for p in parts]
         out[n] = np.concatenate(parts)
     return out
+
+
+def iterate(directory, batch_size):
+    """Batches of batch_size samples ({name: array}, as concatenate gives) in dataset.json's order,
+    across shard boundaries, the last one smaller; one shard in memory at a time, each checked."""
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ShardError(f"iterate: batch_size {batch_size!r}, expected an integer >= 1")
+    with open(os.path.join(directory, "dataset.json"), encoding="utf-8") as f:
+        entries = json.load(f)["shards"]
+    pending, count = [], 0
+    for entry in entries:
+        tensors, metadata = load_shard(os.path.join(directory, entry["file"]))
+        n, start = tensors["seed"].shape[0], 0
+        while start < n:
+            take = min(n - start, batch_size - count)
+            pending.append((entry["file"], {k: v[start:start + take] for k, v in tensors.items()}, metadata))
+            start, count = start + take, count + take
+            if count == batch_size:
+                yield concatenate(pending)
+                pending, count = [], 0
+    if pending:
+        yield concatenate(pending)
 
 
 def answer_text(tensors, i):
@@ -365,6 +390,25 @@ def check_synth(program, work):
             x, y = x[:, :w], y[:, :w]
         if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
             raise ShardError(f"'{name}' of seeds 5-7 differs between --seed-begin 0 and --seed-begin 5")
+    # 3b. iterate() in batches of 3 over shards of 4, 4, 2: sizes 3, 3, 3, 1, the samples of
+    # concatenate() in order (answer_text padded to each batch's longest, zeros past it).
+    lo, sizes = 0, []
+    for batch in iterate(d["a"], 3):
+        n = batch["seed"].shape[0]
+        sizes.append(n)
+        if set(batch) != set(ta):
+            raise ShardError(f"iterate: batch tensors {sorted(batch)}, concatenate gives {sorted(ta)}")
+        for name, x in batch.items():
+            y = ta[name][lo:lo + n]
+            if name == "answer_text":
+                if (y[:, x.shape[1]:] != 0).any():
+                    raise ShardError("iterate: a batch's answer_text is narrower than its longest text")
+                y = y[:, :x.shape[1]]
+            if not np.array_equal(x, y, equal_nan=x.dtype.kind == "f"):
+                raise ShardError(f"iterate: '{name}' of samples {lo} .. {lo + n - 1} differs from concatenate()")
+        lo += n
+    if sizes != [3, 3, 3, 1]:
+        raise ShardError(f"iterate(batch_size 3) over 10 samples gave batches of {sizes}, expected 3, 3, 3, 1")
     # 4. The F16 grid is the F32 grid rounded to nearest even (numpy's astype), bit for bit.
     _, sf = load_dataset(d["f32"])
     b32, b16 = sf[0][1]["bev"], ta["bev"][:4]
@@ -412,7 +456,8 @@ def main(argv):
             summary(args.summary)
         elif args.check_synth:
             speed = check_synth(*args.check_synth)
-            print(f"vdt_synth: same bytes, seed-only samples, F16 = float16(F32), mix and rig honoured; {speed}")
+            print("vdt_synth: same bytes, seed-only samples, iterate() batches, F16 = float16(F32), "
+                  f"mix and rig honoured; {speed}")
         else:
             dataset, shards, broken = check(args.check)
             n = sum(t["seed"].shape[0] for _, t, _ in shards)
