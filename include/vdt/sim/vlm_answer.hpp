@@ -28,6 +28,7 @@
 #include "vdt/core/random.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/sim/road.hpp"  // sim::kPi
 #include "vdt/sim/scene.hpp"
 #include "vdt/vlm/parse.hpp"
 #include "vdt/vlm/render.hpp"
@@ -233,7 +234,6 @@ inline constexpr FalsePositiveKind kFalsePositiveKinds[] = {
 };
 inline constexpr int kFalsePositiveTries = 32;
 inline constexpr double kFalsePositiveMinRange = 3.0;  // m from the ego origin
-inline constexpr double kPi = 3.14159265358979323846;
 
 // Text edits in the caller's buffer (the size was checked by the caller).
 inline void replace(char* t, std::size_t& n, std::size_t pos, std::size_t len, std::string_view with) noexcept {
@@ -458,14 +458,14 @@ inline Status simulate_answer(const Frame& f, const bev::Camera<double>& front, 
     const double max_range = options.visibility.max_range;
     const double min_range = max_range > detail::kFalsePositiveMinRange ? detail::kFalsePositiveMinRange : 0.0;
     for (int attempt = 0; attempt < detail::kFalsePositiveTries; ++attempt) {
-      const double bearing = (rng.uniform<double>() - 0.5) * detail::kPi;
+      const double bearing = (rng.uniform<double>() - 0.5) * kPi;
       const double range = min_range + rng.uniform<double>() * (max_range - min_range);
       const bool vehicle_like = kind->cls == vlm::ObjectClass::car || kind->cls == vlm::ObjectClass::truck ||
                                 kind->cls == vlm::ObjectClass::bicycle;
       // Vehicles drive along or against the ego's heading (+-0.2 rad); the rest face anywhere.
       const double w = rng.uniform<double>(), jitter = 0.2 * rng.normal<double>();
-      const double yaw = vehicle_like ? vlm::detail::wrap_angle((w < 0.5 ? 0.0 : detail::kPi) + jitter)
-                                      : vlm::detail::wrap_angle((2 * w - 1) * detail::kPi);
+      const double yaw = vehicle_like ? vlm::detail::wrap_angle((w < 0.5 ? 0.0 : kPi) + jitter)
+                                      : vlm::detail::wrap_angle((2 * w - 1) * kPi);
       vlm::GtObject<double> fp{kind->cls, range * std::cos(bearing), range * std::sin(bearing), kind->height / 2,
                                kind->length, kind->width, kind->height, yaw};
       if (!vlm::is_visible(fp, front, options.visibility)) continue;
