@@ -558,7 +558,7 @@ TEST_CASE("sim shards: check_shard_values names the sample and the value") {
     const io::TensorInfo* t = ar.archive().find(name);
     REQUIRE(t != nullptr);
     REQUIRE(byte + value.size() <= t->nbytes);
-    std::memcpy(bytes.data() + (t->bytes() - bytes.data()) + byte, value.data(), value.size());
+    if (!value.empty()) std::memcpy(bytes.data() + (t->bytes() - bytes.data()) + byte, value.data(), value.size());
     return std::string(sim::check_shard_values(v).message());
   };
   CHECK(check("seed", 0, {}) == "");

@@ -36,6 +36,7 @@
 #include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
+#include "vdt/core/workspace.hpp"
 
 namespace vdt::bev {
 
@@ -358,6 +359,27 @@ class SplatPlan {
   std::int32_t* interval_lengths_ = nullptr;
   std::int32_t* counts_ = nullptr;
 };
+
+// LSS's whole lift-splat of one frame through a plan: depth_softmax over D of the camera logits
+// (N, D, fH, fW), then the plan's sums of depth x features (N, C, fH, fW, transposed to NHWC) into
+// `grid` (every scalar written). The depth and NHWC scratch come from `ws`
+// (lift_splat_scratch(plan.shape()) scalars, returned when the call ends). The caller has checked
+// the sizes and finiteness of its inputs, naming its own tensors (planner::Pipeline, sim::Sensors).
+template <class S>
+constexpr std::size_t lift_splat_scratch(const SplatShape& s) noexcept {
+  return workspace_sum(aligned_count<S>(s.points()), aligned_count<S>(s.feature_size()));
+}
+template <class S>
+Status lift_splat(const SplatPlan& plan, Span<const S> depth_logits, Span<const S> features_nchw, Span<S> grid,
+                  Workspace<S>& ws) noexcept {
+  const SplatShape& s = plan.shape();
+  ScopedMark<S> mark(ws);
+  Span<S> depth, nhwc;
+  VDT_TRY(ws.take(s.points(), depth, "lift-splat depth"));
+  VDT_TRY(ws.take(s.feature_size(), nhwc, "lift-splat features_nhwc"));
+  VDT_TRY(depth_softmax(depth_logits, s, depth));
+  return plan.splat_nchw(Span<const S>(depth), features_nchw, nhwc, grid, SplatWrite::full);
+}
 
 // A plan that owns its storage (tests, examples, desktop use). Building allocates; splatting
 // through plan() does not.

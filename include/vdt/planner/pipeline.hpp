@@ -129,12 +129,12 @@ class Pipeline {
   // channel-last features) and the policy's plan. An upper bound (each piece's alignment included).
   static constexpr std::size_t workspace_size(const bev::SplatShape& shape) noexcept {
     return workspace_sum(workspace_slack<S>(), aligned_count<S>(grid_size),
-                         workspace_max(lift_splat_scratch(shape), PolicyType::workspace_size(1)));
+                         workspace_max(bev::lift_splat_scratch<S>(shape), PolicyType::workspace_size(1)));
   }
   std::size_t workspace_size() const noexcept { return workspace_size(plan_.shape()); }
   // Scalars lift_splat() alone takes.
   static constexpr std::size_t lift_splat_workspace_size(const bev::SplatShape& shape) noexcept {
-    return workspace_sum(workspace_slack<S>(), lift_splat_scratch(shape));
+    return workspace_sum(workspace_slack<S>(), bev::lift_splat_scratch<S>(shape));
   }
   std::size_t lift_splat_workspace_size() const noexcept { return lift_splat_workspace_size(plan_.shape()); }
 
@@ -223,10 +223,6 @@ class Pipeline {
  private:
   explicit Pipeline(const PolicyType& policy) noexcept : policy_(&policy) {}
 
-  static constexpr std::size_t lift_splat_scratch(const bev::SplatShape& shape) noexcept {
-    return workspace_sum(aligned_count<S>(shape.points()), aligned_count<S>(shape.feature_size()));
-  }
-
   // Sizes and finiteness of the camera inputs, the rig named.
   Status check_cameras(Span<const S> features_nchw, Span<const S> depth_logits) const noexcept {
     const bev::SplatShape& s = plan_.shape();
@@ -246,13 +242,7 @@ class Pipeline {
   // depth_softmax and the splat, on inputs check_cameras() has accepted.
   Status splat_checked(Span<const S> features_nchw, Span<const S> depth_logits, Span<S> grid,
                        Workspace<S>& ws) const noexcept {
-    const bev::SplatShape& s = plan_.shape();
-    ScopedMark<S> mark(ws);
-    Span<S> depth, nhwc;
-    VDT_TRY(ws.take(s.points(), depth, "lift-splat depth"));
-    VDT_TRY(ws.take(s.feature_size(), nhwc, "lift-splat features_nhwc"));
-    VDT_TRY(bev::depth_softmax(depth_logits, s, depth));
-    return plan_.splat_nchw(Span<const S>(depth), features_nchw, nhwc, grid, bev::SplatWrite::full);
+    return bev::lift_splat(plan_, depth_logits, features_nchw, grid, ws);
   }
 
   const PolicyType* policy_ = nullptr;

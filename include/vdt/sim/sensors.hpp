@@ -341,7 +341,7 @@ class Sensors {
   static constexpr std::size_t bev_size(const bev::GridSpec& g) noexcept { return shape(g, 1).bev_size(); }
   // Scalars of Workspace<float> lift_splat(), rasterise_map() and bev() take (bev() the most).
   static constexpr std::size_t lift_splat_workspace_size(const bev::GridSpec& g, std::size_t cameras) noexcept {
-    return workspace_sum(workspace_slack<float>(), lift_splat_scratch(shape(g, cameras)));
+    return workspace_sum(workspace_slack<float>(), bev::lift_splat_scratch<float>(shape(g, cameras)));
   }
   static constexpr std::size_t raster_workspace_size(const bev::GridSpec& g) noexcept {
     return workspace_sum(workspace_slack<float>(), raster_scratch(shape(g, 1)));
@@ -349,7 +349,7 @@ class Sensors {
   static constexpr std::size_t workspace_size(const bev::GridSpec& g, std::size_t cameras) noexcept {
     const bev::SplatShape s = shape(g, cameras);
     return workspace_sum(workspace_slack<float>(), aligned_count<float>(s.points()),
-                         aligned_count<float>(s.feature_size()), workspace_max(lift_splat_scratch(s), raster_scratch(s)));
+                         aligned_count<float>(s.feature_size()), workspace_max(bev::lift_splat_scratch<float>(s), raster_scratch(s)));
   }
   std::size_t depth_logits_size() const noexcept { return plan_.shape().points(); }
   std::size_t features_size() const noexcept { return plan_.shape().feature_size(); }
@@ -431,12 +431,7 @@ class Sensors {
     VDT_TRY(check_size(depth_logits.size(), s.points(), "depth_logits", "the rig's (N, D, fH, fW)"));
     VDT_TRY(check_size(features_nchw.size(), s.feature_size(), "features_nchw", "the rig's (N, C, fH, fW)"));
     VDT_TRY(check_size(grid.size(), s.bev_size(), "grid", "the (nz * C, nx, ny) BEV grid"));
-    ScopedMark<float> mark(ws);
-    Span<float> depth, nhwc;
-    VDT_TRY(ws.take(s.points(), depth, "sensors lift-splat depth"));
-    VDT_TRY(ws.take(s.feature_size(), nhwc, "sensors lift-splat features_nhwc"));
-    VDT_TRY(bev::depth_softmax(depth_logits, s, depth));
-    return plan_.splat_nchw(Span<const float>(depth), features_nchw, nhwc, grid, bev::SplatWrite::full);
+    return bev::lift_splat(plan_, depth_logits, features_nchw, grid, ws);
   }
 
   // The map drawn in BEV, max'ed into the z slice holding the ground (z = 0; none when the grid's
@@ -542,9 +537,6 @@ class Sensors {
     for (std::size_t n = 0; n < rig.size(); ++n) cams_[n] = rig[n];
   }
 
-  static constexpr std::size_t lift_splat_scratch(const bev::SplatShape& s) noexcept {
-    return workspace_sum(aligned_count<float>(s.points()), aligned_count<float>(s.feature_size()));
-  }
   static constexpr std::size_t raster_scratch(const bev::SplatShape& s) noexcept {
     const std::size_t plane = mul_sat(static_cast<std::size_t>(s.nx < 0 ? 0 : s.nx),
                                       static_cast<std::size_t>(s.ny < 0 ? 0 : s.ny));
