@@ -90,10 +90,13 @@ set_tests_properties(core PROPERTIES FIXTURES_REQUIRED core_streams)
 # defined) and adds the ctest; nothing when the compiler lacks the flags.
 #   vdt_add_native_suite(<ctest name> <label> <sources>...) is the variant vdt_test_<label>_native
 # with VDT_FIXTURE_DIR defined too.
+# VDT_NATIVE_VARIANTS=OFF skips them: the noexcept preset does, since dev (g++) and asan (clang)
+# build them and noexcept's concern (exceptions, RTTI, packed weights) is the default build's.
+option(VDT_NATIVE_VARIANTS "Build the -march=native variants of the core, nn and bev suites" ON)
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag("-march=native -ffp-contract=fast" VDT_HAVE_MARCH_NATIVE)
 function(vdt_add_native_variant name label target)
-  if(NOT VDT_HAVE_MARCH_NATIVE)
+  if(NOT VDT_HAVE_MARCH_NATIVE OR NOT VDT_NATIVE_VARIANTS)
     return()
   endif()
   cmake_parse_arguments(PARSE_ARGV 3 arg "" "FIXTURES_REQUIRED" "DEFINITIONS;SOURCES")
