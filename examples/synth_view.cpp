@@ -26,6 +26,7 @@
 #include <vdt/vlm/parse.hpp>
 
 #include "cli.hpp"
+#include "scene_svg.hpp"
 
 namespace {
 
@@ -61,20 +62,13 @@ constexpr const char* kHelp =
     "                    eval module's 200 x 200 raster at 0.5 m), darker where more of the 6\n"
     "                    future steps are occupied\n";
 
-// ---- the drawing ----------------------------------------------------------------------------
-// The page shows the ego frame with x (forward) up and y (left) to the left, as a driver's map:
-// page_x = centre - y * scale, page_y = centre - x * scale.
+// ---- the drawing (examples/scene_svg.hpp: the page, the road, agents, ego and paths) ----------
 
-// The optional layers of a drawing besides the Frame itself.
-struct Layer {
-  // A grid of values in [0, 1] (alpha), cell (i, j) at x = x0 + (i + 0.5) dx, y = y0 + (j + 0.5) dy,
-  // values[i * ny + j]: the sensors' BEV channel (LSS layout) or the occupancy summed over steps.
-  std::vector<float> values;
-  int nx = 0, ny = 0;
-  double x0 = 0, y0 = 0, dx = 0, dy = 0;
-  std::string name;   // the legend's words
-  const char* colour = "#7b3294";
-};
+using vdt_examples::svg::Drawing;
+using vdt_examples::svg::Layer;
+using vdt_examples::svg::Page;
+using vdt_examples::svg::Svg;
+namespace svg = vdt_examples::svg;
 
 struct Proposal {
   bool present = false;       // a simulated answer exists
@@ -83,316 +77,47 @@ struct Proposal {
   std::vector<double> path;   // x0, y0, ... when ok
 };
 
-struct Drawing {
-  double half = 50.0;      // metres shown each side of the rear axle
-  double scale = 8.0;      // pixels per metre
-  double header = 64.0;    // pixels above the map for the title lines
-  double legend = 150.0;   // pixels below the map
-};
-
-class Svg {
- public:
-  explicit Svg(std::string& out) : out_(out) {}
-  void raw(const char* s) { out_ += s; }
-  void text(const std::string& s) {
-    for (char c : s) {
-      switch (c) {
-        case '&': out_ += "&amp;"; break;
-        case '<': out_ += "&lt;"; break;
-        case '>': out_ += "&gt;"; break;
-        case '"': out_ += "&quot;"; break;
-        default: out_ += (static_cast<unsigned char>(c) < 0x20) ? ' ' : c;
-      }
-    }
-  }
-  // printf into the document (numbers only; text goes through text()).
-  template <class... A>
-  void f(const char* format, A... args) {
-    char buf[512];
-    const int n = std::snprintf(buf, sizeof buf, format, args...);
-    if (n > 0) out_.append(buf, static_cast<std::size_t>(n) < sizeof buf ? static_cast<std::size_t>(n) : sizeof buf - 1);
-  }
-
- private:
-  std::string& out_;
-};
-
-struct Page {
-  Drawing d;
-  double cx() const { return d.half * d.scale; }
-  double cy() const { return d.header + d.half * d.scale; }
-  double px(double /*x*/, double y) const { return cx() - y * d.scale; }
-  double py(double x, double /*y*/) const { return cy() - x * d.scale; }
-  double width() const { return 2 * d.half * d.scale; }
-  double height() const { return d.header + 2 * d.half * d.scale + d.legend; }
-};
-
-// The colour of an agent class (vlm::ObjectClass order).
-const char* class_colour(vdt::vlm::ObjectClass c) {
-  static constexpr const char* colours[] = {"#1f77b4", "#17becf", "#8c564b", "#9467bd", "#7f7f7f",
-                                            "#bcbd22", "#e377c2", "#ff7f0e", "#d62728", "#ff9896"};
-  const auto i = static_cast<std::size_t>(c);
-  return i < sizeof colours / sizeof colours[0] ? colours[i] : "#000000";
-}
-
-void box_path(Svg& s, const Page& p, double x, double y, double yaw, double length, double width) {
-  const double c = std::cos(yaw), sn = std::sin(yaw), hl = length / 2, hw = width / 2;
-  const double u[4][2] = {{hl, hw}, {-hl, hw}, {-hl, -hw}, {hl, -hw}};
-  s.raw(" points=\"");
-  for (int k = 0; k < 4; ++k) {
-    const double bx = x + c * u[k][0] - sn * u[k][1], by = y + sn * u[k][0] + c * u[k][1];
-    s.f(k ? " %.2f,%.2f" : "%.2f,%.2f", p.px(bx, by), p.py(bx, by));
-  }
-  s.raw("\"");
-}
-
-void polyline(Svg& s, const Page& p, const double* xy, std::size_t n, std::size_t stride) {
-  s.raw(" points=\"");
-  for (std::size_t k = 0; k < n; ++k) {
-    s.f(k ? " %.2f,%.2f" : "%.2f,%.2f", p.px(xy[k * stride], xy[k * stride + 1]), p.py(xy[k * stride], xy[k * stride + 1]));
-  }
-  s.raw("\"");
-}
-
-// One lane: the strip (the centreline stroked at the lane's width), its two edges (the lane
-// lines) and the dashed centreline.
-void draw_lane(Svg& s, const Page& p, const vdt::sim::Lane& lane) {
-  const std::size_t n = lane.n < vdt::sim::kMaxLanePoints ? lane.n : vdt::sim::kMaxLanePoints;
-  if (n < 2) return;
-  std::vector<double> c(2 * n), left(2 * n), right(2 * n);
-  for (std::size_t k = 0; k < n; ++k) {
-    c[2 * k] = lane.x[k], c[2 * k + 1] = lane.y[k];
-    // The normal at a vertex from its neighbours (one-sided at the ends).
-    const std::size_t a = k == 0 ? 0 : k - 1, b = k + 1 < n ? k + 1 : n - 1;
-    double tx = lane.x[b] - lane.x[a], ty = lane.y[b] - lane.y[a];
-    const double len = std::hypot(tx, ty);
-    if (len > 0) tx /= len, ty /= len;
-    const double hw = lane.width / 2;
-    left[2 * k] = lane.x[k] - ty * hw, left[2 * k + 1] = lane.y[k] + tx * hw;
-    right[2 * k] = lane.x[k] + ty * hw, right[2 * k + 1] = lane.y[k] - tx * hw;
-  }
-  s.f("<polyline class=\"lane\" fill=\"none\" stroke=\"#e6e6e6\" stroke-linejoin=\"round\" stroke-width=\"%.2f\"",
-      lane.width * p.d.scale);
-  polyline(s, p, c.data(), n, 2);
-  s.raw("/>\n");
-  for (const std::vector<double>* e : {&left, &right}) {
-    s.raw("<polyline class=\"lane-edge\" fill=\"none\" stroke=\"#555555\" stroke-width=\"1.2\"");
-    polyline(s, p, e->data(), n, 2);
-    s.raw("/>\n");
-  }
-  s.raw("<polyline class=\"lane-centre\" fill=\"none\" stroke=\"#aaaaaa\" stroke-width=\"1\" stroke-dasharray=\"6 6\"");
-  polyline(s, p, c.data(), n, 2);
-  s.raw("/>\n");
-}
-
-// A grid layer as runs of equal shade along y (one rect per run), 16 shades.
-void draw_layer(Svg& s, const Page& p, const Layer& layer) {
-  s.f("<g class=\"bev\" fill=\"%s\">\n", layer.colour);
-  for (int i = 0; i < layer.nx; ++i) {
-    int j = 0;
-    while (j < layer.ny) {
-      const auto shade = [&](int jj) {
-        const float v = layer.values[static_cast<std::size_t>(i) * static_cast<std::size_t>(layer.ny) +
-                                     static_cast<std::size_t>(jj)];
-        const float c = v < 0 ? 0.0f : v > 1 ? 1.0f : v;
-        // Any mass at all is at least the faintest shade: a ray's worth in one cell stays visible.
-        return c > 0 ? std::max(1, static_cast<int>(std::lround(c * 15.0f))) : 0;
-      };
-      const int q = shade(j);
-      int e = j + 1;
-      while (e < layer.ny && shade(e) == q) ++e;
-      if (q > 0) {
-        // x of row i spans [x0 + i dx, x0 + (i + 1) dx]: on the page from py(x_hi) down.
-        const double x_hi = layer.x0 + (i + 1) * layer.dx;
-        const double y_hi = layer.y0 + e * layer.dy;  // the run's left edge on the page
-        s.f("<rect x=\"%.2f\" y=\"%.2f\" width=\"%.2f\" height=\"%.2f\" fill-opacity=\"%.3f\"/>\n", p.px(0, y_hi),
-            p.py(x_hi, 0), (e - j) * layer.dy * p.d.scale, layer.dx * p.d.scale, q / 15.0 * 0.8);
-      }
-      j = e;
-    }
-  }
-  s.raw("</g>\n");
-}
-
 struct Summary {
   std::string title, subtitle;  // the two header lines
 };
 
 std::string draw(const vdt::sim::Frame& fr, const Layer* layer, const Proposal& proposal, const Summary& sum,
                  const Drawing& d = {}) {
-  namespace sim = vdt::sim;
   std::string out;
   Svg s(out);
   const Page p{d};
-  s.raw("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
-  s.f("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"%.0f\" height=\"%.0f\" viewBox=\"0 0 %.0f %.0f\" "
-      "font-family=\"sans-serif\" font-size=\"12\">\n",
-      p.width(), p.height(), p.width(), p.height());
-  s.raw("<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n");
-  s.raw("<text x=\"8\" y=\"22\" font-size=\"15\">");
-  s.text(sum.title);
-  s.raw("</text>\n<text x=\"8\" y=\"44\">");
-  s.text(sum.subtitle);
-  s.raw("</text>\n");
-  // The map area, clipped.
-  s.f("<defs><clipPath id=\"map\"><rect x=\"0\" y=\"%.2f\" width=\"%.2f\" height=\"%.2f\"/></clipPath></defs>\n", d.header,
-      p.width(), 2 * d.half * d.scale);
-  s.f("<rect class=\"map\" x=\"0\" y=\"%.2f\" width=\"%.2f\" height=\"%.2f\" fill=\"#f7f7f2\" stroke=\"#333333\"/>\n",
-      d.header, p.width(), 2 * d.half * d.scale);
-  s.raw("<g clip-path=\"url(#map)\">\n");
+  svg::begin_page(s, p, sum.title, sum.subtitle);
   // Lanes first (under everything), then the stop line, the BEV layer, agents, the ego and paths.
-  s.raw("<g class=\"road\">\n");
-  const std::size_t lanes = fr.road.n_lanes < sim::kMaxLanes ? fr.road.n_lanes : sim::kMaxLanes;
-  for (std::size_t l = 0; l < lanes; ++l) draw_lane(s, p, fr.road.lanes[l]);
-  if (fr.road.has_stop_line) {
-    s.f("<line class=\"stop-line\" x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#cc0000\" stroke-width=\"4\"/>\n",
-        p.px(fr.road.stop_x0, fr.road.stop_y0), p.py(fr.road.stop_x0, fr.road.stop_y0),
-        p.px(fr.road.stop_x1, fr.road.stop_y1), p.py(fr.road.stop_x1, fr.road.stop_y1));
-  }
-  s.raw("</g>\n");
+  svg::draw_road(s, p, fr);
   // The layer under the agents, whose boxes are light enough to show it through.
-  if (layer != nullptr) draw_layer(s, p, *layer);
-  // Agents: the future boxes faint (farther steps fainter), a line through their centres, the
-  // box now solid; an agent placed across the ego's route gets a thick outline.
-  const std::size_t n_agents = fr.n_agents < sim::kMaxAgents ? fr.n_agents : sim::kMaxAgents;
-  s.raw("<g class=\"agents\">\n");
-  for (std::size_t a = 0; a < n_agents; ++a) {
-    const sim::Agent& ag = fr.agents[a];
-    const char* colour = class_colour(ag.cls);
-    for (int t = 0; t < sim::kFutureSteps; ++t) {
-      const sim::Agent& f = fr.agents_future[static_cast<std::size_t>(t)][a];
-      s.f("<polygon class=\"agent-future\" fill=\"none\" stroke=\"%s\" stroke-opacity=\"%.2f\" stroke-width=\"1\"", colour,
-          0.45 - 0.06 * t);
-      box_path(s, p, f.x, f.y, f.yaw, f.length, f.width);
-      s.raw("/>\n");
-    }
-    double track[2 * (sim::kFutureSteps + 1)];
-    track[0] = ag.x, track[1] = ag.y;
-    for (int t = 0; t < sim::kFutureSteps; ++t) {
-      track[2 * t + 2] = fr.agents_future[static_cast<std::size_t>(t)][a].x;
-      track[2 * t + 3] = fr.agents_future[static_cast<std::size_t>(t)][a].y;
-    }
-    s.f("<polyline class=\"agent-track\" fill=\"none\" stroke=\"%s\" stroke-opacity=\"0.5\" stroke-dasharray=\"3 3\"",
-        colour);
-    polyline(s, p, track, sim::kFutureSteps + 1, 2);
-    s.raw("/>\n");
-    s.f("<polygon class=\"agent\" fill=\"%s\" fill-opacity=\"0.3\" stroke=\"%s\" stroke-width=\"%s\"", colour,
-        ag.in_ego_path ? "#000000" : colour, ag.in_ego_path ? "2.5" : "1");
-    box_path(s, p, ag.x, ag.y, ag.yaw, ag.length, ag.width);
-    s.raw("><title>");
-    s.text(std::string(vdt::vlm::name(ag.cls)));
-    s.f(" %d: x %.1f m, y %.1f m, %.1f m/s%s", static_cast<int>(ag.id), ag.x, ag.y, std::hypot(ag.vx, ag.vy),
-        ag.in_ego_path ? ", in the ego's path" : "");
-    s.raw("</title></polygon>\n");
-  }
-  s.raw("</g>\n");
-  // The ego: its box (kEgoLength x kEgoWidth, centre kEgoCenterX ahead of the rear axle), the rear
-  // axle marked, its history.
-  s.raw("<g class=\"ego\">\n");
-  for (int k = 0; k < sim::kPastSteps; ++k) {
-    const sim::Pose2& q = fr.past[static_cast<std::size_t>(k)];
-    s.f("<circle class=\"past\" cx=\"%.2f\" cy=\"%.2f\" r=\"2.5\" fill=\"#666666\"/>\n", p.px(q.x, q.y), p.py(q.x, q.y));
-  }
-  // Where the expert's box will be (faint): turned with the future yaw, unlike the metrics'
-  // axis-aligned box (eval's heading axis_aligned), so a curve shows the difference.
-  for (int t = 0; t < sim::kFutureSteps; ++t) {
-    const sim::Pose2& q = fr.future[static_cast<std::size_t>(t)];
-    if (!fr.future_valid[static_cast<std::size_t>(t)]) break;
-    s.raw("<polygon class=\"ego-future\" fill=\"none\" stroke=\"#1a661a\" stroke-opacity=\"0.3\" stroke-width=\"1\"");
-    box_path(s, p, q.x + sim::kEgoCenterX * std::cos(q.yaw), q.y + sim::kEgoCenterX * std::sin(q.yaw), q.yaw,
-             sim::kEgoLength, sim::kEgoWidth);
-    s.raw("/>\n");
-  }
-  s.raw("<polygon class=\"ego-box\" fill=\"#2ca02c\" fill-opacity=\"0.35\" stroke=\"#1a661a\" stroke-width=\"2\"");
-  box_path(s, p, sim::kEgoCenterX, 0.0, 0.0, sim::kEgoLength, sim::kEgoWidth);
-  s.raw("/>\n");
-  s.f("<circle class=\"rear-axle\" cx=\"%.2f\" cy=\"%.2f\" r=\"2.5\" fill=\"#1a661a\"/>\n", p.px(0, 0), p.py(0, 0));
-  s.raw("</g>\n");
+  if (layer != nullptr) svg::draw_layer(s, p, *layer);
+  svg::draw_agents(s, p, fr);
+  svg::draw_ego(s, p, fr);
   // The ground-truth future (valid steps) and the proposal, each from the rear axle.
-  {
-    double gt[2 * (sim::kFutureSteps + 1)] = {0, 0};
-    std::size_t n = 1;
-    for (int t = 0; t < sim::kFutureSteps; ++t) {
-      if (!fr.future_valid[static_cast<std::size_t>(t)]) break;
-      gt[2 * n] = fr.future[static_cast<std::size_t>(t)].x, gt[2 * n + 1] = fr.future[static_cast<std::size_t>(t)].y;
-      ++n;
-    }
-    s.raw("<g class=\"gt-future\">\n<polyline fill=\"none\" stroke=\"#1a661a\" stroke-width=\"3\"");
-    polyline(s, p, gt, n, 2);
-    s.raw("/>\n");
-    for (std::size_t k = 1; k < n; ++k) {
-      s.f("<circle cx=\"%.2f\" cy=\"%.2f\" r=\"3.5\" fill=\"#1a661a\"/>\n", p.px(gt[2 * k], gt[2 * k + 1]),
-          p.py(gt[2 * k], gt[2 * k + 1]));
-    }
-    s.raw("</g>\n");
-  }
-  if (proposal.ok) {
-    std::vector<double> path{0, 0};
-    path.insert(path.end(), proposal.path.begin(), proposal.path.end());
-    const std::size_t n = path.size() / 2;
-    s.raw("<g class=\"proposal\">\n<polyline fill=\"none\" stroke=\"#d62728\" stroke-width=\"2\" stroke-dasharray=\"8 4\"");
-    polyline(s, p, path.data(), n, 2);
-    s.raw("/>\n");
-    for (std::size_t k = 1; k < n; ++k) {
-      s.f("<circle cx=\"%.2f\" cy=\"%.2f\" r=\"3\" fill=\"none\" stroke=\"#d62728\" stroke-width=\"1.5\"/>\n",
-          p.px(path[2 * k], path[2 * k + 1]), p.py(path[2 * k], path[2 * k + 1]));
-    }
-    s.raw("</g>\n");
-  }
-  s.raw("</g>\n");
-  // Scale bar (10 m) inside the map's lower left corner.
-  const double bar_y = d.header + 2 * d.half * d.scale - 14;
-  s.f("<g class=\"scale\"><line x1=\"10\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"black\" stroke-width=\"2\"/>"
-      "<text x=\"10\" y=\"%.2f\">10 m</text></g>\n",
-      bar_y, 10 + 10 * d.scale, bar_y, bar_y - 5);
+  svg::draw_gt_future(s, p, fr);
+  if (proposal.ok) svg::draw_path(s, p, "proposal", proposal.path, "#d62728", 2, "8 4");
+  svg::close_map(s);
+  svg::draw_scale(s, p);
   // The legend.
-  double ly = d.header + 2 * d.half * d.scale + 20;
+  svg::Legend legend{s, d.header + p.map_height() + 20};
   s.raw("<g class=\"legend\">\n");
-  const auto key = [&](const char* sample, const std::string& words) {
-    // `sample` draws the key in the box x 10..30, y ly - 9 .. ly + 1 (%.2f: the line's y).
-    s.f(sample, ly - 4, ly - 4);
-    s.f("<text x=\"46\" y=\"%.2f\">", ly);
-    s.text(words);
-    s.raw("</text>\n");
-    ly += 18;
-  };
   s.f("<rect x=\"10\" y=\"%.2f\" width=\"20\" height=\"10\" fill=\"#2ca02c\" fill-opacity=\"0.35\" "
-      "stroke=\"#1a661a\"/>", ly - 9);
-  key("", "ego box (4.084 x 1.85 m, centre 1.486 m ahead of the rear axle), faint: at the 6 future poses; grey dots: past 2 s");
-  key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#1a661a\" stroke-width=\"3\"/>",
-      "ground-truth future, 6 waypoints over 3 s");
+      "stroke=\"#1a661a\"/>", legend.y - 9);
+  legend.key("", "ego box (4.084 x 1.85 m, centre 1.486 m ahead of the rear axle), faint: at the 6 future poses; grey dots: past 2 s");
+  legend.key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#1a661a\" stroke-width=\"3\"/>",
+             "ground-truth future, 6 waypoints over 3 s");
   if (proposal.ok) {
-    key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#d62728\" stroke-width=\"2\" "
-        "stroke-dasharray=\"8 4\"/>",
-        "VLM proposal, parsed back from the simulated answer's text");
+    legend.key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#d62728\" stroke-width=\"2\" "
+               "stroke-dasharray=\"8 4\"/>",
+               "VLM proposal, parsed back from the simulated answer's text");
   } else if (proposal.present) {
-    s.f("<text class=\"broken\" x=\"10\" y=\"%.2f\" fill=\"#d62728\">", ly);
+    s.f("<text class=\"broken\" x=\"10\" y=\"%.2f\" fill=\"#d62728\">", legend.y);
     s.text("VLM answer BROKEN (no proposal drawn): " + proposal.error.substr(0, 150));
     s.raw("</text>\n");
-    ly += 18;
+    legend.y += 18;
   }
-  // Classes that appear, in their colours.
-  {
-    bool seen[vdt::vlm::num_classes] = {};
-    for (std::size_t a = 0; a < n_agents; ++a) {
-      const auto c = static_cast<std::size_t>(fr.agents[a].cls);
-      if (c < vdt::vlm::num_classes) seen[c] = true;
-    }
-    double lx = 10;
-    s.f("<text x=\"%.2f\" y=\"%.2f\">agents now (solid; thick outline: in the ego's path), 0.5-3 s ahead (faint):</text>\n",
-        lx, ly);
-    ly += 16;
-    for (std::size_t c = 0; c < vdt::vlm::num_classes; ++c) {
-      if (!seen[c]) continue;
-      const auto cls = static_cast<vdt::vlm::ObjectClass>(c);
-      s.f("<rect x=\"%.2f\" y=\"%.2f\" width=\"12\" height=\"10\" fill=\"%s\"/><text x=\"%.2f\" y=\"%.2f\">", lx, ly - 9,
-          class_colour(cls), lx + 16, ly);
-      s.text(std::string(vdt::vlm::name(cls)));
-      s.raw("</text>\n");
-      lx += 30 + 7.0 * static_cast<double>(vdt::vlm::name(cls).size());
-    }
-    ly += 18;
-  }
+  svg::class_legend(legend, fr);
+  const double ly = legend.y;
   if (layer != nullptr) {
     s.f("<rect x=\"10\" y=\"%.2f\" width=\"20\" height=\"10\" fill=\"%s\" fill-opacity=\"0.6\"/><text x=\"46\" y=\"%.2f\">",
         ly - 9, layer->colour, ly);
