@@ -6,7 +6,6 @@
 //   vdt_plan --weights policy.safetensors case.safetensors --svg steps.svg
 //   vdt_plan --weights policy.safetensors case.safetensors --sigma-vlm sigma.safetensors --samples 8
 #include <algorithm>
-#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -16,7 +15,6 @@
 #include <memory>
 #include <string>
 #include <string_view>
-#include <type_traits>
 #include <vector>
 
 #include <vdt/diffusion/noise.hpp>
@@ -26,6 +24,7 @@
 #include <vdt/vlm/parse.hpp>
 
 #include "cli.hpp"
+#include "planner_config.hpp"
 
 namespace {
 
@@ -82,106 +81,6 @@ int fail(const vdt::Status& st) {
 
 // ---- the weights ---------------------------------------------------------------------------------
 
-// A JSON value as its text: a string's content (no escapes: the config's strings are identifiers),
-// or a literal (number, true, false). Advances `i`; false on anything else.
-bool json_value(std::string_view t, std::size_t& i, std::string& out, bool& is_string) {
-  while (i < t.size() && (t[i] == ' ' || t[i] == '\n' || t[i] == '\t' || t[i] == '\r')) ++i;
-  if (i >= t.size()) return false;
-  out.clear();
-  is_string = t[i] == '"';
-  if (is_string) {
-    for (++i; i < t.size() && t[i] != '"'; ++i) {
-      if (t[i] == '\\') return false;
-      out += t[i];
-    }
-    if (i >= t.size()) return false;
-    ++i;
-    return true;
-  }
-  while (i < t.size() && (std::isalnum(static_cast<unsigned char>(t[i])) || t[i] == '-' || t[i] == '+' || t[i] == '.')) {
-    out += t[i++];
-  }
-  return !out.empty();
-}
-
-bool json_punct(std::string_view t, std::size_t& i, char c) {
-  while (i < t.size() && (t[i] == ' ' || t[i] == '\n' || t[i] == '\t' || t[i] == '\r')) ++i;
-  if (i >= t.size() || t[i] != c) return false;
-  ++i;
-  return true;
-}
-
-// DefaultConfig's fields as the mirror's PlannerConfig.to_json() writes them.
-std::string compiled_field(std::string_view key, bool& known) {
-  known = true;
-  auto num = [](long long v) { return std::to_string(v); };
-  auto flag = [](bool b) { return std::string(b ? "true" : "false"); };
-  if (key == "scalar") return std::is_same_v<S, float> ? "float32" : "float64";
-  if (key == "waypoints") return num(Config::waypoints);
-  if (key == "path") return Config::path == planner::PathRepr::deltas ? "deltas" : "absolute";
-  if (key == "hidden") return num(Config::hidden);
-  if (key == "heads") return num(Config::heads);
-  if (key == "depth") return num(Config::depth);
-  if (key == "mlp_hidden") return num(Config::mlp_hidden);
-  if (key == "frequency_embedding_size") return num(Config::frequency_embedding_size);
-  if (key == "bev_channels") return num(Config::bev_channels);
-  if (key == "bev_nx") return num(Config::bev_nx);
-  if (key == "bev_ny") return num(Config::bev_ny);
-  if (key == "bev_token_h") return num(Config::bev_token_h);
-  if (key == "bev_token_w") return num(Config::bev_token_w);
-  if (key == "max_bev_tokens_without_bfc") return num(Config::max_bev_tokens_without_bfc);
-  if (key == "context") return Config::context == planner::ContextSource::structured ? "structured" : "external";
-  if (key == "context_in_dim") return num(Config::context_in_dim);
-  if (key == "max_detections") return num(static_cast<long long>(Config::max_detections));
-  if (key == "context_tokens") return num(Config::context_tokens);
-  if (key == "tse") return flag(Config::tse);
-  if (key == "caf") return flag(Config::caf);
-  if (key == "cap") return flag(Config::cap);
-  if (key == "bfc") return flag(Config::bfc);
-  if (key == "scheduler") {
-    return Config::scheduler == planner::SchedulerKind::exponential_integrator ? "exponential_integrator" : "ddim";
-  }
-  if (key == "steps") return num(Config::steps);
-  if (key == "max_batch") return num(Config::max_batch);
-  known = false;
-  return {};
-}
-
-// The metadata vdt.planner.config (a flat JSON object of the config's fields) against DefaultConfig:
-// every field given must agree; a field left out is the default.
-vdt::Status check_config(std::string_view json, const std::string& file) {
-  const std::string where = "weights '" + vdt_examples::printable(file) + "': metadata vdt.planner.config";
-  std::size_t i = 0;
-  if (!json_punct(json, i, '{')) return vdt::Status(vdt::Errc::parse_error, where, " is not a JSON object");
-  if (json_punct(json, i, '}')) return {};
-  std::string key, value;
-  bool key_string = false, value_string = false;
-  do {
-    if (!json_value(json, i, key, key_string) || !key_string || !json_punct(json, i, ':') ||
-        !json_value(json, i, value, value_string)) {
-      return vdt::Status(vdt::Errc::parse_error, where, ": not a flat object of fields at byte ", i);
-    }
-    bool known = false;
-    const std::string want = compiled_field(key, known);
-    if (!known) {
-      return vdt::Status(vdt::Errc::invalid_argument, where, " has the field '", vdt_examples::printable(key),
-                         "', which planner::DefaultConfig does not have");
-    }
-    bool same = value == want;
-    if (!same && !value_string) {  // numbers: by value (64 and 64.0 agree)
-      double a = 0, b = 0;
-      same = vdt_examples::parse_real(value.c_str(), a) && vdt_examples::parse_real(want.c_str(), b) && a == b;
-    }
-    if (!same) {
-      return vdt::Status(vdt::Errc::invalid_argument, where, " has ", key, " ", vdt_examples::printable(value),
-                         ", the compiled planner::DefaultConfig has ", want,
-                         " (vdt_plan plans only with the Config it was built with)");
-    }
-  } while (json_punct(json, i, ','));
-  if (!json_punct(json, i, '}')) return vdt::Status(vdt::Errc::parse_error, where, ": expected ',' or '}' at byte ", i);
-  return {};
-}
-
 vdt::Status load_weights(const Options& o, Policy& policy, vdt::io::FileBuffer& file) {
   if (o.weights.empty()) {
     // The binder's visit with seeded values: N(0, 0.1^2) everywhere, path_mean (1, 0) and
@@ -209,7 +108,8 @@ vdt::Status load_weights(const Options& o, Policy& policy, vdt::io::FileBuffer& 
   const std::string_view meta = st.file().metadata;
   std::vector<char> config(meta.size() + 1);
   if (st.file().metadata_value("vdt.planner.config", config.data(), config.size())) {
-    VDT_TRY(check_config(config.data(), o.weights));
+    VDT_TRY(vdt_examples::check_config<Config>(config.data(), o.weights, "planner::DefaultConfig",
+                                               " (vdt_plan plans only with the Config it was built with)"));
   } else {
     std::fprintf(stderr, "vdt_plan: note: %s has no metadata vdt.planner.config; binding it as DefaultConfig\n",
                  where.c_str());

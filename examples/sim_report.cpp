@@ -32,6 +32,7 @@
 #include <vdt/vlm/parse.hpp>
 
 #include "cli.hpp"
+#include "sim_eval.hpp"
 
 namespace {
 
@@ -70,16 +71,6 @@ constexpr const char* kHelp =
     "                  goes only to --out, when given)\n"
     "  --no-bev        skip the BEV grid (its time is then not measured)\n"
     "A progress bar goes to standard error.\n";
-
-// The conventions on the sim's rear-axle waypoints (see the help).
-ev::MetricConvention on_rear_axle(ev::MetricConvention c, ev::CollisionMethod method) {
-  c.path_origin = ev::PathOrigin::rear_axle;
-  c.ego_offset = sim::kEgoCenterX;
-  c.ego_length = sim::kEgoLength;
-  c.ego_width = sim::kEgoWidth;
-  c.method = method;
-  return c;
-}
 
 constexpr int kT = sim::kFutureSteps;
 enum PlannerId { kConstantVelocity, kProposal, kGroundTruth, kPlanners };
@@ -254,11 +245,10 @@ vdt::Status evaluate_sample(const sim::Frame& f, const Generator& g, Report& r,
   const std::size_t n_boxes = sim::future_boxes(f, vdt::Span<ev::AgentBox<double>>(boxes.data(), boxes.size()));
   const vdt::Span<const ev::AgentBox<double>> box_span(boxes.data(), n_boxes < boxes.size() ? n_boxes : boxes.size());
   double paths[kPlanners][2 * kT];
+  vdt_examples::constant_velocity(f.speed, vdt::Span<double>(paths[kConstantVelocity], 2 * kT));
   for (int t = 0; t < kT; ++t) {
     const auto k = static_cast<std::size_t>(t);
     paths[kGroundTruth][2 * t] = f.future[k].x, paths[kGroundTruth][2 * t + 1] = f.future[k].y;
-    // Constant velocity: the current speed along the current heading (+x of the ego frame).
-    paths[kConstantVelocity][2 * t] = f.speed * sim::kKeyframeDt * (t + 1), paths[kConstantVelocity][2 * t + 1] = 0;
     if (g.parsed_ok) {
       paths[kProposal][2 * t] = static_cast<double>(g.parsed->path[k].x);
       paths[kProposal][2 * t + 1] = static_cast<double>(g.parsed->path[k].y);
@@ -305,7 +295,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
     (void)name;
     for (const ev::CollisionMethod m : {ev::CollisionMethod::raster, ev::CollisionMethod::exact}) {
       Evaluation v;
-      v.convention = on_rear_axle(base, m);
+      v.convention = vdt_examples::on_rear_axle(base, m);  // see the help
       v.title = std::string(v.convention.name) + ", " + std::string(ev::to_string(m));
       for (int p = 0; p < kPlanners; ++p) {
         vdt::Expected<ev::MetricAccumulator> acc = ev::MetricAccumulator::create(v.convention);
