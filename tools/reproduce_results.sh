@@ -1,0 +1,173 @@
+#!/usr/bin/env bash
+# tools/reproduce_results.sh [--quick] [WORKDIR]: the one command that regenerates the shipped
+# model and every table of RESULTS.md (issue 18; docs/training.md has the recipe).
+#
+#   bash tools/reproduce_results.sh                 # the full run: models/, RESULTS.md (about 2.5 h on 2 cores)
+#   bash tools/reproduce_results.sh --quick /tmp/q  # tiny sizes and steps, everything under /tmp/q only
+#
+# Steps (each announced on stderr; any failure stops the run, nothing is skipped):
+#   1. a Release build of vdt_synth, vdt_ks_report, vdt_embed_weights, vdt_evaluate_planner in
+#      WORKDIR/build (the default flags, no -march=native: the build CI's training.shipped_metrics
+#      compares against);
+#   2. vdt_synth --grid coarse: training seeds 0 .. 23,999, validation seeds 500,000 .. (VAL_COUNT),
+#      held-out seeds 1,000,000 .. 1,001,999 and CI's subset 1,000,000 .. 1,000,199;
+#   3. the VLM residuals of the training set (tools/train_planner.py residuals) -> vdt_ks_report:
+#      Table I and sigma_VLM (models/sim_planner.sigma_vlm.safetensors, .residuals.safetensors);
+#   4. every variant trained by tools/train_planner.py (steps below); the default is the shipped
+#      models/sim_planner.safetensors, the others stay in WORKDIR/variants; logs in models/training/;
+#   5. models/sim_planner_weights.hpp by vdt_embed_weights;
+#   6. vdt_evaluate_planner --json on the held-out set (stp3, uniad; every method) and on CI's
+#      subset (stp3; the shipped model alone);
+#   7. tools/write_results.py: RESULTS.md, models/MODEL_CARD.md, models/sim_planner.json,
+#      models/training/loss.svg.
+# --quick: a few hundred samples and a few dozen steps, written under WORKDIR only (WORKDIR/models,
+# WORKDIR/RESULTS.md); models/ and RESULTS.md are never touched. The same steps run, so a quick run
+# checks the whole chain.
+#
+# Environment: VDT_RESULTS_BIN=DIR uses the four programs already built in DIR instead of step 1
+# (said on stderr; for development). VDT_RESULTS_THREADS (default 2) is the trainer's --threads.
+set -euo pipefail
+
+# ---- the schedule (the lead sets these; docs/training.md explains the choice) ---------------------
+STEPS_DEFAULT=6000        # the shipped model: within the issue's 30 minutes on this 2-core machine
+STEPS_ABLATION=2000       # no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
+STEPS_GAUSSIAN=2000       # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
+STEPS_AD_MLP=3000         # the AD-MLP baseline
+BATCH=32
+SEED=0
+TRAIN_BEGIN=0; TRAIN_COUNT=24000
+VAL_BEGIN=500000; VAL_COUNT=500
+HELDOUT_BEGIN=1000000; HELDOUT_COUNT=2000
+CI_COUNT=200              # CI's subset: the first 200 held-out seeds (tests/CMakeLists.txt, training block)
+KS_SIZES=2500,5000,10000,24000   # Table I's rows: growing prefixes of the training paths (clipped below)
+K_SAMPLES=8               # the K-sample planner with the occupancy cost
+
+QUICK=0
+WORK=""
+for arg in "$@"; do
+  case "$arg" in
+    --quick) QUICK=1 ;;
+    -h|--help) sed -n '2,30p' "$0"; exit 0 ;;
+    -*) echo "reproduce_results.sh: unknown option $arg (usage: [--quick] [WORKDIR])" >&2; exit 2 ;;
+    *) if [[ -n "$WORK" ]]; then echo "reproduce_results.sh: one WORKDIR only" >&2; exit 2; fi; WORK="$arg" ;;
+  esac
+done
+
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$REPO"
+WORK="${WORK:-build/results}"
+mkdir -p "$WORK"
+WORK="$(cd "$WORK" && pwd)"
+PY=/usr/bin/python3
+THREADS="${VDT_RESULTS_THREADS:-2}"
+COMMAND="bash tools/reproduce_results.sh $*"
+
+if [[ $QUICK == 1 ]]; then
+  STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8
+  TRAIN_COUNT=256; VAL_COUNT=32; HELDOUT_COUNT=64; CI_COUNT=32; KS_SIZES=64,128,256; K_SAMPLES=4
+  MODELS="$WORK/models"; RESULTS="$WORK/RESULTS.md"
+  # The paths the files are written under, relative to the repo when they are in it.
+  MODELS_REL="$MODELS"
+else
+  MODELS="$REPO/models"; RESULTS="$REPO/RESULTS.md"
+  MODELS_REL="models"
+fi
+mkdir -p "$MODELS/training" "$WORK/variants" "$WORK/checkpoints" "$WORK/eval" "$WORK/residuals"
+
+T0=$(date +%s)
+say() { echo "[reproduce $(( $(date +%s) - T0 ))s] $*" >&2; }
+run() { say "$(printf "\$"; printf " %q" "$@")"; "$@"; }
+
+# ---- 1. the programs -------------------------------------------------------------------------------
+PROGRAMS=(vdt_synth vdt_ks_report vdt_embed_weights vdt_evaluate_planner)
+if [[ -n "${VDT_RESULTS_BIN:-}" ]]; then
+  BIN="$VDT_RESULTS_BIN"
+  say "1/7 programs: using the prebuilt ones in $BIN (VDT_RESULTS_BIN), not building"
+else
+  say "1/7 programs: Release build in $WORK/build"
+  run cmake -S "$REPO" -B "$WORK/build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DVDT_BUILD_TESTS=OFF \
+      -DVDT_BUILD_BENCHMARKS=OFF -DVDT_HEADER_CHECK=OFF -DVDT_INSTALL=OFF >&2
+  run cmake --build "$WORK/build" --target "${PROGRAMS[@]}" -j "$(nproc)" >&2
+  BIN="$WORK/build/examples"
+fi
+for p in "${PROGRAMS[@]}"; do
+  [[ -x "$BIN/$p" ]] || { echo "reproduce_results.sh: $BIN/$p is missing" >&2; exit 1; }
+done
+
+# ---- 2. the data -------------------------------------------------------------------------------------
+say "2/7 data: vdt_synth --grid coarse (train $TRAIN_COUNT, validation $VAL_COUNT, held-out $HELDOUT_COUNT, CI $CI_COUNT)"
+synth() {  # name begin count
+  run "$BIN/vdt_synth" --grid coarse --quiet --seed-begin "$2" --count "$3" --out "$WORK/data/$1" > "$WORK/data.$1.txt"
+}
+mkdir -p "$WORK/data"
+synth train "$TRAIN_BEGIN" "$TRAIN_COUNT"
+synth val "$VAL_BEGIN" "$VAL_COUNT"
+synth heldout "$HELDOUT_BEGIN" "$HELDOUT_COUNT"
+synth ci "$HELDOUT_BEGIN" "$CI_COUNT"
+
+# ---- 3. Table I and sigma_VLM -------------------------------------------------------------------------
+say "3/7 residuals of the training set -> vdt_ks_report (Table I, sigma_VLM)"
+run "$PY" tools/train_planner.py residuals --data "$WORK/data/train" --out-dir "$WORK/residuals"
+# Table I's rows: the sizes below the number of residual paths, then all of them.
+PATHS=$("$PY" -c "import numpy, sys; print(numpy.load(sys.argv[1], mmap_mode='r').shape[0])" "$WORK/residuals/vlm.npy")
+SIZES=$("$PY" -c "import sys; n = int(sys.argv[2]); s = [int(v) for v in sys.argv[1].split(',') if int(v) < n]; print(','.join(map(str, s + [n])))" "$KS_SIZES" "$PATHS")
+SIGMA="$MODELS/sim_planner.sigma_vlm.safetensors"
+run "$BIN/vdt_ks_report" --vlm "$WORK/residuals/vlm.npy" --gt "$WORK/residuals/gt.npy" --sizes "$SIZES" \
+    --sigma-out "$SIGMA" --residuals-out "$MODELS/sim_planner.residuals.safetensors" | tee "$WORK/ks_report.txt" >&2
+
+# ---- 4. training -----------------------------------------------------------------------------------------
+# name:variant:steps:output. default_short is the shipped recipe at the ablations' schedule: Table II
+# and the N(0, I) comparison set it against the runs of the same length, so the difference measured
+# is the switch, not the schedule (left out when the two schedules are equal).
+RUNS=("default:default:$STEPS_DEFAULT:$MODELS/sim_planner.safetensors")
+if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
+  RUNS+=("default_short:default:$STEPS_ABLATION:$WORK/variants/default_short.safetensors")
+fi
+for v in no_tse no_caf no_cap no_bfc; do RUNS+=("$v:$v:$STEPS_ABLATION:$WORK/variants/$v.safetensors"); done
+RUNS+=("gaussian_noise:gaussian_noise:$STEPS_GAUSSIAN:$WORK/variants/gaussian_noise.safetensors")
+RUNS+=("ad_mlp:ad_mlp:$STEPS_AD_MLP:$WORK/variants/ad_mlp.safetensors")
+VAL_ARGS=()
+if [[ $VAL_COUNT -gt 0 ]]; then VAL_ARGS=(--val "$WORK/data/val"); fi
+i=0
+for r in "${RUNS[@]}"; do
+  IFS=: read -r name variant steps out <<< "$r"
+  i=$((i + 1))
+  say "4/7 training $i/${#RUNS[@]}: $name (variant $variant, $steps steps)"
+  # A fresh run: an old checkpoint of another schedule must not be resumed.
+  rm -f "$WORK/checkpoints/$name.ckpt"
+  run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
+      --variant "$variant" --steps "$steps" --batch "$BATCH" --seed "$SEED" --threads "$THREADS" \
+      "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" --checkpoint "$WORK/checkpoints/$name.ckpt"
+done
+
+# ---- 5. the embedded header (the path argument is part of the header's first line: keep it relative)
+say "5/7 embedding the weights: $MODELS_REL/sim_planner_weights.hpp"
+run "$BIN/vdt_embed_weights" --namespace vdt::models::sim_planner_weights "$MODELS_REL/sim_planner.safetensors" \
+    -o "$MODELS_REL/sim_planner_weights.hpp"
+
+# ---- 6. evaluation ---------------------------------------------------------------------------------------
+say "6/7 evaluation on the held-out set (every method) and on CI's subset (the shipped model)"
+# Names: what RESULTS.md prints; write_results.py knows each run by its file, not by its name.
+METHODS=(--weights "$MODELS/sim_planner.safetensors" --name "VDT planner")
+if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
+  METHODS+=(--weights "$WORK/variants/default_short.safetensors" --name "VDT planner, $STEPS_ABLATION steps")
+fi
+METHODS+=(--weights "$WORK/variants/gaussian_noise.safetensors" --name "N(0, I) noise"
+          --weights "$WORK/variants/no_tse.safetensors" --name "no TSE"
+          --weights "$WORK/variants/no_caf.safetensors" --name "no CAF"
+          --weights "$WORK/variants/no_cap.safetensors" --name "no CAP"
+          --weights "$WORK/variants/no_bfc.safetensors" --name "no BFC"
+          --mlp "$WORK/variants/ad_mlp.safetensors"
+          --samples "$K_SAMPLES" --sigma-vlm "$SIGMA" --residuals "$MODELS/sim_planner.residuals.safetensors" --seed 0)
+for conv in stp3 uniad; do
+  run "$BIN/vdt_evaluate_planner" --data "$WORK/data/heldout" --convention "$conv" --json "${METHODS[@]}" \
+      > "$WORK/eval/heldout.$conv.json"
+done
+run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json \
+    --weights "$MODELS/sim_planner.safetensors" --name "VDT planner" --no-baselines > "$WORK/eval/ci.stp3.json"
+
+# ---- 7. the tables ---------------------------------------------------------------------------------------
+say "7/7 writing $RESULTS, $MODELS/MODEL_CARD.md, $MODELS/sim_planner.json, $MODELS/training/loss.svg"
+run "$PY" tools/write_results.py --work "$WORK" --models "$MODELS" --results "$RESULTS" \
+    --command "$COMMAND" --ci-seeds "$HELDOUT_BEGIN" "$CI_COUNT" --seconds "$(( $(date +%s) - T0 ))"
+say "done in $(( $(date +%s) - T0 )) s"
