@@ -129,8 +129,12 @@ foreach(example IN LISTS VDT_EXAMPLES)
   add_test(NAME examples.${example}.help COMMAND ${example} --help)
   set_tests_properties(examples.${example}.help PROPERTIES LABELS examples)
 endforeach()
-add_test(NAME examples.demo COMMAND vdt_demo --quick)
-set_tests_properties(examples.demo PROPERTIES LABELS "examples;demo")
+# demo: the quick-start run (`cmake --workflow --preset demo` shows its output), its printed L2
+# recomputed from its printed table, its SVG's layers and plan (tests/examples/demo_check.py).
+add_test(NAME examples.demo COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/demo_check.py"
+  "$<TARGET_FILE:vdt_demo>" "${VDT_GENERATED_DIR}/demo")
+set_tests_properties(examples.demo PROPERTIES LABELS "examples;demo" TIMEOUT 120)
+# ---- end demo
 # Bad inputs (and a few good ones) thrown at every example program: no crash, sanitizer report or
 # hang, the documented exit status, the cause named on stderr (tests/examples/bad_inputs.py).
 add_test(NAME examples.bad_inputs
@@ -524,6 +528,9 @@ set_tests_properties(planner.noise_ks_report PROPERTIES LABELS planner FIXTURES_
 vdt_add_test_suite(planner_noise planner/test_noise_choice.cpp)
 set_tests_properties(planner_noise PROPERTIES LABELS planner FIXTURES_REQUIRED planner_noise_files)
 # ---- end planner --------------------------------------------------------------------------------
+# ---- eval_planner: the K-sample BEV occupancy cost (planner/occupancy_cost.hpp), in the planner suite
+target_sources(vdt_test_planner PRIVATE planner/test_occupancy_cost.cpp)
+# ---- end eval_planner
 
 # ---- sim: the one sim test executable vdt_test_sim, ctest name and label "sim" (world creates
 # it; the other sim owners append with target_sources(vdt_test_sim PRIVATE sim/test_x.cpp) in
