@@ -46,4 +46,7 @@ foreach(example IN LISTS VDT_EXAMPLES)
   target_compile_options(${example} PRIVATE ${VDT_EXAMPLES_COMPILE_OPTIONS})
   vdt_target_warnings(${example})
 endforeach()
+# demo: the shipped planner's config and compiled-in weights (models/sim_planner.hpp, sim_planner_weights.hpp).
+target_include_directories(vdt_demo PRIVATE "${PROJECT_SOURCE_DIR}/models")
+# ---- end demo
 set(VDT_EXAMPLES ${VDT_EXAMPLES} PARENT_SCOPE)
