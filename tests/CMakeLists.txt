@@ -582,3 +582,44 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND VDT_CLANGXX14 AND TARGET vdt_synth)
   set_tests_properties(sim.cross_compiler PROPERTIES LABELS sim TIMEOUT 300)
 endif()
 # ---- end sim (lead) ------------------------------------------------------------------------------
+# ---- training (RESULTS, issue 18): the recipe cannot rot, the shipped files agree, its metrics hold --
+# tests/training/training_checks.py; a missing models/ file fails these tests, it is never a skip.
+#   training.smoke: a few tools/train_planner.py iterations (default, no_cap, ad_mlp) on 40 vdt_synth
+#     seeds after the residuals -> vdt_ks_report chain: finite losses, the contract's file layout, and
+#     --resume from a checkpoint written at step 3 = the uninterrupted run, bit for bit;
+#   training.embedded_header: models/sim_planner_weights.hpp and models/sim_planner.safetensors hold
+#     the same tensors (both ways) and both bind Policy<SimPlannerConfig> to the same weights;
+#   training.embedded_header_fresh: the header is what vdt_embed_weights writes from the file today;
+#   training.shipped_metrics: the shipped model on CI's held-out seeds (models/sim_planner.json "ci")
+#     agrees with the card's numbers within the tolerances stated in training_checks.py compare_ci.
+set(VDT_TRAINING_DIR "${VDT_GENERATED_DIR}/training")
+set(VDT_TRAINING_CHECKS "${CMAKE_CURRENT_SOURCE_DIR}/training/training_checks.py")
+set(VDT_MODELS_DIR "${PROJECT_SOURCE_DIR}/models")
+add_test(NAME training.smoke COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" smoke "$<TARGET_FILE:vdt_synth>"
+  "$<TARGET_FILE:vdt_ks_report>" "${VDT_TRAINING_DIR}/smoke" WORKING_DIRECTORY "${VDT_TOOLS_DIR}")
+add_test(NAME training.embedded_header_fresh COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" header-fresh
+  "$<TARGET_FILE:vdt_embed_weights>" "${PROJECT_SOURCE_DIR}" "${VDT_TRAINING_DIR}/header")
+if(EXISTS "${VDT_MODELS_DIR}/sim_planner_weights.hpp")
+  add_executable(vdt_test_training_embedded training/test_embedded_weights.cpp)
+  target_link_libraries(vdt_test_training_embedded PRIVATE vdt_doctest_main vdt_alloc_counter)
+  target_include_directories(vdt_test_training_embedded PRIVATE "${VDT_MODELS_DIR}")
+  vdt_target_warnings(vdt_test_training_embedded)
+  add_test(NAME training.embedded_header COMMAND vdt_test_training_embedded)
+  set_tests_properties(training.embedded_header PROPERTIES
+    ENVIRONMENT "VDT_SHIPPED_WEIGHTS=${VDT_MODELS_DIR}/sim_planner.safetensors")
+else()
+  # Reconfigure when models/ changes, so the real test replaces this one once the header is there.
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${VDT_MODELS_DIR}")
+  add_test(NAME training.embedded_header COMMAND "${VDT_PYTHON}" -c
+    "import sys; sys.exit('models/sim_planner_weights.hpp is missing: tools/reproduce_results.sh writes it')")
+endif()
+if(TARGET vdt_evaluate_planner)
+  add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" shipped-metrics
+    "$<TARGET_FILE:vdt_synth>" "$<TARGET_FILE:vdt_evaluate_planner>" "${PROJECT_SOURCE_DIR}" "${VDT_TRAINING_DIR}/shipped")
+else()
+  add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" -c
+    "import sys; sys.exit('the vdt_evaluate_planner target is missing (examples/CMakeLists.txt)')")
+endif()
+set_tests_properties(training.smoke training.embedded_header training.embedded_header_fresh training.shipped_metrics
+  PROPERTIES LABELS training TIMEOUT 120)
+# ---- end training --------------------------------------------------------------------------------
