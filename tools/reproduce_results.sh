@@ -2,7 +2,8 @@
 # tools/reproduce_results.sh [--quick] [WORKDIR]: the one command that regenerates the shipped
 # model and every table of RESULTS.md (issue 18; docs/training.md has the recipe).
 #
-#   bash tools/reproduce_results.sh                 # the full run: models/, RESULTS.md (about 2.5 h on 2 cores)
+#   bash tools/reproduce_results.sh                 # the full run: models/, RESULTS.md (training dominates:
+#                                                   # RESULTS.md's "Training cost" has the minutes per run)
 #   bash tools/reproduce_results.sh --quick /tmp/q  # tiny sizes and steps, everything under /tmp/q only
 #
 # Steps (each announced on stderr; any failure stops the run, nothing is skipped):
@@ -33,8 +34,9 @@ STEPS_DEFAULT=6000        # the shipped model: within the issue's 30 minutes on 
 STEPS_ABLATION=2000       # no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
 STEPS_GAUSSIAN=2000       # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
 STEPS_AD_MLP=3000         # the AD-MLP baseline
-BATCH=32
+BATCH=256
 SEED=0
+LOG_EVERY=50; VAL_EVERY=500   # a log row every LOG_EVERY steps, the validation plan's L2 every VAL_EVERY
 TRAIN_BEGIN=0; TRAIN_COUNT=24000
 VAL_BEGIN=500000; VAL_COUNT=500
 HELDOUT_BEGIN=1000000; HELDOUT_COUNT=2000
@@ -63,7 +65,7 @@ THREADS="${VDT_RESULTS_THREADS:-2}"
 COMMAND="bash tools/reproduce_results.sh $*"
 
 if [[ $QUICK == 1 ]]; then
-  STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8
+  STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8; LOG_EVERY=2; VAL_EVERY=10
   TRAIN_COUNT=256; VAL_COUNT=32; HELDOUT_COUNT=64; CI_COUNT=32; KS_SIZES=64,128,256; K_SAMPLES=4
   MODELS="$WORK/models"; RESULTS="$WORK/RESULTS.md"
   # The paths the files are written under, relative to the repo when they are in it.
@@ -82,6 +84,7 @@ run() { say "$(printf "\$"; printf " %q" "$@")"; "$@"; }
 PROGRAMS=(vdt_synth vdt_ks_report vdt_embed_weights vdt_evaluate_planner)
 if [[ -n "${VDT_RESULTS_BIN:-}" ]]; then
   BIN="$VDT_RESULTS_BIN"
+  PROGRAMS_TEXT="prebuilt in $BIN (VDT_RESULTS_BIN)"
   say "1/7 programs: using the prebuilt ones in $BIN (VDT_RESULTS_BIN), not building"
 else
   say "1/7 programs: Release build in $WORK/build"
@@ -89,6 +92,7 @@ else
       -DVDT_BUILD_BENCHMARKS=OFF -DVDT_HEADER_CHECK=OFF -DVDT_INSTALL=OFF >&2
   run cmake --build "$WORK/build" --target "${PROGRAMS[@]}" -j "$(nproc)" >&2
   BIN="$WORK/build/examples"
+  PROGRAMS_TEXT="a Release build (CMAKE_BUILD_TYPE=Release, the default target flags: no -march=native) with $("$(sed -n 's/^CMAKE_CXX_COMPILER:[A-Z]*=//p' "$WORK/build/CMakeCache.txt")" --version | head -1)"
 fi
 for p in "${PROGRAMS[@]}"; do
   [[ -x "$BIN/$p" ]] || { echo "reproduce_results.sh: $BIN/$p is missing" >&2; exit 1; }
@@ -137,7 +141,8 @@ for r in "${RUNS[@]}"; do
   rm -f "$WORK/checkpoints/$name.ckpt"
   run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
       --variant "$variant" --steps "$steps" --batch "$BATCH" --seed "$SEED" --threads "$THREADS" \
-      "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" --checkpoint "$WORK/checkpoints/$name.ckpt"
+      --log-every "$LOG_EVERY" --val-every "$VAL_EVERY" "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" \
+      --checkpoint "$WORK/checkpoints/$name.ckpt"
 done
 
 # ---- 5. the embedded header (the path argument is part of the header's first line: keep it relative)
@@ -150,7 +155,7 @@ say "6/7 evaluation on the held-out set (every method) and on CI's subset (the s
 # Names: what RESULTS.md prints; write_results.py knows each run by its file, not by its name.
 METHODS=(--weights "$MODELS/sim_planner.safetensors" --name "VDT planner")
 if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
-  METHODS+=(--weights "$WORK/variants/default_short.safetensors" --name "VDT planner, $STEPS_ABLATION steps")
+  METHODS+=(--weights "$WORK/variants/default_short.safetensors" --name "VDT planner, short schedule")
 fi
 METHODS+=(--weights "$WORK/variants/gaussian_noise.safetensors" --name "N(0, I) noise"
           --weights "$WORK/variants/no_tse.safetensors" --name "no TSE"
@@ -169,5 +174,6 @@ run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json 
 # ---- 7. the tables ---------------------------------------------------------------------------------------
 say "7/7 writing $RESULTS, $MODELS/MODEL_CARD.md, $MODELS/sim_planner.json, $MODELS/training/loss.svg"
 run "$PY" tools/write_results.py --work "$WORK" --models "$MODELS" --results "$RESULTS" \
-    --command "$COMMAND" --ci-seeds "$HELDOUT_BEGIN" "$CI_COUNT" --seconds "$(( $(date +%s) - T0 ))"
+    --command "$COMMAND" --seconds "$(( $(date +%s) - T0 ))" \
+    --programs "$PROGRAMS_TEXT"
 say "done in $(( $(date +%s) - T0 )) s"

@@ -4,7 +4,7 @@ from what tools/reproduce_results.sh measured (issue 18). Every number comes fro
 nothing is typed in by hand, and the prose that compares methods is generated from the numbers.
 
   write_results.py --work WORKDIR --models DIR --results RESULTS.md --command "..." \\
-                   [--ci-seeds BEGIN COUNT] [--seconds S]
+                   [--seconds S] [--programs TEXT]
 
 Inputs (the layout reproduce_results.sh writes):
   WORKDIR/eval/heldout.{stp3,uniad}.json   vdt_evaluate_planner --json, every method
@@ -167,11 +167,16 @@ def loss_svg(logs):
     o = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" '
          'font-family="sans-serif" font-size="12">',
          f'<rect width="{W}" height="{H}" fill="white"/>',
-         f'<text x="{L}" y="22" font-size="15">Training loss (Eq. 2; AD-MLP: its own regression loss) per run</text>']
+         f'<text x="{L}" y="22" font-size="15">Eq. 2 loss (MSE + cumulative-sum MSE) per run: training (solid, '
+         'mean of each logged window), validation (dashed)</text>']
     for e in range(ylo, yhi + 1):
-        y = Y(10.0 ** e)
-        o.append(f'<line x1="{L}" y1="{y:.1f}" x2="{W - R}" y2="{y:.1f}" stroke="#ddd"/>')
-        o.append(f'<text x="{L - 8}" y="{y + 4:.1f}" text-anchor="end">1e{e}</text>')
+        for m in (1, 2, 5):
+            v = m * 10.0 ** e
+            if math.log10(v) > yhi:
+                break
+            y = Y(v)
+            o.append(f'<line x1="{L}" y1="{y:.1f}" x2="{W - R}" y2="{y:.1f}" stroke="{"#ccc" if m == 1 else "#eee"}"/>')
+            o.append(f'<text x="{L - 8}" y="{y + 4:.1f}" text-anchor="end">{v:g}</text>')
     for k in range(6):
         s = xmax * k / 5
         x = X(s)
@@ -450,8 +455,8 @@ def main(argv):
     ap.add_argument("--models", required=True)
     ap.add_argument("--results", required=True)
     ap.add_argument("--command", required=True)
-    ap.add_argument("--ci-seeds", nargs=2, type=int, metavar=("BEGIN", "COUNT"), default=(1000000, 200))
     ap.add_argument("--seconds", type=float, default=None, help="the whole run's wall time")
+    ap.add_argument("--programs", default="a Release build", help="how the C++ programs were built")
     a = ap.parse_args(argv)
     repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     work, models = a.work, a.models
@@ -479,8 +484,10 @@ def main(argv):
     train, heldout = dataset(work, "train"), dataset(work, "heldout")
     if train is None or heldout is None:
         fail(f"{work}/data/{{train,heldout}}/dataset.json missing")
-    val = dataset(work, "val")
-    policy_values = None
+    val, ci_data = dataset(work, "val"), dataset(work, "ci")
+    if ci_data is None:
+        fail(f"{work}/data/ci/dataset.json missing")
+    ci_begin, ci_count = ci_data["seeds"][0], ci_data["seeds"][1] - ci_data["seeds"][0]
     with open(files["default"], "rb") as f:
         tensors, _ = vdt_io.load_safetensors(f.read())
     policy_values = sum(int(math.prod(s)) for n, (_, s, _) in tensors.items() if n.startswith("policy."))
@@ -509,8 +516,8 @@ def main(argv):
         "heldout_k_sample": {c: metrics(method(evs[c], "planner_k")) for c in CONVENTIONS
                              if method(evs[c], "planner_k") is not None},
         "ci": {"program": "vdt_evaluate_planner --json --convention stp3 --weights " + rel(files["default"], repo),
-               "data": f"vdt_synth --grid coarse --seed-begin {a.ci_seeds[0]} --count {a.ci_seeds[1]}",
-               "seed_begin": a.ci_seeds[0], "count": a.ci_seeds[1], "convention": ci["convention"],
+               "data": f"vdt_synth --grid coarse --seed-begin {ci_begin} --count {ci_count}",
+               "seed_begin": ci_begin, "count": ci_count, "convention": ci["convention"],
                "samples": ci["samples"], "metrics": metrics(ci_planner)},
         "variants": {r: dict(training[r], file=rel(files[r], repo), bytes=runs[r]["bytes"]) for r in files if r != "default"},
         "command": a.command, "date": now, "machine": mach,
@@ -525,7 +532,6 @@ def main(argv):
     # ---- RESULTS.md ----------------------------------------------------------------------------------------
     p_st = method(evs["stp3"], "default")
     n_held = p_st["samples_counted"]
-    models_rel = rel(models, repo)
     svg_rel = os.path.relpath(os.path.join(models, "training", "loss.svg"), os.path.dirname(os.path.abspath(a.results)))
     card_rel = os.path.relpath(os.path.join(models, "MODEL_CARD.md"), os.path.dirname(os.path.abspath(a.results)))
     cost_rows = ["| Run | what | variant | noise | steps | minutes | final loss |", "|:--|:--|:--|:--|--:|--:|--:|"]
@@ -537,9 +543,10 @@ def main(argv):
         secs = float(t.get("train_seconds", math.nan))
         total_train += secs if math.isfinite(secs) else 0.0
         loss = t["final_losses"].get("loss", next(iter(t["final_losses"].values())))
-        cost_rows.append(f"| {r} | {RUN_TEXT[r]} | {t.get('variant', '?')} | {t.get('noise', '-')} | {t.get('steps', '?')} "
+        cost_rows.append(f"| {r} | {RUN_TEXT[r]} | {t.get('variant', '?')} | {t.get('noise') or '-'} | {t.get('steps', '?')} "
                          f"| {fmt(secs / 60.0, 1)} | {fmt(loss, 4)} |")
-    conv_text = "\n".join(f"- **{c}**: {evs[c].get('convention_text', '').strip()}" for c in CONVENTIONS)
+    conv_text = "\n\n".join(f"Convention **{c}**, as vdt_evaluate_planner prints it:\n\n```text\n"
+                            f"{evs[c].get('convention_text', '').strip()}\n```" for c in CONVENTIONS)
     se = p_st["l2_avg_stderr_m"]
     res = f"""# Results: the planner trained the paper's way on the synthetic benchmark (Tables I–III in miniature)
 
@@ -550,6 +557,7 @@ Written by `tools/write_results.py` from the files of one run of
 ```
 
 on {now}, {mach['nproc']} cores ({mach['cpu']}, {mach['system']}){'' if a.seconds is None else f', {a.seconds / 3600:.2f} h in all'}.
+Programs: {a.programs}.
 Every number below is read from that run's files (vdt_evaluate_planner's JSON, vdt_ks_report's output,
 the training logs and the weights' metadata); the comparisons in "Where it loses" are generated from them.
 The shipped model and its training are described in [{card_rel}]({card_rel}); the recipe in
@@ -630,9 +638,12 @@ when x and y both do. Rows are growing prefixes of the training seeds, as the pa
     tr = training["default"]
     cfg_rows = "\n".join(f"| `{k}` | {json.dumps(v)} |" for k, v in sorted(cfg.items()))
     tr_rows = "\n".join(f"| `{k}` | {json.dumps(v)} |" for k, v in sorted(tr.items()) if k not in ("final_losses",))
-    held_rows = "\n".join(table_row(method(evs[c], r), runs).replace("| ", f"| {c}: ", 1)
-                          for c in CONVENTIONS for r in ("default", "planner_k", "vlm", "constant_velocity")
-                          if method(evs[c], r) is not None)
+    held = []
+    for c in CONVENTIONS:
+        held += [f"\n{c}:\n", TABLE_HEAD]
+        held += [table_row(method(evs[c], r), runs) for r in ("default", "planner_k", "vlm", "constant_velocity")
+                 if method(evs[c], r) is not None]
+    held_rows = "\n".join(held)
     ci_m = ci_planner
     scen = ", ".join(f"{k} {v}" for k, v in (train.get("scenarios") or {}).items())
     card = f"""# Model card: `sim_planner`
@@ -690,10 +701,11 @@ Final logged losses: {', '.join(f'{h} {fmt(v, 4)}' for h, v in tr['final_losses'
 
 ## Metrics on held-out seeds
 
-{TABLE_HEAD}
+On the {heldout['samples']:,} held-out scenes, the shipped planner, its K-sample plan and the two simple baselines
+(every method and the ablation: RESULTS.md):
 {held_rows}
 
-CI (`ctest -L training`, training.shipped_metrics) re-evaluates the shipped file on the first {a.ci_seeds[1]} held-out seeds
+CI (`ctest -L training`, training.shipped_metrics) re-evaluates the shipped file on the first {ci_count} held-out seeds
 (stp3): avg L2 {fmt(ci_m['l2_m']['avg'], 4)} m, avg collision {fmt(ci_m['collision_pct']['avg'], 3)} %,
 {ci_m['samples_counted']} samples counted; it fails when the numbers drift beyond rounding.
 
