@@ -38,6 +38,12 @@ add_executable(vdt_synth_view synth_view.cpp)
 add_executable(vdt_sim_report sim_report.cpp)
 list(APPEND VDT_EXAMPLES vdt_synth_view vdt_sim_report)
 # ---- end sim (view)
+# eval_planner: trained planners, AD-MLP, the VLM proposal and constant velocity on vdt_synth's shards
+# (stp3 / uniad on the sim's rear axle), and the K-sample plan of least BEV occupancy cost.
+add_executable(vdt_evaluate_planner evaluate_planner.cpp)
+target_include_directories(vdt_evaluate_planner PRIVATE ${PROJECT_SOURCE_DIR}/models)
+list(APPEND VDT_EXAMPLES vdt_evaluate_planner)
+# ---- end eval_planner
 # Extra flags for the programs only: the asan preset builds the tests at -O0 (compile time) and the
 # programs at -O1, because tests/examples/bad_inputs.py runs them about a thousand times.
 set(VDT_EXAMPLES_COMPILE_OPTIONS "" CACHE STRING "Extra compile options for the example programs")

@@ -1,0 +1,1027 @@
+// vdt_evaluate_planner: trained planners (planner::Policy of models/sim_planner.hpp's five configs),
+// the AD-MLP baseline, the VLM proposal and constant velocity on the held-out shards vdt_synth
+// writes, under the ST-P3 or UniAD convention adapted to the sim as SIM.md is (examples/sim_eval.hpp),
+// and the K-sample plan that picks the sample of least BEV occupancy cost (planner/occupancy_cost.hpp).
+//
+//   vdt_evaluate_planner --data /tmp/heldout --weights models/sim_planner.safetensors --convention stp3
+//   vdt_evaluate_planner --data DIR --weights a.safetensors --name A --weights b.safetensors --mlp mlp.safetensors
+//       --samples 8 --sigma-vlm models/sim_planner.sigma_vlm.safetensors --json
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <type_traits>
+#include <vector>
+
+#include <vdt/core/workspace.hpp>
+#include <vdt/eval/box.hpp>
+#include <vdt/eval/convention.hpp>
+#include <vdt/eval/metrics.hpp>
+#include <vdt/eval/occupancy.hpp>
+#include <vdt/eval/report.hpp>
+#include <vdt/io.hpp>
+#include <vdt/nn/layers.hpp>
+#include <vdt/nn/params.hpp>
+#include <vdt/planner/noise_choice.hpp>
+#include <vdt/planner/occupancy_cost.hpp>
+#include <vdt/planner/policy.hpp>
+#include <vdt/sim/scene.hpp>
+#include <vdt/sim/shards.hpp>
+#include <vdt/vlm/parse.hpp>
+
+#include "cli.hpp"
+#include "planner_config.hpp"
+#include "sim_eval.hpp"
+#include "sim_planner.hpp"
+
+namespace {
+
+namespace ev = vdt::eval;
+namespace sim = vdt::sim;
+namespace planner = vdt::planner;
+namespace models = vdt::models;
+using vdt::Span;
+using vdt::Status;
+
+constexpr std::size_t kT = static_cast<std::size_t>(sim::kFutureSteps), kP = static_cast<std::size_t>(sim::kPastSteps);
+constexpr std::size_t kPath = 2 * kT;
+using Response = vdt::vlm::Response<float, models::SimPlannerConfig::max_detections>;
+
+constexpr const char* kHelp =
+    "usage: vdt_evaluate_planner --data DIR [--convention stp3|uniad] [--json] [--limit N] [--quiet]\n"
+    "           [--weights FILE [--name NAME]]... [--mlp FILE]\n"
+    "           [--samples K --sigma-vlm FILE [--residuals FILE] [--seed N]] [--no-baselines]\n"
+    "           [--dump-paths FILE.npy]\n"
+    "\n"
+    "Evaluates planners open loop on a data set vdt_synth writes (DIR/dataset.json and its shards,\n"
+    "docs/sim_shards.md; the BEV grid must be the coarse one, 8 x 50 x 50, as models/sim_planner.hpp's\n"
+    "configs read): L2 (m) at 1, 2, 3 s and their average, and collision (%) at the same horizons,\n"
+    "under eval::stp3() or eval::uniad() with path_origin rear_axle and the sim's ego box, as SIM.md.\n"
+    "'collision' is the raster box check (obj_box_col, each reference's occupancy built from the\n"
+    "shard's gt_boxes); the exact oriented-box check is the second table. Every sample counts: a\n"
+    "broken answer (answer_ok 0) gives the VLM proposal and the planners the constant-velocity path\n"
+    "as the proposal, and the planners a context of advice (keep, straight) and no detections.\n"
+    "\n"
+    "Methods, in this order:\n"
+    "  VLM proposal       the answer's path, re-parsed from answer_text by vlm::parse (must agree with\n"
+    "                     the shard's tensors)                    (not with --no-baselines)\n"
+    "  Constant velocity  x_j = v t_j along the current heading, y = 0, v = ego_status speed\n"
+    "                                                              (not with --no-baselines)\n"
+    "  AD-MLP             --mlp FILE: the ego-status MLP (tensors ad_mlp.*, docs/planner.md)\n"
+    "  each --weights     a trained planner: tensors policy.* and options.sigma_start, metadata\n"
+    "                     vdt.planner.config (dispatched to SimPlannerConfig or one of its four\n"
+    "                     ablations, NoTse, NoCaf, NoCap, NoBfc) and vdt.training; --name NAME after\n"
+    "                     it names it (default: the file's stem)\n"
+    "  NAME K=K (occupancy cost)  --samples K (1..16): the first --weights' plan_batch of K samples\n"
+    "                     re-noised from --sigma-vlm's noise model (the documented rule, --residuals\n"
+    "                     for the bootstrap; --seed N, default 0), the sample of least\n"
+    "                     planner::OccupancyCost on the scene's BEV (off_road, vehicle, pedestrian,\n"
+    "                     other_object weighted 1) chosen\n"
+    "\n"
+    "  --data DIR        the data set\n"
+    "  --convention C    stp3 (default) or uniad\n"
+    "  --limit N         the first N samples only\n"
+    "  --json            one JSON object instead of the tables (docs/planner.md has its keys)\n"
+    "  --dump-paths F    every method's path of every sample as float32 [methods, samples, 6, 2] .npy\n"
+    "  --quiet           no progress bar on standard error\n"
+    "ms_per_scene is each method's own compute (parse, forward, plan) per scene, one thread.\n";
+
+int fail(const Status& st) {
+  std::fprintf(stderr, "vdt_evaluate_planner: %s\n", st.message());
+  return vdt_examples::kFailed;
+}
+
+std::string stem(const std::string& path) {
+  const std::size_t slash = path.find_last_of('/');
+  std::string s = slash == std::string::npos ? path : path.substr(slash + 1);
+  const std::size_t dot = s.rfind('.');
+  return dot == std::string::npos || dot == 0 ? s : s.substr(0, dot);
+}
+
+// ---- files ---------------------------------------------------------------------------------------
+
+Status read_file(const std::string& path, const char* what, vdt::io::FileBuffer& out) {
+  auto f = vdt::io::FileBuffer::read(path.c_str());
+  if (!f.has_value()) return Status(f.status().code(), what, " '", vdt_examples::printable(path), "': ", f.status().message());
+  out = std::move(*f);
+  return {};
+}
+
+// A safetensors file held open: the bytes and the parsed archive.
+template <std::size_t N>
+struct Safetensors {
+  vdt::io::FileBuffer buffer;
+  vdt::io::SafetensorsArchive<N> st;
+  std::string path;
+
+  Status open(const std::string& p, const char* what) {
+    path = p;
+    VDT_TRY(read_file(p, what, buffer));
+    if (Status s = st.open(buffer.data(), buffer.size()); !s.is_ok()) {
+      return Status(s.code(), what, " '", vdt_examples::printable(p), "': ", s.message());
+    }
+    return {};
+  }
+  // The metadata value of `key`, or false when absent.
+  bool metadata(const char* key, std::string& out) const {
+    std::vector<char> buf(st.file().metadata.size() + 1);
+    if (!st.file().metadata_value(key, buf.data(), buf.size())) return false;
+    out = buf.data();
+    return true;
+  }
+};
+
+// ---- the planners --------------------------------------------------------------------------------
+
+// One scene as the planners take it.
+struct Scene {
+  Span<const float> bev;  // (C, X, Y)
+  const Response* response = nullptr;
+  Span<const float> proposal;  // kPath
+  planner::OccupancyCost<float>::Grid grid;
+};
+
+class Planner {
+ public:
+  virtual ~Planner() = default;
+  virtual const char* config_name() const = 0;
+  virtual Status bind(const vdt::io::Archive& archive, double sigma_start) = 0;
+  virtual Status plan(const Scene& scene, Span<float> out) = 0;
+  // The K-sample plan: noise fitted once by fit_noise, the sample of least occupancy cost.
+  virtual Status fit_noise(const planner::NoiseChoice& choice, const planner::SigmaVlm& sigma, std::uint64_t seed) = 0;
+  virtual Status plan_k(const Scene& scene, std::size_t k, Span<const float> weights, Span<float> out) = 0;
+};
+
+template <class Config>
+class PlannerOf final : public Planner {
+ public:
+  using Policy = planner::Policy<Config>;
+  static_assert(std::is_same_v<typename Policy::Response, Response>, "the configs share one Response type");
+  static_assert(Policy::sample_size == kPath, "six waypoints");
+
+  explicit PlannerOf(const char* name) : name_(name) {}
+  const char* config_name() const override { return name_; }
+
+  Status bind(const vdt::io::Archive& archive, double sigma_start) override {
+    vdt::io::BindReport<> report;
+    VDT_TRY(vdt::io::bind(*policy_, archive, models::kPolicyPrefix, report));
+    planner::PolicyOptions options;
+    options.sigma_start = sigma_start;
+    VDT_TRY(policy_->prepare(options));
+    scratch_.assign(Policy::workspace_size(Config::max_batch), 0.0f);
+    return {};
+  }
+  Status plan(const Scene& scene, Span<float> out) override {
+    vdt::Workspace<float> ws{Span<float>(scratch_)};
+    return policy_->plan(inputs(scene), typename Policy::Plan{out}, ws);
+  }
+  Status fit_noise(const planner::NoiseChoice& choice, const planner::SigmaVlm& sigma, std::uint64_t seed) override {
+    noise_ = std::make_unique<planner::PolicyNoise<float, kPath>>(seed);
+    residuals_.assign(sigma.residuals.size(), 0.0);
+    return noise_->fit(choice, sigma, Config::path, Span<const float>(policy_->path_std.data(), 2), Span<double>(residuals_));
+  }
+  Status plan_k(const Scene& scene, std::size_t k, Span<const float> weights, Span<float> out) override {
+    const sim_egobox ego;
+    auto cost = planner::OccupancyCost<float>::create(scene.grid, weights, ego.box);
+    if (!cost.has_value()) return cost.status();
+    batch_.assign(k * kPath, 0.0f);
+    vdt::Workspace<float> ws{Span<float>(scratch_)};
+    std::size_t best = 0;
+    return policy_->plan_batch(inputs(scene), k, *noise_, Span<float>(batch_), typename Policy::Plan{out}, ws, *cost, &best);
+  }
+
+ private:
+  struct sim_egobox {
+    planner::EgoBox box{sim::kEgoLength, sim::kEgoWidth, sim::kEgoCenterX};  // the sim's box on rear-axle waypoints
+  };
+  typename Policy::Inputs inputs(const Scene& s) const {
+    typename Policy::Inputs in;
+    in.bev_grid = s.bev;
+    in.response = s.response;
+    in.proposal = s.proposal;
+    return in;
+  }
+  const char* name_;
+  std::unique_ptr<Policy> policy_ = std::make_unique<Policy>();
+  std::vector<float> scratch_, batch_;
+  std::vector<double> residuals_;
+  std::unique_ptr<planner::PolicyNoise<float, kPath>> noise_;
+};
+
+// The compiled config the metadata vdt.planner.config agrees with, as a planner; an error naming
+// each config's first disagreement when none does.
+Status make_planner(const std::string& json, const std::string& file, std::unique_ptr<Planner>& out) {
+  std::string why;
+  auto attempt = [&](auto tag, const char* name) {
+    using C = typename decltype(tag)::type;
+    if (out) return;
+    const Status s = vdt_examples::check_config<C>(json, file, name);
+    if (s.is_ok()) {
+      out = std::make_unique<PlannerOf<C>>(name);
+    } else {
+      const std::string m = s.message();
+      const std::size_t colon = m.find("vdt.planner.config");
+      why += std::string(why.empty() ? "" : "; ") + name + ": " + (colon == std::string::npos ? m : m.substr(colon + 19));
+    }
+  };
+  attempt(std::common_type<models::SimPlannerConfig>{}, "SimPlannerConfig");
+  attempt(std::common_type<models::SimPlannerNoTse>{}, "SimPlannerNoTse");
+  attempt(std::common_type<models::SimPlannerNoCaf>{}, "SimPlannerNoCaf");
+  attempt(std::common_type<models::SimPlannerNoCap>{}, "SimPlannerNoCap");
+  attempt(std::common_type<models::SimPlannerNoBfc>{}, "SimPlannerNoBfc");
+  if (out) return {};
+  return Status(vdt::Errc::invalid_argument, "weights '", vdt_examples::printable(file),
+                "': metadata vdt.planner.config matches none of the compiled configs (", why, ")");
+}
+
+// ---- the AD-MLP baseline ---------------------------------------------------------------------------
+
+// AD-MLP (ego status and history -> 6 waypoints): u = (in - in_mean) / in_std, v = fc2(gelu(fc1(u))),
+// r = out_mean + out_std v (6 deltas, x and y interleaved), waypoint j = sum_{i <= j} r_i.
+struct AdMlp {
+  static constexpr std::size_t kIn = 3 + 3 * kP;
+  vdt::nn::Mlp<float, kIn, 256, kPath> mlp;
+  vdt::nn::ParamsOf<vdt::nn::Owned, float, kIn> in_mean, in_std;
+  vdt::nn::ParamsOf<vdt::nn::Owned, float, kPath> out_mean, out_std;
+  std::vector<float> scratch = std::vector<float>(decltype(mlp)::workspace_size(1));
+
+  template <class F>
+  Status visit_weights(F&& f) noexcept {
+    VDT_TRY(mlp.visit_weights(f));
+    VDT_TRY(f("in_mean", vdt::nn::slot_of(in_mean), vdt::nn::shape_of(kIn)));
+    VDT_TRY(f("in_std", vdt::nn::slot_of(in_std), vdt::nn::shape_of(kIn)));
+    VDT_TRY(f("out_mean", vdt::nn::slot_of(out_mean), vdt::nn::shape_of(kPath)));
+    return f("out_std", vdt::nn::slot_of(out_std), vdt::nn::shape_of(kPath));
+  }
+  // in: ego_status (3) then past x, y, yaw oldest first (a past pose not valid is 0, 0, 0).
+  Status forward(const float* in, Span<float> out) {
+    float u[kIn], v[kPath];
+    for (std::size_t i = 0; i < kIn; ++i) u[i] = (in[i] - in_mean[i]) / in_std[i];
+    vdt::Workspace<float> ws{Span<float>(scratch)};
+    VDT_TRY(mlp.forward(Span<const float>(u, kIn), 1, Span<float>(v, kPath), ws));
+    float x = 0, y = 0;
+    for (std::size_t j = 0; j < kT; ++j) {
+      x += out_mean[2 * j] + out_std[2 * j] * v[2 * j];
+      y += out_mean[2 * j + 1] + out_std[2 * j + 1] * v[2 * j + 1];
+      out[2 * j] = x, out[2 * j + 1] = y;
+    }
+    return {};
+  }
+};
+
+// ---- the data set --------------------------------------------------------------------------------
+
+struct ShardEntry {
+  std::string file;
+  std::uint64_t samples = 0;
+};
+
+// dataset.json's "shards": [{"file": ..., "samples": n}, ...] (docs/sim_shards.md). The key
+// "shards" also counts them under "counts"; the list is the one followed by '['.
+Status read_dataset(const std::string& dir, std::vector<ShardEntry>& out) {
+  const std::string path = dir + "/dataset.json";
+  vdt::io::FileBuffer buf;
+  VDT_TRY(read_file(path, "data set", buf));
+  const std::string_view text(reinterpret_cast<const char*>(buf.data()), buf.size());
+  const std::string where = "'" + vdt_examples::printable(path) + "'";
+  std::size_t i = 0;
+  for (std::size_t at = text.find("\"shards\""); ; at = text.find("\"shards\"", at + 1)) {
+    if (at == std::string_view::npos) return Status(vdt::Errc::parse_error, where, ": no \"shards\" list");
+    i = at + 8;
+    if (vdt_examples::json_punct(text, i, ':') && vdt_examples::json_punct(text, i, '[')) break;
+  }
+  if (vdt_examples::json_punct(text, i, ']')) return Status(vdt::Errc::invalid_argument, where, ": the shard list is empty");
+  do {
+    if (!vdt_examples::json_punct(text, i, '{')) return Status(vdt::Errc::parse_error, where, ": a shard entry is not an object at byte ", i);
+    ShardEntry e;
+    bool have_file = false, have_samples = false;
+    std::string key, value;
+    bool ks = false, vs = false;
+    do {
+      if (!vdt_examples::json_value(text, i, key, ks) || !ks || !vdt_examples::json_punct(text, i, ':') ||
+          !vdt_examples::json_value(text, i, value, vs)) {
+        return Status(vdt::Errc::parse_error, where, ": a shard entry is not a flat object at byte ", i);
+      }
+      if (key == "file" && vs) e.file = value, have_file = true;
+      if (key == "samples" && !vs) have_samples = vdt_examples::parse_u64(value.c_str(), e.samples);
+    } while (vdt_examples::json_punct(text, i, ','));
+    if (!vdt_examples::json_punct(text, i, '}') || !have_file || !have_samples || e.file.empty() ||
+        e.file.find('/') != std::string::npos) {
+      return Status(vdt::Errc::parse_error, where, ": shard entry ", out.size(),
+                    " needs \"file\" (a name in the directory) and \"samples\" (a count)");
+    }
+    out.push_back(e);
+  } while (vdt_examples::json_punct(text, i, ','));
+  if (!vdt_examples::json_punct(text, i, ']')) return Status(vdt::Errc::parse_error, where, ": the shard list does not end at byte ", i);
+  return {};
+}
+
+// The numbers of `key`: [a, b, c] in a JSON text (the shard's "grid" metadata's bev bounds).
+bool json_triple(std::string_view text, std::string_view key, double (&out)[3]) {
+  const std::string quoted = "\"" + std::string(key) + "\"";
+  std::size_t i = text.find(quoted);
+  if (i == std::string_view::npos) return false;
+  i += quoted.size();
+  if (!vdt_examples::json_punct(text, i, ':') || !vdt_examples::json_punct(text, i, '[')) return false;
+  std::string v;
+  bool is_string = false;
+  for (int k = 0; k < 3; ++k) {
+    if (k > 0 && !vdt_examples::json_punct(text, i, ',')) return false;
+    if (!vdt_examples::json_value(text, i, v, is_string) || is_string || !vdt_examples::parse_real(v.c_str(), out[k])) return false;
+  }
+  return vdt_examples::json_punct(text, i, ']');
+}
+
+// One shard's tensors as plain arrays.
+struct Shard {
+  std::string name;
+  std::size_t n = 0, channels = 0, nx = 0, ny = 0, text = 0, agents = 0;
+  std::vector<std::int64_t> seed;
+  std::vector<float> bev, gt_path, past_path, ego_status, proposal, gt_boxes;
+  std::vector<std::uint8_t> gt_valid, past_valid, answer_ok, answer_text, gt_box_class, gt_box_valid;
+  std::vector<std::int32_t> answer_len, det_count, advice_speed, advice_direction;
+  planner::BevAxis x, y;
+  std::vector<std::string> channel_names;
+};
+
+template <class T>
+Status take(const sim::ShardView& v, sim::ShardTensor t, std::vector<T>& out) {
+  const vdt::io::TensorInfo& info = *v[t];
+  VDT_TRY(vdt_examples::check_buffer(info.numel(), std::string(sim::shard_tensor_name(t)).c_str()));
+  out.resize(static_cast<std::size_t>(info.numel()));
+  return info.copy_to(out.data(), info.numel());
+}
+
+Status read_shard_file(const std::string& dir, const ShardEntry& e, Shard& s) {
+  Safetensors<32> f;
+  VDT_TRY(f.open(dir + "/" + e.file, "shard"));
+  const std::string where = "shard '" + vdt_examples::printable(e.file) + "'";
+  auto named = [&where](const Status& st) { return Status(st.code(), where, ": ", st.message()); };
+  sim::ShardView v;
+  if (Status st = sim::read_shard(f.st.file(), v); !st.is_ok()) return named(st);
+  if (Status st = sim::check_shard_values(v); !st.is_ok()) return named(st);
+  if (!v.has_bev()) return Status(vdt::Errc::invalid_argument, where, ": no 'bev' tensor (the planners read the BEV grid)");
+  if (!v.has_answers()) return Status(vdt::Errc::invalid_argument, where, ": no answer tensors (the VLM's answers are the planners' context)");
+  using C = models::SimPlannerConfig;
+  if (v.dims.channels != C::bev_channels || v.dims.x != C::bev_nx || v.dims.y != C::bev_ny) {
+    return Status(vdt::Errc::shape_mismatch, where, ": the BEV grid is (", v.dims.channels, ", ", v.dims.x, ", ", v.dims.y,
+                  "), the compiled planners read (", C::bev_channels, ", ", C::bev_nx, ", ", C::bev_ny,
+                  ") (vdt_synth --grid coarse)");
+  }
+  if (v.dims.samples != e.samples) {
+    return Status(vdt::Errc::shape_mismatch, where, ": ", v.dims.samples, " samples, dataset.json says ", e.samples);
+  }
+  s = Shard{};
+  s.name = e.file;
+  s.n = v.dims.samples, s.channels = v.dims.channels, s.nx = v.dims.x, s.ny = v.dims.y, s.text = v.dims.text;
+  s.agents = v.dims.agents;
+  std::string grid, channels;
+  if (!f.metadata("grid", grid)) return Status(vdt::Errc::parse_error, where, ": no metadata \"grid\"");
+  double xb[3], yb[3];
+  if (!json_triple(grid, "xbound", xb) || !json_triple(grid, "ybound", yb)) {
+    return Status(vdt::Errc::parse_error, where, ": metadata \"grid\" has no \"bev\" xbound and ybound [lower, upper, step]");
+  }
+  s.x = {xb[0], xb[1], xb[2]}, s.y = {yb[0], yb[1], yb[2]};
+  if (!f.metadata("channels", channels)) return Status(vdt::Errc::parse_error, where, ": no metadata \"channels\"");
+  std::size_t i = 0;
+  std::string name;
+  bool is_string = false;
+  if (!vdt_examples::json_punct(channels, i, '[')) return Status(vdt::Errc::parse_error, where, ": metadata \"channels\" is not a list");
+  do {
+    if (!vdt_examples::json_value(channels, i, name, is_string) || !is_string) {
+      return Status(vdt::Errc::parse_error, where, ": metadata \"channels\" is not a list of names");
+    }
+    s.channel_names.push_back(name);
+  } while (vdt_examples::json_punct(channels, i, ','));
+  if (!vdt_examples::json_punct(channels, i, ']') || s.channel_names.size() != s.channels) {
+    return Status(vdt::Errc::parse_error, where, ": metadata \"channels\" lists ", s.channel_names.size(),
+                  " names for ", s.channels, " BEV channels");
+  }
+  using T = sim::ShardTensor;
+  Status st;
+  if (st.is_ok()) st = take(v, T::seed, s.seed);
+  if (st.is_ok()) st = take(v, T::bev, s.bev);
+  if (st.is_ok()) st = take(v, T::gt_path, s.gt_path);
+  if (st.is_ok()) st = take(v, T::gt_valid, s.gt_valid);
+  if (st.is_ok()) st = take(v, T::past_path, s.past_path);
+  if (st.is_ok()) st = take(v, T::past_valid, s.past_valid);
+  if (st.is_ok()) st = take(v, T::ego_status, s.ego_status);
+  if (st.is_ok()) st = take(v, T::proposal, s.proposal);
+  if (st.is_ok()) st = take(v, T::answer_ok, s.answer_ok);
+  if (st.is_ok()) st = take(v, T::answer_text, s.answer_text);
+  if (st.is_ok()) st = take(v, T::answer_len, s.answer_len);
+  if (st.is_ok()) st = take(v, T::det_count, s.det_count);
+  if (st.is_ok()) st = take(v, T::advice_speed, s.advice_speed);
+  if (st.is_ok()) st = take(v, T::advice_direction, s.advice_direction);
+  if (st.is_ok()) st = take(v, T::gt_boxes, s.gt_boxes);
+  if (st.is_ok()) st = take(v, T::gt_box_class, s.gt_box_class);
+  if (st.is_ok()) st = take(v, T::gt_box_valid, s.gt_box_valid);
+  return st.is_ok() ? st : named(st);
+}
+
+// ---- methods and their metrics -------------------------------------------------------------------
+
+enum class Kind { vlm, constant_velocity, ad_mlp, planner, planner_k };
+const char* kind_name(Kind k) {
+  switch (k) {
+    case Kind::vlm: return "vlm";
+    case Kind::constant_velocity: return "constant_velocity";
+    case Kind::ad_mlp: return "ad_mlp";
+    case Kind::planner: return "planner";
+    case Kind::planner_k: return "planner_k";
+  }
+  return "?";
+}
+
+struct Method {
+  std::string name, file, variant;  // file, variant empty: null
+  Kind kind = Kind::vlm;
+  Planner* planner = nullptr;       // planner, planner_k
+  std::vector<ev::MetricAccumulator> acc;  // raster, exact
+  double seconds = 0;               // its own compute
+  double scene_sum = 0, scene_sq = 0;  // each counted scene's L2 averaged as the convention's Avg
+  std::int64_t scenes = 0;
+};
+
+// The convention's Avg of one scene's L2: the mean over the three horizons of l2 at the horizon
+// (at_t) or of the mean l2 up to it (mean_to_t), invalid steps adding 0 as in MetricAccumulator,
+// so the mean of this over the counted scenes is the table's L2 Avg.
+double scene_l2_avg(const ev::MetricConvention& c, const ev::SampleResult& r) {
+  double sum = 0;
+  for (std::size_t h = 0; h < 3; ++h) {
+    const auto T = static_cast<std::size_t>(c.horizons[h]);
+    if (c.l2 == ev::L2Mode::at_t) {
+      sum += r.l2[T - 1];
+    } else {
+      double s = 0;
+      for (std::size_t t = 0; t < T; ++t) s += r.l2[t];
+      sum += s / static_cast<double>(T);
+    }
+  }
+  return sum / 3;
+}
+
+struct Options {
+  std::string data, convention = "stp3", mlp, sigma_vlm, residuals, dump;
+  std::vector<std::string> weights, names;
+  std::uint64_t limit = 0, seed = 0;
+  int samples = 0;
+  bool json = false, quiet = false, no_baselines = false;
+};
+
+class Progress {
+ public:
+  Progress(std::uint64_t total, bool quiet) : total_(total), quiet_(quiet) {}
+  Progress(const Progress&) = delete;
+  Progress& operator=(const Progress&) = delete;
+  ~Progress() {
+    if (last_ >= 0 && !ended_) std::fputc('\n', stderr);
+  }
+  void update(std::uint64_t done) {
+    if (quiet_) return;
+    const int pct = static_cast<int>(done * 100 / (total_ == 0 ? 1 : total_));
+    if (pct == last_) return;
+    last_ = pct;
+    char bar[41];
+    const int fill = pct * 40 / 100;
+    for (int i = 0; i < 40; ++i) bar[i] = i < fill ? '#' : '.';
+    bar[40] = '\0';
+    std::fprintf(stderr, "\rvdt_evaluate_planner: [%s] %3d%% %llu/%llu scenes", bar, pct,
+                 static_cast<unsigned long long>(done), static_cast<unsigned long long>(total_));
+    if (done == total_) {
+      std::fputc('\n', stderr);
+      ended_ = true;
+    }
+  }
+
+ private:
+  std::uint64_t total_;
+  bool quiet_;
+  int last_ = -1;
+  bool ended_ = false;
+};
+
+struct StringSink {
+  std::string* s;
+  void operator()(std::string_view v) const { s->append(v.data(), v.size()); }
+};
+
+using Clock = std::chrono::steady_clock;
+double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+// ---- the run -------------------------------------------------------------------------------------
+
+struct LoadedPlanner {
+  std::unique_ptr<Safetensors<512>> file;
+  std::unique_ptr<Planner> planner;
+  std::string variant;
+};
+
+Status load_planner(const std::string& path, LoadedPlanner& out) {
+  out.file = std::make_unique<Safetensors<512>>();
+  VDT_TRY(out.file->open(path, "weights"));
+  const std::string where = "weights '" + vdt_examples::printable(path) + "'";
+  std::string config, training;
+  if (!out.file->metadata("vdt.planner.config", config)) {
+    return Status(vdt::Errc::invalid_argument, where, ": no metadata vdt.planner.config (the trainer's PlannerConfig JSON)");
+  }
+  VDT_TRY(make_planner(config, path, out.planner));
+  if (out.file->metadata("vdt.training", training)) {
+    // "variant": "name" (a flat scan: the trainer's object has string and number values).
+    const std::size_t at = training.find("\"variant\"");
+    std::size_t i = at == std::string::npos ? training.size() : at + 9;
+    std::string value;
+    bool is_string = false;
+    if (vdt_examples::json_punct(training, i, ':') && vdt_examples::json_value(training, i, value, is_string) && is_string) {
+      out.variant = value;
+    }
+  }
+  const vdt::io::TensorInfo* t = out.file->st.archive().find(models::kSigmaStartTensor);
+  if (t == nullptr) return Status(vdt::Errc::invalid_argument, where, ": no tensor ", models::kSigmaStartTensor, " (F64 [1])");
+  if (t->numel() != 1) return Status(vdt::Errc::shape_mismatch, where, ": tensor ", models::kSigmaStartTensor, " has ", t->numel(), " values, expected 1");
+  double sigma_start = 0;
+  if (Status s = t->copy_to(&sigma_start, 1); !s.is_ok()) return Status(s.code(), where, ": ", s.message());
+  if (!std::isfinite(sigma_start) || !(sigma_start > 0)) {
+    return Status(vdt::Errc::invalid_argument, where, ": ", models::kSigmaStartTensor, " is ", sigma_start, ", expected finite and > 0");
+  }
+  if (Status s = out.planner->bind(out.file->st.archive(), sigma_start); !s.is_ok()) {
+    return Status(s.code(), where, " (", out.planner->config_name(), "): ", s.message());
+  }
+  return {};
+}
+
+Status load_mlp(const std::string& path, std::unique_ptr<Safetensors<16>>& file, AdMlp& mlp) {
+  file = std::make_unique<Safetensors<16>>();
+  VDT_TRY(file->open(path, "AD-MLP"));
+  vdt::io::BindReport<> report;
+  if (Status s = vdt::io::bind(mlp, file->st.archive(), "ad_mlp.", report); !s.is_ok()) {
+    return Status(s.code(), "AD-MLP '", vdt_examples::printable(path), "': ", s.message());
+  }
+  for (std::size_t i = 0; i < AdMlp::kIn; ++i) {
+    if (!(mlp.in_std[i] > 0)) return Status(vdt::Errc::invalid_argument, "AD-MLP '", vdt_examples::printable(path), "': ad_mlp.in_std[", i, "] is ", mlp.in_std[i], ", expected > 0");
+  }
+  return {};
+}
+
+Status read_sigma(const Options& o, planner::SigmaVlm& sigma, std::unique_ptr<Safetensors<8>>& a,
+                  std::unique_ptr<Safetensors<8>>& b) {
+  a = std::make_unique<Safetensors<8>>();
+  VDT_TRY(a->open(o.sigma_vlm, "sigma_VLM file"));
+  if (o.residuals.empty()) return planner::read_sigma_vlm(a->st.file(), sigma);
+  b = std::make_unique<Safetensors<8>>();
+  VDT_TRY(b->open(o.residuals, "residuals file"));
+  return planner::read_sigma_vlm(a->st.file(), b->st.file(), sigma);
+}
+
+struct Report {
+  const Options& o;
+  const std::string& command;
+  const ev::MetricConvention &raster, &exact;
+  std::uint64_t samples;
+  const std::vector<Method>& methods;
+};
+
+double stderr_of(const Method& m) {
+  if (m.scenes < 2) return NAN;
+  const double n = static_cast<double>(m.scenes), mean = m.scene_sum / n;
+  const double var = std::max(0.0, (m.scene_sq - n * mean * mean) / (n - 1));
+  return std::sqrt(var / n);
+}
+double ms_per_scene(const Method& m, std::uint64_t samples) {
+  return samples > 0 ? 1e3 * m.seconds / static_cast<double>(samples) : NAN;
+}
+
+Status write_json(const Report& r, std::string& js) {
+  StringSink sink{&js};
+  auto str = [&js, &sink](std::string_view s) {
+    js += '"';
+    ev::detail::put_json_escaped(sink, s);
+    js += '"';
+  };
+  auto num = [&sink](double v) { ev::detail::put_json_number(sink, v); };
+  auto opt = [&](const std::string& s) {
+    if (s.empty()) {
+      js += "null";
+    } else {
+      str(s);
+    }
+  };
+  char text[ev::kMaxDescription];
+  const std::size_t len = ev::describe(r.raster, text, sizeof text);
+  if (len >= sizeof text) return Status(vdt::Errc::capacity_exceeded, "the convention's description is too long");
+  js += "{\"program\": \"vdt_evaluate_planner\", \"data\": ";
+  str(r.o.data);
+  js += ", \"samples\": " + std::to_string(r.samples) + ", \"convention\": ";
+  str(r.o.convention);
+  js += ", \"convention_text\": ";
+  str(std::string_view(text, len));
+  js += ", \"methods\": [";
+  for (std::size_t k = 0; k < r.methods.size(); ++k) {
+    const Method& m = r.methods[k];
+    const ev::MetricTable ras = m.acc[0].table(), ex = m.acc[1].table();
+    js += k ? ", {\"name\": " : "{\"name\": ";
+    str(m.name);
+    js += ", \"kind\": ";
+    str(kind_name(m.kind));
+    js += ", \"file\": ";
+    opt(m.file);
+    js += ", \"variant\": ";
+    opt(m.variant);
+    js += ", \"samples_counted\": " + std::to_string(ras.samples_counted) +
+          ", \"gt_collision_steps_masked\": " + std::to_string(ras.gt_collisions_masked);
+    auto horizons = [&](const char* key, const std::array<double, 3>& v, double avg, double scale) {
+      js += std::string(", \"") + key + "\": {\"1s\": ";
+      num(scale * v[0]);
+      js += ", \"2s\": ";
+      num(scale * v[1]);
+      js += ", \"3s\": ";
+      num(scale * v[2]);
+      js += ", \"avg\": ";
+      num(scale * avg);
+      js += "}";
+    };
+    horizons("l2_m", ras.l2, ras.l2_avg, 1);
+    horizons("collision_pct", ras.box_col, ras.box_col_avg, 100);
+    horizons("collision_exact_pct", ex.box_col, ex.box_col_avg, 100);
+    js += ", \"l2_avg_stderr_m\": ";
+    num(stderr_of(m));
+    js += ", \"ms_per_scene\": ";
+    num(ms_per_scene(m, r.samples));
+    js += "}";
+  }
+  js += "]}\n";
+  return {};
+}
+
+std::string fixed(double v, int decimals) {
+  if (!std::isfinite(v)) return "n/a";
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.*f", decimals, v);
+  return buf;
+}
+
+Status write_tables(const Report& r, std::string& md) {
+  auto line = [&md](const std::string& s) { md += s + "\n"; };
+  line("# vdt_evaluate_planner");
+  line("");
+  line("    " + r.command);
+  line("");
+  line(std::to_string(r.samples) + " samples of '" + vdt_examples::printable(r.o.data, 200) + "', convention " +
+       r.o.convention + ". " + vdt_examples::kRearAxleText +
+       " collision: the raster box check (obj_box_col) on each reference's occupancy built from the shard's "
+       "gt_boxes (eval::reference_raster_rule); exact: the oriented ego box against the boxes.");
+  for (std::size_t c = 0; c < 2; ++c) {
+    line("");
+    line(c == 0 ? "## Collision: raster box check" : "## Collision: exact oriented boxes");
+    line("");
+    std::vector<ev::MetricTable> tables;
+    for (const Method& m : r.methods) tables.push_back(m.acc[c].table());
+    std::vector<ev::ReportRow> rows;
+    for (std::size_t k = 0; k < r.methods.size(); ++k) rows.push_back(ev::ReportRow{r.methods[k].name, tables[k], {}});
+    ev::MarkdownOptions mo;
+    mo.convention_block = c == 0;  // the exact table's convention differs only in the method
+    VDT_TRY(ev::write_markdown(Span<const ev::ReportRow>(rows.data(), rows.size()), StringSink{&md}, mo));
+    if (c == 1) line("Convention as in the raster table above, with method exact.");
+  }
+  line("");
+  line("| Method | Kind | File | Samples counted | GT collision steps masked | L2 Avg std. error (m) | ms per scene |");
+  line("|:--|:--|:--|--:|--:|--:|--:|");
+  for (const Method& m : r.methods) {
+    const ev::MetricTable t = m.acc[0].table();
+    line("| " + m.name + " | " + kind_name(m.kind) + " | " + (m.file.empty() ? "-" : vdt_examples::printable(m.file, 200)) +
+         " | " + std::to_string(t.samples_counted) + " | " + std::to_string(t.gt_collisions_masked) + " | " +
+         fixed(stderr_of(m), 4) + " | " + fixed(ms_per_scene(m, r.samples), 3) + " |");
+  }
+  return {};
+}
+
+void write_npy(std::FILE* f, std::size_t methods, std::size_t samples) {
+  char header[128];
+  int len = std::snprintf(header, sizeof header, "{'descr': '<f4', 'fortran_order': False, 'shape': (%zu, %zu, %zu, 2), }",
+                          methods, samples, kT);
+  std::size_t total = 10 + static_cast<std::size_t>(len) + 1;
+  const std::size_t pad = (64 - total % 64) % 64;
+  const std::uint16_t hlen = static_cast<std::uint16_t>(static_cast<std::size_t>(len) + pad + 1);
+  std::fwrite("\x93NUMPY\x01\x00", 1, 8, f);
+  const unsigned char hl[2] = {static_cast<unsigned char>(hlen & 0xFF), static_cast<unsigned char>(hlen >> 8)};
+  std::fwrite(hl, 1, 2, f);
+  std::fwrite(header, 1, static_cast<std::size_t>(len), f);
+  for (std::size_t k = 0; k < pad; ++k) std::fputc(' ', f);
+  std::fputc('\n', f);
+}
+
+int run(const Options& o, const std::string& command) {
+  (void)command;
+  const ev::MetricConvention base = o.convention == "uniad" ? ev::uniad() : ev::stp3();
+  const ev::MetricConvention raster = vdt_examples::on_rear_axle(base, ev::CollisionMethod::raster);
+  const ev::MetricConvention exact = vdt_examples::on_rear_axle(base, ev::CollisionMethod::exact);
+
+  std::vector<ShardEntry> entries;
+  if (Status s = read_dataset(o.data, entries); !s.is_ok()) return fail(s);
+  std::uint64_t total = 0;
+  for (const ShardEntry& e : entries) total += e.samples;
+  if (o.limit > 0 && o.limit < total) total = o.limit;
+
+  // The methods.
+  std::vector<LoadedPlanner> planners(o.weights.size());
+  for (std::size_t w = 0; w < o.weights.size(); ++w) {
+    if (Status s = load_planner(o.weights[w], planners[w]); !s.is_ok()) return fail(s);
+  }
+  std::unique_ptr<Safetensors<16>> mlp_file;
+  auto mlp = std::make_unique<AdMlp>();
+  if (!o.mlp.empty()) {
+    if (Status s = load_mlp(o.mlp, mlp_file, *mlp); !s.is_ok()) return fail(s);
+  }
+  planner::SigmaVlm sigma;
+  std::unique_ptr<Safetensors<8>> sigma_a, sigma_b;
+  if (o.samples > 0) {
+    if (Status s = read_sigma(o, sigma, sigma_a, sigma_b); !s.is_ok()) return fail(s);
+    auto choice = planner::choose_noise(sigma);
+    if (!choice.has_value()) return fail(choice.status());
+    if (Status s = planners[0].planner->fit_noise(*choice, sigma, o.seed); !s.is_ok()) {
+      return fail(Status(s.code(), "--sigma-vlm: ", s.message()));
+    }
+  }
+  std::vector<Method> methods;
+  auto add = [&](std::string name, Kind kind, std::string file, std::string variant, Planner* p) {
+    Method m;
+    m.name = std::move(name), m.kind = kind, m.file = std::move(file), m.variant = std::move(variant), m.planner = p;
+    methods.push_back(std::move(m));
+  };
+  if (!o.no_baselines) {
+    add("VLM proposal", Kind::vlm, "", "", nullptr);
+    add("Constant velocity", Kind::constant_velocity, "", "", nullptr);
+  }
+  if (!o.mlp.empty()) add("AD-MLP", Kind::ad_mlp, o.mlp, "ad_mlp", nullptr);
+  for (std::size_t w = 0; w < o.weights.size(); ++w) {
+    const std::string name = w < o.names.size() && !o.names[w].empty() ? o.names[w] : stem(o.weights[w]);
+    add(name, Kind::planner, o.weights[w], planners[w].variant, planners[w].planner.get());
+  }
+  if (o.samples > 0) {
+    add(methods.back().name + " K=" + std::to_string(o.samples) + " (occupancy cost)", Kind::planner_k, o.weights[0],
+        planners[0].variant, planners[0].planner.get());
+  }
+  if (methods.empty()) return fail(Status(vdt::Errc::invalid_argument, "no methods: give --weights or --mlp, or drop --no-baselines"));
+  for (Method& m : methods) {
+    for (const ev::MetricConvention& c : {raster, exact}) {
+      auto acc = ev::MetricAccumulator::create(c);
+      if (!acc.has_value()) return fail(acc.status());
+      m.acc.push_back(*acc);
+    }
+  }
+  // The K-sample plan is of the first --weights, named after it: fix the name once the planner's is known.
+  if (o.samples > 0) {
+    for (const Method& m : methods) {
+      if (m.kind == Kind::planner) {
+        methods.back().name = m.name + " K=" + std::to_string(o.samples) + " (occupancy cost)";
+        break;
+      }
+    }
+  }
+
+  vdt_examples::Output dump;
+  if (!o.dump.empty()) {
+    if (Status s = dump.open(o.dump); !s.is_ok()) return fail(s);
+    write_npy(dump.get(), methods.size(), static_cast<std::size_t>(total));
+  }
+  std::vector<float> dumped;  // [samples, methods, 6, 2], transposed at the end
+
+  std::vector<std::uint8_t> raster_map(kT * static_cast<std::size_t>(raster.grid.cells()), 0);
+  std::vector<ev::AgentBox<double>> boxes;
+  auto response = std::make_unique<Response>();
+  std::vector<float> weights;
+  Shard shard;
+  Progress progress(total, o.quiet);
+  std::uint64_t done = 0;
+  for (std::size_t e = 0; e < entries.size() && done < total; ++e) {
+    if (Status s = read_shard_file(o.data, entries[e], shard); !s.is_ok()) return fail(s);
+    weights.assign(shard.channels, 0.0f);
+    {
+      std::vector<std::string_view> names(shard.channel_names.begin(), shard.channel_names.end());
+      if (Status s = planner::default_channel_weights(Span<const std::string_view>(names.data(), names.size()), Span<float>(weights));
+          !s.is_ok()) {
+        return fail(s);
+      }
+    }
+    const std::size_t cells = shard.channels * shard.nx * shard.ny, A = shard.agents;
+    for (std::size_t i = 0; i < shard.n && done < total; ++i, ++done) {
+      const std::string where = "shard '" + vdt_examples::printable(shard.name) + "' sample " + std::to_string(i) +
+                                " (seed " + std::to_string(shard.seed[i]) + ")";
+      auto named = [&where](const Status& st) { return Status(st.code(), where, ": ", st.message()); };
+      float cv[kPath], proposal[kPath];
+      vdt_examples::constant_velocity(static_cast<double>(shard.ego_status[3 * i]), Span<float>(cv, kPath));
+      double gd[kPath];
+      for (std::size_t k = 0; k < kPath; ++k) gd[k] = static_cast<double>(shard.gt_path[i * kPath + k]);
+      const Span<const std::uint8_t> valid(shard.gt_valid.data() + i * kT, kT);
+      bool counted = raster.samples != ev::SampleFilter::fully_valid;  // as MetricAccumulator::add filters
+      if (!counted) {
+        counted = true;
+        for (std::size_t t = 0; t < static_cast<std::size_t>(raster.steps); ++t) counted = counted && valid[t] != 0;
+      }
+
+      // The VLM answer, re-parsed from its text.
+      const auto t0 = Clock::now();
+      const std::string_view text(reinterpret_cast<const char*>(shard.answer_text.data() + i * shard.text),
+                                  static_cast<std::size_t>(shard.answer_len[i]));
+      vdt::vlm::ParseOptions po;
+      po.waypoints = kT;
+      const bool parsed = vdt::vlm::parse(text, *response, po).is_ok();
+      const double parse_seconds = since(t0);
+      if (parsed != (shard.answer_ok[i] != 0)) {
+        return fail(named(Status(vdt::Errc::invalid_argument, "the answer text ", parsed ? "parses" : "does not parse",
+                                 " but answer_ok is ", static_cast<int>(shard.answer_ok[i]))));
+      }
+      if (parsed) {
+        bool same = response->num_detections == static_cast<std::size_t>(shard.det_count[i]) &&
+                    static_cast<int>(response->advice.speed) == shard.advice_speed[i] &&
+                    static_cast<int>(response->advice.direction) == shard.advice_direction[i];
+        for (std::size_t j = 0; j < kT && same; ++j) {
+          same = response->path[j].x == shard.proposal[i * kPath + 2 * j] &&
+                 response->path[j].y == shard.proposal[i * kPath + 2 * j + 1];
+        }
+        if (!same) {
+          return fail(named(Status(vdt::Errc::invalid_argument,
+                                   "the answer text parses to another answer than the tensors hold (proposal, "
+                                   "det_count or advice)")));
+        }
+        for (std::size_t j = 0; j < kT; ++j) proposal[2 * j] = response->path[j].x, proposal[2 * j + 1] = response->path[j].y;
+      } else {  // a broken answer: the constant-velocity proposal, advice (keep, straight), no detections
+        *response = Response{};
+        response->num_waypoints = kT;
+        for (std::size_t j = 0; j < kT; ++j) response->path[j] = {cv[2 * j], cv[2 * j + 1]};
+        std::copy(cv, cv + kPath, proposal);
+      }
+
+      // The ground truth's boxes, rasterised by the convention's own rule.
+      boxes.clear();
+      for (std::size_t t = 0; t < kT; ++t) {
+        for (std::size_t a = 0; a < A; ++a) {
+          if (shard.gt_box_valid[(i * kT + t) * A + a] == 0 || shard.gt_box_class[i * A + a] == sim::kShardNoBoxClass) continue;
+          const float* b = &shard.gt_boxes[((i * kT + t) * A + a) * sim::kShardBoxFields];
+          boxes.push_back(ev::AgentBox<double>{static_cast<std::int32_t>(t), static_cast<ev::BoxClass>(shard.gt_box_class[i * A + a]),
+                                               ev::OrientedBox<double>{b[0], b[1], b[2], b[3], b[4]}});
+        }
+      }
+      const Span<const ev::AgentBox<double>> box_span(boxes.data(), boxes.size());
+      const ev::OccupancyMap map{raster_map.data(), static_cast<std::int32_t>(kT), raster.grid.size};
+      if (Status s = ev::rasterize(box_span, raster.classes, raster.grid, ev::reference_raster_rule(raster), map); !s.is_ok()) {
+        return fail(named(s));
+      }
+
+      Scene scene;
+      scene.bev = Span<const float>(shard.bev.data() + i * cells, cells);
+      scene.response = response.get();
+      scene.proposal = Span<const float>(proposal, kPath);
+      scene.grid = planner::OccupancyCost<float>::Grid{scene.bev, shard.channels, shard.nx, shard.ny, shard.x, shard.y};
+
+      for (Method& m : methods) {
+        float path[kPath];
+        const auto m0 = Clock::now();
+        switch (m.kind) {
+          case Kind::vlm:
+            std::copy(proposal, proposal + kPath, path);
+            m.seconds += parse_seconds;
+            break;
+          case Kind::constant_velocity:
+            vdt_examples::constant_velocity(static_cast<double>(shard.ego_status[3 * i]), Span<float>(path, kPath));
+            m.seconds += since(m0);
+            break;
+          case Kind::ad_mlp: {
+            float in[AdMlp::kIn];
+            for (std::size_t k = 0; k < 3; ++k) in[k] = shard.ego_status[3 * i + k];
+            for (std::size_t p = 0; p < kP; ++p) {
+              for (std::size_t k = 0; k < 3; ++k) in[3 + 3 * p + k] = shard.past_valid[i * kP + p] ? shard.past_path[(i * kP + p) * 3 + k] : 0.0f;
+            }
+            if (Status s = mlp->forward(in, Span<float>(path, kPath)); !s.is_ok()) return fail(named(Status(s.code(), "AD-MLP: ", s.message())));
+            m.seconds += since(m0);
+            break;
+          }
+          case Kind::planner:
+            if (Status s = m.planner->plan(scene, Span<float>(path, kPath)); !s.is_ok()) {
+              return fail(named(Status(s.code(), m.name, ": ", s.message())));
+            }
+            m.seconds += since(m0);
+            break;
+          case Kind::planner_k:
+            if (Status s = m.planner->plan_k(scene, static_cast<std::size_t>(o.samples), Span<const float>(weights), Span<float>(path, kPath));
+                !s.is_ok()) {
+              return fail(named(Status(s.code(), m.name, ": ", s.message())));
+            }
+            m.seconds += since(m0);
+            break;
+        }
+        if (!o.dump.empty()) dumped.insert(dumped.end(), path, path + kPath);
+        double pd[kPath];
+        for (std::size_t k = 0; k < kPath; ++k) pd[k] = static_cast<double>(path[k]);
+        for (std::size_t c = 0; c < 2; ++c) {
+          ev::SampleView<double> view;
+          view.pred = Span<const double>(pd, kPath);
+          view.gt = Span<const double>(gd, kPath);
+          view.valid = valid;
+          if (c == 0) view.occupancy = map.view();
+          if (c == 1) view.boxes = box_span;
+          ev::SampleResult res;
+          if (Status s = m.acc[c].evaluate(view, res); !s.is_ok()) return fail(named(Status(s.code(), m.name, ": ", s.message())));
+          if (Status s = m.acc[c].add(res); !s.is_ok()) return fail(named(Status(s.code(), m.name, ": ", s.message())));
+          if (c == 0 && counted) {
+            const double v = scene_l2_avg(raster, res);
+            m.scene_sum += v, m.scene_sq += v * v, ++m.scenes;
+          }
+        }
+      }
+      progress.update(done + 1);
+    }
+  }
+
+  if (!o.dump.empty()) {  // [samples, methods, 12] -> [methods, samples, 12]
+    const std::size_t M = methods.size(), N = static_cast<std::size_t>(total);
+    std::vector<float> t(dumped.size());
+    for (std::size_t i = 0; i < N; ++i) {
+      for (std::size_t m = 0; m < M; ++m) {
+        std::copy_n(dumped.data() + (i * M + m) * kPath, kPath, t.data() + (m * N + i) * kPath);
+      }
+    }
+    std::fwrite(t.data(), sizeof(float), t.size(), dump.get());
+    if (Status s = dump.close(); !s.is_ok()) return fail(s);
+  }
+  Report r{o, command, raster, exact, total, methods};
+  std::string text;
+  if (Status s = o.json ? write_json(r, text) : write_tables(r, text); !s.is_ok()) return fail(s);
+  std::fwrite(text.data(), 1, text.size(), stdout);
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Options o;
+  // --weights FILE [--name NAME] repeat: taken out here, the rest goes to the strict parser.
+  std::vector<char*> rest{argv[0]};
+  for (int i = 1; i < argc; ++i) {
+    const std::string_view a = argv[i];
+    if (a == "--weights" || a == "--name") {
+      if (i + 1 >= argc || std::strncmp(argv[i + 1], "--", 2) == 0) {
+        std::fprintf(stderr, "vdt_evaluate_planner: %s needs a value (see --help)\n", argv[i]);
+        return vdt_examples::kUsage;
+      }
+      const std::string v = argv[++i];
+      if (v.empty()) {
+        std::fprintf(stderr, "vdt_evaluate_planner: %s needs a non-empty value (see --help)\n", argv[i - 1]);
+        return vdt_examples::kUsage;
+      }
+      if (a == "--weights") {
+        o.weights.push_back(v);
+        o.names.emplace_back();
+      } else if (o.weights.empty() || !o.names.back().empty()) {
+        std::fprintf(stderr, "vdt_evaluate_planner: --name '%s' names the --weights before it; %s (see --help)\n",
+                     vdt_examples::printable(v).c_str(), o.weights.empty() ? "there is none" : "that one has a name already");
+        return vdt_examples::kUsage;
+      } else {
+        o.names.back() = v;
+      }
+      continue;
+    }
+    rest.push_back(argv[i]);
+  }
+  vdt_examples::Cli cli("vdt_evaluate_planner", kHelp);
+  cli.text("--data", o.data);
+  cli.choice("--convention", o.convention, "stp3|uniad");
+  cli.flag("--json", o.json);
+  cli.integer("--limit", o.limit, 1, UINT64_MAX);
+  cli.flag("--quiet", o.quiet);
+  cli.text("--mlp", o.mlp);
+  cli.integer("--samples", o.samples, 1, models::SimPlannerConfig::max_batch);
+  cli.text("--sigma-vlm", o.sigma_vlm);
+  cli.text("--residuals", o.residuals);
+  cli.integer("--seed", o.seed, 0, UINT64_MAX);
+  cli.flag("--no-baselines", o.no_baselines);
+  cli.text("--dump-paths", o.dump);
+  if (const int rc = cli.parse(static_cast<int>(rest.size()), rest.data()); rc != vdt_examples::Cli::kGoOn) return rc;
+  if (!cli.given("--data")) return cli.fail("--data is required, as in", "--data /tmp/heldout");
+  for (const char* flag : {"--data", "--mlp", "--sigma-vlm", "--residuals", "--dump-paths"}) {
+    const std::string& v = std::strcmp(flag, "--data") == 0 ? o.data
+                           : std::strcmp(flag, "--mlp") == 0 ? o.mlp
+                           : std::strcmp(flag, "--sigma-vlm") == 0 ? o.sigma_vlm
+                           : std::strcmp(flag, "--residuals") == 0 ? o.residuals
+                                                                   : o.dump;
+    if (cli.given(flag) && v.empty()) return cli.fail("needs a path:", flag);
+  }
+  if (int rc = cli.only_with("--sigma-vlm|--residuals|--seed", cli.given("--samples"), "with --samples");
+      rc != vdt_examples::Cli::kGoOn) {
+    return rc;
+  }
+  if (cli.given("--samples") && o.weights.empty()) return cli.fail("--samples plans with the first --weights; give one:", "--samples");
+  if (cli.given("--samples") && !cli.given("--sigma-vlm")) {
+    return cli.fail("--samples needs the noise model: --sigma-vlm FILE (vdt_ks_report --sigma-out), not given with", "--samples");
+  }
+  if (int rc = cli.only_with("--residuals", cli.given("--sigma-vlm"), "with --sigma-vlm"); rc != vdt_examples::Cli::kGoOn) return rc;
+  std::string command = "vdt_evaluate_planner";
+  for (int i = 1; i < argc; ++i) command += std::string(" ") + argv[i];
+  return vdt_examples::finish("vdt_evaluate_planner", run(o, command));
+}
