@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# tools/reproduce_results.sh [--quick] [WORKDIR]: the one command that regenerates the shipped
+# tools/reproduce_results.sh [--quick] [WORKDIR (default build/results, --quick: build/results-quick)]: the one command that regenerates the shipped
 # model and every table of RESULTS.md (issue 18; docs/training.md has the recipe).
 #
 #   bash tools/reproduce_results.sh                 # the full run: models/, RESULTS.md (training dominates:
@@ -49,7 +49,7 @@ WORK=""
 for arg in "$@"; do
   case "$arg" in
     --quick) QUICK=1 ;;
-    -h|--help) sed -n '2,30p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     -*) echo "reproduce_results.sh: unknown option $arg (usage: [--quick] [WORKDIR])" >&2; exit 2 ;;
     *) if [[ -n "$WORK" ]]; then echo "reproduce_results.sh: one WORKDIR only" >&2; exit 2; fi; WORK="$arg" ;;
   esac
@@ -57,7 +57,9 @@ done
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
-WORK="${WORK:-build/results}"
+if [[ -z "$WORK" ]]; then
+  if [[ $QUICK == 1 ]]; then WORK=build/results-quick; else WORK=build/results; fi
+fi
 mkdir -p "$WORK"
 WORK="$(cd "$WORK" && pwd)"
 PY=/usr/bin/python3
@@ -74,7 +76,7 @@ else
   MODELS="$REPO/models"; RESULTS="$REPO/RESULTS.md"
   MODELS_REL="models"
 fi
-mkdir -p "$MODELS/training" "$WORK/variants" "$WORK/checkpoints" "$WORK/eval" "$WORK/residuals"
+mkdir -p "$MODELS/training" "$WORK/variants" "$WORK/checkpoints" "$WORK/eval" "$WORK/residuals" "$WORK/cache"
 
 T0=$(date +%s)
 say() { echo "[reproduce $(( $(date +%s) - T0 ))s] $*" >&2; }
@@ -142,7 +144,7 @@ for r in "${RUNS[@]}"; do
   run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
       --variant "$variant" --steps "$steps" --batch "$BATCH" --seed "$SEED" --threads "$THREADS" \
       --log-every "$LOG_EVERY" --val-every "$VAL_EVERY" "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" \
-      --checkpoint "$WORK/checkpoints/$name.ckpt"
+      --checkpoint "$WORK/checkpoints/$name.ckpt" --cache "$WORK/cache/train.npz"
 done
 
 # ---- 5. the embedded header (the path argument is part of the header's first line: keep it relative)

@@ -358,25 +358,45 @@ def col_margin(a, b):
 
 
 def compare(a, b):
-    """A sentence on a vs b: avg L2 and avg collision, with whether each difference is beyond the noise."""
+    """A clause on a vs b: avg L2 and avg collision, with whether each difference is beyond the noise."""
     parts = []
     for key, unit, digits, margin in (("l2_m", "m", 3, l2_margin(a, b)), ("collision_pct", "%", 2, col_margin(a, b))):
         va, vb = a[key]["avg"], b[key]["avg"]
         d = va - vb
-        word = "lower" if d < 0 else "higher" if d > 0 else "equal"
-        sig = "beyond" if abs(d) > margin else "within"
         what = "avg L2" if key == "l2_m" else "avg collision"
+        if d == 0:
+            parts.append(f"{what} {fmt(va, digits)} {unit} for both")
+            continue
+        word = "lower" if d < 0 else "higher"
+        sig = "beyond" if abs(d) > margin else "within"
         parts.append(f"{what} {fmt(va, digits)} vs {fmt(vb, digits)} {unit} ({word} by {fmt(abs(d), digits)}, {sig} "
                      f"the noise of ±{fmt(margin, digits)})")
     return "; ".join(parts)
 
 
+def beats(a, b):
+    """For avg L2 and avg collision: 'lower', 'higher' or 'within the noise' (a vs b)."""
+    out = []
+    for key, margin in (("l2_m", l2_margin(a, b)), ("collision_pct", col_margin(a, b))):
+        d = a[key]["avg"] - b[key]["avg"]
+        out.append("lower" if d < -margin else "higher" if d > margin else "within the noise")
+    return out
+
+
 def where_it_loses(evs, runs):
-    lines = []
+    """The comparisons, generated from the numbers: the issue's aim, every column another method wins,
+    the paper's central claim, the K-sample plan, and the ablations that do not hurt."""
+    aim, columns, claim, ksample, ablation = [], [], [], [], []
     for c in CONVENTIONS:
         ev = evs[c]
         p = method(ev, "default")
-        beaten = []
+        for base in ("vlm", "constant_velocity", "ad_mlp"):
+            b = method(ev, base)
+            if b is None:
+                continue
+            l2, col = beats(p, b)
+            verdict = "clearly beats" if (l2, col) == ("lower", "lower") else "does not clearly beat"
+            aim.append(f"- {c}: {p['name']} {verdict} {b['name']}: {compare(p, b)}.")
         for m in ev["methods"]:
             if m is p:
                 continue
@@ -385,32 +405,36 @@ def where_it_loses(evs, runs):
             cols += [f"collision {h} ({fmt(m['collision_pct'][h], 2)} < {fmt(p['collision_pct'][h], 2)})"
                      for h in HORIZONS if m["collision_pct"][h] < p["collision_pct"][h]]
             if cols:
-                beaten.append(f"**{m['name']}** on " + ", ".join(cols))
-        if beaten:
-            lines.append(f"- {c}: the shipped planner is beaten by " + "; ".join(beaten) + ".")
-        else:
-            lines.append(f"- {c}: no method beats the shipped planner on any column.")
-    # The paper's central claim and the aim of the issue, said with their noise.
-    for c in CONVENTIONS:
-        ev = evs[c]
-        p, short, g = method(ev, "default"), method(ev, "default_short"), method(ev, "gaussian_noise")
+                columns.append(f"- {c}: **{m['name']}** on " + ", ".join(cols) + ".")
+        short, g = method(ev, "default_short"), method(ev, "gaussian_noise")
         ref = short if short is not None else p
-        lines.append(f"- {c}, sigma_VLM vs N(0, I) noise at the same schedule ({ref['name']} vs {g['name']}): "
-                     f"{compare(ref, g)}.")
-        for base in ("vlm", "constant_velocity", "ad_mlp"):
-            b = method(ev, base)
-            if b is not None:
-                lines.append(f"- {c}, {p['name']} vs {b['name']}: {compare(p, b)}.")
+        l2, col = beats(ref, g)
+        claim.append(f"- {c}: {ref['name']} (sigma_VLM) vs {g['name']}, the same schedule: {compare(ref, g)}"
+                     f" — {'supports' if (l2, col) == ('lower', 'lower') else 'does not clearly support'} the claim.")
         k = method(ev, "planner_k")
         if k is not None:
-            lines.append(f"- {c}, {k['name']} vs the single sample: {compare(k, p)}.")
+            ksample.append(f"- {c}: {k['name']} vs the single sample: {compare(k, p)}; "
+                           f"{fmt(k.get('ms_per_scene'), 2)} vs {fmt(p.get('ms_per_scene'), 2)} ms per scene.")
         for run in ("no_tse", "no_caf", "no_cap", "no_bfc"):
             a = method(ev, run)
-            if a is not None and (a["l2_m"]["avg"] < ref["l2_m"]["avg"] or
-                                  a["collision_pct"]["avg"] < ref["collision_pct"]["avg"]):
-                lines.append(f"- {c}, the ablation {a['name']} is not worse than {ref['name']} on every average: "
-                             f"{compare(a, ref)}.")
-    return "\n".join(lines)
+            if a is None:
+                continue
+            better = [w for w, key in (("avg L2", "l2_m"), ("avg collision", "collision_pct"))
+                      if a[key]["avg"] <= ref[key]["avg"]]
+            if better:
+                ablation.append(f"- {c}: switching {a['name'][3:] if a['name'].startswith('no ') else a['name']} "
+                                f"off does not hurt {' or '.join(better)}: {a['name']} vs {ref['name']}: {compare(a, ref)}.")
+    out = ["**The aim: the planner against the VLM proposal, constant velocity and AD-MLP** (\"clearly\": both "
+           "averages lower, each beyond the noise, i.e. more than twice the standard error of the difference):", ""]
+    out += aim
+    out += ["", "**Columns where another method is better than the shipped planner** (any margin):", ""]
+    out += columns or ["- none: no method beats the shipped planner on any column."]
+    out += ["", "**The paper's central claim: sigma_VLM noise against N(0, I)**:", ""] + claim
+    if ksample:
+        out += ["", "**The K-sample plan against the single sample**:", ""] + ksample
+    out += ["", "**Ablations that do not hurt** (a switch whose removal leaves an average equal or better):", ""]
+    out += ablation or ["- none: every switch off makes both averages worse under both conventions."]
+    return "\n".join(out)
 
 
 # ---- the files ----------------------------------------------------------------------------------------------
@@ -559,7 +583,8 @@ Written by `tools/write_results.py` from the files of one run of
 on {now}, {mach['nproc']} cores ({mach['cpu']}, {mach['system']}){'' if a.seconds is None else f', {a.seconds / 3600:.2f} h in all'}.
 Programs: {a.programs}.
 Every number below is read from that run's files (vdt_evaluate_planner's JSON, vdt_ks_report's output,
-the training logs and the weights' metadata); the comparisons in "Where it loses" are generated from them.
+the training logs and the weights' metadata); the comparisons in "Where it loses" are generated from them
+by tools/write_results.py, not written by hand.
 The shipped model and its training are described in [{card_rel}]({card_rel}); the recipe in
 [docs/training.md](docs/training.md).
 
@@ -579,7 +604,9 @@ methods' avg L2 differ meaningfully only when the difference exceeds about twice
 difference, 2·sqrt(se_a² + se_b²) ≈ **{fmt(2 * math.sqrt(2) * se, 3)} m** for two methods of this spread (conservative:
 every method sees the same scenes, so the paired error is smaller). For the collision rates the comparisons below use the
 binomial standard error of each rate over the {n_held} scenes. Training is seeded (the seed is in each file's
-`vdt.training`); a re-run reproduces the tables within this noise.
+`vdt.training`) and deterministic on one machine at a fixed thread count (CI's training.smoke checks that a resumed
+run equals an uninterrupted one bit for bit); another machine or torch build rounds differently, so a re-run elsewhere
+is expected to agree within the noise above, not bit for bit (not measured here).
 
 ## Table III in miniature: the planner against the baselines
 
@@ -617,7 +644,7 @@ when x and y both do. Rows are growing prefixes of the training seeds, as the pa
 
 {chr(10).join('- ' + n for n in ks['notes'])}
 
-## Where it loses
+## Where it loses, and where it wins
 
 {where_it_loses(evs, runs)}
 
@@ -717,7 +744,7 @@ CI (`ctest -L training`, training.shipped_metrics) re-evaluates the shipped file
 - **Not a driving model.** Open-loop metrics only; no closed-loop or safety evaluation was done; do not use it to
   control a vehicle.
 - Small (d {cfg.get('hidden', '?')}, {cfg.get('depth', '?')} blocks) and trained for {tr.get('steps', '?')} steps on a 2-core CPU:
-  see RESULTS.md, "Where it loses", for the methods that beat it.
+  see RESULTS.md, "Where it loses, and where it wins", for the methods that beat it.
 """
     with open(os.path.join(models, "MODEL_CARD.md"), "w") as f:
         f.write(card)
