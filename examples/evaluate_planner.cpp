@@ -106,9 +106,12 @@ std::string stem(const std::string& path) {
 
 // ---- files ---------------------------------------------------------------------------------------
 
-Status read_file(const std::string& path, const char* what, vdt::io::FileBuffer& out) {
+Status read_file(const std::string& path, const char* what, vdt::io::FileBuffer& out, const std::string& shown = "") {
   auto f = vdt::io::FileBuffer::read(path.c_str());
-  if (!f.has_value()) return Status(f.status().code(), what, " '", vdt_examples::printable(path), "': ", f.status().message());
+  if (!f.has_value()) {
+    return Status(f.status().code(), what, " '", vdt_examples::printable(shown.empty() ? path : shown, 300), "': ",
+                  f.status().message());
+  }
   out = std::move(*f);
   return {};
 }
@@ -120,11 +123,13 @@ struct Safetensors {
   vdt::io::SafetensorsArchive<N> st;
   std::string path;
 
-  Status open(const std::string& p, const char* what) {
+  // `shown` names the file in messages (default: the path).
+  Status open(const std::string& p, const char* what, const std::string& shown = "") {
     path = p;
-    VDT_TRY(read_file(p, what, buffer));
+    const std::string name = shown.empty() ? p : shown;
+    VDT_TRY(read_file(p, what, buffer, name));
     if (Status s = st.open(buffer.data(), buffer.size()); !s.is_ok()) {
-      return Status(s.code(), what, " '", vdt_examples::printable(p), "': ", s.message());
+      return Status(s.code(), what, " '", vdt_examples::printable(name, 300), "': ", s.message());
     }
     return {};
   }
@@ -360,7 +365,7 @@ Status take(const sim::ShardView& v, sim::ShardTensor t, std::vector<T>& out) {
 
 Status read_shard_file(const std::string& dir, const ShardEntry& e, Shard& s) {
   Safetensors<32> f;
-  VDT_TRY(f.open(dir + "/" + e.file, "shard"));
+  VDT_TRY(f.open(dir + "/" + e.file, "shard", e.file));  // the --data directory is known; its file is named
   const std::string where = "shard '" + vdt_examples::printable(e.file) + "'";
   auto named = [&where](const Status& st) { return Status(st.code(), where, ": ", st.message()); };
   sim::ShardView v;

@@ -530,6 +530,12 @@ set_tests_properties(planner_noise PROPERTIES LABELS planner FIXTURES_REQUIRED p
 # ---- end planner --------------------------------------------------------------------------------
 # ---- eval_planner: the K-sample BEV occupancy cost (planner/occupancy_cost.hpp), in the planner suite
 target_sources(vdt_test_planner PRIVATE planner/test_occupancy_cost.cpp)
+# vdt_evaluate_planner on 32 vdt_synth seeds with random SimPlannerConfig / no_cap / AD-MLP weights:
+# the JSON's keys, every method's L2 recomputed in numpy under stp3 and uniad, the planners' paths
+# against the torch mirror, the AD-MLP's against torch, bad inputs named (tools/check_evaluate_planner.py).
+vdt_add_python_test(examples.evaluate_planner LABELS "examples;planner"
+  ARGS check_evaluate_planner.py "$<TARGET_FILE:vdt_evaluate_planner>" "$<TARGET_FILE:vdt_synth>"
+       "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/evaluate_planner")
 # ---- end eval_planner
 
 # ---- sim: the one sim test executable vdt_test_sim, ctest name and label "sim" (world creates
