@@ -299,6 +299,7 @@ PROGRAMS += ["vdt_evaluate"]  # eval (vdt_evaluate)
 PROGRAMS += ["vdt_plan"]  # planner (plan)
 PROGRAMS += ["vdt_synth"]  # sim (dataset)
 PROGRAMS += ["vdt_synth_view", "vdt_sim_report"]  # sim (view)
+PROGRAMS += ["vdt_evaluate_planner"]  # eval_planner
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -765,6 +766,7 @@ def cases(f, embed_compile):
     plan_cases(add, numeric, twice, f)  # planner (plan)
     synth_cases(add, numeric, twice, f)  # sim (dataset)
     sim_view_cases(add, numeric, twice, f)  # sim (view)
+    evaluate_planner_cases(add, numeric, twice, f)  # eval_planner
     return c
 
 
@@ -1507,6 +1509,35 @@ def synth_cases(add, numeric, twice, f):
     add(f"{sy}.summary_to_dev_full", sy, base + ["--out", os.path.join(work, "synth_out4")], 1, err="write error",
         stdout="/dev/full")
 # ---- end sim (dataset) ---------------------------------------------------------------------------------
+
+
+# ---- eval_planner: vdt_evaluate_planner ---------------------------------------------------------
+def evaluate_planner_cases(add, numeric, twice, f):
+    """vdt_evaluate_planner (eval_planner): flags, the repeated --weights / --name pairs, missing
+    files named (tools/check_evaluate_planner.py runs it on a real data set)."""
+    ep = "vdt_evaluate_planner"
+    data = ["--data", f["out_dir"]]
+    numeric(ep, "--limit", ["", "0", "-1", "1.5", "12abc"], base=data)
+    numeric(ep, "--samples", ["", "0", "17", "-1"], base=data + ["--weights", f["missing"], "--sigma-vlm", f["missing"]])
+    numeric(ep, "--convention", ["", "vad", "STP3"], base=data)
+    twice(ep, "--data", f["out_dir"])
+    twice(ep, "--mlp", f["missing"], base=data)
+    add(f"{ep}.no_data", ep, ["--json"], 2, err="--data is required")
+    add(f"{ep}.empty_data", ep, ["--data", ""], 2, err="needs a path")
+    add(f"{ep}.positional", ep, data + ["more"], 2, err="unexpected argument")
+    add(f"{ep}.weights_no_value", ep, data + ["--weights"], 2, err="--weights needs a value")
+    add(f"{ep}.weights_flag_value", ep, data + ["--weights", "--json"], 2, err="--weights needs a value")
+    add(f"{ep}.name_first", ep, data + ["--name", "A", "--weights", f["missing"]], 2, err="there is none")
+    add(f"{ep}.name_twice", ep, data + ["--weights", f["missing"], "--name", "A", "--name", "B"], 2,
+        err="has a name already")
+    add(f"{ep}.samples_no_weights", ep, data + ["--samples", "2", "--sigma-vlm", f["missing"]], 2,
+        err="--samples plans with the first --weights")
+    add(f"{ep}.samples_no_sigma", ep, data + ["--weights", f["missing"], "--samples", "2"], 2, err="--sigma-vlm")
+    add(f"{ep}.sigma_without_samples", ep, data + ["--sigma-vlm", f["missing"]], 2, err="only used with --samples")
+    add(f"{ep}.residuals_without_samples", ep, data + ["--residuals", f["missing"]], 2, err="only used with --samples")
+    add(f"{ep}.missing_data", ep, ["--data", f["missing"]], 1, err="dataset.json")
+    add(f"{ep}.no_dataset_json", ep, data, 1, err="dataset.json")
+# ---- end eval_planner ----------------------------------------------------------------------------
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
