@@ -25,9 +25,21 @@
 # WORKDIR/RESULTS.md); models/ and RESULTS.md are never touched. The same steps run, so a quick run
 # checks the whole chain.
 #
-# Environment: VDT_RESULTS_BIN=DIR uses the four programs already built in DIR instead of step 1
-# (said on stderr; for development). VDT_RESULTS_THREADS (default 2) is the trainer's --threads.
+# --from N (2 .. 7): start at step N, reusing WORKDIR's and models/' files of the earlier steps (step 1
+# always runs: an incremental build); e.g. --from 6 re-evaluates and rewrites the tables without retraining.
+# Environment: STEPS_DEFAULT, STEPS_ABLATION, STEPS_GAUSSIAN, STEPS_AD_MLP, BATCH override the schedule
+# below (recorded in RESULTS.md's command line, e.g. a provisional model: STEPS_DEFAULT=300 ...).
+# VDT_RESULTS_BIN=DIR uses the four programs already built in DIR instead of step 1 (said on stderr;
+# for development). VDT_RESULTS_THREADS (default 2) is the trainer's --threads.
 set -euo pipefail
+OVERRIDABLE=(STEPS_DEFAULT STEPS_ABLATION STEPS_GAUSSIAN STEPS_AD_MLP BATCH)
+declare -A FROM_ENV=()
+for v in "${OVERRIDABLE[@]}"; do
+  if [[ -n "${!v:-}" ]]; then
+    [[ "${!v}" =~ ^[1-9][0-9]*$ ]] || { echo "reproduce_results.sh: $v=${!v} is not a positive integer" >&2; exit 2; }
+    FROM_ENV[$v]="${!v}"
+  fi
+done
 
 # ---- the schedule (the lead sets these; docs/training.md explains the choice) ---------------------
 STEPS_DEFAULT=6000        # the shipped model: within the issue's 30 minutes on this 2-core machine
@@ -45,14 +57,20 @@ KS_SIZES=2500,5000,10000,24000   # Table I's rows: growing prefixes of the train
 K_SAMPLES=8               # the K-sample planner with the occupancy cost
 
 QUICK=0
+FROM=1
 WORK=""
-for arg in "$@"; do
-  case "$arg" in
+ARGS=("$@")
+while [[ $# -gt 0 ]]; do
+  case "$1" in
     --quick) QUICK=1 ;;
+    --from)
+      [[ $# -ge 2 && "$2" =~ ^[2-7]$ ]] || { echo "reproduce_results.sh: --from takes a step 2 .. 7" >&2; exit 2; }
+      FROM=$2; shift ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
-    -*) echo "reproduce_results.sh: unknown option $arg (usage: [--quick] [WORKDIR])" >&2; exit 2 ;;
-    *) if [[ -n "$WORK" ]]; then echo "reproduce_results.sh: one WORKDIR only" >&2; exit 2; fi; WORK="$arg" ;;
+    -*) echo "reproduce_results.sh: unknown option $1 (usage: [--quick] [--from N] [WORKDIR])" >&2; exit 2 ;;
+    *) if [[ -n "$WORK" ]]; then echo "reproduce_results.sh: one WORKDIR only" >&2; exit 2; fi; WORK="$1" ;;
   esac
+  shift
 done
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -64,7 +82,6 @@ mkdir -p "$WORK"
 WORK="$(cd "$WORK" && pwd)"
 PY=/usr/bin/python3
 THREADS="${VDT_RESULTS_THREADS:-2}"
-COMMAND="bash tools/reproduce_results.sh $*"
 
 if [[ $QUICK == 1 ]]; then
   STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8; LOG_EVERY=2; VAL_EVERY=10
@@ -76,11 +93,18 @@ else
   MODELS="$REPO/models"; RESULTS="$REPO/RESULTS.md"
   MODELS_REL="models"
 fi
+ENV_TEXT=""
+for v in "${OVERRIDABLE[@]}"; do
+  if [[ -n "${FROM_ENV[$v]:-}" ]]; then printf -v "$v" '%s' "${FROM_ENV[$v]}"; ENV_TEXT+="$v=${FROM_ENV[$v]} "; fi
+done
+COMMAND="${ENV_TEXT}bash tools/reproduce_results.sh ${ARGS[*]}"
 mkdir -p "$MODELS/training" "$WORK/variants" "$WORK/checkpoints" "$WORK/eval" "$WORK/residuals" "$WORK/cache"
 
 T0=$(date +%s)
 say() { echo "[reproduce $(( $(date +%s) - T0 ))s] $*" >&2; }
 run() { say "$(printf "\$"; printf " %q" "$@")"; "$@"; }
+# skip N: true (and said) when step N comes before --from.
+skip() { if [[ $1 -lt $FROM ]]; then say "$1/7 skipped (--from $FROM): reusing the files of an earlier run"; return 0; fi; return 1; }
 
 # ---- 1. the programs -------------------------------------------------------------------------------
 PROGRAMS=(vdt_synth vdt_ks_report vdt_embed_weights vdt_evaluate_planner)
@@ -100,82 +124,95 @@ for p in "${PROGRAMS[@]}"; do
   [[ -x "$BIN/$p" ]] || { echo "reproduce_results.sh: $BIN/$p is missing" >&2; exit 1; }
 done
 
+SIGMA="$MODELS/sim_planner.sigma_vlm.safetensors"
+
 # ---- 2. the data -------------------------------------------------------------------------------------
-say "2/7 data: vdt_synth --grid coarse (train $TRAIN_COUNT, validation $VAL_COUNT, held-out $HELDOUT_COUNT, CI $CI_COUNT)"
-synth() {  # name begin count
-  run "$BIN/vdt_synth" --grid coarse --quiet --seed-begin "$2" --count "$3" --out "$WORK/data/$1" > "$WORK/data.$1.txt"
-}
-mkdir -p "$WORK/data"
-synth train "$TRAIN_BEGIN" "$TRAIN_COUNT"
-synth val "$VAL_BEGIN" "$VAL_COUNT"
-synth heldout "$HELDOUT_BEGIN" "$HELDOUT_COUNT"
-synth ci "$HELDOUT_BEGIN" "$CI_COUNT"
+if ! skip 2; then
+  say "2/7 data: vdt_synth --grid coarse (train $TRAIN_COUNT, validation $VAL_COUNT, held-out $HELDOUT_COUNT, CI $CI_COUNT)"
+  synth() {  # name begin count
+    run "$BIN/vdt_synth" --grid coarse --quiet --seed-begin "$2" --count "$3" --out "$WORK/data/$1" > "$WORK/data.$1.txt"
+  }
+  mkdir -p "$WORK/data"
+  synth train "$TRAIN_BEGIN" "$TRAIN_COUNT"
+  synth val "$VAL_BEGIN" "$VAL_COUNT"
+  synth heldout "$HELDOUT_BEGIN" "$HELDOUT_COUNT"
+  synth ci "$HELDOUT_BEGIN" "$CI_COUNT"
+fi
 
 # ---- 3. Table I and sigma_VLM -------------------------------------------------------------------------
-say "3/7 residuals of the training set -> vdt_ks_report (Table I, sigma_VLM)"
-run "$PY" tools/train_planner.py residuals --data "$WORK/data/train" --out-dir "$WORK/residuals"
-# Table I's rows: the sizes below the number of residual paths, then all of them.
-PATHS=$("$PY" -c "import numpy, sys; print(numpy.load(sys.argv[1], mmap_mode='r').shape[0])" "$WORK/residuals/vlm.npy")
-SIZES=$("$PY" -c "import sys; n = int(sys.argv[2]); s = [int(v) for v in sys.argv[1].split(',') if int(v) < n]; print(','.join(map(str, s + [n])))" "$KS_SIZES" "$PATHS")
-SIGMA="$MODELS/sim_planner.sigma_vlm.safetensors"
-run "$BIN/vdt_ks_report" --vlm "$WORK/residuals/vlm.npy" --gt "$WORK/residuals/gt.npy" --sizes "$SIZES" \
-    --sigma-out "$SIGMA" --residuals-out "$MODELS/sim_planner.residuals.safetensors" | tee "$WORK/ks_report.txt" >&2
+if ! skip 3; then
+  say "3/7 residuals of the training set -> vdt_ks_report (Table I, sigma_VLM)"
+  run "$PY" tools/train_planner.py residuals --data "$WORK/data/train" --out-dir "$WORK/residuals"
+  # Table I's rows: the sizes below the number of residual paths, then all of them.
+  PATHS=$("$PY" -c "import numpy, sys; print(numpy.load(sys.argv[1], mmap_mode='r').shape[0])" "$WORK/residuals/vlm.npy")
+  SIZES=$("$PY" -c "import sys; n = int(sys.argv[2]); s = [int(v) for v in sys.argv[1].split(',') if int(v) < n]; print(','.join(map(str, s + [n])))" "$KS_SIZES" "$PATHS")
+  run "$BIN/vdt_ks_report" --vlm "$WORK/residuals/vlm.npy" --gt "$WORK/residuals/gt.npy" --sizes "$SIZES" \
+      --sigma-out "$SIGMA" --residuals-out "$MODELS/sim_planner.residuals.safetensors" | tee "$WORK/ks_report.txt" >&2
+fi
 
 # ---- 4. training -----------------------------------------------------------------------------------------
-# name:variant:steps:output. default_short is the shipped recipe at the ablations' schedule: Table II
-# and the N(0, I) comparison set it against the runs of the same length, so the difference measured
-# is the switch, not the schedule (left out when the two schedules are equal).
-RUNS=("default:default:$STEPS_DEFAULT:$MODELS/sim_planner.safetensors")
-if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
-  RUNS+=("default_short:default:$STEPS_ABLATION:$WORK/variants/default_short.safetensors")
+if ! skip 4; then
+  # name:variant:steps:output. default_short is the shipped recipe at the ablations' schedule: Table II
+  # and the N(0, I) comparison set it against the runs of the same length, so the difference measured
+  # is the switch, not the schedule (left out when the two schedules are equal).
+  RUNS=("default:default:$STEPS_DEFAULT:$MODELS/sim_planner.safetensors")
+  if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
+    RUNS+=("default_short:default:$STEPS_ABLATION:$WORK/variants/default_short.safetensors")
+  fi
+  for v in no_tse no_caf no_cap no_bfc; do RUNS+=("$v:$v:$STEPS_ABLATION:$WORK/variants/$v.safetensors"); done
+  RUNS+=("gaussian_noise:gaussian_noise:$STEPS_GAUSSIAN:$WORK/variants/gaussian_noise.safetensors")
+  RUNS+=("ad_mlp:ad_mlp:$STEPS_AD_MLP:$WORK/variants/ad_mlp.safetensors")
+  VAL_ARGS=()
+  if [[ $VAL_COUNT -gt 0 ]]; then VAL_ARGS=(--val "$WORK/data/val"); fi
+  i=0
+  for r in "${RUNS[@]}"; do
+    IFS=: read -r name variant steps out <<< "$r"
+    i=$((i + 1))
+    say "4/7 training $i/${#RUNS[@]}: $name (variant $variant, $steps steps)"
+    # A fresh run: an old checkpoint of another schedule must not be resumed.
+    rm -f "$WORK/checkpoints/$name.ckpt"
+    run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
+        --variant "$variant" --steps "$steps" --batch "$BATCH" --seed "$SEED" --threads "$THREADS" \
+        --log-every "$LOG_EVERY" --val-every "$VAL_EVERY" "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" \
+        --checkpoint "$WORK/checkpoints/$name.ckpt" --cache "$WORK/cache/train.npz"
+  done
 fi
-for v in no_tse no_caf no_cap no_bfc; do RUNS+=("$v:$v:$STEPS_ABLATION:$WORK/variants/$v.safetensors"); done
-RUNS+=("gaussian_noise:gaussian_noise:$STEPS_GAUSSIAN:$WORK/variants/gaussian_noise.safetensors")
-RUNS+=("ad_mlp:ad_mlp:$STEPS_AD_MLP:$WORK/variants/ad_mlp.safetensors")
-VAL_ARGS=()
-if [[ $VAL_COUNT -gt 0 ]]; then VAL_ARGS=(--val "$WORK/data/val"); fi
-i=0
-for r in "${RUNS[@]}"; do
-  IFS=: read -r name variant steps out <<< "$r"
-  i=$((i + 1))
-  say "4/7 training $i/${#RUNS[@]}: $name (variant $variant, $steps steps)"
-  # A fresh run: an old checkpoint of another schedule must not be resumed.
-  rm -f "$WORK/checkpoints/$name.ckpt"
-  run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
-      --variant "$variant" --steps "$steps" --batch "$BATCH" --seed "$SEED" --threads "$THREADS" \
-      --log-every "$LOG_EVERY" --val-every "$VAL_EVERY" "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" \
-      --checkpoint "$WORK/checkpoints/$name.ckpt" --cache "$WORK/cache/train.npz"
-done
 
 # ---- 5. the embedded header (the path argument is part of the header's first line: keep it relative)
-say "5/7 embedding the weights: $MODELS_REL/sim_planner_weights.hpp"
-run "$BIN/vdt_embed_weights" --namespace vdt::models::sim_planner_weights "$MODELS_REL/sim_planner.safetensors" \
-    -o "$MODELS_REL/sim_planner_weights.hpp"
+if ! skip 5; then
+  say "5/7 embedding the weights: $MODELS_REL/sim_planner_weights.hpp"
+  run "$BIN/vdt_embed_weights" --namespace vdt::models::sim_planner_weights "$MODELS_REL/sim_planner.safetensors" \
+      -o "$MODELS_REL/sim_planner_weights.hpp"
+fi
 
 # ---- 6. evaluation ---------------------------------------------------------------------------------------
-say "6/7 evaluation on the held-out set (every method) and on CI's subset (the shipped model)"
-# Names: what RESULTS.md prints; write_results.py knows each run by its file, not by its name.
-METHODS=(--weights "$MODELS/sim_planner.safetensors" --name "VDT planner")
-if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
-  METHODS+=(--weights "$WORK/variants/default_short.safetensors" --name "VDT planner, short schedule")
+if ! skip 6; then
+  say "6/7 evaluation on the held-out set (every method) and on CI's subset (the shipped model)"
+  # Names: what RESULTS.md prints; write_results.py knows each run by its file, not by its name.
+  METHODS=(--weights "$MODELS/sim_planner.safetensors" --name "VDT planner")
+  if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
+    METHODS+=(--weights "$WORK/variants/default_short.safetensors" --name "VDT planner, short schedule")
+  fi
+  METHODS+=(--weights "$WORK/variants/gaussian_noise.safetensors" --name "N(0, I) noise"
+            --weights "$WORK/variants/no_tse.safetensors" --name "no TSE"
+            --weights "$WORK/variants/no_caf.safetensors" --name "no CAF"
+            --weights "$WORK/variants/no_cap.safetensors" --name "no CAP"
+            --weights "$WORK/variants/no_bfc.safetensors" --name "no BFC"
+            --mlp "$WORK/variants/ad_mlp.safetensors"
+            --samples "$K_SAMPLES" --sigma-vlm "$SIGMA" --residuals "$MODELS/sim_planner.residuals.safetensors" --seed 0)
+  for conv in stp3 uniad; do
+    run "$BIN/vdt_evaluate_planner" --data "$WORK/data/heldout" --convention "$conv" --json "${METHODS[@]}" \
+        > "$WORK/eval/heldout.$conv.json"
+  done
+  run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json \
+      --weights "$MODELS/sim_planner.safetensors" --name "VDT planner" --no-baselines > "$WORK/eval/ci.stp3.json"
 fi
-METHODS+=(--weights "$WORK/variants/gaussian_noise.safetensors" --name "N(0, I) noise"
-          --weights "$WORK/variants/no_tse.safetensors" --name "no TSE"
-          --weights "$WORK/variants/no_caf.safetensors" --name "no CAF"
-          --weights "$WORK/variants/no_cap.safetensors" --name "no CAP"
-          --weights "$WORK/variants/no_bfc.safetensors" --name "no BFC"
-          --mlp "$WORK/variants/ad_mlp.safetensors"
-          --samples "$K_SAMPLES" --sigma-vlm "$SIGMA" --residuals "$MODELS/sim_planner.residuals.safetensors" --seed 0)
-for conv in stp3 uniad; do
-  run "$BIN/vdt_evaluate_planner" --data "$WORK/data/heldout" --convention "$conv" --json "${METHODS[@]}" \
-      > "$WORK/eval/heldout.$conv.json"
-done
-run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json \
-    --weights "$MODELS/sim_planner.safetensors" --name "VDT planner" --no-baselines > "$WORK/eval/ci.stp3.json"
 
 # ---- 7. the tables ---------------------------------------------------------------------------------------
 say "7/7 writing $RESULTS, $MODELS/MODEL_CARD.md, $MODELS/sim_planner.json, $MODELS/training/loss.svg"
+# The wall time only when this run did every step.
+TIME_ARGS=()
+if [[ $FROM == 1 ]]; then TIME_ARGS=(--seconds "$(( $(date +%s) - T0 ))"); fi
 run "$PY" tools/write_results.py --work "$WORK" --models "$MODELS" --results "$RESULTS" \
-    --command "$COMMAND" --seconds "$(( $(date +%s) - T0 ))" \
-    --programs "$PROGRAMS_TEXT"
+    --command "$COMMAND" --programs "$PROGRAMS_TEXT" "${TIME_ARGS[@]}"
 say "done in $(( $(date +%s) - T0 )) s"
