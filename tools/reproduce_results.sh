@@ -124,7 +124,7 @@ for p in "${PROGRAMS[@]}"; do
   [[ -x "$BIN/$p" ]] || { echo "reproduce_results.sh: $BIN/$p is missing" >&2; exit 1; }
 done
 
-SIGMA="$MODELS/sim_planner.sigma_vlm.safetensors"
+SIGMA="$MODELS_REL/sim_planner.sigma_vlm.safetensors"  # relative in the repo: it is printed in Table I
 
 # ---- 2. the data -------------------------------------------------------------------------------------
 if ! skip 2; then
@@ -147,7 +147,7 @@ if ! skip 3; then
   PATHS=$("$PY" -c "import numpy, sys; print(numpy.load(sys.argv[1], mmap_mode='r').shape[0])" "$WORK/residuals/vlm.npy")
   SIZES=$("$PY" -c "import sys; n = int(sys.argv[2]); s = [int(v) for v in sys.argv[1].split(',') if int(v) < n]; print(','.join(map(str, s + [n])))" "$KS_SIZES" "$PATHS")
   run "$BIN/vdt_ks_report" --vlm "$WORK/residuals/vlm.npy" --gt "$WORK/residuals/gt.npy" --sizes "$SIZES" \
-      --sigma-out "$SIGMA" --residuals-out "$MODELS/sim_planner.residuals.safetensors" | tee "$WORK/ks_report.txt" >&2
+      --sigma-out "$SIGMA" --residuals-out "$MODELS_REL/sim_planner.residuals.safetensors" | tee "$WORK/ks_report.txt" >&2
 fi
 
 # ---- 4. training -----------------------------------------------------------------------------------------

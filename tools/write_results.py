@@ -326,6 +326,20 @@ def table_i(ks):
     return "\n".join(out)
 
 
+def sigma_table(path):
+    """The fitted residual's mean and standard deviation per step (sigma_VLM's diagonal), metres."""
+    t, meta = vdt_io.load_file(path)
+    mean, cov = t["residual_mean"], t["residual_cov"]
+    n = mean.shape[0] // 2
+    out = [f"sigma_VLM (`{os.path.basename(path)}`, fitted on {(meta or {}).get('paths', '?')} paths): the residual's "
+           "mean and standard deviation per step (m)", "",
+           "| Step | t (s) | mean x | std x | mean y | std y |", "|--:|--:|--:|--:|--:|--:|"]
+    for j in range(n):
+        out.append(f"| {j + 1} | {0.5 * (j + 1):.1f} | {mean[2 * j]:.3f} | {math.sqrt(cov[2 * j, 2 * j]):.3f} "
+                   f"| {mean[2 * j + 1]:.3f} | {math.sqrt(cov[2 * j + 1, 2 * j + 1]):.3f} |")
+    return "\n".join(out)
+
+
 def k_table(evs, runs):
     out = ["| Convention | Plan | Avg L2 (m) | ± (m) | Avg Col. (%) | exact col. Avg (%) | ms/scene |",
            "|:--|:--|--:|--:|--:|--:|--:|"]
@@ -643,6 +657,8 @@ when x and y both do. Rows are growing prefixes of the training seeds, as the pa
 {table_i(ks)}
 
 {chr(10).join('- ' + n for n in ks['notes'])}
+
+{sigma_table(os.path.join(models, "sim_planner.sigma_vlm.safetensors"))}
 
 ## Where it loses, and where it wins
 
