@@ -734,6 +734,14 @@ VLM answers kept (the planner falls back to the constant-velocity proposal for t
 
 ## Training
 
+The recipe ([docs/training.md](../docs/training.md)): per batch of {tr.get('batch', '?')} scenes, a timestep
+t ~ U{{1 .. t_start = {tr.get('t_start', '?')}}}, forward noise drawn from sigma_VLM (`noise` {tr.get('noise', '?')}; the
+C++ plan starts the proposal at sigma_start = {fmt(tr.get('sigma_start'), 4)}), the standardised noised path in, the clean
+path out, the loss Eq. 2; AdamW at a peak learning rate {tr.get('lr', '?')} after {tr.get('warmup', '?')} warm-up steps,
+gradient norm clipped at {tr.get('clip', '?')}; {tr.get('steps', '?')} steps, seed {tr.get('seed', '?')},
+{tr.get('threads', '?')} threads, {fmt(float(tr.get('train_seconds', math.nan)) / 60.0, 1)} minutes (torch {tr.get('torch', '?')}).
+The log (a row per logged window of steps) is `training/default.log.csv`; the curves of every run are `training/loss.svg`.
+
 `vdt.training` of the file:
 
 | field | value |
