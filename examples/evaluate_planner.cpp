@@ -192,19 +192,17 @@ class PlannerOf final : public Planner {
     return noise_->fit(choice, sigma, Config::path, Span<const float>(policy_->path_std.data(), 2), Span<double>(residuals_));
   }
   Status plan_k(const Scene& scene, std::size_t k, Span<const float> weights, Span<float> out) override {
-    const sim_egobox ego;
-    auto cost = planner::OccupancyCost<float>::create(scene.grid, weights, ego.box);
+    // The sim's ego box on its rear-axle waypoints, as the evaluation's (sim_eval.hpp).
+    const planner::EgoBox ego{sim::kEgoLength, sim::kEgoWidth, sim::kEgoCenterX};
+    auto cost = planner::OccupancyCost<float>::create(scene.grid, weights, ego);
     if (!cost.has_value()) return cost.status();
-    batch_.assign(k * kPath, 0.0f);
+    if (batch_.size() < k * kPath) batch_.assign(k * kPath, 0.0f);
     vdt::Workspace<float> ws{Span<float>(scratch_)};
     std::size_t best = 0;
-    return policy_->plan_batch(inputs(scene), k, *noise_, Span<float>(batch_), typename Policy::Plan{out}, ws, *cost, &best);
+    return policy_->plan_batch(inputs(scene), k, *noise_, Span<float>(batch_.data(), k * kPath), typename Policy::Plan{out}, ws, *cost, &best);
   }
 
  private:
-  struct sim_egobox {
-    planner::EgoBox box{sim::kEgoLength, sim::kEgoWidth, sim::kEgoCenterX};  // the sim's box on rear-axle waypoints
-  };
   typename Policy::Inputs inputs(const Scene& s) const {
     typename Policy::Inputs in;
     in.bev_grid = s.bev;
@@ -722,7 +720,6 @@ void write_npy(std::FILE* f, std::size_t methods, std::size_t samples) {
 }
 
 int run(const Options& o, const std::string& command) {
-  (void)command;
   const ev::MetricConvention base = o.convention == "uniad" ? ev::uniad() : ev::stp3();
   const ev::MetricConvention raster = vdt_examples::on_rear_axle(base, ev::CollisionMethod::raster);
   const ev::MetricConvention exact = vdt_examples::on_rear_axle(base, ev::CollisionMethod::exact);
@@ -765,11 +762,12 @@ int run(const Options& o, const std::string& command) {
   }
   if (!o.mlp.empty()) add("AD-MLP", Kind::ad_mlp, o.mlp, "ad_mlp", nullptr);
   for (std::size_t w = 0; w < o.weights.size(); ++w) {
-    const std::string name = w < o.names.size() && !o.names[w].empty() ? o.names[w] : stem(o.weights[w]);
+    const std::string name = !o.names[w].empty() ? o.names[w] : stem(o.weights[w]);
     add(name, Kind::planner, o.weights[w], planners[w].variant, planners[w].planner.get());
   }
-  if (o.samples > 0) {
-    add(methods.back().name + " K=" + std::to_string(o.samples) + " (occupancy cost)", Kind::planner_k, o.weights[0],
+  if (o.samples > 0) {  // of the first --weights, named after it
+    const std::string first = !o.names[0].empty() ? o.names[0] : stem(o.weights[0]);
+    add(first + " K=" + std::to_string(o.samples) + " (occupancy cost)", Kind::planner_k, o.weights[0],
         planners[0].variant, planners[0].planner.get());
   }
   if (methods.empty()) return fail(Status(vdt::Errc::invalid_argument, "no methods: give --weights or --mlp, or drop --no-baselines"));
@@ -778,15 +776,6 @@ int run(const Options& o, const std::string& command) {
       auto acc = ev::MetricAccumulator::create(c);
       if (!acc.has_value()) return fail(acc.status());
       m.acc.push_back(*acc);
-    }
-  }
-  // The K-sample plan is of the first --weights, named after it: fix the name once the planner's is known.
-  if (o.samples > 0) {
-    for (const Method& m : methods) {
-      if (m.kind == Kind::planner) {
-        methods.back().name = m.name + " K=" + std::to_string(o.samples) + " (occupancy cost)";
-        break;
-      }
     }
   }
 
