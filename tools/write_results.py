@@ -477,6 +477,17 @@ def dataset(work, name):
             "rig": d.get("rig"), "bev_dtype": d.get("bev_dtype")}
 
 
+def finite_or_null(v):
+    """The value with every NaN or infinity as None: strict JSON for any reader."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [finite_or_null(x) for x in v]
+    return v
+
+
 def rel(path, root):
     p = os.path.relpath(os.path.realpath(path), os.path.realpath(root))
     return path if p.startswith("..") else p
@@ -562,7 +573,7 @@ def main(argv):
     }
     os.makedirs(os.path.join(models, "training"), exist_ok=True)
     with open(os.path.join(models, "sim_planner.json"), "w") as f:
-        json.dump(summary, f, indent=1, sort_keys=False)
+        json.dump(finite_or_null(summary), f, indent=1, sort_keys=False, allow_nan=False)
         f.write("\n")
     with open(os.path.join(models, "training", "loss.svg"), "w") as f:
         f.write(loss_svg({r: logs[r] for r in RUN_ORDER if r in logs}))
