@@ -57,7 +57,7 @@ constexpr const char* kHelp =
     "usage: vdt_evaluate_planner --data DIR [--convention stp3|uniad] [--json] [--limit N] [--quiet]\n"
     "           [--weights FILE [--name NAME]]... [--mlp FILE]\n"
     "           [--samples K --sigma-vlm FILE [--residuals FILE] [--seed N]] [--no-baselines]\n"
-    "           [--dump-paths FILE.npy]\n"
+    "           [--dump-paths FILE.npy] [--dump-samples FILE.npy]\n"
     "\n"
     "Evaluates planners open loop on a data set vdt_synth writes (DIR/dataset.json and its shards,\n"
     "docs/sim_shards.md; the BEV grid must be the coarse one, 8 x 50 x 50, as models/sim_planner.hpp's\n"
@@ -89,6 +89,7 @@ constexpr const char* kHelp =
     "  --limit N         the first N samples only\n"
     "  --json            one JSON object instead of the tables (docs/planner.md has its keys)\n"
     "  --dump-paths F    every method's path of every sample as float32 [methods, samples, 6, 2] .npy\n"
+    "  --dump-samples F  with --samples: the K samples of every scene, float32 [samples, K, 6, 2] .npy\n"
     "  --quiet           no progress bar on standard error\n"
     "ms_per_scene is each method's own compute (parse, forward, plan) per scene, one thread.\n";
 
@@ -161,6 +162,8 @@ class Planner {
   // The K-sample plan: noise fitted once by fit_noise, the sample of least occupancy cost.
   virtual Status fit_noise(const planner::NoiseChoice& choice, const planner::SigmaVlm& sigma, std::uint64_t seed) = 0;
   virtual Status plan_k(const Scene& scene, std::size_t k, Span<const float> weights, Span<float> out) = 0;
+  // The K samples of the last plan_k [k x 6 x 2].
+  virtual Span<const float> samples() const = 0;
 };
 
 template <class Config>
@@ -191,12 +194,14 @@ class PlannerOf final : public Planner {
     residuals_.assign(sigma.residuals.size(), 0.0);
     return noise_->fit(choice, sigma, Config::path, Span<const float>(policy_->path_std.data(), 2), Span<double>(residuals_));
   }
+  Span<const float> samples() const override { return Span<const float>(batch_.data(), batch_k_ * kPath); }
   Status plan_k(const Scene& scene, std::size_t k, Span<const float> weights, Span<float> out) override {
     // The sim's ego box on its rear-axle waypoints, as the evaluation's (sim_eval.hpp).
     const planner::EgoBox ego{sim::kEgoLength, sim::kEgoWidth, sim::kEgoCenterX};
     auto cost = planner::OccupancyCost<float>::create(scene.grid, weights, ego);
     if (!cost.has_value()) return cost.status();
     if (batch_.size() < k * kPath) batch_.assign(k * kPath, 0.0f);
+    batch_k_ = k;
     vdt::Workspace<float> ws{Span<float>(scratch_)};
     std::size_t best = 0;
     return policy_->plan_batch(inputs(scene), k, *noise_, Span<float>(batch_.data(), k * kPath), typename Policy::Plan{out}, ws, *cost, &best);
@@ -213,6 +218,7 @@ class PlannerOf final : public Planner {
   const char* name_;
   std::unique_ptr<Policy> policy_ = std::make_unique<Policy>();
   std::vector<float> scratch_, batch_;
+  std::size_t batch_k_ = 0;
   std::vector<double> residuals_;
   std::unique_ptr<planner::PolicyNoise<float, kPath>> noise_;
 };
@@ -471,7 +477,7 @@ double scene_l2_avg(const ev::MetricConvention& c, const ev::SampleResult& r) {
 }
 
 struct Options {
-  std::string data, convention = "stp3", mlp, sigma_vlm, residuals, dump;
+  std::string data, convention = "stp3", mlp, sigma_vlm, residuals, dump, dump_samples;
   std::vector<std::string> weights, names;
   std::uint64_t limit = 0, seed = 0;
   int samples = 0;
@@ -704,10 +710,11 @@ Status write_tables(const Report& r, std::string& md) {
   return {};
 }
 
-void write_npy(std::FILE* f, std::size_t methods, std::size_t samples) {
+// The header of a float32 .npy of shape (a, b, 6, 2).
+void write_npy(std::FILE* f, std::size_t a, std::size_t b) {
   char header[128];
   int len = std::snprintf(header, sizeof header, "{'descr': '<f4', 'fortran_order': False, 'shape': (%zu, %zu, %zu, 2), }",
-                          methods, samples, kT);
+                          a, b, kT);
   std::size_t total = 10 + static_cast<std::size_t>(len) + 1;
   const std::size_t pad = (64 - total % 64) % 64;
   const std::uint16_t hlen = static_cast<std::uint16_t>(static_cast<std::size_t>(len) + pad + 1);
@@ -785,6 +792,11 @@ int run(const Options& o, const std::string& command) {
     write_npy(dump.get(), methods.size(), static_cast<std::size_t>(total));
   }
   std::vector<float> dumped;  // [samples, methods, 6, 2], transposed at the end
+  vdt_examples::Output dump_samples;  // [samples, K, 6, 2]: the K-sample method's samples
+  if (!o.dump_samples.empty()) {
+    if (Status s = dump_samples.open(o.dump_samples); !s.is_ok()) return fail(s);
+    write_npy(dump_samples.get(), static_cast<std::size_t>(total), static_cast<std::size_t>(o.samples));
+  }
 
   std::vector<std::uint8_t> raster_map(kT * static_cast<std::size_t>(raster.grid.cells()), 0);
   std::vector<ev::AgentBox<double>> boxes;
@@ -908,6 +920,10 @@ int run(const Options& o, const std::string& command) {
               return fail(named(Status(s.code(), m.name, ": ", s.message())));
             }
             m.seconds += since(m0);
+            if (!o.dump_samples.empty()) {
+              const Span<const float> k_paths = m.planner->samples();
+              std::fwrite(k_paths.data(), sizeof(float), k_paths.size(), dump_samples.get());
+            }
             break;
         }
         if (!o.dump.empty()) dumped.insert(dumped.end(), path, path + kPath);
@@ -944,6 +960,7 @@ int run(const Options& o, const std::string& command) {
     std::fwrite(t.data(), sizeof(float), t.size(), dump.get());
     if (Status s = dump.close(); !s.is_ok()) return fail(s);
   }
+  if (Status s = dump_samples.close(); !s.is_ok()) return fail(s);
   Report r{o, command, raster, exact, total, methods};
   std::string text;
   if (Status s = o.json ? write_json(r, text) : write_tables(r, text); !s.is_ok()) return fail(s);
@@ -996,17 +1013,19 @@ int main(int argc, char** argv) {
   cli.integer("--seed", o.seed, 0, UINT64_MAX);
   cli.flag("--no-baselines", o.no_baselines);
   cli.text("--dump-paths", o.dump);
+  cli.text("--dump-samples", o.dump_samples);
   if (const int rc = cli.parse(static_cast<int>(rest.size()), rest.data()); rc != vdt_examples::Cli::kGoOn) return rc;
   if (!cli.given("--data")) return cli.fail("--data is required, as in", "--data /tmp/heldout");
-  for (const char* flag : {"--data", "--mlp", "--sigma-vlm", "--residuals", "--dump-paths"}) {
+  for (const char* flag : {"--data", "--mlp", "--sigma-vlm", "--residuals", "--dump-paths", "--dump-samples"}) {
     const std::string& v = std::strcmp(flag, "--data") == 0 ? o.data
                            : std::strcmp(flag, "--mlp") == 0 ? o.mlp
                            : std::strcmp(flag, "--sigma-vlm") == 0 ? o.sigma_vlm
                            : std::strcmp(flag, "--residuals") == 0 ? o.residuals
-                                                                   : o.dump;
+                           : std::strcmp(flag, "--dump-paths") == 0 ? o.dump
+                                                                    : o.dump_samples;
     if (cli.given(flag) && v.empty()) return cli.fail("needs a path:", flag);
   }
-  if (int rc = cli.only_with("--sigma-vlm|--residuals|--seed", cli.given("--samples"), "with --samples");
+  if (int rc = cli.only_with("--sigma-vlm|--residuals|--seed|--dump-samples", cli.given("--samples"), "with --samples");
       rc != vdt_examples::Cli::kGoOn) {
     return rc;
   }

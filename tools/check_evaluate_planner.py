@@ -15,6 +15,8 @@ the program with --json --dump-paths under stp3 and uniad, and checks:
   - AD-MLP: the torch forward of the same file gives the dumped paths; L2 likewise;
   - the planners: Policy.plan of the torch mirror (float32) on the first samples gives the dumped
     paths; every method's L2 and l2_avg_stderr_m recomputed from the dumped paths;
+  - the K-sample plan (--samples 4, --dump-samples): on every scene one of its K samples, of least
+    occupancy cost recomputed in numpy from docs/planner.md's definition;
   - bad inputs: a missing directory, a weights file of an unknown config, K > 16, a truncated
     shard, an AD-MLP file without its normalisation: exit 1 or 2 and a message naming the cause.
 """
@@ -108,6 +110,30 @@ def l2_table(pred, gt, valid, convention):
     return dict(zip(("1s", "2s", "3s"), vals), avg=sum(vals) / 3), scene, len(d)
 
 
+def occupancy_cost(path, field, lower, step, length=4.084, width=1.85, offset=1.485793, sample_step=0.25):
+    """docs/planner.md's cost of one path [6, 2] on the weighted field [X, Y] (LSS layout, cells of
+    `step` from `lower` on both axes): per waypoint, the mean of the field at the midpoints of
+    ceil(L / 0.25) x ceil(W / 0.25) sub-rectangles of the ego box (centre `offset` ahead along the
+    heading of the segment from the previous waypoint), summed; 0 off the grid."""
+    nl, nw = int(np.ceil(length / sample_step)), int(np.ceil(width / sample_step))
+    u = offset - length / 2 + (np.arange(nl) + 0.5) * (length / nl)
+    v = -width / 2 + (np.arange(nw) + 0.5) * (width / nw)
+    total, heading, px, py = 0.0, 0.0, 0.0, 0.0
+    for x, y in path.astype(np.float64):
+        if np.hypot(x - px, y - py) >= 1e-3:
+            heading = np.arctan2(y - py, x - px)
+        c, s = np.cos(heading), np.sin(heading)
+        qx = x + u[:, None] * c - v[None, :] * s
+        qy = y + u[:, None] * s + v[None, :] * c
+        i, k = np.floor((qx - lower) / step), np.floor((qy - lower) / step)
+        inside = (i >= 0) & (i < field.shape[0]) & (k >= 0) & (k < field.shape[1])
+        vals = np.where(inside, field[np.clip(i, 0, field.shape[0] - 1).astype(int),
+                                      np.clip(k, 0, field.shape[1] - 1).astype(int)], 0.0)
+        total += vals.sum() / vals.size
+        px, py = x, y
+    return total
+
+
 def main(argv):
     program, synth, ks_report, work = argv[1:5]
     shutil.rmtree(work, ignore_errors=True)
@@ -120,6 +146,8 @@ def main(argv):
     n = s["seed"].shape[0]
     gt, valid = s["gt_path"].astype(np.float64), s["gt_valid"]
     ok = s["answer_ok"] != 0
+    channels = json.loads(shards[0][2]["channels"])
+    check(json.loads(shards[0][2]["grid"])["bev"]["xbound"] == [-50, 50, 2], "the coarse grid's xbound")
 
     # The sigma_VLM file from the set's own residuals (parsed answers with a full future).
     full = ok & valid.all(axis=1)
@@ -147,7 +175,7 @@ def main(argv):
         dump = os.path.join(work, f"paths_{convention}.npy")
         p = run([program, "--data", data, "--convention", convention, "--json", "--quiet", "--weights", default_file,
                  "--name", "P", "--weights", nocap_file, "--mlp", mlp_file, "--samples", str(k), "--sigma-vlm", sigma,
-                 "--residuals", residuals, "--dump-paths", dump])
+                 "--residuals", residuals, "--dump-paths", dump, "--dump-samples", dump + ".k.npy"])
         if p.returncode != 0:
             continue
         js = json.loads(p.stdout)
@@ -204,8 +232,26 @@ def main(argv):
                       f"{convention}: {m['name']} L2 {key}: {m['l2_m'][key]} != {want[key]}")
             se = float(np.std(scene, ddof=1) / np.sqrt(len(scene)))
             check(abs(m["l2_avg_stderr_m"] - se) <= 1e-9, f"{convention}: {m['name']} stderr {m['l2_avg_stderr_m']} != {se}")
-        # The K-sample plan is a plan of the same policy: near the single plan, not equal to it.
-        check(not np.array_equal(paths[5], paths[3]), "the K-sample plan equals the deterministic one")
+        # The K-sample plan: the sample of least occupancy cost (recomputed in numpy) among the K.
+        ksamples = np.load(dump + ".k.npy")
+        check(ksamples.shape == (n, k, T, 2), f"K samples shape {ksamples.shape}")
+        weights = np.array([c in ("off_road", "vehicle", "pedestrian", "other_object") for c in channels], dtype=np.float64)
+        decided = 0
+        for i in range(n):
+            field = np.tensordot(weights, s["bev"][i].astype(np.float64), axes=1)
+            costs = np.array([occupancy_cost(ksamples[i, j], field, -50.0, 2.0) for j in range(k)])
+            chosen = [j for j in range(k) if np.array_equal(ksamples[i, j], paths[5, i])]
+            check(len(chosen) >= 1, f"sample {i}: the K-sample plan is none of its K samples")
+            # float32 costs in the program (OccupancyCost<float>), double here: 1e-6 relative.
+            if chosen:
+                check(costs[chosen[0]] <= costs.min() * (1 + 1e-6) + 1e-9,
+                      f"sample {i}: chose cost {costs[chosen[0]]:.6g}, the least is {costs.min():.6g}")
+            check(len({ksamples[i, j].tobytes() for j in range(k)}) == k, f"sample {i}: K samples not distinct")
+            decided += costs.max() > costs.min() * (1 + 1e-3)
+        # Not vacuous: on enough scenes the K costs differ (near the ego the cameras see little, so
+        # about half the scenes cost 0 for every sample and keep sample 0).
+        check(decided >= n // 8, f"the K costs differ on {decided} of {n} scenes only")
+        print(f"{convention}: the K = {k} costs differ on {decided} of {n} scenes")
 
     # Tables (no --json): one table per collision method with every method, the convention once.
     p = run([program, "--data", data, "--quiet", "--weights", default_file, "--limit", "5"])
