@@ -1535,6 +1535,8 @@ def evaluate_planner_cases(add, numeric, twice, f):
     add(f"{ep}.samples_no_sigma", ep, data + ["--weights", f["missing"], "--samples", "2"], 2, err="--sigma-vlm")
     add(f"{ep}.sigma_without_samples", ep, data + ["--sigma-vlm", f["missing"]], 2, err="only used with --samples")
     add(f"{ep}.residuals_without_samples", ep, data + ["--residuals", f["missing"]], 2, err="only used with --samples")
+    add(f"{ep}.dump_samples_without_samples", ep, data + ["--dump-samples", f["missing"]], 2,
+        err="only used with --samples")
     add(f"{ep}.missing_data", ep, ["--data", f["missing"]], 1, err="dataset.json")
     add(f"{ep}.no_dataset_json", ep, data, 1, err="dataset.json")
 # ---- end eval_planner ----------------------------------------------------------------------------
