@@ -223,21 +223,17 @@ class PlannerOf final : public Planner {
   std::unique_ptr<planner::PolicyNoise<float, kPath>> noise_;
 };
 
-// The compiled config the metadata vdt.planner.config agrees with, as a planner; an error naming
-// each config's first disagreement when none does.
+// The compiled config the metadata vdt.planner.config agrees with, as a planner. When none does,
+// the error names the file's first disagreement with SimPlannerConfig (the ablations differ from it
+// in one switch each; a Status holds 192 bytes, too few for five reasons).
 Status make_planner(const std::string& json, const std::string& file, std::unique_ptr<Planner>& out) {
-  std::string why;
+  Status base;
   auto attempt = [&](auto tag, const char* name) {
     using C = typename decltype(tag)::type;
     if (out) return;
     const Status s = vdt_examples::check_config<C>(json, file, name);
-    if (s.is_ok()) {
-      out = std::make_unique<PlannerOf<C>>(name);
-    } else {
-      const std::string m = s.message();
-      const std::size_t colon = m.find("vdt.planner.config");
-      why += std::string(why.empty() ? "" : "; ") + name + ": " + (colon == std::string::npos ? m : m.substr(colon + 19));
-    }
+    if (s.is_ok()) out = std::make_unique<PlannerOf<C>>(name);
+    if (std::is_same_v<C, models::SimPlannerConfig>) base = s;
   };
   attempt(std::common_type<models::SimPlannerConfig>{}, "SimPlannerConfig");
   attempt(std::common_type<models::SimPlannerNoTse>{}, "SimPlannerNoTse");
@@ -245,8 +241,12 @@ Status make_planner(const std::string& json, const std::string& file, std::uniqu
   attempt(std::common_type<models::SimPlannerNoCap>{}, "SimPlannerNoCap");
   attempt(std::common_type<models::SimPlannerNoBfc>{}, "SimPlannerNoBfc");
   if (out) return {};
+  if (base.code() == vdt::Errc::parse_error) return base;  // not a flat JSON object: the same for every config
+  const std::string m = base.message();
+  const std::size_t at = m.find("vdt.planner.config");
   return Status(vdt::Errc::invalid_argument, "weights '", vdt_examples::printable(file),
-                "': metadata vdt.planner.config matches none of the compiled configs (", why, ")");
+                "': vdt.planner.config is none of the five compiled configs: it",
+                at == std::string::npos ? m : m.substr(at + 18));
 }
 
 // ---- the AD-MLP baseline ---------------------------------------------------------------------------

@@ -265,7 +265,7 @@ def main(argv):
     bad(["--data", os.path.join(work, "missing")], 1, "dataset.json")
     other = os.path.join(work, "other.safetensors")
     write_policy(other, dict(SIM_CONFIG, hidden=32, heads=2), 4, "default")
-    bad(["--data", data, "--weights", other], 1, "matches none of the compiled configs")
+    bad(["--data", data, "--weights", other], 1, "is none of the five compiled configs: it has heads 2, the compiled SimPlannerConfig has 4")
     bad(["--data", data, "--weights", default_file, "--samples", "17", "--sigma-vlm", sigma], 2,
         "--samples takes an integer from 1 to 16")
     bad(["--data", data, "--samples", "2", "--sigma-vlm", sigma], 2, "--samples plans with the first --weights")
