@@ -777,7 +777,6 @@ int run(const Options& o, const std::string& command) {
     add(first + " K=" + std::to_string(o.samples) + " (occupancy cost)", Kind::planner_k, o.weights[0],
         planners[0].variant, planners[0].planner.get());
   }
-  if (methods.empty()) return fail(Status(vdt::Errc::invalid_argument, "no methods: give --weights or --mlp, or drop --no-baselines"));
   for (Method& m : methods) {
     for (const ev::MetricConvention& c : {raster, exact}) {
       auto acc = ev::MetricAccumulator::create(c);
@@ -822,9 +821,11 @@ int run(const Options& o, const std::string& command) {
       auto named = [&where](const Status& st) { return Status(st.code(), where, ": ", st.message()); };
       float cv[kPath], proposal[kPath];
       vdt_examples::constant_velocity(static_cast<double>(shard.ego_status[3 * i]), Span<float>(cv, kPath));
-      double gd[kPath];
-      for (std::size_t k = 0; k < kPath; ++k) gd[k] = static_cast<double>(shard.gt_path[i * kPath + k]);
+      // The ground truth; a step without it (gt_valid 0: a converter's shard may hold NaN there)
+      // is read as 0, which the metrics never use.
       const Span<const std::uint8_t> valid(shard.gt_valid.data() + i * kT, kT);
+      double gd[kPath];
+      for (std::size_t k = 0; k < kPath; ++k) gd[k] = valid[k / 2] ? static_cast<double>(shard.gt_path[i * kPath + k]) : 0.0;
       bool counted = raster.samples != ev::SampleFilter::fully_valid;  // as MetricAccumulator::add filters
       if (!counted) {
         counted = true;
@@ -1028,6 +1029,9 @@ int main(int argc, char** argv) {
   if (int rc = cli.only_with("--sigma-vlm|--residuals|--seed|--dump-samples", cli.given("--samples"), "with --samples");
       rc != vdt_examples::Cli::kGoOn) {
     return rc;
+  }
+  if (o.no_baselines && o.weights.empty() && o.mlp.empty()) {
+    return cli.fail("nothing to evaluate: --no-baselines without --weights or --mlp:", "--no-baselines");
   }
   if (cli.given("--samples") && o.weights.empty()) return cli.fail("--samples plans with the first --weights; give one:", "--samples");
   if (cli.given("--samples") && !cli.given("--sigma-vlm")) {
