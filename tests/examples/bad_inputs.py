@@ -1537,6 +1537,7 @@ def evaluate_planner_cases(add, numeric, twice, f):
     add(f"{ep}.residuals_without_samples", ep, data + ["--residuals", f["missing"]], 2, err="only used with --samples")
     add(f"{ep}.dump_samples_without_samples", ep, data + ["--dump-samples", f["missing"]], 2,
         err="only used with --samples")
+    add(f"{ep}.nothing_to_evaluate", ep, data + ["--no-baselines"], 2, err="nothing to evaluate")
     add(f"{ep}.missing_data", ep, ["--data", f["missing"]], 1, err="dataset.json")
     add(f"{ep}.no_dataset_json", ep, data, 1, err="dataset.json")
 # ---- end eval_planner ----------------------------------------------------------------------------
