@@ -267,6 +267,8 @@ def compare_ci(got, want):
         check(d <= 0.005, f"L2 {h}: {got['l2_m'][h]:.5f} m, card {want['l2_m'][h]:.5f} m (|delta| {d:.5f} > 0.005)")
         for key in ("collision_pct", "collision_exact_pct"):
             if key in want:
+                if not check(isinstance(got.get(key, {}).get(h), (int, float)), f"{key} {h}: not in the program's JSON"):
+                    continue
                 d = abs(got[key][h] - want[key][h])
                 check(d <= one + 1e-9, f"{key} {h}: {got[key][h]:.4f} %, card {want[key][h]:.4f} % "
                                        f"(|delta| {d:.4f} > one sample, {one:.4f})")
