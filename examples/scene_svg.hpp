@@ -165,9 +165,11 @@ inline void draw_layer(Svg& s, const Page& p, const Layer& layer, double max_alp
   s.raw("</g>\n");
 }
 
-// The document up to the map: the XML prolog, the white page, the two title lines, the map's
-// clip path and frame; leaves the clipped map group open (close_map() ends it).
-inline void begin_page(Svg& s, const Page& p, const std::string& title, const std::string& subtitle) {
+// The document up to the map: the XML prolog, the white page, the two title lines (a third at
+// y = 66 when given: leave the header room for it), the map's clip path and frame; leaves the
+// clipped map group open (close_map() ends it).
+inline void begin_page(Svg& s, const Page& p, const std::string& title, const std::string& subtitle,
+                       const std::string& third = {}) {
   const Drawing& d = p.d;
   s.raw("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
   s.f("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"%.0f\" height=\"%.0f\" viewBox=\"0 0 %.0f %.0f\" "
@@ -179,6 +181,11 @@ inline void begin_page(Svg& s, const Page& p, const std::string& title, const st
   s.raw("</text>\n<text x=\"8\" y=\"44\">");
   s.text(subtitle);
   s.raw("</text>\n");
+  if (!third.empty()) {
+    s.raw("<text x=\"8\" y=\"66\">");
+    s.text(third);
+    s.raw("</text>\n");
+  }
   s.f("<defs><clipPath id=\"map\"><rect x=\"0\" y=\"%.2f\" width=\"%.2f\" height=\"%.2f\"/></clipPath></defs>\n", d.header,
       p.width(), p.map_height());
   s.f("<rect class=\"map\" x=\"0\" y=\"%.2f\" width=\"%.2f\" height=\"%.2f\" fill=\"#f7f7f2\" stroke=\"#333333\"/>\n",
