@@ -1,11 +1,12 @@
 """ctest examples.evaluate_planner: vdt_evaluate_planner checked independently in numpy and torch.
 
-    check_evaluate_planner.py EVALUATE_PLANNER SYNTH KS_REPORT WORKDIR
+    check_evaluate_planner.py EVALUATE_PLANNER SYNTH KS_REPORT WORKDIR [SEEDS]
 
-Builds a tiny data set with vdt_synth (coarse grid, 32 held-out seeds), random planner weights of
+Builds a tiny data set with vdt_synth (coarse grid, SEEDS held-out seeds, default 32; ctest gives
+6 in a Debug build, the asan preset's -O0 examples, where a plan takes ~100 times as long), random planner weights of
 models/sim_planner.hpp's SimPlannerConfig and of its no_cap ablation in the trainer's file layout
 (tensors policy.* and options.sigma_start, metadata vdt.planner.config and vdt.training), a random
-AD-MLP file (ad_mlp.*), and a sigma_VLM file by vdt_ks_report from the set's own residuals; runs
+AD-MLP file (ad_mlp.*), and a sigma_VLM file by vdt_ks_report from seeded residual paths; runs
 the program with --json --dump-paths under stp3 and uniad, and checks:
   - the JSON has exactly the documented keys, methods and names;
   - constant velocity and the VLM proposal: the dumped paths are the shard's proposal (or constant
@@ -136,10 +137,11 @@ def occupancy_cost(path, field, lower, step, length=4.084, width=1.85, offset=1.
 
 def main(argv):
     program, synth, ks_report, work = argv[1:5]
+    seeds = int(argv[5]) if len(argv) > 5 else 32
     shutil.rmtree(work, ignore_errors=True)
     os.makedirs(work)
     data = os.path.join(work, "data")
-    subprocess.run([synth, "--seed-begin", "1000000", "--count", "32", "--out", data, "--grid", "coarse",
+    subprocess.run([synth, "--seed-begin", "1000000", "--count", str(seeds), "--out", data, "--grid", "coarse",
                     "--shard-size", "16", "--quiet"], check=True, stdout=subprocess.DEVNULL)
     _, shards = sim_shards.load_dataset(data)
     s = sim_shards.concatenate(shards)
@@ -149,10 +151,17 @@ def main(argv):
     channels = json.loads(shards[0][2]["channels"])
     check(json.loads(shards[0][2]["grid"])["bev"]["xbound"] == [-50, 50, 2], "the coarse grid's xbound")
 
-    # The sigma_VLM file from the set's own residuals (parsed answers with a full future).
-    full = ok & valid.all(axis=1)
-    np.save(os.path.join(work, "vlm.npy"), s["proposal"][full].astype(np.float64))
-    np.save(os.path.join(work, "gt.npy"), gt[full])
+    # A sigma_VLM file (vdt_ks_report's) from 600 seeded Gaussian residual paths (the set's own ~SEEDS
+    # residuals are too few for a 12 x 12 covariance in the Debug run). Not a random walk: for one,
+    # planner::residual_to_state's deltas transform (c_ij - c_i-2,j - c_i,j-2 + c_i-2,j-2, subtracted
+    # in an order not symmetric in i, j) cancels to values whose rounding FittedGaussianNoise's
+    # 1e-12 symmetry check refuses.
+    rng = np.random.default_rng(18)
+    gt_paths = np.zeros((600, T, 2))
+    gt_paths[:, :, 0] = 2.0 * np.arange(1, T + 1)
+    vlm_paths = gt_paths + rng.normal(0.0, 0.3, (600, T, 2)) * np.linspace(0.5, 1.5, T)[None, :, None]
+    np.save(os.path.join(work, "vlm.npy"), vlm_paths)
+    np.save(os.path.join(work, "gt.npy"), gt_paths)
     sigma, residuals = os.path.join(work, "sigma.safetensors"), os.path.join(work, "residuals.safetensors")
     subprocess.run([ks_report, "--vlm", os.path.join(work, "vlm.npy"), "--gt", os.path.join(work, "gt.npy"),
                     "--sigma-out", sigma, "--residuals-out", residuals], check=True, stdout=subprocess.DEVNULL)
@@ -271,10 +280,11 @@ def main(argv):
     bad(["--data", data, "--samples", "2", "--sigma-vlm", sigma], 2, "--samples plans with the first --weights")
     broken = os.path.join(work, "broken")
     shutil.copytree(data, broken)
-    shard = os.path.join(broken, "shard_00001.safetensors")
+    last = shards[-1][0]  # the last shard: the samples before it are evaluated first
+    shard = os.path.join(broken, last)
     with open(shard, "r+b") as f:
         f.truncate(os.path.getsize(shard) // 2)
-    bad(["--data", broken, "--quiet"], 1, "shard 'shard_00001.safetensors': safetensors: ")
+    bad(["--data", broken, "--quiet"], 1, f"shard '{last}': safetensors: ")
     check("truncated" in run([program, "--data", broken, "--quiet"], 1).stderr, "the truncated shard is called truncated")
     nonorm = os.path.join(work, "nonorm.safetensors")
     t, _ = vdt_io.load_file(mlp_file)
