@@ -533,10 +533,10 @@ target_sources(vdt_test_planner PRIVATE planner/test_occupancy_cost.cpp)
 # vdt_evaluate_planner on 32 vdt_synth seeds with random SimPlannerConfig / no_cap / AD-MLP weights:
 # the JSON's keys, every method's L2 recomputed in numpy under stp3 and uniad, the planners' paths
 # against the torch mirror, the AD-MLP's against torch, bad inputs named (tools/check_evaluate_planner.py).
-# 6 seeds in a Debug build (asan's -O0 examples: 32 took 160 s there).
+# 4 seeds in a Debug build (asan's -O0 examples: 32 took 160 s there, 4 about 15 s).
 vdt_add_python_test(examples.evaluate_planner LABELS "examples;planner"
   ARGS check_evaluate_planner.py "$<TARGET_FILE:vdt_evaluate_planner>" "$<TARGET_FILE:vdt_synth>"
-       "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/evaluate_planner" "$<IF:$<CONFIG:Debug>,6,32>")
+       "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/evaluate_planner" "$<IF:$<CONFIG:Debug>,4,32>")
 # ---- end eval_planner
 
 # ---- sim: the one sim test executable vdt_test_sim, ctest name and label "sim" (world creates

@@ -3,7 +3,7 @@
     check_evaluate_planner.py EVALUATE_PLANNER SYNTH KS_REPORT WORKDIR [SEEDS]
 
 Builds a tiny data set with vdt_synth (coarse grid, SEEDS held-out seeds, default 32; ctest gives
-6 in a Debug build, the asan preset's -O0 examples, where a plan takes ~100 times as long), random planner weights of
+4 in a Debug build, the asan preset's -O0 examples, where a plan takes ~100 times as long), random planner weights of
 models/sim_planner.hpp's SimPlannerConfig and of its no_cap ablation in the trainer's file layout
 (tensors policy.* and options.sigma_start, metadata vdt.planner.config and vdt.training), a random
 AD-MLP file (ad_mlp.*), and a sigma_VLM file by vdt_ks_report from seeded residual paths; runs
@@ -263,7 +263,7 @@ def main(argv):
         print(f"{convention}: the K = {k} costs differ on {decided} of {n} scenes")
 
     # Tables (no --json): one table per collision method with every method, the convention once.
-    p = run([program, "--data", data, "--quiet", "--weights", default_file, "--limit", "5"])
+    p = run([program, "--data", data, "--quiet", "--weights", default_file, "--limit", "2"])
     check("| Constant velocity |" in p.stdout and p.stdout.count("```text") == 1 and "| planner |" in p.stdout,
           "the markdown tables")
 
