@@ -594,6 +594,7 @@ struct Report {
   const ev::MetricConvention &raster, &exact;
   std::uint64_t samples;
   const std::vector<Method>& methods;
+  const std::string& noise_line;
 };
 
 double stderr_of(const Method& m) {
@@ -685,6 +686,13 @@ Status write_tables(const Report& r, std::string& md) {
        r.o.convention + ". " + vdt_examples::kRearAxleText +
        " collision: the raster box check (obj_box_col) on each reference's occupancy built from the shard's "
        "gt_boxes (eval::reference_raster_rule); exact: the oriented ego box against the boxes.");
+  if (!r.noise_line.empty()) {
+    line("");
+    line("K samples (--samples " + std::to_string(r.o.samples) + ", --seed " + std::to_string(r.o.seed) +
+         "): re-noised from the noise model of '" + vdt_examples::printable(r.o.sigma_vlm, 200) + "', " + r.noise_line +
+         "; the sample of least planner::OccupancyCost (off_road, vehicle, pedestrian, other_object under the ego box "
+         "along the path, docs/planner.md) is the plan.");
+  }
   for (std::size_t c = 0; c < 2; ++c) {
     line("");
     line(c == 0 ? "## Collision: raster box check" : "## Collision: exact oriented boxes");
@@ -749,10 +757,14 @@ int run(const Options& o, const std::string& command) {
   }
   planner::SigmaVlm sigma;
   std::unique_ptr<Safetensors<8>> sigma_a, sigma_b;
+  std::string noise_line;  // the noise rule's decision, for the tables
   if (o.samples > 0) {
     if (Status s = read_sigma(o, sigma, sigma_a, sigma_b); !s.is_ok()) return fail(s);
     auto choice = planner::choose_noise(sigma);
     if (!choice.has_value()) return fail(choice.status());
+    char line[400];
+    choice->describe(line, sizeof line);
+    noise_line = line;
     if (Status s = planners[0].planner->fit_noise(*choice, sigma, o.seed); !s.is_ok()) {
       return fail(Status(s.code(), "--sigma-vlm: ", s.message()));
     }
@@ -962,7 +974,7 @@ int run(const Options& o, const std::string& command) {
     if (Status s = dump.close(); !s.is_ok()) return fail(s);
   }
   if (Status s = dump_samples.close(); !s.is_ok()) return fail(s);
-  Report r{o, command, raster, exact, total, methods};
+  Report r{o, command, raster, exact, total, methods, noise_line};
   std::string text;
   if (Status s = o.json ? write_json(r, text) : write_tables(r, text); !s.is_ok()) return fail(s);
   std::fwrite(text.data(), 1, text.size(), stdout);
