@@ -598,7 +598,8 @@ endif()
 #     the same tensors (both ways) and both bind Policy<SimPlannerConfig> to the same weights;
 #   training.embedded_header_fresh: the header is what vdt_embed_weights writes from the file today;
 #   training.shipped_metrics: the shipped model on CI's held-out seeds (models/sim_planner.json "ci")
-#     agrees with the card's numbers within the tolerances stated in training_checks.py compare_ci.
+#     agrees with the card's numbers within the tolerances stated in training_checks.py compare_ci
+#     (a Debug build, the asan preset's -O0 programs, checks the first 20 seeds against their own numbers).
 set(VDT_TRAINING_DIR "${VDT_GENERATED_DIR}/training")
 set(VDT_TRAINING_CHECKS "${CMAKE_CURRENT_SOURCE_DIR}/training/training_checks.py")
 set(VDT_MODELS_DIR "${PROJECT_SOURCE_DIR}/models")
@@ -622,7 +623,8 @@ else()
 endif()
 if(TARGET vdt_evaluate_planner)
   add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" shipped-metrics
-    "$<TARGET_FILE:vdt_synth>" "$<TARGET_FILE:vdt_evaluate_planner>" "${PROJECT_SOURCE_DIR}" "${VDT_TRAINING_DIR}/shipped")
+    "$<TARGET_FILE:vdt_synth>" "$<TARGET_FILE:vdt_evaluate_planner>" "${PROJECT_SOURCE_DIR}" "${VDT_TRAINING_DIR}/shipped"
+    "$<IF:$<CONFIG:Debug>,20,all>")
 else()
   add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" -c
     "import sys; sys.exit('the vdt_evaluate_planner target is missing (examples/CMakeLists.txt)')")

@@ -42,10 +42,10 @@ for v in "${OVERRIDABLE[@]}"; do
 done
 
 # ---- the schedule (the lead sets these; docs/training.md explains the choice) ---------------------
-STEPS_DEFAULT=6000        # the shipped model: within the issue's 30 minutes on this 2-core machine
-STEPS_ABLATION=2000       # no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
-STEPS_GAUSSIAN=2000       # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
-STEPS_AD_MLP=3000         # the AD-MLP baseline
+STEPS_DEFAULT=2400        # the shipped model: about 20-30 minutes on this 2-core machine (the issue: within 30)
+STEPS_ABLATION=600        # default_short, no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
+STEPS_GAUSSIAN=600        # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
+STEPS_AD_MLP=2000         # the AD-MLP baseline
 BATCH=256
 SEED=0
 LOG_EVERY=50; VAL_EVERY=500   # a log row every LOG_EVERY steps, the validation plan's L2 every VAL_EVERY
@@ -53,6 +53,7 @@ TRAIN_BEGIN=0; TRAIN_COUNT=24000
 VAL_BEGIN=500000; VAL_COUNT=500
 HELDOUT_BEGIN=1000000; HELDOUT_COUNT=2000
 CI_COUNT=200              # CI's subset: the first 200 held-out seeds (tests/CMakeLists.txt, training block)
+CI_DEBUG_COUNT=20         # ... and its first 20, what a Debug build (the asan preset, -O0) evaluates
 KS_SIZES=2500,5000,10000,24000   # Table I's rows: growing prefixes of the training paths (clipped below)
 K_SAMPLES=8               # the K-sample planner with the occupancy cost
 
@@ -85,7 +86,7 @@ THREADS="${VDT_RESULTS_THREADS:-2}"
 
 if [[ $QUICK == 1 ]]; then
   STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8; LOG_EVERY=2; VAL_EVERY=10
-  TRAIN_COUNT=256; VAL_COUNT=32; HELDOUT_COUNT=64; CI_COUNT=32; KS_SIZES=64,128,256; K_SAMPLES=4
+  TRAIN_COUNT=256; VAL_COUNT=32; HELDOUT_COUNT=64; CI_COUNT=32; CI_DEBUG_COUNT=8; KS_SIZES=64,128,256; K_SAMPLES=4
   MODELS="$WORK/models"; RESULTS="$WORK/RESULTS.md"
   # The paths the files are written under, relative to the repo when they are in it.
   MODELS_REL="$MODELS"
@@ -206,6 +207,10 @@ if ! skip 6; then
   done
   run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json \
       --weights "$MODELS/sim_planner.safetensors" --name "VDT planner" --no-baselines > "$WORK/eval/ci.stp3.json"
+  rm -f "$WORK"/eval/ci.stp3.first*.json
+  run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json --limit "$CI_DEBUG_COUNT" \
+      --weights "$MODELS/sim_planner.safetensors" --name "VDT planner" --no-baselines \
+      > "$WORK/eval/ci.stp3.first$CI_DEBUG_COUNT.json"
 fi
 
 # ---- 7. the tables ---------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ nothing is typed in by hand, and the prose that compares methods is generated fr
 Inputs (the layout reproduce_results.sh writes):
   WORKDIR/eval/heldout.{stp3,uniad}.json   vdt_evaluate_planner --json, every method
   WORKDIR/eval/ci.stp3.json                the same on CI's held-out subset, the shipped model alone
+  WORKDIR/eval/ci.stp3.first<n>.json       ... on its first n seeds (--limit n: what a Debug build checks)
   WORKDIR/ks_report.txt                    vdt_ks_report's standard output (Table I)
   WORKDIR/data/{train,val,heldout,ci}/dataset.json   vdt_synth's summaries
   WORKDIR/variants/<run>.safetensors       the non-shipped runs (metadata vdt.training, vdt.planner.config)
@@ -526,6 +527,17 @@ def main(argv):
     ci_planner = method(ci, "default")
     if ci_planner is None:
         fail("ci.stp3.json has no method for the shipped model")
+    # The first n of CI's seeds (ci.stp3.first<n>.json): what a Debug build evaluates.
+    ci_subsets = {}
+    for name in sorted(os.listdir(os.path.join(work, "eval"))):
+        m = re.fullmatch(r"ci\.stp3\.first(\d+)\.json", name)
+        if m:
+            sub = method(label_runs(read_eval(os.path.join(work, "eval", name)), files), "default")
+            if sub is None or sub["samples_counted"] > int(m.group(1)):
+                fail(f"{name}: no shipped-model method on at most {m.group(1)} samples")
+            ci_subsets[m.group(1)] = sub
+    if not ci_subsets:
+        fail(f"{work}/eval/ci.stp3.first<n>.json missing: the Debug build's reference numbers")
 
     shipped = runs["default"]
     header = os.path.join(models, "sim_planner_weights.hpp")
@@ -567,7 +579,8 @@ def main(argv):
         "ci": {"program": "vdt_evaluate_planner --json --convention stp3 --weights " + rel(files["default"], repo),
                "data": f"vdt_synth --grid coarse --seed-begin {ci_begin} --count {ci_count}",
                "seed_begin": ci_begin, "count": ci_count, "convention": ci["convention"],
-               "samples": ci["samples"], "metrics": metrics(ci_planner)},
+               "samples": ci["samples"], "metrics": metrics(ci_planner),
+               "first": {n: metrics(m) for n, m in ci_subsets.items()}},
         "variants": {r: dict(training[r], file=rel(files[r], repo), bytes=runs[r]["bytes"]) for r in files if r != "default"},
         "command": a.command, "date": now, "machine": mach,
     }

@@ -10,10 +10,11 @@
   training_checks.py header-fresh EMBED REPO WORKDIR
       vdt_embed_weights run today on models/sim_planner.safetensors reproduces the committed
       models/sim_planner_weights.hpp byte for byte (a retrained model needs its header regenerated);
-  training_checks.py shipped-metrics SYNTH EVALUATE REPO WORKDIR
+  training_checks.py shipped-metrics SYNTH EVALUATE REPO WORKDIR all|N
       the shipped model evaluated on CI's held-out subset (vdt_synth of the seeds models/sim_planner.json
       names, coarse grid; vdt_evaluate_planner --json, stp3) agrees with models/sim_planner.json's CI
-      numbers within the tolerances stated at compare_ci().
+      numbers within the tolerances stated at compare_ci(); N: only the first N of those seeds, against
+      the card's numbers for them ("first"), for a Debug build (the asan preset runs the programs at -O0);
 Each fails (exit 1, the reason on stderr) when a file of models/ is missing.
 """
 import json
@@ -274,7 +275,7 @@ def compare_ci(got, want):
                                        f"(|delta| {d:.4f} > one sample, {one:.4f})")
 
 
-def shipped_metrics(synth, evaluate, repo, work):
+def shipped_metrics(synth, evaluate, repo, work, count):
     import hashlib
     fresh_dir(work)
     card = json.load(open(need(os.path.join(repo, "models", "sim_planner.json"))))
@@ -284,19 +285,28 @@ def shipped_metrics(synth, evaluate, repo, work):
     check(card.get("sha256") == sha, "models/sim_planner.json describes another models/sim_planner.safetensors "
                                      "(sha256 differs): rerun tools/reproduce_results.sh to rewrite it")
     ci = card["ci"]
+    want = ci["metrics"]
+    n = ci["count"]
+    if count != "all":
+        # Each sample depends on its seed alone (docs/sim_shards.md), so the first N seeds generated
+        # alone are the first N of the card's set.
+        if count not in ci.get("first", {}):
+            sys.exit(f"training_checks.py: models/sim_planner.json has no CI numbers for the first {count} seeds "
+                     f"(ci.first has {sorted(ci.get('first', {}))})")
+        want, n = ci["first"][count], int(count)
     data = os.path.join(work, "ci")
-    run([synth, "--grid", "coarse", "--quiet", "--seed-begin", str(ci["seed_begin"]), "--count", str(ci["count"]),
+    run([synth, "--grid", "coarse", "--quiet", "--seed-begin", str(ci["seed_begin"]), "--count", str(n),
          "--out", data])
     out = run([evaluate, "--data", data, "--convention", ci["convention"], "--json", "--quiet", "--weights", weights,
                "--name", "VDT planner", "--no-baselines"])
     got = json.loads(out)
     planners = [m for m in got["methods"] if m["kind"] == "planner"]
     if check(len(planners) == 1, f"vdt_evaluate_planner printed {len(planners)} planner methods, want 1"):
-        compare_ci(planners[0], ci["metrics"])
+        compare_ci(planners[0], want)
         m = planners[0]
-        print(f"shipped model on {ci['count']} CI seeds ({ci['convention']}): avg L2 {m['l2_m']['avg']:.4f} m "
-              f"(card {ci['metrics']['l2_m']['avg']:.4f}), avg collision {m['collision_pct']['avg']:.3f} % "
-              f"(card {ci['metrics']['collision_pct']['avg']:.3f})", file=sys.stderr)
+        print(f"shipped model on {n} CI seeds ({ci['convention']}): avg L2 {m['l2_m']['avg']:.4f} m "
+              f"(card {want['l2_m']['avg']:.4f}), avg collision {m['collision_pct']['avg']:.3f} % "
+              f"(card {want['collision_pct']['avg']:.3f})", file=sys.stderr)
 
 
 def main(argv):
@@ -304,7 +314,7 @@ def main(argv):
         smoke(*argv[1:])
     elif len(argv) == 4 and argv[0] == "header-fresh":
         header_fresh(*argv[1:])
-    elif len(argv) == 5 and argv[0] == "shipped-metrics":
+    elif len(argv) == 6 and argv[0] == "shipped-metrics" and (argv[5] == "all" or argv[5].isdigit()):
         shipped_metrics(*argv[1:])
     else:
         sys.exit(__doc__)
