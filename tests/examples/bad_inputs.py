@@ -369,7 +369,15 @@ def cases(f, embed_compile):
     twice("vdt_demo", "--seed", "1")
     add("vdt_demo.quick_twice", "vdt_demo", ["--quick", "--quick"], 2, err="given twice")
     add("vdt_demo.positional", "vdt_demo", ["quick"], 2, err="unexpected argument")
-    add("vdt_demo.to_dev_full", "vdt_demo", ["--quick"], 1, err="write error", stdout="/dev/full")
+    add("vdt_demo.to_dev_full", "vdt_demo", ["--quick", "--svg", "/dev/null"], 1, err="write error", stdout="/dev/full")
+    # demo: the scene's flags and the SVG's path.
+    numeric("vdt_demo", "--keyframe", BAD_INTEGERS, extra_bad=["15"])
+    add("vdt_demo.scenario_unknown", "vdt_demo", ["--scenario", "parking"], 2, err="--scenario is one of cruise")
+    add("vdt_demo.scenario_empty", "vdt_demo", ["--scenario", ""], 2, err="--scenario is one of")
+    add("vdt_demo.svg_empty", "vdt_demo", ["--svg", ""], 2, err="--svg needs a path")
+    add("vdt_demo.svg_no_dir", "vdt_demo", ["--quick", "--svg", "/nonexistent/demo.svg"], 1, err="cannot create")
+    add("vdt_demo.svg_to_dev_full", "vdt_demo", ["--quick", "--svg", "/dev/full"], 1, err="cannot write")
+    # ---- end demo
 
     # ---- vdt_tensor_info
     ti = "vdt_tensor_info"
