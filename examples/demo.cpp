@@ -58,6 +58,7 @@ using Config = vdt::models::SimPlannerConfig;
 using Policy = vdt::planner::Policy<Config>;
 using Pipeline = vdt::planner::Pipeline<Config>;
 constexpr int kN = Config::waypoints;
+constexpr double kChartHeight = 190;  // px: the x(t) and y(t) charts under the map
 constexpr float kMassFloor = 1e-6f;  // BEV mass below this is no ray's worth (see Demo::print)
 static_assert(kN == sim::kFutureSteps, "the planner plans the sim's 6 future steps");
 
@@ -485,28 +486,89 @@ void Demo::print() const {
 
 std::vector<double> as_vector(const double* xy) { return std::vector<double>(xy, xy + 2 * kN); }
 
+// A step of 1, 2 or 5 times a power of ten giving about 4 ticks over `span`.
+double tick_step(double span) {
+  const double raw = span / 4, p10 = std::pow(10.0, std::floor(std::log10(raw)));
+  for (const double m : {1.0, 2.0, 5.0}) {
+    if (m * p10 >= raw) return m * p10;
+  }
+  return 10 * p10;
+}
+
+// One coordinate of the paths against time (group `css`): a frame at (left, top) of w x h px,
+// t = 0 .. 3 s across, the value up; each path from (0 s, 0 m), coordinate `c` (0: x, 1: y).
+struct Series {
+  const double* xy;  // 2 * kN values
+  const char* colour;
+  double width, opacity;
+  const char* dash;
+};
+void draw_chart(svg::Svg& s, const char* css, const char* title, double left, double top, double w, double h,
+                const std::vector<Series>& series, int c, double min_span) {
+  double lo = 0, hi = 0;
+  for (const Series& r : series) {
+    for (int t = 0; t < kN; ++t) lo = std::min(lo, r.xy[2 * t + c]), hi = std::max(hi, r.xy[2 * t + c]);
+  }
+  if (hi - lo < min_span) {
+    const double mid = 0.5 * (hi + lo);
+    lo = mid - min_span / 2, hi = mid + min_span / 2;
+  }
+  const double pad = 0.06 * (hi - lo);
+  lo -= pad, hi += pad;
+  const double ax = left + 40, aw = w - 62, ay = top + 18, ah = h - 40;  // the plot area
+  const auto px = [&](double t) { return ax + aw * t / (kN * sim::kKeyframeDt); };
+  const auto py = [&](double v) { return ay + ah * (hi - v) / (hi - lo); };
+  s.f("<g class=\"%s\" font-size=\"11\">\n", css);
+  s.f("<text x=\"%.2f\" y=\"%.2f\" font-size=\"12\">", left + 8, top + 10);
+  s.text(title);
+  s.raw("</text>\n");
+  s.f("<rect x=\"%.2f\" y=\"%.2f\" width=\"%.2f\" height=\"%.2f\" fill=\"#fbfbf8\" stroke=\"#999999\"/>\n", ax, ay, aw, ah);
+  const double step = tick_step(hi - lo);
+  for (double v = std::ceil(lo / step) * step; v <= hi; v += step) {
+    s.f("<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#e0e0e0\"/><text x=\"%.2f\" y=\"%.2f\" "
+        "text-anchor=\"end\">%g</text>\n",
+        ax, py(v), ax + aw, py(v), ax - 4, py(v) + 4, std::fabs(v) < 1e-9 ? 0.0 : v);
+  }
+  for (int t = 0; t <= 3; ++t) {
+    s.f("<text x=\"%.2f\" y=\"%.2f\" text-anchor=\"middle\">%d s</text>\n", px(t), ay + ah + 14, t);
+  }
+  for (const Series& r : series) {
+    s.f("<polyline fill=\"none\" stroke=\"%s\" stroke-width=\"%g\" stroke-opacity=\"%.2f\"", r.colour, r.width, r.opacity);
+    if (r.dash != nullptr) s.f(" stroke-dasharray=\"%s\"", r.dash);
+    s.f(" points=\"%.2f,%.2f", px(0), py(0));
+    for (int t = 0; t < kN; ++t) s.f(" %.2f,%.2f", px(sim::kKeyframeDt * (t + 1)), py(r.xy[2 * t + c]));
+    s.raw("\"/>\n");
+  }
+  s.raw("</g>\n");
+}
+
 std::string Demo::picture() const {
   const sim::Frame& f = *frame_;
-  // The window: every path and the ego box with a margin, at least 40 m long; the map at most
-  // 720 px high and at least 800 px wide (the legend's lines).
-  double x0 = -8, x1 = 32, y0 = -12, y1 = 12;
-  const auto grow = [&](double x, double y) {
+  // The window: the ego box, every path and the agents placed across the ego's route within
+  // 35 m, with a margin, at least 26 m long; the map at most 680 px high (at most 32 px a metre)
+  // and at least 800 px wide (the legend's lines).
+  double x0 = -6, x1 = 20, y0 = -8, y1 = 8;
+  const auto grow = [&](double x, double y, double margin) {
     if (!std::isfinite(x) || !std::isfinite(y)) return;
-    x0 = std::min(x0, x - 8), x1 = std::max(x1, x + 12), y0 = std::min(y0, y - 10), y1 = std::max(y1, y + 10);
+    x0 = std::min(x0, x - margin), x1 = std::max(x1, x + margin), y0 = std::min(y0, y - margin), y1 = std::max(y1, y + margin);
   };
   for (int i = 0; i < kN; ++i) {
-    grow(gt_[2 * i], gt_[2 * i + 1]);
-    grow(proposal_[2 * i], proposal_[2 * i + 1]);
-    grow(planned_[2 * i], planned_[2 * i + 1]);
+    grow(gt_[2 * i], gt_[2 * i + 1], 6);
+    grow(proposal_[2 * i], proposal_[2 * i + 1], 6);
+    grow(planned_[2 * i], planned_[2 * i + 1], 6);
+  }
+  for (std::size_t a = 0; a < f.n_agents && a < sim::kMaxAgents; ++a) {
+    const sim::Agent& g = f.agents[a];
+    if (g.in_ego_path && std::hypot(g.x, g.y) < 35) grow(g.x, g.y, 0.5 * g.length + 4);
   }
   x0 = std::max(x0, -50.0), x1 = std::min(x1, 50.0);
   svg::Drawing d;
-  d.scale = std::min(16.0, 720.0 / (x1 - x0));
+  d.scale = std::min(32.0, 680.0 / (x1 - x0));
   const double half_width = std::max({800.0 / d.scale / 2, -y0, y1});
   y0 = std::max(-half_width, -50.0), y1 = std::min(half_width, 50.0);
   d.x_min = x0, d.x_max = x1, d.y_min = y0, d.y_max = y1;
   d.header = 84;
-  d.legend = 250;
+  d.legend = kChartHeight + 215;
   const svg::Page p{d};
   std::string out;
   svg::Svg s(out);
@@ -586,12 +648,33 @@ std::string Demo::picture() const {
       "the rear axle at the green dot</text>\n",
       p.width() - 8, d.header + p.map_height() - 10);
 
-  svg::Legend legend{s, d.header + p.map_height() + 20};
+  // The paths against time: how far ahead (x) and how far left (y) at each waypoint, where the
+  // map's overlapping lines separate.
+  {
+    std::vector<Series> series;
+    const std::size_t n_steps = trajectory_rows_ > 0 ? trajectory_rows_ - 1 : 0;
+    std::vector<std::vector<double>> rows(n_steps);
+    for (std::size_t r = 1; r <= n_steps; ++r) {
+      rows[r - 1].resize(2 * kN);
+      for (int i = 0; i < 2 * kN; ++i) rows[r - 1][static_cast<std::size_t>(i)] =
+          static_cast<double>(trajectory_[r * 2 * kN + static_cast<std::size_t>(i)]);
+      series.push_back({rows[r - 1].data(), "#1f3fbf", 1.2,
+                        0.15 + 0.45 * static_cast<double>(r - 1) / static_cast<double>(n_steps > 1 ? n_steps - 1 : 1), nullptr});
+    }
+    series.push_back({gt_, "#1a661a", 3, 1, nullptr});
+    series.push_back({proposal_, "#d62728", 2, 1, "8 4"});
+    series.push_back({planned_, "#1f3fbf", 2.5, 1, nullptr});
+    const double top = d.header + p.map_height() + 8, w = p.width() / 2;
+    draw_chart(s, "chart-x", "x (m, forward) against time", 0, top, w, kChartHeight, series, 0, 2.0);
+    draw_chart(s, "chart-y", "y (m, left) against time", w, top, w, kChartHeight, series, 1, 2.0);
+  }
+
+  svg::Legend legend{s, d.header + p.map_height() + kChartHeight + 28};
   s.raw("<g class=\"legend\">\n");
   legend.key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#1f3fbf\" stroke-width=\"3\"/>",
              "plan: the diffusion policy's path (6 waypoints over 3 s, labels at 1, 2, 3 s)");
-  legend.key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#1f3fbf\" stroke-width=\"1.2\" "
-             "stroke-opacity=\"0.3\"/>",
+  legend.key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#1f3fbf\" stroke-width=\"3\" "
+             "stroke-opacity=\"0.35\"/>",
              "denoising steps: the policy's clean-path prediction at each step, from faint (first) to dark (last)");
   legend.key("<line x1=\"10\" y1=\"%.2f\" x2=\"30\" y2=\"%.2f\" stroke=\"#d62728\" stroke-width=\"2\" "
              "stroke-dasharray=\"8 4\"/>",

@@ -15,7 +15,7 @@ checks what it printed against numbers recomputed here from the printed values:
   - every stage has a finite, non-negative time;
   - the SVG parses as XML and has its layers (the BEV grid's road and vehicle cells, lanes, agents,
     ego, ground truth, proposal, one polyline per denoising step as printed, the plan, scale,
-    legend); the plan's polyline, mapped back to metres with the scale bar and the rear axle's
+    legend, the x(t) and y(t) charts with every path); the plan's polyline, mapped back to metres with the scale bar and the rear axle's
     dot, is the printed plan.
 Then a seed whose simulated answer is broken on purpose (the simulator breaks ~2 %): the demo must
 say so and start from constant velocity (x = v t, y = 0) with the printed speed.
@@ -98,7 +98,7 @@ def points(e):
 def check_svg(path, out, plan):
     root = ET.parse(path).getroot()
     for cls in ("bev-road", "bev-vehicle", "road", "agents", "ego", "gt-future", "proposal", "denoising", "plan",
-                "scale", "legend"):
+                "scale", "legend", "chart-x", "chart-y"):
         assert classed(root, "g", cls), f"{path}: no layer (g class) {cls!r}"
     assert classed(root, "rect", "map"), "no map frame"
     assert list(classed(root, "g", "bev-road")[0]), "the BEV road layer is empty"
@@ -106,6 +106,10 @@ def check_svg(path, out, plan):
     assert steps >= 1, "no denoising steps"
     drawn = classed(root, "g", "denoising")[0].findall(SVG + "polyline")
     assert len(drawn) == steps, f"{len(drawn)} denoising polylines, the demo printed {steps} steps"
+    for chart in ("chart-x", "chart-y"):  # every denoising step, the ground truth, the proposal and the plan
+        lines = classed(root, "g", chart)[0].findall(SVG + "polyline")
+        assert len(lines) == steps + 3, f"{chart}: {len(lines)} lines, not {steps} steps + 3 paths"
+        assert all(len(points(e)) == 7 for e in lines), f"{chart}: a line without 0 s and the 6 waypoints"
     # Metres from the page: the 10 m scale bar gives pixels per metre, the rear-axle dot the origin;
     # x forward is up the page, y left is to the left.
     bar = classed(root, "g", "scale")[0].find(SVG + "line")
