@@ -443,8 +443,9 @@ void Demo::print() const {
     std::printf("parse error: %s\n  -> the planner starts from constant velocity with advice keep / straight, no detections\n",
                 parse_error_.c_str());
   }
-  std::printf("\nPlan (policy from sigma_start %.4f, %zu denoising predictions), ground truth and VLM proposal, metres:\n",
-              sigma_start_, trajectory_rows_ > 0 ? trajectory_rows_ - 1 : 0);
+  std::printf("\nPlan (policy from sigma_start %.4f, %zu denoising predictions), ground truth and %s, metres:\n",
+              sigma_start_, trajectory_rows_ > 0 ? trajectory_rows_ - 1 : 0,
+              parsed_ ? "VLM proposal" : "the start in place of the proposal (constant velocity)");
   std::printf("   t (s) |  plan x   plan y |    gt x     gt y |  prop x   prop y | L2 plan  L2 prop\n");
   for (int t = 0; t < kN; ++t) {
     std::printf("   %4.1f  | %7.3f  %7.3f | %7.3f  %7.3f | %7.3f  %7.3f | %7.3f  %7.3f\n", 0.5 * (t + 1), planned_[2 * t],
@@ -578,9 +579,9 @@ std::string Demo::picture() const {
                 static_cast<int>(f.keyframe), f.speed);
   const std::string title = line;
   std::snprintf(line, sizeof line,
-                "L2 to the ground truth, mean over 0.5 .. 3 s: plan %.2f m, VLM proposal %.2f m; at 3 s: plan %.2f m, "
-                "proposal %.2f m",
-                plan_scores_.l2_mean, proposal_scores_.l2_mean, plan_scores_.l2[kN - 1], proposal_scores_.l2[kN - 1]);
+                "L2 to the ground truth, mean over 0.5 .. 3 s: plan %.2f m, %s %.2f m; at 3 s: plan %.2f m, %s %.2f m",
+                plan_scores_.l2_mean, parsed_ ? "VLM proposal" : "constant-velocity start", proposal_scores_.l2_mean,
+                plan_scores_.l2[kN - 1], parsed_ ? "proposal" : "start", proposal_scores_.l2[kN - 1]);
   const std::string subtitle = line;
   std::string collide;
   for (const auto& [name, sc] : {std::pair<const char*, const Scores*>{"plan", &plan_scores_}, {"proposal", &proposal_scores_}}) {
