@@ -13,6 +13,7 @@ checks what it printed against numbers recomputed here from the printed values:
   - the VLM answer printed is JSON whose path is the printed proposal;
   - the plan is finite and not the proposal itself (the policy ran);
   - every stage has a finite, non-negative time;
+  - the BEV grid is the one vdt_synth writes for the scene (the demo compares them: difference 0);
   - the SVG parses as XML and has its layers (the BEV grid's road and vehicle cells, lanes, agents,
     ego, ground truth, proposal, one polyline per denoising step as printed, the plan, scale,
     legend, the x(t) and y(t) charts with every path); the plan's polyline, mapped back to metres with the scale bar and the rear axle's
@@ -147,6 +148,10 @@ def main():
     assert np.allclose(np.array(answer["path"], dtype=float), prop, atol=6e-4), "the printed proposal is not the answer's path"
     check_stages(out)
     check_svg(svg, out, plan)
+    # The pipeline's lift-splat (float geometry) plus the map layers must give the grid vdt_synth
+    # writes for this scene (sim::Sensors::bev, double geometry): the policy sees what it trained on.
+    diff = number_after(out, r"max \|difference\| ([-+.\de]+)\)")[0]
+    assert diff == 0, f"the demo's BEV grid differs from vdt_synth's by {diff}"
 
     broken_svg = os.path.join(work, "demo_broken.svg")
     out = run([demo, "--quick", "--seed", BROKEN_SEED, "--svg", broken_svg])
