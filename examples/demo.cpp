@@ -384,8 +384,8 @@ Status Demo::run() {
   if (const Status closed = out.close(); st.is_ok()) st = closed;
   VDT_TRY(st);
   print();
-  std::printf("\nWrote %s (%zu bytes): the bird's-eye view with the ground truth, the VLM proposal, the plan and\n"
-              "its denoising steps. Next: `cmake --workflow --preset dev` builds and runs the full test suite.\n",
+  std::printf("\nWrote %s (%zu bytes):\n  the bird's-eye view with the ground truth, the VLM proposal, the plan and its denoising steps.\n"
+              "Next: `cmake --workflow --preset dev` builds and runs the full test suite.\n",
               o_.svg.c_str(), doc.size());
   return {};
 }
