@@ -201,10 +201,16 @@ if ! skip 6; then
             --weights "$WORK/variants/no_bfc.safetensors" --name "no BFC"
             --mlp "$WORK/variants/ad_mlp.safetensors"
             --samples "$K_SAMPLES" --sigma-vlm "$SIGMA" --residuals "$MODELS/sim_planner.residuals.safetensors" --seed 0)
-  for conv in stp3 uniad; do
-    run "$BIN/vdt_evaluate_planner" --data "$WORK/data/heldout" --convention "$conv" --json "${METHODS[@]}" \
-        > "$WORK/eval/heldout.$conv.json"
-  done
+  # The two conventions at once, one core each (each program is single-threaded); uniad's progress bar
+  # is off so that stp3's stays readable.
+  run "$BIN/vdt_evaluate_planner" --data "$WORK/data/heldout" --convention stp3 --json "${METHODS[@]}" \
+      > "$WORK/eval/heldout.stp3.json" &
+  STP3_PID=$!
+  run "$BIN/vdt_evaluate_planner" --data "$WORK/data/heldout" --convention uniad --json --quiet "${METHODS[@]}" \
+      > "$WORK/eval/heldout.uniad.json" &
+  UNIAD_PID=$!
+  wait "$STP3_PID" || { echo "reproduce_results.sh: the stp3 evaluation failed" >&2; kill "$UNIAD_PID" 2>/dev/null; exit 1; }
+  wait "$UNIAD_PID" || { echo "reproduce_results.sh: the uniad evaluation failed" >&2; exit 1; }
   run "$BIN/vdt_evaluate_planner" --data "$WORK/data/ci" --convention stp3 --json \
       --weights "$MODELS/sim_planner.safetensors" --name "VDT planner" --no-baselines > "$WORK/eval/ci.stp3.json"
   rm -f "$WORK"/eval/ci.stp3.first*.json
