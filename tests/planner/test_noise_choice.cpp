@@ -368,6 +368,27 @@ TEST_CASE("residual_to_state: n = 2 by hand, and n = 6 against the explicit D A 
                 .is_ok());
     CHECK(got_c[5 * kD + 7] == doctest::Approx(want_f[5 * kD + 7]).epsilon(1e-13).scale(1));
   }
+  // A random-walk residual (r_j = e_0 + .. + e_j per coordinate, the realistic shape) cancels almost
+  // completely under deltas; the state covariance must still be exactly symmetric, bit for bit
+  // (FittedGaussianNoise::fit refuses an asymmetric one), and fit must take it.
+  {
+    std::vector<double> walk(kD * kD, 0.0);
+    const double step_var[kD] = {0.021, 0.013, 0.034, 0.017, 0.026, 0.011, 0.029, 0.019, 0.023, 0.015, 0.031, 0.012};
+    for (std::size_t i = 0; i < kD; ++i) {
+      for (std::size_t j = i % 2; j < kD; j += 2) {  // cov(r_i, r_j) = sum of the shared steps' variances
+        for (std::size_t k = i % 2; k <= std::min(i, j); k += 2) walk[i * kD + j] += step_var[k];
+      }
+    }
+    std::vector<double> wm(kD, 0.0), wc(kD * kD);
+    REQUIRE(vp::residual_to_state(Span<const double>(wm), Span<const double>(walk), vp::PathRepr::deltas,
+                                  Span<const double>(std_xy, 2), Span<double>(mean), Span<double>(wc))
+                .is_ok());
+    for (std::size_t i = 0; i < kD; ++i) {
+      for (std::size_t j = 0; j < kD; ++j) CHECK(wc[i * kD + j] == wc[j * kD + i]);
+    }
+    vdt::diffusion::FittedGaussianNoise<double, kD> noise(vdt::diffusion::Whitening::centred_scaled);
+    CHECK(noise.fit(Span<const double>(mean), Span<const double>(wc)).is_ok());
+  }
   // Refusals, by name.
   std::vector<double> om(kD), oc(kD * kD);
   const double bad_sd[2] = {1, 0};

@@ -488,12 +488,15 @@ Status residual_to_state(Span<const double> mean, Span<const double> cov, PathRe
     for (std::size_t j = 0; j < d; ++j) {
       const double sj = 1.0 / static_cast<double>(path_std[j % 2]);
       double v = c(i, j);
-      if (deltas) {  // (A cov A^T)_ij = c_ij - c_{i-2,j} - c_{i,j-2} + c_{i-2,j-2}
-        if (i >= 2) v -= c(i - 2, j);
-        if (j >= 2) v -= c(i, j - 2);
-        if (i >= 2 && j >= 2) v += c(i - 2, j - 2);
+      if (deltas) {  // (A cov A^T)_ij = (c_ij + c_{i-2,j-2}) - (c_{i-2,j} + c_{i,j-2})
+        // Grouped so that swapping i and j gives the same sums: the result is exactly symmetric
+        // (FittedGaussianNoise refuses an asymmetric covariance; subtracting one term at a time
+        // left ulp asymmetries where the terms cancel, as for random-walk residuals).
+        const double same = v + (i >= 2 && j >= 2 ? c(i - 2, j - 2) : 0.0);
+        const double cross = (i >= 2 ? c(i - 2, j) : 0.0) + (j >= 2 ? c(i, j - 2) : 0.0);
+        v = same - cross;
       }
-      out_cov[i * d + j] = v * si * sj;
+      out_cov[i * d + j] = v * (si * sj);
     }
   }
   return {};
