@@ -30,7 +30,7 @@
 # Environment: STEPS_DEFAULT, STEPS_ABLATION, STEPS_GAUSSIAN, STEPS_AD_MLP, BATCH override the schedule
 # below (recorded in RESULTS.md's command line, e.g. a provisional model: STEPS_DEFAULT=300 ...).
 # VDT_RESULTS_BIN=DIR uses the four programs already built in DIR instead of step 1 (said on stderr;
-# for development). VDT_RESULTS_THREADS (default 2) is the trainer's --threads.
+# for development). VDT_RESULTS_THREADS (default 1) is the trainer's --threads.
 set -euo pipefail
 OVERRIDABLE=(STEPS_DEFAULT STEPS_ABLATION STEPS_GAUSSIAN STEPS_AD_MLP BATCH)
 declare -A FROM_ENV=()
@@ -42,9 +42,9 @@ for v in "${OVERRIDABLE[@]}"; do
 done
 
 # ---- the schedule (the lead sets these; docs/training.md explains the choice) ---------------------
-STEPS_DEFAULT=2400        # the shipped model: about 20-30 minutes on this 2-core machine (the issue: within 30)
-STEPS_ABLATION=600        # default_short, no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
-STEPS_GAUSSIAN=600        # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
+STEPS_DEFAULT=4000        # the shipped model: about 15-20 minutes on one thread of this 2-core machine (the issue: within 30)
+STEPS_ABLATION=1000       # default_short, no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
+STEPS_GAUSSIAN=1000       # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
 STEPS_AD_MLP=2000         # the AD-MLP baseline
 BATCH=256
 SEED=0
@@ -82,7 +82,8 @@ fi
 mkdir -p "$WORK"
 WORK="$(cd "$WORK" && pwd)"
 PY=/usr/bin/python3
-THREADS="${VDT_RESULTS_THREADS:-2}"
+THREADS="${VDT_RESULTS_THREADS:-1}"  # one thread each: torch's two threads plus OpenBLAS's spin against each other here (1.2 s a step against 0.35)
+export OPENBLAS_NUM_THREADS=1
 
 if [[ $QUICK == 1 ]]; then
   STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8; LOG_EVERY=2; VAL_EVERY=10
