@@ -552,7 +552,8 @@ def main(argv):
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--clip", type=float, default=1.0, help="gradient norm clip (0: none)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (1: on a 2-core machine two threads and OpenBLAS's spin cost 4x)")
     p.add_argument("--val", help="held-out shards: the deterministic plan's L2 every --val-every steps")
     p.add_argument("--val-every", type=int, default=500)
     p.add_argument("--log-every", type=int, default=50)

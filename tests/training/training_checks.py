@@ -160,6 +160,15 @@ def smoke(synth, ks_report, work):
     import torch
     import train_planner  # the trainer in this process: one torch import for all but the resumed run
 
+    # The trainer's batched graph (fast cross-attention, batched CAP and masks) against the mirror's
+    # per-scene Policy.condition + Policy.denoise, float64, random weights, every switch. The same
+    # arithmetic in another order: 1e-15 here; 1e-12 leaves room and still catches any wrong term
+    # (a missing mask or a wrong pooling row moves the x0 prediction by O(0.1)).
+    for variant in ("default", "no_tse", "no_caf", "no_cap", "no_bfc"):
+        err = train_planner.check_batched(variant)
+        if not err <= 1e-12:
+            raise SystemExit(f"training.smoke: the trainer's batched {variant} graph differs from the mirror by {err}")
+
     res = os.path.join(work, "residuals")
     train_planner.main(["residuals", "--data", data, "--out-dir", res])
     sigma = os.path.join(work, "sigma_vlm.safetensors")
