@@ -63,9 +63,12 @@ constexpr float kMassFloor = 1e-6f;  // BEV mass below this is no ray's worth (s
 static_assert(kN == sim::kFutureSteps, "the planner plans the sim's 6 future steps");
 
 // The built-in scene: a held-out seed (not among the training seeds 0 .. 23,999) whose default
-// mix picks brake_for_obstacle: a car stopped in the ego's lane 19 m ahead, the ego at 7.3 m/s,
-// the VLM advising "stop", the car visible in the BEV grid.
-constexpr std::uint64_t kDefaultSeed = 1000167;
+// mix picks lane_change_left: the ego at 12.6 m/s on a two-lane road, a slower car in the next
+// lane 16 m ahead, a VLM proposal that drifts sideways (0.73 m mean L2), which the shipped policy
+// pulls back onto the ground truth (0.47 m). Chosen among held-out seeds 1000160 .. 1000199 as one
+// where the plan improves on the proposal about as much as it does on average (RESULTS.md); on
+// others it loses (seed 1000167, braking for a stopped car: 0.70 m against 0.40 m).
+constexpr std::uint64_t kDefaultSeed = 1000174;
 
 constexpr const char* kHelp =
     "usage: vdt_demo [--seed N] [--scenario NAME] [--keyframe K] [--svg FILE] [--quick]\n"
@@ -89,7 +92,7 @@ constexpr const char* kHelp =
     "ST-P3 convention: the raster box check and the exact oriented-box check), and the time of each\n"
     "stage. Writes an SVG of the bird's-eye view with the paths and the denoising steps.\n"
     "\n"
-    "  --seed N          the scene's seed (default 1000167, a held-out seed); without --scenario\n"
+    "  --seed N          the scene's seed (default 1000174, a held-out seed); without --scenario\n"
     "                    the default mix picks the scenario, as vdt_synth does\n"
     "  --scenario NAME   this scenario instead: cruise, curve, accelerate, brake_for_obstacle,\n"
     "                    junction_stop, turn_left, turn_right, lane_change_left, lane_change_right\n"
