@@ -46,6 +46,8 @@ STEPS_DEFAULT=4000        # the shipped model: about 15-20 minutes on one thread
 STEPS_ABLATION=1000       # default_short, no_tse, no_caf, no_cap, no_bfc: a shorter schedule, stated in RESULTS.md
 STEPS_GAUSSIAN=1000       # gaussian_noise (N(0, I) in place of sigma_VLM): the ablations' schedule
 STEPS_AD_MLP=2000         # the AD-MLP baseline
+STEPS_NO_BFC=400; BATCH_NO_BFC=32   # no_bfc attends to all 2,500 BEV cells: a step of 256 scenes takes
+                                    # over 10 s here (one thread), so it gets a smaller, shorter run
 BATCH=256
 SEED=0
 LOG_EVERY=50; VAL_EVERY=500   # a log row every LOG_EVERY steps, the validation plan's L2 every VAL_EVERY
@@ -161,20 +163,21 @@ if ! skip 4; then
   if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
     RUNS+=("default_short:default:$STEPS_ABLATION:$WORK/variants/default_short.safetensors")
   fi
-  for v in no_tse no_caf no_cap no_bfc; do RUNS+=("$v:$v:$STEPS_ABLATION:$WORK/variants/$v.safetensors"); done
+  for v in no_tse no_caf no_cap; do RUNS+=("$v:$v:$STEPS_ABLATION:$WORK/variants/$v.safetensors"); done
+  RUNS+=("no_bfc:no_bfc:$STEPS_NO_BFC:$WORK/variants/no_bfc.safetensors:$BATCH_NO_BFC")
   RUNS+=("gaussian_noise:gaussian_noise:$STEPS_GAUSSIAN:$WORK/variants/gaussian_noise.safetensors")
   RUNS+=("ad_mlp:ad_mlp:$STEPS_AD_MLP:$WORK/variants/ad_mlp.safetensors")
   VAL_ARGS=()
   if [[ $VAL_COUNT -gt 0 ]]; then VAL_ARGS=(--val "$WORK/data/val"); fi
   i=0
   for r in "${RUNS[@]}"; do
-    IFS=: read -r name variant steps out <<< "$r"
+    IFS=: read -r name variant steps out batch <<< "$r"
     i=$((i + 1))
     say "4/7 training $i/${#RUNS[@]}: $name (variant $variant, $steps steps)"
     # A fresh run: an old checkpoint of another schedule must not be resumed.
     rm -f "$WORK/checkpoints/$name.ckpt"
     run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
-        --variant "$variant" --steps "$steps" --batch "$BATCH" --seed "$SEED" --threads "$THREADS" \
+        --variant "$variant" --steps "$steps" --batch "${batch:-$BATCH}" --seed "$SEED" --threads "$THREADS" \
         --log-every "$LOG_EVERY" --val-every "$VAL_EVERY" "${VAL_ARGS[@]}" --log "$MODELS/training/$name.log.csv" \
         --checkpoint "$WORK/checkpoints/$name.ckpt" --cache "$WORK/cache/train.npz"
   done

@@ -301,6 +301,12 @@ def tick(on):
     return "✓" if on else "✗"
 
 
+def steps_text(t):
+    """The run's steps, with its batch when it is not the schedule's 256 (no_bfc's smaller run)."""
+    steps, batch = t.get("steps", "?"), t.get("batch")
+    return f"{steps} (batch {batch})" if batch not in (None, 256) else str(steps)
+
+
 def table_ii(evs, runs):
     head = ("| TSE | CAF | CAP | BFC | run | steps | stp3 Avg L2 (m) | stp3 Avg Col. (%) | uniad Avg L2 (m) "
             "| uniad Avg Col. (%) |\n|:-:|:-:|:-:|:-:|:--|--:|--:|--:|--:|--:|")
@@ -310,7 +316,7 @@ def table_ii(evs, runs):
         if ms[0] is None:
             continue
         sw = ABLATION_SWITCHES[run]
-        cells = [tick(s) for s in sw] + [f"{ms[0]['name']}", str(runs[run]["vdt.training"].get("steps", "?"))]
+        cells = [tick(s) for s in sw] + [f"{ms[0]['name']}", steps_text(runs[run]["vdt.training"])]
         for m in ms:
             cells += [fmt(m["l2_m"]["avg"], 3), fmt(m["collision_pct"]["avg"], 2)]
         out.append("| " + " | ".join(cells) + " |")
@@ -605,7 +611,7 @@ def main(argv):
         secs = float(t.get("train_seconds", math.nan))
         total_train += secs if math.isfinite(secs) else 0.0
         loss = t["final_losses"].get("loss", next(iter(t["final_losses"].values())))
-        cost_rows.append(f"| {r} | {RUN_TEXT[r]} | {t.get('variant', '?')} | {t.get('noise') or '-'} | {t.get('steps', '?')} "
+        cost_rows.append(f"| {r} | {RUN_TEXT[r]} | {t.get('variant', '?')} | {t.get('noise') or '-'} | {steps_text(t)} "
                          f"| {fmt(secs / 60.0, 1)} | {fmt(loss, 4)} |")
     conv_text = "\n\n".join(f"Convention **{c}**, as vdt_evaluate_planner prints it:\n\n```text\n"
                             f"{evs[c].get('convention_text', '').strip()}\n```" for c in CONVENTIONS)
