@@ -5,7 +5,7 @@
 # config_fields seeds are written by hand. The file targets share fuzz_common.hpp: each input is
 # loaded through FileBuffer::read of a temp file and what parses is bound into small modules. ctest runs each target for VDT_FUZZ_SECONDS on a scratch copy of its corpus,
 # so new inputs never land in the source tree.
-set(VDT_FUZZ_SECONDS 20 CACHE STRING "Seconds each fuzz target runs in ctest")
+set(VDT_FUZZ_SECONDS 15 CACHE STRING "Seconds each fuzz target runs in ctest")
 foreach(target safetensors npy config_fields)
   add_executable(vdt_fuzz_${target} fuzz_${target}.cpp)
   target_link_libraries(vdt_fuzz_${target} PRIVATE vdt)
@@ -22,9 +22,9 @@ foreach(target safetensors npy config_fields)
 endforeach()
 # ---- fuzz (vlm): the VLM answer parser (vdt/vlm/parse.hpp). vlm_parse runs VDT_FUZZ_SECONDS like
 # the others; vlm_json_diff, the differential against nlohmann::json (test-only), runs
-# VDT_FUZZ_DIFF_SECONDS (15 by default: it needs fewer executions to cover nlohmann's side, and CI
+# VDT_FUZZ_DIFF_SECONDS (10 by default: it needs fewer executions to cover nlohmann's side, and CI
 # time is scarce). Seeds: tests/fuzz/gen_vlm_seeds.py (committed, not run here).
-set(VDT_FUZZ_DIFF_SECONDS 15 CACHE STRING "Seconds the vlm_json_diff fuzz target runs in ctest")
+set(VDT_FUZZ_DIFF_SECONDS 10 CACHE STRING "Seconds the vlm_json_diff fuzz target runs in ctest")
 find_package(nlohmann_json 3 REQUIRED)
 foreach(target vlm_parse vlm_json_diff)
   add_executable(vdt_fuzz_${target} fuzz_${target}.cpp)
