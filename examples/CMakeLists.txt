@@ -55,4 +55,8 @@ endforeach()
 # demo: the shipped planner's config and compiled-in weights (models/sim_planner.hpp, sim_planner_weights.hpp).
 target_include_directories(vdt_demo PRIVATE "${PROJECT_SOURCE_DIR}/models")
 # ---- end demo
+# firmware: the planner with static buffers and compiled-in weights behind a C API, its C example.
+add_subdirectory(firmware)
+list(APPEND VDT_EXAMPLES vdt_firmware_plan)
+# ---- end firmware
 set(VDT_EXAMPLES ${VDT_EXAMPLES} PARENT_SCOPE)

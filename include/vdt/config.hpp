@@ -55,7 +55,22 @@ static_assert(VDT_CPLUSPLUS >= 201703L, "vdt needs C++17 or newer");
 #define VDT_NO_DEBUG
 #endif
 
+// Freestanding builds (firmware without a C library's hosted half): vdt then uses no hosted
+// facility. The default assertion handler traps instead of printing (<cstdio>), Status messages
+// format floats with vdt's own digits instead of std::to_chars (newlib's pulls in about 100 KB of
+// tables and malloc), and the umbrellas leave out io/file.hpp (fopen, malloc), which refuses to
+// compile. docs/embedding.md has the whole list. Every translation unit must see the same value.
+#ifndef VDT_FREESTANDING
+#define VDT_FREESTANDING 0
+#endif
+
 #ifndef VDT_ASSERT_HANDLER
+#if VDT_FREESTANDING
+namespace vdt::detail {
+// No stderr to print to, and newlib's abort() raises a signal whose table it allocates.
+[[noreturn]] inline void default_assert_handler(const char*, const char*, int) noexcept { __builtin_trap(); }
+}  // namespace vdt::detail
+#else
 #include <cstdio>
 #include <cstdlib>
 namespace vdt::detail {
@@ -65,6 +80,7 @@ namespace vdt::detail {
   std::abort();
 }
 }  // namespace vdt::detail
+#endif
 #define VDT_ASSERT_HANDLER ::vdt::detail::default_assert_handler
 #endif
 

@@ -21,6 +21,11 @@
 // sized but cannot tell a device from a file.
 #pragma once
 
+#include "vdt/config.hpp"
+#if VDT_FREESTANDING
+#error "vdt/io/file.hpp reads files with fopen and malloc: not in a VDT_FREESTANDING build (bind compiled-in weights, vdt_embed_weights)"
+#endif
+
 #include <cerrno>
 #include <cstddef>
 #include <cstdint>
