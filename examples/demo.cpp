@@ -789,6 +789,7 @@ int main(int argc, char** argv) {
     return cli.fail(("--scenario is one of " + names + ", not").c_str(), o.scenario);
   }
   if (o.svg.empty()) return cli.fail("--svg needs a path, not", "");
+  if (cli.given("--write-inputs") && o.write_inputs.empty()) return cli.fail("--write-inputs needs a directory, not", "");
   Demo demo(o);
   if (const Status s = demo.run(); !s.is_ok()) {
     std::fprintf(stderr, "vdt_demo: %s\n", s.message());

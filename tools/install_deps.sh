@@ -11,6 +11,8 @@ packages=(
   clang-14 libclang-rt-14-dev                # libFuzzer targets and clang checks
   nlohmann-json3-dev                         # test-only: the JSON oracle for the vlm parser
   python3-skimage python3-opencv python3-shapely  # test-only: the planning metrics' rasterisers, polygon oracle
+  gcc-arm-none-eabi libstdc++-arm-none-eabi-newlib  # the Cortex-M7 firmware image (firmware-m7 preset)
+  g++-aarch64-linux-gnu qemu-user-static     # the aarch64 cross build, run by qemu (aarch64 preset)
 )
 
 if [ "$(id -u)" -eq 0 ]; then sudo=(); else sudo=(sudo); fi

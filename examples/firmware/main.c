@@ -9,6 +9,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "sample_scene.h"
 #include "vdt_firmware.h"
@@ -24,6 +25,7 @@ static const char* const kHelp =
     "  --answer FILE  the VLM's answer text (docs/vlm_format.md)\n"
     "  --speed V      the ego speed in m/s, for the constant-velocity fallback (default 0)\n"
     "  --hex          print the waypoints as hex floats, exactly\n"
+    "  --repeat N     plan N more times and print the median time per plan\n"
     "  --allocate     (vdt_firmware_nomalloc only) call malloc, which its wrapping refuses\n"
     "Exit status: 0 planned, 1 planned from the fallback (the answer did not parse), 2 error.\n";
 
@@ -84,6 +86,7 @@ int main(int argc, char** argv) {
   float speed = vdt_fw_sample_ego_speed;
   size_t answer_size = sizeof vdt_fw_sample_answer - 1;
   int hex = 0, i, rc;
+  long repeat = 0;
   char message[VDT_FW_MESSAGE_CAPACITY];
   float plan[2 * VDT_FW_WAYPOINTS];
 #ifdef VDT_FW_NO_FILES
@@ -103,6 +106,10 @@ int main(int argc, char** argv) {
       bev_path = argv[++i];
     } else if (i + 1 < argc && strcmp(argv[i], "--answer") == 0) {
       answer_path = argv[++i];
+    } else if (i + 1 < argc && strcmp(argv[i], "--repeat") == 0) {
+      char* end;
+      repeat = strtol(argv[++i], &end, 10);
+      if (*end != '\0' || repeat < 0 || repeat > 100000) return fprintf(stderr, "vdt_firmware_plan: --repeat takes 0..100000, not '%s'\n", argv[i]), 2;
     } else if (i + 1 < argc && strcmp(argv[i], "--speed") == 0) {
       char* end;
       speed = strtof(argv[++i], &end);
@@ -135,6 +142,23 @@ int main(int argc, char** argv) {
     } else {
       printf("  %.1f s  %8.3f %8.3f\n", 0.5 * (i + 1), (double)plan[2 * i], (double)plan[2 * i + 1]);
     }
+  }
+  if (repeat > 0) {
+    static double ms[100000];
+    long r, j;
+    for (r = 0; r < repeat; ++r) {
+      struct timespec t0, t1;
+      timespec_get(&t0, TIME_UTC);
+      vdt_fw_plan(bev, VDT_FW_BEV_SIZE, answer, answer_size, speed, plan, 2 * VDT_FW_WAYPOINTS, message, sizeof message);
+      timespec_get(&t1, TIME_UTC);
+      ms[r] = (double)(t1.tv_sec - t0.tv_sec) * 1e3 + (double)(t1.tv_nsec - t0.tv_nsec) * 1e-6;
+      for (j = r; j > 0 && ms[j - 1] > ms[j]; --j) { /* insertion sort: the median at the end */
+        double t = ms[j];
+        ms[j] = ms[j - 1];
+        ms[j - 1] = t;
+      }
+    }
+    printf("%ld plans: median %.3f ms a plan\n", repeat, ms[repeat / 2]);
   }
   fflush(stdout);
   return rc == VDT_FW_FALLBACK ? 1 : 0;

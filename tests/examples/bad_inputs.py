@@ -377,6 +377,9 @@ def cases(f, embed_compile):
     add("vdt_demo.svg_empty", "vdt_demo", ["--svg", ""], 2, err="--svg needs a path")
     add("vdt_demo.svg_no_dir", "vdt_demo", ["--quick", "--svg", "/nonexistent/demo.svg"], 1, err="cannot create")
     add("vdt_demo.svg_to_dev_full", "vdt_demo", ["--quick", "--svg", "/dev/full"], 1, err="cannot write")
+    add("vdt_demo.write_inputs_empty", "vdt_demo", ["--write-inputs", ""], 2, err="--write-inputs needs a directory")
+    add("vdt_demo.write_inputs_no_dir", "vdt_demo", ["--quick", "--svg", "/dev/null", "--write-inputs", "/nonexistent/dir"],
+        1, err="cannot create '/nonexistent/dir/bev.npy'")
     # ---- end demo
 
     # ---- vdt_tensor_info
