@@ -15,6 +15,54 @@ set(VDT_TOOLS_DIR "${PROJECT_SOURCE_DIR}/tools")
 set(VDT_GENERATED_DIR "${CMAKE_CURRENT_BINARY_DIR}/generated")
 file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}")
 
+# Programs handed to a test as arguments ($<TARGET_FILE:t>, $<TARGET_FILE_DIR:t>) are run by a
+# Python script or cmake -P, not by ctest, which alone runs a test's COMMAND <target> through
+# CMAKE_CROSSCOMPILING_EMULATOR. In a cross build (the aarch64 preset: qemu-user, no binfmt_misc)
+# such a program cannot be exec'ed, so vdt_add_test(<add_test arguments>) names instead a shell
+# script of the program's file name in VDT_EMULATED_DIR that runs it through the emulator, and
+# $<TARGET_FILE_DIR:t> becomes that directory, which holds one script per example program.
+# Natively vdt_add_test is add_test. VDT_HOST_CXX compiles what a test builds and runs itself
+# (bad_inputs.py's header check, the package consumers): in a cross build, the host's compiler.
+if(CMAKE_CROSSCOMPILING_EMULATOR)
+  set(VDT_EMULATED_DIR "${CMAKE_CURRENT_BINARY_DIR}/emulated")
+  find_program(VDT_HOST_CXX NAMES c++ g++ clang++ REQUIRED)
+else()
+  set(VDT_EMULATED_DIR "")
+  set(VDT_HOST_CXX "${CMAKE_CXX_COMPILER}")
+endif()
+function(vdt_emulated_program target)
+  get_property(done GLOBAL PROPERTY vdt_emulated_${target})
+  if(NOT done)
+    set_property(GLOBAL PROPERTY vdt_emulated_${target} ON)
+    list(JOIN CMAKE_CROSSCOMPILING_EMULATOR "' '" emulator)
+    file(GENERATE OUTPUT "${VDT_EMULATED_DIR}/$<TARGET_FILE_NAME:${target}>"
+      CONTENT "#!/bin/sh\nexec '${emulator}' '$<TARGET_FILE:${target}>' \"$@\"\n"
+      FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE WORLD_READ WORLD_EXECUTE)
+  endif()
+endfunction()
+function(vdt_add_test)
+  set(args "${ARGN}")
+  if(VDT_EMULATED_DIR)
+    string(REGEX MATCHALL "\\$<TARGET_FILE(_DIR)?:[A-Za-z0-9_]+>" programs "${args}")
+    foreach(program IN LISTS programs)
+      string(REGEX REPLACE "^\\$<TARGET_FILE(_DIR)?:(.*)>$" "\\2" target "${program}")
+      if(program MATCHES "_DIR:")
+        if(NOT target IN_LIST VDT_EXAMPLES)
+          message(FATAL_ERROR "vdt_add_test: ${program} is emulated only for an example program")
+        endif()
+        foreach(example IN LISTS VDT_EXAMPLES)
+          vdt_emulated_program(${example})
+        endforeach()
+      else()
+        vdt_emulated_program(${target})
+      endif()
+    endforeach()
+    string(REGEX REPLACE "\\$<TARGET_FILE:([A-Za-z0-9_]+)>" "${VDT_EMULATED_DIR}/$<TARGET_FILE_NAME:\\1>" args "${args}")
+    string(REGEX REPLACE "\\$<TARGET_FILE_DIR:[A-Za-z0-9_]+>" "${VDT_EMULATED_DIR}" args "${args}")
+  endif()
+  add_test(${args})
+endfunction()
+
 # Allocation counting and the Eigen test configuration, shared by every test executable.
 add_library(vdt_alloc_counter OBJECT support/alloc_counter.cpp)
 target_link_libraries(vdt_alloc_counter PUBLIC vdt doctest::doctest)
@@ -61,7 +109,7 @@ function(vdt_add_python_test name)
     set(arg_ARGS "${VDT_TOOLS_DIR}/cached_generator.py" "${VDT_GENERATOR_CACHE}" "${VDT_GENERATED_DIR}"
                  "${arg_OUTPUT}" -- ${arg_ARGS})
   endif()
-  add_test(NAME ${name} COMMAND "${VDT_PYTHON}" ${arg_ARGS} WORKING_DIRECTORY "${VDT_TOOLS_DIR}")
+  vdt_add_test(NAME ${name} COMMAND "${VDT_PYTHON}" ${arg_ARGS} WORKING_DIRECTORY "${VDT_TOOLS_DIR}")
   set_tests_properties(${name} PROPERTIES LABELS "${arg_LABELS}")
   if(arg_FIXTURES_SETUP)
     set_tests_properties(${name} PROPERTIES FIXTURES_SETUP ${arg_FIXTURES_SETUP})
@@ -131,16 +179,21 @@ foreach(example IN LISTS VDT_EXAMPLES)
 endforeach()
 # demo: the quick-start run (`cmake --workflow --preset demo` shows its output), its printed L2
 # recomputed from its printed table, its SVG's layers and plan (tests/examples/demo_check.py).
-add_test(NAME examples.demo COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/demo_check.py"
+vdt_add_test(NAME examples.demo COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/demo_check.py"
   "$<TARGET_FILE:vdt_demo>" "${VDT_GENERATED_DIR}/demo")
 set_tests_properties(examples.demo PROPERTIES LABELS "examples;demo" TIMEOUT 120)
 # ---- end demo
 # Bad inputs (and a few good ones) thrown at every example program: no crash, sanitizer report or
 # hang, the documented exit status, the cause named on stderr (tests/examples/bad_inputs.py).
-add_test(NAME examples.bad_inputs
+vdt_add_test(NAME examples.bad_inputs
   COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/bad_inputs.py" "$<TARGET_FILE_DIR:vdt_random>"
-          "${VDT_GENERATED_DIR}/bad_inputs" "${CMAKE_CXX_COMPILER}" "${PROJECT_SOURCE_DIR}/include")
+          "${VDT_GENERATED_DIR}/bad_inputs" "${VDT_HOST_CXX}" "${PROJECT_SOURCE_DIR}/include")
 set_tests_properties(examples.bad_inputs PROPERTIES LABELS examples TIMEOUT 300)
+if(VDT_EMULATED_DIR)
+  # Under qemu-user good vdt_plan and vdt_attention cases took 18-20 s, at bad_inputs.py's 20 s
+  # per case, and the 1583 cases 215 s: 6 times both bounds.
+  set_tests_properties(examples.bad_inputs PROPERTIES TIMEOUT 1800 ENVIRONMENT VDT_BAD_INPUTS_TIMEOUT=120)
+endif()
 
 # ---- headers and packaging ------------------------------------------------------------------------
 if(VDT_HEADER_CHECK)
@@ -160,12 +213,12 @@ add_test(NAME package.install
 add_test(NAME package.find_package
   COMMAND "${CMAKE_COMMAND}" -DMODE=find_package -DSOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
           -DWORK=${VDT_CONSUMER_DIR} -DVDT_SOURCE_DIR=${PROJECT_SOURCE_DIR}
-          -DCXX=${CMAKE_CXX_COMPILER} -DGENERATOR=${CMAKE_GENERATOR}
+          -DCXX=${VDT_HOST_CXX} -DGENERATOR=${CMAKE_GENERATOR}
           -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
 add_test(NAME package.add_subdirectory
   COMMAND "${CMAKE_COMMAND}" -DMODE=add_subdirectory -DSOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
           -DWORK=${VDT_CONSUMER_DIR} -DVDT_SOURCE_DIR=${PROJECT_SOURCE_DIR}
-          -DCXX=${CMAKE_CXX_COMPILER} -DGENERATOR=${CMAKE_GENERATOR}
+          -DCXX=${VDT_HOST_CXX} -DGENERATOR=${CMAKE_GENERATOR}
           -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
 set_tests_properties(package.install PROPERTIES LABELS package FIXTURES_SETUP vdt_installed)
 set_tests_properties(package.find_package PROPERTIES LABELS package FIXTURES_REQUIRED vdt_installed)
@@ -533,10 +586,11 @@ target_sources(vdt_test_planner PRIVATE planner/test_occupancy_cost.cpp)
 # vdt_evaluate_planner on 32 vdt_synth seeds with random SimPlannerConfig / no_cap / AD-MLP weights:
 # the JSON's keys, every method's L2 recomputed in numpy under stp3 and uniad, the planners' paths
 # against the torch mirror, the AD-MLP's against torch, bad inputs named (tools/check_evaluate_planner.py).
-# 4 seeds in a Debug build (asan's -O0 examples: 32 took 160 s there, 4 about 15 s).
+# 4 seeds in a Debug build (asan's -O0 examples: 32 took 160 s there, 4 about 15 s) and under an
+# emulator (qemu-user: 32 took 190 s).
 vdt_add_python_test(examples.evaluate_planner LABELS "examples;planner"
   ARGS check_evaluate_planner.py "$<TARGET_FILE:vdt_evaluate_planner>" "$<TARGET_FILE:vdt_synth>"
-       "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/evaluate_planner" "$<IF:$<CONFIG:Debug>,4,32>")
+       "$<TARGET_FILE:vdt_ks_report>" "${VDT_GENERATED_DIR}/evaluate_planner" "$<IF:$<OR:$<CONFIG:Debug>,$<BOOL:${VDT_EMULATED_DIR}>>,4,32>")
 # ---- end eval_planner
 
 # ---- sim: the one sim test executable vdt_test_sim, ctest name and label "sim" (world creates
@@ -571,9 +625,9 @@ vdt_add_python_test(sim.nuscenes_to_shards LABELS sim
 # ---- end sim (nuscenes) --------------------------------------------------------------------------
 # ---- sim (view): vdt_synth_view's SVGs (well formed, every part drawn, deterministic) and
 # vdt_sim_report on 20 seeds (its JSON: GT L2 exactly 0, constant velocity's > 0 and growing, ...).
-add_test(NAME sim.synth_view COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/sim_view_check.py" svg
+vdt_add_test(NAME sim.synth_view COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/sim_view_check.py" svg
   "$<TARGET_FILE:vdt_synth_view>" "${VDT_GENERATED_DIR}/sim_view")
-add_test(NAME sim.report COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/sim_view_check.py" report
+vdt_add_test(NAME sim.report COMMAND "${VDT_PYTHON}" "${CMAKE_CURRENT_SOURCE_DIR}/examples/sim_view_check.py" report
   "$<TARGET_FILE:vdt_sim_report>" "${VDT_GENERATED_DIR}/sim_report")
 set_tests_properties(sim.synth_view sim.report PROPERTIES LABELS "sim;examples" TIMEOUT 120)
 # ---- end sim (view) ------------------------------------------------------------------------------
@@ -582,7 +636,7 @@ find_program(VDT_CLANGXX14 clang++-14)
 if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND VDT_CLANGXX14 AND TARGET vdt_synth)
   get_target_property(vdt_eigen_dirs Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
   list(GET vdt_eigen_dirs 0 vdt_eigen_dir)
-  add_test(NAME sim.cross_compiler
+  vdt_add_test(NAME sim.cross_compiler
     COMMAND "${CMAKE_COMMAND}" "-DOTHER_CXX=${VDT_CLANGXX14}" "-DSOURCE=${PROJECT_SOURCE_DIR}" "-DEIGEN=${vdt_eigen_dir}"
             "-DSYNTH=$<TARGET_FILE:vdt_synth>" "-DWORK=${VDT_GENERATED_DIR}/sim_cross_compiler"
             -P "${CMAKE_CURRENT_SOURCE_DIR}/sim/cross_compiler.cmake")
@@ -599,13 +653,14 @@ endif()
 #   training.embedded_header_fresh: the header is what vdt_embed_weights writes from the file today;
 #   training.shipped_metrics: the shipped model on CI's held-out seeds (models/sim_planner.json "ci")
 #     agrees with the card's numbers within the tolerances stated in training_checks.py compare_ci
-#     (a Debug build, the asan preset's -O0 programs, checks the first 20 seeds against their own numbers).
+#     (a Debug build, the asan preset's -O0 programs, and an emulated one, qemu-user: all seeds took
+#     88 s of the 120 s TIMEOUT, check the first 20 seeds against their own numbers).
 set(VDT_TRAINING_DIR "${VDT_GENERATED_DIR}/training")
 set(VDT_TRAINING_CHECKS "${CMAKE_CURRENT_SOURCE_DIR}/training/training_checks.py")
 set(VDT_MODELS_DIR "${PROJECT_SOURCE_DIR}/models")
-add_test(NAME training.smoke COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" smoke "$<TARGET_FILE:vdt_synth>"
+vdt_add_test(NAME training.smoke COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" smoke "$<TARGET_FILE:vdt_synth>"
   "$<TARGET_FILE:vdt_ks_report>" "${VDT_TRAINING_DIR}/smoke" WORKING_DIRECTORY "${VDT_TOOLS_DIR}")
-add_test(NAME training.embedded_header_fresh COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" header-fresh
+vdt_add_test(NAME training.embedded_header_fresh COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" header-fresh
   "$<TARGET_FILE:vdt_embed_weights>" "${PROJECT_SOURCE_DIR}" "${VDT_TRAINING_DIR}/header")
 if(EXISTS "${VDT_MODELS_DIR}/sim_planner_weights.hpp")
   add_executable(vdt_test_training_embedded training/test_embedded_weights.cpp)
@@ -622,9 +677,9 @@ else()
     "import sys; sys.exit('models/sim_planner_weights.hpp is missing: tools/reproduce_results.sh writes it')")
 endif()
 if(TARGET vdt_evaluate_planner)
-  add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" shipped-metrics
+  vdt_add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" "${VDT_TRAINING_CHECKS}" shipped-metrics
     "$<TARGET_FILE:vdt_synth>" "$<TARGET_FILE:vdt_evaluate_planner>" "${PROJECT_SOURCE_DIR}" "${VDT_TRAINING_DIR}/shipped"
-    "$<IF:$<CONFIG:Debug>,20,all>")
+    "$<IF:$<OR:$<CONFIG:Debug>,$<BOOL:${VDT_EMULATED_DIR}>>,20,all>")
 else()
   add_test(NAME training.shipped_metrics COMMAND "${VDT_PYTHON}" -c
     "import sys; sys.exit('the vdt_evaluate_planner target is missing (examples/CMakeLists.txt)')")

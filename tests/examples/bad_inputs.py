@@ -18,7 +18,9 @@ import subprocess
 import sys
 import time
 
-TIMEOUT = 20  # seconds per case; generous for ASan on a loaded machine, short enough to flag a hang
+# Seconds per case; generous for ASan on a loaded machine, short enough to flag a hang. A cross
+# build's ctest sets VDT_BAD_INPUTS_TIMEOUT: there every program runs under an emulator (qemu-user).
+TIMEOUT = int(os.environ.get("VDT_BAD_INPUTS_TIMEOUT", "20"))
 SANITIZER_MARKS = ("runtime error", "AddressSanitizer", "LeakSanitizer", "UndefinedBehaviorSanitizer")
 
 
