@@ -57,7 +57,6 @@ endif()
 if(VDT_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
-  add_subdirectory(tests/firmware)
 endif()
 if(VDT_BUILD_BENCHMARKS)
   # Outside the bench preset (Release, where the numbers come from) the benchmarks are only

@@ -1,4 +1,4 @@
-# Header hygiene, three checks (label `headers`; the dev workflow runs them, no other preset):
+# Header hygiene, four checks (label `headers`; the dev workflow runs them, no other preset):
 #
 # 1. Self-containment: every public header (include/vdt/**/*.hpp outside detail/) is compiled
 #    alone, included twice, in a generated translation unit of its own, with the full warning set
@@ -120,5 +120,31 @@ function(vdt_add_header_check)
               "-DINCLUDES=${includes}" "-DWORK=${dir}/detail_${name}"
               -P "${PROJECT_SOURCE_DIR}/tests/headers/detail_refused.cmake")
     set_tests_properties(headers.detail_refused.${name} PROPERTIES LABELS headers)
+  endforeach()
+
+  # 4. The second compiler and the freestanding mode: every public header in one TU, compiled by
+  #    clang++-14 in C++20 without exceptions and RTTI (as firmware builds; the suite itself is
+  #    built by clang in asan and without exceptions on aarch64), and with VDT_FREESTANDING=1 by
+  #    both compilers (docs/embedding.md). Syntax only: what is checked is that it compiles.
+  find_program(VDT_CLANG_CXX NAMES clang++-14 clang++)
+  set(syntax ${VDT_WARNING_FLAGS} -Werror -fsyntax-only "-I${include_root}")
+  foreach(d IN LISTS eigen_includes)
+    list(APPEND syntax -isystem "${d}")
+  endforeach()
+  set(compilers "${CMAKE_CXX_COMPILER}")
+  if(VDT_CLANG_CXX)
+    list(APPEND compilers "${VDT_CLANG_CXX}")
+    add_test(NAME headers.clang_cxx20_noexcept
+      COMMAND "${VDT_CLANG_CXX}" -std=c++20 -fno-exceptions -fno-rtti ${syntax} "${all_src}")
+    set_tests_properties(headers.clang_cxx20_noexcept PROPERTIES LABELS headers)
+  endif()
+  set(freestanding_src "${dir}/freestanding.cpp")  # the umbrella: everything but io/file.hpp
+  file(CONFIGURE OUTPUT "${freestanding_src}" CONTENT "// generated: vdt/vdt.hpp, freestanding\n#include <vdt/vdt.hpp>\n")
+  foreach(cxx IN LISTS compilers)
+    get_filename_component(name "${cxx}" NAME)
+    string(MAKE_C_IDENTIFIER "${name}" name)
+    add_test(NAME headers.freestanding.${name}
+      COMMAND "${cxx}" -std=c++17 -fno-exceptions -fno-rtti -DVDT_FREESTANDING=1 ${syntax} "${freestanding_src}")
+    set_tests_properties(headers.freestanding.${name} PROPERTIES LABELS headers)
   endforeach()
 endfunction()

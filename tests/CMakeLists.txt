@@ -687,3 +687,6 @@ endif()
 set_tests_properties(training.smoke training.embedded_header training.embedded_header_fresh training.shipped_metrics
   PROPERTIES LABELS training TIMEOUT 120)
 # ---- end training --------------------------------------------------------------------------------
+
+# examples/firmware in hosted builds (tests/firmware/CMakeLists.txt).
+add_subdirectory(firmware)

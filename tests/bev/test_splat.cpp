@@ -173,7 +173,7 @@ TEST_CASE("bev.splat: the materialised outer product is LSS's (N, D, fH, fW, C) 
                                     Span<const double>(f.features_nchw), BevLayout::lss, Span<double>(bev))
               .is_ok());
   // The loop accumulates the cell's points in frustum order with detail::madd (fused exactly when
-  // __FMA__ is defined), so the expected bits use the same operation: madd(d40, f40, madd(d17, f17,
+  // VDT_BEV_FUSED_MADD: Eigen's pmadd is, on x86 FMA and NEON), so the expected bits use the same operation: madd(d40, f40, madd(d17, f17,
   // d3 f3)); the first term is the rounded product, frustum row 3. Against the materialised rows'
   // unfused sum: equal without FMA; with it, u = 2^-53 and m = sum of the rows' |values|, each
   // side's two additions err by <= 2 u m and the rows' rounded products 17, 40 by <= u m: 5 u m,
@@ -185,7 +185,7 @@ TEST_CASE("bev.splat: the materialised outer product is LSS's (N, D, fH, fW, C) 
   for (std::size_t c = 0; c < 4; ++c) {
     CHECK(bev[c] == madd_row(40, c, madd_row(17, c, frustum[3 * 4 + c])));
     const double rows = (frustum[3 * 4 + c] + frustum[17 * 4 + c]) + frustum[40 * 4 + c];
-#ifdef __FMA__
+#if VDT_BEV_FUSED_MADD
     const double mag = std::fabs(frustum[3 * 4 + c]) + std::fabs(frustum[17 * 4 + c]) + std::fabs(frustum[40 * 4 + c]);
     CHECK(std::fabs(bev[c] - rows) <= 6 * 0x1p-53 * mag);
 #else

@@ -450,10 +450,22 @@ TEST_CASE("beta tables and timesteps equal torch and numpy bit for bit") {
   CHECK(dpm_ts_refused == 10);
 }
 
+// Eigen's pmadd is one fused instruction (Eigen/src/Core/arch/{NEON,SSE}/PacketMath.h).
+#if (defined(EIGEN_VECTORIZE_NEON) && defined(__ARM_FEATURE_FMA)) || defined(EIGEN_VECTORIZE_FMA)
+constexpr bool kEigenFusedMadd = true;
+#else
+constexpr bool kEigenFusedMadd = false;
+#endif
+
 TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffusion") {
   // Tolerances, relative to the largest |value| of the final sample:
   //  - DDIM: bit for bit in float and double. The same IEEE operations in the same order
-  //    (+ - * / sqrt are correctly rounded; the tests build without FMA contraction).
+  //    (+ - * / sqrt are correctly rounded; the tests build without FMA contraction). One
+  //    exception: where Eigen's packet multiply-add is a single fused instruction (NEON with FMA,
+  //    vfmaq; x86 with -mfma), -ffp-contract=off cannot reach it, and the empirical noise source's
+  //    Cholesky factor (Eigen::LLT, vectorised) rounds once where the references, made on x86-64's
+  //    SSE2, round twice: 4 ulp of the type there (measured on aarch64: 1.5 ulp; with
+  //    EIGEN_DONT_VECTORIZE, 0).
   //  - DPM-Solver: 32 ulp of the type. torch's log and exp (its own vectorised kernels, even on
   //    0-d tensors) differ from glibc's by an ulp in about 0.1 % (float) and 3 % (double) of
   //    arguments here, and h = lambda_t - lambda_s cancels: an ulp of lambda (|lambda| <= 8) is up
@@ -479,7 +491,7 @@ TEST_CASE("full loops equal the torch re-implementation of diffusers and k-diffu
     if (w[0] == "ddim") {
       const auto c = parse_config<vd::DdimConfig>(w[2], loop, trained);
       err = f32 ? scaled_err(run_ddim<float>(c, loop), want) : scaled_err(run_ddim<double>(c, loop), want);
-      CHECK(err == 0);
+      CHECK(err <= (kEigenFusedMadd && loop.noise == "empirical" ? 4 * ulp : 0.0));
     } else if (w[0] == "dpm") {
       kind = 1;
       const auto c = parse_config<vd::DpmSolverMultistepConfig>(w[2], loop, trained);

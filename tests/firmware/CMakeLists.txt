@@ -8,7 +8,7 @@ set(args "${CMAKE_CURRENT_SOURCE_DIR}/check_c_api.py" "$<TARGET_FILE:vdt_firmwar
 if(CMAKE_CROSSCOMPILING)
   list(APPEND args --cross)
 endif()
-add_test(NAME firmware.c_api COMMAND "${VDT_PYTHON}" ${args})
+vdt_add_test(NAME firmware.c_api COMMAND "${VDT_PYTHON}" ${args})
 set_tests_properties(firmware.c_api PROPERTIES LABELS "firmware;examples")
 
 # VDT_FREESTANDING=1: Status messages format floats with vdt's own digits (against to_chars), and the

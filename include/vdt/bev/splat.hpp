@@ -20,6 +20,8 @@
 #include <cstdint>
 #include <cstring>
 
+#include <Eigen/Core>  // EIGEN_VECTORIZE_*: whether pmadd is fused (VDT_BEV_FUSED_MADD)
+
 #include "vdt/bev/camera.hpp"
 #include "vdt/bev/grid.hpp"
 #include "vdt/bev/lift.hpp"
@@ -52,12 +54,21 @@ constexpr std::size_t bev_index(const SplatShape& s, BevLayout layout, std::size
 
 namespace detail {
 
-// acc + a * b, the one multiply-add of every splat: fused (one rounding) exactly when the target
-// has FMA (__FMA__), as Eigen's pmadd is, so the reference loop and the plan's packet kernel
-// perform the same operation on every channel.
+// Eigen's packet multiply-add is one fused instruction with x86's FMA and on NEON with FMA
+// (vfmaq; Eigen/src/Core/arch/{SSE,NEON}/PacketMath.h), two roundings otherwise and without
+// vectorisation. madd follows it.
+#if defined(EIGEN_VECTORIZE_FMA) || (defined(EIGEN_VECTORIZE_NEON) && defined(__ARM_FEATURE_FMA))
+#define VDT_BEV_FUSED_MADD 1
+#else
+#define VDT_BEV_FUSED_MADD 0
+#endif
+
+// acc + a * b, the one multiply-add of every splat: fused (one rounding) exactly when Eigen's pmadd
+// is (VDT_BEV_FUSED_MADD), so the reference loop and the plan's packet kernel perform the same
+// operation on every channel, on every target.
 template <class S>
 inline S madd(S a, S b, S acc) noexcept {
-#ifdef __FMA__
+#if VDT_BEV_FUSED_MADD
   return std::fma(a, b, acc);
 #else
   return a * b + acc;

@@ -56,7 +56,7 @@ inline void gather_tail(const std::int32_t* rd, const std::int32_t* rf, std::siz
 }
 
 // NP packets of channels [c0, c0 + NP * L) accumulated in registers over the interval's points.
-// Eigen's pmadd is the same operation as madd (fused exactly when __FMA__ is defined), so every
+// Eigen's pmadd is the same operation as madd (fused exactly when VDT_BEV_FUSED_MADD), so every
 // channel sees the reference loop's operations in the reference loop's order.
 template <int NP, class S>
 inline void gather_packets(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
