@@ -51,13 +51,17 @@ else()
   add_executable(vdt_firmware_plan main.c)
   target_link_libraries(vdt_firmware_plan PRIVATE vdt_firmware)
   vdt_target_warnings(vdt_firmware_plan)
-  add_executable(vdt_firmware_nomalloc main.c nomalloc.c)
-  target_link_libraries(vdt_firmware_nomalloc PRIVATE vdt_firmware)
-  target_compile_definitions(vdt_firmware_nomalloc PRIVATE VDT_FW_NO_FILES=1)
-  set(wrapped malloc free calloc realloc aligned_alloc posix_memalign memalign valloc
-      _Znwm _Znam _ZnwmRKSt9nothrow_t _ZnamRKSt9nothrow_t _ZnwmSt11align_val_t _ZnamSt11align_val_t
-      _ZdlPv _ZdaPv _ZdlPvm _ZdaPvm _ZdlPvSt11align_val_t _ZdaPvSt11align_val_t)
-  list(JOIN wrapped ",--wrap=" wrap_list)
-  target_link_options(vdt_firmware_nomalloc PRIVATE -static "-Wl,--wrap=${wrap_list}")
-  vdt_target_warnings(vdt_firmware_nomalloc)
+  # A sanitizer build cannot link statically, and its runtime replaces the allocator: there the
+  # no-heap run is left to the other builds (tests/firmware/check_c_api.py says so when it runs).
+  if(NOT "${CMAKE_CXX_FLAGS} ${CMAKE_EXE_LINKER_FLAGS}" MATCHES "-fsanitize")
+    add_executable(vdt_firmware_nomalloc main.c nomalloc.c)
+    target_link_libraries(vdt_firmware_nomalloc PRIVATE vdt_firmware)
+    target_compile_definitions(vdt_firmware_nomalloc PRIVATE VDT_FW_NO_FILES=1)
+    set(wrapped malloc free calloc realloc aligned_alloc posix_memalign memalign valloc
+        _Znwm _Znam _ZnwmRKSt9nothrow_t _ZnamRKSt9nothrow_t _ZnwmSt11align_val_t _ZnamSt11align_val_t
+        _ZdlPv _ZdaPv _ZdlPvm _ZdaPvm _ZdlPvSt11align_val_t _ZdaPvSt11align_val_t)
+    list(JOIN wrapped ",--wrap=" wrap_list)
+    target_link_options(vdt_firmware_nomalloc PRIVATE -static "-Wl,--wrap=${wrap_list}")
+    vdt_target_warnings(vdt_firmware_nomalloc)
+  endif()
 endif()

@@ -2,9 +2,13 @@
 # and on files, no allocation with every allocation function wrapped to abort, bad input, and the
 # plan against x86-64's (tests/firmware/plan_x86_64.txt). check_c_api.py says what each step checks.
 # The Cortex-M7 image's symbol and size check is in examples/firmware/CMakeLists.txt (firmware-m7).
-set(args "${CMAKE_CURRENT_SOURCE_DIR}/check_c_api.py" "$<TARGET_FILE:vdt_firmware_plan>"
-    "$<TARGET_FILE:vdt_firmware_nomalloc>" "$<TARGET_FILE:vdt_demo>" "${CMAKE_CURRENT_BINARY_DIR}/c_api"
-    "${CMAKE_CURRENT_SOURCE_DIR}/plan_x86_64.txt")
+if(TARGET vdt_firmware_nomalloc)
+  set(nomalloc "$<TARGET_FILE:vdt_firmware_nomalloc>")
+else()
+  set(nomalloc -)  # a sanitizer build (examples/firmware/CMakeLists.txt)
+endif()
+set(args "${CMAKE_CURRENT_SOURCE_DIR}/check_c_api.py" "$<TARGET_FILE:vdt_firmware_plan>" "${nomalloc}"
+    "$<TARGET_FILE:vdt_demo>" "${CMAKE_CURRENT_BINARY_DIR}/c_api" "${CMAKE_CURRENT_SOURCE_DIR}/plan_x86_64.txt")
 if(CMAKE_CROSSCOMPILING)
   list(APPEND args --cross)
 endif()

@@ -49,6 +49,16 @@ def write_npy(path, array):
     np.save(path, array)
 
 
+def check_no_heap(nomalloc, ours):
+    p = run([nomalloc, "--hex"], 0)
+    if not np.array_equal(hex_plan(p.stdout), ours):
+        raise SystemExit("FAIL: vdt_firmware_nomalloc planned differently")
+    p = run([nomalloc, "--allocate"], 134)
+    if "allocation by malloc" not in p.stderr:
+        raise SystemExit(f"FAIL: the wrapped malloc did not refuse: {p.stderr}")
+    print("vdt_firmware_nomalloc: the same plan with every allocation function wrapped to abort (and --allocate dies)")
+
+
 def main(plan, nomalloc, demo, out, x86_plan, cross=None):
     os.makedirs(out, exist_ok=True)
     here = os.path.dirname(os.path.abspath(__file__))
@@ -90,13 +100,11 @@ def main(plan, nomalloc, demo, out, x86_plan, cross=None):
         print(f"vdt_demo's BEV grid here vs x86-64's: max |diff| {np.abs(committed - x86).max():.3g}")
 
     # 3. No allocation anywhere.
-    p = run([nomalloc, "--hex"], 0)
-    if not np.array_equal(hex_plan(p.stdout), ours):
-        raise SystemExit("FAIL: vdt_firmware_nomalloc planned differently")
-    p = run([nomalloc, "--allocate"], 134)
-    if "allocation by malloc" not in p.stderr:
-        raise SystemExit(f"FAIL: the wrapped malloc did not refuse: {p.stderr}")
-    print("vdt_firmware_nomalloc: the same plan with every allocation function wrapped to abort (and --allocate dies)")
+    if nomalloc == "-":
+        print("vdt_firmware_nomalloc: not in this build (a sanitizer build cannot link statically and replaces the "
+              "allocator); dev and aarch64 run it")
+    else:
+        check_no_heap(nomalloc, ours)
 
     # 4. Bad input.
     broken = os.path.join(out, "broken.txt")
