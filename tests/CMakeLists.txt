@@ -193,6 +193,11 @@ if(VDT_EMULATED_DIR)
   # Under qemu-user good vdt_plan and vdt_attention cases took 18-20 s, at bad_inputs.py's 20 s
   # per case, and the 1583 cases 215 s: 6 times both bounds.
   set_tests_properties(examples.bad_inputs PROPERTIES TIMEOUT 1800 ENVIRONMENT VDT_BAD_INPUTS_TIMEOUT=120)
+elseif(CMAKE_CXX_FLAGS MATCHES "-fsanitize")
+  # The asan programs are -O0 and instrumented: the good vdt_attention (4096 tokens) and vdt_plan
+  # (3 samples) cases took just over 20 s in the clean-clone run of 2026-12-17 11:35, on a machine
+  # a quarter slower than the day before. The hang bound is 60 s there (a hang still fails).
+  set_tests_properties(examples.bad_inputs PROPERTIES ENVIRONMENT VDT_BAD_INPUTS_TIMEOUT=60)
 endif()
 
 # ---- headers and packaging ------------------------------------------------------------------------

@@ -7,6 +7,7 @@
 #include <doctest/doctest.h>
 
 #include "alloc_counter.hpp"
+#include "number_text.hpp"
 #include "vdt/core/expected.hpp"
 #include "vdt/core/status.hpp"
 
@@ -81,25 +82,7 @@ TEST_CASE("numbers render readably") {
   CHECK(text(0) == "0");
   CHECK(text(-9223372036854775807LL - 1) == "-9223372036854775808");
   CHECK(text(18446744073709551615ULL) == "18446744073709551615");
-  CHECK(text(0.0) == "0");
-  CHECK(text(-0.0) == "-0");
-  CHECK(text(1.0) == "1");
-  CHECK(text(-3.25) == "-3.25");
-  CHECK(text(123456.7) == "123456.7");
-  CHECK(text(0.000125) == "0.000125");
-  CHECK(text(1e7) == "1e7");
-  CHECK(text(6.02214076e23) == "6.022141e23");
-  CHECK(text(9.9999999) == "10");
-  CHECK(text(999999.95) == "999999.9");  // stored just below the tie
-  CHECK(text(123456.75) == "123456.8");  // an exact tie rounds up
-  CHECK(text(1234567.5) == "1234568");
-  CHECK(text(0.1) == "0.1");
-  CHECK(text(1e-5) == "1e-5");
-  CHECK(text(1e300) == "1e300");
-  CHECK(text(std::numeric_limits<double>::infinity()) == "inf");
-  CHECK(text(-std::numeric_limits<double>::infinity()) == "-inf");
-  CHECK(text(std::numeric_limits<double>::quiet_NaN()) == "nan");
-  CHECK(text(std::numeric_limits<double>::denorm_min()) == "4.940656e-324");
+  vdt::testing::check_number_text();  // number_text.hpp: the floats, shared with the freestanding test
   CHECK(text(true) == "true");
   CHECK(text('c') == "c");
   CHECK(text(static_cast<const char*>(nullptr)) == "(null)");

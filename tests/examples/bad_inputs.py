@@ -19,7 +19,8 @@ import sys
 import time
 
 # Seconds per case; generous for ASan on a loaded machine, short enough to flag a hang. A cross
-# build's ctest sets VDT_BAD_INPUTS_TIMEOUT: there every program runs under an emulator (qemu-user).
+# build's ctest sets VDT_BAD_INPUTS_TIMEOUT to 120 (every program runs under qemu-user), the sanitizer
+# build's to 60 (-O0, instrumented; tests/CMakeLists.txt).
 TIMEOUT = int(os.environ.get("VDT_BAD_INPUTS_TIMEOUT", "20"))
 SANITIZER_MARKS = ("runtime error", "AddressSanitizer", "LeakSanitizer", "UndefinedBehaviorSanitizer")
 

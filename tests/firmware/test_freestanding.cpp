@@ -14,14 +14,14 @@
 
 #include <vdt/vdt.hpp>
 
+#include "number_text.hpp"
+
 static_assert(VDT_FREESTANDING == 1, "tests/firmware/CMakeLists.txt builds this with VDT_FREESTANDING=1");
 #ifdef VDT_IO_POSIX
 #error "vdt/io/file.hpp came in through an umbrella in a freestanding build"
 #endif
 
 namespace {
-
-std::string text(double v) { return vdt::Status(vdt::Errc::invalid_argument, v).message(); }
 
 // to_chars's 7 digits and exponent, and the 17-digit expansion the tie test reads.
 vdt::detail::Digits7 reference(double v, double& beyond) {
@@ -48,28 +48,7 @@ vdt::detail::Digits7 reference(double v, double& beyond) {
 }  // namespace
 
 TEST_CASE("freestanding numbers render as the hosted ones") {
-  CHECK(text(0.0) == "0");
-  CHECK(text(-0.0) == "-0");
-  CHECK(text(1.0) == "1");
-  CHECK(text(-3.25) == "-3.25");
-  CHECK(text(123456.7) == "123456.7");
-  CHECK(text(0.000125) == "0.000125");
-  CHECK(text(1e7) == "1e7");
-  CHECK(text(6.02214076e23) == "6.022141e23");
-  CHECK(text(9.9999999) == "10");
-  CHECK(text(999999.95) == "999999.9");  // stored just below the tie: v * 10 rounds onto it
-  CHECK(text(0.00012345675) == "0.0001234567");  // below a tie, scaled by a division
-  CHECK(text(123456.75) == "123456.8");  // an exact tie, to even
-  CHECK(text(1234568.5) == "1234568");   // an exact tie, to even (down)
-  CHECK(text(0.1) == "0.1");
-  CHECK(text(static_cast<double>(0.1f)) == "0.1");
-  CHECK(text(1e-5) == "1e-5");
-  CHECK(text(1e300) == "1e300");
-  CHECK(text(std::numeric_limits<double>::max()) == "1.797693e308");
-  CHECK(text(std::numeric_limits<double>::infinity()) == "inf");
-  CHECK(text(std::numeric_limits<double>::quiet_NaN()) == "nan");
-  CHECK(text(std::numeric_limits<double>::denorm_min()) == "4.940656e-324");
-  CHECK(text(std::numeric_limits<double>::min()) == "2.225074e-308");
+  vdt::testing::check_number_text();  // tests/support/number_text.hpp, as tests/core/test_status.cpp
 }
 
 TEST_CASE("freestanding digits are to_chars's, and outside 1e-16..1e29 only differ at a tie") {
