@@ -156,6 +156,50 @@ inline int finish(const char* program, int status) {
   return status == 0 ? kFailed : status;
 }
 
+// A text sink for the library's writers (eval::write_markdown, write_json): appends to a string.
+struct StringSink {
+  std::string* s;
+  void operator()(std::string_view v) const { s->append(v.data(), v.size()); }
+};
+
+// A progress bar on standard error: "<program>: [####....]  42% 420/1000 <unit>" (a line of its
+// own at the end, or before an error's message when it stops early). `quiet` shows nothing.
+class Progress {
+ public:
+  Progress(const char* program, const char* unit, std::uint64_t total, bool quiet = false)
+      : program_(program), unit_(unit), total_(total), quiet_(quiet) {}
+  Progress(const Progress&) = delete;
+  Progress& operator=(const Progress&) = delete;
+  ~Progress() {
+    if (last_ >= 0 && !ended_) std::fputc('\n', stderr);
+  }
+  // `extra` (when not empty) follows the count, e.g. a rate.
+  void update(std::uint64_t done, const char* extra = "") {
+    if (quiet_) return;
+    const int pct = static_cast<int>(done * 100 / (total_ == 0 ? 1 : total_));
+    if (pct == last_) return;
+    last_ = pct;
+    char bar[41];
+    const int fill = pct * 40 / 100;
+    for (int i = 0; i < 40; ++i) bar[i] = i < fill ? '#' : '.';
+    bar[40] = '\0';
+    std::fprintf(stderr, "\r%s: [%s] %3d%% %llu/%llu %s%s%s", program_, bar, pct, static_cast<unsigned long long>(done),
+                 static_cast<unsigned long long>(total_), unit_, extra[0] != '\0' ? " " : "", extra);
+    if (done == total_) {
+      std::fputc('\n', stderr);
+      ended_ = true;
+    }
+  }
+
+ private:
+  const char* program_;
+  const char* unit_;
+  std::uint64_t total_;
+  bool quiet_;
+  int last_ = -1;
+  bool ended_ = false;
+};
+
 // An output file (or standard output for an empty path) whose every write is checked at close.
 class Output {
  public:

@@ -147,41 +147,8 @@ std::string percent(std::int64_t part, std::int64_t whole, int decimals = 1) {
   return whole > 0 ? fixed(100.0 * static_cast<double>(part) / static_cast<double>(whole), decimals) : "n/a";
 }
 
-struct StringSink {
-  std::string* s;
-  void operator()(std::string_view v) const { s->append(v.data(), v.size()); }
-};
-
-class Progress {
- public:
-  explicit Progress(std::uint64_t total) : total_(total) {}
-  Progress(const Progress&) = delete;
-  Progress& operator=(const Progress&) = delete;
-  // An error before the end: the message that follows starts on a line of its own.
-  ~Progress() {
-    if (last_ >= 0 && !ended_) std::fputc('\n', stderr);
-  }
-  void update(std::uint64_t done) {
-    const int pct = static_cast<int>(done * 100 / (total_ == 0 ? 1 : total_));
-    if (pct == last_) return;
-    last_ = pct;
-    char bar[41];
-    const int fill = pct * 40 / 100;
-    for (int i = 0; i < 40; ++i) bar[i] = i < fill ? '#' : '.';
-    bar[40] = '\0';
-    std::fprintf(stderr, "\rvdt_sim_report: [%s] %3d%% %llu/%llu seeds", bar, pct, static_cast<unsigned long long>(done),
-                 static_cast<unsigned long long>(total_));
-    if (done == total_) {
-      std::fputc('\n', stderr);
-      ended_ = true;
-    }
-  }
-
- private:
-  std::uint64_t total_;
-  int last_ = -1;
-  bool ended_ = false;
-};
+using vdt_examples::Progress;
+using vdt_examples::StringSink;
 
 
 // One seed's sample as vdt_synth makes it: the mix's scenario, the world at the seed's sample
@@ -324,7 +291,7 @@ vdt::Status measure(const Options& o, const sim::Mix& mix, Report& r) {
   // Table I's rows are growing prefixes: a snapshot after each quarter of the seeds.
   std::uint64_t next_snapshot = 1;
   r.load_before = load_average();
-  Progress progress(o.count);
+  Progress progress("vdt_sim_report", "seeds", o.count);
   for (std::uint64_t i = 0; i < o.count; ++i) {
     const std::uint64_t seed = o.seed_begin + i;
     auto named = [seed](const vdt::Status& st, const char* what) {
