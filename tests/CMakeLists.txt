@@ -30,6 +30,11 @@ else()
   set(VDT_EMULATED_DIR "")
   set(VDT_HOST_CXX "${CMAKE_CXX_COMPILER}")
 endif()
+# A few tests cannot depend on this tree's build: nn.vdt_torch (Python alone, on the generator's
+# cached output) and, in a cross build, the package consumers (built and run by VDT_HOST_CXX, the
+# host's compiler, as in a native build). VDT_HOST_TESTS=OFF leaves them to another tree: the asan
+# and aarch64 presets, since .ci/run's dev workflow runs them on the same inputs with the same host.
+option(VDT_HOST_TESTS "Add the tests whose result does not depend on this build tree" ON)
 function(vdt_emulated_program target)
   get_property(done GLOBAL PROPERTY vdt_emulated_${target})
   if(NOT done)
@@ -211,23 +216,26 @@ vdt_add_readme_examples("${PROJECT_SOURCE_DIR}/README.md" SETUP "${VDT_PYTHON}" 
   random-dit dit.safetensors --in-channels 2 --tokens 6 --hidden 128 --heads 8 --depth 1 --mlp-hidden 512
   --out-channels 2)
 
-set(VDT_CONSUMER_DIR "${CMAKE_CURRENT_BINARY_DIR}/consumer")
-add_test(NAME package.install
-  COMMAND "${CMAKE_COMMAND}" -DMODE=install -DWORK=${VDT_CONSUMER_DIR} -DVDT_BINARY_DIR=${PROJECT_BINARY_DIR}
-          -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
-add_test(NAME package.find_package
-  COMMAND "${CMAKE_COMMAND}" -DMODE=find_package -DSOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
-          -DWORK=${VDT_CONSUMER_DIR} -DVDT_SOURCE_DIR=${PROJECT_SOURCE_DIR}
-          -DCXX=${VDT_HOST_CXX} -DGENERATOR=${CMAKE_GENERATOR}
-          -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
-add_test(NAME package.add_subdirectory
-  COMMAND "${CMAKE_COMMAND}" -DMODE=add_subdirectory -DSOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
-          -DWORK=${VDT_CONSUMER_DIR} -DVDT_SOURCE_DIR=${PROJECT_SOURCE_DIR}
-          -DCXX=${VDT_HOST_CXX} -DGENERATOR=${CMAKE_GENERATOR}
-          -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
-set_tests_properties(package.install PROPERTIES LABELS package FIXTURES_SETUP vdt_installed)
-set_tests_properties(package.find_package PROPERTIES LABELS package FIXTURES_REQUIRED vdt_installed)
-set_tests_properties(package.add_subdirectory PROPERTIES LABELS package)
+# In a cross build the consumers are the host compiler's, as in a native tree (VDT_HOST_TESTS).
+if(VDT_HOST_TESTS OR NOT VDT_EMULATED_DIR)
+  set(VDT_CONSUMER_DIR "${CMAKE_CURRENT_BINARY_DIR}/consumer")
+  add_test(NAME package.install
+    COMMAND "${CMAKE_COMMAND}" -DMODE=install -DWORK=${VDT_CONSUMER_DIR} -DVDT_BINARY_DIR=${PROJECT_BINARY_DIR}
+            -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
+  add_test(NAME package.find_package
+    COMMAND "${CMAKE_COMMAND}" -DMODE=find_package -DSOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
+            -DWORK=${VDT_CONSUMER_DIR} -DVDT_SOURCE_DIR=${PROJECT_SOURCE_DIR}
+            -DCXX=${VDT_HOST_CXX} -DGENERATOR=${CMAKE_GENERATOR}
+            -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
+  add_test(NAME package.add_subdirectory
+    COMMAND "${CMAKE_COMMAND}" -DMODE=add_subdirectory -DSOURCE=${CMAKE_CURRENT_SOURCE_DIR}/consumer
+            -DWORK=${VDT_CONSUMER_DIR} -DVDT_SOURCE_DIR=${PROJECT_SOURCE_DIR}
+            -DCXX=${VDT_HOST_CXX} -DGENERATOR=${CMAKE_GENERATOR}
+            -P "${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake")
+  set_tests_properties(package.install PROPERTIES LABELS package FIXTURES_SETUP vdt_installed)
+  set_tests_properties(package.find_package PROPERTIES LABELS package FIXTURES_REQUIRED vdt_installed)
+  set_tests_properties(package.add_subdirectory PROPERTIES LABELS package)
+endif()
 
 # ---- io -----------------------------------------------------------------------------------------
 file(MAKE_DIRECTORY "${VDT_GENERATED_DIR}/io")
@@ -273,8 +281,10 @@ vdt_add_python_test(nn.generate_reference LABELS nn FIXTURES_SETUP nn_reference 
   ARGS gen_nn_reference.py "${VDT_GENERATED_DIR}/nn")
 # tools/vdt_torch (the PyTorch mirror): packed layout, binding names, batching, the exporter,
 # and the generator's packed copies.
-vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
-  ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
+if(VDT_HOST_TESTS)
+  vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
+    ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
+endif()
 vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp nn/test_batch.cpp nn/test_modulated.cpp nn/test_pool_chunks.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 # One binder for every module: each nn header bound from a TU that includes only it (bind_*.cpp),
