@@ -315,12 +315,19 @@ if(TEST nn.native)
 endif()
 # The plain-loop kernels that replace Eigen's packet primitives before Eigen 3.4
 # (VDT_NN_PLAIN_KERNELS=1 forces them): the same parity, batch and workspace tests.
-add_executable(vdt_test_nn_plain nn/test_nn.cpp nn/test_batch.cpp)
-target_link_libraries(vdt_test_nn_plain PRIVATE vdt_doctest_main vdt_alloc_counter)
-target_compile_definitions(vdt_test_nn_plain PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}" VDT_NN_PLAIN_KERNELS=1)
-vdt_target_warnings(vdt_test_nn_plain)
-add_test(NAME nn.plain_kernels COMMAND vdt_test_nn_plain)
-set_tests_properties(nn.plain_kernels PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
+# VDT_PLAIN_VARIANT=OFF skips them: the aarch64 preset does. The plain loops are portable scalar
+# code, the same on every target, and with VDT_NN_PACKED_WEIGHTS=0 a build takes only a subset of
+# them (no panel product; the few-row tiles and dot products over every column, which x86-64 takes
+# for unpacked Linears and remainder columns): dev (g++ -O2) and asan (ASan+UBSan) run them all.
+option(VDT_PLAIN_VARIANT "Build the VDT_NN_PLAIN_KERNELS=1 variant of the nn suite" ON)
+if(VDT_PLAIN_VARIANT)
+  add_executable(vdt_test_nn_plain nn/test_nn.cpp nn/test_batch.cpp)
+  target_link_libraries(vdt_test_nn_plain PRIVATE vdt_doctest_main vdt_alloc_counter)
+  target_compile_definitions(vdt_test_nn_plain PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}" VDT_NN_PLAIN_KERNELS=1)
+  vdt_target_warnings(vdt_test_nn_plain)
+  add_test(NAME nn.plain_kernels COMMAND vdt_test_nn_plain)
+  set_tests_properties(nn.plain_kernels PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
+endif()
 # vdt_attention on the torch reference's weights and .npy inputs, checked against torch's output.
 foreach(block cross_dit dit)
   set(ref "${VDT_GENERATED_DIR}/nn/${block}_block")
