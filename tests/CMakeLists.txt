@@ -641,6 +641,9 @@ set_property(TEST sim APPEND PROPERTY FIXTURES_REQUIRED sim_shard_files)
 # ---- sim (vlmsim): simulated VLM answers, their text parsed back (sim/vlm_answer.hpp) ----------
 target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
 # ---- end sim (vlmsim) ----------------------------------------------------------------------------
+# ---- sim (closed loop): the runner, its controller and scores (sim/closed_loop.hpp) -------------
+target_sources(vdt_test_sim PRIVATE sim/test_closed_loop.cpp)
+# ---- end sim (closed loop) -----------------------------------------------------------------------
 # ---- sim (nuscenes): tools/nuscenes_to_shards.py on the hand-made nuScenes v1.0 fixture ---------
 vdt_add_python_test(sim.nuscenes_to_shards LABELS sim
   ARGS test_nuscenes_to_shards.py "${CMAKE_CURRENT_SOURCE_DIR}/fixtures/nuscenes_mini")

@@ -107,6 +107,14 @@ struct SimState {
   std::array<AgentState, kMaxAgents> agents{};
 };
 
+// The agents after each 0.1 s sub-step of one keyframe step (world frame): what a closed-loop
+// runner checks its ego against at 10 Hz (sim/closed_loop.hpp). Agents ignore the ego, so these
+// do not depend on where it drives.
+struct SubstepAgents {
+  std::size_t n_agents = 0;
+  std::array<std::array<AgentState, kMaxAgents>, kSubsteps> at{};
+};
+
 // The scenario's fixed parameters, drawn at creation.
 struct EpisodeParams {
   Path route{};                   // the ego's base path, world frame
@@ -395,6 +403,8 @@ class World {
   const Road& road() const noexcept { return road_; }
   const EpisodeParams& params() const noexcept { return params_; }
   const WorldOptions& options() const noexcept { return options_; }
+  // The simulated state now (world frame): the ego's route coordinate and the agents.
+  const SimState& state() const noexcept { return state_; }
   std::int32_t keyframe() const noexcept { return keyframe_; }
   bool done() const noexcept { return keyframe_ + kFutureSteps > options_.episode_keyframes; }
 
@@ -410,8 +420,9 @@ class World {
   // Closed loop: the ego is placed at `next_in_ego` (in the CURRENT ego frame) with speed
   // `next_speed` at the next keyframe; the agents advance 0.5 s; the expert re-projects onto its
   // route there (the lateral error is blended out over max(15 m, 3 s of travel)) and its future
-  // is recomputed from the new state.
-  Status step(const Pose2& next_in_ego, double next_speed) noexcept {
+  // is recomputed from the new state. `substeps`, when given, receives the agents after each
+  // 0.1 s sub-step.
+  Status step(const Pose2& next_in_ego, double next_speed, SubstepAgents* substeps = nullptr) noexcept {
     VDT_TRY(check_not_done("step"));
     if (!std::isfinite(next_in_ego.x) || !std::isfinite(next_in_ego.y) || !std::isfinite(next_in_ego.yaw))
       return Status(Errc::not_finite, "sim::World::step: next_in_ego (", next_in_ego.x, ", ", next_in_ego.y, ", ",
@@ -426,9 +437,11 @@ class World {
                     kMaxStepJump, " m)");
     const Pose2 next_world = to_world(next_in_ego, state_.ego.pose);
     push_history();
+    if (substeps != nullptr) substeps->n_agents = state_.n_agents;
     for (int i = 0; i < kSubsteps; ++i) {
       detail::step_agents(road_, state_);
       state_.t += kSubstepDt;
+      if (substeps != nullptr) substeps->at[static_cast<std::size_t>(i)] = state_.agents;
     }
     EgoState& e = state_.ego;
     const Projection pr = project(params_.route, next_world.x, next_world.y);
