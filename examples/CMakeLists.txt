@@ -44,6 +44,13 @@ add_executable(vdt_evaluate_planner evaluate_planner.cpp)
 target_include_directories(vdt_evaluate_planner PRIVATE ${PROJECT_SOURCE_DIR}/models)
 list(APPEND VDT_EXAMPLES vdt_evaluate_planner)
 # ---- end eval_planner
+# closed_loop: the planners drive the synthetic world (sim::ClosedLoop), scored as NAVSIM's PDM score,
+# next to the same planners open loop on the expert's drive.
+add_executable(vdt_closed_loop closed_loop.cpp)
+target_include_directories(vdt_closed_loop PRIVATE ${PROJECT_SOURCE_DIR}/models)
+target_compile_definitions(vdt_closed_loop PRIVATE VDT_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
+list(APPEND VDT_EXAMPLES vdt_closed_loop)
+# ---- end closed_loop
 # Extra flags for the programs only: the asan preset builds the tests at -O0 (compile time) and the
 # programs at -O1, because tests/examples/bad_inputs.py runs them about a thousand times.
 set(VDT_EXAMPLES_COMPILE_OPTIONS "" CACHE STRING "Extra compile options for the example programs")

@@ -285,7 +285,8 @@ if(VDT_HOST_TESTS)
   vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
     ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
 endif()
-vdt_add_test_suite(nn nn/test_nn.cpp nn/test_nn_bad_input.cpp nn/test_batch.cpp nn/test_modulated.cpp nn/test_pool_chunks.cpp)
+# nn/test_nn_kernels.cpp is test_nn.cpp and test_batch.cpp in one translation unit (it says why).
+vdt_add_test_suite(nn nn/test_nn_kernels.cpp nn/test_nn_bad_input.cpp nn/test_modulated.cpp nn/test_pool_chunks.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 # One binder for every module: each nn header bound from a TU that includes only it (bind_*.cpp),
 # and io::bind's reports, conversions, borrowed and pre-packed weights (test_bind.cpp).
@@ -309,7 +310,7 @@ target_sources(vdt_test_nn_bind PRIVATE nn/test_bind_embedded.cpp "${VDT_PACKED_
 target_include_directories(vdt_test_nn_bind PRIVATE "${VDT_PACKED_EMBED_DIR}")
 # Again at this machine's widest SIMD (panel width 32 for float on AVX-512).
 vdt_add_native_variant(nn_bind.native nn vdt_test_nn_bind_native FIXTURES_REQUIRED nn_reference SOURCES nn/test_bind.cpp)
-vdt_add_native_suite(nn.native nn nn/test_nn.cpp nn/test_batch.cpp)
+vdt_add_native_suite(nn.native nn nn/test_nn_kernels.cpp)
 if(TEST nn.native)
   set_tests_properties(nn.native PROPERTIES FIXTURES_REQUIRED nn_reference)
 endif()
@@ -321,7 +322,7 @@ endif()
 # for unpacked Linears and remainder columns): dev (g++ -O2) and asan (ASan+UBSan) run them all.
 option(VDT_PLAIN_VARIANT "Build the VDT_NN_PLAIN_KERNELS=1 variant of the nn suite" ON)
 if(VDT_PLAIN_VARIANT)
-  add_executable(vdt_test_nn_plain nn/test_nn.cpp nn/test_batch.cpp)
+  add_executable(vdt_test_nn_plain nn/test_nn_kernels.cpp)
   target_link_libraries(vdt_test_nn_plain PRIVATE vdt_doctest_main vdt_alloc_counter)
   target_compile_definitions(vdt_test_nn_plain PRIVATE VDT_GENERATED_DIR="${VDT_GENERATED_DIR}" VDT_NN_PLAIN_KERNELS=1)
   vdt_target_warnings(vdt_test_nn_plain)
@@ -643,6 +644,14 @@ target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
 # ---- end sim (vlmsim) ----------------------------------------------------------------------------
 # ---- sim (closed loop): the runner, its controller and scores (sim/closed_loop.hpp) -------------
 target_sources(vdt_test_sim PRIVATE sim/test_closed_loop.cpp)
+# vdt_closed_loop, every planner on 9 held-out seeds (3 in a Debug build and under an emulator) of 8
+# keyframes, twice: the same bytes; its controller replayed in numpy, its comfort measures by scipy's
+# Savitzky-Golay filter, its scores recomputed, the limits, the SVG (tools/check_closed_loop.py).
+if(TARGET vdt_closed_loop)
+  vdt_add_python_test(examples.closed_loop LABELS "examples;sim"
+    ARGS check_closed_loop.py "$<TARGET_FILE:vdt_closed_loop>" "${VDT_GENERATED_DIR}/closed_loop"
+         "$<IF:$<OR:$<CONFIG:Debug>,$<BOOL:${VDT_EMULATED_DIR}>>,3,9>")
+endif()
 # ---- end sim (closed loop) -----------------------------------------------------------------------
 # ---- sim (nuscenes): tools/nuscenes_to_shards.py on the hand-made nuScenes v1.0 fixture ---------
 vdt_add_python_test(sim.nuscenes_to_shards LABELS sim

@@ -303,6 +303,7 @@ PROGRAMS += ["vdt_plan"]  # planner (plan)
 PROGRAMS += ["vdt_synth"]  # sim (dataset)
 PROGRAMS += ["vdt_synth_view", "vdt_sim_report"]  # sim (view)
 PROGRAMS += ["vdt_evaluate_planner"]  # eval_planner
+PROGRAMS += ["vdt_closed_loop"]  # closed_loop
 
 BAD_INTEGERS = ["", "1e10", "-1", "1.5", "nan", "0x", "12abc", " 1", "+1", "99999999999999999999999", "1 2", "0x1g",
                 "inf", "1e3"]
@@ -781,6 +782,7 @@ def cases(f, embed_compile):
     synth_cases(add, numeric, twice, f)  # sim (dataset)
     sim_view_cases(add, numeric, twice, f)  # sim (view)
     evaluate_planner_cases(add, numeric, twice, f)  # eval_planner
+    closed_loop_cases(add, numeric, twice, f)  # closed_loop
     return c
 
 
@@ -1555,6 +1557,48 @@ def evaluate_planner_cases(add, numeric, twice, f):
     add(f"{ep}.missing_data", ep, ["--data", f["missing"]], 1, err="dataset.json")
     add(f"{ep}.no_dataset_json", ep, data, 1, err="dataset.json")
 # ---- end eval_planner ----------------------------------------------------------------------------
+
+
+# ---- closed_loop: vdt_closed_loop -----------------------------------------------------------------
+def closed_loop_cases(add, numeric, twice, f):
+    """vdt_closed_loop (closed_loop): flags, the planner list, the files each planner needs
+    (tools/check_closed_loop.py runs it for real). The bad files fail before any episode runs."""
+    cl = "vdt_closed_loop"
+    quick = ["--count", "1", "--keyframes", "1", "--quiet"]
+    numeric(cl, "--count", ["", "0", "-1", "1.5", "1000001", "12abc"])
+    numeric(cl, "--keyframes", ["", "0", "55", "-1", "2.5"])
+    numeric(cl, "--samples", ["", "0", "17"])
+    numeric(cl, "--seed-begin", ["", "-1", "1e3", "9223372036854775808"])
+    numeric(cl, "--noise-seed", ["", "-1", "nan"])
+    twice(cl, "--planner", "cv")
+    twice(cl, "--mix", "all")
+    add(f"{cl}.positional", cl, ["episodes"], 2, err="unexpected argument")
+    add(f"{cl}.planner_empty", cl, ["--planner", ""], 2, err="needs a planner name")
+    add(f"{cl}.planner_blank", cl, ["--planner", "  "], 2, err="needs a planner name")
+    add(f"{cl}.planner_unknown", cl, quick + ["--planner", "cv,tesla"], 1, err="unknown planner 'tesla'")
+    add(f"{cl}.planner_trailing_comma", cl, quick + ["--planner", "cv,"], 1, err="unknown planner ''")
+    add(f"{cl}.ad_mlp_without_mlp", cl, quick + ["--planner", "ad_mlp"], 1, err="needs --mlp")
+    add(f"{cl}.mix_unknown", cl, quick + ["--mix", "parking"], 1, err="unknown scenario or mix 'parking'")
+    add(f"{cl}.mix_bad_weight", cl, quick + ["--mix", "cruise:x"], 1, err="is not a number")
+    add(f"{cl}.svg_empty", cl, ["--svg", ""], 2, err="needs a path: '--svg'")
+    add(f"{cl}.trace_empty", cl, ["--trace", ""], 2, err="needs a path: '--trace'")
+    add(f"{cl}.plans_empty", cl, ["--plans", ""], 2, err="needs a path: '--plans'")
+    add(f"{cl}.mlp_empty", cl, ["--mlp", ""], 2, err="needs a path: '--mlp'")
+    add(f"{cl}.weights_no_value", cl, ["--weights"], 2, err="--weights needs a value")
+    add(f"{cl}.name_first", cl, ["--name", "A"], 2, err="there is none")
+    add(f"{cl}.weights_missing", cl, quick + ["--weights", f["missing"]], 1, err="cannot open")
+    add(f"{cl}.weights_garbage", cl, quick + ["--weights", f["not_npy.npy"]], 1, err="weights")
+    add(f"{cl}.weights_directory", cl, quick + ["--weights", f["dir"]], 1, err="not a regular file")
+    add(f"{cl}.mlp_missing", cl, quick + ["--planner", "ad_mlp", "--mlp", f["missing"]], 1, err="cannot open")
+    add(f"{cl}.mlp_garbage", cl, quick + ["--planner", "ad_mlp", "--mlp", f["empty.bin"]], 1, err="AD-MLP")
+    add(f"{cl}.sigma_missing", cl, quick + ["--planner", "vdt_k", "--sigma-vlm", f["missing"]], 1, err="sigma_VLM file")
+    add(f"{cl}.svg_no_dir", cl, quick + ["--planner", "cv", "--svg", "/nonexistent/e.svg"], 1, err="cannot create")
+    add(f"{cl}.svg_to_dev_full", cl, quick + ["--planner", "cv", "--svg", "/dev/full"], 1, err="cannot write")
+    add(f"{cl}.trace_to_dev_full", cl, quick + ["--planner", "cv", "--trace", "/dev/full"], 1, err="cannot write")
+    add(f"{cl}.to_dev_full", cl, quick + ["--planner", "cv"], 1, err="write error", stdout="/dev/full")
+    add(f"{cl}.good_cv_json", cl, quick + ["--planner", "cv", "--json"], 0,
+        check=json_check({"program", "command", "seed_begin", "count", "keyframes", "mix", "planners"}))
+# ---- end closed_loop -----------------------------------------------------------------------------
 
 
 def file_cases(add, prog, base, f, npy_ok=False, label="file"):
