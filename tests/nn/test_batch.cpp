@@ -22,6 +22,10 @@
 
 namespace nn = vdt::nn;
 
+// Everything below in a namespace of its own: test_nn_kernels.cpp compiles this file and its
+// sibling as one translation unit.
+namespace nn_batch_test {
+
 namespace {
 
 constexpr int D = 128, Heads = 8;
@@ -551,3 +555,5 @@ TEST_CASE("bad batch extents are named: zero items, caches and contexts for anot
   typename CrossModel::Cache cache2;
   CHECK(cm->precompute(cond, {2, 9}, ckv, cache2, s.ws).code() == vdt::Errc::capacity_exceeded);
 }
+
+}  // namespace nn_batch_test

@@ -19,6 +19,10 @@
 
 namespace nn = vdt::nn;
 
+// Everything below in a namespace of its own: test_nn_kernels.cpp compiles this file and its
+// sibling as one translation unit.
+namespace nn_blocks_test {
+
 namespace {
 
 constexpr int D = 128, Heads = 8;
@@ -969,3 +973,5 @@ TEST_CASE_TEMPLATE("Linear and attention at every row count and width agree with
   check_linear_shapes<S, 64, 96>();
   check_attention_shapes<S>();
 }
+
+}  // namespace nn_blocks_test
