@@ -200,6 +200,23 @@ class Progress {
   bool ended_ = false;
 };
 
+// The header of a .npy file (format 1.0) of `descr` ("<f4", "<f8") and `shape` ("3, 6, 2"), for
+// data then written in C order: the programs stream arrays too large to hold at once.
+inline void write_npy_header(std::FILE* f, const char* descr, const std::string& shape) {
+  char header[200];
+  const int len = std::snprintf(header, sizeof header, "{'descr': '%s', 'fortran_order': False, 'shape': (%s), }",
+                                descr, shape.c_str());
+  const std::size_t n = len < 0 ? 0 : (static_cast<std::size_t>(len) < sizeof header ? static_cast<std::size_t>(len) : sizeof header - 1);
+  const std::size_t pad = (64 - (10 + n + 1) % 64) % 64;  // magic, version, length, header, '\n': to 64 bytes
+  const auto hlen = static_cast<std::uint16_t>(n + pad + 1);
+  std::fwrite("\x93NUMPY\x01\x00", 1, 8, f);
+  const unsigned char hl[2] = {static_cast<unsigned char>(hlen & 0xFF), static_cast<unsigned char>(hlen >> 8)};
+  std::fwrite(hl, 1, 2, f);
+  std::fwrite(header, 1, n, f);
+  for (std::size_t k = 0; k < pad; ++k) std::fputc(' ', f);
+  std::fputc('\n', f);
+}
+
 // An output file (or standard output for an empty path) whose every write is checked at close.
 class Output {
  public:

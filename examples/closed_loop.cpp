@@ -61,7 +61,8 @@ constexpr const char* kShippedSigma = VDT_MODELS_DIR "/sim_planner.sigma_vlm.saf
 constexpr const char* kHelp =
     "usage: vdt_closed_loop [--planner NAME[,NAME...]] [--weights FILE [--name NAME]]... [--mlp FILE]\n"
     "           [--seed-begin S] [--count N] [--mix NAME] [--keyframes K] [--samples K]\n"
-    "           [--sigma-vlm FILE] [--noise-seed N] [--json] [--svg FILE] [--trace FILE.npy]\n"
+    "           [--sigma-vlm FILE [--residuals FILE]] [--noise-seed N] [--json] [--svg FILE]\n"
+    "           [--trace FILE.npy]\n"
     "           [--plans FILE.npy] [--quiet]\n"
     "\n"
     "Lets planners drive the synthetic world in closed loop (docs/closed_loop.md). Per seed: the mix\n"
@@ -84,7 +85,8 @@ constexpr const char* kHelp =
     "             models/sim_planner.safetensors), one row per file\n"
     "  vdt_k      the first --weights' K-sample plan (--samples K, default 8) re-noised from\n"
     "             --sigma-vlm's noise model (default the shipped models/sim_planner.sigma_vlm.safetensors),\n"
-    "             the sample of least BEV occupancy cost chosen\n"
+    "             the sample of least BEV occupancy cost chosen; --residuals FILE (vdt_ks_report\n"
+    "             --residuals-out) for the bootstrap noise, as vdt_evaluate_planner\n"
     "  vlm        the VLM's proposal followed as is\n"
     "  cv         constant velocity along the current heading\n"
     "  ad_mlp     the ego-status MLP of --mlp FILE\n"
@@ -134,7 +136,7 @@ enum Stage { kRender, kLiftSplat, kMap, kAnswer, kParse, kPlan, kControl, kStage
 constexpr const char* kStageNames[kStages] = {"render", "lift_splat", "map", "answer", "parse", "plan", "control"};
 
 struct Options {
-  std::string planners = "vdt", mlp, sigma_vlm = kShippedSigma, mix = "default", svg, trace, plans;
+  std::string planners = "vdt", mlp, sigma_vlm = kShippedSigma, residuals, mix = "default", svg, trace, plans;
   std::vector<std::string> weights, names;
   std::uint64_t seed_begin = 1000000, count = 20, noise_seed = 0;
   int keyframes = 20, samples = 8;
@@ -604,21 +606,6 @@ std::string picture(const sim::ClosedLoop& cl, const Row& r, const std::vector<s
   return doc;
 }
 
-// A float64 .npy header of shape (planners, episodes, `tail`), e.g. tail "101, 8".
-void write_npy_header(std::FILE* f, std::size_t planners, std::size_t episodes, const std::string& tail) {
-  char header[160];
-  const int len = std::snprintf(header, sizeof header, "{'descr': '<f8', 'fortran_order': False, 'shape': (%zu, %zu, %s), }",
-                                planners, episodes, tail.c_str());
-  const std::size_t total = 10 + static_cast<std::size_t>(len) + 1, pad = (64 - total % 64) % 64;
-  const auto hlen = static_cast<std::uint16_t>(static_cast<std::size_t>(len) + pad + 1);
-  std::fwrite("\x93NUMPY\x01\x00", 1, 8, f);
-  const unsigned char hl[2] = {static_cast<unsigned char>(hlen & 0xFF), static_cast<unsigned char>(hlen >> 8)};
-  std::fwrite(hl, 1, 2, f);
-  std::fwrite(header, 1, static_cast<std::size_t>(len), f);
-  for (std::size_t k = 0; k < pad; ++k) std::fputc(' ', f);
-  std::fputc('\n', f);
-}
-
 int run(const Options& o, const std::string& command) {
   auto mix = sim::mix_by_name(o.mix);
   if (!mix.has_value()) return fail(Status(mix.status().code(), "--mix: ", mix.status().message()));
@@ -684,7 +671,7 @@ int run(const Options& o, const std::string& command) {
     if (k == "vdt_k") {
       if (Status s = need_weights(); !s.is_ok()) return fail(s);
       if (!sigma_a) {
-        if (Status s = pl::read_sigma(o.sigma_vlm, "", sigma, sigma_a, sigma_b); !s.is_ok()) return fail(s);
+        if (Status s = pl::read_sigma(o.sigma_vlm, o.residuals, sigma, sigma_a, sigma_b); !s.is_ok()) return fail(s);
         auto choice = planner::choose_noise(sigma);
         if (!choice.has_value()) return fail(choice.status());
         if (Status s = loaded[0].planner->fit_noise(*choice, sigma, o.noise_seed); !s.is_ok()) {
@@ -708,13 +695,15 @@ int run(const Options& o, const std::string& command) {
                                  : static_cast<std::size_t>(o.keyframes) * sim::kSubsteps + 1;
   if (!o.trace.empty()) {
     if (Status s = trace.open(o.trace); !s.is_ok()) return fail(s);
-    write_npy_header(trace.get(), rows.size(), static_cast<std::size_t>(o.count), std::to_string(states) + ", 8");
+    vdt_examples::write_npy_header(trace.get(), "<f8", std::to_string(rows.size()) + ", " + std::to_string(o.count) + ", " +
+                                                       std::to_string(states) + ", 8");
   }
   vdt_examples::Output plans_out;
   if (!o.plans.empty()) {
     if (Status s = plans_out.open(o.plans); !s.is_ok()) return fail(s);
-    write_npy_header(plans_out.get(), rows.size(), static_cast<std::size_t>(o.count),
-                     std::to_string(o.keyframes) + ", " + std::to_string(sim::kPlanPoints) + ", 2");
+    vdt_examples::write_npy_header(plans_out.get(), "<f8",
+                                   std::to_string(rows.size()) + ", " + std::to_string(o.count) + ", " +
+                                       std::to_string(o.keyframes) + ", " + std::to_string(sim::kPlanPoints) + ", 2");
   }
   std::vector<double> plans_row(static_cast<std::size_t>(o.keyframes) * sim::kPlanPoints * 2);
   std::string picture_doc;
@@ -806,6 +795,7 @@ int main(int argc, char** argv) {
   cli.text("--planner", o.planners);
   cli.text("--mlp", o.mlp);
   cli.text("--sigma-vlm", o.sigma_vlm);
+  cli.text("--residuals", o.residuals);
   cli.text("--mix", o.mix);
   cli.integer("--seed-begin", o.seed_begin, 0, UINT64_MAX / 2);
   cli.integer("--count", o.count, 1, 1000000);
@@ -818,9 +808,10 @@ int main(int argc, char** argv) {
   cli.text("--plans", o.plans);
   cli.flag("--quiet", o.quiet);
   if (const int rc = cli.parse(static_cast<int>(rest.size()), rest.data()); rc != vdt_examples::Cli::kGoOn) return rc;
-  for (const char* flag : {"--mlp", "--sigma-vlm", "--svg", "--trace", "--plans"}) {
+  for (const char* flag : {"--mlp", "--sigma-vlm", "--residuals", "--svg", "--trace", "--plans"}) {
     const std::string& v = std::strcmp(flag, "--mlp") == 0         ? o.mlp
                            : std::strcmp(flag, "--sigma-vlm") == 0 ? o.sigma_vlm
+                           : std::strcmp(flag, "--residuals") == 0 ? o.residuals
                            : std::strcmp(flag, "--svg") == 0       ? o.svg
                            : std::strcmp(flag, "--trace") == 0     ? o.trace
                                                                    : o.plans;

@@ -447,18 +447,7 @@ Status write_tables(const Report& r, std::string& md) {
 
 // The header of a float32 .npy of shape (a, b, 6, 2).
 void write_npy(std::FILE* f, std::size_t a, std::size_t b) {
-  char header[128];
-  int len = std::snprintf(header, sizeof header, "{'descr': '<f4', 'fortran_order': False, 'shape': (%zu, %zu, %zu, 2), }",
-                          a, b, kT);
-  std::size_t total = 10 + static_cast<std::size_t>(len) + 1;
-  const std::size_t pad = (64 - total % 64) % 64;
-  const std::uint16_t hlen = static_cast<std::uint16_t>(static_cast<std::size_t>(len) + pad + 1);
-  std::fwrite("\x93NUMPY\x01\x00", 1, 8, f);
-  const unsigned char hl[2] = {static_cast<unsigned char>(hlen & 0xFF), static_cast<unsigned char>(hlen >> 8)};
-  std::fwrite(hl, 1, 2, f);
-  std::fwrite(header, 1, static_cast<std::size_t>(len), f);
-  for (std::size_t k = 0; k < pad; ++k) std::fputc(' ', f);
-  std::fputc('\n', f);
+  vdt_examples::write_npy_header(f, "<f4", std::to_string(a) + ", " + std::to_string(b) + ", " + std::to_string(kT) + ", 2");
 }
 
 int run(const Options& o, const std::string& command) {

@@ -20,13 +20,18 @@
 #   6. vdt_evaluate_planner --json on the held-out set (stp3, uniad; every method) and on CI's
 #      subset (stp3; the shipped model alone);
 #   7. tools/write_results.py: RESULTS.md, models/MODEL_CARD.md, models/sim_planner.json,
-#      models/training/loss.svg.
+#      models/training/loss.svg;
+#   8. vdt_closed_loop --json: every planner drives CL_COUNT held-out seeds in closed loop (the shipped
+#      model, its K-sample plan, the N(0, I) variant, AD-MLP, the VLM proposal, constant velocity, the
+#      privileged expert), and tools/closed_loop_results.py writes RESULTS.md's "Closed loop" section
+#      (docs/closed_loop.md) and docs/closed_loop_episode.svg.
 # --quick: a few hundred samples and a few dozen steps, written under WORKDIR only (WORKDIR/models,
 # WORKDIR/RESULTS.md); models/ and RESULTS.md are never touched. The same steps run, so a quick run
 # checks the whole chain.
 #
-# --from N (2 .. 7): start at step N, reusing WORKDIR's and models/' files of the earlier steps (step 1
-# always runs: an incremental build); e.g. --from 6 re-evaluates and rewrites the tables without retraining.
+# --from N (2 .. 8): start at step N, reusing WORKDIR's and models/' files of the earlier steps (step 1
+# always runs: an incremental build); e.g. --from 6 re-evaluates and rewrites the tables without retraining,
+# --from 8 runs the closed loop alone on the variants of an earlier run (WORKDIR/variants).
 # Environment: STEPS_DEFAULT, STEPS_ABLATION, STEPS_GAUSSIAN, STEPS_AD_MLP, BATCH override the schedule
 # below (recorded in RESULTS.md's command line, e.g. a provisional model: STEPS_DEFAULT=300 ...).
 # VDT_RESULTS_BIN=DIR uses the four programs already built in DIR instead of step 1 (said on stderr;
@@ -58,6 +63,8 @@ CI_COUNT=200              # CI's subset: the first 200 held-out seeds (tests/CMa
 CI_DEBUG_COUNT=20         # ... and its first 20, what a Debug build (the asan preset, -O0) evaluates
 KS_SIZES=2500,5000,10000,24000   # Table I's rows: growing prefixes of the training paths (clipped below)
 K_SAMPLES=8               # the K-sample planner with the occupancy cost
+CL_COUNT=300              # closed-loop episodes per planner (held-out seeds from HELDOUT_BEGIN)
+CL_KEYFRAMES=20           # ... of 10 s each
 
 QUICK=0
 FROM=1
@@ -67,7 +74,7 @@ while [[ $# -gt 0 ]]; do
   case "$1" in
     --quick) QUICK=1 ;;
     --from)
-      [[ $# -ge 2 && "$2" =~ ^[2-7]$ ]] || { echo "reproduce_results.sh: --from takes a step 2 .. 7" >&2; exit 2; }
+      [[ $# -ge 2 && "$2" =~ ^[2-8]$ ]] || { echo "reproduce_results.sh: --from takes a step 2 .. 8" >&2; exit 2; }
       FROM=$2; shift ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     -*) echo "reproduce_results.sh: unknown option $1 (usage: [--quick] [--from N] [WORKDIR])" >&2; exit 2 ;;
@@ -89,6 +96,7 @@ export OPENBLAS_NUM_THREADS=1
 
 if [[ $QUICK == 1 ]]; then
   STEPS_DEFAULT=30; STEPS_ABLATION=20; STEPS_GAUSSIAN=20; STEPS_AD_MLP=30; BATCH=8; LOG_EVERY=2; VAL_EVERY=10
+  CL_COUNT=6; CL_KEYFRAMES=4
   TRAIN_COUNT=256; VAL_COUNT=32; HELDOUT_COUNT=64; CI_COUNT=32; CI_DEBUG_COUNT=8; KS_SIZES=64,128,256; K_SAMPLES=4
   MODELS="$WORK/models"; RESULTS="$WORK/RESULTS.md"
   # The paths the files are written under, relative to the repo when they are in it.
@@ -111,7 +119,7 @@ run() { say "$(printf "\$"; printf " %q" "$@")"; "$@"; }
 skip() { if [[ $1 -lt $FROM ]]; then say "$1/7 skipped (--from $FROM): reusing the files of an earlier run"; return 0; fi; return 1; }
 
 # ---- 1. the programs -------------------------------------------------------------------------------
-PROGRAMS=(vdt_synth vdt_ks_report vdt_embed_weights vdt_evaluate_planner)
+PROGRAMS=(vdt_synth vdt_ks_report vdt_embed_weights vdt_evaluate_planner vdt_closed_loop)
 if [[ -n "${VDT_RESULTS_BIN:-}" ]]; then
   BIN="$VDT_RESULTS_BIN"
   PROGRAMS_TEXT="prebuilt in $BIN (VDT_RESULTS_BIN)"
@@ -224,10 +232,32 @@ if ! skip 6; then
 fi
 
 # ---- 7. the tables ---------------------------------------------------------------------------------------
-say "7/7 writing $RESULTS, $MODELS/MODEL_CARD.md, $MODELS/sim_planner.json, $MODELS/training/loss.svg"
+if ! skip 7; then
+say "7/8 writing $RESULTS, $MODELS/MODEL_CARD.md, $MODELS/sim_planner.json, $MODELS/training/loss.svg"
 # The wall time only when this run did every step.
 TIME_ARGS=()
 if [[ $FROM == 1 ]]; then TIME_ARGS=(--seconds "$(( $(date +%s) - T0 ))"); fi
 run "$PY" tools/write_results.py --work "$WORK" --models "$MODELS" --results "$RESULTS" \
     --command "$COMMAND" --programs "$PROGRAMS_TEXT" "${TIME_ARGS[@]}"
+fi
+
+# ---- 8. closed loop -----------------------------------------------------------------------------------------
+if ! skip 8; then
+  say "8/8 closed loop: every planner on $CL_COUNT held-out seeds of $CL_KEYFRAMES keyframes (vdt_closed_loop)"
+  # The svg's path goes into RESULTS.md: relative to the repo, under the work dir in a quick run.
+  if [[ $QUICK == 1 ]]; then CL_SVG="$WORK/closed_loop_episode.svg"; else CL_SVG="docs/closed_loop_episode.svg"; fi
+  CL_ARGS=(--planner vdt,vdt_k,ad_mlp,vlm,cv,expert --seed-begin "$HELDOUT_BEGIN" --count "$CL_COUNT"
+           --keyframes "$CL_KEYFRAMES" --weights "$MODELS_REL/sim_planner.safetensors" --name "VDT planner"
+           --weights "$WORK/variants/gaussian_noise.safetensors" --name "N(0, I) noise"
+           --mlp "$WORK/variants/ad_mlp.safetensors" --samples "$K_SAMPLES" --sigma-vlm "$SIGMA"
+           --residuals "$MODELS_REL/sim_planner.residuals.safetensors")
+  run "$BIN/vdt_closed_loop" "${CL_ARGS[@]}" --json --svg "$CL_SVG" > "$WORK/eval/closed_loop.json"
+  CL_COMMAND="vdt_closed_loop"
+  for a in "${CL_ARGS[@]}"; do
+    a="${a//$WORK/WORKDIR}"
+    if [[ "$a" == *" "* ]]; then CL_COMMAND+=" \"$a\""; else CL_COMMAND+=" $a"; fi
+  done
+  run "$PY" tools/closed_loop_results.py --json "$WORK/eval/closed_loop.json" --results "$RESULTS" \
+      --command "$CL_COMMAND   # $COMMAND, step 8" --svg "${CL_SVG#"$REPO/"}"
+fi
 say "done in $(( $(date +%s) - T0 )) s"

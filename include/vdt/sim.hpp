@@ -5,6 +5,7 @@
 // rendered to text (vlm_answer); and the dataset shards (shards).
 #pragma once
 
+#include "vdt/sim/closed_loop.hpp"
 #include "vdt/sim/mix.hpp"
 #include "vdt/sim/road.hpp"
 #include "vdt/sim/scene.hpp"

@@ -1,0 +1,150 @@
+"""RESULTS.md's closed-loop section from vdt_closed_loop --json (tools/reproduce_results.sh step 8).
+
+    closed_loop_results.py --json FILE --results RESULTS.md --command TEXT [--svg NAME]
+
+Writes the section between the markers <!-- closed-loop:begin --> and <!-- closed-loop:end -->
+(appended at the end when they are absent): the closed-loop table, PDMS by scenario, the open-loop
+table of the same episodes, the gap between the two rankings, and the speed table. The prose that
+interprets the numbers is computed from them (ranks, differences, counts), not written by hand.
+"""
+import argparse
+import json
+import math
+
+BEGIN, END = "<!-- closed-loop:begin -->", "<!-- closed-loop:end -->"
+
+
+def f(v, d=3):
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{d}f}"
+
+
+def section(js, command, svg):
+    P = js["planners"]
+    L = []
+    add = L.append
+    add("## Closed loop: the planners drive the world")
+    add("")
+    add(f"{js['count']} held-out seeds ({js['seed_begin']} .. {js['seed_begin'] + js['count'] - 1}, mix "
+        f"{js['mix']}), {js['keyframes']} keyframes ({js['keyframes'] * 0.5:.0f} s) per episode: each planner re-plans at "
+        "every 0.5 s keyframe from that keyframe's cameras, VLM answer and ego status, and a pure-pursuit controller "
+        "with a PD speed loop follows the plan at 10 Hz on a kinematic bicycle (steering ≤ 0.55 rad, ≤ 0.6 rad/s, "
+        "acceleration −6 .. 3 m/s²); an episode ends early at a collision or when the ego box leaves the lanes. "
+        "Scores in the spirit of NAVSIM's PDM score, PDMS = NC · DAC · (5 TTC + 5 EP + 2 C) / 12, averaged over "
+        "episodes; [docs/closed_loop.md](docs/closed_loop.md) defines each and names the differences from NAVSIM. "
+        "The privileged expert follows the world's own ground-truth future (an upper reference, not a planner).")
+    add("")
+    add("    " + command)
+    add("")
+    add("| Planner | PDMS | ± | NC | DAC | TTC | EP | C | collisions (at fault) | off road | completed |")
+    add("|:--|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|")
+    for p in P:
+        c = p["closed_loop"]
+        add(f"| {p['name']} | {f(c['pdms'])} | {f(c['pdms_stderr'])} | {f(c['nc'])} | {f(c['dac'])} | {f(c['ttc'])} | "
+            f"{f(c['ep'])} | {f(c['comfort'])} | {c['collisions']} ({c['at_fault']}) | {c['off_road']} | "
+            f"{c['completed']}/{c['episodes']} |")
+    add("")
+    add("± is the standard error of the mean PDMS over episodes. PDMS by scenario:")
+    add("")
+    scen = []
+    for p in P:
+        for s in p["closed_loop"]["pdms_by_scenario"]:
+            if s not in scen:
+                scen.append(s)
+    add("| Planner | " + " | ".join(scen) + " |")
+    add("|:--|" + "--:|" * len(scen))
+    for p in P:
+        by = p["closed_loop"]["pdms_by_scenario"]
+        add(f"| {p['name']} | " + " | ".join(f(by.get(s)) for s in scen) + " |")
+    add("")
+    add("### The same episodes open loop")
+    add("")
+    add(f"Each planner on the expert's drive of the same seeds (log replay, as the nuScenes benchmarks): every keyframe "
+        f"0 .. {js['keyframes'] - 1}, against the expert's 3 s future, the sim's ST-P3 convention (L2 the mean up to t; "
+        "collision the exact oriented-box check, mean up to t).")
+    add("")
+    add("| Planner | L2 (m) 1s | 2s | 3s | Avg | Col. (%) 1s | 2s | 3s | Avg |")
+    add("|:--|--:|--:|--:|--:|--:|--:|--:|--:|")
+    for p in P:
+        o = p["open_loop"]
+        add(f"| {p['name']} | {f(o['l2_m']['1s'])} | {f(o['l2_m']['2s'])} | {f(o['l2_m']['3s'])} | {f(o['l2_m']['avg'])} | "
+            f"{f(o['collision_pct']['1s'], 2)} | {f(o['collision_pct']['2s'], 2)} | {f(o['collision_pct']['3s'], 2)} | "
+            f"{f(o['collision_pct']['avg'], 2)} |")
+    add("")
+    add("### What the difference says")
+    add("")
+    planners = [p for p in P if p["kind"] != "expert"]
+    by_open = sorted(planners, key=lambda p: p["open_loop"]["l2_m"]["avg"])
+    by_closed = sorted(planners, key=lambda p: -p["closed_loop"]["pdms"])
+    add("- Ranked by open-loop L2 Avg: " + ", ".join(f"{p['name']} ({f(p['open_loop']['l2_m']['avg'])} m)" for p in by_open) + ".")
+    add("- Ranked by closed-loop PDMS: " + ", ".join(f"{p['name']} ({f(p['closed_loop']['pdms'])})" for p in by_closed) + ".")
+    for p in planners:
+        c, o = p["closed_loop"], p["open_loop"]
+        ro, rc = by_open.index(p) + 1, by_closed.index(p) + 1
+        move = "the same rank in both" if ro == rc else (f"rank {ro} open loop, {rc} closed loop")
+        fails = []
+        if c["at_fault"]:
+            fails.append(f"{c['at_fault']} at-fault collisions")
+        if c["off_road"]:
+            fails.append(f"{c['off_road']} episodes off the road")
+        if c["ttc"] < 1:
+            fails.append(f"TTC violated in {round((1 - c['ttc']) * c['episodes'])}")
+        if c["comfort"] < 1:
+            fails.append(f"uncomfortable in {round((1 - c['comfort']) * c['episodes'])}")
+        add(f"- {p['name']}: {move}; open-loop L2 Avg {f(o['l2_m']['avg'])} m and collision {f(o['collision_pct']['avg'], 2)} %, "
+            f"closed-loop PDMS {f(c['pdms'])} with " + (", ".join(fails) if fails else "no failure") +
+            f" of {c['episodes']} episodes (EP {f(c['ep'])}).")
+    vdt = next((p for p in P if p["kind"] == "vdt"), None)
+    if vdt:
+        worse = [p for p in planners if p["closed_loop"]["pdms"] > vdt["closed_loop"]["pdms"]]
+        se = vdt["closed_loop"]["pdms_stderr"]
+        if worse:
+            add(f"- Where the VDT policy loses: " + ", ".join(
+                f"{p['name']} scores {f(p['closed_loop']['pdms'] - vdt['closed_loop']['pdms'])} PDMS higher" for p in worse) +
+                f" (± {f(se)} per planner).")
+        by = vdt["closed_loop"]["pdms_by_scenario"]
+        low = sorted(by, key=lambda s: by[s])[:3]
+        add(f"- The VDT policy's weakest scenarios closed loop: " + ", ".join(f"{s} ({f(by[s])})" for s in low) + ".")
+    if svg:
+        add("")
+        add(f"![a closed-loop episode]({svg})")
+    add("")
+    add("### Speed")
+    add("")
+    add("One thread; ms per keyframe of the closed loop and each stage's share (render: the six cameras ray-cast; "
+        "lift_splat; map: the map layers drawn in; answer: the simulated VLM's text; parse: vlm::parse; plan: the "
+        "planner; control: 5 controller periods, the world's step and the checks).")
+    add("")
+    stages = ["render", "lift_splat", "map", "answer", "parse", "plan", "control"]
+    add("| Planner | episodes/s | ms/keyframe | " + " | ".join(f"{s} %" for s in stages) + " |")
+    add("|:--|--:|--:|" + "--:|" * len(stages))
+    for p in P:
+        sp = p["speed"]
+        total = sum(sp[s + "_ms"] for s in stages)
+        add(f"| {p['name']} | {f(sp['episodes_per_s'], 2)} | {f(sp['ms_per_keyframe'], 3)} | " +
+            " | ".join(f(100 * sp[s + '_ms'] / total if total > 0 else 0, 1) for s in stages) + " |")
+    return "\n".join(L) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--results", required=True)
+    ap.add_argument("--command", required=True)
+    ap.add_argument("--svg", default="")
+    a = ap.parse_args()
+    with open(a.json) as fh:
+        js = json.load(fh)
+    text = BEGIN + "\n" + section(js, a.command, a.svg) + END + "\n"
+    with open(a.results) as fh:
+        doc = fh.read()
+    if BEGIN in doc and END in doc:
+        i, j = doc.index(BEGIN), doc.index(END) + len(END) + 1
+        doc = doc[:i] + text + doc[j:]
+    else:
+        doc = doc.rstrip("\n") + "\n\n" + text
+    with open(a.results, "w") as fh:
+        fh.write(doc)
+
+
+if __name__ == "__main__":
+    main()
