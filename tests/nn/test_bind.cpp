@@ -18,6 +18,10 @@
 #include "vdt/io/safetensors.hpp"
 #include "vdt/nn/dit.hpp"
 
+// Everything below in a namespace of its own: test_bind_modules.cpp compiles this file with its
+// siblings as one translation unit.
+namespace nn_bind_test {
+
 namespace {
 
 namespace nn = vdt::nn;
@@ -407,3 +411,5 @@ TEST_CASE("a Borrowed block holds views, not weight arrays") {
   CHECK(sizeof(B) * 1000 < weights);
   CHECK(sizeof(O) >= weights);
 }
+
+}  // namespace nn_bind_test

@@ -16,6 +16,10 @@
 #include "nn_reference.hpp"
 #include "vdt/nn/dit_model.hpp"
 
+// Everything below in a namespace of its own: test_bind_modules.cpp compiles this file with its
+// siblings as one translation unit.
+namespace nn_bind_dit_model_test {
+
 namespace {
 namespace nn = vdt::nn;
 
@@ -93,3 +97,5 @@ TEST_CASE("a Borrowed DiT<Config> binds a mapped pre-packed file in place, bit-i
   check_dit_model<float>();
   check_dit_model<double>();
 }
+
+}  // namespace nn_bind_dit_model_test

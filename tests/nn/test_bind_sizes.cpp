@@ -15,6 +15,10 @@
 #include "vdt/io/safetensors.hpp"
 #include "vdt/nn/dit.hpp"
 
+// Everything below in a namespace of its own: test_bind_modules.cpp compiles this file with its
+// siblings as one translation unit.
+namespace nn_bind_sizes_test {
+
 namespace {
 
 namespace nn = vdt::nn;
@@ -83,3 +87,5 @@ TEST_CASE("a pre-packed file holds the same weight bytes as the plain one: one c
   auto o = std::make_unique<nn::CrossDiTBlock<float, 128, 8, 512>>();
   CHECK(plain_bytes == sizes_of(*o).weights);
 }
+
+}  // namespace nn_bind_sizes_test
