@@ -290,7 +290,8 @@ vdt_add_test_suite(nn nn/test_nn_kernels.cpp nn/test_nn_bad_input.cpp nn/test_mo
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 # One binder for every module: each nn header bound from a TU that includes only it (bind_*.cpp),
 # and io::bind's reports, conversions, borrowed and pre-packed weights (test_bind.cpp).
-vdt_add_test_suite(nn_bind nn/test_bind.cpp nn/test_bind_sizes.cpp nn/test_bind_dit_model.cpp nn/bind_layers.cpp nn/bind_conv.cpp nn/bind_embedding.cpp
+# nn/test_bind_modules.cpp is test_bind.cpp, test_bind_sizes.cpp and test_bind_dit_model.cpp in one TU.
+vdt_add_test_suite(nn_bind nn/test_bind_modules.cpp nn/bind_layers.cpp nn/bind_conv.cpp nn/bind_embedding.cpp
   nn/bind_attention.cpp nn/bind_dit.cpp)
 set_tests_properties(nn_bind PROPERTIES LABELS nn FIXTURES_REQUIRED nn_reference)
 # A pre-packed block compiled into the program: a generator writes it for this build's panel width,
