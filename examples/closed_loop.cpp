@@ -155,6 +155,10 @@ struct Row {
   double stage_seconds[kStages] = {};
   double episode_seconds = 0;
   std::uint64_t keyframes = 0;
+  // |a(t + 0.1) - a(t)| summed where a new plan takes over (t a keyframe) and elsewhere, with
+  // their counts: how much of the acceleration's change comes from re-planning.
+  double step_replan = 0, step_within = 0;
+  std::uint64_t n_replan = 0, n_within = 0;
 };
 
 // The per-keyframe inputs: cameras -> BEV grid (sim::Sensors: the training data's own path),
@@ -466,8 +470,10 @@ std::string json(const Options& o, const std::string& command, const std::vector
     key("pdms", t.pdms), key("pdms_stderr", pdms_stderr(r)), key("nc", t.nc), key("dac", t.dac), key("ttc", t.ttc);
     key("ep", t.ep), key("comfort", t.comfort);
     js += ", \"collisions\": " + std::to_string(t.collisions) + ", \"at_fault\": " + std::to_string(t.at_fault) +
-          ", \"off_road\": " + std::to_string(t.off_road) + ", \"completed\": " + std::to_string(t.completed) +
-          ", \"pdms_by_scenario\": {";
+          ", \"off_road\": " + std::to_string(t.off_road) + ", \"completed\": " + std::to_string(t.completed);
+    key("accel_step_replan", r.n_replan ? r.step_replan / static_cast<double>(r.n_replan) : NAN);
+    key("accel_step_within", r.n_within ? r.step_within / static_cast<double>(r.n_within) : NAN);
+    js += ", \"pdms_by_scenario\": {";
     bool first = true;
     for (std::size_t s = 0; s < sim::kNumScenarios; ++s) {
       const Totals ts = totals(r, static_cast<int>(s));
@@ -738,6 +744,17 @@ int run(const Options& o, const std::string& command) {
       }
       r.episode_seconds += since(t0);
       r.scores.push_back(cl->score());
+      {
+        const Span<const sim::EgoMotion> st = cl->states();
+        for (std::size_t i = 2; i < st.size(); ++i) {  // from the first driven period on
+          const double d = std::fabs(st[i].accel - st[i - 1].accel);
+          if ((i - 1) % sim::kSubsteps == 0) {
+            r.step_replan += d, ++r.n_replan;
+          } else {
+            r.step_within += d, ++r.n_within;
+          }
+        }
+      }
       r.scenarios.push_back(wo.scenario);
       if (draw) picture_doc = picture(*cl, r, frames, seed);
       if (!o.trace.empty()) {

@@ -36,7 +36,7 @@ from check_evaluate_planner import write_mlp  # noqa: E402
 
 KEYFRAMES = 8
 DT, KDT = 0.1, 0.5
-WHEELBASE, MAX_STEER, MAX_RATE, MAX_ACCEL, MAX_DECEL = 2.588, 0.55, 0.6, 3.0, 6.0
+WHEELBASE, MAX_STEER, MAX_RATE, MAX_ACCEL, MAX_DECEL, MAX_SPEED = 2.588, 0.55, 0.6, 3.0, 6.0, 37.5
 LOOK_T, LOOK_MIN, LOOK_MAX, K_POS, K_SPEED, STEPS = 0.8, 3.0, 20.0, 1.0, 2.0, 10
 BOUNDS = dict(max_abs_jerk=8.37, max_abs_lat_accel=4.89, max_abs_lon_jerk=4.13, max_abs_yaw_accel=1.93,
               max_abs_yaw_rate=0.95)
@@ -142,6 +142,8 @@ def control_step(plan, tau, e):
     h, ts, v0 = DT / STEPS, math.tan(steer), v
     for _ in range(STEPS):
         v1 = max(v + accel * h, 0.0)
+        if v1 > MAX_SPEED:
+            v1 = v if v > MAX_SPEED else MAX_SPEED
         vm = 0.5 * (v + v1)
         ym = yaw + 0.5 * h * vm * ts / WHEELBASE
         x += h * vm * math.cos(ym)
@@ -223,7 +225,7 @@ def main():
             check(np.all(np.abs(st[:, 5]) <= MAX_STEER + 1e-12), f"{where}: steering limit")
             check(np.all(np.abs(np.diff(st[:, 5])) <= MAX_RATE * DT + 1e-12), f"{where}: steering rate")
             check(np.all(st[1:, 6] <= MAX_ACCEL + 1e-9) and np.all(st[1:, 6] >= -MAX_DECEL - 1e-9), f"{where}: acceleration")
-            check(np.all(st[:, 4] >= 0), f"{where}: v >= 0")
+            check(np.all(st[:, 4] >= 0) and np.all(st[:, 4] <= MAX_SPEED), f"{where}: 0 <= v <= {MAX_SPEED}")
             check(np.allclose(st[:, 7], st[:, 4] * np.tan(st[:, 5]) / WHEELBASE, rtol=0, atol=1e-12), f"{where}: yaw rate")
             # The controller, keyframe by keyframe from the trace's state.
             for k in range(KEYFRAMES):

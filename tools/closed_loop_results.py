@@ -93,24 +93,53 @@ def section(js, command, svg):
         add(f"- {p['name']}: {move}; open-loop L2 Avg {f(o['l2_m']['avg'])} m and collision {f(o['collision_pct']['avg'], 2)} %, "
             f"closed-loop PDMS {f(c['pdms'])} with " + (", ".join(fails) if fails else "no failure") +
             f" of {c['episodes']} episodes (EP {f(c['ep'])}).")
+    bounds = [("max_abs_lon_jerk", "|longitudinal jerk| > 4.13 m/s³", lambda v: v > 4.13),
+              ("max_abs_jerk", "|jerk| > 8.37 m/s³", lambda v: v > 8.37),
+              ("min_lon_accel", "braking harder than 4.05 m/s²", lambda v: v < -4.05),
+              ("max_lon_accel", "accelerating harder than 2.40 m/s²", lambda v: v > 2.40),
+              ("max_abs_lat_accel", "|lateral acceleration| > 4.89 m/s²", lambda v: v > 4.89),
+              ("max_abs_yaw_rate", "|yaw rate| > 0.95 rad/s", lambda v: v > 0.95),
+              ("max_abs_yaw_accel", "|yaw acceleration| > 1.93 rad/s²", lambda v: v > 1.93)]
+    add("- Comfort, bound by bound (episodes out of bounds; an episode can fail several), and the mean change of the "
+        "acceleration from one 10 Hz state to the next where a new plan takes over against elsewhere:")
+    for p in P:
+        eps = p["episodes"]
+        counts = [(text, sum(1 for e in eps if test(e["comfort_measures"][key]))) for key, text, test in bounds]
+        counts = [f"{text} {n}" for text, n in counts if n]
+        c = p["closed_loop"]
+        add(f"  - {p['name']}: " + (", ".join(counts) if counts else "none") +
+            f"; acceleration step {f(c['accel_step_replan'], 2)} m/s² at a re-plan, {f(c['accel_step_within'], 2)} m/s² "
+            "between re-plans.")
     vdt = next((p for p in P if p["kind"] == "vdt"), None)
     if vdt:
-        worse = [p for p in planners if p["closed_loop"]["pdms"] > vdt["closed_loop"]["pdms"]]
-        se = vdt["closed_loop"]["pdms_stderr"]
-        if worse:
-            add(f"- Where the VDT policy loses: " + ", ".join(
-                f"{p['name']} scores {f(p['closed_loop']['pdms'] - vdt['closed_loop']['pdms'])} PDMS higher" for p in worse) +
-                f" (± {f(se)} per planner).")
-        by = vdt["closed_loop"]["pdms_by_scenario"]
+        vc = vdt["closed_loop"]
+        lose = []
+        for p in planners:
+            if p is vdt:
+                continue
+            c = p["closed_loop"]
+            better = [k.upper() if k != "comfort" else "C" for k in ("dac", "ttc", "ep", "comfort") if c[k] > vc[k] + 1e-12]
+            scen = [s for s, v in c["pdms_by_scenario"].items() if v > vdt["closed_loop"]["pdms_by_scenario"].get(s, 1) + 1e-12]
+            if better or scen:
+                lose.append(f"{p['name']} is better on " + ", ".join(better + [f"{s} ({f(c['pdms_by_scenario'][s])} against "
+                            f"{f(vc['pdms_by_scenario'][s])})" for s in scen]))
+        if vdt["open_loop"]["l2_m"]["avg"] > min(p["open_loop"]["l2_m"]["avg"] for p in planners):
+            best = min(planners, key=lambda p: p["open_loop"]["l2_m"]["avg"])
+            lose.append(f"open loop, {best['name']} has the lower L2 Avg ({f(best['open_loop']['l2_m']['avg'])} against "
+                        f"{f(vdt['open_loop']['l2_m']['avg'])} m)")
+        add(f"- Where {vdt['name']} loses: " + ("; ".join(lose) if lose else "nowhere") +
+            f" (PDMS ± {f(vc['pdms_stderr'])} per planner overall; a scenario holds about a ninth of the episodes).")
+        by = vc["pdms_by_scenario"]
         low = sorted(by, key=lambda s: by[s])[:3]
-        add(f"- The VDT policy's weakest scenarios closed loop: " + ", ".join(f"{s} ({f(by[s])})" for s in low) + ".")
+        add(f"- Its weakest scenarios closed loop: " + ", ".join(f"{s} ({f(by[s])})" for s in low) + ".")
     if svg:
         add("")
         add(f"![a closed-loop episode]({svg})")
     add("")
     add("### Speed")
     add("")
-    add("One thread; ms per keyframe of the closed loop and each stage's share (render: the six cameras ray-cast; "
+    add("Timed within this run, one thread (the machine's second core may have been busy: BENCHMARKS.md's \"Closed "
+        "loop\" section is a quiet measurement); ms per keyframe of the closed loop and each stage's share (render: the six cameras ray-cast; "
         "lift_splat; map: the map layers drawn in; answer: the simulated VLM's text; parse: vlm::parse; plan: the "
         "planner; control: 5 controller periods, the world's step and the checks).")
     add("")

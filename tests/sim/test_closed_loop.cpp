@@ -117,6 +117,14 @@ TEST_CASE("closed loop: the controller keeps its steering, steering-rate and acc
   const auto a = run(far, start, 30);
   CHECK(a[3] <= lim.max_accel + 1e-12);
   CHECK(a[3] == doctest::Approx(lim.max_accel));  // it is saturated
+  EgoMotion fast = start;  // full throttle near the top speed: held there
+  fast.v = lim.max_speed - 1;
+  const auto top = run(far, fast, 30);
+  CHECK(top[3] <= lim.max_accel + 1e-12);
+  TrackedPlan tp;
+  REQUIRE(make_tracked_plan(Span<const double>(far.data(), far.size()), {fast.x, fast.y, fast.yaw}, tp));
+  for (int i = 0; i < 30; ++i) control_step(o, tp, kSubstepDt * i, fast);
+  CHECK(fast.v == lim.max_speed);
   EgoMotion slow = start;  // slow, so that it is still turning when the rate limit lets it reach full lock
   slow.v = 2;
   const auto b = run(left, slow, 30);
@@ -339,6 +347,9 @@ TEST_CASE("closed loop: bad plans and options are a Status naming them, and chan
   o = {};
   o.controller.lookahead_max = 1;
   CHECK(contains(ClosedLoop::create(world(Scenario::curve, 1), o, cl), "lookahead_max"));
+  o = {};
+  o.controller.vehicle.max_speed = 61;
+  CHECK(contains(ClosedLoop::create(world(Scenario::curve, 1), o, cl), "max_speed"));
   o = {};
   o.controller.integration_steps = 0;
   CHECK(ClosedLoop::create(world(Scenario::curve, 1), o, cl).code() == vdt::Errc::out_of_range);

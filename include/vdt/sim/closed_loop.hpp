@@ -59,6 +59,7 @@ struct VehicleLimits {
   double max_steer_rate = 0.6;   // rad/s
   double max_accel = 3.0;        // m/s^2
   double max_decel = 6.0;        // m/s^2 of braking: the world's IDM clamp b_max
+  double max_speed = 37.5;       // m/s: the Zoe's 135 km/h (and within World::step's 60 m/s)
 };
 
 struct ControllerOptions {
@@ -214,12 +215,13 @@ inline void control_step(const ControllerOptions& o, const TrackedPlan& plan, do
   const double s_ref = detail::plan_s_at(plan, tau);
   const double accel = detail::clamp(a_ref + o.k_speed * (v_ref - e.v) + o.k_position * (s_ref - s_e), -lim.max_decel,
                                      lim.max_accel);
-  // The bicycle, midpoint rule, speed clipped at 0.
+  // The bicycle, midpoint rule, the speed clipped to [0, max_speed].
   const int n = o.integration_steps;
   const double h = dt / n, tan_steer = std::tan(steer), v0 = e.v;
   for (int i = 0; i < n; ++i) {
     double v1 = e.v + accel * h;
     if (v1 < 0) v1 = 0;
+    if (v1 > lim.max_speed) v1 = e.v > lim.max_speed ? e.v : lim.max_speed;
     const double vm = 0.5 * (e.v + v1);
     const double yaw_m = e.yaw + 0.5 * h * vm * tan_steer / lim.wheelbase;
     e.x += h * vm * std::cos(yaw_m);
@@ -435,12 +437,16 @@ class ClosedLoop {
       return Status(Errc::out_of_range, "sim::ClosedLoop: options.keyframes ", o.keyframes, " outside 1..",
                     kMaxClosedLoopKeyframes);
     const ControllerOptions& c = o.controller;
-    const double positive[] = {c.vehicle.wheelbase, c.vehicle.max_steer, c.vehicle.max_steer_rate, c.vehicle.max_accel,
-                               c.vehicle.max_decel, c.lookahead_min, c.lookahead_max, o.score.ttc_horizon};
+    const double positive[] = {c.vehicle.wheelbase, c.vehicle.max_steer,     c.vehicle.max_steer_rate,
+                               c.vehicle.max_accel, c.vehicle.max_decel,     c.lookahead_min,
+                               c.lookahead_max,     o.score.ttc_horizon};
     const char* names[] = {"controller.vehicle.wheelbase", "controller.vehicle.max_steer",
                            "controller.vehicle.max_steer_rate", "controller.vehicle.max_accel",
                            "controller.vehicle.max_decel", "controller.lookahead_min", "controller.lookahead_max",
                            "score.ttc_horizon"};
+    if (!(c.vehicle.max_speed > 0) || !(c.vehicle.max_speed <= kMaxStepSpeed))
+      return Status(Errc::invalid_argument, "sim::ClosedLoop: options.controller.vehicle.max_speed is ", c.vehicle.max_speed,
+                    ", expected in (0, ", kMaxStepSpeed, "] m/s (World::step's limit)");
     for (std::size_t i = 0; i < sizeof positive / sizeof positive[0]; ++i)
       if (!(positive[i] > 0) || !std::isfinite(positive[i]))
         return Status(Errc::invalid_argument, "sim::ClosedLoop: options.", names[i], " is ", positive[i],
