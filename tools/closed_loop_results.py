@@ -73,8 +73,33 @@ def section(js, command, svg):
     add("### What the difference says")
     add("")
     planners = [p for p in P if p["kind"] != "expert"]
+
+    def by_open_first(ps):
+        return min(ps, key=lambda p: p["open_loop"]["l2_m"]["avg"])
+
     by_open = sorted(planners, key=lambda p: p["open_loop"]["l2_m"]["avg"])
     by_closed = sorted(planners, key=lambda p: -p["closed_loop"]["pdms"])
+    best_open, best_closed = by_open_first(planners), max(planners, key=lambda p: p["closed_loop"]["pdms"])
+    if best_open is not best_closed:
+        add(f"The open-loop ranking does not predict the closed-loop one: {best_open['name']} is best open loop and "
+            f"{best_closed['name']} closed loop.")
+        add("")
+    mlp = next((p for p in planners if p["kind"] == "ad_mlp"), None)
+    if mlp:
+        c = mlp["closed_loop"]
+        add(f"AD-MLP reads only the ego status and the past path: open loop that past is the expert's, closed loop it is "
+            f"its own drive, so its errors feed back ({c['off_road']} of {c['episodes']} episodes off the road, "
+            f"{c['at_fault']} at-fault collisions): the open-loop metric rewards the ego-status shortcut that Li et al. "
+            "(CVPR 2024) warn about on nuScenes.")
+        add("")
+    vdts = [p for p in planners if p["kind"] == "vdt"]
+    if len(vdts) >= 2:
+        a, b = vdts[0], vdts[1]
+        add(f"{a['name']} against {b['name']} (the paper's sigma_VLM forward noise against N(0, I)): PDMS "
+            f"{f(a['closed_loop']['pdms'])} against {f(b['closed_loop']['pdms'])}, off the road in {a['closed_loop']['off_road']} "
+            f"against {b['closed_loop']['off_road']} episodes; open loop L2 Avg {f(a['open_loop']['l2_m']['avg'])} against "
+            f"{f(b['open_loop']['l2_m']['avg'])} m.")
+    add("")
     add("- Ranked by open-loop L2 Avg: " + ", ".join(f"{p['name']} ({f(p['open_loop']['l2_m']['avg'])} m)" for p in by_open) + ".")
     add("- Ranked by closed-loop PDMS: " + ", ".join(f"{p['name']} ({f(p['closed_loop']['pdms'])})" for p in by_closed) + ".")
     for p in planners:
@@ -110,6 +135,19 @@ def section(js, command, svg):
         add(f"  - {p['name']}: " + (", ".join(counts) if counts else "none") +
             f"; acceleration step {f(c['accel_step_replan'], 2)} m/s² at a re-plan, {f(c['accel_step_within'], 2)} m/s² "
             "between re-plans.")
+    def stats(p, key, scenario=None):
+        """The mean of an episode field and its standard error, over all or one scenario's episodes."""
+        v = [e[key] for e in p["episodes"] if scenario is None or e["scenario"] == scenario]
+        n = len(v)
+        m = sum(v) / n if n else math.nan
+        se = math.sqrt(sum((x - m) ** 2 for x in v) / (n - 1) / n) if n > 1 else math.nan
+        return m, se
+
+    def beats(p, q, key, scenario=None):
+        """p's mean beats q's by more than twice the standard error of the difference."""
+        (a, sa), (b, sb) = stats(p, key, scenario), stats(q, key, scenario)
+        return a - b > 2 * math.sqrt(sa * sa + sb * sb), a, b
+
     vdt = next((p for p in P if p["kind"] == "vdt"), None)
     if vdt:
         vc = vdt["closed_loop"]
@@ -117,18 +155,23 @@ def section(js, command, svg):
         for p in planners:
             if p is vdt:
                 continue
-            c = p["closed_loop"]
-            better = [k.upper() if k != "comfort" else "C" for k in ("dac", "ttc", "ep", "comfort") if c[k] > vc[k] + 1e-12]
-            scen = [s for s, v in c["pdms_by_scenario"].items() if v > vdt["closed_loop"]["pdms_by_scenario"].get(s, 1) + 1e-12]
-            if better or scen:
-                lose.append(f"{p['name']} is better on " + ", ".join(better + [f"{s} ({f(c['pdms_by_scenario'][s])} against "
-                            f"{f(vc['pdms_by_scenario'][s])})" for s in scen]))
+            better = []
+            for key, label in (("dac", "DAC"), ("ttc", "TTC"), ("ep", "EP"), ("comfort", "C")):
+                won, a, b = beats(p, vdt, key)
+                if won:
+                    better.append(f"{label} ({f(a)} against {f(b)})")
+            for sc in p["closed_loop"]["pdms_by_scenario"]:
+                won, a, b = beats(p, vdt, "pdms", sc)
+                if won:
+                    better.append(f"{sc} PDMS ({f(a)} against {f(b)})")
+            if better:
+                lose.append(f"{p['name']} is better on " + ", ".join(better))
         if vdt["open_loop"]["l2_m"]["avg"] > min(p["open_loop"]["l2_m"]["avg"] for p in planners):
             best = min(planners, key=lambda p: p["open_loop"]["l2_m"]["avg"])
             lose.append(f"open loop, {best['name']} has the lower L2 Avg ({f(best['open_loop']['l2_m']['avg'])} against "
                         f"{f(vdt['open_loop']['l2_m']['avg'])} m)")
-        add(f"- Where {vdt['name']} loses: " + ("; ".join(lose) if lose else "nowhere") +
-            f" (PDMS ± {f(vc['pdms_stderr'])} per planner overall; a scenario holds about a ninth of the episodes).")
+        add(f"- Where {vdt['name']} loses (a difference counts when it exceeds twice its standard error over the "
+            "episodes): " + ("; ".join(lose) if lose else "nowhere") + ".")
         by = vc["pdms_by_scenario"]
         low = sorted(by, key=lambda s: by[s])[:3]
         add(f"- Its weakest scenarios closed loop: " + ", ".join(f"{s} ({f(by[s])})" for s in low) + ".")
