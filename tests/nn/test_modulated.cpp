@@ -21,6 +21,10 @@
 
 namespace nn = vdt::nn;
 
+// Everything below in a namespace of its own: test_nn_suite.cpp compiles this file with its
+// siblings as one translation unit.
+namespace nn_modulated_test {
+
 namespace {
 
 constexpr int D = 32, Heads = 4, Hidden = 64, Out = 3;
@@ -375,3 +379,5 @@ TEST_CASE_TEMPLATE("forward(prechecked, Modulation) is forward(Modulation) bit f
   CHECK(s.code() == vdt::Errc::not_finite);
   CHECK(message(s).rfind("attention: the scores of query 0 of item 1 in head 0 are not finite", 0) == 0);
 }
+
+}  // namespace nn_modulated_test

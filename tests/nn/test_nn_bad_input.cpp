@@ -19,6 +19,10 @@
 
 namespace nn = vdt::nn;
 
+// Everything below in a namespace of its own: test_nn_suite.cpp compiles this file with its
+// siblings as one translation unit.
+namespace nn_bad_input_test {
+
 namespace {
 
 constexpr int D = 32, Heads = 4;
@@ -410,3 +414,5 @@ TEST_CASE("io::bind refuses a prefixed name past WeightName's capacity instead o
   CHECK(lin.weight.data()[3] == 4.0f);
   CHECK(lin.bias.data()[1] == 6.0f);
 }
+
+}  // namespace nn_bad_input_test

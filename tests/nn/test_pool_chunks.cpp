@@ -13,6 +13,10 @@
 #include "vdt/core/span.hpp"
 #include "vdt/nn/conv.hpp"
 
+// Everything below in a namespace of its own: test_nn_suite.cpp compiles this file with its
+// siblings as one translation unit.
+namespace nn_pool_chunks_test {
+
 namespace {
 
 // torch.nn.AdaptiveAvgPool2d's window along one axis: [floor(i in / out), ceil((i + 1) in / out)).
@@ -91,3 +95,5 @@ TEST_CASE("adaptive_avg_pool2d: windows across the 256-column chunks equal the d
 }
 
 }  // namespace
+
+}  // namespace nn_pool_chunks_test
