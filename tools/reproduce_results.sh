@@ -116,16 +116,16 @@ T0=$(date +%s)
 say() { echo "[reproduce $(( $(date +%s) - T0 ))s] $*" >&2; }
 run() { say "$(printf "\$"; printf " %q" "$@")"; "$@"; }
 # skip N: true (and said) when step N comes before --from.
-skip() { if [[ $1 -lt $FROM ]]; then say "$1/7 skipped (--from $FROM): reusing the files of an earlier run"; return 0; fi; return 1; }
+skip() { if [[ $1 -lt $FROM ]]; then say "$1/8 skipped (--from $FROM): reusing the files of an earlier run"; return 0; fi; return 1; }
 
 # ---- 1. the programs -------------------------------------------------------------------------------
 PROGRAMS=(vdt_synth vdt_ks_report vdt_embed_weights vdt_evaluate_planner vdt_closed_loop)
 if [[ -n "${VDT_RESULTS_BIN:-}" ]]; then
   BIN="$VDT_RESULTS_BIN"
   PROGRAMS_TEXT="prebuilt in $BIN (VDT_RESULTS_BIN)"
-  say "1/7 programs: using the prebuilt ones in $BIN (VDT_RESULTS_BIN), not building"
+  say "1/8 programs: using the prebuilt ones in $BIN (VDT_RESULTS_BIN), not building"
 else
-  say "1/7 programs: Release build in $WORK/build"
+  say "1/8 programs: Release build in $WORK/build"
   run cmake -S "$REPO" -B "$WORK/build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DVDT_BUILD_TESTS=OFF \
       -DVDT_BUILD_BENCHMARKS=OFF -DVDT_HEADER_CHECK=OFF -DVDT_INSTALL=OFF >&2
   run cmake --build "$WORK/build" --target "${PROGRAMS[@]}" -j "$(nproc)" >&2
@@ -140,7 +140,7 @@ SIGMA="$MODELS_REL/sim_planner.sigma_vlm.safetensors"  # relative in the repo: i
 
 # ---- 2. the data -------------------------------------------------------------------------------------
 if ! skip 2; then
-  say "2/7 data: vdt_synth --grid coarse (train $TRAIN_COUNT, validation $VAL_COUNT, held-out $HELDOUT_COUNT, CI $CI_COUNT)"
+  say "2/8 data: vdt_synth --grid coarse (train $TRAIN_COUNT, validation $VAL_COUNT, held-out $HELDOUT_COUNT, CI $CI_COUNT)"
   synth() {  # name begin count
     run "$BIN/vdt_synth" --grid coarse --quiet --seed-begin "$2" --count "$3" --out "$WORK/data/$1" > "$WORK/data.$1.txt"
   }
@@ -153,7 +153,7 @@ fi
 
 # ---- 3. Table I and sigma_VLM -------------------------------------------------------------------------
 if ! skip 3; then
-  say "3/7 residuals of the training set -> vdt_ks_report (Table I, sigma_VLM)"
+  say "3/8 residuals of the training set -> vdt_ks_report (Table I, sigma_VLM)"
   run "$PY" tools/train_planner.py residuals --data "$WORK/data/train" --out-dir "$WORK/residuals"
   # Table I's rows: the sizes below the number of residual paths, then all of them.
   PATHS=$("$PY" -c "import numpy, sys; print(numpy.load(sys.argv[1], mmap_mode='r').shape[0])" "$WORK/residuals/vlm.npy")
@@ -181,7 +181,7 @@ if ! skip 4; then
   for r in "${RUNS[@]}"; do
     IFS=: read -r name variant steps out batch <<< "$r"
     i=$((i + 1))
-    say "4/7 training $i/${#RUNS[@]}: $name (variant $variant, $steps steps)"
+    say "4/8 training $i/${#RUNS[@]}: $name (variant $variant, $steps steps)"
     # A fresh run: an old checkpoint of another schedule must not be resumed.
     rm -f "$WORK/checkpoints/$name.ckpt"
     run "$PY" tools/train_planner.py --data "$WORK/data/train" --sigma-vlm "$SIGMA" --out "$out" \
@@ -193,14 +193,14 @@ fi
 
 # ---- 5. the embedded header (the path argument is part of the header's first line: keep it relative)
 if ! skip 5; then
-  say "5/7 embedding the weights: $MODELS_REL/sim_planner_weights.hpp"
+  say "5/8 embedding the weights: $MODELS_REL/sim_planner_weights.hpp"
   run "$BIN/vdt_embed_weights" --namespace vdt::models::sim_planner_weights "$MODELS_REL/sim_planner.safetensors" \
       -o "$MODELS_REL/sim_planner_weights.hpp"
 fi
 
 # ---- 6. evaluation ---------------------------------------------------------------------------------------
 if ! skip 6; then
-  say "6/7 evaluation on the held-out set (every method) and on CI's subset (the shipped model)"
+  say "6/8 evaluation on the held-out set (every method) and on CI's subset (the shipped model)"
   # Names: what RESULTS.md prints; write_results.py knows each run by its file, not by its name.
   METHODS=(--weights "$MODELS/sim_planner.safetensors" --name "VDT planner")
   if [[ $STEPS_ABLATION != "$STEPS_DEFAULT" ]]; then
