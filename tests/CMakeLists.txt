@@ -285,8 +285,9 @@ if(VDT_HOST_TESTS)
   vdt_add_python_test(nn.vdt_torch LABELS nn FIXTURES_REQUIRED nn_reference
     ARGS -m vdt_torch.test_mirror --reference "${VDT_GENERATED_DIR}/nn")
 endif()
-# nn/test_nn_kernels.cpp is test_nn.cpp and test_batch.cpp in one translation unit (it says why).
-vdt_add_test_suite(nn nn/test_nn_kernels.cpp nn/test_nn_bad_input.cpp nn/test_modulated.cpp nn/test_pool_chunks.cpp)
+# nn/test_nn_suite.cpp is test_nn.cpp, test_batch.cpp (nn/test_nn_kernels.cpp, alone in the variants),
+# test_modulated.cpp, test_nn_bad_input.cpp and test_pool_chunks.cpp in one translation unit.
+vdt_add_test_suite(nn nn/test_nn_suite.cpp)
 set_tests_properties(nn PROPERTIES FIXTURES_REQUIRED nn_reference)
 # One binder for every module: each nn header bound from a TU that includes only it (bind_*.cpp),
 # and io::bind's reports, conversions, borrowed and pre-packed weights (test_bind.cpp).
