@@ -40,14 +40,19 @@ list(APPEND VDT_EXAMPLES vdt_synth_view vdt_sim_report)
 # ---- end sim (view)
 # eval_planner: trained planners, AD-MLP, the VLM proposal and constant velocity on vdt_synth's shards
 # (stp3 / uniad on the sim's rear axle), and the K-sample plan of least BEV occupancy cost.
+# The five configs' policies behind examples/sim_planners.hpp, compiled once for both programs that use them.
+add_library(vdt_sim_planners OBJECT sim_planners.cpp)
+target_include_directories(vdt_sim_planners PUBLIC ${PROJECT_SOURCE_DIR}/models)
+target_link_libraries(vdt_sim_planners PUBLIC vdt)
+vdt_target_warnings(vdt_sim_planners)
 add_executable(vdt_evaluate_planner evaluate_planner.cpp)
-target_include_directories(vdt_evaluate_planner PRIVATE ${PROJECT_SOURCE_DIR}/models)
+target_link_libraries(vdt_evaluate_planner PRIVATE vdt_sim_planners)
 list(APPEND VDT_EXAMPLES vdt_evaluate_planner)
 # ---- end eval_planner
 # closed_loop: the planners drive the synthetic world (sim::ClosedLoop), scored as NAVSIM's PDM score,
 # next to the same planners open loop on the expert's drive.
 add_executable(vdt_closed_loop closed_loop.cpp)
-target_include_directories(vdt_closed_loop PRIVATE ${PROJECT_SOURCE_DIR}/models)
+target_link_libraries(vdt_closed_loop PRIVATE vdt_sim_planners)
 target_compile_definitions(vdt_closed_loop PRIVATE VDT_MODELS_DIR="${PROJECT_SOURCE_DIR}/models")
 list(APPEND VDT_EXAMPLES vdt_closed_loop)
 # ---- end closed_loop
@@ -59,6 +64,7 @@ foreach(example IN LISTS VDT_EXAMPLES)
   target_compile_options(${example} PRIVATE ${VDT_EXAMPLES_COMPILE_OPTIONS})
   vdt_target_warnings(${example})
 endforeach()
+target_compile_options(vdt_sim_planners PRIVATE ${VDT_EXAMPLES_COMPILE_OPTIONS})
 # demo: the shipped planner's config and compiled-in weights (models/sim_planner.hpp, sim_planner_weights.hpp).
 target_include_directories(vdt_demo PRIVATE "${PROJECT_SOURCE_DIR}/models")
 # ---- end demo

@@ -30,13 +30,11 @@
 #include <vdt/nn/params.hpp>
 #include <vdt/planner/noise_choice.hpp>
 #include <vdt/planner/occupancy_cost.hpp>
-#include <vdt/planner/policy.hpp>
 #include <vdt/sim/scene.hpp>
 #include <vdt/sim/shards.hpp>
 #include <vdt/vlm/parse.hpp>
 
 #include "cli.hpp"
-#include "planner_config.hpp"
 #include "sim_eval.hpp"
 #include "sim_planner.hpp"
 #include "sim_planners.hpp"
