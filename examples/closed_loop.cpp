@@ -597,7 +597,7 @@ std::string picture(const sim::ClosedLoop& cl, const Row& r, const std::vector<s
   const sim::EgoMotion& last = cl.states()[cl.states().size() - 1];
   const auto box = sim::ego_box(last);
   const sim::Pose2 q = local(box.x, box.y);
-  s.f("<polygon class=\"ego\" fill=\"#1f1f9f\" fill-opacity=\"0.5\" stroke=\"#1f1f9f\"");
+  s.raw("<polygon class=\"ego\" fill=\"#1f1f9f\" fill-opacity=\"0.5\" stroke=\"#1f1f9f\"");
   svg::box_path(s, page, q.x, q.y, sim::wrap_angle(box.yaw - origin.yaw), box.length, box.width);
   s.raw("/>\n");
   svg::close_map(s);
