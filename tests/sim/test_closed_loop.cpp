@@ -29,6 +29,26 @@ bool contains(const vdt::Status& s, std::string_view what) {
 
 using Plan = std::array<double, 2 * kFutureSteps>;
 
+// Bit for bit, member by member (memcmp of the whole struct would compare its padding, which an
+// assignment from a temporary leaves indeterminate: ASan's -O0 build fills it differently).
+template <class T>
+bool same_bits(const T& a, const T& b) {
+  return std::memcmp(&a, &b, sizeof(T)) == 0;
+}
+bool same_score(const EpisodeScore& a, const EpisodeScore& b) {
+  const ComfortMeasures &m = a.measures, &n = b.measures;
+  return same_bits(a.nc, b.nc) && same_bits(a.dac, b.dac) && same_bits(a.ttc, b.ttc) && same_bits(a.ep, b.ep) &&
+         same_bits(a.comfort, b.comfort) && same_bits(a.pdms, b.pdms) && a.end == b.end &&
+         same_bits(a.end_time, b.end_time) && a.keyframes == b.keyframes && a.collided == b.collided &&
+         a.at_fault == b.at_fault && a.collision_agent == b.collision_agent &&
+         same_bits(a.collision_time, b.collision_time) && a.off_road == b.off_road &&
+         a.ttc_violated == b.ttc_violated && same_bits(a.progress, b.progress) &&
+         same_bits(a.expert_progress, b.expert_progress) && same_bits(m.max_abs_jerk, n.max_abs_jerk) &&
+         same_bits(m.max_abs_lat_accel, n.max_abs_lat_accel) && same_bits(m.min_lon_accel, n.min_lon_accel) &&
+         same_bits(m.max_lon_accel, n.max_lon_accel) && same_bits(m.max_abs_lon_jerk, n.max_abs_lon_jerk) &&
+         same_bits(m.max_abs_yaw_accel, n.max_abs_yaw_accel) && same_bits(m.max_abs_yaw_rate, n.max_abs_yaw_rate);
+}
+
 Plan expert_plan(const Frame& f) {
   Plan p{};
   for (std::size_t t = 0; t < static_cast<std::size_t>(kFutureSteps); ++t) p[2 * t] = f.future[t].x, p[2 * t + 1] = f.future[t].y;
@@ -291,7 +311,7 @@ TEST_CASE("closed loop: the same seed and plans give the same episode, bytes and
     drive(g_loop_b, constant_velocity);
     REQUIRE(g_loop_a.states().size() == g_loop_b.states().size());
     CHECK(std::memcmp(g_loop_a.states().data(), g_loop_b.states().data(), g_loop_a.states().size() * sizeof(EgoMotion)) == 0);
-    CHECK(std::memcmp(&g_loop_a.score(), &g_loop_b.score(), sizeof(EpisodeScore)) == 0);
+    CHECK(same_score(g_loop_a.score(), g_loop_b.score()));
     CHECK(std::memcmp(&g_loop_a.frame(), &g_loop_b.frame(), sizeof(Frame)) == 0);
   }
   // The per-keyframe seeds differ between keyframes and episodes.
