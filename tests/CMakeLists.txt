@@ -646,13 +646,15 @@ target_sources(vdt_test_sim PRIVATE sim/test_vlm_answer.cpp)
 # ---- end sim (vlmsim) ----------------------------------------------------------------------------
 # ---- sim (closed loop): the runner, its controller and scores (sim/closed_loop.hpp) -------------
 target_sources(vdt_test_sim PRIVATE sim/test_closed_loop.cpp)
-# vdt_closed_loop, every planner on 9 held-out seeds (3 in a Debug build, 2 under an emulator) of 8
-# keyframes, twice: the same bytes; its controller replayed in numpy, its comfort measures by scipy's
-# Savitzky-Golay filter, its scores recomputed, the limits, the SVG (tools/check_closed_loop.py).
+# vdt_closed_loop, every planner on 9 held-out seeds of 8 keyframes (K = 4 samples), twice: the same
+# bytes; its controller replayed in numpy, its comfort measures by scipy's Savitzky-Golay filter, its
+# scores recomputed, the limits, the SVG (tools/check_closed_loop.py). In a Debug build (asan's -O0
+# programs: 3 seeds of 8 keyframes took 259 s) and under an emulator: 1 seed of 4 keyframes, K = 2.
 if(TARGET vdt_closed_loop)
+  set(vdt_slow "$<OR:$<CONFIG:Debug>,$<BOOL:${VDT_EMULATED_DIR}>>")
   vdt_add_python_test(examples.closed_loop LABELS "examples;sim"
     ARGS check_closed_loop.py "$<TARGET_FILE:vdt_closed_loop>" "${VDT_GENERATED_DIR}/closed_loop"
-         "$<IF:$<BOOL:${VDT_EMULATED_DIR}>,2,$<IF:$<CONFIG:Debug>,3,9>>")
+         "$<IF:${vdt_slow},1,9>" "$<IF:${vdt_slow},4,8>" "$<IF:${vdt_slow},2,4>")
 endif()
 # ---- end sim (closed loop) -----------------------------------------------------------------------
 # ---- sim (nuscenes): tools/nuscenes_to_shards.py on the hand-made nuScenes v1.0 fixture ---------

@@ -1,10 +1,10 @@
 """ctest examples.closed_loop: vdt_closed_loop checked in numpy and scipy (docs/closed_loop.md).
 
-    check_closed_loop.py CLOSED_LOOP WORKDIR [COUNT]
+    check_closed_loop.py CLOSED_LOOP WORKDIR [COUNT [KEYFRAMES [SAMPLES]]]
 
 Runs the program twice with --planner all (the shipped policy and sigma_VLM, a random AD-MLP
-file) on COUNT held-out seeds (default 9, mix all) of 8 keyframes, with --json --trace --plans
---svg, and checks:
+file) on COUNT held-out seeds (default 9, mix all) of KEYFRAMES keyframes (default 8), the
+K-sample plan with SAMPLES samples (default 4), with --json --trace --plans --svg, and checks:
   - determinism: the two runs' trace and plans files are equal byte for byte, and so are their
     JSON outputs without the "speed" timings;
   - the JSON's keys and counts; per episode PDMS = NC DAC (5 TTC + 5 EP + 2 C) / 12, EP =
@@ -34,7 +34,7 @@ from scipy.signal import savgol_filter
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from check_evaluate_planner import write_mlp  # noqa: E402
 
-KEYFRAMES = 8
+KEYFRAMES = 8  # main() sets it from the command line
 DT, KDT = 0.1, 0.5
 WHEELBASE, MAX_STEER, MAX_RATE, MAX_ACCEL, MAX_DECEL, MAX_SPEED = 2.588, 0.55, 0.6, 3.0, 6.0, 37.5
 LOOK_T, LOOK_MIN, LOOK_MAX, K_POS, K_SPEED, STEPS = 0.8, 3.0, 20.0, 1.0, 2.0, 10
@@ -172,7 +172,10 @@ def comfort(states):
 
 def main():
     prog, work = sys.argv[1], sys.argv[2]
+    global KEYFRAMES
     count = int(sys.argv[3]) if len(sys.argv) > 3 else 9
+    KEYFRAMES = int(sys.argv[4]) if len(sys.argv) > 4 else 8
+    samples = sys.argv[5] if len(sys.argv) > 5 else "4"
     shutil.rmtree(work, ignore_errors=True)
     os.makedirs(work)
     mlp = os.path.join(work, "mlp.safetensors")
@@ -182,7 +185,7 @@ def main():
         d = os.path.join(work, f"run{r}")
         os.makedirs(d)
         p = run([prog, "--planner", "all", "--mlp", mlp, "--seed-begin", "1000000", "--count", str(count), "--mix", "all",
-                 "--keyframes", str(KEYFRAMES), "--samples", "4", "--json", "--quiet", "--trace", d + "/trace.npy",
+                 "--keyframes", str(KEYFRAMES), "--samples", samples, "--json", "--quiet", "--trace", d + "/trace.npy",
                  "--plans", d + "/plans.npy", "--svg", d + "/episode.svg"])
         outs.append((d, p.stdout))
     if failures:
