@@ -649,12 +649,13 @@ target_sources(vdt_test_sim PRIVATE sim/test_closed_loop.cpp)
 # vdt_closed_loop, every planner on 9 held-out seeds of 8 keyframes (K = 4 samples), twice: the same
 # bytes; its controller replayed in numpy, its comfort measures by scipy's Savitzky-Golay filter, its
 # scores recomputed, the limits, the SVG (tools/check_closed_loop.py). In a Debug build (asan's -O0
-# programs: 3 seeds of 8 keyframes took 259 s) and under an emulator: 1 seed of 4 keyframes, K = 2.
+# programs: 3 seeds of 8 keyframes took 259 s) and under an emulator: 1 seed of 4 keyframes, K = 2,
+# one run (the second run's comparison, determinism, stays in the fast build; the doctests' in all).
 if(TARGET vdt_closed_loop)
   set(vdt_slow "$<OR:$<CONFIG:Debug>,$<BOOL:${VDT_EMULATED_DIR}>>")
   vdt_add_python_test(examples.closed_loop LABELS "examples;sim"
     ARGS check_closed_loop.py "$<TARGET_FILE:vdt_closed_loop>" "${VDT_GENERATED_DIR}/closed_loop"
-         "$<IF:${vdt_slow},1,9>" "$<IF:${vdt_slow},4,8>" "$<IF:${vdt_slow},2,4>")
+         "$<IF:${vdt_slow},1,9>" "$<IF:${vdt_slow},4,8>" "$<IF:${vdt_slow},2,4>" "$<IF:${vdt_slow},1,2>")
 endif()
 # ---- end sim (closed loop) -----------------------------------------------------------------------
 # ---- sim (nuscenes): tools/nuscenes_to_shards.py on the hand-made nuScenes v1.0 fixture ---------

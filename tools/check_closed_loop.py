@@ -1,12 +1,12 @@
 """ctest examples.closed_loop: vdt_closed_loop checked in numpy and scipy (docs/closed_loop.md).
 
-    check_closed_loop.py CLOSED_LOOP WORKDIR [COUNT [KEYFRAMES [SAMPLES]]]
+    check_closed_loop.py CLOSED_LOOP WORKDIR [COUNT [KEYFRAMES [SAMPLES [RUNS]]]]
 
-Runs the program twice with --planner all (the shipped policy and sigma_VLM, a random AD-MLP
+Runs the program RUNS times (default 2) with --planner all (the shipped policy and sigma_VLM, a random AD-MLP
 file) on COUNT held-out seeds (default 9, mix all) of KEYFRAMES keyframes (default 8), the
 K-sample plan with SAMPLES samples (default 4), with --json --trace --plans --svg, and checks:
-  - determinism: the two runs' trace and plans files are equal byte for byte, and so are their
-    JSON outputs without the "speed" timings;
+  - determinism (RUNS 2): the two runs' trace and plans files are equal byte for byte, and so are
+    their JSON outputs without the "speed" timings;
   - the JSON's keys and counts; per episode PDMS = NC DAC (5 TTC + 5 EP + 2 C) / 12, EP =
     clip(progress / expert progress, 0, 1) (1 below 5 m), each planner's means;
   - the controller: a numpy transcription of docs/closed_loop.md's pure pursuit, PD speed loop
@@ -176,12 +176,13 @@ def main():
     count = int(sys.argv[3]) if len(sys.argv) > 3 else 9
     KEYFRAMES = int(sys.argv[4]) if len(sys.argv) > 4 else 8
     samples = sys.argv[5] if len(sys.argv) > 5 else "4"
+    runs = int(sys.argv[6]) if len(sys.argv) > 6 else 2
     shutil.rmtree(work, ignore_errors=True)
     os.makedirs(work)
     mlp = os.path.join(work, "mlp.safetensors")
     write_mlp(mlp, 5)
     outs = []
-    for r in range(2):
+    for r in range(runs):
         d = os.path.join(work, f"run{r}")
         os.makedirs(d)
         p = run([prog, "--planner", "all", "--mlp", mlp, "--seed-begin", "1000000", "--count", str(count), "--mix", "all",
@@ -191,14 +192,15 @@ def main():
     if failures:
         return
     for name in ("trace.npy", "plans.npy", "episode.svg"):
-        with open(os.path.join(outs[0][0], name), "rb") as a, open(os.path.join(outs[1][0], name), "rb") as b:
-            check(a.read() == b.read(), f"{name}: the two runs differ")
+        for other in outs[1:]:
+            with open(os.path.join(outs[0][0], name), "rb") as a, open(os.path.join(other[0], name), "rb") as b:
+                check(a.read() == b.read(), f"{name}: the two runs differ")
     js = [json.loads(o[1]) for o in outs]
     for j in js:
         j.pop("command")  # names run0/ and run1/
         for p in j["planners"]:
             p.pop("speed")
-    check(js[0] == js[1], "the two runs' JSON differ (besides the timings)")
+    check(all(j == js[0] for j in js), "the runs' JSON differ (besides the timings)")
     j = json.loads(outs[0][1])
     check(set(j) == TOP_KEYS, f"top keys {sorted(j)}")
     kinds = [p["kind"] for p in j["planners"]]
