@@ -266,9 +266,10 @@ Status plan(Context& c, Row& r, const sim::Frame& f, std::uint64_t seed, double*
   if (needs_answer(r.kind)) VDT_TRY(c.inputs.answer(f, seed, seconds));
   const auto t0 = Clock::now();
   switch (r.kind) {
-    case Kind::expert:
-      for (std::size_t j = 0; j < kT; ++j) path[2 * j] = static_cast<float>(f.future[j].x), path[2 * j + 1] = static_cast<float>(f.future[j].y);
-      break;
+    case Kind::expert:  // in double, as the world holds it
+      for (std::size_t j = 0; j < kT; ++j) out[2 * j] = f.future[j].x, out[2 * j + 1] = f.future[j].y;
+      seconds[kPlan] += since(t0);
+      return {};
     case Kind::cv: vdt_examples::constant_velocity(f.speed, Span<float>(path, kPath)); break;
     case Kind::vlm: std::copy(c.inputs.proposal(), c.inputs.proposal() + kPath, path); break;
     case Kind::ad_mlp: {
@@ -284,10 +285,7 @@ Status plan(Context& c, Row& r, const sim::Frame& f, std::uint64_t seed, double*
       break;
   }
   seconds[kPlan] += since(t0);
-  // The expert's plan is in double already; the planners' are float (the deployment type).
-  for (std::size_t k = 0; k < kPath; ++k) {
-    out[k] = r.kind == Kind::expert ? (k % 2 ? f.future[k / 2].y : f.future[k / 2].x) : static_cast<double>(path[k]);
-  }
+  for (std::size_t k = 0; k < kPath; ++k) out[k] = static_cast<double>(path[k]);  // the planners plan in float
   return {};
 }
 
