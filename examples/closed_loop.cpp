@@ -166,11 +166,7 @@ struct Row {
 class Inputs {
  public:
   Status create() {
-    vdt::bev::GridSpec grid;  // vdt_synth --grid coarse
-    grid.x = {-50, 50, 2};
-    grid.y = {-50, 50, 2};
-    grid.d = {4, 46, 2};
-    grid.downsample = 32;
+    const vdt::bev::GridSpec grid = vdt_examples::coarse_grid();
     const auto rig = sim::lss_rig(grid);
     sim::SensorOptions so;
     so.grid = grid;

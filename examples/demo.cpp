@@ -243,11 +243,7 @@ Status Demo::make_scene() {
 
 // The stages, each run once for its result and then `reps` times for its time.
 Status Demo::make_stages() {
-  // vdt_synth --grid coarse: 50 x 50 cells of 2 m, depths 4 .. 44 m in 21 bins, 4 x 11 features.
-  grid_.x = {-50, 50, 2};
-  grid_.y = {-50, 50, 2};
-  grid_.d = {4, 46, 2};
-  grid_.downsample = 32;
+  grid_ = vdt_examples::coarse_grid();
   const auto rig = sim::lss_rig(grid_);
   sim::SensorOptions so;
   so.grid = grid_;

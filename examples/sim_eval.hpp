@@ -5,6 +5,7 @@
 
 #include <cstddef>
 
+#include <vdt/bev/grid.hpp>
 #include <vdt/core/span.hpp>
 #include <vdt/eval/convention.hpp>
 #include <vdt/sim/scene.hpp>
@@ -29,6 +30,17 @@ inline constexpr const char* kRearAxleText =
     "box (4.084 x 1.85 m) centred kEgoCenterX = 1.485793 m ahead of the waypoint, the sim's own ego box (the "
     "conventions' box sits 0.5 m ahead of nuScenes' LiDAR, itself 0.985793 m ahead of the rear axle); every other "
     "field is eval::stp3()'s or eval::uniad()'s.";
+
+// vdt_synth --grid coarse, the grid the shipped planner reads: 50 x 50 cells of 2 m, depths
+// 4 .. 44 m in 21 bins, 4 x 11 feature pixels (LSS's defaults otherwise).
+inline vdt::bev::GridSpec coarse_grid() {
+  vdt::bev::GridSpec g;
+  g.x = {-50, 50, 2};
+  g.y = {-50, 50, 2};
+  g.d = {4, 46, 2};
+  g.downsample = 32;
+  return g;
+}
 
 // Constant velocity: the current ego speed along the current heading (+x of the ego frame),
 // x_j = v t_j, y_j = 0, t_j = kKeyframeDt (j + 1). out holds 2 * steps values (x0, y0, x1, ...).

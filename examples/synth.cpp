@@ -31,6 +31,7 @@
 #include <vdt/vlm/parse.hpp>
 
 #include "cli.hpp"
+#include "sim_eval.hpp"
 
 namespace {
 
@@ -81,14 +82,7 @@ struct Options {
 };
 
 vdt::bev::GridSpec grid_of(const std::string& name) {
-  vdt::bev::GridSpec g;  // LSS's default
-  if (name == "coarse") {
-    g.x = {-50, 50, 2};
-    g.y = {-50, 50, 2};
-    g.d = {4, 46, 2};
-    g.downsample = 32;
-  }
-  return g;
+  return name == "coarse" ? vdt_examples::coarse_grid() : vdt::bev::GridSpec{};  // else LSS's default
 }
 
 std::string grid_json(const vdt::bev::GridSpec& g, const vdt::eval::GridSpec& occ) {
