@@ -13,6 +13,7 @@
 // of a rotating set of 96 MiB each time, which is what the bandwidth bound is about.
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <string>
 #include <vector>
@@ -164,23 +165,41 @@ void run(const Config& cfg) {
 
   // Cold output: a rotating set of grids of 96 MiB in all, so every frame writes memory that is
   // not in cache (the realistic case when the BEV encoder runs between two frames).
+  // The grids start on 64-byte lines (as a Workspace's do), which the streamed bevdet writer needs.
   const std::size_t n_grids = std::max<std::size_t>(2, (std::size_t{96} << 20) / grid_bytes);
-  std::vector<float> pool(n_grids * sh.bev_size(), 0.0f);
+  const std::size_t stride = (sh.bev_size() + 15) / 16 * 16;
+  std::vector<float> pool_storage(n_grids * stride + 16, 0.0f);
+  const std::size_t misalign = reinterpret_cast<std::uintptr_t>(pool_storage.data()) % 64;
+  float* const pool = pool_storage.data() + (misalign == 0 ? 0 : (64 - misalign) / sizeof(float));
   std::size_t next = 0;
+  auto cold_grid = [&] { return pool + (next++ % n_grids) * stride; };
+  auto last_grid = [&] { return pool + ((next - 1) % n_grids) * stride; };
   BENCHMARK("vdt plan lss: softmax + splat, cold output" + tag) {
-    float* out = pool.data() + (next++ % n_grids) * sh.bev_size();
+    float* out = cold_grid();
     s.lift_splat(s.lss.plan(), out);
     return out[0];
   };
-  CHECK(std::memcmp(pool.data() + ((next - 1) % n_grids) * sh.bev_size(), ours.data(), grid_bytes) == 0);
+  CHECK(std::memcmp(last_grid(), ours.data(), grid_bytes) == 0);
+  BENCHMARK("vdt plan lss: softmax + splat, cold output, streamed" + tag) {
+    float* out = cold_grid();
+    s.lift_splat(s.lss.plan(), out, bev::SplatWrite::streamed);
+    return out[0];
+  };
+  CHECK(std::memcmp(last_grid(), ours.data(), grid_bytes) == 0);
   BENCHMARK("vdt plan bevdet: softmax + splat, cold output" + tag) {
-    float* out = pool.data() + (next++ % n_grids) * sh.bev_size();
+    float* out = cold_grid();
     s.lift_splat(s.bevdet.plan(), out);
     return out[0];
   };
-  CHECK(std::memcmp(pool.data() + ((next - 1) % n_grids) * sh.bev_size(), other.data(), grid_bytes) == 0);
+  CHECK(std::memcmp(last_grid(), other.data(), grid_bytes) == 0);
+  BENCHMARK("vdt plan bevdet: softmax + splat, cold output, streamed" + tag) {
+    float* out = cold_grid();
+    s.lift_splat(s.bevdet.plan(), out, bev::SplatWrite::streamed);
+    return out[0];
+  };
+  CHECK(std::memcmp(last_grid(), other.data(), grid_bytes) == 0);
   BENCHMARK("memset of one grid, cold" + tag) {
-    float* out = pool.data() + (next++ % n_grids) * sh.bev_size();
+    float* out = cold_grid();
     std::memset(out, 0, grid_bytes);
     return out[0];
   };

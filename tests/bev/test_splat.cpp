@@ -42,11 +42,19 @@ std::vector<S> normals(std::size_t n, std::uint64_t seed) {
 
 // Random cells: about a quarter dropped (-1), the rest over a few cells so intervals have many
 // points, some cells left empty.
-std::vector<std::int32_t> random_cells(const SplatShape& s, std::uint64_t seed) {
+// A quarter of the points dropped, the rest on even cells (half the grid occupied at most), or
+// (dense) every point on a random cell.
+std::vector<std::int32_t> random_cells(const SplatShape& s, std::uint64_t seed, bool dense = false) {
   vdt::PhiloxStream rng(seed);
   std::vector<std::int32_t> c(s.points());
   const auto used = static_cast<std::uint32_t>(s.cells() / 2 + 1);
-  for (auto& x : c) x = rng.next_u32() % 4 == 0 ? -1 : static_cast<std::int32_t>(rng.next_u32() % used * 2 % s.cells());
+  for (auto& x : c) {
+    if (dense) {
+      x = static_cast<std::int32_t>(rng.next_u32() % s.cells());
+    } else {
+      x = rng.next_u32() % 4 == 0 ? -1 : static_cast<std::int32_t>(rng.next_u32() % used * 2 % s.cells());
+    }
+  }
   return c;
 }
 
@@ -197,8 +205,8 @@ TEST_CASE("bev.splat: the materialised outer product is LSS's (N, D, fH, fW, C) 
 namespace {
 // The plan against the reference loop on one shape, layout and scalar: bit for bit.
 template <class S>
-void plan_equals_reference(const SplatShape& s, BevLayout layout, std::uint64_t seed) {
-  const auto cells = random_cells(s, seed);
+void plan_equals_reference(const SplatShape& s, BevLayout layout, std::uint64_t seed, bool dense = false) {
+  const auto cells = random_cells(s, seed, dense);
   const auto f = random_frame<S>(s, seed + 100);
   std::vector<S> ref(s.bev_size()), got(s.bev_size(), S(-7)), ws(s.feature_size());
   REQUIRE(vdt::bev::splat_reference(s, Span<const std::int32_t>(cells), Span<const S>(f.depth),
@@ -227,6 +235,24 @@ void plan_equals_reference(const SplatShape& s, BevLayout layout, std::uint64_t 
   REQUIRE(plan.splat(Span<const S>(f.depth), Span<const S>(ws), Span<S>(reuse), vdt::bev::SplatWrite::occupied_cells)
               .is_ok());
   CHECK(bitwise_equal(reuse, ref));
+  // Streamed: the same bits at every alignment of the grid (64-byte aligned storage, offset by 0
+  // to 3 scalars: whole-line stores from the first line boundary, ordinary ones before it), over
+  // stale values, without allocating; lss keeps the gathered values in the grid's tail meanwhile.
+  std::vector<S> streamed(s.bev_size() + 64 / sizeof(S) + 3);
+  const std::size_t misalign = reinterpret_cast<std::uintptr_t>(streamed.data()) % 64;
+  S* base = streamed.data() + (misalign == 0 ? 0 : (64 - misalign) / sizeof(S));
+  for (std::size_t offset = 0; offset < 4; ++offset) {
+    CAPTURE(offset);
+    std::fill(streamed.begin(), streamed.end(), S(-5));
+    const auto streamed_counts = vdt::testing::count_allocations([&] {
+      REQUIRE(plan.splat(Span<const S>(f.depth), Span<const S>(ws), Span<S>(base + offset, s.bev_size()),
+                         vdt::bev::SplatWrite::streamed)
+                  .is_ok());
+    });
+    CHECK(streamed_counts.total() == 0);
+    CHECK(std::memcmp(base + offset, ref.data(), ref.size() * sizeof(S)) == 0);
+    CHECK(base[offset + s.bev_size()] == S(-5));  // nothing past the grid
+  }
   // Deterministic: a second run and a second build give the same bits and ranks.
   std::vector<S> again(s.bev_size());
   REQUIRE(plan.splat(Span<const S>(f.depth), Span<const S>(ws), Span<S>(again)).is_ok());
@@ -266,6 +292,16 @@ TEST_CASE("bev.splat: the plan equals the reference loop bit for bit (float and 
   }
   // C = 2100: the lss writer gathers 256 channels per pass (its stack batch holds 16 cells of 256).
   plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 2}, BevLayout::lss, 5);
+  // Streamed writers: C = 2100 on one z level (lss streams it; bevdet too where 2100 is a whole
+  // number of packets), and 240 points on 35 cells (7 scalars a plane past the last whole packet),
+  // nearly every cell occupied: lss's gathered values then fill most of the planes they are
+  // written over.
+  for (BevLayout layout : {BevLayout::lss, BevLayout::bevdet}) {
+    CAPTURE(vdt::bev::to_string(layout));
+    plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 1}, layout, 6);
+    plan_equals_reference<float>(SplatShape{2, 8, 3, 5, 24, 5, 7, 1}, layout, 7, true);
+    plan_equals_reference<double>(SplatShape{2, 8, 3, 5, 24, 5, 7, 1}, layout, 8, true);
+  }
 }
 
 TEST_CASE("bev.splat: the caller-storage plan (static storage, no allocation in build or splat)") {

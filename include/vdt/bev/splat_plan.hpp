@@ -16,6 +16,9 @@
 //   bevdet  cells are in address order: zeros for each gap, then the interval's C values, one pass;
 //   lss     channel-major: one memset of the grid, then batches of cells stored plane by plane.
 // SplatWrite::occupied_cells skips the zeros (the same cells are occupied every frame).
+// SplatWrite::streamed writes every scalar once by non-temporal stores (VDT_BEV_STREAMING_STORES),
+// for a grid that is not in cache: bevdet in its one pass; lss (nz = 1) gathers the channel-major
+// values into the grid's own tail, then writes each plane front to back from them.
 // The summation order of each cell is the reference loop's (frustum order) and the operation is
 // the same multiply-add (detail::madd), so the plan equals splat_reference() bit for bit, in
 // float and in double.
@@ -27,9 +30,26 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <type_traits>
 #include <vector>
 
 #include <Eigen/Core>
+
+// Non-temporal (streaming) stores write a cold grid without reading its lines first
+// (SplatWrite::streamed): x86-64 with AVX2, 32-byte stores (also under AVX-512, which would allow
+// one masked expand-load per 64-byte line, but no machine here runs AVX-512 to test it). 0 turns
+// them off; elsewhere the grid is written with ordinary stores. The values are the same either
+// way: writers only move the gathered sums.
+#ifndef VDT_BEV_STREAMING_STORES
+#if defined(__AVX2__)
+#define VDT_BEV_STREAMING_STORES 1
+#else
+#define VDT_BEV_STREAMING_STORES 0
+#endif
+#endif
+#if VDT_BEV_STREAMING_STORES
+#include <immintrin.h>
+#endif
 
 #include "vdt/bev/lift.hpp"
 #include "vdt/bev/splat.hpp"
@@ -91,9 +111,127 @@ inline void gather_interval(const std::int32_t* rd, const std::int32_t* rf, std:
   if (j < n) gather_tail(rd, rf, len, depth, feat, C, c0 + j, n - j, acc + j);
 }
 
+// Set bits of a byte (the occupancy groups are built on every target).
+inline std::size_t popcount8(unsigned m) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+  return static_cast<std::size_t>(__builtin_popcount(m));
+#else
+  m = (m & 0x55u) + ((m >> 1) & 0x55u);
+  m = (m & 0x33u) + ((m >> 2) & 0x33u);
+  return (m & 0x0Fu) + ((m >> 4) & 0x0Fu);
+#endif
+}
+
 // The lss writer's stack buffer of gathered cells (cell-major), and the most channels it gathers per pass.
 inline constexpr std::size_t kLssBatchBytes = std::size_t{16} << 10;
 inline constexpr std::size_t kLssChannelChunk = 256;
+
+#if VDT_BEV_STREAMING_STORES
+// One SIMD register of a grid written by a non-temporal store: zeros, a copy of `lanes` gathered
+// values, or (lss) the lanes set in m taken in order from src, zeros elsewhere (only popcount8(m)
+// values are read). d is aligned to the register; src need not be.
+template <class S>
+struct StreamChunk;
+// AVX2 has no expand instruction: kExpand.lane[m][i] is the source lane of lane i under mask m
+// (the number of set bits of m below i), with the sign bit set where bit i is clear, which the
+// blend then zeroes (vpermps reads only the low three bits). 8 KiB of constants.
+struct ExpandTable {
+  alignas(32) std::int32_t lane[256][8];
+};
+constexpr ExpandTable make_expand_table() noexcept {
+  ExpandTable t{};
+  for (unsigned m = 0; m < 256; ++m) {
+    std::int32_t k = 0;
+    for (unsigned i = 0; i < 8; ++i) t.lane[m][i] = ((m >> i) & 1u) ? k++ : INT32_MIN;
+  }
+  return t;
+}
+inline constexpr ExpandTable kExpand = make_expand_table();
+template <>
+struct StreamChunk<float> {
+  static constexpr std::size_t lanes = 8;
+  static void zero(float* d) noexcept { _mm256_stream_ps(d, _mm256_setzero_ps()); }
+  static void copy(float* d, const float* src) noexcept { _mm256_stream_ps(d, _mm256_loadu_ps(src)); }
+  static void expand(float* d, unsigned m, const float* src) noexcept {
+    const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    const __m256i count = _mm256_set1_epi32(static_cast<int>(popcount8(m)));
+    store_expanded(d, m, _mm256_maskload_ps(src, _mm256_cmpgt_epi32(count, lane)));
+  }
+  // The same when src[0, lanes) may all be read (they are inside the caller's storage).
+  static void expand_within(float* d, unsigned m, const float* src) noexcept { store_expanded(d, m, _mm256_loadu_ps(src)); }
+  static void store_expanded(float* d, unsigned m, __m256 v) noexcept {
+    const __m256i index = _mm256_load_si256(reinterpret_cast<const __m256i*>(kExpand.lane[m]));
+    _mm256_stream_ps(d, _mm256_blendv_ps(_mm256_permutevar8x32_ps(v, index), _mm256_setzero_ps(), _mm256_castsi256_ps(index)));
+  }
+};
+template <>
+struct StreamChunk<double> {
+  static constexpr std::size_t lanes = 4;
+  static void zero(double* d) noexcept { _mm256_stream_pd(d, _mm256_setzero_pd()); }
+  static void copy(double* d, const double* src) noexcept { _mm256_stream_pd(d, _mm256_loadu_pd(src)); }
+  // The 4-lane expand as an 8-lane permute of the doubles' float halves: lane 2i + h takes
+  // 2 * source + h, zeroed (blend on the sign) where bit i is clear.
+  static void expand(double* d, unsigned m, const double* src) noexcept {
+    const __m256i count = _mm256_set1_epi64x(static_cast<long long>(popcount8(m)));
+    store_expanded(d, m, _mm256_maskload_pd(src, _mm256_cmpgt_epi64(count, _mm256_setr_epi64x(0, 1, 2, 3))));
+  }
+  static void expand_within(double* d, unsigned m, const double* src) noexcept { store_expanded(d, m, _mm256_loadu_pd(src)); }
+  static void store_expanded(double* d, unsigned m, __m256d v) noexcept {
+    const __m128i source = _mm_load_si128(reinterpret_cast<const __m128i*>(kExpand.lane[m]));  // lanes 0..3
+    const __m256i twice = _mm256_permutevar8x32_epi32(_mm256_castsi128_si256(source), _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3));
+    const __m256i index = _mm256_add_epi32(_mm256_add_epi32(twice, twice), _mm256_setr_epi32(0, 1, 0, 1, 0, 1, 0, 1));
+    const __m256 moved = _mm256_permutevar8x32_ps(_mm256_castpd_ps(v), index);
+    _mm256_stream_pd(d, _mm256_castps_pd(_mm256_blendv_ps(moved, _mm256_setzero_ps(), _mm256_castsi256_ps(twice))));
+  }
+};
+template <class S>
+inline constexpr bool kStreams = std::is_same_v<S, float> || std::is_same_v<S, double>;
+
+// dst[i * ld_dst + j] = src[j * ld_src + i] for i < rows, j < cols: the gathered cell-major batch
+// to channel-major values. Float in 8 x 8 register blocks (AVX: three rounds of shuffles), the
+// rest (and double) one scalar at a time.
+template <class S>
+inline void transpose_block(const S* src, std::size_t ld_src, S* dst, std::size_t ld_dst, std::size_t rows,
+                            std::size_t cols) noexcept {
+  std::size_t i0 = 0;
+  if constexpr (std::is_same_v<S, float>) {
+    for (; i0 + 8 <= rows; i0 += 8) {
+      std::size_t j0 = 0;
+      for (; j0 + 8 <= cols; j0 += 8) {
+        __m256 r[8], t[8];
+        for (std::size_t k = 0; k < 8; ++k) r[k] = _mm256_loadu_ps(src + (j0 + k) * ld_src + i0);
+        for (std::size_t k = 0; k < 8; k += 2) {
+          t[k] = _mm256_unpacklo_ps(r[k], r[k + 1]);
+          t[k + 1] = _mm256_unpackhi_ps(r[k], r[k + 1]);
+        }
+        for (std::size_t k = 0; k < 8; k += 4) {
+          r[k] = _mm256_shuffle_ps(t[k], t[k + 2], 0x44);
+          r[k + 1] = _mm256_shuffle_ps(t[k], t[k + 2], 0xEE);
+          r[k + 2] = _mm256_shuffle_ps(t[k + 1], t[k + 3], 0x44);
+          r[k + 3] = _mm256_shuffle_ps(t[k + 1], t[k + 3], 0xEE);
+        }
+        for (std::size_t k = 0; k < 4; ++k) {
+          _mm256_storeu_ps(dst + (i0 + k) * ld_dst + j0, _mm256_permute2f128_ps(r[k], r[k + 4], 0x20));
+          _mm256_storeu_ps(dst + (i0 + k + 4) * ld_dst + j0, _mm256_permute2f128_ps(r[k], r[k + 4], 0x31));
+        }
+      }
+      for (std::size_t i = i0; i < i0 + 8; ++i)
+        for (std::size_t j = j0; j < cols; ++j) dst[i * ld_dst + j] = src[j * ld_src + i];
+    }
+  }
+  for (std::size_t i = i0; i < rows; ++i)
+    for (std::size_t j = 0; j < cols; ++j) dst[i * ld_dst + j] = src[j * ld_src + i];
+}
+// Scalars before the first 64-byte boundary at or after p (p is aligned to S, as any S* is).
+template <class S>
+inline std::size_t to_line_boundary(const S* p) noexcept {
+  const auto misalign = reinterpret_cast<std::uintptr_t>(p) % 64;
+  return misalign == 0 ? 0 : (64 - misalign) / sizeof(S);
+}
+#else
+template <class S>
+inline constexpr bool kStreams = false;
+#endif
 
 }  // namespace detail
 
@@ -103,6 +241,11 @@ enum class SplatWrite {
   full,            // every scalar of the grid: zeros where no point lands (the default)
   occupied_cells,  // only the plan's intervals() cells; the caller guarantees the rest is zero
                    // (storage zeroed once, or last written by a splat of this same plan)
+  streamed,        // as full, by non-temporal stores where VDT_BEV_STREAMING_STORES (lss: nz = 1;
+                   // bevdet: C a multiple of the SIMD width and a 64-byte aligned grid), else as
+                   // full: for a grid that is not in cache (one of several in flight), which it
+                   // writes without reading first; slower than full when the grid would have
+                   // stayed in cache, which these stores evict (docs/bev.md, "Splat plan")
 };
 
 class SplatPlan {
@@ -277,7 +420,38 @@ class SplatPlan {
       ++interval_lengths_[k - 1];
     }
     intervals_ = k;
+    // The counting sort is done: its counters become the occupancy of groups of 8 ranks, for the
+    // streamed lss writer: group_offset(g), the number of occupied ranks before 8 g, then
+    // group_mask(g), bit i set when rank 8 g + i has an interval; cells / 8 + 2 groups (the last
+    // one empty), which the cells + 1 counters hold from 2 cells on.
+    groups_ = shape_.cells() / 8 + 2;
+    if (groups_ + (groups_ + 3) / 4 > shape_.cells() + 1) {
+      groups_ = 0;
+    } else {
+      unsigned char* mask = group_masks();
+      std::memset(mask, 0, groups_);
+      for (std::size_t j = 0; j < k; ++j) {
+        const auto r = static_cast<std::size_t>(ranks_bev_[interval_starts_[j]]);
+        mask[r / 8] = static_cast<unsigned char>(mask[r / 8] | (1u << (r % 8)));
+      }
+      std::int32_t before = 0;
+      for (std::size_t g = 0; g < groups_; ++g) {
+        counts_[g] = before;
+        before += static_cast<std::int32_t>(detail::popcount8(mask[g]));
+      }
+    }
     ready_ = true;
+  }
+  unsigned char* group_masks() const noexcept { return reinterpret_cast<unsigned char*>(counts_ + groups_); }
+  // The occupied ranks before rank r, and the `lanes` (<= 8) occupancy bits from rank r on.
+  std::size_t occupied_before(std::size_t r) const noexcept {
+    const unsigned below = group_masks()[r / 8] & ((1u << (r % 8)) - 1u);
+    return static_cast<std::size_t>(counts_[r / 8]) + detail::popcount8(below);
+  }
+  unsigned occupancy(std::size_t r, std::size_t lanes) const noexcept {
+    const unsigned char* mask = group_masks();
+    const unsigned window = mask[r / 8] | (unsigned{mask[r / 8 + 1]} << 8);
+    return (window >> (r % 8)) & ((1u << lanes) - 1u);
   }
 
   Status check_ready() const noexcept {
@@ -302,7 +476,14 @@ class SplatPlan {
   template <class S>
   void splat_bevdet(const S* depth, const S* feat, S* bev, SplatWrite write) const noexcept {
     const std::size_t C = static_cast<std::size_t>(shape_.channels);
-    const bool zero = write == SplatWrite::full;
+    const bool zero = write != SplatWrite::occupied_cells;
+#if VDT_BEV_STREAMING_STORES
+    if constexpr (detail::kStreams<S>) {
+      if (write == SplatWrite::streamed && C % detail::StreamChunk<S>::lanes == 0 && detail::to_line_boundary(bev) == 0) {
+        return splat_bevdet_streaming(depth, feat, bev);
+      }
+    }
+#endif
     std::size_t next = 0;  // first cell not yet written
     for (std::size_t k = 0; k < intervals_; ++k) {
       const std::size_t r = interval_rank(k);
@@ -322,6 +503,11 @@ class SplatPlan {
   // touches C pages per cell and ran 1.5-3x slower (docs/bev.md, "Splat plan").
   template <class S>
   void splat_lss(const S* depth, const S* feat, S* bev, SplatWrite write) const noexcept {
+#if VDT_BEV_STREAMING_STORES
+    if constexpr (detail::kStreams<S>) {
+      if (write == SplatWrite::streamed && shape_.nz == 1 && groups_ > 0) return splat_lss_streaming(depth, feat, bev);
+    }
+#endif
     const auto nz = static_cast<std::size_t>(shape_.nz), C = static_cast<std::size_t>(shape_.channels);
     const std::size_t plane = static_cast<std::size_t>(shape_.nx) * static_cast<std::size_t>(shape_.ny);
     constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
@@ -330,7 +516,7 @@ class SplatPlan {
     const std::size_t batch = cap / width < max_batch ? cap / width : max_batch;             // cells per pass
     alignas(64) S buf[cap];
     std::size_t offset[max_batch];
-    if (write == SplatWrite::full) std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
+    if (write != SplatWrite::occupied_cells) std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
     for (std::size_t kb = 0; kb < intervals_; kb += batch) {
       const std::size_t m = intervals_ - kb < batch ? intervals_ - kb : batch;
       for (std::size_t j = 0; j < m; ++j) {  // channel 0's address of each cell
@@ -348,6 +534,89 @@ class SplatPlan {
     }
   }
 
+#if VDT_BEV_STREAMING_STORES
+  // bevdet, every scalar written once by streaming stores of whole registers (C a whole number of
+  // them, the grid 64-byte aligned): zeros for each gap, the interval's gathered values copied out.
+  template <class S>
+  void splat_bevdet_streaming(const S* depth, const S* feat, S* bev) const noexcept {
+    using Chunk = detail::StreamChunk<S>;
+    const std::size_t C = static_cast<std::size_t>(shape_.channels);
+    const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;
+    alignas(64) S acc[detail::kLssChannelChunk];
+    std::size_t next = 0;  // first scalar not yet written
+    for (std::size_t k = 0; k < intervals_; ++k) {
+      const std::size_t at = interval_rank(k) * C;
+      for (; next < at; next += Chunk::lanes) Chunk::zero(bev + next);
+      for (std::size_t c0 = 0; c0 < C; c0 += width) {
+        const std::size_t n = C - c0 < width ? C - c0 : width;
+        gather(k, depth, feat, c0, n, acc);
+        for (std::size_t i = 0; i < n; i += Chunk::lanes) Chunk::copy(bev + at + c0 + i, acc + i);
+      }
+      next = at + C;
+    }
+    for (; next < shape_.bev_size(); next += Chunk::lanes) Chunk::zero(bev + next);
+    _mm_sfence();  // the streaming stores are weakly ordered: visible before the grid is used
+  }
+
+  // lss with nz = 1, every scalar written once, plane after plane front to back:
+  //   1. the intervals are gathered (in stack batches, as the ordinary writer does) into
+  //      values[c * K + k], channel c of the k-th occupied cell, kept in the grid's own last C * K
+  //      scalars;
+  //   2. each plane is written front to back, one SIMD register per streaming store, its occupied
+  //      lanes (the plan's group masks) expanded from that plane's values in cell order. Planes
+  //      that start on a register boundary read each register's mask and first value straight
+  //      from the groups (no dependency from one register to the next); the others count them.
+  // Step 2 never overwrites a value it has yet to read: position p of plane c lies on value
+  // p - (C - c) * (cells - K) of channel c (earlier channels when negative), and by the end of
+  // the register holding p at least p + 1 - (cells - K) of channel c's values have been read.
+  template <class S>
+  void splat_lss_streaming(const S* depth, const S* feat, S* bev) const noexcept {
+    using Chunk = detail::StreamChunk<S>;
+    constexpr std::size_t L = Chunk::lanes;
+    const std::size_t C = static_cast<std::size_t>(shape_.channels), plane = shape_.cells(), K = intervals_;
+    S* values = bev + C * plane - C * K;
+    constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
+    const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;  // channels per pass
+    const std::size_t batch = cap / width;                                                   // cells per pass
+    alignas(64) S buf[cap];
+    for (std::size_t kb = 0; kb < K; kb += batch) {
+      const std::size_t m = K - kb < batch ? K - kb : batch;
+      for (std::size_t c0 = 0; c0 < C; c0 += width) {
+        const std::size_t n = C - c0 < width ? C - c0 : width;
+        for (std::size_t j = 0; j < m; ++j) gather(kb + j, depth, feat, c0, n, buf + j * n);
+        detail::transpose_block(buf, n, values + c0 * K + kb, K, n, m);
+      }
+    }
+    const unsigned char* mask = group_masks();
+    const S* const end = bev + C * plane;
+    for (std::size_t c = 0; c < C; ++c) {
+      S* d = bev + c * plane;
+      const S* v = values + c * K;
+      const std::size_t misalign = reinterpret_cast<std::uintptr_t>(d) % (L * sizeof(S)) / sizeof(S);
+      std::size_t p = misalign == 0 ? 0 : L - misalign < plane ? L - misalign : plane;
+      for (std::size_t i = 0; i < p; ++i) d[i] = occupancy(i, 1) ? v[occupied_before(i)] : S(0);
+      if (p == 0) {
+        for (; p + 8 <= plane; p += 8) {  // one group of 8 cells: 8 / L registers
+          const unsigned m8 = mask[p / 8];
+          const S* src = v + counts_[p / 8];
+          for (std::size_t h = 0; h < 8; h += L) {
+            const unsigned m = (m8 >> h) & ((1u << L) - 1u);
+            if (src + L <= end) {
+              Chunk::expand_within(d + p + h, m, src);
+            } else {
+              Chunk::expand(d + p + h, m, src);  // the grid's last values: read no further
+            }
+            src += detail::popcount8(m);
+          }
+        }
+      }
+      for (; p + L <= plane; p += L) Chunk::expand(d + p, occupancy(p, L), v + occupied_before(p));
+      for (; p < plane; ++p) d[p] = occupancy(p, 1) ? v[occupied_before(p)] : S(0);
+    }
+    _mm_sfence();
+  }
+#endif
+
   SplatShape shape_{};
   BevLayout layout_ = BevLayout::lss;
   bool ready_ = false;
@@ -358,11 +627,13 @@ class SplatPlan {
   std::int32_t* interval_starts_ = nullptr;
   std::int32_t* interval_lengths_ = nullptr;
   std::int32_t* counts_ = nullptr;
+  std::size_t groups_ = 0;  // occupancy groups after the build (0: too few cells to hold them)
 };
 
 // LSS's whole lift-splat of one frame through a plan: depth_softmax over D of the camera logits
 // (N, D, fH, fW), then the plan's sums of depth x features (N, C, fH, fW, transposed to NHWC) into
-// `grid` (every scalar written). The depth and NHWC scratch come from `ws`
+// `grid` (every scalar written; SplatWrite::streamed for a grid that is not in cache,
+// occupied_cells when the rest already holds zeros). The depth and NHWC scratch come from `ws`
 // (lift_splat_scratch(plan.shape()) scalars, returned when the call ends). The caller has checked
 // the sizes and finiteness of its inputs, naming its own tensors (planner::Pipeline, sim::Sensors).
 template <class S>
@@ -371,14 +642,14 @@ constexpr std::size_t lift_splat_scratch(const SplatShape& s) noexcept {
 }
 template <class S>
 Status lift_splat(const SplatPlan& plan, Span<const S> depth_logits, Span<const S> features_nchw, Span<S> grid,
-                  Workspace<S>& ws) noexcept {
+                  Workspace<S>& ws, SplatWrite write = SplatWrite::full) noexcept {
   const SplatShape& s = plan.shape();
   ScopedMark<S> mark(ws);
   Span<S> depth, nhwc;
   VDT_TRY(ws.take(s.points(), depth, "lift-splat depth"));
   VDT_TRY(ws.take(s.feature_size(), nhwc, "lift-splat features_nhwc"));
   VDT_TRY(depth_softmax(depth_logits, s, depth));
-  return plan.splat_nchw(Span<const S>(depth), features_nchw, nhwc, grid, SplatWrite::full);
+  return plan.splat_nchw(Span<const S>(depth), features_nchw, nhwc, grid, write);
 }
 
 // A plan that owns its storage (tests, examples, desktop use). Building allocates; splatting
