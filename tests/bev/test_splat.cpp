@@ -278,8 +278,9 @@ void plan_equals_reference(const SplatShape& s, BevLayout layout, std::uint64_t 
 }  // namespace
 
 TEST_CASE("bev.splat: the plan equals the reference loop bit for bit (float and double, both layouts)") {
-  // C = 40: four-packet, one-packet and scalar passes (SSE2 float: 16 + 16 + 4 + 4; double
-  // 8 + 8 + 8 + 8 + 2 + 2 + 2 + 2; AVX-512 float 40 = 16 + 16 + 8 scalars).
+  // C = 40 takes several of the gather's passes (eight, four and one packets, then scalars) at
+  // every SIMD width: SSE2 float 32 + 4 + 4, double 16 + 16 + 8; AVX2 float 32 + 8, double
+  // 32 + 4 + 4; AVX-512 float 16 + 16 + 8 scalars.
   // nz = 3 exercises the z * C + c folding.
   const SplatShape multi_z{2, 5, 3, 4, 40, 7, 5, 3};
   const SplatShape lss_like{2, 6, 4, 6, 64, 30, 40, 1};

@@ -99,13 +99,16 @@ inline void gather_packets(const std::int32_t* rd, const std::int32_t* rf, std::
   for (int q = 0; q < NP; ++q) Eigen::internal::pstoreu(acc + q * L, a[q]);
 }
 
-// Channels [c0, c0 + n) of one interval into acc[0, n): four packets at a time (64 floats with
-// AVX-512, 16 with SSE2: the accumulators stay in registers), then single packets, then scalars.
+// Channels [c0, c0 + n) of one interval into acc[0, n): eight packets at a time (64 floats with
+// AVX2; eight accumulators fit the 16 registers of SSE2 and AVX2), then four (64 with AVX-512),
+// then single packets, then scalars. Wider passes read each point's depth and feature-row address
+// fewer times.
 template <class S>
 inline void gather_interval(const std::int32_t* rd, const std::int32_t* rf, std::size_t len, const S* depth,
                             const S* feat, std::size_t C, std::size_t c0, std::size_t n, S* acc) noexcept {
   constexpr auto L = static_cast<std::size_t>(Eigen::internal::packet_traits<S>::size);
   std::size_t j = 0;
+  for (; j + 8 * L <= n; j += 8 * L) gather_packets<8>(rd, rf, len, depth, feat, C, c0 + j, acc + j);
   for (; j + 4 * L <= n; j += 4 * L) gather_packets<4>(rd, rf, len, depth, feat, C, c0 + j, acc + j);
   for (; j + L <= n; j += L) gather_packets<1>(rd, rf, len, depth, feat, C, c0 + j, acc + j);
   if (j < n) gather_tail(rd, rf, len, depth, feat, C, c0 + j, n - j, acc + j);
