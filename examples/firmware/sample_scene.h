@@ -2515,6 +2515,6 @@ static const char vdt_fw_sample_answer[] =
 static const float vdt_fw_sample_ego_speed = 0x1.9274f8p+3f;
 
 /* vdt_demo's plan of this scene (x, y per waypoint, metres). */
-static const float vdt_fw_sample_plan[12] = {0x1.8842fcp+2f, -0x1.7d3c2cp-6f, 0x1.8838e6p+3f, -0x1.bf90a8p-6f, 0x1.26c41cp+4f, -0x1.f6cae4p-6f, 0x1.89f408p+4f, -0x1.cf597p-6f, 0x1.ed4eecp+4f, -0x1.8084d8p-7f, 0x1.287eeep+5f, 0x1.485dep-7f};
+static const float vdt_fw_sample_plan[12] = {0x1.8842fap+2f, -0x1.7d3c48p-6f, 0x1.8838e4p+3f, -0x1.bf9068p-6f, 0x1.26c41ap+4f, -0x1.f6ca72p-6f, 0x1.89f404p+4f, -0x1.cf58b8p-6f, 0x1.ed4ee8p+4f, -0x1.808348p-7f, 0x1.287eecp+5f, 0x1.48607p-7f};
 
 #endif /* VDT_FW_SAMPLE_SCENE_H */

@@ -43,9 +43,9 @@ namespace vdt::nn::detail {
 #if VDT_NN_EIGEN_PACKETS
 template <class S>
 inline constexpr int packet_size = Eigen::internal::packet_traits<S>::size;
-// Rows per register tile of the panel product: MR x 2 packet accumulators, 16 of 32 AVX-512
-// registers (8 of 16 with AVX2 or NEON).
-inline constexpr int kPackedRows = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS >= 32 ? 8 : 4;
+// Rows per register tile of the panel product: MR x 2 packet accumulators, 16 of 32 AVX-512 or
+// NEON registers, 12 of 16 with SSE or AVX2 (with the two packets of B and the broadcast of A).
+inline constexpr int kPackedRows = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS >= 32 ? 8 : 6;
 #else
 template <class S>
 inline constexpr int packet_size = 1;
