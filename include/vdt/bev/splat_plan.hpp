@@ -128,6 +128,7 @@ inline std::size_t popcount8(unsigned m) noexcept {
 // The lss writer's stack buffer of gathered cells (cell-major), and the most channels it gathers per pass.
 inline constexpr std::size_t kLssBatchBytes = std::size_t{16} << 10;
 inline constexpr std::size_t kLssChannelChunk = 256;
+inline constexpr std::size_t kLssMaxBatch = 256;  // cells per batch (the ordinary writer keeps their offsets)
 
 #if VDT_BEV_STREAMING_STORES
 // One SIMD register of a grid written by a non-temporal store: zeros, a copy of `lanes` gathered
@@ -513,26 +514,38 @@ class SplatPlan {
 #endif
     const auto nz = static_cast<std::size_t>(shape_.nz), C = static_cast<std::size_t>(shape_.channels);
     const std::size_t plane = static_cast<std::size_t>(shape_.nx) * static_cast<std::size_t>(shape_.ny);
+    std::size_t offset[detail::kLssMaxBatch];
+    if (write != SplatWrite::occupied_cells) std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
+    gather_batches(depth, feat, [&](std::size_t kb, std::size_t m, std::size_t c0, std::size_t n, const S* buf) {
+      if (c0 == 0) {
+        for (std::size_t j = 0; j < m; ++j) {  // channel 0's address of each cell
+          const std::size_t r = interval_rank(kb + j);
+          offset[j] = (r % nz) * C * plane + r / nz;
+        }
+      }
+      for (std::size_t c = 0; c < n; ++c) {
+        S* out = bev + (c0 + c) * plane;
+        for (std::size_t j = 0; j < m; ++j) out[offset[j]] = buf[j * n + c];
+      }
+    });
+  }
+
+  // The intervals in batches of up to kLssMaxBatch cells, gathered cell-major into
+  // kLssBatchBytes of stack: for each batch (m cells from interval kb) and each pass over its
+  // channels (n from c0), emit(kb, m, c0, n, buf) with buf[j * n + c] channel c0 + c of cell kb + j.
+  template <class S, class Emit>
+  void gather_batches(const S* depth, const S* feat, Emit&& emit) const noexcept {
+    const auto C = static_cast<std::size_t>(shape_.channels);
     constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
     const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;  // channels per pass
-    constexpr std::size_t max_batch = 256;
-    const std::size_t batch = cap / width < max_batch ? cap / width : max_batch;             // cells per pass
+    const std::size_t batch = cap / width < detail::kLssMaxBatch ? cap / width : detail::kLssMaxBatch;  // cells
     alignas(64) S buf[cap];
-    std::size_t offset[max_batch];
-    if (write != SplatWrite::occupied_cells) std::memset(static_cast<void*>(bev), 0, shape_.bev_size() * sizeof(S));
     for (std::size_t kb = 0; kb < intervals_; kb += batch) {
       const std::size_t m = intervals_ - kb < batch ? intervals_ - kb : batch;
-      for (std::size_t j = 0; j < m; ++j) {  // channel 0's address of each cell
-        const std::size_t r = interval_rank(kb + j);
-        offset[j] = (r % nz) * C * plane + r / nz;
-      }
       for (std::size_t c0 = 0; c0 < C; c0 += width) {
         const std::size_t n = C - c0 < width ? C - c0 : width;
         for (std::size_t j = 0; j < m; ++j) gather(kb + j, depth, feat, c0, n, buf + j * n);
-        for (std::size_t c = 0; c < n; ++c) {
-          S* out = bev + (c0 + c) * plane;
-          for (std::size_t j = 0; j < m; ++j) out[offset[j]] = buf[j * n + c];
-        }
+        emit(kb, m, c0, n, static_cast<const S*>(buf));
       }
     }
   }
@@ -578,18 +591,9 @@ class SplatPlan {
     constexpr std::size_t L = Chunk::lanes;
     const std::size_t C = static_cast<std::size_t>(shape_.channels), plane = shape_.cells(), K = intervals_;
     S* values = bev + C * plane - C * K;
-    constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
-    const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;  // channels per pass
-    const std::size_t batch = cap / width;                                                   // cells per pass
-    alignas(64) S buf[cap];
-    for (std::size_t kb = 0; kb < K; kb += batch) {
-      const std::size_t m = K - kb < batch ? K - kb : batch;
-      for (std::size_t c0 = 0; c0 < C; c0 += width) {
-        const std::size_t n = C - c0 < width ? C - c0 : width;
-        for (std::size_t j = 0; j < m; ++j) gather(kb + j, depth, feat, c0, n, buf + j * n);
-        detail::transpose_block(buf, n, values + c0 * K + kb, K, n, m);
-      }
-    }
+    gather_batches(depth, feat, [&](std::size_t kb, std::size_t m, std::size_t c0, std::size_t n, const S* buf) {
+      detail::transpose_block(buf, n, values + c0 * K + kb, K, n, m);
+    });
     const unsigned char* mask = group_masks();
     const S* const end = bev + C * plane;
     for (std::size_t c = 0; c < C; ++c) {
