@@ -249,7 +249,7 @@ enum class SplatWrite {
                    // bevdet: C a multiple of the SIMD width and a 64-byte aligned grid), else as
                    // full: for a grid that is not in cache (one of several in flight), which it
                    // writes without reading first; slower than full when the grid would have
-                   // stayed in cache, which these stores evict (docs/bev.md, "Splat plan")
+                   // stayed in cache, which these stores evict (docs/bev.md, "Streamed writers")
 };
 
 class SplatPlan {
@@ -425,9 +425,9 @@ class SplatPlan {
     }
     intervals_ = k;
     // The counting sort is done: its counters become the occupancy of groups of 8 ranks, for the
-    // streamed lss writer: group_offset(g), the number of occupied ranks before 8 g, then
-    // group_mask(g), bit i set when rank 8 g + i has an interval; cells / 8 + 2 groups (the last
-    // one empty), which the cells + 1 counters hold from 2 cells on.
+    // streamed lss writer: counts_[g], the number of occupied ranks before 8 g, then the bytes
+    // group_masks()[g], bit i set when rank 8 g + i has an interval; cells / 8 + 2 groups (the
+    // last one empty), which the cells + 1 counters hold from 2 cells on.
     groups_ = shape_.cells() / 8 + 2;
     if (groups_ + (groups_ + 3) / 4 > shape_.cells() + 1) {
       groups_ = 0;
