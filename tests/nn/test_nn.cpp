@@ -315,6 +315,53 @@ TEST_CASE_TEMPLATE("convolution, folded BatchNorm, pooling and bilinear resizing
   CHECK(conv.forward(x, H, W, y, s.ws).code() == vdt::Errc::invalid_argument);
 }
 
+// The im2col bands (stride 2 splits each input row into its even and odd columns) against the
+// window formula, value for value: strides 1-3, kernels 1-5, paddings past the kernel, dilation,
+// rows narrower than one register and wider than one split (kIm2colChunk outputs), bands that
+// start and end inside an output row.
+TEST_CASE_TEMPLATE("im2col bands hold each window's input pixels, zero outside", S, float, double) {
+  std::size_t windows = 0, wrong = 0;
+  const int cin = 2, h = 5;
+  for (const int w : {1, 2, 3, 5, 16, 17, 33, 300, 601}) {
+    std::vector<S> x(static_cast<std::size_t>(cin * h * w));
+    for (std::size_t i = 0; i < x.size(); ++i) x[i] = static_cast<S>(i + 1);
+    for (const int stride : {1, 2, 3}) {
+      for (const int k : {1, 2, 3, 4, 5}) {
+        for (const int padding : {0, 1, 2, 3}) {
+          for (const int dilation : {1, 2}) {
+            const int ho = nn::conv_out_size(h, k, stride, padding, dilation);
+            const int wo = nn::conv_out_size(w, k, stride, padding, dilation);
+            if (ho < 1 || wo < 1) continue;
+            ++windows;
+            const auto n = static_cast<std::size_t>(ho * wo), depth = static_cast<std::size_t>(cin * k * k);
+            for (const std::size_t band : {std::size_t(7), std::size_t(64), n}) {
+              for (std::size_t first = 0; first < n; first += band) {
+                const std::size_t count = std::min(band, n - first), ld = count + 3;
+                std::vector<S> col(depth * ld, S(-7));
+                nn::detail::im2col_band(x.data(), cin, h, w, k, stride, padding, dilation, wo, first, count, col.data(), ld,
+                                        nn::detail::RowSpan{0, 0});
+                for (std::size_t row = 0; row < depth; ++row) {
+                  const int c = static_cast<int>(row) / (k * k), ky = static_cast<int>(row) / k % k, kx = static_cast<int>(row) % k;
+                  for (std::size_t j = 0; j < count; ++j) {
+                    const int oy = static_cast<int>((first + j) / static_cast<std::size_t>(wo));
+                    const int ox = static_cast<int>((first + j) % static_cast<std::size_t>(wo));
+                    const int iy = oy * stride - padding + ky * dilation, ix = ox * stride - padding + kx * dilation;
+                    const bool inside = iy >= 0 && iy < h && ix >= 0 && ix < w;
+                    const S want = inside ? x[static_cast<std::size_t>((c * h + iy) * w + ix)] : S(0);
+                    wrong += col[row * ld + j] != want ? 1 : 0;
+                  }
+                }
+              }
+            }
+          }
+        }
+      }
+    }
+  }
+  CHECK(windows == 912);  // of the 9 x 3 x 5 x 4 x 2 = 1080 windows, those with an output pixel
+  CHECK(wrong == 0);
+}
+
 TEST_CASE("cached keys and values give the uncached result; float follows double") {
   // The cross-attention block through a KvCache computed once equals the same block run twice
   // from the cache (the planner reuses it at every denoising step): bit for bit.

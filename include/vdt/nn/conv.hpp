@@ -22,6 +22,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <utility>
 
 #include <Eigen/Core>
 
@@ -122,30 +123,74 @@ constexpr std::size_t conv_band_stride(std::size_t band) noexcept {
   return lines * line;
 }
 
-// dst[i] = src[2 i] for i < n. With clang or GCC 12+, 64 bytes of results at a time from two
-// unaligned 64-byte loads and one shuffle of their even lanes (vpermt2ps on AVX-512, four
-// shufps without it), while src[2 i + 2 L - 1] lies before the last element read, src[2 (n - 1)].
+// The widest vector register of the target, in bytes: GCC lowers a vector type wider than the
+// target's registers to narrow pieces (a 64-byte shuffle on AVX2 copied 6x slower than 32-byte ones).
+#if defined(__AVX512F__)
+inline constexpr int kVectorBytes = 64;
+#elif defined(__AVX__)
+inline constexpr int kVectorBytes = 32;
+#else
+inline constexpr int kVectorBytes = 16;
+#endif
+
+// Lanes 0, 2, .., 2 L - 2 (even) and 1, 3, .., 2 L - 1 (odd) of the concatenation of a and b,
+// each of L lanes.
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)  // __builtin_shufflevector: GCC 12+
+template <class V, std::size_t... I>
+V even_lanes(V a, V b, std::index_sequence<I...>) noexcept {
+  return __builtin_shufflevector(a, b, static_cast<int>(2 * I)...);
+}
+template <class V, std::size_t... I>
+V odd_lanes(V a, V b, std::index_sequence<I...>) noexcept {
+  return __builtin_shufflevector(a, b, static_cast<int>(2 * I + 1)...);
+}
+#endif
+
+// dst[i] = src[2 i] for i < n. With clang or GCC 12+, one register of results at a time from two
+// unaligned loads and one shuffle of their even lanes (vpermt2ps on AVX-512, two vpermd and a
+// blend on AVX2), while src[2 i + 2 L - 1] lies before the last element read, src[2 (n - 1)].
 template <class S>
 void copy_even(const S* src, S* dst, int n) noexcept {
   int i = 0;
-#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)  // __builtin_shufflevector: GCC 12+
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
   if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
-    constexpr int L = static_cast<int>(64 / sizeof(S));
-    typedef S V __attribute__((vector_size(64)));
+    constexpr int L = kVectorBytes / static_cast<int>(sizeof(S));
+    typedef S V __attribute__((vector_size(kVectorBytes)));
     for (; i + L < n; i += L) {
-      V a, b, e;
+      V a, b;
       std::memcpy(&a, src + 2 * i, sizeof(V));
       std::memcpy(&b, src + 2 * i + L, sizeof(V));
-      if constexpr (sizeof(S) == 4) {
-        e = __builtin_shufflevector(a, b, 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-      } else {
-        e = __builtin_shufflevector(a, b, 0, 2, 4, 6, 8, 10, 12, 14);
-      }
+      const V e = even_lanes(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
       std::memcpy(dst + i, &e, sizeof(V));
     }
   }
 #endif
   for (; i < n; ++i) dst[i] = src[2 * i];
+}
+
+// even[i] = src[2 i] and odd[i] = src[2 i + 1] for i < n: both from the same two loads a register.
+template <class S>
+void deinterleave(const S* src, S* even, S* odd, int n) noexcept {
+  int i = 0;
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
+  if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
+    constexpr int L = kVectorBytes / static_cast<int>(sizeof(S));
+    typedef S V __attribute__((vector_size(kVectorBytes)));
+    for (; i + L <= n; i += L) {
+      V a, b;
+      std::memcpy(&a, src + 2 * i, sizeof(V));
+      std::memcpy(&b, src + 2 * i + L, sizeof(V));
+      const V e = even_lanes(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
+      const V o = odd_lanes(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
+      std::memcpy(even + i, &e, sizeof(V));
+      std::memcpy(odd + i, &o, sizeof(V));
+    }
+  }
+#endif
+  for (; i < n; ++i) {
+    even[i] = src[2 * i];
+    odd[i] = src[2 * i + 1];
+  }
 }
 
 // dst[i] = src[i * stride] for i < n: strides 1 and 2 (the BEV encoders') at memory speed.
@@ -189,6 +234,62 @@ void prefetch_rows(const S* channel, int w, RowSpan rows) noexcept {
 #endif
 }
 
+constexpr int floor_div(int a, int b) noexcept { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+
+// Stride 2: tap kx reads input column 2 ox + t, t = kx d - p, which is 2 (ox + q) + r with
+// q = floor(t / 2), r = t - 2 q: element ox + q of the input row's even (r = 0) or odd (r = 1)
+// columns. So each input row is split into its even and odd columns once, zero past the edges,
+// and each of the k rows of (c, ky) is a plain copy from one of the two at its offset q: one
+// shuffle pass a row where copying each tap with a stride-2 gather made k of them.
+inline constexpr int kIm2colChunk = 256;  // output columns per split (the halves stay on the stack)
+inline constexpr int kIm2colMaxExtra = 64;  // q's range, qmax - qmin, that the split covers
+
+template <class S>
+void im2col_band_stride2(const S* x, int cin, int h, int w, int k, int padding, int dilation, int wo, std::size_t first,
+                         std::size_t count, S* band, std::size_t ld, RowSpan next) noexcept {
+  const int qmin = floor_div(-padding, 2);
+  const int qmax = floor_div((k - 1) * dilation - padding, 2);
+  S even[kIm2colChunk + kIm2colMaxExtra], odd[kIm2colChunk + kIm2colMaxExtra];
+  const int both = w / 2;  // columns m < both have 2 m and 2 m + 1 inside the row
+  for (int c = 0; c < cin; ++c) {
+    prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
+    for (int ky = 0; ky < k; ++ky) {
+      S* rows = band + static_cast<std::size_t>((c * k + ky) * k) * ld;  // tap (c, ky, 0)
+      int oy = static_cast<int>(first / static_cast<std::size_t>(wo));
+      int ox0 = static_cast<int>(first % static_cast<std::size_t>(wo));
+      for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
+        const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), static_cast<std::size_t>(ox0) + (count - j)));
+        const std::size_t j0 = j;
+        j += static_cast<std::size_t>(ox1 - ox0);
+        const int iy = oy * 2 - padding + ky * dilation;
+        if (iy < 0 || iy >= h) {
+          for (std::size_t kx = 0; kx < static_cast<std::size_t>(k); ++kx) std::fill(rows + kx * ld + j0, rows + kx * ld + j, S(0));
+          continue;
+        }
+        const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
+        for (int cx0 = ox0; cx0 < ox1; cx0 += kIm2colChunk) {
+          const int cx1 = std::min(ox1, cx0 + kIm2colChunk);
+          const int m0 = cx0 + qmin, m1 = cx1 + qmax;  // the halves' columns [m0, m1)
+          const int v0 = std::clamp(0, m0, m1), v1 = std::clamp(both, v0, m1);
+          const auto edge = [&](int m) {  // in 64 bits: 2 m may pass INT_MAX
+            const long long e = 2LL * m;
+            even[m - m0] = e >= 0 && e < w ? in[e] : S(0);
+            odd[m - m0] = e + 1 >= 0 && e + 1 < w ? in[e + 1] : S(0);
+          };
+          for (int m = m0; m < v0; ++m) edge(m);
+          deinterleave(in + 2 * v0, even + (v0 - m0), odd + (v0 - m0), v1 - v0);
+          for (int m = v1; m < m1; ++m) edge(m);
+          for (int kx = 0; kx < k; ++kx) {
+            const int t = kx * dilation - padding, q = floor_div(t, 2);
+            const S* half = (t - 2 * q == 0 ? even : odd) + (cx0 + q - m0);
+            std::copy(half, half + (cx1 - cx0), rows + static_cast<std::size_t>(kx) * ld + j0 + static_cast<std::size_t>(cx0 - ox0));
+          }
+        }
+      }
+    }
+  }
+}
+
 // Rows (c, ky, kx) of im2col for the output pixels [first, first + count) of a [cin x h x w]
 // input: band[row * ld + j] holds input pixel (oy s - p + ky d, ox s - p + kx d) of output pixel
 // first + j = oy wo + ox, zero outside the image. The valid ox range is computed once per row.
@@ -196,6 +297,10 @@ void prefetch_rows(const S* channel, int w, RowSpan rows) noexcept {
 template <class S>
 void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int padding, int dilation, int wo,
                  std::size_t first, std::size_t count, S* band, std::size_t ld, RowSpan next) noexcept {
+  if (stride == 2 && k >= 2 &&
+      floor_div((k - 1) * dilation - padding, 2) - floor_div(-padding, 2) <= kIm2colMaxExtra) {
+    return im2col_band_stride2(x, cin, h, w, k, padding, dilation, wo, first, count, band, ld, next);
+  }
   for (int c = 0; c < cin; ++c) {
     prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
     for (int ky = 0; ky < k; ++ky) {
