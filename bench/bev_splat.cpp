@@ -174,28 +174,22 @@ void run(const Config& cfg) {
   std::size_t next = 0;
   auto cold_grid = [&] { return pool + (next++ % n_grids) * stride; };
   auto last_grid = [&] { return pool + ((next - 1) % n_grids) * stride; };
-  BENCHMARK("vdt plan lss: softmax + splat, cold output" + tag) {
+  const auto cold = [&](const bev::SplatPlan& plan, bev::SplatWrite write) {
     float* out = cold_grid();
-    s.lift_splat(s.lss.plan(), out);
+    s.lift_splat(plan, out, write);
     return out[0];
   };
+  using bev::SplatWrite;
+  BENCHMARK("vdt plan lss: softmax + splat, cold output" + tag) { return cold(s.lss.plan(), SplatWrite::full); };
   CHECK(std::memcmp(last_grid(), ours.data(), grid_bytes) == 0);
   BENCHMARK("vdt plan lss: softmax + splat, cold output, streamed" + tag) {
-    float* out = cold_grid();
-    s.lift_splat(s.lss.plan(), out, bev::SplatWrite::streamed);
-    return out[0];
+    return cold(s.lss.plan(), SplatWrite::streamed);
   };
   CHECK(std::memcmp(last_grid(), ours.data(), grid_bytes) == 0);
-  BENCHMARK("vdt plan bevdet: softmax + splat, cold output" + tag) {
-    float* out = cold_grid();
-    s.lift_splat(s.bevdet.plan(), out);
-    return out[0];
-  };
+  BENCHMARK("vdt plan bevdet: softmax + splat, cold output" + tag) { return cold(s.bevdet.plan(), SplatWrite::full); };
   CHECK(std::memcmp(last_grid(), other.data(), grid_bytes) == 0);
   BENCHMARK("vdt plan bevdet: softmax + splat, cold output, streamed" + tag) {
-    float* out = cold_grid();
-    s.lift_splat(s.bevdet.plan(), out, bev::SplatWrite::streamed);
-    return out[0];
+    return cold(s.bevdet.plan(), SplatWrite::streamed);
   };
   CHECK(std::memcmp(last_grid(), other.data(), grid_bytes) == 0);
   BENCHMARK("memset of one grid, cold" + tag) {

@@ -34,7 +34,6 @@ from scipy.signal import savgol_filter
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from check_evaluate_planner import write_mlp  # noqa: E402
 
-KEYFRAMES = 8  # main() sets it from the command line
 DT, KDT = 0.1, 0.5
 WHEELBASE, MAX_STEER, MAX_RATE, MAX_ACCEL, MAX_DECEL, MAX_SPEED = 2.588, 0.55, 0.6, 3.0, 6.0, 37.5
 LOOK_T, LOOK_MIN, LOOK_MAX, K_POS, K_SPEED, STEPS = 0.8, 3.0, 20.0, 1.0, 2.0, 10
@@ -172,9 +171,8 @@ def comfort(states):
 
 def main():
     prog, work = sys.argv[1], sys.argv[2]
-    global KEYFRAMES
     count = int(sys.argv[3]) if len(sys.argv) > 3 else 9
-    KEYFRAMES = int(sys.argv[4]) if len(sys.argv) > 4 else 8
+    keyframes = int(sys.argv[4]) if len(sys.argv) > 4 else 8
     samples = sys.argv[5] if len(sys.argv) > 5 else "4"
     runs = int(sys.argv[6]) if len(sys.argv) > 6 else 2
     shutil.rmtree(work, ignore_errors=True)
@@ -186,7 +184,7 @@ def main():
         d = os.path.join(work, f"run{r}")
         os.makedirs(d)
         p = run([prog, "--planner", "all", "--mlp", mlp, "--seed-begin", "1000000", "--count", str(count), "--mix", "all",
-                 "--keyframes", str(KEYFRAMES), "--samples", samples, "--json", "--quiet", "--trace", d + "/trace.npy",
+                 "--keyframes", str(keyframes), "--samples", samples, "--json", "--quiet", "--trace", d + "/trace.npy",
                  "--plans", d + "/plans.npy", "--svg", d + "/episode.svg"])
         outs.append((d, p.stdout))
     if failures:
@@ -207,8 +205,8 @@ def main():
     check(kinds == ["expert", "vdt", "vdt_k", "vlm", "cv", "ad_mlp"], f"planners {kinds}")
     trace = np.load(os.path.join(outs[0][0], "trace.npy"))
     plans = np.load(os.path.join(outs[0][0], "plans.npy"))
-    check(trace.shape == (6, count, 1 + 5 * KEYFRAMES, 8), f"trace shape {trace.shape}")
-    check(plans.shape == (6, count, KEYFRAMES, 7, 2), f"plans shape {plans.shape}")
+    check(trace.shape == (6, count, 1 + 5 * keyframes, 8), f"trace shape {trace.shape}")
+    check(plans.shape == (6, count, keyframes, 7, 2), f"plans shape {plans.shape}")
     worst_state, n_replayed = 0.0, 0
     for pi, p in enumerate(j["planners"]):
         check(set(p) == PLANNER_KEYS, f"{p['name']}: keys {sorted(p)}")
@@ -225,7 +223,7 @@ def main():
             st = trace[pi, ei]
             st = st[~np.isnan(st[:, 0])]
             check(len(st) >= 2 and abs(st[-1, 0] - e["end_time"]) < 1e-9, f"{where}: the trace ends at the end time")
-            check(e["end"] != "completed" or len(st) == 1 + 5 * KEYFRAMES, f"{where}: a completed episode's states")
+            check(e["end"] != "completed" or len(st) == 1 + 5 * keyframes, f"{where}: a completed episode's states")
             # The limits.
             check(np.all(np.abs(st[:, 5]) <= MAX_STEER + 1e-12), f"{where}: steering limit")
             check(np.all(np.abs(np.diff(st[:, 5])) <= MAX_RATE * DT + 1e-12), f"{where}: steering rate")
@@ -233,7 +231,7 @@ def main():
             check(np.all(st[:, 4] >= 0) and np.all(st[:, 4] <= MAX_SPEED), f"{where}: 0 <= v <= {MAX_SPEED}")
             check(np.allclose(st[:, 7], st[:, 4] * np.tan(st[:, 5]) / WHEELBASE, rtol=0, atol=1e-12), f"{where}: yaw rate")
             # The controller, keyframe by keyframe from the trace's state.
-            for k in range(KEYFRAMES):
+            for k in range(keyframes):
                 if 5 * k + 1 >= len(st) or np.isnan(plans[pi, ei, k, 0, 0]):
                     break
                 plan = Plan(plans[pi, ei, k], st[5 * k, 3])

@@ -226,11 +226,11 @@ inline void transpose_block(const S* src, std::size_t ld_src, S* dst, std::size_
   for (std::size_t i = i0; i < rows; ++i)
     for (std::size_t j = 0; j < cols; ++j) dst[i * ld_dst + j] = src[j * ld_src + i];
 }
-// Scalars before the first 64-byte boundary at or after p (p is aligned to S, as any S* is).
+// Scalars from p to the first `bytes` boundary at or after it (p is aligned to S, as any S* is).
 template <class S>
-inline std::size_t to_line_boundary(const S* p) noexcept {
-  const auto misalign = reinterpret_cast<std::uintptr_t>(p) % 64;
-  return misalign == 0 ? 0 : (64 - misalign) / sizeof(S);
+inline std::size_t to_boundary(const S* p, std::size_t bytes) noexcept {
+  const auto misalign = reinterpret_cast<std::uintptr_t>(p) % bytes;
+  return misalign == 0 ? 0 : (bytes - misalign) / sizeof(S);
 }
 #else
 template <class S>
@@ -483,7 +483,7 @@ class SplatPlan {
     const bool zero = write != SplatWrite::occupied_cells;
 #if VDT_BEV_STREAMING_STORES
     if constexpr (detail::kStreams<S>) {
-      if (write == SplatWrite::streamed && C % detail::StreamChunk<S>::lanes == 0 && detail::to_line_boundary(bev) == 0) {
+      if (write == SplatWrite::streamed && C % detail::StreamChunk<S>::lanes == 0 && detail::to_boundary(bev, 64) == 0) {
         return splat_bevdet_streaming(depth, feat, bev);
       }
     }
@@ -599,8 +599,8 @@ class SplatPlan {
     for (std::size_t c = 0; c < C; ++c) {
       S* d = bev + c * plane;
       const S* v = values + c * K;
-      const std::size_t misalign = reinterpret_cast<std::uintptr_t>(d) % (L * sizeof(S)) / sizeof(S);
-      std::size_t p = misalign == 0 ? 0 : L - misalign < plane ? L - misalign : plane;
+      const std::size_t head = detail::to_boundary(d, L * sizeof(S));  // scalars before its first register
+      std::size_t p = head < plane ? head : plane;
       for (std::size_t i = 0; i < p; ++i) d[i] = occupancy(i, 1) ? v[occupied_before(i)] : S(0);
       if (p == 0) {
         for (; p + 8 <= plane; p += 8) {  // one group of 8 cells: 8 / L registers
