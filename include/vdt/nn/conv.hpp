@@ -234,6 +234,19 @@ void prefetch_rows(const S* channel, int w, RowSpan rows) noexcept {
 #endif
 }
 
+// Output pixels [first, first + count) row by row: f(oy, ox0, ox1, j) for the pixels ox0 .. ox1 - 1
+// of output row oy, which are band columns j ..
+template <class F>
+void for_each_row_segment(std::size_t first, std::size_t count, int wo, F&& f) noexcept {
+  int oy = static_cast<int>(first / static_cast<std::size_t>(wo));
+  int ox0 = static_cast<int>(first % static_cast<std::size_t>(wo));
+  for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
+    const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), static_cast<std::size_t>(ox0) + (count - j)));
+    f(oy, ox0, ox1, j);
+    j += static_cast<std::size_t>(ox1 - ox0);
+  }
+}
+
 constexpr int floor_div(int a, int b) noexcept { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 
 // Stride 2: tap kx reads input column 2 ox + t, t = kx d - p, which is 2 (ox + q) + r with
@@ -255,16 +268,13 @@ void im2col_band_stride2(const S* x, int cin, int h, int w, int k, int padding, 
     prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
     for (int ky = 0; ky < k; ++ky) {
       S* rows = band + static_cast<std::size_t>((c * k + ky) * k) * ld;  // tap (c, ky, 0)
-      int oy = static_cast<int>(first / static_cast<std::size_t>(wo));
-      int ox0 = static_cast<int>(first % static_cast<std::size_t>(wo));
-      for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
-        const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), static_cast<std::size_t>(ox0) + (count - j)));
-        const std::size_t j0 = j;
-        j += static_cast<std::size_t>(ox1 - ox0);
+      for_each_row_segment(first, count, wo, [&](int oy, int ox0, int ox1, std::size_t j0) {
         const int iy = oy * 2 - padding + ky * dilation;
         if (iy < 0 || iy >= h) {
-          for (std::size_t kx = 0; kx < static_cast<std::size_t>(k); ++kx) std::fill(rows + kx * ld + j0, rows + kx * ld + j, S(0));
-          continue;
+          for (std::size_t kx = 0; kx < static_cast<std::size_t>(k); ++kx) {
+            std::fill(rows + kx * ld + j0, rows + kx * ld + j0 + static_cast<std::size_t>(ox1 - ox0), S(0));
+          }
+          return;
         }
         const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
         for (int cx0 = ox0; cx0 < ox1; cx0 += kIm2colChunk) {
@@ -285,7 +295,7 @@ void im2col_band_stride2(const S* x, int cin, int h, int w, int k, int padding, 
             std::copy(half, half + (cx1 - cx0), rows + static_cast<std::size_t>(kx) * ld + j0 + static_cast<std::size_t>(cx0 - ox0));
           }
         }
-      }
+      });
     }
   }
 }
@@ -316,24 +326,19 @@ void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int paddi
         const long long last = static_cast<long long>(w) - 1 - shift;
         const int ox_end =
             last < 0 ? ox_begin : std::max(ox_begin, static_cast<int>(std::min<long long>(wo, last / stride + 1)));
-        int oy = static_cast<int>(first / static_cast<std::size_t>(wo));
-        int ox0 = static_cast<int>(first % static_cast<std::size_t>(wo));
-        for (std::size_t j = 0; j < count; ++oy, ox0 = 0) {
-          // Output row oy, pixels ox0 .. ox1 - 1, at band columns j ..
-          const int ox1 = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(wo), static_cast<std::size_t>(ox0) + (count - j)));
+        for_each_row_segment(first, count, wo, [&](int oy, int ox0, int ox1, std::size_t j) {
           S* seg = row + j;  // band column j holds ox0
-          j += static_cast<std::size_t>(ox1 - ox0);
           const int iy = oy * stride - padding + ky * dilation;
           if (iy < 0 || iy >= h) {
             std::fill(seg, seg + (ox1 - ox0), S(0));
-            continue;
+            return;
           }
           const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
           const int a = std::clamp(ox_begin, ox0, ox1), b = std::clamp(ox_end, a, ox1);
           std::fill(seg, seg + (a - ox0), S(0));
           if (b > a) copy_strided(in + static_cast<std::ptrdiff_t>(a) * stride + shift, stride, seg + (a - ox0), b - a);
           std::fill(seg + (b - ox0), seg + (ox1 - ox0), S(0));
-        }
+        });
       }
     }
   }
