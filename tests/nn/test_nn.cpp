@@ -315,14 +315,14 @@ TEST_CASE_TEMPLATE("convolution, folded BatchNorm, pooling and bilinear resizing
   CHECK(conv.forward(x, H, W, y, s.ws).code() == vdt::Errc::invalid_argument);
 }
 
-// The im2col bands (stride 2 splits each input row into its even and odd columns) against the
-// window formula, value for value: strides 1-3, kernels 1-5, paddings past the kernel, dilation,
-// rows narrower than one register and wider than one split (kIm2colChunk outputs), bands that
-// start and end inside an output row.
+// The im2col bands (strides 1 and 2 copy a register at a time, the last one overlapping) against
+// the window formula, value for value: strides 1-3, kernels 1-5, paddings past the kernel,
+// dilation, rows narrower than one register and one past a register of every target (4, 8 or 16
+// floats, 2, 4 or 8 doubles), bands that start and end inside an output row.
 TEST_CASE_TEMPLATE("im2col bands hold each window's input pixels, zero outside", S, float, double) {
   std::size_t windows = 0, wrong = 0;
   const int cin = 2, h = 5;
-  for (const int w : {1, 2, 3, 5, 16, 17, 33, 300, 601}) {
+  for (const int w : {1, 2, 3, 5, 8, 9, 16, 17, 18, 33, 34, 300, 601}) {
     std::vector<S> x(static_cast<std::size_t>(cin * h * w));
     for (std::size_t i = 0; i < x.size(); ++i) x[i] = static_cast<S>(i + 1);
     for (const int stride : {1, 2, 3}) {
@@ -358,7 +358,7 @@ TEST_CASE_TEMPLATE("im2col bands hold each window's input pixels, zero outside",
       }
     }
   }
-  CHECK(windows == 912);  // of the 9 x 3 x 5 x 4 x 2 = 1080 windows, those with an output pixel
+  CHECK(windows == 1356);  // of the 13 x 3 x 5 x 4 x 2 = 1560 windows, those with an output pixel
   CHECK(wrong == 0);
 }
 

@@ -96,9 +96,10 @@ namespace detail {
 // A band's row stride is an odd number of cache lines: at a power-of-two stride the rows a tile
 // reads share a few L1 sets and evict each other.
 inline constexpr std::size_t kConvBandBytes = 512 * 1024;
-// Output channels per pass over a depth block of the band: their weights (64 x kConvDepthBlock)
-// stay in L1/L2 while the band's column blocks pass.
-inline constexpr int kConvRowBlock = 64;
+// Output channels per pass over a depth block of the band: their weights (about 64 x
+// kConvDepthBlock) stay in L1/L2 while the band's column blocks pass. A whole number of register
+// tiles (60 with AVX2's 6-row tiles): 64 left a 4-row tile in every pass, 2-4 % of BFC's forward.
+inline constexpr int kConvRowBlock = 64 / kPackedRows * kPackedRows;
 
 template <class S>
 inline constexpr std::size_t conv_depth_block =
@@ -133,76 +134,66 @@ inline constexpr int kVectorBytes = 32;
 inline constexpr int kVectorBytes = 16;
 #endif
 
-// Lanes 0, 2, .., 2 L - 2 (even) and 1, 3, .., 2 L - 1 (odd) of the concatenation of a and b,
-// each of L lanes.
+// Lanes 0, 2, .., 2 L - 2 (even) or 1, 3, .., 2 L - 1 (odd) of the concatenation of a and b,
+// each of L lanes. On 32-byte registers in two steps, each a single instruction on AVX2: the
+// even lanes of each 16-byte half of a, then of b (vshufps), then the 8-byte pieces in order
+// (vpermpd); GCC turned the one-step form into two vpermd and a blend, 25 % slower.
 #if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)  // __builtin_shufflevector: GCC 12+
-template <class V, std::size_t... I>
-V even_lanes(V a, V b, std::index_sequence<I...>) noexcept {
-  return __builtin_shufflevector(a, b, static_cast<int>(2 * I)...);
+// Lane i of the first step on 32-byte registers of L lanes: from the same 16-byte half (of H
+// lanes), the even lanes of a, then those of b.
+constexpr int half_even_lane(int i, int L) noexcept {
+  const int H = L / 2, G = H / 2;
+  return i % H < G ? i / H * H + 2 * (i % H) : L + i / H * H + 2 * (i % H - G);
 }
-template <class V, std::size_t... I>
-V odd_lanes(V a, V b, std::index_sequence<I...>) noexcept {
-  return __builtin_shufflevector(a, b, static_cast<int>(2 * I + 1)...);
-}
-#endif
-
-// dst[i] = src[2 i] for i < n. With clang or GCC 12+, one register of results at a time from two
-// unaligned loads and one shuffle of their even lanes (vpermt2ps on AVX-512, two vpermd and a
-// blend on AVX2), while src[2 i + 2 L - 1] lies before the last element read, src[2 (n - 1)].
-template <class S>
-void copy_even(const S* src, S* dst, int n) noexcept {
-  int i = 0;
-#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
-  if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
-    constexpr int L = kVectorBytes / static_cast<int>(sizeof(S));
-    typedef S V __attribute__((vector_size(kVectorBytes)));
-    for (; i + L < n; i += L) {
-      V a, b;
-      std::memcpy(&a, src + 2 * i, sizeof(V));
-      std::memcpy(&b, src + 2 * i + L, sizeof(V));
-      const V e = even_lanes(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
-      std::memcpy(dst + i, &e, sizeof(V));
-    }
-  }
-#endif
-  for (; i < n; ++i) dst[i] = src[2 * i];
-}
-
-// even[i] = src[2 i] and odd[i] = src[2 i + 1] for i < n: both from the same two loads a register.
-template <class S>
-void deinterleave(const S* src, S* even, S* odd, int n) noexcept {
-  int i = 0;
-#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
-  if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
-    constexpr int L = kVectorBytes / static_cast<int>(sizeof(S));
-    typedef S V __attribute__((vector_size(kVectorBytes)));
-    for (; i + L <= n; i += L) {
-      V a, b;
-      std::memcpy(&a, src + 2 * i, sizeof(V));
-      std::memcpy(&b, src + 2 * i + L, sizeof(V));
-      const V e = even_lanes(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
-      const V o = odd_lanes(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
-      std::memcpy(even + i, &e, sizeof(V));
-      std::memcpy(odd + i, &o, sizeof(V));
-    }
-  }
-#endif
-  for (; i < n; ++i) {
-    even[i] = src[2 * i];
-    odd[i] = src[2 * i + 1];
-  }
-}
-
-// dst[i] = src[i * stride] for i < n: strides 1 and 2 (the BEV encoders') at memory speed.
-template <class S>
-void copy_strided(const S* src, int stride, S* dst, int n) noexcept {
-  if (stride == 1) {
-    std::copy(src, src + n, dst);
-  } else if (stride == 2) {
-    copy_even(src, dst, n);
+template <int Odd, class V, std::size_t... I>
+V parity_lanes(V a, V b, std::index_sequence<I...>) noexcept {
+  constexpr int L = static_cast<int>(sizeof...(I));
+  if constexpr (sizeof(V) == 32) {
+    typedef std::uint64_t Q __attribute__((vector_size(32)));
+    const Q t = (Q)__builtin_shufflevector(a, b, (half_even_lane(static_cast<int>(I), L) + Odd)...);
+    return (V)__builtin_shufflevector(t, t, 0, 2, 1, 3);
   } else {
-    for (int i = 0; i < n; ++i) dst[i] = src[static_cast<std::ptrdiff_t>(i) * stride];
+    return __builtin_shufflevector(a, b, (static_cast<int>(2 * I) + Odd)...);
   }
+}
+#endif
+
+// dst[i] = src[i * Stride] for i < n, Stride 1 or 2 (the BEV encoders'): a register at a time
+// (with clang or GCC 12+; two loads and the even lanes at stride 2), the last register
+// overlapping its predecessor, so a row of n > L values takes no scalar steps. Every load stays
+// inside src[0 .. Stride (n - 1)]: at stride 2 the last register is the odd lanes of the pair
+// that starts one element earlier.
+template <int Stride, class S>
+void copy_stride(const S* src, S* dst, int n) noexcept {
+  static_assert(Stride == 1 || Stride == 2, "copy_stride: stride 1 or 2");
+  int i = 0;
+#if defined(__clang__) || (defined(__GNUC__) && __GNUC__ >= 12)
+  if constexpr (sizeof(S) == 4 || sizeof(S) == 8) {
+    constexpr int L = kVectorBytes / static_cast<int>(sizeof(S));
+    typedef S V __attribute__((vector_size(kVectorBytes)));
+    const auto lanes = [](const S* p, auto odd) {
+      V a;
+      std::memcpy(&a, p, sizeof(V));
+      if constexpr (Stride == 1) {
+        return a;
+      } else {
+        V b;
+        std::memcpy(&b, p + L, sizeof(V));
+        return parity_lanes<decltype(odd)::value>(a, b, std::make_index_sequence<static_cast<std::size_t>(L)>{});
+      }
+    };
+    if (n > L) {
+      for (; i + L < n; i += L) {
+        const V v = lanes(src + Stride * i, std::integral_constant<int, 0>{});
+        std::memcpy(dst + i, &v, sizeof(V));
+      }
+      const V v = lanes(src + Stride * (n - L) - (Stride - 1), std::integral_constant<int, Stride - 1>{});
+      std::memcpy(dst + n - L, &v, sizeof(V));
+      return;
+    }
+  }
+#endif
+  for (; i < n; ++i) dst[i] = src[static_cast<std::ptrdiff_t>(i) * Stride];
 }
 
 // The input rows that output pixels [first, first + count) read, as [lo, hi) (empty: lo == hi).
@@ -247,59 +238,6 @@ void for_each_row_segment(std::size_t first, std::size_t count, int wo, F&& f) n
   }
 }
 
-constexpr int floor_div(int a, int b) noexcept { return a >= 0 ? a / b : -((-a + b - 1) / b); }
-
-// Stride 2: tap kx reads input column 2 ox + t, t = kx d - p, which is 2 (ox + q) + r with
-// q = floor(t / 2), r = t - 2 q: element ox + q of the input row's even (r = 0) or odd (r = 1)
-// columns. So each input row is split into its even and odd columns once, zero past the edges,
-// and each of the k rows of (c, ky) is a plain copy from one of the two at its offset q: one
-// shuffle pass a row where copying each tap with a stride-2 gather made k of them.
-inline constexpr int kIm2colChunk = 256;  // output columns per split (the halves stay on the stack)
-inline constexpr int kIm2colMaxExtra = 64;  // q's range, qmax - qmin, that the split covers
-
-template <class S>
-void im2col_band_stride2(const S* x, int cin, int h, int w, int k, int padding, int dilation, int wo, std::size_t first,
-                         std::size_t count, S* band, std::size_t ld, RowSpan next) noexcept {
-  const int qmin = floor_div(-padding, 2);
-  const int qmax = floor_div((k - 1) * dilation - padding, 2);
-  S even[kIm2colChunk + kIm2colMaxExtra], odd[kIm2colChunk + kIm2colMaxExtra];
-  const int both = w / 2;  // columns m < both have 2 m and 2 m + 1 inside the row
-  for (int c = 0; c < cin; ++c) {
-    prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
-    for (int ky = 0; ky < k; ++ky) {
-      S* rows = band + static_cast<std::size_t>((c * k + ky) * k) * ld;  // tap (c, ky, 0)
-      for_each_row_segment(first, count, wo, [&](int oy, int ox0, int ox1, std::size_t j0) {
-        const int iy = oy * 2 - padding + ky * dilation;
-        if (iy < 0 || iy >= h) {
-          for (std::size_t kx = 0; kx < static_cast<std::size_t>(k); ++kx) {
-            std::fill(rows + kx * ld + j0, rows + kx * ld + j0 + static_cast<std::size_t>(ox1 - ox0), S(0));
-          }
-          return;
-        }
-        const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
-        for (int cx0 = ox0; cx0 < ox1; cx0 += kIm2colChunk) {
-          const int cx1 = std::min(ox1, cx0 + kIm2colChunk);
-          const int m0 = cx0 + qmin, m1 = cx1 + qmax;  // the halves' columns [m0, m1)
-          const int v0 = std::clamp(0, m0, m1), v1 = std::clamp(both, v0, m1);
-          const auto edge = [&](int m) {  // in 64 bits: 2 m may pass INT_MAX
-            const long long e = 2LL * m;
-            even[m - m0] = e >= 0 && e < w ? in[e] : S(0);
-            odd[m - m0] = e + 1 >= 0 && e + 1 < w ? in[e + 1] : S(0);
-          };
-          for (int m = m0; m < v0; ++m) edge(m);
-          deinterleave(in + 2 * v0, even + (v0 - m0), odd + (v0 - m0), v1 - v0);
-          for (int m = v1; m < m1; ++m) edge(m);
-          for (int kx = 0; kx < k; ++kx) {
-            const int t = kx * dilation - padding, q = floor_div(t, 2);
-            const S* half = (t - 2 * q == 0 ? even : odd) + (cx0 + q - m0);
-            std::copy(half, half + (cx1 - cx0), rows + static_cast<std::size_t>(kx) * ld + j0 + static_cast<std::size_t>(cx0 - ox0));
-          }
-        }
-      });
-    }
-  }
-}
-
 // Rows (c, ky, kx) of im2col for the output pixels [first, first + count) of a [cin x h x w]
 // input: band[row * ld + j] holds input pixel (oy s - p + ky d, ox s - p + kx d) of output pixel
 // first + j = oy wo + ox, zero outside the image. The valid ox range is computed once per row.
@@ -307,10 +245,6 @@ void im2col_band_stride2(const S* x, int cin, int h, int w, int k, int padding, 
 template <class S>
 void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int padding, int dilation, int wo,
                  std::size_t first, std::size_t count, S* band, std::size_t ld, RowSpan next) noexcept {
-  if (stride == 2 && k >= 2 &&
-      floor_div((k - 1) * dilation - padding, 2) - floor_div(-padding, 2) <= kIm2colMaxExtra) {
-    return im2col_band_stride2(x, cin, h, w, k, padding, dilation, wo, first, count, band, ld, next);
-  }
   for (int c = 0; c < cin; ++c) {
     prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
     for (int ky = 0; ky < k; ++ky) {
@@ -334,10 +268,19 @@ void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int paddi
             return;
           }
           const S* in = x + static_cast<std::size_t>((c * h + iy) * w);
+          // The padding: a pixel or two at a row's ends, stored one by one (a call to memset
+          // for each cost more than the copy between them).
           const int a = std::clamp(ox_begin, ox0, ox1), b = std::clamp(ox_end, a, ox1);
-          std::fill(seg, seg + (a - ox0), S(0));
-          if (b > a) copy_strided(in + static_cast<std::ptrdiff_t>(a) * stride + shift, stride, seg + (a - ox0), b - a);
-          std::fill(seg + (b - ox0), seg + (ox1 - ox0), S(0));
+          for (int o = ox0; o < a; ++o) seg[o - ox0] = S(0);
+          if (b == a) {
+          } else if (stride == 1) {
+            copy_stride<1>(in + a + shift, seg + (a - ox0), b - a);
+          } else if (stride == 2) {
+            copy_stride<2>(in + 2 * a + shift, seg + (a - ox0), b - a);
+          } else {
+            for (int o = a; o < b; ++o) seg[o - ox0] = in[static_cast<std::ptrdiff_t>(o) * stride + shift];
+          }
+          for (int o = b; o < ox1; ++o) seg[o - ox0] = S(0);
         });
       }
     }
