@@ -39,6 +39,16 @@ static_assert(VDT_CPLUSPLUS >= 201703L, "vdt needs C++17 or newer");
 #define VDT_STATUS_MESSAGE_CAPACITY 192
 #endif
 
+// Keeps a function out of its callers: for a hot loop whose registers the inliner would share
+// with the caller's (bev's ordinary lss writer ran 25 % slower when its batch loop was inlined).
+#if defined(__GNUC__) || defined(__clang__)
+#define VDT_NOINLINE __attribute__((noinline))
+#elif defined(_MSC_VER)
+#define VDT_NOINLINE __declspec(noinline)
+#else
+#define VDT_NOINLINE
+#endif
+
 // nn's Linear layers keep a packed copy of their weights for the few-row kernel
 // (nn::PackedWeights), which costs the weights' memory a second time. 0 drops the copy: products
 // then run on torch's layout directly (a d = 128 cross-attention DiT step took 57 us instead of

@@ -293,15 +293,21 @@ TEST_CASE("bev.splat: the plan equals the reference loop bit for bit (float and 
   }
   // C = 2100: the lss writer gathers 256 channels per pass (its stack batch holds 16 cells of 256).
   plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 2}, BevLayout::lss, 5);
-  // Streamed writers: C = 2100 on one z level (lss streams it; bevdet too where 2100 is a whole
-  // number of packets), and 240 points on 35 cells (7 scalars a plane past the last whole packet),
-  // nearly every cell occupied: lss's gathered values then fill most of the planes they are
-  // written over.
+  // Streamed writers (lss_like above streams in blocks of 64 ranks, 32 in double, its last block
+  // partial). lss streams planes of whole lines with at most 256 float / 128 double channels;
+  // bevdet, C a whole number of packets. Here, where they fall back to the ordinary writers:
+  // C = 2100 on one z level, and 240 points on 35 cells; and where they stream: 48 cells nearly
+  // all occupied (whole groups of 8) with C = 24 (one partial block of 160 ranks; a transpose
+  // of 24 channels), and C = 256 float / 128 double (blocks of 16 ranks, the fewest).
   for (BevLayout layout : {BevLayout::lss, BevLayout::bevdet}) {
     CAPTURE(vdt::bev::to_string(layout));
     plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 1}, layout, 6);
     plan_equals_reference<float>(SplatShape{2, 8, 3, 5, 24, 5, 7, 1}, layout, 7, true);
     plan_equals_reference<double>(SplatShape{2, 8, 3, 5, 24, 5, 7, 1}, layout, 8, true);
+    plan_equals_reference<float>(SplatShape{2, 8, 3, 5, 24, 8, 6, 1}, layout, 9, true);
+    plan_equals_reference<double>(SplatShape{2, 8, 3, 5, 24, 8, 6, 1}, layout, 10, true);
+    plan_equals_reference<float>(SplatShape{1, 4, 4, 4, 256, 8, 4, 1}, layout, 11);
+    plan_equals_reference<double>(SplatShape{1, 4, 4, 4, 128, 8, 4, 1}, layout, 12);
   }
 }
 

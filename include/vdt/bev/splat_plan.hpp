@@ -17,8 +17,8 @@
 //   lss     channel-major: one memset of the grid, then batches of cells stored plane by plane.
 // SplatWrite::occupied_cells skips the zeros (the same cells are occupied every frame).
 // SplatWrite::streamed writes every scalar once by non-temporal stores (VDT_BEV_STREAMING_STORES),
-// for a grid that is not in cache: bevdet in its one pass; lss (nz = 1) gathers the channel-major
-// values into the grid's own tail, then writes each plane front to back from them.
+// for a grid that is not in cache: bevdet in its one pass; lss (nz = 1) front to back in blocks of
+// ranks, each gathered on the stack and streamed out plane by plane.
 // The summation order of each cell is the reference loop's (frustum order) and the operation is
 // the same multiply-add (detail::madd), so the plan equals splat_reference() bit for bit, in
 // float and in double.
@@ -53,6 +53,7 @@
 
 #include "vdt/bev/lift.hpp"
 #include "vdt/bev/splat.hpp"
+#include "vdt/config.hpp"
 #include "vdt/core/checks.hpp"
 #include "vdt/core/span.hpp"
 #include "vdt/core/status.hpp"
@@ -132,8 +133,9 @@ inline constexpr std::size_t kLssMaxBatch = 256;  // cells per batch (the ordina
 
 #if VDT_BEV_STREAMING_STORES
 // One SIMD register of a grid written by a non-temporal store: zeros, a copy of `lanes` gathered
-// values, or (lss) the lanes set in m taken in order from src, zeros elsewhere (only popcount8(m)
-// values are read). d is aligned to the register; src need not be.
+// values, or (lss) the lanes set in m taken in order from src, zeros elsewhere (a whole register
+// is loaded from src, of which popcount8(m) lanes are used). d is aligned to the register; src
+// need not be.
 template <class S>
 struct StreamChunk;
 // AVX2 has no expand instruction: kExpand.lane[m][i] is the source lane of lane i under mask m
@@ -156,13 +158,7 @@ struct StreamChunk<float> {
   static constexpr std::size_t lanes = 8;
   static void zero(float* d) noexcept { _mm256_stream_ps(d, _mm256_setzero_ps()); }
   static void copy(float* d, const float* src) noexcept { _mm256_stream_ps(d, _mm256_loadu_ps(src)); }
-  static void expand(float* d, unsigned m, const float* src) noexcept {
-    const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    const __m256i count = _mm256_set1_epi32(static_cast<int>(popcount8(m)));
-    store_expanded(d, m, _mm256_maskload_ps(src, _mm256_cmpgt_epi32(count, lane)));
-  }
-  // The same when src[0, lanes) may all be read (they are inside the caller's storage).
-  static void expand_within(float* d, unsigned m, const float* src) noexcept { store_expanded(d, m, _mm256_loadu_ps(src)); }
+  static void expand(float* d, unsigned m, const float* src) noexcept { store_expanded(d, m, _mm256_loadu_ps(src)); }
   static void store_expanded(float* d, unsigned m, __m256 v) noexcept {
     const __m256i index = _mm256_load_si256(reinterpret_cast<const __m256i*>(kExpand.lane[m]));
     _mm256_stream_ps(d, _mm256_blendv_ps(_mm256_permutevar8x32_ps(v, index), _mm256_setzero_ps(), _mm256_castsi256_ps(index)));
@@ -175,11 +171,7 @@ struct StreamChunk<double> {
   static void copy(double* d, const double* src) noexcept { _mm256_stream_pd(d, _mm256_loadu_pd(src)); }
   // The 4-lane expand as an 8-lane permute of the doubles' float halves: lane 2i + h takes
   // 2 * source + h, zeroed (blend on the sign) where bit i is clear.
-  static void expand(double* d, unsigned m, const double* src) noexcept {
-    const __m256i count = _mm256_set1_epi64x(static_cast<long long>(popcount8(m)));
-    store_expanded(d, m, _mm256_maskload_pd(src, _mm256_cmpgt_epi64(count, _mm256_setr_epi64x(0, 1, 2, 3))));
-  }
-  static void expand_within(double* d, unsigned m, const double* src) noexcept { store_expanded(d, m, _mm256_loadu_pd(src)); }
+  static void expand(double* d, unsigned m, const double* src) noexcept { store_expanded(d, m, _mm256_loadu_pd(src)); }
   static void store_expanded(double* d, unsigned m, __m256d v) noexcept {
     const __m128i source = _mm_load_si128(reinterpret_cast<const __m128i*>(kExpand.lane[m]));  // lanes 0..3
     const __m256i twice = _mm256_permutevar8x32_epi32(_mm256_castsi128_si256(source), _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3));
@@ -245,8 +237,9 @@ enum class SplatWrite {
   full,            // every scalar of the grid: zeros where no point lands (the default)
   occupied_cells,  // only the plan's intervals() cells; the caller guarantees the rest is zero
                    // (storage zeroed once, or last written by a splat of this same plan)
-  streamed,        // as full, by non-temporal stores where VDT_BEV_STREAMING_STORES (lss: nz = 1;
-                   // bevdet: C a multiple of the SIMD width and a 64-byte aligned grid), else as
+  streamed,        // as full, by non-temporal stores where VDT_BEV_STREAMING_STORES (a 64-byte
+                   // aligned grid; lss: nz = 1, nx ny a multiple of 16, C <= 256 float or 128
+                   // double; bevdet: C a multiple of the SIMD width), else as
                    // full: for a grid that is not in cache (one of several in flight), which it
                    // writes without reading first; slower than full when the grid would have
                    // stayed in cache, which these stores evict (docs/bev.md, "Streamed writers")
@@ -447,17 +440,6 @@ class SplatPlan {
     ready_ = true;
   }
   unsigned char* group_masks() const noexcept { return reinterpret_cast<unsigned char*>(counts_ + groups_); }
-  // The occupied ranks before rank r, and the `lanes` (<= 8) occupancy bits from rank r on.
-  std::size_t occupied_before(std::size_t r) const noexcept {
-    const unsigned below = group_masks()[r / 8] & ((1u << (r % 8)) - 1u);
-    return static_cast<std::size_t>(counts_[r / 8]) + detail::popcount8(below);
-  }
-  unsigned occupancy(std::size_t r, std::size_t lanes) const noexcept {
-    const unsigned char* mask = group_masks();
-    const unsigned window = mask[r / 8] | (unsigned{mask[r / 8 + 1]} << 8);
-    return (window >> (r % 8)) & ((1u << lanes) - 1u);
-  }
-
   Status check_ready() const noexcept {
     if (ready_) return {};
     return Status(Errc::invalid_argument, "splat plan: not built (SplatPlan::build or build_from_ranks)");
@@ -509,7 +491,9 @@ class SplatPlan {
   void splat_lss(const S* depth, const S* feat, S* bev, SplatWrite write) const noexcept {
 #if VDT_BEV_STREAMING_STORES
     if constexpr (detail::kStreams<S>) {
-      if (write == SplatWrite::streamed && shape_.nz == 1 && groups_ > 0) return splat_lss_streaming(depth, feat, bev);
+      if (write == SplatWrite::streamed && lss_block<S>() > 0 && detail::to_boundary(bev, 64) == 0) {
+        return splat_lss_streaming(depth, feat, bev);
+      }
     }
 #endif
     const auto nz = static_cast<std::size_t>(shape_.nz), C = static_cast<std::size_t>(shape_.channels);
@@ -533,8 +517,10 @@ class SplatPlan {
   // The intervals in batches of up to kLssMaxBatch cells, gathered cell-major into
   // kLssBatchBytes of stack: for each batch (m cells from interval kb) and each pass over its
   // channels (n from c0), emit(kb, m, c0, n, buf) with buf[j * n + c] channel c0 + c of cell kb + j.
+  // Not inlined into splat_lss: there its per-plane store loop reloaded two pointers from the
+  // stack at every cell (GCC 12), 25 % slower.
   template <class S, class Emit>
-  void gather_batches(const S* depth, const S* feat, Emit&& emit) const noexcept {
+  VDT_NOINLINE void gather_batches(const S* depth, const S* feat, Emit&& emit) const noexcept {
     const auto C = static_cast<std::size_t>(shape_.channels);
     constexpr std::size_t cap = detail::kLssBatchBytes / sizeof(S);
     const std::size_t width = C < detail::kLssChannelChunk ? C : detail::kLssChannelChunk;  // channels per pass
@@ -574,53 +560,58 @@ class SplatPlan {
     _mm_sfence();  // the streaming stores are weakly ordered: visible before the grid is used
   }
 
-  // lss with nz = 1, every scalar written once, plane after plane front to back:
-  //   1. the intervals are gathered (in stack batches, as the ordinary writer does) into
-  //      values[c * K + k], channel c of the k-th occupied cell, kept in the grid's own last C * K
-  //      scalars;
-  //   2. each plane is written front to back, one SIMD register per streaming store, its occupied
-  //      lanes (the plan's group masks) expanded from that plane's values in cell order. Planes
-  //      that start on a register boundary read each register's mask and first value straight
-  //      from the groups (no dependency from one register to the next); the others count them.
-  // Step 2 never overwrites a value it has yet to read: position p of plane c lies on value
-  // p - (C - c) * (cells - K) of channel c (earlier channels when negative), and by the end of
-  // the register holding p at least p + 1 - (cells - K) of channel c's values have been read.
+  // Ranks per block of the streamed lss writer: a multiple of 16, so that each plane's part of a
+  // block is whole 64-byte lines, whose C channels fit kLssBatchBytes; 0 when it cannot run
+  // (nz > 1, no occupancy groups, planes that are not whole lines, or more than 256 float /
+  // 128 double channels).
+  template <class S>
+  std::size_t lss_block() const noexcept {
+    const auto C = static_cast<std::size_t>(shape_.channels);
+    if (shape_.nz != 1 || groups_ == 0 || shape_.cells() % 16 != 0) return 0;
+    return detail::kLssBatchBytes / sizeof(S) / C / 16 * 16;
+  }
+  // lss with nz = 1, every scalar written once, front to back in blocks of R ranks (64 at C = 64):
+  // the block's intervals are gathered cell-major on the stack and transposed (8 x 8 register
+  // blocks) to channel-major values; then each plane's R positions are streamed out, a group of
+  // 8 cells at a time: zeros for an empty group, else its occupied lanes expanded from the plane's
+  // values by a table-driven permute (AVX2 has no expand instruction). The plan keeps, in its
+  // counting sort's counters, each group's mask and the number of occupied cells before it. Each
+  // plane's part of a block is whole lines, so no write-combining buffer is flushed half full.
   template <class S>
   void splat_lss_streaming(const S* depth, const S* feat, S* bev) const noexcept {
     using Chunk = detail::StreamChunk<S>;
-    constexpr std::size_t L = Chunk::lanes;
-    const std::size_t C = static_cast<std::size_t>(shape_.channels), plane = shape_.cells(), K = intervals_;
-    S* values = bev + C * plane - C * K;
-    gather_batches(depth, feat, [&](std::size_t kb, std::size_t m, std::size_t c0, std::size_t n, const S* buf) {
-      detail::transpose_block(buf, n, values + c0 * K + kb, K, n, m);
-    });
+    constexpr std::size_t L = Chunk::lanes, cap = detail::kLssBatchBytes / sizeof(S);
+    const std::size_t C = static_cast<std::size_t>(shape_.channels), plane = shape_.cells(), R = lss_block<S>();
+    alignas(64) S cells[cap];
+    alignas(64) S values[cap + L];  // + L: the last group's register load reads past its values
     const unsigned char* mask = group_masks();
-    const S* const end = bev + C * plane;
-    for (std::size_t c = 0; c < C; ++c) {
-      S* d = bev + c * plane;
-      const S* v = values + c * K;
-      const std::size_t head = detail::to_boundary(d, L * sizeof(S));  // scalars before its first register
-      std::size_t p = head < plane ? head : plane;
-      for (std::size_t i = 0; i < p; ++i) d[i] = occupancy(i, 1) ? v[occupied_before(i)] : S(0);
-      if (p == 0) {
-        for (; p + 8 <= plane; p += 8) {  // one group of 8 cells: 8 / L registers
+    for (std::size_t r0 = 0, k = 0; r0 < plane; r0 += R) {
+      const std::size_t r1 = plane - r0 < R ? plane : r0 + R;
+      std::size_t m = 0;  // the block's occupied cells: intervals k .. k + m - 1
+      for (; k + m < intervals_ && interval_rank(k + m) < r1; ++m) gather(k + m, depth, feat, 0, C, cells + m * C);
+      detail::transpose_block(static_cast<const S*>(cells), C, values, m, C, m);
+      for (std::size_t i = 0; i < L; ++i) values[C * m + i] = S(0);
+      const auto before = static_cast<std::size_t>(counts_[r0 / 8]);  // occupied cells before the block
+      for (std::size_t c = 0; c < C; ++c) {
+        S* d = bev + c * plane;
+        const S* v = values + c * m;
+        for (std::size_t p = r0; p < r1; p += 8) {
           const unsigned m8 = mask[p / 8];
-          const S* src = v + counts_[p / 8];
+          if (m8 == 0) {
+            for (std::size_t h = 0; h < 8; h += L) Chunk::zero(d + p + h);
+            continue;
+          }
+          const S* src = v + (static_cast<std::size_t>(counts_[p / 8]) - before);
           for (std::size_t h = 0; h < 8; h += L) {
-            const unsigned m = (m8 >> h) & ((1u << L) - 1u);
-            if (src + L <= end) {
-              Chunk::expand_within(d + p + h, m, src);
-            } else {
-              Chunk::expand(d + p + h, m, src);  // the grid's last values: read no further
-            }
-            src += detail::popcount8(m);
+            const unsigned mh = (m8 >> h) & ((1u << L) - 1u);
+            Chunk::expand(d + p + h, mh, src);
+            src += detail::popcount8(mh);
           }
         }
       }
-      for (; p + L <= plane; p += L) Chunk::expand(d + p, occupancy(p, L), v + occupied_before(p));
-      for (; p < plane; ++p) d[p] = occupancy(p, 1) ? v[occupied_before(p)] : S(0);
+      k += m;
     }
-    _mm_sfence();
+    _mm_sfence();  // the streaming stores are weakly ordered: visible before the grid is used
   }
 #endif
 
