@@ -584,14 +584,23 @@ class SplatPlan {
     const std::size_t C = static_cast<std::size_t>(shape_.channels), plane = shape_.cells(), R = lss_block<S>();
     alignas(64) S cells[cap];
     alignas(64) S values[cap + L];  // + L: the last group's register load reads past its values
+    // Locals: the streaming stores may alias anything (__m256 is may_alias), so members would be
+    // reloaded after each.
     const unsigned char* mask = group_masks();
+    const std::int32_t* counts = counts_;
     for (std::size_t r0 = 0, k = 0; r0 < plane; r0 += R) {
       const std::size_t r1 = plane - r0 < R ? plane : r0 + R;
       std::size_t m = 0;  // the block's occupied cells: intervals k .. k + m - 1
       for (; k + m < intervals_ && interval_rank(k + m) < r1; ++m) gather(k + m, depth, feat, 0, C, cells + m * C);
       detail::transpose_block(static_cast<const S*>(cells), C, values, m, C, m);
       for (std::size_t i = 0; i < L; ++i) values[C * m + i] = S(0);
-      const auto before = static_cast<std::size_t>(counts_[r0 / 8]);  // occupied cells before the block
+      if (m == 0) {  // an empty block: zeros in every plane
+        for (std::size_t c = 0; c < C; ++c) {
+          for (std::size_t p = r0; p < r1; p += L) Chunk::zero(bev + c * plane + p);
+        }
+        continue;
+      }
+      const auto before = static_cast<std::size_t>(counts[r0 / 8]);  // occupied cells before the block
       for (std::size_t c = 0; c < C; ++c) {
         S* d = bev + c * plane;
         const S* v = values + c * m;
@@ -601,7 +610,7 @@ class SplatPlan {
             for (std::size_t h = 0; h < 8; h += L) Chunk::zero(d + p + h);
             continue;
           }
-          const S* src = v + (static_cast<std::size_t>(counts_[p / 8]) - before);
+          const S* src = v + (static_cast<std::size_t>(counts[p / 8]) - before);
           for (std::size_t h = 0; h < 8; h += L) {
             const unsigned mh = (m8 >> h) & ((1u << L) - 1u);
             Chunk::expand(d + p + h, mh, src);
