@@ -179,7 +179,9 @@ void small_nn_tile(Eigen::Index k, const S* a, Eigen::Index lda, const S* b, Eig
   for (; p + U <= k; p += U) {
     for (int u = 0; u < U; ++u) step(acc[u], p + u);
   }
-  for (; p < k; ++p) step(acc[0], p);
+  // The last k % U depths, counted to U - 1 so that GCC sees the loop's bound (from k alone it
+  // warned -Waggressive-loop-optimizations of an index overflow after 2^62 steps).
+  for (int u = 0; u + 1 < U && p + u < k; ++u) step(acc[0], p + u);
   for (int i = 0; i < MR; ++i) {
     for (int q = 0; q < NP; ++q) {
       for (int u = 1; u < U; ++u) acc[0][i][q] = padd(acc[0][i][q], acc[u][i][q]);
