@@ -98,7 +98,7 @@ namespace detail {
 inline constexpr std::size_t kConvBandBytes = 512 * 1024;
 // Output channels per pass over a depth block of the band: their weights (about 64 x
 // kConvDepthBlock) stay in L1/L2 while the band's column blocks pass. A whole number of register
-// tiles (60 with AVX2's 6-row tiles): 64 left a 4-row tile in every pass, 2-4 % of BFC's forward.
+// tiles (60 with AVX2's 6-row tiles): 64 left a 4-row tile in every pass, about 2 % of BFC's forward.
 inline constexpr int kConvRowBlock = 64 / kPackedRows * kPackedRows;
 
 template <class S>
