@@ -364,6 +364,92 @@ void eigen_gemm(Eigen::Index m, Eigen::Index n, Eigen::Index k, const S* a, Eige
   }
 }
 
+// The direct convolution's register tile (nn/conv.hpp): acc [MR output pixels x 2 packets of
+// output channels] += every tap's input value times the tap's weights, for `channels` input
+// channels and the kernel rows [ky0, ky1). Per tap, two packets of packed weights (one block of
+// nn::PackedConvWeights, at channel 0 row 0 tap 0) against broadcasts of the MR pixels' inputs:
+// MR x 2 independent FMAs, as in the panel product. `in` is the first pixel's input at (channel
+// 0, row ky0, tap 0); channels lie `plane` apart, kernel rows `row_step`, taps `dilation`, pixels
+// `stride`. acc_io holds the MR pixels' 2 L sums, pixel after pixel.
+template <class S, int MR, int K, int Stride, int Dilation>
+void conv_tile(const S* in, std::ptrdiff_t plane, std::ptrdiff_t row_step, std::ptrdiff_t stride_,
+               std::ptrdiff_t dilation_, int channels, int ky0, int ky1, const S* w, S* acc_io) noexcept {
+  // Stride and Dilation 0: the run-time values (1 and 2 are compile-time, so the broadcasts
+  // address with constant offsets: with run-time ones GCC ran out of registers in the loop).
+  const std::ptrdiff_t stride = Stride > 0 ? Stride : stride_, dilation = Dilation > 0 ? Dilation : dilation_;
+  using P = typename Eigen::internal::packet_traits<S>::type;
+  using Eigen::internal::pmadd;
+  using Eigen::internal::ploadu;
+  using Eigen::internal::pset1;
+  using Eigen::internal::pstoreu;
+  constexpr int L = packet_size<S>, NB = 2 * L;
+  const int steps = channels * (ky1 - ky0) * K;
+  if (steps <= 0) return;
+  P acc[MR][2];
+  for (int i = 0; i < MR; ++i) {
+    acc[i][0] = ploadu<P>(acc_io + i * NB);
+    acc[i][1] = ploadu<P>(acc_io + i * NB + L);
+  }
+  // One loop over every tap of every kernel row of every channel, a tap per step: GCC spilled
+  // accumulators around nested loops, and, unrolling a loop over a row's K taps, loaded every
+  // tap's weights first.
+  const int per_channel = ky1 - ky0;
+  std::ptrdiff_t at = 0;                                          // the tap's input
+  std::ptrdiff_t wat = static_cast<std::ptrdiff_t>(ky0) * K * NB;  // its weights
+  const std::ptrdiff_t next_row = row_step - K * dilation;
+  const std::ptrdiff_t next_channel = plane - static_cast<std::ptrdiff_t>(per_channel) * row_step;
+  const std::ptrdiff_t next_weights = static_cast<std::ptrdiff_t>(K - per_channel) * K * NB;
+  for (int t = 0, kx = 0, ky = 0; t < steps; ++t) {
+    const P w0 = ploadu<P>(w + wat), w1 = ploadu<P>(w + wat + L);
+    const S* px = in + at;
+    for (int i = 0; i < MR; ++i) {
+      const P b = pset1<P>(px[i * stride]);
+      acc[i][0] = pmadd(b, w0, acc[i][0]);
+      acc[i][1] = pmadd(b, w1, acc[i][1]);
+    }
+    at += dilation;
+    wat += NB;
+    if (++kx == K) {
+      kx = 0;
+      at += next_row;
+      if (++ky == per_channel) {
+        ky = 0;
+        at += next_channel;
+        wat += next_weights;
+      }
+    }
+  }
+  for (int i = 0; i < MR; ++i) {
+    pstoreu(acc_io + i * NB, acc[i][0]);
+    pstoreu(acc_io + i * NB + L, acc[i][1]);
+  }
+}
+
+// y [channels x pixels] (row stride ldy) = the transpose of acc [pixels x 2 L] (pixel after pixel):
+// L x L blocks through registers (Eigen's ptranspose) when every channel of the block is wanted,
+// the rest one value at a time.
+template <class S>
+void store_channels(const S* acc, int pixels, int channels, S* y, std::size_t ldy) noexcept {
+  using P = typename Eigen::internal::packet_traits<S>::type;
+  constexpr int L = packet_size<S>, NB = 2 * L;
+  int i = 0;
+  if (channels == NB) {
+    for (; i + L <= pixels; i += L) {
+      for (int half = 0; half < 2; ++half) {
+        Eigen::internal::PacketBlock<P, L> block;
+        for (int r = 0; r < L; ++r) block.packet[r] = Eigen::internal::ploadu<P>(acc + (i + r) * NB + half * L);
+        Eigen::internal::ptranspose(block);
+        for (int r = 0; r < L; ++r) {
+          Eigen::internal::pstoreu(y + static_cast<std::size_t>(half * L + r) * ldy + static_cast<std::size_t>(i), block.packet[r]);
+        }
+      }
+    }
+  }
+  for (int t = 0; t < channels; ++t) {
+    for (int j = i; j < pixels; ++j) y[static_cast<std::size_t>(t) * ldy + static_cast<std::size_t>(j)] = acc[j * NB + t];
+  }
+}
+
 #else  // the plain loops
 
 template <class S, int K>
@@ -401,6 +487,32 @@ void softmax_exp_rows(S* scores, std::size_t rows, std::size_t keys, std::size_t
       sum += row[j];
     }
     sums[i] = sum;
+  }
+}
+
+template <class S, int MR, int K, int /*Stride*/, int /*Dilation*/>
+void conv_tile(const S* in, std::ptrdiff_t plane, std::ptrdiff_t row_step, std::ptrdiff_t stride,
+               std::ptrdiff_t dilation, int channels, int ky0, int ky1, const S* w, S* acc_io) noexcept {
+  constexpr int NB = panel_columns<S>;
+  for (int c = 0; c < channels; ++c) {
+    for (int ky = ky0; ky < ky1; ++ky) {
+      const S* row = in + c * plane + (ky - ky0) * row_step;
+      const S* wk = w + static_cast<std::ptrdiff_t>((c * K + ky) * K) * NB;
+      for (int kx = 0; kx < K; ++kx) {
+        for (int i = 0; i < MR; ++i) {
+          const S b = row[kx * dilation + i * stride];
+          for (int t = 0; t < NB; ++t) acc_io[i * NB + t] += b * wk[kx * NB + t];
+        }
+      }
+    }
+  }
+}
+
+template <class S>
+void store_channels(const S* acc, int pixels, int channels, S* y, std::size_t ldy) noexcept {
+  constexpr int NB = panel_columns<S>;
+  for (int t = 0; t < channels; ++t) {
+    for (int j = 0; j < pixels; ++j) y[static_cast<std::size_t>(t) * ldy + static_cast<std::size_t>(j)] = acc[j * NB + t];
   }
 }
 

@@ -31,6 +31,7 @@
 #include "vdt/core/status.hpp"
 #include "vdt/nn/gemm.hpp"
 #include "vdt/nn/layers.hpp"
+#include "vdt/nn/packed.hpp"
 #include "vdt/nn/params.hpp"
 #include "vdt/nn/weights.hpp"
 #include "vdt/nn/workspace.hpp"
@@ -287,6 +288,81 @@ void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int paddi
   }
 }
 
+// ---- the direct convolution -------------------------------------------------------------------
+// With packed weights (nn/packed.hpp's PackedConvWeights) a convolution needs no im2col: each
+// output row, each block of panel_width output channels, runs register tiles of kPackedRows
+// pixels (detail::conv_tile) that broadcast the input in place and accumulate onto one row of
+// sums, which are then transposed into y. Input channels go in passes of about kConvDirectTaps
+// taps, so that a pass's weights (4.6 KB for 3 x 3 floats) stay in L1 while the row's tiles pass.
+// 8 channels x 9 taps measured fastest at BFC's shapes (16 x 9 was 0-8 % slower, 32 x 9 up to 20 %).
+inline constexpr int kConvDirectTaps = 72;
+// Which convolutions take the direct path, as measured against the im2col product (AVX2, one
+// thread): kernels wider than 1 (a 1 x 1 convolution has one tap per channel, and its im2col is a
+// plain copy: 0.9x) whose weights fit in 1.25 MB (each output row streams every weight once:
+// 256 -> 256 channels, 3 x 3 at 50 x 50, 2.4 MB of weights, ran 0.8x).
+inline constexpr std::size_t kConvDirectWeightBytes = 1280 * 1024;
+template <class S>
+constexpr bool conv_runs_direct(int cout, std::size_t depth, int k) noexcept {
+  return k > 1 && static_cast<std::size_t>(cout) * depth * sizeof(S) <= kConvDirectWeightBytes;
+}
+
+// The tiles of an output row: ceil(wo / MR) tiles of even width (base + 1 pixels for the first
+// `extra`, base for the rest), since a tile much narrower than MR has too few accumulators to
+// hide the FMA latency (BFC's stage 3 is 25 pixels wide: 6 + 6 + 6 + 6 + 1 ran 12 % slower than
+// 5 x 5). Tiles [left_tiles, right_tile) read the input in place: every tap falls inside it.
+// The others touch the padding and read a zero-padded copy of their input columns (a strip,
+// built once per output row): pixels [0, left) and [right, wo).
+struct DirectColumns {
+  int tiles, base, extra, left_tiles, right_tile, left, right;
+  int start(int t) const noexcept { return t * base + std::min(t, extra); }
+  int width(int t) const noexcept { return base + (t < extra ? 1 : 0); }
+};
+inline DirectColumns direct_columns(int w, int wo, int k, int stride, int padding, int dilation, int mr) noexcept {
+  DirectColumns c{};
+  c.tiles = (wo + mr - 1) / mr;
+  c.base = wo / c.tiles;
+  c.extra = wo - c.base * c.tiles;
+  // [first, end): the pixels whose taps all fall inside the input.
+  const long long first = std::min<long long>(wo, (static_cast<long long>(padding) + stride - 1) / stride);
+  const long long last = static_cast<long long>(w) - 1 - static_cast<long long>(k - 1) * dilation + padding;
+  const long long end = last < 0 ? first : std::max(first, std::min<long long>(wo, last / stride + 1));
+  c.left_tiles = 0;
+  while (c.left_tiles < c.tiles && c.start(c.left_tiles) < first) ++c.left_tiles;
+  c.right_tile = c.tiles;
+  while (c.right_tile > c.left_tiles && c.start(c.right_tile - 1) + c.width(c.right_tile - 1) > end) --c.right_tile;
+  c.left = c.start(c.left_tiles);
+  c.right = c.start(c.right_tile);
+  return c;
+}
+// Input columns of a strip of `pixels` output pixels (0 for none).
+inline std::size_t strip_columns(int pixels, int k, int stride, int dilation) noexcept {
+  if (pixels <= 0) return 0;
+  return static_cast<std::size_t>(pixels - 1) * static_cast<std::size_t>(stride) +
+         static_cast<std::size_t>(k - 1) * static_cast<std::size_t>(dilation) + 1;
+}
+// Scalars of the direct path's scratch: one row of sums [wo x panel_width], then both strips
+// [cin x k x columns].
+template <class S>
+constexpr std::size_t direct_scratch_size(int cin, int k, int w, int wo, int stride, int padding, int dilation) noexcept {
+  const DirectColumns c = direct_columns(w, wo, k, stride, padding, dilation, kPackedRows);
+  const std::size_t columns =
+      strip_columns(c.left, k, stride, dilation) + strip_columns(wo - c.right, k, stride, dilation);
+  return add_sat(mul_sat(static_cast<std::size_t>(wo), static_cast<std::size_t>(panel_width<S>)),
+                 mul_sat(mul_sat(static_cast<std::size_t>(cin), static_cast<std::size_t>(k)), columns));
+}
+
+// Tiles of exactly `pixels` (< MR) pixels for the end of a range.
+template <class S, int MR, int K, int Stride, int Dilation>
+void conv_tile_tail(int pixels, const S* in, std::ptrdiff_t plane, std::ptrdiff_t row_step, std::ptrdiff_t stride,
+                    std::ptrdiff_t dilation, int channels, int ky0, int ky1, const S* w, S* acc) noexcept {
+  if constexpr (MR > 0) {
+    if (pixels == MR) {
+      return conv_tile<S, MR, K, Stride, Dilation>(in, plane, row_step, stride, dilation, channels, ky0, ky1, w, acc);
+    }
+    conv_tile_tail<S, MR - 1, K, Stride, Dilation>(pixels, in, plane, row_step, stride, dilation, channels, ky0, ky1, w, acc);
+  }
+}
+
 }  // namespace detail
 
 template <class S, int Cin, int Cout, int K, bool HasBias = true, class Storage = Owned>
@@ -300,14 +376,20 @@ struct Conv2d {
   static constexpr std::size_t depth = static_cast<std::size_t>(Cin) * K * K;  // im2col rows
   ParamsOf<Storage, S, static_cast<std::size_t>(Cout) * Cin * K * K> weight;  // [Cout x Cin x K x K]
   ParamsOf<Storage, S, Cout> bias;
+  // Owned: `weight` again in output-channel blocks, for the direct convolution; visit_weights (and
+  // so io::bind) and fold_batchnorm rebuild it. After writing `weight` directly, call pack():
+  // unpacked, the forward runs the im2col product, equally right and slower.
+  PackedConvWeights<S, Cout, depth, Storage, detail::conv_runs_direct<S>(Cout, depth, K)> packed;
   int stride = 1, padding = 0, dilation = 1;
 
   template <class F>
   Status visit_weights(F&& f) noexcept {
     VDT_TRY(f("weight", slot_of(weight), shape_of(Cout, Cin, K, K)));
+    pack();
     if constexpr (HasBias) VDT_TRY(f("bias", slot_of(bias), shape_of(Cout)));
     return {};
   }
+  void pack() noexcept { packed.pack(weight.data()); }
   int out_h(int h) const noexcept { return conv_out_size(h, K, stride, padding, dilation); }
   int out_w(int w) const noexcept { return conv_out_size(w, K, stride, padding, dilation); }
   // A 1x1 convolution without stride or padding is already a product: the input is its im2col
@@ -316,14 +398,24 @@ struct Conv2d {
     const auto pixels = static_cast<std::size_t>(h) * static_cast<std::size_t>(w);
     return K == 1 && stride_ == 1 && padding_ == 0 && pixels * sizeof(S) % 1024 != 0;
   }
-  // Exact (one im2col band; the products pack nothing), for any window: what a stack of
-  // convolutions sizes at compile time. Saturates like every size helper.
+  // One piece of scratch, for either path: an im2col band, or the direct path's row of sums and
+  // strips (the products pack nothing).
+  static constexpr std::size_t scratch_size(int h, int w, int stride_, int padding_, int dilation_) noexcept {
+    const int ho = conv_out_size(h, K, stride_, padding_, dilation_), wo = conv_out_size(w, K, stride_, padding_, dilation_);
+    const auto pixels = mul_sat(static_cast<std::size_t>(ho), static_cast<std::size_t>(wo));
+    const std::size_t band = detail::conv_band_pixels<S>(depth, pixels);
+    const std::size_t col = mul_sat(depth, detail::conv_band_stride<S>(band));
+    if constexpr (decltype(packed)::blocks == 0) {
+      return col;
+    } else {
+      return std::max(col, detail::direct_scratch_size<S>(Cin, K, w, wo, stride_, padding_, dilation_));
+    }
+  }
+  // Exact for either path, for any window: what a stack of convolutions sizes at compile time.
+  // Saturates like every size helper.
   static constexpr std::size_t workspace_size(int h, int w, int stride_, int padding_, int dilation_) noexcept {
     if (reads_input_directly(h, w, stride_, padding_)) return workspace_slack<S>();
-    const auto pixels = mul_sat(static_cast<std::size_t>(conv_out_size(h, K, stride_, padding_, dilation_)),
-                                static_cast<std::size_t>(conv_out_size(w, K, stride_, padding_, dilation_)));
-    const std::size_t band = detail::conv_band_pixels<S>(depth, pixels);
-    return workspace_sum(aligned_count<S>(depth, detail::conv_band_stride<S>(band)), workspace_slack<S>());
+    return workspace_sum(aligned_count<S>(scratch_size(h, w, stride_, padding_, dilation_)), workspace_slack<S>());
   }
   std::size_t workspace_size(int h, int w) const noexcept { return workspace_size(h, w, stride, padding, dilation); }
 
@@ -339,7 +431,11 @@ struct Conv2d {
     const std::size_t ld = direct ? n : detail::conv_band_stride<S>(band);
     ScopedMark<S> scope(ws);
     Span<S> col;
-    if (!direct) VDT_TRY(ws.take(depth, ld, col, "Conv2d im2col band"));
+    if (!direct) VDT_TRY(ws.take(scratch_size(h, w, stride, padding, dilation), col, "Conv2d scratch"));
+    if (const S* blocks = packed.blocks_or_null(); blocks != nullptr && !direct) {
+      forward_direct(x.data(), h, w, ho, wo, blocks, y.data(), col.data());
+      return {};
+    }
     const auto ldy = static_cast<Eigen::Index>(n);
     for (std::size_t first = 0; first < n; first += band) {
       const std::size_t count = std::min(band, n - first);
@@ -367,6 +463,88 @@ struct Conv2d {
       }
     }
     return {};
+  }
+
+ private:
+  // The direct convolution (see detail::kConvDirectTaps) on the packed blocks.
+  // Strides 1 and 2 without dilation (nearly every convolution) get tiles with constant offsets.
+  void forward_direct(const S* x, int h, int w, int ho, int wo, const S* blocks, S* y, S* scratch) const noexcept {
+    if (dilation == 1 && stride == 2) return forward_direct<2, 1>(x, h, w, ho, wo, blocks, y, scratch);
+    if (dilation == 1 && stride == 1) return forward_direct<1, 1>(x, h, w, ho, wo, blocks, y, scratch);
+    forward_direct<0, 0>(x, h, w, ho, wo, blocks, y, scratch);
+  }
+  template <int Stride, int Dilation>
+  void forward_direct(const S* x, int h, int w, int ho, int wo, const S* blocks, S* y, S* scratch) const noexcept {
+    constexpr int NB = panel_width<S>, MR = detail::kPackedRows, KK = K * K;
+    constexpr int pass = detail::kConvDirectTaps / KK > 1 ? detail::kConvDirectTaps / KK : 1;  // channels per pass
+    const detail::DirectColumns split = detail::direct_columns(w, wo, K, stride, padding, dilation, MR);
+    const auto lcols = static_cast<std::ptrdiff_t>(detail::strip_columns(split.left, K, stride, dilation));
+    const auto rcols = static_cast<std::ptrdiff_t>(detail::strip_columns(wo - split.right, K, stride, dilation));
+    S* acc = scratch;  // [wo x NB]
+    S* lstrip = acc + static_cast<std::ptrdiff_t>(wo) * NB;  // [Cin x K x lcols]
+    S* rstrip = lstrip + static_cast<std::ptrdiff_t>(Cin) * K * lcols;
+    const auto plane = static_cast<std::ptrdiff_t>(h) * w;
+    const std::size_t n = static_cast<std::size_t>(ho) * static_cast<std::size_t>(wo);
+    const std::ptrdiff_t s = stride, d = dilation;
+    // The strip of pixels [first, first + columns' pixels): zero where the window leaves the input.
+    const auto fill_strip = [&](S* strip, std::ptrdiff_t cols, int first, long long iy0, int ky0, int ky1) {
+      const long long ix0 = static_cast<long long>(first) * s - padding;
+      for (int c = 0; c < Cin; ++c) {
+        for (int ky = ky0; ky < ky1; ++ky) {
+          const S* src = x + c * plane + (iy0 + ky * d) * w;
+          S* dst = strip + (static_cast<std::ptrdiff_t>(c) * K + ky) * cols;
+          for (std::ptrdiff_t j = 0; j < cols; ++j) {
+            const long long ix = ix0 + j;
+            dst[j] = ix >= 0 && ix < w ? src[ix] : S(0);
+          }
+        }
+      }
+    };
+    for (int oy = 0; oy < ho; ++oy) {
+      const long long iy0 = static_cast<long long>(oy) * s - padding;
+      // The kernel rows inside the input: [ky0, ky1).
+      const int ky0 = iy0 >= 0 ? 0 : static_cast<int>(std::min<long long>(K, (-iy0 + d - 1) / d));
+      const long long below = static_cast<long long>(h) - 1 - iy0;
+      const int ky1 = below < 0 ? ky0 : std::max(ky0, static_cast<int>(std::min<long long>(K, below / d + 1)));
+      if (ky0 < ky1) {
+        fill_strip(lstrip, lcols, 0, iy0, ky0, ky1);
+        fill_strip(rstrip, rcols, split.right, iy0, ky0, ky1);
+      }
+      // The next output row's new input rows, asked for while this row computes.
+      const detail::RowSpan next{
+          static_cast<int>(std::clamp<long long>(std::max(iy0 + (K - 1) * d + 1, iy0 + s), 0, h)),
+          static_cast<int>(std::clamp<long long>(iy0 + s + (K - 1) * d + 1, 0, h))};
+      for (int b = 0; b * NB < Cout; ++b) {
+        const int channels = std::min(NB, Cout - b * NB);
+        for (int ox = 0; ox < wo; ++ox) {
+          for (int t = 0; t < NB; ++t) acc[ox * NB + t] = HasBias && t < channels ? bias[static_cast<std::size_t>(b * NB + t)] : S(0);
+        }
+        for (int c0 = 0; c0 < Cin && ky0 < ky1; c0 += pass) {
+          const int cb = std::min(pass, Cin - c0);
+          if (b == 0 && oy + 1 < ho && next.lo < next.hi) {
+            for (int c = c0; c < c0 + cb; ++c) detail::prefetch_rows(x + c * plane, w, next);
+          }
+          const S* wb = blocks + (static_cast<std::ptrdiff_t>(b) * static_cast<std::ptrdiff_t>(depth) +
+                                  static_cast<std::ptrdiff_t>(c0) * KK) * NB;
+          // Tiles [t0, t1); in_at(ox) is pixel ox's input at (channel c0, row ky0, tap 0).
+          const auto run = [&](int t0, int t1, std::ptrdiff_t pl, std::ptrdiff_t rs, auto&& in_at) {
+            for (int t = t0; t < t1; ++t) {
+              const int ox = split.start(t);
+              detail::conv_tile_tail<S, MR, K, Stride, Dilation>(split.width(t), in_at(ox), pl, rs, s, d, cb, ky0, ky1,
+                                                                 wb, acc + ox * NB);
+            }
+          };
+          run(0, split.left_tiles, K * lcols, lcols,
+              [&](int ox) { return lstrip + (static_cast<std::ptrdiff_t>(c0) * K + ky0) * lcols + ox * s; });
+          const std::ptrdiff_t rows = c0 * plane + (iy0 + ky0 * d) * w - padding;  // pixel 0's offset, maybe < 0
+          run(split.left_tiles, split.right_tile, plane, d * w, [&](int ox) { return x + (rows + ox * s); });
+          run(split.right_tile, split.tiles, K * rcols, rcols, [&](int ox) {
+            return rstrip + (static_cast<std::ptrdiff_t>(c0) * K + ky0) * rcols + (ox - split.right) * s;
+          });
+        }
+        detail::store_channels(acc, wo, channels, y + static_cast<std::size_t>(b * NB) * n + static_cast<std::size_t>(oy) * static_cast<std::size_t>(wo), n);
+      }
+    }
   }
 };
 
@@ -401,6 +579,7 @@ Status fold_batchnorm(Conv2d<S, Cin, Cout, K, true, Owned>& conv, const BatchNor
     for (std::size_t i = 0; i < per_out; ++i) conv.weight[o * per_out + i] *= g;
     conv.bias[o] = (conv.bias[o] - bn.running_mean[o]) * g + bn.bias[o];
   }
+  conv.pack();
   return {};
 }
 

@@ -1,5 +1,5 @@
 // vdt/nn/packed.hpp - a Linear weight's panels (the panel layout of nn/gemm.hpp): an owned packed
-// copy, or a borrowed pointer into pre-packed storage.
+// copy, or a borrowed pointer into pre-packed storage; and a Conv2d weight's output-channel blocks.
 #pragma once
 
 #include <cstddef>
@@ -67,6 +67,54 @@ class PackedWeights<S, K, N, Borrowed> {
 
  private:
   const S* panels_ = nullptr;
+};
+
+// Owned: a Conv2d weight W [Cout x Depth] (torch's [Cout x Cin x K x K], Depth = Cin K K) also kept
+// in blocks of panel_width output channels for the direct convolution (nn/conv.hpp): block b holds
+// W[b NR + t][p] at [p NR + t], zero past Cout, so a tap's weights for the block's channels are
+// two packets. Rebuilt by pack() like PackedWeights; before it (or with VDT_NN_PACKED_WEIGHTS=0,
+// or !Enabled: Conv2d's choice) Conv2d runs its im2col product on W, equally right.
+template <class S, int Cout, std::size_t Depth, class Storage = Owned, bool Enabled = true>
+class PackedConvWeights {
+  static_assert(is_storage_v<Storage>, "Storage is vdt::nn::Owned or vdt::nn::Borrowed");
+
+ public:
+  static constexpr int width = panel_width<S>;
+  // Only when the blocks' padding channels are at most a quarter of Cout (4 channels would
+  // compute 16 on AVX2): the im2col product serves the rest.
+  static constexpr int padded_blocks = (Cout + width - 1) / width;
+  static constexpr int blocks =
+      Enabled && VDT_NN_PACKED_WEIGHTS && 4 * padded_blocks * width <= 5 * Cout ? padded_blocks : 0;
+
+  void pack(const S* w) noexcept {
+    constexpr auto nr = static_cast<std::size_t>(width);
+    for (std::size_t b = 0; b < static_cast<std::size_t>(blocks); ++b) {
+      S* block = data_.data() + b * Depth * nr;
+      for (std::size_t p = 0; p < Depth; ++p) {
+        for (std::size_t t = 0; t < nr; ++t) {
+          const std::size_t o = b * nr + t;
+          block[p * nr + t] = o < static_cast<std::size_t>(Cout) ? w[o * Depth + p] : S(0);
+        }
+      }
+    }
+    ready_ = blocks > 0;
+  }
+  // Block b's weights [Depth x width], or null before pack() (or with VDT_NN_PACKED_WEIGHTS=0).
+  const S* blocks_or_null() const noexcept { return ready_ ? data_.data() : nullptr; }
+
+ private:
+  Params<S, static_cast<std::size_t>(blocks) * static_cast<std::size_t>(width) * Depth> data_;
+  bool ready_ = false;
+};
+
+// Borrowed: nothing to pack into; the convolution runs on the bound weights themselves.
+template <class S, int Cout, std::size_t Depth, bool Enabled>
+class PackedConvWeights<S, Cout, Depth, Borrowed, Enabled> {
+ public:
+  static constexpr int width = panel_width<S>;
+  static constexpr int blocks = 0;
+  void pack(const S* /*w*/) noexcept {}
+  const S* blocks_or_null() const noexcept { return nullptr; }
 };
 
 // The visitor slot of a weight [Blocks * N x K] whose row blocks have the panels `packed`.
