@@ -5,8 +5,11 @@
 #include <cstdio>
 #include <cstring>
 #include <initializer_list>
+#include <limits>
 #include <memory>
 #include <string>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 #include <doctest/doctest.h>
@@ -360,6 +363,96 @@ TEST_CASE_TEMPLATE("im2col bands hold each window's input pixels, zero outside",
   }
   CHECK(windows == 1356);  // of the 13 x 3 x 5 x 4 x 2 = 1560 windows, those with an output pixel
   CHECK(wrong == 0);
+}
+
+// The direct convolution (packed output-channel blocks, nn::PackedConvWeights) against the im2col
+// product (the same module unpacked) and the seven-loop sum in long double, at every window the
+// direct path splits differently: rows narrower than a tile, rows whose every pixel touches the
+// padding, output rows wholly in the padding (padding 3 of a 3-tap kernel), strides 1-3,
+// dilation 2, even kernels, and output channels past the last whole block (14 and 40 leave
+// blocks partly empty). Bound: a sum of n products, in any order, is within n eps sum|w x| of the
+// exact sum (recursive summation, Higham's gamma_n); n = the taps plus the bias.
+template <class Conv>
+void check_direct_conv(std::size_t& cases, std::size_t& direct_cases) {
+  using S = std::remove_cv_t<std::remove_reference_t<decltype(std::declval<Conv>().weight[0])>>;
+  constexpr int Cin = Conv::in_channels, Cout = Conv::out_channels, K = Conv::kernel_size;
+  auto packed = std::make_unique<Conv>(), plain = std::make_unique<Conv>();
+  vdt::PhiloxStream rng(41 + K);
+  const auto draw = [&] { return static_cast<S>(2.0 * rng.uniform<double>() - 1.0); };
+  for (std::size_t i = 0; i < packed->weight.size(); ++i) plain->weight[i] = packed->weight[i] = draw();
+  for (std::size_t i = 0; i < packed->bias.size(); ++i) plain->bias[i] = packed->bias[i] = draw();
+  packed->pack();
+  CHECK((packed->packed.blocks_or_null() != nullptr) == (decltype(packed->packed)::blocks > 0));
+  CHECK(plain->packed.blocks_or_null() == nullptr);  // written directly, never packed: im2col
+  const S eps = std::numeric_limits<S>::epsilon();
+  for (const auto& extent : {std::pair{1, 1}, {2, 3}, {3, 5}, {5, 7}, {4, 13}, {7, 30}, {6, 61}}) {
+    const int h = extent.first, w = extent.second;
+    std::vector<S> x(static_cast<std::size_t>(Cin * h * w));
+    for (S& v : x) v = draw();
+    for (const int stride : {1, 2, 3}) {
+      for (const int padding : {0, 1, 3}) {
+        for (const int dilation : {1, 2}) {
+          for (Conv* m : {packed.get(), plain.get()}) {
+            m->stride = stride;
+            m->padding = padding;
+            m->dilation = dilation;
+          }
+          const int ho = packed->out_h(h), wo = packed->out_w(w);
+          if (ho < 1 || wo < 1) continue;
+          ++cases;
+          direct_cases += packed->packed.blocks_or_null() != nullptr && !Conv::reads_input_directly(h, w, stride, padding);
+          const auto n = static_cast<std::size_t>(Cout * ho * wo);
+          std::vector<S> yd(n), yb(n), mem(packed->workspace_size(h, w));
+          nn::Workspace<S> ws(mem);
+          REQUIRE(packed->forward(x, h, w, yd, ws).is_ok());
+          REQUIRE(plain->forward(x, h, w, yb, ws).is_ok());
+          std::size_t wrong = 0;
+          for (int o = 0; o < Cout; ++o) {
+            for (int oy = 0; oy < ho; ++oy) {
+              for (int ox = 0; ox < wo; ++ox) {
+                long double sum = Conv::has_bias ? packed->bias[static_cast<std::size_t>(o)] : S(0), mag = std::fabs(sum);
+                for (int c = 0; c < Cin; ++c) {
+                  for (int ky = 0; ky < K; ++ky) {
+                    for (int kx = 0; kx < K; ++kx) {
+                      const int iy = oy * stride - padding + ky * dilation, ix = ox * stride - padding + kx * dilation;
+                      if (iy < 0 || iy >= h || ix < 0 || ix >= w) continue;
+                      const long double t = static_cast<long double>(packed->weight[static_cast<std::size_t>(((o * Cin + c) * K + ky) * K + kx)]) *
+                                            x[static_cast<std::size_t>((c * h + iy) * w + ix)];
+                      sum += t;
+                      mag += std::fabs(t);
+                    }
+                  }
+                }
+                const std::size_t i = static_cast<std::size_t>((o * ho + oy) * wo + ox);
+                const long double bound = static_cast<long double>(Cin * K * K + 1) * eps * mag;
+                wrong += std::fabs(yd[i] - sum) > bound || std::fabs(yb[i] - sum) > bound ? 1 : 0;
+              }
+            }
+          }
+          CAPTURE(h);
+          CAPTURE(w);
+          CAPTURE(stride);
+          CAPTURE(padding);
+          CAPTURE(dilation);
+          CHECK(wrong == 0);
+        }
+      }
+    }
+  }
+}
+
+TEST_CASE_TEMPLATE("the direct convolution and the im2col product both give the window sums", S, float, double) {
+  std::size_t cases = 0, direct = 0;
+  // 64 output channels fill whole blocks on every target: every window runs direct.
+  check_direct_conv<nn::Conv2d<S, 3, 64, 3>>(cases, direct);
+  CHECK(direct == cases);
+  // Blocks partly empty where the target's block width allows (AVX2: 16 floats or 8 doubles).
+  check_direct_conv<nn::Conv2d<S, 5, 14, 5>>(cases, direct);
+  check_direct_conv<nn::Conv2d<S, 2, 40, 2, false>>(cases, direct);
+  const std::size_t before = direct;
+  check_direct_conv<nn::Conv2d<S, 4, 64, 1>>(cases, direct);  // 1 x 1: always the product
+  CHECK(direct == before);
+  CHECK(cases == 408);  // the windows with an output pixel, of 4 x 7 x 3 x 3 x 2 = 504
 }
 
 TEST_CASE("cached keys and values give the uncached result; float follows double") {

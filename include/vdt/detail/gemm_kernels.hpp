@@ -427,14 +427,15 @@ void conv_tile(const S* in, std::ptrdiff_t plane, std::ptrdiff_t row_step, std::
 
 // y [channels x pixels] (row stride ldy) = the transpose of acc [pixels x 2 L] (pixel after pixel):
 // L x L blocks through registers (Eigen's ptranspose) when every channel of the block is wanted,
-// the rest one value at a time.
+// the rest one value at a time. Not on 64-byte packets: GCC 12 warns inside its AVX-512
+// intrinsics (-Wuninitialized on _mm512_unpacklo_pd) when Eigen's 8 x 8 double transpose inlines.
 template <class S>
 void store_channels(const S* acc, int pixels, int channels, S* y, std::size_t ldy) noexcept {
   using P = typename Eigen::internal::packet_traits<S>::type;
   constexpr int L = packet_size<S>, NB = 2 * L;
   int i = 0;
-  if (channels == NB) {
-    for (; i + L <= pixels; i += L) {
+  if constexpr (sizeof(P) <= 32) {
+    for (; channels == NB && i + L <= pixels; i += L) {
       for (int half = 0; half < 2; ++half) {
         Eigen::internal::PacketBlock<P, L> block;
         for (int r = 0; r < L; ++r) block.packet[r] = Eigen::internal::ploadu<P>(acc + (i + r) * NB + half * L);

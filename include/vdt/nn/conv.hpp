@@ -319,6 +319,7 @@ struct DirectColumns {
 };
 inline DirectColumns direct_columns(int w, int wo, int k, int stride, int padding, int dilation, int mr) noexcept {
   DirectColumns c{};
+  if (wo < 1) return c;  // no output (workspace_size of a window that does not fit)
   c.tiles = (wo + mr - 1) / mr;
   c.base = wo / c.tiles;
   c.extra = wo - c.base * c.tiles;
@@ -373,6 +374,7 @@ struct Conv2d {
   static constexpr int in_channels = Cin;
   static constexpr int out_channels = Cout;
   static constexpr int kernel_size = K;
+  static constexpr bool has_bias = HasBias;
   static constexpr std::size_t depth = static_cast<std::size_t>(Cin) * K * K;  // im2col rows
   ParamsOf<Storage, S, static_cast<std::size_t>(Cout) * Cin * K * K> weight;  // [Cout x Cin x K x K]
   ParamsOf<Storage, S, Cout> bias;
