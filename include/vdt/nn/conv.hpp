@@ -2,9 +2,11 @@
 // adaptive-average pooling and bilinear resizing: enough for BEV feature compression and an
 // LSS-style BevEncode. Feature maps are one batch item, channel-first [C x H x W] (torch's NCHW
 // without the N), row-major.
-//   Conv2d       y [Cout x HoWo] = W [Cout x Cin K K] col, with col (im2col) built one band of
-//                output pixels at a time in the workspace and multiplied by nn/gemm.hpp's
-//                register tiles (a 1x1 convolution multiplies the input itself)
+//   Conv2d       a direct convolution on the weights in output-channel blocks (register tiles
+//                that broadcast the input in place, no im2col), or y [Cout x HoWo] = W [Cout x
+//                Cin K K] col, with col (im2col) built one band of output pixels at a time in the
+//                workspace and multiplied by nn/gemm.hpp's register tiles (a 1x1 convolution
+//                multiplies the input itself)
 //   fold_batchnorm  w' = w g / sqrt(var + eps), b' = (b - mean) g / sqrt(var + eps) + beta, so an
 //                eval-mode Conv2d -> BatchNorm2d pair runs as one convolution
 //   pooling      torch's index formulas (count_include_pad for average pooling, -inf padding for
@@ -352,7 +354,7 @@ constexpr std::size_t direct_scratch_size(int cin, int k, int w, int wo, int str
                  mul_sat(mul_sat(static_cast<std::size_t>(cin), static_cast<std::size_t>(k)), columns));
 }
 
-// Tiles of exactly `pixels` (< MR) pixels for the end of a range.
+// The tile of exactly `pixels` (1 to MR) pixels.
 template <class S, int MR, int K, int Stride, int Dilation>
 void conv_tile_tail(int pixels, const S* in, std::ptrdiff_t plane, std::ptrdiff_t row_step, std::ptrdiff_t stride,
                     std::ptrdiff_t dilation, int channels, int ky0, int ky1, const S* w, S* acc) noexcept {
