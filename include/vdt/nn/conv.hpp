@@ -275,13 +275,14 @@ void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int paddi
           // for each cost more than the copy between them).
           const int a = std::clamp(ox_begin, ox0, ox1), b = std::clamp(ox_end, a, ox1);
           for (int o = ox0; o < a; ++o) seg[o - ox0] = S(0);
-          if (b == a) {
-          } else if (stride == 1) {
-            copy_stride<1>(in + a + shift, seg + (a - ox0), b - a);
-          } else if (stride == 2) {
-            copy_stride<2>(in + 2 * a + shift, seg + (a - ox0), b - a);
-          } else {
-            for (int o = a; o < b; ++o) seg[o - ox0] = in[static_cast<std::ptrdiff_t>(o) * stride + shift];
+          if (b > a) {
+            if (stride == 1) {
+              copy_stride<1>(in + a + shift, seg + (a - ox0), b - a);
+            } else if (stride == 2) {
+              copy_stride<2>(in + 2 * a + shift, seg + (a - ox0), b - a);
+            } else {
+              for (int o = a; o < b; ++o) seg[o - ox0] = in[static_cast<std::ptrdiff_t>(o) * stride + shift];
+            }
           }
           for (int o = b; o < ox1; ++o) seg[o - ox0] = S(0);
         });
