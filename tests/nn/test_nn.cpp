@@ -517,11 +517,15 @@ TEST_CASE("no forward allocates, and workspace_size covers what a forward takes"
   nn::KvCache<float> cache{vdt::Span<float>(kv), 0};
   auto conv = std::make_unique<nn::Conv2d<float, 16, 32, 3>>();
   conv->padding = 1;
+  auto direct = std::make_unique<nn::Conv2d<float, 16, 32, 3>>();  // packed: the direct convolution
+  direct->padding = 1;
+  direct->pack();
   std::vector<float> fmap(16 * 20 * 24, 0.5f), fout(32 * 20 * 24), pooled(16 * 10 * 12), up(16 * 40 * 48);
   std::vector<float> conv_memory(conv->workspace_size(20, 24));
   nn::Workspace<float> conv_ws(conv_memory);
   vdt::testing::AllocationScope scope;
   CHECK(conv->forward(fmap, 20, 24, fout, conv_ws).is_ok());
+  CHECK(direct->forward(fmap, 20, 24, fout, conv_ws).is_ok());
   CHECK(nn::avg_pool2d<float>(fmap, 16, 20, 24, pooled).is_ok());
   CHECK(nn::max_pool2d<float>(fmap, 16, 20, 24, pooled).is_ok());
   CHECK(nn::adaptive_avg_pool2d<float>(fmap, 16, 20, 24, pooled, 10, 12).is_ok());
