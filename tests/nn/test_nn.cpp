@@ -443,9 +443,10 @@ void check_direct_conv(std::size_t& cases, std::size_t& direct_cases) {
 
 TEST_CASE_TEMPLATE("the direct convolution and the im2col product both give the window sums", S, float, double) {
   std::size_t cases = 0, direct = 0;
-  // 64 output channels fill whole blocks on every target: every window runs direct.
+  // 64 output channels fill whole blocks on every target: every window runs direct (none in
+  // builds without packed copies, VDT_NN_PACKED_WEIGHTS=0, as the aarch64 and firmware ones).
   check_direct_conv<nn::Conv2d<S, 3, 64, 3>>(cases, direct);
-  CHECK(direct == cases);
+  CHECK(direct == (VDT_NN_PACKED_WEIGHTS ? cases : std::size_t{0}));
   // Blocks partly empty where the target's block width allows (AVX2: 16 floats or 8 doubles).
   check_direct_conv<nn::Conv2d<S, 5, 14, 5>>(cases, direct);
   check_direct_conv<nn::Conv2d<S, 2, 40, 2, false>>(cases, direct);
