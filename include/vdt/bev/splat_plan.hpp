@@ -594,7 +594,12 @@ class SplatPlan {
       for (; k + m < intervals_ && interval_rank(k + m) < r1; ++m) gather(k + m, depth, feat, 0, C, cells + m * C);
       detail::transpose_block(static_cast<const S*>(cells), C, values, m, C, m);
       for (std::size_t i = 0; i < L; ++i) values[C * m + i] = S(0);
-      // An empty block needs no case of its own: every group's mask is 0, so each stores zeros.
+      if (m == 0) {  // an empty block: zeros in every plane
+        for (std::size_t c = 0; c < C; ++c) {
+          for (std::size_t p = r0; p < r1; p += L) Chunk::zero(bev + c * plane + p);
+        }
+        continue;
+      }
       const auto before = static_cast<std::size_t>(counts[r0 / 8]);  // occupied cells before the block
       for (std::size_t c = 0; c < C; ++c) {
         S* d = bev + c * plane;
