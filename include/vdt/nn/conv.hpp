@@ -228,6 +228,37 @@ void prefetch_rows(const S* channel, int w, RowSpan rows) noexcept {
 #endif
 }
 
+// Rows [lo, hi) of each of `channels` planes, prefetched a few lines per step(): the direct
+// convolution asks for the next output row's input over the tiles of this row, since a burst of
+// a whole row's lines stalls on the misses (BFC's stage 1, 10 MB of input, ran 10 % faster).
+template <class S>
+class RowPrefetch {
+ public:
+  RowPrefetch(const S* x, std::ptrdiff_t plane, int channels, int w, RowSpan rows, std::ptrdiff_t steps) noexcept
+      : x_(reinterpret_cast<const char*>(x)),
+        at_(static_cast<std::ptrdiff_t>(rows.lo) * w * static_cast<std::ptrdiff_t>(sizeof(S))),
+        plane_(plane * static_cast<std::ptrdiff_t>(sizeof(S))),
+        bytes_(static_cast<std::ptrdiff_t>(rows.hi - rows.lo) * w * static_cast<std::ptrdiff_t>(sizeof(S))),
+        lines_(bytes_ > 0 ? bytes_ / 64 + 1 : 0),  // the last one clamped to the span's end
+        left_(lines_ * channels),
+        per_step_(steps > 0 ? (left_ + steps - 1) / steps : left_) {}
+  void step() noexcept {
+#if defined(__GNUC__)
+    for (std::ptrdiff_t k = 0; k < per_step_ && left_ > 0; ++k, --left_) {
+      __builtin_prefetch(x_ + at_ + std::min(line_ * 64, bytes_ - 1));
+      if (++line_ == lines_) {
+        line_ = 0;
+        at_ += plane_;  // an offset: past the last channel it is never added to x_
+      }
+    }
+#endif
+  }
+
+ private:
+  const char* x_;
+  std::ptrdiff_t at_, plane_, bytes_, lines_, left_, per_step_, line_ = 0;
+};
+
 // Output pixels [first, first + count) row by row: f(oy, ox0, ox1, j) for the pixels ox0 .. ox1 - 1
 // of output row oy, which are band columns j ..
 template <class F>
@@ -519,22 +550,23 @@ struct Conv2d {
       const detail::RowSpan next{
           static_cast<int>(std::clamp<long long>(std::max(iy0 + (K - 1) * d + 1, iy0 + s), 0, h)),
           static_cast<int>(std::clamp<long long>(iy0 + s + (K - 1) * d + 1, 0, h))};
-      for (int b = 0; b * NB < Cout; ++b) {
+      constexpr int block_count = (Cout + NB - 1) / NB, passes = (Cin + pass - 1) / pass;
+      detail::RowPrefetch<S> ahead(x, plane, Cin, w, oy + 1 < ho ? next : detail::RowSpan{0, 0},
+                                   static_cast<std::ptrdiff_t>(block_count) * passes * split.tiles);
+      for (int b = 0; b < block_count; ++b) {
         const int channels = std::min(NB, Cout - b * NB);
         for (int ox = 0; ox < wo; ++ox) {
           for (int t = 0; t < NB; ++t) acc[ox * NB + t] = HasBias && t < channels ? bias[static_cast<std::size_t>(b * NB + t)] : S(0);
         }
         for (int c0 = 0; c0 < Cin && ky0 < ky1; c0 += pass) {
           const int cb = std::min(pass, Cin - c0);
-          if (b == 0 && oy + 1 < ho && next.lo < next.hi) {
-            for (int c = c0; c < c0 + cb; ++c) detail::prefetch_rows(x + c * plane, w, next);
-          }
           const S* wb = blocks + (static_cast<std::ptrdiff_t>(b) * static_cast<std::ptrdiff_t>(depth) +
                                   static_cast<std::ptrdiff_t>(c0) * KK) * NB;
           // Tiles [t0, t1); in_at(ox) is pixel ox's input at (channel c0, row ky0, tap 0).
           const auto run = [&](int t0, int t1, std::ptrdiff_t pl, std::ptrdiff_t rs, auto&& in_at) {
             for (int t = t0; t < t1; ++t) {
               const int ox = split.start(t);
+              ahead.step();
               detail::conv_tile_tail<S, MR, K, Stride, Dilation>(split.width(t), in_at(ox), pl, rs, s, d, cb, ky0, ky1,
                                                                  wb, acc + ox * NB);
             }
