@@ -28,6 +28,7 @@
 #include <vdt/core/random.hpp>
 
 #include "bandwidth.hpp"
+#include "interleaved.hpp"
 
 #if VDT_BENCH_HAVE_TORCH_BEV
 #include "torch_bev.hpp"
@@ -197,6 +198,13 @@ void run(const Config& cfg) {
     std::memset(out, 0, grid_bytes);
     return out[0];
   };
+  // The cold rows again, in interleaved rounds (interleaved.hpp) at the end: the 1 ms target and
+  // the memset are within the drift of this machine's speed. (LibTorch, 30x slower, is not.)
+  std::vector<vdt_bench::Candidate> rounds = {
+      {"vdt lss, streamed", [&] { cold(s.lss.plan(), SplatWrite::streamed); }},
+      {"vdt bevdet, streamed", [&] { cold(s.bevdet.plan(), SplatWrite::streamed); }},
+      {"vdt lss, full", [&] { cold(s.lss.plan(), SplatWrite::full); }},
+      {"memset of one grid", [&] { std::memset(cold_grid(), 0, grid_bytes); }}};
 
 #if VDT_BENCH_HAVE_TORCH_BEV
   vdt_bench::LssConfig tc = vdt_bench::LssConfig{};
@@ -228,6 +236,7 @@ void run(const Config& cfg) {
     return peer[0];
   };
 #endif
+  vdt_bench::interleave(std::string("softmax + splat, cold output [") + cfg.name + "]", rounds);
 }
 
 }  // namespace

@@ -15,6 +15,7 @@
 #include <vdt/nn.hpp>
 
 #include "gemm_inputs.hpp"
+#include "interleaved.hpp"
 #include "torch_support.hpp"
 
 namespace nn = vdt::nn;
@@ -286,7 +287,52 @@ void bev_convs() {
   conv_vs_torch<512, 105, 1>(8, 22, 1, 0, " (DepthNet)");
 }
 
+// BFC's stages three ways in each round (interleaved.hpp): at::conv2d, vdt's direct path (packed
+// weights, as io::bind and fold_batchnorm leave a module) and vdt's im2col product (the same
+// weights written directly, not packed), each checked against LibTorch first.
+template <int Cin, int Cout, int K>
+void conv_interleaved(int h, int w, const std::string& what) {
+  auto direct = std::make_unique<nn::Conv2d<float, Cin, Cout, K>>();
+  auto im2col = std::make_unique<nn::Conv2d<float, Cin, Cout, K>>();
+  randomise(*direct, 30);
+  std::copy_n(direct->weight.data(), direct->weight.size(), im2col->weight.data());
+  std::copy_n(direct->bias.data(), direct->bias.size(), im2col->bias.data());
+  for (auto* m : {direct.get(), im2col.get()}) {
+    m->stride = 2;
+    m->padding = 1;
+  }
+  const int ho = direct->out_h(h), wo = direct->out_w(w);
+  std::vector<float> fmap(static_cast<std::size_t>(Cin) * h * w), out(static_cast<std::size_t>(Cout) * ho * wo);
+  std::vector<float> memory(direct->workspace_size(h, w));
+  fill(fmap.data(), fmap.size(), 31, 1.0f);
+  nn::Workspace<float> ws(memory);
+  const auto tf = view(fmap.data(), {1, Cin, h, w});
+  const auto cw = view(direct->weight.data(), {Cout, Cin, K, K}), cb = view(direct->bias.data(), {Cout});
+  torch::Tensor peer;
+  const auto torch_conv = [&] { peer = at::conv2d(tf, cw, cb, {2, 2}, {1, 1}); };
+  torch_conv();
+  for (auto* m : {direct.get(), im2col.get()}) {
+    REQUIRE(m->forward(fmap, h, w, out, ws).is_ok());
+    CHECK(max_rel(peer, out) <= 1e-5);
+  }
+  const auto run = [&](const nn::Conv2d<float, Cin, Cout, K>& m) {
+    return [&] { REQUIRE(m.forward(fmap, h, w, out, ws).is_ok()); };
+  };
+  vdt_bench::interleave("conv2d " + std::to_string(K) + "x" + std::to_string(K) + " " + std::to_string(Cin) + "->" +
+                            std::to_string(Cout) + " stride 2, " + std::to_string(h) + "x" + std::to_string(w) + what,
+                        {{"LibTorch at::conv2d", torch_conv}, {"vdt direct", run(*direct)}, {"vdt im2col", run(*im2col)}});
+}
+
 }  // namespace
+
+TEST_CASE("BFC convolutions vs LibTorch, interleaved rounds", "[peer][conv][interleaved]") {
+  at::set_num_threads(1);
+  c10::InferenceMode guard;
+  REQUIRE(at::get_num_threads() == 1);
+  conv_interleaved<64, 64, 3>(200, 200, " (BFC default stage 1)");
+  conv_interleaved<64, 128, 3>(100, 100, " (BFC default stage 2)");
+  conv_interleaved<128, 256, 3>(50, 50, " (BFC default stage 3)");
+}
 
 TEST_CASE("nn blocks vs LibTorch, one thread", "[peer][nn]") {
   at::set_num_threads(1);
