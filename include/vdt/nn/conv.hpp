@@ -213,24 +213,12 @@ inline RowSpan conv_input_rows(int h, int k, int stride, int padding, int dilati
   return lo < hi ? RowSpan{static_cast<int>(lo), static_cast<int>(hi)} : RowSpan{0, 0};
 }
 
-// Asks for the lines of rows [lo, hi) of one channel (contiguous in memory): the bands read each
-// of Cin channels in short runs, more streams than the hardware prefetchers follow.
-template <class S>
-void prefetch_rows(const S* channel, int w, RowSpan rows) noexcept {
-#if defined(__GNUC__)
-  const char* p = reinterpret_cast<const char*>(channel + static_cast<std::size_t>(rows.lo) * static_cast<std::size_t>(w));
-  const char* end = reinterpret_cast<const char*>(channel + static_cast<std::size_t>(rows.hi) * static_cast<std::size_t>(w));
-  for (; p < end; p += 64) __builtin_prefetch(p);
-#else
-  (void)channel;
-  (void)w;
-  (void)rows;
-#endif
-}
-
-// Rows [lo, hi) of each of `channels` planes, prefetched a few lines per step(): the direct
-// convolution asks for the next output row's input over the tiles of this row, since a burst of
-// a whole row's lines stalls on the misses (BFC's stage 1, 10 MB of input, ran 10 % faster).
+// Rows [lo, hi) of each of `channels` planes (the input's next rows), prefetched a share of the
+// lines per step(), `steps` steps in all. The bands of the im2col path read each of Cin channels
+// in short runs, more streams than the hardware prefetchers follow: one channel per step. The
+// direct convolution spreads them over the tiles of a row instead, a few lines each, since a
+// burst of a whole channel's lines stalls on the misses (BFC's stage 1, 10 MB of input, ran
+// 10 % faster).
 template <class S>
 class RowPrefetch {
  public:
@@ -279,8 +267,9 @@ void for_each_row_segment(std::size_t first, std::size_t count, int wo, F&& f) n
 template <class S>
 void im2col_band(const S* x, int cin, int h, int w, int k, int stride, int padding, int dilation, int wo,
                  std::size_t first, std::size_t count, S* band, std::size_t ld, RowSpan next) noexcept {
+  RowPrefetch<S> ahead(x, static_cast<std::ptrdiff_t>(h) * w, cin, w, next, cin);
   for (int c = 0; c < cin; ++c) {
-    prefetch_rows(x + static_cast<std::size_t>(c) * static_cast<std::size_t>(h) * static_cast<std::size_t>(w), w, next);
+    ahead.step();
     for (int ky = 0; ky < k; ++ky) {
       for (int kx = 0; kx < k; ++kx) {
         S* row = band + static_cast<std::size_t>((c * k + ky) * k + kx) * ld;
