@@ -294,11 +294,12 @@ TEST_CASE("bev.splat: the plan equals the reference loop bit for bit (float and 
   // C = 2100: the lss writer gathers 256 channels per pass (its stack batch holds 16 cells of 256).
   plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 2}, BevLayout::lss, 5);
   // Streamed writers (lss_like above streams in blocks of at least 64 ranks, 32 in double, grown
-  // while their occupied cells fit the stack: about 300 ranks, the last block partial). lss streams planes of whole lines with at most 256 float / 128 double channels;
-  // bevdet, C a whole number of packets. Here, where they fall back to the ordinary writers:
-  // C = 2100 on one z level, and 240 points on 35 cells; and where they stream: 48 cells nearly
-  // all occupied (whole groups of 8) with C = 24 (one partial block of 160 ranks; a transpose
-  // of 24 channels), and C = 256 float / 128 double (blocks of 16 ranks, the fewest).
+  // while their occupied cells fit the stack: about 300 ranks, the last block partial). lss
+  // streams planes of whole lines with at most 256 float / 128 double channels; bevdet, C a whole
+  // number of packets. Here, where they fall back to the ordinary writers: C = 2100 on one z
+  // level, and 240 points on 35 cells; and where they stream: 48 cells nearly all occupied (whole
+  // groups of 8) with C = 24 (one partial block of 160 ranks; a transpose of 24 channels), and
+  // C = 256 float / 128 double (blocks of 16 ranks, the fewest).
   for (BevLayout layout : {BevLayout::lss, BevLayout::bevdet}) {
     CAPTURE(vdt::bev::to_string(layout));
     plan_equals_reference<float>(SplatShape{1, 2, 2, 2, 2100, 3, 2, 1}, layout, 6);
